@@ -1,0 +1,153 @@
+"""OpenCL device choice and program building: one context, programs built once, kernels
+fetched once (``cl.Kernel``), shared by every kernel owner and every frame."""
+from __future__ import annotations
+
+import os
+import re
+from importlib import resources
+
+import numpy as np
+
+NO_PLATFORM_HELP = (
+    "no OpenCL platform found. skyfire needs one OpenCL device; the CPU one comes with "
+    "`pip install pocl-binary-distribution` (a dependency of skyfire through pyopencl[pocl]); "
+    "on Debian/Ubuntu `apt-get install pocl-opencl-icd` adds a faster build. A GPU vendor's "
+    "OpenCL driver works too: choose it with --device or PYOPENCL_CTX."
+)
+
+BUILD_OPTIONS = ("-cl-denorms-are-zero", "-cl-mad-enable")
+
+
+class DeviceError(RuntimeError):
+    """No usable OpenCL device, or the one asked for does not exist."""
+
+
+def kernel_dir() -> str:
+    return str(resources.files("skyfire.kernels"))
+
+
+def _cl():
+    import pyopencl as cl
+    return cl
+
+
+def _platforms():
+    cl = _cl()
+    try:
+        plats = cl.get_platforms()
+    except cl.Error:
+        plats = []
+    if not plats:
+        raise DeviceError(NO_PLATFORM_HELP)
+    return plats
+
+
+def _pocl_version(platform) -> tuple:
+    m = re.search(r"PoCL (\d+)\.(\d+)", platform.version)
+    return (int(m.group(1)), int(m.group(2))) if m else (0, 0)
+
+
+def list_devices() -> list[dict]:
+    """Every OpenCL device: ``index`` ("platform:device", as PYOPENCL_CTX), names, type."""
+    cl = _cl()
+    out = []
+    for pi, p in enumerate(_platforms()):
+        for di, d in enumerate(p.get_devices()):
+            out.append({
+                "index": f"{pi}:{di}", "platform": p.name, "platform_version": p.version,
+                "device": d.name.strip(), "type": cl.device_type.to_string(d.type),
+                "compute_units": d.max_compute_units, "global_mem_mb": d.global_mem_size // 2**20,
+            })
+    return out
+
+
+def _default_device():
+    """A CPU device, preferring the newest PoCL (Debian's 3.1 beats pip's 3.0 by ~1.4x)."""
+    cl = _cl()
+    best, best_key = None, None
+    for p in _platforms():
+        for d in p.get_devices():
+            key = (bool(d.type & cl.device_type.CPU), "Portable" in p.name, _pocl_version(p))
+            if best_key is None or key > best_key:
+                best, best_key = d, key
+    return best
+
+
+def choose_device(spec: str | None = None):
+    """spec : None (PYOPENCL_CTX, else the default CPU device), "P:D" indices as in
+    PYOPENCL_CTX, "cpu" / "gpu", or a case-insensitive substring of "platform device"."""
+    cl = _cl()
+    if spec is None:
+        spec = os.environ.get("PYOPENCL_CTX") or None
+    if spec is None:
+        return _default_device()
+    devices = [(p, d) for p in _platforms() for d in p.get_devices()]
+    s = str(spec).strip()
+    m = re.fullmatch(r"(\d+)(?::(\d+))?", s)
+    if m:
+        plats = _platforms()
+        pi, di = int(m.group(1)), int(m.group(2) or 0)
+        if pi < len(plats) and di < len(plats[pi].get_devices()):
+            return plats[pi].get_devices()[di]
+    elif s.lower() in ("cpu", "gpu", "accelerator"):
+        kind = getattr(cl.device_type, s.upper())
+        hits = [d for p, d in devices if d.type & kind]
+        if hits:
+            return hits[0]
+    else:
+        hits = [d for p, d in devices if s.lower() in f"{p.name} {p.version} {d.name}".lower()]
+        if hits:
+            return hits[0]
+    known = "; ".join(f"{x['index']} {x['platform']} / {x['device']}" for x in list_devices())
+    raise DeviceError(f"no OpenCL device matches {spec!r}; available: {known} (see `skyfire info`)")
+
+
+class GPU:
+    """A context and queue on one device; builds each program once and hands out each
+    kernel once. Every kernel owner of one renderer shares one of these."""
+
+    def __init__(self, device: str | None = None):
+        cl = _cl()
+        self.device = choose_device(device)
+        self.ctx = cl.Context([self.device])
+        self.queue = cl.CommandQueue(self.ctx)
+        self._programs: dict = {}
+        self._kernels: dict = {}
+
+    @property
+    def description(self) -> str:
+        return f"{self.device.platform.name} {self.device.platform.version} / {self.device.name.strip()}"
+
+    def program(self, filename: str, defines: dict | None = None):
+        """Build ``kernels/<filename>`` with ``-I kernels`` once per set of ``-D`` values
+        (only values that shape code go there; per-frame values are kernel arguments)."""
+        cl = _cl()
+        key = (filename, tuple(sorted((defines or {}).items())))
+        if key not in self._programs:
+            src = (resources.files("skyfire.kernels") / filename).read_text()
+            opts = list(BUILD_OPTIONS) + [f"-I{kernel_dir()}"]
+            opts += [f"-D{k}={v}" for k, v in sorted((defines or {}).items())]
+            self._programs[key] = cl.Program(self.ctx, src).build(options=opts)
+        return self._programs[key]
+
+    def kernel(self, filename: str, name: str, defines: dict | None = None):
+        cl = _cl()
+        key = (filename, name, tuple(sorted((defines or {}).items())))
+        if key not in self._kernels:
+            self._kernels[key] = cl.Kernel(self.program(filename, defines), name)
+        return self._kernels[key]
+
+    def to_device(self, array: np.ndarray):
+        cl = _cl()
+        a = np.ascontiguousarray(array)
+        return cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+
+    def empty(self, nbytes: int):
+        cl = _cl()
+        return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, size=max(int(nbytes), 4))
+
+    def to_host(self, buf, shape, dtype=np.float32) -> np.ndarray:
+        cl = _cl()
+        out = np.empty(shape, dtype)
+        cl.enqueue_copy(self.queue, out, buf)
+        return out

@@ -1,0 +1,355 @@
+"""Scene model: volumes (voxel grids in world boxes), materials, lights, camera.
+
+Names here are the config keys (``pipelines/config.py``) and the keyword arguments of the
+Python API. Optical constants live in :class:`Material`, apart from the density provider
+(:class:`Volume`), as in pbrt-v4 and Mitsuba 3.
+
+Grid convention (as Mitsuba 3's grid volumes): an array ``density : (nz, ny, nx) float32``
+holds values at cell centres, centre ``(i, j, k)`` (x, y, z index) at
+``bbox_min + (i + 0.5, j + 0.5, k + 0.5) * voxel_size``; values are trilinear between
+centres, clamped to the outermost centres within half a voxel of a face, zero outside.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .phase import Phase
+
+BLENDS = {"over": 0, "add": 1}
+
+
+def _vec3(value, name: str) -> np.ndarray:
+    v = np.asarray(value, np.float64).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"'{name}' must be 3 finite numbers, got {value!r}")
+    return v
+
+
+def _rgb(value, name: str, nonneg: bool = True) -> np.ndarray:
+    if np.isscalar(value):
+        value = [value] * 3
+    v = _vec3(value, name)
+    if nonneg and np.any(v < 0):
+        raise ValueError(f"'{name}' must be >= 0, got {value!r}")
+    return v
+
+
+@dataclass
+class Attenuation:
+    """The paper's shadow attenuation curve: the density written into the shadow buffer is
+    ``scale * density ** exponent`` (identity by default), so artists can soften or harden
+    self-shadowing without changing what the eye sees."""
+
+    scale: float = 1.0
+    exponent: float = 1.0
+
+    def __post_init__(self):
+        if not (self.scale >= 0 and np.isfinite(self.scale)):
+            raise ValueError(f"'attenuation.scale' must be >= 0, got {self.scale}")
+        if not (self.exponent > 0 and np.isfinite(self.exponent)):
+            raise ValueError(f"'attenuation.exponent' must be > 0, got {self.exponent}")
+
+    def __call__(self, density: np.ndarray) -> np.ndarray:
+        return self.scale * np.power(np.maximum(density, 0.0), self.exponent)
+
+
+@dataclass
+class Material:
+    """Optical constants of a medium, per unit density.
+
+    sigma_t : extinction per world unit at density 1 (extinction = sigma_t * density).
+    albedo : RGB single-scattering albedo in [0, 1]; sigma_s = albedo * sigma_t.
+    phase : :class:`Phase` (or a config table) for light scattered by the medium.
+    emission : RGB emitted radiance per world unit at density 1 (source = emission * density).
+    Kd, Ks, Shi : the paper's diffuse / specular (Phong exponent Shi) terms for voxels with
+        normals from the density gradient, per unit extinction, weighted by albedo; 0 = off.
+    blend : "over" (a scattering, absorbing medium, eq. 11) or "add" (self-luminous and
+        transparent, eq. 12: its emission is added and it neither absorbs nor shadows).
+    attenuation : :class:`Attenuation` applied to the density seen by shadow rays only.
+    """
+
+    sigma_t: float = 1.0
+    albedo: np.ndarray = field(default_factory=lambda: np.ones(3))
+    phase: Phase = field(default_factory=Phase)
+    emission: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    Kd: float = 0.0
+    Ks: float = 0.0
+    Shi: float = 10.0
+    blend: str = "over"
+    attenuation: Attenuation = field(default_factory=Attenuation)
+
+    def __post_init__(self):
+        if not (np.isfinite(self.sigma_t) and self.sigma_t >= 0):
+            raise ValueError(f"'sigma_t' must be a finite number >= 0, got {self.sigma_t}")
+        self.albedo = _rgb(self.albedo, "albedo")
+        if np.any(self.albedo > 1):
+            raise ValueError(f"'albedo' must be in [0, 1], got {self.albedo.tolist()}")
+        self.emission = _rgb(self.emission, "emission")
+        self.phase = Phase.from_spec(self.phase)
+        if isinstance(self.attenuation, dict):
+            self.attenuation = Attenuation(**self.attenuation)
+        for name in ("Kd", "Ks", "Shi"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"'{name}' must be a finite number >= 0, got {v}")
+        if self.blend not in BLENDS:
+            raise ValueError(f"'blend' must be one of {sorted(BLENDS)}, got {self.blend!r}")
+
+    @property
+    def occludes(self) -> bool:
+        """Whether the medium absorbs light (takes part in shadows and eye transmittance)."""
+        return self.blend == "over" and self.sigma_t > 0
+
+
+def rotation_matrix(rotation) -> np.ndarray:
+    """3x3 rotation from ``None`` (identity), Euler angles ``[rx, ry, rz]`` in degrees
+    (applied x, then y, then z), or a 3x3 matrix."""
+    if rotation is None:
+        return np.eye(3)
+    r = np.asarray(rotation, np.float64)
+    if r.shape == (3, 3):
+        if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
+            raise ValueError("'rotation' matrix must be a proper rotation (orthonormal, det 1)")
+        return r
+    ax, ay, az = np.radians(_vec3(r, "rotation"))
+    cx, sx, cy, sy, cz, sz = np.cos(ax), np.sin(ax), np.cos(ay), np.sin(ay), np.cos(az), np.sin(az)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+class DensityProvider:
+    """What a :class:`Volume` needs from a density that is not a plain array.
+
+    shape : (nz, ny, nx) of the grid it builds.
+    to_array(world_to_index) -> (nz, ny, nx) float32: the NumPy reference build.
+    upload(gpu, world_to_index) -> cl.Buffer of nz*ny*nx float32 (x fastest): the device build.
+    world_to_index : (3, 4) float64 affine of the volume (see Volume.world_to_index).
+    """
+
+    shape: tuple[int, int, int]
+
+    def to_array(self, world_to_index: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def upload(self, gpu, world_to_index: np.ndarray):
+        raise NotImplementedError
+
+
+@dataclass
+class Volume:
+    """A 3D texture: a density grid placed in a world box, with its material.
+
+    density : (nz, ny, nx) float32, >= 0, dimensionless (scales the material's constants);
+        or a density provider (see :class:`DensityProvider`) that builds the grid itself,
+        for example metaball particles splatted on the device.
+    bbox_min, bbox_max : world corners of the box before rotation.
+    rotation : optional rotation of the box about its centre (see :func:`rotation_matrix`).
+    """
+
+    density: np.ndarray
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+    material: Material = field(default_factory=Material)
+    rotation: np.ndarray | None = None
+    name: str = "volume"
+
+    def __post_init__(self):
+        if not isinstance(self.density, np.ndarray) and hasattr(self.density, "upload"):
+            self._validate_box()
+            return
+        d = np.asarray(self.density)
+        if d.ndim != 3 or min(d.shape) < 1:
+            raise ValueError(f"{self.name}: density must be a 3D array (nz, ny, nx), got shape {d.shape}")
+        d = np.ascontiguousarray(d, np.float32)
+        if not np.all(np.isfinite(d)):
+            raise ValueError(f"{self.name}: density contains NaN or infinity")
+        if d.size and d.min() < 0:
+            raise ValueError(f"{self.name}: density must be >= 0 (min {float(d.min())})")
+        self.density = d
+        self._validate_box()
+
+    def _validate_box(self):
+        self.bbox_min = _vec3(self.bbox_min, "bbox_min")
+        self.bbox_max = _vec3(self.bbox_max, "bbox_max")
+        if np.any(self.bbox_max <= self.bbox_min):
+            raise ValueError(f"{self.name}: box has zero or negative size: bbox_min {self.bbox_min.tolist()}, "
+                             f"bbox_max {self.bbox_max.tolist()}")
+        self.rotation = rotation_matrix(self.rotation)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.density.shape)
+
+    def density_array(self) -> np.ndarray:
+        """(nz, ny, nx) float32 on the host (built by the provider's NumPy path if needed)."""
+        if isinstance(self.density, np.ndarray):
+            return self.density
+        return self.density.to_array(self.world_to_index())
+
+    @property
+    def dims(self) -> np.ndarray:
+        """(nx, ny, nz) int."""
+        return np.array(self.density.shape[::-1])
+
+    @property
+    def voxel_size(self) -> np.ndarray:
+        """World size of one voxel along x, y, z."""
+        return (self.bbox_max - self.bbox_min) / self.dims
+
+    @property
+    def center(self) -> np.ndarray:
+        return 0.5 * (self.bbox_min + self.bbox_max)
+
+    def index_to_world(self) -> np.ndarray:
+        """(3, 4) affine: continuous voxel index (x, y, z; centre of voxel i at i) -> world."""
+        lin = self.rotation @ np.diag(self.voxel_size)
+        origin = self.rotation @ (self.bbox_min + 0.5 * self.voxel_size - self.center) + self.center
+        return np.hstack([lin, origin[:, None]])
+
+    def world_to_index(self) -> np.ndarray:
+        """(3, 4) affine: world -> continuous voxel index."""
+        m = self.index_to_world()
+        inv = np.linalg.inv(m[:, :3])
+        return np.hstack([inv, (-inv @ m[:, 3])[:, None]])
+
+    def world_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned world bounds of the (rotated) box."""
+        c = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T
+        corners = self.bbox_min + c * (self.bbox_max - self.bbox_min)
+        corners = (corners - self.center) @ self.rotation.T + self.center
+        return corners.min(0), corners.max(0)
+
+
+@dataclass
+class DirectionalLight:
+    """direction : the direction the light travels (normalised here).
+    irradiance : RGB irradiance on a surface facing the light (Mitsuba 3 ``directional``)."""
+
+    direction: np.ndarray
+    irradiance: np.ndarray = field(default_factory=lambda: np.ones(3))
+    type = "directional"
+
+    def __post_init__(self):
+        d = _vec3(self.direction, "direction")
+        n = np.linalg.norm(d)
+        if n == 0:
+            raise ValueError("'direction' of a directional light must be non-zero")
+        self.direction = d / n
+        self.irradiance = _rgb(self.irradiance, "irradiance")
+
+
+@dataclass
+class PointLight:
+    """position : world position. intensity : RGB radiant intensity; irradiance at distance
+    d is intensity / d**2."""
+
+    position: np.ndarray
+    intensity: np.ndarray = field(default_factory=lambda: np.ones(3))
+    type = "point"
+
+    def __post_init__(self):
+        self.position = _vec3(self.position, "position")
+        self.intensity = _rgb(self.intensity, "intensity")
+
+
+@dataclass
+class AmbientLight:
+    """radiance : RGB radiance arriving uniformly from all directions, unshadowed (the
+    paper's Ia); a medium scatters ``albedo * sigma_t * density * radiance`` of it."""
+
+    radiance: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    type = "ambient"
+
+    def __post_init__(self):
+        self.radiance = _rgb(self.radiance, "radiance")
+
+
+LIGHTS = {"directional": DirectionalLight, "point": PointLight, "ambient": AmbientLight}
+
+
+@dataclass
+class Camera:
+    """Pinhole camera. fov_y : vertical field of view in degrees. Pixel (0, 0) is the
+    top-left pixel; rays pass through pixel centres."""
+
+    position: np.ndarray
+    look_at: np.ndarray
+    up: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
+    fov_y: float = 30.0
+    width: int = 500
+    height: int = 424
+
+    def __post_init__(self):
+        self.position = _vec3(self.position, "position")
+        self.look_at = _vec3(self.look_at, "look_at")
+        self.up = _vec3(self.up, "up")
+        if np.allclose(self.position, self.look_at):
+            raise ValueError("camera 'look_at' equals 'position'")
+        f = self.forward
+        if np.linalg.norm(np.cross(f, self.up)) < 1e-9:
+            raise ValueError("camera 'up' is parallel to the view direction")
+        if not 0 < self.fov_y < 180:
+            raise ValueError(f"camera 'fov_y' must be in (0, 180) degrees, got {self.fov_y}")
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise ValueError(f"camera '{name}' must be a positive integer, got {v!r}")
+            setattr(self, name, int(v))
+
+    @property
+    def forward(self) -> np.ndarray:
+        f = self.look_at - self.position
+        return f / np.linalg.norm(f)
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(right, true_up, forward), orthonormal, right-handed image: +x right, +y up."""
+        f = self.forward
+        r = np.cross(f, self.up)
+        r /= np.linalg.norm(r)
+        return r, np.cross(r, f), f
+
+    def raster(self) -> np.ndarray:
+        """(4, 4) float32 rows: origin, and the directions (unnormalised) of pixel (0,0)'s
+        corner, one pixel step in x and one in y: dir(px, py) = d00 + px*dx + py*dy for the
+        continuous pixel coordinate (centre of pixel (i, j) at (i + 0.5, j + 0.5))."""
+        r, u, f = self.basis()
+        th = np.tan(np.radians(self.fov_y) / 2)
+        tw = th * self.width / self.height
+        dx = r * (2 * tw / self.width)
+        dy = -u * (2 * th / self.height)
+        d00 = f - r * tw + u * th
+        out = np.zeros((4, 4), np.float32)
+        out[0, :3], out[1, :3], out[2, :3], out[3, :3] = self.position, d00, dx, dy
+        return out
+
+    def rays(self, px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Origin (3,) and unit directions (..., 3) for continuous pixel coordinates."""
+        m = self.raster().astype(np.float64)
+        d = m[1, :3] + np.asarray(px)[..., None] * m[2, :3] + np.asarray(py)[..., None] * m[3, :3]
+        return m[0, :3], d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+@dataclass
+class Scene:
+    """Everything one frame needs. background : RGB radiance behind all volumes."""
+
+    camera: Camera
+    volumes: list[Volume] = field(default_factory=list)
+    lights: list = field(default_factory=list)
+    background: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self):
+        self.background = _rgb(self.background, "background")
+
+    @property
+    def ambient(self) -> np.ndarray:
+        """Summed ambient radiance of all ambient lights."""
+        return sum((l.radiance for l in self.lights if isinstance(l, AmbientLight)), np.zeros(3))
+
+    @property
+    def direct_lights(self) -> list:
+        return [l for l in self.lights if not isinstance(l, AmbientLight)]

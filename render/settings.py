@@ -1,0 +1,52 @@
+"""Render settings (the ``[render]`` config table) and the rendered frame."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+METHODS = ("zbuffer", "raytrace")
+
+
+@dataclass
+class RenderSettings:
+    """method : "zbuffer" (the paper's shadow-buffer sweep) or "raytrace" (brute-force
+        shadow rays at every eye sample, the reference).
+    step : eye-ray step as a fraction of the smallest voxel size of the volumes a ray meets.
+    shadow_step : shadow-ray step of "raytrace", as a fraction of the voxel size.
+    pixels_per_voxel : "zbuffer" composites at the volumes' own resolution: this many image
+        samples per voxel footprint at the nearest box, then warps (bilinear) to the output;
+        never more samples than output pixels. 0 composites at the output resolution.
+    min_transmittance : eye rays stop once their transmittance falls below this.
+    """
+
+    method: str = "zbuffer"
+    step: float = 1.0
+    shadow_step: float = 1.0
+    pixels_per_voxel: float = 1.5
+    min_transmittance: float = 1e-4
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"'method' must be one of {list(METHODS)}, got {self.method!r}")
+        for name in ("step", "shadow_step"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and 0 < v <= 4):
+                raise ValueError(f"'{name}' must be in (0, 4] voxels, got {v}")
+        if not (np.isfinite(self.pixels_per_voxel) and self.pixels_per_voxel >= 0):
+            raise ValueError(f"'pixels_per_voxel' must be >= 0, got {self.pixels_per_voxel}")
+        if not 0 <= self.min_transmittance < 1:
+            raise ValueError(f"'min_transmittance' must be in [0, 1), got {self.min_transmittance}")
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Frame:
+    """rgba : (height, width, 4) float32, linear, premultiplied; alpha = 1 - transmittance
+    along the eye ray. timings : seconds per stage. metadata : what went into the frame."""
+
+    rgba: np.ndarray
+    timings: dict = field(default_factory=dict)
+    metadata: dict = field(default_factory=dict)
