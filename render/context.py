@@ -18,6 +18,11 @@ NO_PLATFORM_HELP = (
 BUILD_OPTIONS = ("-cl-denorms-are-zero", "-cl-mad-enable")
 
 
+def round_up(n: int, m: int) -> int:
+    """n rounded up to a multiple of m (global sizes are whole work-groups)."""
+    return (n + m - 1) // m * m
+
+
 class DeviceError(RuntimeError):
     """No usable OpenCL device, or the one asked for does not exist."""
 

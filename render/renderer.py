@@ -1,9 +1,17 @@
 """The renderer: one OpenCL context and its kernel owners, reused for every frame."""
 from __future__ import annotations
 
+import time
+
+import numpy as np
+
+from .composite import Compositor
 from .context import GPU
+from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
+from .raytrace import RayTracer
 from .scene import Scene
 from .settings import Frame, RenderSettings
+from .sweep import LightSweep
 
 
 class Renderer:
@@ -14,6 +22,70 @@ class Renderer:
 
     def __init__(self, device: str | None = None):
         self.gpu = GPU(device)
+        self.sweep = LightSweep(self.gpu)
+        self.compositor = Compositor(self.gpu)
+        self.raytracer = RayTracer(self.gpu)
+        # method registry: name -> (packed scene, settings, device buffers) -> (rgba, info)
+        self.methods = {"zbuffer": self._zbuffer, "raytrace": self._raytrace}
 
-    def render(self, scene: Scene, settings: RenderSettings | None = None) -> Frame:
-        raise NotImplementedError("core renderer in progress")
+    @property
+    def description(self) -> str:
+        return self.gpu.description
+
+    def upload(self, packed: PackedScene):
+        """Volume records and the concatenated density grids on the device: (d_records, d_rho).
+        Density providers (e.g. metaball particles) build their grid on the device."""
+        import pyopencl as cl
+        gpu = self.gpu
+        d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
+        d_rho = gpu.empty(4 * packed.nvox)
+        for v, off in zip(packed.scene.volumes, packed.offsets[:-1]):
+            if isinstance(v.density, np.ndarray):
+                cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * int(off))
+            else:
+                d_v = v.density.upload(gpu, v.world_to_index())
+                cl.enqueue_copy(gpu.queue, d_rho, d_v, dst_offset=4 * int(off),
+                                byte_count=4 * int(np.prod(v.shape)))
+        return d_records, d_rho
+
+    def render(self, scene: Scene, settings: RenderSettings | None = None,
+               pixels: np.ndarray | None = None) -> Frame:
+        """Render one frame. pixels : optional (n, 2) float32 continuous pixel coordinates
+        for "raytrace" only (the reference on a subset of rays); the Frame's rgba is then
+        (n, 4)."""
+        settings = settings or RenderSettings()
+        if pixels is not None and settings.method != "raytrace":
+            raise ValueError("a pixel subset is only for method 'raytrace'")
+        timings = {}
+        t = time.perf_counter()
+        packed = pack_scene(scene)
+        buffers = self.upload(packed)
+        self.gpu.queue.finish()
+        timings["upload"] = time.perf_counter() - t
+        rgba, info = self.methods[settings.method](packed, settings, buffers, pixels, timings)
+        cam = scene.camera
+        meta = {"method": settings.method, "settings": settings.as_dict(), "device": self.description,
+                "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),
+                           "up": cam.up.tolist(), "fov_y": cam.fov_y, "width": cam.width,
+                           "height": cam.height}, **info}
+        timings["total"] = sum(timings.values())
+        return Frame(rgba, timings, meta)
+
+    def _zbuffer(self, packed, settings, buffers, pixels, timings):
+        d_records, d_rho = buffers
+        t = time.perf_counter()
+        d_shaded = self.gpu.empty(16 * packed.nvox)
+        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position)
+        self.gpu.queue.finish()
+        timings["sweep"] = time.perf_counter() - t
+        t = time.perf_counter()
+        rgba, (w, h) = self.compositor.run(packed, settings, d_records, d_shaded)
+        timings["composite"] = time.perf_counter() - t
+        return rgba, {"composite_resolution": [w, h]}
+
+    def _raytrace(self, packed, settings, buffers, pixels, timings):
+        d_records, d_rho = buffers
+        t = time.perf_counter()
+        rgba = self.raytracer.run(packed, settings, d_records, d_rho, pixels)
+        timings["raytrace"] = time.perf_counter() - t
+        return rgba, {}

@@ -1,0 +1,55 @@
+// Front-to-back compositing of the shaded voxels toward the camera (the paper's Z-sorted
+// blending, done as "under" with early termination), then the warp to the output image.
+// Every volume a ray crosses is sampled at each step, so overlapping boxes sum their
+// extinction and source exactly and the result does not depend on volume order.
+#include "march.h"
+
+// Integrate one eye ray through the shaded grids: L = sum T * source * w(segment), with
+// the exact weight of a homogeneous segment, then the background behind.
+inline float4 march_shaded(__global const Volume *vols, int nvol, __global const float4 *shaded,
+                           float3 o, float3 d, float step, float min_t, float3 background) {
+    float4 span = ray_span(vols, nvol, o, d, step);
+    float3 L = (float3)(0.0f);
+    float T = 1.0f;
+    int n = (int)span.w;
+    for (int s = 0; s < n && T > min_t; ++s) {
+        float3 x = o + d * (span.x + (s + 0.5f) * span.z);
+        float4 acc = (float4)(0.0f);
+        for (int i = 0; i < nvol; ++i) {
+            float3 p = affine(vols[i].w2i, x);
+            if (inside_box(p, vols[i].dims)) acc += sample_grid4(shaded, p, vols[i].dims);
+        }
+        float tau = acc.w * span.z;
+        float tr = exp_neg(tau);
+        L += T * acc.xyz * (span.z * segment_weight(tau, tr));
+        T *= tr;
+    }
+    return (float4)(L + T * background, 1.0f - T);
+}
+
+// Composite at (w, h) samples spread over the output's (out_w, out_h) pixels.
+__kernel void composite(__global const Volume *vols, int nvol, __global const float4 *shaded,
+                        float4 cam0, float4 cam1, float4 cam2, float4 cam3,
+                        int w, int h, int out_w, int out_h, float step, float min_t,
+                        float4 background, __global float4 *image) {
+    int x = get_global_id(0), y = get_global_id(1);
+    if (x >= w || y >= h) return;
+    float4 cam[4] = {cam0, cam1, cam2, cam3};
+    float px = (x + 0.5f) * ((float)out_w / w), py = (y + 0.5f) * ((float)out_h / h);
+    image[y * w + x] = march_shaded(vols, nvol, shaded, cam0.xyz, camera_dir(cam, px, py),
+                                    step, min_t, background.xyz);
+}
+
+// Warp the (w, h) composite to (out_w, out_h) pixels: both sample the same camera, so the
+// map is a scale; bilinear between the composite's sample centres.
+__kernel void warp(__global const float4 *src, int w, int h, __global float4 *dst, int out_w, int out_h) {
+    int x = get_global_id(0), y = get_global_id(1);
+    if (x >= out_w || y >= out_h) return;
+    float2 uv = ((float2)(x, y) + 0.5f) * (float2)((float)w / out_w, (float)h / out_h) - 0.5f;
+    uv = clamp(uv, (float2)(0.0f), (float2)(w - 1, h - 1));
+    float2 fl = fmin(floor(uv), fmax((float2)(w - 2, h - 2), (float2)(0.0f)));
+    float2 f = uv - fl;
+    int i = (int)fl.y * w + (int)fl.x;
+    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
+    dst[y * out_w + x] = mix(mix(src[i], src[i + sx], f.x), mix(src[i + sy], src[i + sy + sx], f.x), f.y);
+}

@@ -1,0 +1,126 @@
+"""A scene laid out for the kernels: the Volume records (kernels/common.h), the
+concatenated density grids, lights and camera as float4 rows. Used by every kernel owner
+and by the NumPy references, so host and device read one layout."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import BLENDS, AmbientLight, DirectionalLight, PointLight, Scene, Volume
+
+f4 = (np.float32, (4,))
+VOLUME_DTYPE = np.dtype([
+    ("w2i", np.float32, (3, 4)), ("i2w", np.float32, (3, 4)),
+    ("wmin", f4), ("wmax", f4), ("dims", np.int32, (4,)),
+    ("albedo", f4), ("emission", f4), ("surf", f4),
+    ("lobe_type", f4), ("lobe_g", f4), ("lobe_w", f4),
+])
+assert VOLUME_DTYPE.itemsize == 15 * 16  # sizeof(Volume) in kernels/common.h
+
+
+def pack_volume(vol: Volume, offset: int) -> np.ndarray:
+    """One VOLUME_DTYPE record; offset: index of voxel (0,0,0) in the concatenated grids."""
+    m = vol.material
+    rec = np.zeros((), VOLUME_DTYPE)
+    rec["w2i"] = vol.world_to_index()
+    rec["i2w"] = vol.index_to_world()
+    lo, hi = vol.world_bounds()
+    rec["wmin"] = (*lo, vol.voxel_size.min())
+    rec["wmax"] = (*hi, BLENDS[m.blend])
+    rec["dims"] = (*vol.dims, offset)
+    rec["albedo"] = (*m.albedo, m.sigma_t)
+    rec["emission"] = (*m.emission, m.Kd)
+    rec["surf"] = (m.Ks, m.Shi, m.attenuation.scale, m.attenuation.exponent)
+    rec["lobe_type"], rec["lobe_g"], rec["lobe_w"] = m.phase.packed()
+    return rec
+
+
+def pack_light(light) -> np.ndarray:
+    """(2, 4) float32: position row (w = 0 directional: direction of travel; w = 1 point)
+    and power row (irradiance or intensity)."""
+    if isinstance(light, DirectionalLight):
+        return np.array([[*light.direction, 0.0], [*light.irradiance, 0.0]], np.float32)
+    if isinstance(light, PointLight):
+        return np.array([[*light.position, 1.0], [*light.intensity, 0.0]], np.float32)
+    raise TypeError(f"not a direct light: {light!r}")
+
+
+@dataclass
+class PackedScene:
+    """records : (nvol,) VOLUME_DTYPE. offsets : (nvol + 1,) voxel offsets (total last).
+    lights : (nlights, 2, 4) float32 (see pack_light). ambient, background : (4,) float32.
+    camera : (4, 4) float32 (Camera.raster)."""
+
+    scene: Scene
+    records: np.ndarray
+    offsets: np.ndarray
+    lights: np.ndarray
+    ambient: np.ndarray
+    background: np.ndarray
+    camera: np.ndarray
+
+    @property
+    def nvox(self) -> int:
+        return int(self.offsets[-1])
+
+
+def pack_scene(scene: Scene) -> PackedScene:
+    sizes = [int(np.prod(v.shape)) for v in scene.volumes]
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    if offsets[-1] >= 2**31:
+        raise ValueError(f"scene has {offsets[-1]} voxels; at most 2**31 - 1 fit one device buffer")
+    records = np.array([pack_volume(v, int(o)) for v, o in zip(scene.volumes, offsets[:-1])],
+                       VOLUME_DTYPE).reshape(-1)
+    lights = np.array([pack_light(l) for l in scene.direct_lights], np.float32).reshape(-1, 2, 4)
+    return PackedScene(scene, records, offsets, lights,
+                       np.array([*scene.ambient, 0.0], np.float32),
+                       np.array([*scene.background, 0.0], np.float32),
+                       scene.camera.raster())
+
+
+def light_in_index_space(light_row: np.ndarray, vol: Volume) -> np.ndarray:
+    """(4,) float32: a directional light's direction of travel (w = 0) or a point light's
+    position (w = 1) in the volume's continuous voxel index space."""
+    w2i = vol.world_to_index()
+    p = light_row[:3].astype(np.float64)
+    if light_row[3] == 0:
+        return np.array([*(w2i[:, :3] @ p), 0.0], np.float32)
+    return np.array([*(w2i[:, :3] @ p + w2i[:, 3]), 1.0], np.float32)
+
+
+def sweep_passes(light_row: np.ndarray, vol: Volume) -> list[tuple[int, int, bool]]:
+    """The sweeps that cover a volume for one light: (axis, sign, owned_only) each.
+
+    Directional: one sweep along the index axis most aligned with the light, in its
+    direction of travel. Point: one per pyramid (+-x, +-y, +-z around the light) that owns
+    a voxel of the box; a voxel belongs to the pyramid of its dominant axis from the light.
+    """
+    li = light_in_index_space(light_row, vol)
+    if li[3] == 0:
+        a = int(np.argmax(np.abs(li[:3])))
+        return [(a, 1 if li[a] > 0 else -1, False)]
+    lo, hi = np.zeros(3), vol.dims - 1.0
+    P = li[:3].astype(np.float64)
+    near = np.abs(np.clip(P, lo, hi) - P)   # smallest |voxel - light| per axis
+    passes = []
+    for a in range(3):
+        for s in (1, -1):
+            far = (hi[a] - P[a]) if s > 0 else (P[a] - lo[a])
+            others = [near[b] for b in range(3) if b != a]
+            if far > 0 and far >= max(others):
+                passes.append((a, s, True))
+    return passes
+
+
+def slice_order(light_row: np.ndarray, vol: Volume, axis: int, sign: int) -> list[int]:
+    """Slices of one sweep, nearest the light first: all of them for a directional light,
+    those on the pyramid's side of a point light otherwise."""
+    n = int(vol.dims[axis])
+    ks = np.arange(n) if sign > 0 else np.arange(n)[::-1]
+    li = light_in_index_space(light_row, vol)
+    if li[3] != 0:
+        # the light's own slice goes to the + side, so every voxel has one pyramid
+        rel = (ks - li[axis]) * sign
+        ks = ks[rel >= 0] if sign > 0 else ks[rel > 0]
+    return ks.tolist()
