@@ -1,0 +1,383 @@
+"""NumPy twins of the kernels (float64), for small grids: the oracles of the tests.
+
+Each function follows its kernel step for step (kernels/sweep.cl, composite.cl,
+raytrace.cl, shade.h), vectorised over voxels, slices or rays; they share the host-side
+planning (slice order, global buffer geometry, composite resolution) with the owners.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .composite import composite_resolution
+from .gpu_scene import PackedScene, light_in_index_space, slice_order, sweep_passes
+from .raytrace import all_pixels
+from .settings import RenderSettings
+from .sweep import global_map, light_order
+
+# ---------------------------------------------------------------- sampling and shading
+
+
+def sample_grid(grid: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Trilinear lookup. grid : (nz, ny, nx[, c]); p : (..., 3) continuous index (x, y, z),
+    clamped to the outermost centres. Returns (...) or (..., c)."""
+    dims = np.array(grid.shape[:3][::-1])
+    hi = dims - 1.0
+    p = np.clip(p, 0.0, hi)
+    fl = np.minimum(np.floor(p), np.maximum(hi - 1.0, 0.0))
+    f = p - fl
+    i = fl.astype(np.int64)
+    j = np.minimum(i + 1, dims - 1)
+    out = 0.0
+    for cz in (0, 1):
+        for cy in (0, 1):
+            for cx in (0, 1):
+                w = ((f[..., 0] if cx else 1 - f[..., 0]) * (f[..., 1] if cy else 1 - f[..., 1])
+                     * (f[..., 2] if cz else 1 - f[..., 2]))
+                val = grid[(j if cz else i)[..., 2], (j if cy else i)[..., 1], (j if cx else i)[..., 0]]
+                out = out + (w[..., None] * val if grid.ndim == 4 else w * val)
+    return out
+
+
+def bilinear(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """m : (h, w[, c]); uv : (..., 2) continuous texel coordinates clamped to centres."""
+    return sample_grid(m[None], np.concatenate([uv, np.zeros(uv.shape[:-1] + (1,))], -1))
+
+
+def affine(m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p @ m[:, :3].T + m[:, 3]
+
+
+def inside_box(p: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    return np.all((p >= -0.5) & (p <= dims - 0.5), axis=-1)
+
+
+def box_hit(o: np.ndarray, d: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Entry/exit t of rays o + t d against [-0.5, n - 0.5]^3 (index space)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d
+        ta, tb = (-0.5 - o) * inv, (dims - 0.5 - o) * inv
+    ta, tb = np.nan_to_num(ta, nan=-np.inf), np.nan_to_num(tb, nan=np.inf)
+    return np.minimum(ta, tb).max(-1), np.maximum(ta, tb).min(-1)
+
+
+def shadow_extinction(vol, rho: np.ndarray) -> np.ndarray:
+    if not vol.material.occludes:
+        return np.zeros_like(rho)
+    return vol.material.sigma_t * vol.material.attenuation(rho)
+
+
+def eye_extinction(vol, rho: np.ndarray) -> np.ndarray:
+    return np.zeros_like(rho) if vol.material.blend == "add" else vol.material.sigma_t * rho
+
+
+def shade_base(vol, rho: np.ndarray, ambient: np.ndarray) -> np.ndarray:
+    m = vol.material
+    return rho[..., None] * (m.emission + m.sigma_t * m.albedo * ambient[:3])
+
+
+def light_at(light_row: np.ndarray, x: np.ndarray):
+    """(direction light travels (..., 3), irradiance (..., 3)) at world points x."""
+    pos, power = light_row.astype(np.float64)
+    if pos[3] == 0:
+        return np.broadcast_to(pos[:3], x.shape), np.broadcast_to(power[:3], x.shape)
+    r = x - pos[:3]
+    d2 = np.maximum((r * r).sum(-1, keepdims=True), 1e-12)
+    return r / np.sqrt(d2), power[:3] / d2
+
+
+def density_gradient(vol, rho: np.ndarray, p: np.ndarray) -> np.ndarray:
+    e = np.eye(3) * 0.5
+    g = np.stack([sample_grid(rho, p + e[i]) - sample_grid(rho, p - e[i]) for i in range(3)], -1)
+    return g @ vol.world_to_index()[:, :3]
+
+
+def shade_light(vol, ext, x, to_eye, light_row, T, grad):
+    """Source per world unit from one light (shade.h: shade_light)."""
+    m = vol.material
+    travel, E = light_at(light_row, x)
+    w = m.phase((travel * to_eye).sum(-1))
+    if m.Kd > 0 or m.Ks > 0:
+        gl = np.linalg.norm(grad, axis=-1)
+        ok = gl > 1e-20
+        n = -grad / np.where(ok, gl, 1.0)[..., None]
+        ndl = -(n * travel).sum(-1)
+        r = travel - 2 * (travel * n).sum(-1, keepdims=True) * n
+        rv = np.maximum((r * to_eye).sum(-1), 0.0)
+        w = w + np.where(ok, m.Kd * np.maximum(ndl, 0) + np.where(ndl > 0, m.Ks * rv ** m.Shi, 0), 0)
+    return (ext * T * w)[..., None] * m.albedo * E
+
+
+def segment_weight(tau: np.ndarray) -> np.ndarray:
+    tr = np.exp(-tau)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(tau > 1e-3, (1 - tr) / tau, 1 - 0.5 * tau)
+
+
+# ---------------------------------------------------------------- the light sweep
+
+
+def _compose(a: int, k, u, v):
+    return [np.stack([k, u, v], -1), np.stack([v, k, u], -1), np.stack([u, v, k], -1)][a]
+
+
+def _in_plane(a: int, p):
+    return p[..., [(a + 1) % 3, (a + 2) % 3]]
+
+
+def gmap_read(gmap: np.ndarray, gm, lpos: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Global shadow buffer at world points q (sweep.cl: gmap_read)."""
+    if gm.res[3] == 0:
+        return np.ones(q.shape[:-1])
+    w, h, faces = (int(x) for x in gm.res[:3])
+    maps = gmap.reshape(faces, h, w)
+    if lpos[3] == 0:
+        r = q - gm.origin[:3]
+        uv = np.stack([r @ gm.eu[:3], r @ gm.ev[:3]], -1) - 0.5
+        out = bilinear(maps[0], uv)
+        outside = np.any(uv < -0.5, -1) | (uv[..., 0] > w - 0.5) | (uv[..., 1] > h - 0.5)
+        return np.where(outside, 1.0, out)
+    wv = q - lpos[:3]
+    aw = np.abs(wv)
+    a = np.where((aw[..., 0] >= aw[..., 1]) & (aw[..., 0] >= aw[..., 2]), 0,
+                 np.where(aw[..., 1] >= aw[..., 2], 1, 2))
+    out = np.empty(q.shape[:-1])
+    for ax in range(3):
+        for s in (0, 1):
+            sel = (a == ax) & ((np.take(wv, ax, -1) < 0) == bool(s))
+            if not sel.any():
+                continue
+            ww = wv[sel]
+            st = _in_plane(ax, ww) / np.abs(ww[:, ax:ax + 1])
+            out[sel] = bilinear(maps[2 * ax + s], (st + 1) * (0.5 * w) - 0.5)
+    return out
+
+
+def _writeback(vol, T: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray):
+    w, h, faces = (int(x) for x in gm.res[:3])
+    j, i = np.mgrid[0:h, 0:w]
+    maps = gmap.reshape(faces, h, w)
+    for face in range(faces):
+        if lpos[3] == 0:
+            o = (gm.origin[:3] + (i[..., None] + 0.5) * gm.eu[:3] / (gm.eu[:3] @ gm.eu[:3])
+                 + (j[..., None] + 0.5) * gm.ev[:3] / (gm.ev[:3] @ gm.ev[:3]))
+            d = np.broadcast_to(lpos[:3], o.shape)
+        else:
+            a, s = face // 2, -1.0 if face & 1 else 1.0
+            st = (np.stack([i, j], -1) + 0.5) * (2.0 / w) - 1.0
+            d = _compose(a, np.full(i.shape, s), st[..., 0], st[..., 1])
+            d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+            o = np.broadcast_to(lpos[:3], d.shape)
+        w2i = vol.world_to_index()
+        oi, di = affine(w2i, o), d @ w2i[:, :3].T
+        t0, t1 = box_hit(oi, di, vol.dims)
+        hit = (t0 < t1) & ((lpos[3] == 0) | (t1 > 0))
+        vals = sample_grid(T, oi + di * t1[..., None])
+        maps[face][hit] = vals[hit]
+
+
+def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
+    """Shaded grids, one (nz, ny, nx, 4) float64 per volume: source rgb per world unit and
+    eye extinction (LightSweep.run with kernels/sweep.cl)."""
+    scene = packed.scene
+    vols = scene.volumes
+    eye = scene.camera.position
+    rhos = [v.density_array().astype(np.float64) for v in vols]
+    shaded = []
+    for v, rho in zip(vols, rhos):
+        s = np.zeros(rho.shape + (4,))
+        s[..., :3] = shade_base(v, rho, packed.ambient.astype(np.float64))
+        s[..., 3] = eye_extinction(v, rho)
+        shaded.append(s)
+    occluders = [i for i, v in enumerate(vols) if v.material.occludes]
+    use_global = len(vols) > 1 and bool(occluders)
+    for lpos, lpow in packed.lights.astype(np.float64):
+        light_row = np.stack([lpos, lpow])
+        gm = global_map(packed, lpos.astype(np.float32), occluders if use_global else [])
+        gmap = np.ones(gm.size)
+        order = light_order(packed, lpos.astype(np.float32)) if use_global else range(len(vols))
+        for vi in order:
+            v, rho = vols[vi], rhos[vi]
+            T_all = np.zeros(rho.shape)
+            lidx = light_in_index_space(lpos.astype(np.float32), v).astype(np.float64)
+            i2w = v.index_to_world()
+            for a, sgn, owned in sweep_passes(lpos.astype(np.float32), v):
+                nu, nv = int(v.dims[(a + 1) % 3]), int(v.dims[(a + 2) % 3])
+                uu, vv = np.meshgrid(np.arange(nu, dtype=float), np.arange(nv, dtype=float), indexing="xy")
+                prev = None
+                for j, k in enumerate(slice_order(lpos.astype(np.float32), v, a, sgn)):
+                    first = j == 0
+                    p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
+                    ip = p.astype(np.int64)
+                    r = rho[ip[..., 2], ip[..., 1], ip[..., 0]]
+                    ext = shadow_extinction(v, r)
+                    back = 0.5 if first else 1.0
+                    at_light = np.zeros(uu.shape, bool)
+                    if lidx[3] == 0:
+                        q = p - lidx[:3] * (back / abs(lidx[a]))
+                    else:
+                        d = p - lidx[:3]
+                        da = np.abs(d[..., a])
+                        at_light = da <= back
+                        with np.errstate(divide="ignore", invalid="ignore"):
+                            q = np.where(at_light[..., None], lidx[:3],
+                                         lidx[:3] + d * ((da - back) / da)[..., None])
+                    seg = np.linalg.norm((p - q) @ i2w[:, :3].T, axis=-1)
+                    quv = _in_plane(a, q)
+                    inside = (~first) & np.all(quv >= -0.5, -1) & (quv[..., 0] <= nu - 0.5) & (quv[..., 1] <= nv - 0.5)
+                    tprev = gmap_read(gmap, gm, lpos, affine(i2w, q))
+                    eprev = ext if first else np.zeros_like(ext)
+                    if prev is not None:
+                        b = bilinear(prev, quv)
+                        tprev = np.where(inside, b[..., 0], tprev)
+                        eprev = np.where(inside, b[..., 1], eprev)
+                    tprev = np.where(at_light, 1.0, tprev)
+                    eprev = np.where(at_light, ext, eprev)
+                    T = tprev * np.exp(-seg * 0.5 * (eprev + ext))
+                    prev = np.stack([T, ext], -1)
+                    mine = np.ones(uu.shape, bool)
+                    if owned:
+                        dd = np.abs(p - lidx[:3])
+                        dom = np.where((dd[..., 0] >= dd[..., 1]) & (dd[..., 0] >= dd[..., 2]), 0,
+                                       np.where(dd[..., 1] >= dd[..., 2], 1, 2))
+                        mine = dom == a
+                    x = affine(i2w, p)
+                    to_eye = eye - x
+                    to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
+                    grad = density_gradient(v, rho, p) if (v.material.Kd > 0 or v.material.Ks > 0) else np.zeros_like(p)
+                    src = shade_light(v, v.material.sigma_t * r, x, to_eye, light_row, T, grad)
+                    sel = ip[mine]
+                    shaded[vi][sel[:, 2], sel[:, 1], sel[:, 0], :3] += src[mine]
+                    T_all[sel[:, 2], sel[:, 1], sel[:, 0]] = T[mine]
+            if use_global and v.material.occludes:
+                _writeback(v, T_all, gmap, gm, lpos)
+    return shaded
+
+
+# ---------------------------------------------------------------- eye rays
+
+
+def _ray_span(vols, o, d, step):
+    t0 = np.full(d.shape[0], np.inf)
+    t1 = np.zeros(d.shape[0])
+    h = np.full(d.shape[0], np.inf)
+    for v in vols:
+        w2i = v.world_to_index()
+        a, b = box_hit(affine(w2i, o), d @ w2i[:, :3].T, v.dims)
+        a = np.maximum(a, 0.0)
+        hit = a < b
+        t0 = np.where(hit, np.minimum(t0, a), t0)
+        t1 = np.where(hit, np.maximum(t1, b), t1)
+        h = np.where(hit, np.minimum(h, v.voxel_size.min()), h)
+    hit = t0 < t1
+    with np.errstate(invalid="ignore"):
+        n = np.where(hit, np.ceil((t1 - t0) / (step * h)), 0).astype(np.int64)
+    dt = np.where(hit, (t1 - t0) / np.maximum(n, 1), 0.0)
+    return np.where(hit, t0, 0.0), dt, n
+
+
+def march(vols, o, d, step, min_t, background, sample):
+    """Front-to-back integration along rays (march.h / composite.cl / raytrace.cl).
+    sample(x (m, 3) world points, d (m, 3) their rays' directions) ->
+    (source per world unit (m, 3), extinction (m,))."""
+    t0, dt, n = _ray_span(vols, o, d, step)
+    L = np.zeros(d.shape)
+    T = np.ones(d.shape[0])
+    for s in range(int(n.max(initial=0))):
+        live = (s < n) & (T > min_t)
+        if not live.any():
+            break
+        x = o + d[live] * (t0[live] + (s + 0.5) * dt[live])[:, None]
+        src, ext = sample(x, d[live])
+        tau = ext * dt[live]
+        L[live] += (T[live] * dt[live] * segment_weight(tau))[:, None] * src
+        T[live] *= np.exp(-tau)
+    return np.concatenate([L + T[:, None] * background[:3], (1 - T)[:, None]], 1)
+
+
+def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: list[np.ndarray]) -> np.ndarray:
+    """(height, width, 4) premultiplied RGBA from the shaded grids (Compositor.run)."""
+    scene = packed.scene
+    cam = scene.camera
+    W, H = cam.width, cam.height
+    w, h = composite_resolution(packed, settings)
+    px = all_pixels(w, h).astype(np.float64) * [W / w, H / h]
+    o, d = cam.rays(px[:, 0], px[:, 1])
+
+    def sample(x, _d):
+        acc = np.zeros((len(x), 4))
+        for v, s in zip(scene.volumes, shaded):
+            p = affine(v.world_to_index(), x)
+            ins = inside_box(p, v.dims)
+            acc[ins] += sample_grid(s, p[ins])
+        return acc[:, :3], acc[:, 3]
+
+    small = march(scene.volumes, o, d, settings.step, settings.min_transmittance,
+                  packed.background.astype(np.float64), sample).reshape(h, w, 4)
+    if (w, h) == (W, H):
+        return small
+    uv = all_pixels(W, H).astype(np.float64) * [w / W, h / H] - 0.5
+    return bilinear(small, uv).reshape(H, W, 4)
+
+
+def zbuffer_reference(packed: PackedScene, settings: RenderSettings) -> np.ndarray:
+    return composite_reference(packed, settings, sweep_reference(packed))
+
+
+def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_step: float) -> np.ndarray:
+    """Transmittance from world points x toward the light (raytrace.cl: shadow_ray)."""
+    if lpos[3] == 0:
+        d = np.broadcast_to(-lpos[:3], x.shape)
+        tmax = np.full(len(x), np.inf)
+    else:
+        r = lpos[:3] - x
+        tmax = np.linalg.norm(r, axis=-1)
+        d = r / tmax[:, None]
+    tau = np.zeros(len(x))
+    for v, rho in zip(vols, rhos):
+        if not v.material.occludes:
+            continue
+        w2i = v.world_to_index()
+        o, di = affine(w2i, x), d @ w2i[:, :3].T
+        a, b = box_hit(o, di, v.dims)
+        a, b = np.maximum(a, 0.0), np.minimum(b, tmax)
+        hit = a < b
+        n = np.where(hit, np.ceil((b - a) / (shadow_step * v.voxel_size.min())), 0).astype(np.int64)
+        dt = np.where(hit, (b - a) / np.maximum(n, 1), 0.0)
+        for s in range(int(n.max(initial=0))):
+            on = s < n
+            pts = o[on] + di[on] * (a[on] + (s + 0.5) * dt[on])[:, None]
+            tau[on] += shadow_extinction(v, sample_grid(rho, pts)) * dt[on]
+    return np.exp(-tau)
+
+
+def raytrace_reference(packed: PackedScene, settings: RenderSettings,
+                       pixels: np.ndarray | None = None) -> np.ndarray:
+    """(n, 4) or (height, width, 4) premultiplied RGBA by brute-force shadow rays."""
+    scene = packed.scene
+    cam = scene.camera
+    px = all_pixels(cam.width, cam.height) if pixels is None else pixels
+    px = np.asarray(px, np.float64)
+    o, d = cam.rays(px[:, 0], px[:, 1])
+    vols = scene.volumes
+    rhos = [v.density_array().astype(np.float64) for v in vols]
+    lights = packed.lights.astype(np.float64)
+
+    def sample(x, dl):
+        to_eye = -dl
+        src, ext = np.zeros((len(x), 3)), np.zeros(len(x))
+        for v, rho in zip(vols, rhos):
+            p = affine(v.world_to_index(), x)
+            ins = inside_box(p, v.dims)
+            r = np.where(ins, sample_grid(rho, p), 0.0)
+            ext += np.where(ins, eye_extinction(v, r), 0.0)
+            src += shade_base(v, r, packed.ambient.astype(np.float64))
+            grad = density_gradient(v, rho, p) if (v.material.Kd > 0 or v.material.Ks > 0) else np.zeros_like(p)
+            for lrow in lights:
+                Tl = shadow_transmittance(vols, rhos, x, lrow[0], settings.shadow_step)
+                src += shade_light(v, v.material.sigma_t * r, x, to_eye, lrow, Tl, grad)
+        return src, ext
+
+    out = march(vols, o, d, settings.step, settings.min_transmittance,
+                packed.background.astype(np.float64), sample)
+    return out.reshape(cam.height, cam.width, 4) if pixels is None else out
+
