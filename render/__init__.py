@@ -14,3 +14,8 @@ def __getattr__(name):
         from .renderer import Renderer
         return Renderer
     raise AttributeError(name)
+
+
+__all__ = ["AmbientLight", "Attenuation", "Camera", "DensityProvider", "DirectionalLight", "Frame",
+           "LIGHTS", "Lobe", "Material", "METHODS", "Phase", "PointLight", "RenderSettings",
+           "Renderer", "Scene", "Volume"]

@@ -12,3 +12,27 @@ KERNEL_VS_REFERENCE_ATOL = 1e-5
 
 # Numerical quadrature of a phase function over the sphere (4096 x 8192 midpoint grid).
 PHASE_INTEGRAL_ATOL = 1e-4
+
+# Midpoint rule along eye rays with the source held constant over each step: relative
+# error about (sigma_t * h)^2 / 24 for an exponential profile; tests use sigma_t * h <= 0.15
+# (1e-3), plus the half-voxel clamp at faces; 0.3 % covers both.
+SLAB_SINGLE_SCATTER_RTOL = 3e-3
+
+# Transmittance and emission-only radiance of a homogeneous medium are integrated exactly
+# per segment; only float32 and the polynomial exp2 remain.
+HOMOGENEOUS_EXACT_RTOL = 2e-5
+
+# zbuffer against converged raytrace on the smooth test volume (relative RMS over the
+# image's radiance). The sweep resamples the shadow buffer bilinearly every slice (shadow
+# blur of about a voxel) and shades at voxel centres; documented bound: 2 %.
+ZBUFFER_VS_RAYTRACE_RRMS = 0.02
+
+# What "converged" means for the raytrace reference: halving both steps changes the image
+# by less than this relative RMS.
+RAYTRACE_CONVERGED_RRMS = 2e-3
+
+# Float32 -> OpenEXR half -> float32 round trip: half keeps 11 significant bits, so a
+# normal number (|x| >= 2**-14) is rounded to within half an ulp, 2**-11 relative; below
+# that, half's subnormals are spaced 2**-24 apart, so the absolute error is at most 2**-25.
+HALF_FLOAT_RTOL = 2.0 ** -11
+HALF_FLOAT_ATOL = 2.0 ** -25

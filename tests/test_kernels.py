@@ -1,0 +1,110 @@
+"""Every kernel against its NumPy twin (render/reference.py) on odd sizes."""
+import numpy as np
+import pytest
+
+from skyfire.render import (AmbientLight, Attenuation, Camera, DirectionalLight, Material, PointLight,
+                            RenderSettings, Scene, Volume)
+from skyfire.render import reference as ref
+from skyfire.render.gpu_scene import pack_scene
+
+from .conftest import smooth_density
+from .tolerances import KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL
+
+CAM = Camera([0.5, 0.3, -5], [0, 0, 0], fov_y=35, width=23, height=19)
+
+
+def cloud(**kw):
+    mat = dict(sigma_t=6.0, albedo=[0.9, 0.8, 0.7], phase={"type": "hg", "g": 0.4})
+    mat.update(kw)
+    return Volume(smooth_density((29, 41, 37)), [-1, -1.1, -0.8], [1, 1.1, 0.8], Material(**mat), name="cloud")
+
+
+def glow():
+    return Volume(smooth_density((11, 9, 15), seed=5), [-1.5, 0.5, -1.0], [-0.5, 1.5, 0.2],
+                  Material(sigma_t=1.0, emission=[2, 1, 0.5], blend="add"), name="glow")
+
+
+def tilted():
+    # overlaps the cloud's box, rotated, scattering and emitting
+    return Volume(smooth_density((13, 17, 19), seed=3), [0.2, -0.5, -0.5], [1.4, 0.7, 0.9],
+                  Material(sigma_t=4.0, albedo=0.9, emission=[0.5, 0.2, 0.1], phase={"type": "rayleigh"}),
+                  rotation=[10, 20, 30], name="tilted")
+
+
+SUN = DirectionalLight([0.3, -1, 0.5], [3, 3, 3])
+CASES = {
+    "oblique-sun": ([cloud()], [SUN]),
+    "grazing-sun": ([cloud()], [DirectionalLight([1, -0.05, 0.02], [2, 2, 2])]),
+    "point-outside": ([cloud()], [PointLight([2.5, 2, -1], [20, 20, 20])]),
+    "point-inside": ([cloud()], [PointLight([0.1, -0.2, 0.05], [2, 2, 2])]),
+    "several-lights": ([cloud()], [SUN, PointLight([-2, 1.5, -2], [15, 5, 5]),
+                                   DirectionalLight([-1, -0.2, 0.1], [1, 0.5, 0.2]), AmbientLight([0.1, 0.1, 0.2])]),
+    "overlap-over-add": ([cloud(), tilted(), glow()], [SUN, PointLight([2.5, 2, -1], [20, 20, 20])]),
+    "surface-terms": ([cloud(Kd=0.5, Ks=0.3, Shi=8.0)], [SUN]),
+    "attenuation-curve": ([cloud(attenuation=Attenuation(scale=0.5, exponent=0.7))], [SUN]),
+    "mixed-phase": ([cloud(phase={"type": "mix", "lobes": [{"type": "hg", "g": 0.8, "weight": 0.7},
+                                                          {"type": "cornette_shanks", "g": -0.2, "weight": 0.3}]})], [SUN]),
+}
+
+
+def close(actual, expected):
+    np.testing.assert_allclose(actual, expected, rtol=KERNEL_VS_REFERENCE_RTOL,
+                               atol=KERNEL_VS_REFERENCE_ATOL * np.abs(expected).max())
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("method", ["zbuffer", "raytrace"])
+def test_kernel_matches_reference(renderer, case, method):
+    vols, lights = CASES[case]
+    scene = Scene(CAM, vols, lights, background=[0.05, 0.1, 0.2])
+    settings = RenderSettings(method=method, pixels_per_voxel=0)
+    f = renderer.render(scene, settings)
+    packed = pack_scene(scene)
+    expected = ref.zbuffer_reference(packed, settings) if method == "zbuffer" else ref.raytrace_reference(packed, settings)
+    assert np.abs(expected[..., 3]).max() > 0.5  # the case really puts a volume in view
+    close(f.rgba, expected)
+
+
+def test_composite_warp_matches_reference(renderer):
+    # composite at fewer samples than pixels, then warp
+    scene = Scene(Camera([0.2, 0.1, -6], [0, 0, 0], fov_y=30, width=61, height=47), [cloud()], [SUN])
+    settings = RenderSettings(pixels_per_voxel=0.6)
+    f = renderer.render(scene, settings)
+    w, h = f.metadata["composite_resolution"]
+    assert w < 61 and h < 47
+    close(f.rgba, ref.zbuffer_reference(pack_scene(scene), settings))
+
+
+def test_raytrace_pixel_subset_matches_reference(renderer):
+    scene = Scene(CAM, [cloud(), tilted()], [SUN])
+    px = np.array([[11.5, 9.5], [3.25, 17.0], [20.0, 2.5]], np.float32)
+    settings = RenderSettings(method="raytrace")
+    f = renderer.render(scene, settings, pixels=px)
+    close(f.rgba, ref.raytrace_reference(pack_scene(scene), settings, px))
+
+
+@pytest.mark.parametrize("method", ["zbuffer", "raytrace"])
+def test_volume_order_does_not_matter(renderer, method):
+    vols, lights = CASES["overlap-over-add"]
+    settings = RenderSettings(method=method, pixels_per_voxel=0)
+    a = renderer.render(Scene(CAM, vols, lights), settings).rgba
+    b = renderer.render(Scene(CAM, vols[::-1], lights), settings).rgba
+    close(b, a)
+
+
+def test_global_buffer_carries_shadow_between_boxes(renderer):
+    # two separate boxes along the light: the far one must be darker when the near one is dense
+    def far_box_radiance(near_sigma):
+        near = Volume(np.ones((9, 9, 9), np.float32), [-1.2, 1.0, -1.2], [1.2, 2.0, 1.2], Material(sigma_t=near_sigma))
+        far = Volume(np.ones((11, 11, 11), np.float32), [-1, -1, -1], [1, 0.5, 1], Material(sigma_t=2.0, albedo=1.0))
+        cam = Camera([0, -0.3, -5], [0, -0.3, 0], fov_y=8, width=9, height=9)
+        scene = Scene(cam, [near, far], [DirectionalLight([0, -1, 0], [1, 1, 1])])
+        zb = renderer.render(scene, RenderSettings(pixels_per_voxel=0)).rgba[4, 4, 0]
+        rt = renderer.render(scene, RenderSettings(method="raytrace")).rgba[4, 4, 0]
+        return zb, rt
+
+    lit_zb, lit_rt = far_box_radiance(0.0)
+    shadowed_zb, shadowed_rt = far_box_radiance(3.0)
+    # the near box (depth 1, sigma_t 3) passes exp(-3) of the light to the far box
+    assert abs(shadowed_zb / lit_zb - np.exp(-3.0)) < 0.02
+    assert abs(shadowed_rt / lit_rt - np.exp(-3.0)) < 0.02
