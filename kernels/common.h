@@ -10,13 +10,14 @@ inline float exp2_neg(float x) {
     x = fmax(x, -126.0f);
     float xi = floor(x);
     float f = x - xi;
-    // least-squares fit of 2^f on [0, 1), relative error 1.7e-7
-    float p = 1.87537656e-03f;
-    p = p * f + 8.98725912e-03f;
-    p = p * f + 5.58359660e-02f;
-    p = p * f + 2.40146488e-01f;
-    p = p * f + 6.93154752e-01f;
-    p = p * f + 9.99999821e-01f;
+    // fit of 2^f on [0, 1) exact at both ends (exp(0) = 1: empty space stays
+    // transparent), relative error 2.0e-07
+    float p = 1.87831768e-03f;
+    p = p * f + 8.99005681e-03f;
+    p = p * f + 5.58231920e-02f;
+    p = p * f + 2.40156129e-01f;
+    p = p * f + 6.93152308e-01f;
+    p = p * f + 1.00000000e+00f;
     return p * as_float(((int)xi + 127) << 23);
 }
 

@@ -8,13 +8,14 @@
 #include "common.h"
 #include "shade.h"
 
-// Continuous index point from (slice k along axis a, in-plane u along a+1, v along a+2).
+// Continuous index point from (slice k along axis a, in-plane u, v along the other two
+// axes in x, y, z order: work-item dimension 0 then walks the smallest stride in memory).
 inline float3 compose(int a, float k, float u, float v) {
-    return a == 0 ? (float3)(k, u, v) : (a == 1 ? (float3)(v, k, u) : (float3)(u, v, k));
+    return a == 0 ? (float3)(k, u, v) : (a == 1 ? (float3)(u, k, v) : (float3)(u, v, k));
 }
 
 inline float2 in_plane(int a, float3 p) {
-    return a == 0 ? p.yz : (a == 1 ? p.zx : p.xy);
+    return a == 0 ? p.yz : (a == 1 ? p.xz : p.xy);
 }
 
 inline float along(int a, float3 p) { return a == 0 ? p.x : (a == 1 ? p.y : p.z); }
@@ -45,7 +46,7 @@ inline float2 gmap_coords(float4 lpos, float4 gorigin, float4 geu, float4 gev, i
     int a = (aw.x >= aw.y && aw.x >= aw.z) ? 0 : (aw.y >= aw.z ? 1 : 2);
     float wa = along(a, w);
     *face = 2 * a + (wa < 0.0f ? 1 : 0);
-    float2 st = (a == 0 ? w.yz : (a == 1 ? w.zx : w.xy)) / fabs(wa);
+    float2 st = in_plane(a, w) / fabs(wa);
     return (st + 1.0f) * (0.5f * gres.x) - 0.5f;
 }
 
@@ -85,8 +86,8 @@ __kernel void sweep_slice(__global const Volume *vols, int vi, __global const fl
                           __global const float *gmap, float4 gorigin, float4 geu, float4 gev,
                           int4 gres) {
     __global const Volume *v = vols + vi;
-    int nu = a == 0 ? v->dims.y : (a == 1 ? v->dims.z : v->dims.x);
-    int nv = a == 0 ? v->dims.z : (a == 1 ? v->dims.x : v->dims.y);
+    int nu = a == 0 ? v->dims.y : v->dims.x;
+    int nv = a == 2 ? v->dims.y : v->dims.z;
     int u = get_global_id(0), w = get_global_id(1);
     if (u >= nu || w >= nv) return;
 

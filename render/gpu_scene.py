@@ -89,6 +89,11 @@ def light_in_index_space(light_row: np.ndarray, vol: Volume) -> np.ndarray:
     return np.array([*(w2i[:, :3] @ p + w2i[:, 3]), 1.0], np.float32)
 
 
+def plane_axes(axis: int) -> tuple[int, int]:
+    """The in-plane axes (u, v) of slices across `axis`, in x, y, z order (kernels/sweep.cl)."""
+    return tuple(b for b in range(3) if b != axis)
+
+
 def sweep_passes(light_row: np.ndarray, vol: Volume) -> list[tuple[int, int, bool]]:
     """The sweeps that cover a volume for one light: (axis, sign, owned_only) each.
 

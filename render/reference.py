@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .composite import composite_resolution
-from .gpu_scene import PackedScene, light_in_index_space, slice_order, sweep_passes
+from .gpu_scene import PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .raytrace import all_pixels
 from .settings import RenderSettings
 from .sweep import global_map, light_order
@@ -117,11 +117,11 @@ def segment_weight(tau: np.ndarray) -> np.ndarray:
 
 
 def _compose(a: int, k, u, v):
-    return [np.stack([k, u, v], -1), np.stack([v, k, u], -1), np.stack([u, v, k], -1)][a]
+    return [np.stack([k, u, v], -1), np.stack([u, k, v], -1), np.stack([u, v, k], -1)][a]
 
 
 def _in_plane(a: int, p):
-    return p[..., [(a + 1) % 3, (a + 2) % 3]]
+    return p[..., list(plane_axes(a))]
 
 
 def gmap_read(gmap: np.ndarray, gm, lpos: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -201,7 +201,7 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
             lidx = light_in_index_space(lpos.astype(np.float32), v).astype(np.float64)
             i2w = v.index_to_world()
             for a, sgn, owned in sweep_passes(lpos.astype(np.float32), v):
-                nu, nv = int(v.dims[(a + 1) % 3]), int(v.dims[(a + 2) % 3])
+                nu, nv = (int(v.dims[b]) for b in plane_axes(a))
                 uu, vv = np.meshgrid(np.arange(nu, dtype=float), np.arange(nv, dtype=float), indexing="xy")
                 prev = None
                 for j, k in enumerate(slice_order(lpos.astype(np.float32), v, a, sgn)):

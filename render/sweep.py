@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import round_up
-from .gpu_scene import PackedScene, light_in_index_space, slice_order, sweep_passes
+from .gpu_scene import PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
@@ -125,7 +125,7 @@ class LightSweep:
                 write_t = use_global and v.material.occludes
                 lidx = light_in_index_space(lpos, v)
                 for axis, sign, owned in sweep_passes(lpos, v):
-                    nu, nv = int(v.dims[(axis + 1) % 3]), int(v.dims[(axis + 2) % 3])
+                    nu, nv = (int(v.dims[b]) for b in plane_axes(axis))
                     gsize = (round_up(nu, 16), round_up(nv, 4))
                     for j, k in enumerate(slice_order(lpos, v, axis, sign)):
                         self.k_slice(q, gsize, (16, 4), d_records, np.int32(vi), d_rho, d_shaded,

@@ -1,0 +1,184 @@
+"""EXR and PNG export: round trips through OpenImageIO, metadata, atomic and safe writes."""
+import os
+
+import colour
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+import skyfire
+from skyfire.pipelines import export
+from skyfire.pipelines.export import (OutputSettings, check_outputs, frame_metadata, srgb_preview,
+                                      write_exr, write_png)
+from skyfire.render import Camera, RenderSettings, Scene
+
+from .tolerances import HALF_FLOAT_ATOL, HALF_FLOAT_RTOL
+
+
+def premultiplied_rgba(h: int = 5, w: int = 7, seed: int = 0) -> np.ndarray:
+    """(h, w, 4) float32 premultiplied RGBA: rgb <= alpha over a range of magnitudes, plus
+    pixels that unpremultiplying would change: transparent, opaque and purely additive
+    (alpha 0, rgb > 0, as self-luminous media give)."""
+    rng = np.random.default_rng(seed)
+    alpha = rng.uniform(0, 1, (h, w, 1))
+    rgba = np.concatenate([alpha * rng.uniform(0, 1, (h, w, 3)) * 10.0 ** rng.uniform(-6, 2, (h, w, 1)), alpha], -1)
+    rgba[0, 0] = [0, 0, 0, 0]
+    rgba[0, 1] = [0.25, 0.5, 0.125, 0.5]
+    rgba[0, 2] = [0.75, 0.25, 0.125, 1.0]
+    rgba[0, 3] = [3.0, 1.5, 0.25, 0.0]
+    return rgba.astype(np.float32)
+
+
+def read(path):
+    """(pixels as float32 (H, W, C), ImageSpec) of an image file."""
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    spec = inp.spec()
+    pixels = inp.read_image("float")
+    inp.close()
+    return pixels, spec
+
+
+def test_exr_half_round_trip(tmp_path):
+    rgba = premultiplied_rgba()
+    path = write_exr(tmp_path / "f.exr", rgba)
+    back, spec = read(path)
+    assert spec.format == oiio.TypeDesc("half")
+    assert tuple(spec.channelnames) == ("R", "G", "B", "A") and spec.alpha_channel == 3
+    assert back.shape == rgba.shape
+    np.testing.assert_allclose(back, rgba, rtol=HALF_FLOAT_RTOL, atol=HALF_FLOAT_ATOL)
+    # Premultiplied values (exact in half) come back as written, additive (alpha 0) pixels included.
+    np.testing.assert_array_equal(back[0, :4], rgba[0, :4])
+
+
+def test_exr_float_is_exact(tmp_path):
+    rgba = premultiplied_rgba(seed=1)
+    back, spec = read(write_exr(tmp_path / "f.exr", rgba, dtype="float"))
+    assert spec.format == oiio.TypeDesc("float")
+    np.testing.assert_array_equal(back, rgba)
+
+
+def test_exr_rejects_bad_input(tmp_path):
+    with pytest.raises(ValueError, match="dtype"):
+        write_exr(tmp_path / "f.exr", premultiplied_rgba(), dtype="double")
+    with pytest.raises(ValueError, match=r"\(height, width, 4\)"):
+        write_exr(tmp_path / "f.exr", np.zeros((4, 4, 3), np.float32))
+    assert not list(tmp_path.iterdir())
+
+
+def test_exr_metadata(tmp_path):
+    camera = Camera(position=[0, 1, -4], look_at=[0, 0, 0], fov_y=40.0, width=7, height=5)
+    settings = RenderSettings(method="raytrace", step=0.5)
+    md = frame_metadata(frame=12, time=0.5, scene=Scene(camera), settings=settings,
+                        device="PoCL / cpu", seconds=1.25, timings={"sweep": 0.75})
+    _, spec = read(write_exr(tmp_path / "f.exr", premultiplied_rgba(), metadata=md))
+    get = spec.getattribute
+    assert get("skyfire:version") == skyfire.__version__
+    assert get("skyfire:frame") == 12 and get("skyfire:time") == 0.5
+    assert get("skyfire:method") == "raytrace" and get("skyfire:step") == 0.5
+    for name, value in settings.as_dict().items():
+        assert get(f"skyfire:{name}") == (value if isinstance(value, str) else pytest.approx(value))
+    assert get("skyfire:camera:position") == pytest.approx((0, 1, -4))
+    assert get("skyfire:camera:look_at") == pytest.approx((0, 0, 0))
+    assert get("skyfire:camera:up") == pytest.approx((0, 1, 0))
+    assert get("skyfire:camera:fov_y") == 40.0
+    assert (get("skyfire:camera:width"), get("skyfire:camera:height")) == (7, 5)
+    assert get("skyfire:device") == "PoCL / cpu"
+    assert get("skyfire:render_seconds") == 1.25 and get("skyfire:timing:sweep") == 0.75
+
+
+def test_write_creates_folders_and_leaves_no_temporary_files(tmp_path):
+    path = write_exr(tmp_path / "a" / "b" / "f.0001.exr", premultiplied_rgba())
+    write_png(tmp_path / "a" / "b" / "f.0001.png", premultiplied_rgba())
+    assert sorted(p.name for p in path.parent.iterdir()) == ["f.0001.exr", "f.0001.png"]
+
+
+def test_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path, monkeypatch):
+    path = write_exr(tmp_path / "f.exr", premultiplied_rgba(seed=2))
+    before = path.read_bytes()
+
+    def half_write(filename, spec, pixels):
+        with open(filename, "wb") as f:
+            f.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(export, "_oiio_write", half_write)
+    with pytest.raises(OSError, match="disk full"):
+        write_exr(path, premultiplied_rgba(seed=3), overwrite=True)
+    with pytest.raises(OSError, match="disk full"):
+        write_exr(tmp_path / "new.exr", premultiplied_rgba())
+    assert [p.name for p in tmp_path.iterdir()] == ["f.exr"]
+    assert path.read_bytes() == before
+
+
+def test_refuses_to_overwrite(tmp_path):
+    first = premultiplied_rgba(seed=4)
+    path = write_exr(tmp_path / "f.exr", first, dtype="float")
+    with pytest.raises(FileExistsError, match="f.exr"):
+        write_exr(path, premultiplied_rgba(seed=5))
+    with pytest.raises(FileExistsError, match="f.exr"):
+        write_png(path, premultiplied_rgba(seed=5))
+    np.testing.assert_array_equal(read(path)[0], first)
+    second = premultiplied_rgba(seed=6)
+    write_exr(path, second, dtype="float", overwrite=True)
+    np.testing.assert_array_equal(read(path)[0], second)
+    assert [p.name for p in tmp_path.iterdir()] == ["f.exr"]
+
+
+def test_check_outputs_names_the_first_existing_file(tmp_path):
+    paths = [tmp_path / f"f.{i}.exr" for i in range(4)]
+    paths[2].touch()
+    paths[3].touch()
+    check_outputs(paths[:2])
+    check_outputs(paths, overwrite=True)
+    with pytest.raises(FileExistsError) as e:
+        check_outputs(paths)
+    assert str(paths[2]) in str(e.value) and "2 of 4" in str(e.value)
+
+
+def test_srgb_preview_known_values():
+    linear = np.array([0.0, 0.0031308, 0.18, 0.5, 1.0, 2.0, -0.1], np.float32)
+    rgba = np.zeros((1, linear.size, 4), np.float32)
+    rgba[0, :, :3] = linear[:, None]
+    rgba[0, :, 3] = 0.3  # alpha is dropped, never divided out
+    png = srgb_preview(rgba)
+    assert png.shape == (1, linear.size, 3) and png.dtype == np.uint8
+    # IEC 61966-2-1: 12.92 x below 0.0031308, else 1.055 x^(1/2.4) - 0.055; times 255, rounded.
+    np.testing.assert_array_equal(png[0, :, 0], [0, 10, 118, 188, 255, 255, 0])
+    # +1 stop doubles the linear value before encoding.
+    rgba[0, :, :3] = 0.25
+    assert (srgb_preview(rgba, exposure=1.0) == 188).all()
+    assert (srgb_preview(rgba, exposure=-1.0) == srgb_preview(rgba / 2)).all()
+
+
+def test_srgb_preview_matches_colour_science():
+    rgba = np.random.default_rng(7).uniform(0, 1, (6, 5, 4)).astype(np.float32)
+    expected = np.round(colour.cctf_encoding(np.clip(rgba[..., :3] * 0.5, 0, 1), function="sRGB") * 255)
+    np.testing.assert_array_equal(srgb_preview(rgba, exposure=-1.0), expected)
+
+
+def test_png_file(tmp_path):
+    rgba = premultiplied_rgba(seed=8)
+    pixels, spec = read(write_png(tmp_path / "f.png", rgba, exposure=0.5))
+    assert spec.nchannels == 3 and spec.format == oiio.TypeDesc("uint8")
+    np.testing.assert_array_equal(np.round(pixels * 255), srgb_preview(rgba, exposure=0.5))
+
+
+def test_output_settings(tmp_path):
+    out = OutputSettings(path=tmp_path / "r" / "cloud.####.exr", png=True, dtype="float", exposure=1.0)
+    assert out.frame_path(7) == tmp_path / "r" / "cloud.0007.exr"
+    assert out.paths(7) == [tmp_path / "r" / "cloud.0007.exr", tmp_path / "r" / "cloud.0007.png"]
+    rgba = premultiplied_rgba(seed=9)
+    written = out.write(7, rgba, {"skyfire:frame": 7})
+    assert written == out.paths(7)
+    back, spec = read(written[0])
+    np.testing.assert_array_equal(back, rgba)
+    assert spec.getattribute("skyfire:frame") == 7
+    np.testing.assert_array_equal(np.round(read(written[1])[0] * 255), srgb_preview(rgba, 1.0))
+    with pytest.raises(FileExistsError):
+        out.write(7, rgba)
+    assert OutputSettings(path=tmp_path / "x.#.exr").paths(3) == [tmp_path / "x.3.exr"]
+    for bad in ("x.exr", "x.#.#.exr", "x.#.tif"):
+        with pytest.raises(ValueError, match="'path'"):
+            OutputSettings(path=bad)
+    assert sorted(os.listdir(tmp_path / "r")) == ["cloud.0007.exr", "cloud.0007.png"]
