@@ -6,38 +6,55 @@
 
 // Integrate one eye ray through the shaded grids: L = sum T * source * w(segment), with
 // the exact weight of a homogeneous segment, then the background behind.
-inline float4 march_shaded(__global const Volume *vols, int nvol, __global const float4 *shaded,
-                           float3 o, float3 d, float step, float min_t, float3 background) {
-    float4 span = ray_span(vols, nvol, o, d, step);
-    float3 L = (float3)(0.0f);
+inline float4 march_shaded(__global const Volume *vols, int nvol, __global const uchar *occ,
+                           __global const float4 *shaded, vec3 o, vec3 d, float step,
+                           float min_t, float4 background) {
+    float4 span = ray_span(vols, nvol, occ, o, d, step);
+    float4 L = (float4)(0.0f);
     float T = 1.0f;
-    int n = (int)span.w;
-    for (int s = 0; s < n && T > min_t; ++s) {
-        float3 x = o + d * (span.x + (s + 0.5f) * span.z);
+    for (int s = (int)span.z; s < (int)span.w && T > min_t; ++s) {
+        vec3 x = vmad(o, d, span.x + (s + 0.5f) * span.y);
         float4 acc = (float4)(0.0f);
         for (int i = 0; i < nvol; ++i) {
-            float3 p = affine(vols[i].w2i, x);
+            vec3 p = affine(vols[i].w2i, x);
             if (inside_box(p, vols[i].dims)) acc += sample_grid4(shaded, p, vols[i].dims);
         }
-        float tau = acc.w * span.z;
+        float tau = acc.w * span.y;
         float tr = exp_neg(tau);
-        L += T * acc.xyz * (span.z * segment_weight(tau, tr));
+        L += T * acc * (span.y * segment_weight(tau, tr));
         T *= tr;
     }
-    return (float4)(L + T * background, 1.0f - T);
+    return (float4)(L.xyz + T * background.xyz, 1.0f - T);
 }
 
 // Composite at (w, h) samples spread over the output's (out_w, out_h) pixels.
-__kernel void composite(__global const Volume *vols, int nvol, __global const float4 *shaded,
+__kernel void composite(__global const Volume *vols, int nvol, __global const uchar *occ,
+                        __global const float4 *shaded,
                         float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                         int w, int h, int out_w, int out_h, float step, float min_t,
                         float4 background, __global float4 *image) {
     int x = get_global_id(0), y = get_global_id(1);
     if (x >= w || y >= h) return;
-    float4 cam[4] = {cam0, cam1, cam2, cam3};
     float px = (x + 0.5f) * ((float)out_w / w), py = (y + 0.5f) * ((float)out_h / h);
-    image[y * w + x] = march_shaded(vols, nvol, shaded, cam0.xyz, camera_dir(cam, px, py),
-                                    step, min_t, background.xyz);
+    image[y * w + x] = march_shaded(vols, nvol, occ, shaded, vxyz(cam0), camera_dir(cam1, cam2, cam3, px, py),
+                                    step, min_t, background);
+}
+
+// One work-item per brick of volume vi: is there any density a sample in it can see?
+__kernel void occupancy(__global const Volume *vols, int vi, __global const float *rho,
+                        __global uchar *occ) {
+    __global const Volume *v = vols + vi;
+    int3 b = (int3)(get_global_id(0), get_global_id(1), get_global_id(2));
+    if (any(b >= v->occ.xyz)) return;
+    int3 lo = max(b * OCC_BRICK - 1, (int3)(0));
+    int3 hi = min(b * OCC_BRICK + OCC_BRICK, v->dims.xyz - 1);
+    float m = 0.0f;
+    for (int z = lo.z; z <= hi.z; ++z)
+        for (int y = lo.y; y <= hi.y; ++y) {
+            __global const float *row = rho + v->dims.w + (z * v->dims.y + y) * v->dims.x;
+            for (int x = lo.x; x <= hi.x; ++x) m = fmax(m, row[x]);
+        }
+    occ[v->occ.w + (b.z * v->occ.y + b.y) * v->occ.x + b.x] = m > 0.0f;
 }
 
 // Warp the (w, h) composite to (out_w, out_h) pixels: both sample the same camera, so the

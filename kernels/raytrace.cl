@@ -8,16 +8,16 @@
 // Transmittance from world point x toward the light: midpoint rule with steps of
 // shadow_step times each volume's voxel size, over each box the shadow ray crosses.
 inline float shadow_ray(__global const Volume *vols, int nvol, __global const float *rho,
-                        float3 x, float4 lpos, float shadow_step) {
-    float3 d;
+                        vec3 x, float4 lpos, float shadow_step) {
+    vec3 d;
     float tmax;
-    if (lpos.w == 0.0f) { d = -lpos.xyz; tmax = INFINITY; }
-    else { float3 r = lpos.xyz - x; tmax = length(r); d = r / tmax; }
+    if (lpos.w == 0.0f) { d = vmul(vxyz(lpos), -1.0f); tmax = INFINITY; }
+    else { vec3 r = vsub(vxyz(lpos), x); tmax = vlen(r); d = vmul(r, 1.0f / tmax); }
     float tau = 0.0f;
     for (int i = 0; i < nvol; ++i) {
         __global const Volume *v = vols + i;
         if (v->wmax.w != 0.0f || v->albedo.w == 0.0f) continue;
-        float3 o = affine(v->w2i, x), di = lin3(v->w2i, d);
+        vec3 o = affine(v->w2i, x), di = lin3(v->w2i, d);
         float2 t = box_hit(o, di, v->dims);
         t.x = fmax(t.x, 0.0f);
         t.y = fmin(t.y, tmax);
@@ -26,7 +26,7 @@ inline float shadow_ray(__global const Volume *vols, int nvol, __global const fl
         float dt = (t.y - t.x) / n;
         float sum = 0.0f;
         for (int s = 0; s < n; ++s)
-            sum += shadow_extinction(v, sample_grid(rho, o + di * (t.x + (s + 0.5f) * dt), v->dims));
+            sum += shadow_extinction(v, sample_grid(rho, vmad(o, di, t.x + (s + 0.5f) * dt), v->dims));
         tau += sum * dt;
     }
     return exp_neg(tau);
@@ -34,7 +34,8 @@ inline float shadow_ray(__global const Volume *vols, int nvol, __global const fl
 
 // Rays through the listed continuous pixel coordinates (npix of them); out: radiance and
 // alpha per ray.
-__kernel void raytrace(__global const Volume *vols, int nvol, __global const float *rho,
+__kernel void raytrace(__global const Volume *vols, int nvol, __global const uchar *occ,
+                       __global const float *rho,
                        __global const float4 *lights, int nlights, float4 ambient,
                        float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                        __global const float2 *pixels, int npix,
@@ -42,37 +43,36 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const flo
                        __global float4 *out) {
     int gid = get_global_id(0);
     if (gid >= npix) return;
-    float4 cam[4] = {cam0, cam1, cam2, cam3};
-    float3 o = cam0.xyz, d = camera_dir(cam, pixels[gid].x, pixels[gid].y);
+    vec3 o = vxyz(cam0), d = camera_dir(cam1, cam2, cam3, pixels[gid].x, pixels[gid].y);
 
-    float4 span = ray_span(vols, nvol, o, d, step);
-    float3 L = (float3)(0.0f);
+    float4 span = ray_span(vols, nvol, occ, o, d, step);
+    vec3 L = v3(0.0f, 0.0f, 0.0f);
     float T = 1.0f;
-    int n = (int)span.w;
-    float t0 = span.x, dt = span.z;
-    for (int s = 0; s < n && T > min_t; ++s) {
-        float3 x = o + d * (t0 + (s + 0.5f) * dt);
-        float3 src = (float3)(0.0f);
+    float t0 = span.x, dt = span.y;
+    for (int s = (int)span.z; s < (int)span.w && T > min_t; ++s) {
+        vec3 x = vmad(o, d, t0 + (s + 0.5f) * dt);
+        vec3 src = v3(0.0f, 0.0f, 0.0f);
         float ext = 0.0f;
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
-            float3 p = affine(v->w2i, x);
+            vec3 p = affine(v->w2i, x);
             if (!inside_box(p, v->dims)) continue;
             float r = sample_grid(rho, p, v->dims);
             if (r <= 0.0f) continue;
             ext += eye_extinction(v, r);
-            src += shade_base(v, r, ambient.xyz);
-            float3 grad = (float3)(0.0f);
-            if (v->emission.w > 0.0f || v->surf.x > 0.0f) grad = density_gradient(v, rho, p);
+            src = vadd(src, shade_base(v, r, ambient));
+            vec3 grad = v3(0.0f, 0.0f, 0.0f);
+            if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
             for (int l = 0; l < nlights; ++l) {
                 float Tl = shadow_ray(vols, nvol, rho, x, lights[2 * l], shadow_step);
-                src += shade_light(v, v->albedo.w * r, x, -d, lights[2 * l], lights[2 * l + 1], Tl, grad);
+                src = vadd(src, shade_light(v, v->albedo.w * r, x, vmul(d, -1.0f), lights[2 * l],
+                                            lights[2 * l + 1], Tl, grad));
             }
         }
         float tau = ext * dt;
         float tr = exp_neg(tau);
-        L += T * src * (dt * segment_weight(tau, tr));
+        L = vmad(L, src, T * dt * segment_weight(tau, tr));
         T *= tr;
     }
-    out[gid] = (float4)(L + T * background.xyz, 1.0f - T);
+    out[gid] = (float4)(L.x + T * background.x, L.y + T * background.y, L.z + T * background.z, 1.0f - T);
 }

@@ -1,55 +1,66 @@
 #pragma once
 // Shading of one sample by one light: the same function serves the light sweep (zbuffer)
 // and the shadow-ray reference (raytrace), so the two differ only in how T is found.
+// Scalar code throughout (vec3), so the sweep vectorises across voxels.
 #include "common.h"
 #include "phase.h"
 
 // Light record: pos.w = 0: directional, pos.xyz = direction of travel (unit);
 // pos.w = 1: point light at pos.xyz. power.xyz = irradiance (directional) or intensity.
-// Returns the direction light travels at x and the irradiance there (unshadowed).
-inline float3 light_at(float4 pos, float4 power, float3 x, float3 *travel) {
-    if (pos.w == 0.0f) { *travel = pos.xyz; return power.xyz; }
-    float3 r = x - pos.xyz;
-    float d2 = fmax(dot(r, r), 1e-12f);
-    *travel = r * rsqrt(d2);
-    return power.xyz / d2;
+// Returns the irradiance at x (unshadowed) and the direction light travels there.
+inline vec3 light_at(float4 pos, float4 power, vec3 x, vec3 *travel) {
+    vec3 r = vsub(x, vxyz(pos));
+    float d2 = fmax(vdot(r, r), 1e-12f);
+    float inv = rsqrt(d2);
+    int point = pos.w != 0.0f;
+    *travel = point ? vmul(r, inv) : vxyz(pos);
+    return vmul(vxyz(power), point ? inv * inv : 1.0f);
 }
 
 // World-space density gradient at continuous index p (central differences, one voxel).
-inline float3 density_gradient(__global const Volume *v, __global const float *rho, float3 p) {
-    float3 g = (float3)(
-        sample_grid(rho, p + (float3)(0.5f, 0, 0), v->dims) - sample_grid(rho, p - (float3)(0.5f, 0, 0), v->dims),
-        sample_grid(rho, p + (float3)(0, 0.5f, 0), v->dims) - sample_grid(rho, p - (float3)(0, 0.5f, 0), v->dims),
-        sample_grid(rho, p + (float3)(0, 0, 0.5f), v->dims) - sample_grid(rho, p - (float3)(0, 0, 0.5f), v->dims));
+inline vec3 density_gradient(__global const Volume *v, __global const float *rho, vec3 p) {
+    float gx = sample_grid(rho, v3(p.x + 0.5f, p.y, p.z), v->dims) - sample_grid(rho, v3(p.x - 0.5f, p.y, p.z), v->dims);
+    float gy = sample_grid(rho, v3(p.x, p.y + 0.5f, p.z), v->dims) - sample_grid(rho, v3(p.x, p.y - 0.5f, p.z), v->dims);
+    float gz = sample_grid(rho, v3(p.x, p.y, p.z + 0.5f), v->dims) - sample_grid(rho, v3(p.x, p.y, p.z - 0.5f), v->dims);
     // d rho / d world = (d index / d world)^T d rho / d index
-    return (float3)(v->w2i[0].x * g.x + v->w2i[1].x * g.y + v->w2i[2].x * g.z,
-                    v->w2i[0].y * g.x + v->w2i[1].y * g.y + v->w2i[2].y * g.z,
-                    v->w2i[0].z * g.x + v->w2i[1].z * g.y + v->w2i[2].z * g.z);
+    return v3(v->w2i[0].x * gx + v->w2i[1].x * gy + v->w2i[2].x * gz,
+              v->w2i[0].y * gx + v->w2i[1].y * gy + v->w2i[2].y * gz,
+              v->w2i[0].z * gx + v->w2i[1].z * gy + v->w2i[2].z * gz);
+}
+
+// Weight of the paper's surface terms (eq. 4-6) for normals from the density gradient:
+// Kd max(n . L, 0) + Ks max(r . V, 0)^Shi, with n pointing toward lower density.
+inline float surface_terms(__global const Volume *v, vec3 grad, vec3 travel, vec3 to_eye) {
+    float gl = vlen(grad);
+    if (!(gl > 1e-20f)) return 0.0f;
+    vec3 n = vmul(grad, -1.0f / gl);
+    float ndl = -vdot(n, travel);
+    vec3 r = vmad(travel, n, -2.0f * vdot(travel, n));   // mirror of the incoming light
+    float rv = fmax(vdot(r, to_eye), 0.0f);
+    return v->emission.w * fmax(ndl, 0.0f) + (ndl > 0.0f ? v->surf.x * pow(rv, v->surf.y) : 0.0f);
+}
+
+inline int has_surface_terms(__global const Volume *v) {
+    return v->emission.w > 0.0f || v->surf.x > 0.0f;
 }
 
 // Radiance source per world unit scattered toward the eye from one light, for extinction
 // ext (= sigma_t * density) at world point x, transmittance T from the light, unit
-// direction toward the eye `to_eye`, and (if Kd or Ks) the density gradient `grad`.
-inline float3 shade_light(__global const Volume *v, float ext, float3 x, float3 to_eye,
-                          float4 lpos, float4 lpow, float T, float3 grad) {
-    float3 travel;
-    float3 E = light_at(lpos, lpow, x, &travel);
-    float w = phase_eval(v, dot(travel, to_eye));
-    float Kd = v->emission.w, Ks = v->surf.x;
-    if (Kd > 0.0f || Ks > 0.0f) {
-        float gl = length(grad);
-        if (gl > 1e-20f) {
-            float3 n = -grad / gl;                       // outward: toward lower density
-            float ndl = dot(n, -travel);
-            float3 r = travel - 2.0f * dot(travel, n) * n;  // mirror of the incoming light
-            float rv = fmax(dot(r, to_eye), 0.0f);
-            w += Kd * fmax(ndl, 0.0f) + (ndl > 0.0f ? Ks * pow(rv, v->surf.y) : 0.0f);
-        }
-    }
-    return ext * v->albedo.xyz * E * (T * w);
+// direction toward the eye `to_eye`, and the density gradient (used only with Kd, Ks).
+inline vec3 shade_light(__global const Volume *v, float ext, vec3 x, vec3 to_eye,
+                        float4 lpos, float4 lpow, float T, vec3 grad) {
+    vec3 travel;
+    vec3 E = light_at(lpos, lpow, x, &travel);
+    float w = phase_eval(v, vdot(travel, to_eye));
+    if (has_surface_terms(v)) w += surface_terms(v, grad, travel, to_eye);
+    float k = ext * T * w;
+    return v3(k * v->albedo.x * E.x, k * v->albedo.y * E.y, k * v->albedo.z * E.z);
 }
 
 // Emission plus unshadowed ambient scattering, per world unit.
-inline float3 shade_base(__global const Volume *v, float rho, float3 ambient) {
-    return rho * (v->emission.xyz + v->albedo.w * v->albedo.xyz * ambient);
+inline vec3 shade_base(__global const Volume *v, float rho, float4 ambient) {
+    float s = v->albedo.w * rho;
+    return v3(rho * v->emission.x + s * v->albedo.x * ambient.x,
+              rho * v->emission.y + s * v->albedo.y * ambient.y,
+              rho * v->emission.z + s * v->albedo.z * ambient.z);
 }

@@ -37,8 +37,19 @@ class Compositor:
         self.gpu = gpu
         self.k_composite = gpu.kernel("composite.cl", "composite")
         self.k_warp = gpu.kernel("composite.cl", "warp")
+        self.k_occupancy = gpu.kernel("composite.cl", "occupancy")
 
-    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_shaded):
+    def occupancy(self, packed: PackedScene, d_records, d_rho):
+        """(total bricks,) uint8 on the device: which bricks of each volume hold density
+        (empty-space skipping for compositing and the raytrace reference)."""
+        d_occ = self.gpu.empty(int(packed.occ_offsets[-1]))
+        for vi, rec in enumerate(packed.records):
+            nb = [int(x) for x in rec["occ"][:3]]
+            self.k_occupancy(self.gpu.queue, (round_up(nb[0], 4), round_up(nb[1], 4), nb[2]), (4, 4, 1),
+                             d_records, np.int32(vi), d_rho, d_occ)
+        return d_occ
+
+    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, d_shaded):
         """Returns ((height, width, 4) float32 premultiplied RGBA, composite (w, h))."""
         gpu, q = self.gpu, self.gpu.queue
         cam = packed.scene.camera
@@ -47,7 +58,7 @@ class Compositor:
         d_small = gpu.empty(16 * w * h)
         c = packed.camera
         self.k_composite(q, (round_up(w, 16), round_up(h, 4)), (16, 4), d_records,
-                         np.int32(len(packed.records)), d_shaded, c[0], c[1], c[2], c[3],
+                         np.int32(len(packed.records)), d_occ, d_shaded, c[0], c[1], c[2], c[3],
                          np.int32(w), np.int32(h), np.int32(W), np.int32(H),
                          np.float32(settings.step), np.float32(settings.min_transmittance),
                          packed.background, d_small)

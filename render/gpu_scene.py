@@ -14,13 +14,20 @@ VOLUME_DTYPE = np.dtype([
     ("w2i", np.float32, (3, 4)), ("i2w", np.float32, (3, 4)),
     ("wmin", f4), ("wmax", f4), ("dims", np.int32, (4,)),
     ("albedo", f4), ("emission", f4), ("surf", f4),
-    ("lobe_type", f4), ("lobe_g", f4), ("lobe_w", f4),
+    ("lobe_type", f4), ("lobe_g", f4), ("lobe_w", f4), ("occ", np.int32, (4,)),
 ])
-assert VOLUME_DTYPE.itemsize == 15 * 16  # sizeof(Volume) in kernels/common.h
+assert VOLUME_DTYPE.itemsize == 16 * 16  # sizeof(Volume) in kernels/common.h
+OCC_BRICK = 8  # kernels/common.h
 
 
-def pack_volume(vol: Volume, offset: int) -> np.ndarray:
-    """One VOLUME_DTYPE record; offset: index of voxel (0,0,0) in the concatenated grids."""
+def occupancy_dims(vol: Volume) -> np.ndarray:
+    """(nbx, nby, nbz): bricks of OCC_BRICK voxels covering the grid."""
+    return -(-vol.dims // OCC_BRICK)
+
+
+def pack_volume(vol: Volume, offset: int, occ_offset: int) -> np.ndarray:
+    """One VOLUME_DTYPE record; offset: index of voxel (0,0,0) in the concatenated grids,
+    occ_offset: index of brick (0,0,0) in the concatenated occupancy grids."""
     m = vol.material
     rec = np.zeros((), VOLUME_DTYPE)
     rec["w2i"] = vol.world_to_index()
@@ -33,6 +40,7 @@ def pack_volume(vol: Volume, offset: int) -> np.ndarray:
     rec["emission"] = (*m.emission, m.Kd)
     rec["surf"] = (m.Ks, m.Shi, m.attenuation.scale, m.attenuation.exponent)
     rec["lobe_type"], rec["lobe_g"], rec["lobe_w"] = m.phase.packed()
+    rec["occ"] = (*occupancy_dims(vol), occ_offset)
     return rec
 
 
@@ -48,13 +56,15 @@ def pack_light(light) -> np.ndarray:
 
 @dataclass
 class PackedScene:
-    """records : (nvol,) VOLUME_DTYPE. offsets : (nvol + 1,) voxel offsets (total last).
+    """records : (nvol,) VOLUME_DTYPE. offsets : (nvol + 1,) voxel offsets (total last);
+    occ_offsets : the same for occupancy bricks.
     lights : (nlights, 2, 4) float32 (see pack_light). ambient, background : (4,) float32.
     camera : (4, 4) float32 (Camera.raster)."""
 
     scene: Scene
     records: np.ndarray
     offsets: np.ndarray
+    occ_offsets: np.ndarray
     lights: np.ndarray
     ambient: np.ndarray
     background: np.ndarray
@@ -70,10 +80,12 @@ def pack_scene(scene: Scene) -> PackedScene:
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
     if offsets[-1] >= 2**31:
         raise ValueError(f"scene has {offsets[-1]} voxels; at most 2**31 - 1 fit one device buffer")
-    records = np.array([pack_volume(v, int(o)) for v, o in zip(scene.volumes, offsets[:-1])],
-                       VOLUME_DTYPE).reshape(-1)
+    bricks = [int(np.prod(occupancy_dims(v))) for v in scene.volumes]
+    occ_offsets = np.concatenate([[0], np.cumsum(bricks)]).astype(np.int64)
+    records = np.array([pack_volume(v, int(o), int(b)) for v, o, b in
+                        zip(scene.volumes, offsets[:-1], occ_offsets[:-1])], VOLUME_DTYPE).reshape(-1)
     lights = np.array([pack_light(l) for l in scene.direct_lights], np.float32).reshape(-1, 2, 4)
-    return PackedScene(scene, records, offsets, lights,
+    return PackedScene(scene, records, offsets, occ_offsets, lights,
                        np.array([*scene.ambient, 0.0], np.float32),
                        np.array([*scene.background, 0.0], np.float32),
                        scene.camera.raster())

@@ -19,7 +19,7 @@ class RayTracer:
         self.gpu = gpu
         self.k_raytrace = gpu.kernel("raytrace.cl", "raytrace")
 
-    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_rho,
+    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, d_rho,
             pixels: np.ndarray | None = None) -> np.ndarray:
         """pixels : (n, 2) float32 continuous pixel coordinates, or None for the whole image.
         Returns (n, 4) float32 premultiplied RGBA, or (height, width, 4) for the image."""
@@ -33,7 +33,7 @@ class RayTracer:
         d_lights = gpu.to_device(lights)
         c = packed.camera
         self.k_raytrace(q, (round_up(n, 64),), (64,), d_records, np.int32(len(packed.records)),
-                        d_rho, d_lights, np.int32(len(packed.lights)), packed.ambient,
+                        d_occ, d_rho, d_lights, np.int32(len(packed.lights)), packed.ambient,
                         c[0], c[1], c[2], c[3], d_px, np.int32(n), np.float32(settings.step),
                         np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
                         packed.background, d_out)

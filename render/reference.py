@@ -202,9 +202,18 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
             i2w = v.index_to_world()
             for a, sgn, owned in sweep_passes(lpos.astype(np.float32), v):
                 nu, nv = (int(v.dims[b]) for b in plane_axes(a))
-                uu, vv = np.meshgrid(np.arange(nu, dtype=float), np.arange(nv, dtype=float), indexing="xy")
-                prev = None
-                for j, k in enumerate(slice_order(lpos.astype(np.float32), v, a, sgn)):
+                ks = slice_order(lpos.astype(np.float32), v, a, sgn)
+                pu, pv = np.meshgrid(np.arange(-1, nu + 1, dtype=float), np.arange(-1, nv + 1, dtype=float))
+                ring = np.ones(pu.shape, bool)
+                ring[1:-1, 1:-1] = False
+
+                def border(k):
+                    # the bordered plane at coordinate k along a, from the global buffer
+                    return gmap_read(gmap, gm, lpos, affine(i2w, _compose(a, np.full(pu.shape, float(k)), pu, pv)))
+
+                prev = np.stack([border(ks[0] - 0.5 * sgn), np.zeros(pu.shape)], -1)
+                uu, vv = pu[1:-1, 1:-1], pv[1:-1, 1:-1]
+                for j, k in enumerate(ks):
                     first = j == 0
                     p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
                     ip = p.astype(np.int64)
@@ -222,18 +231,12 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
                             q = np.where(at_light[..., None], lidx[:3],
                                          lidx[:3] + d * ((da - back) / da)[..., None])
                     seg = np.linalg.norm((p - q) @ i2w[:, :3].T, axis=-1)
-                    quv = _in_plane(a, q)
-                    inside = (~first) & np.all(quv >= -0.5, -1) & (quv[..., 0] <= nu - 0.5) & (quv[..., 1] <= nv - 0.5)
-                    tprev = gmap_read(gmap, gm, lpos, affine(i2w, q))
-                    eprev = ext if first else np.zeros_like(ext)
-                    if prev is not None:
-                        b = bilinear(prev, quv)
-                        tprev = np.where(inside, b[..., 0], tprev)
-                        eprev = np.where(inside, b[..., 1], eprev)
-                    tprev = np.where(at_light, 1.0, tprev)
-                    eprev = np.where(at_light, ext, eprev)
+                    b = bilinear(prev, _in_plane(a, q) + 1.0)
+                    tprev = np.where(at_light, 1.0, b[..., 0])
+                    eprev = np.where(at_light | first, ext, b[..., 1])
                     T = tprev * np.exp(-seg * 0.5 * (eprev + ext))
-                    prev = np.stack([T, ext], -1)
+                    prev = np.stack([np.where(ring, border(k), 0.0), np.zeros(pu.shape)], -1)
+                    prev[1:-1, 1:-1] = np.stack([T, ext], -1)
                     mine = np.ones(uu.shape, bool)
                     if owned:
                         dd = np.abs(p - lidx[:3])

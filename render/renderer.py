@@ -33,8 +33,9 @@ class Renderer:
         return self.gpu.description
 
     def upload(self, packed: PackedScene):
-        """Volume records and the concatenated density grids on the device: (d_records, d_rho).
-        Density providers (e.g. metaball particles) build their grid on the device."""
+        """Volume records, the concatenated density grids and their occupancy on the device:
+        (d_records, d_rho, d_occ). Density providers (e.g. metaball particles) build their
+        grid on the device."""
         import pyopencl as cl
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
@@ -46,7 +47,7 @@ class Renderer:
                 d_v = v.density.upload(gpu, v.world_to_index())
                 cl.enqueue_copy(gpu.queue, d_rho, d_v, dst_offset=4 * int(off),
                                 byte_count=4 * int(np.prod(v.shape)))
-        return d_records, d_rho
+        return d_records, d_rho, self.compositor.occupancy(packed, d_records, d_rho)
 
     def render(self, scene: Scene, settings: RenderSettings | None = None,
                pixels: np.ndarray | None = None) -> Frame:
@@ -72,20 +73,20 @@ class Renderer:
         return Frame(rgba, timings, meta)
 
     def _zbuffer(self, packed, settings, buffers, pixels, timings):
-        d_records, d_rho = buffers
+        d_records, d_rho, d_occ = buffers
         t = time.perf_counter()
         d_shaded = self.gpu.empty(16 * packed.nvox)
         self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t
         t = time.perf_counter()
-        rgba, (w, h) = self.compositor.run(packed, settings, d_records, d_shaded)
+        rgba, (w, h) = self.compositor.run(packed, settings, d_records, d_occ, d_shaded)
         timings["composite"] = time.perf_counter() - t
         return rgba, {"composite_resolution": [w, h]}
 
     def _raytrace(self, packed, settings, buffers, pixels, timings):
-        d_records, d_rho = buffers
+        d_records, d_rho, d_occ = buffers
         t = time.perf_counter()
-        rgba = self.raytracer.run(packed, settings, d_records, d_rho, pixels)
+        rgba = self.raytracer.run(packed, settings, d_records, d_occ, d_rho, pixels)
         timings["raytrace"] = time.perf_counter() - t
         return rgba, {}

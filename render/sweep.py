@@ -93,12 +93,13 @@ class LightSweep:
     def __init__(self, gpu):
         self.gpu = gpu
         self.k_init = gpu.kernel("sweep.cl", "sweep_init")
+        self.k_border = gpu.kernel("sweep.cl", "sweep_border")
         self.k_slice = gpu.kernel("sweep.cl", "sweep_slice")
         self.k_writeback = gpu.kernel("sweep.cl", "sweep_writeback")
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray):
-        """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox,)
-        float4, written. eye : (3,) camera position (the view direction of each voxel)."""
+        """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox, 4)
+        float32, written. eye : (3,) camera position (the view direction of each voxel)."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         vols = packed.scene.volumes
@@ -111,31 +112,44 @@ class LightSweep:
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
         use_global = len(vols) > 1 and bool(occluders)
-        max_slice = max(int(np.prod(sorted(v.dims)[1:])) for v in vols)
-        d_prev, d_cur = gpu.empty(8 * max_slice), gpu.empty(8 * max_slice)
+        plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for v in vols for a in range(3)
+                    for b, c in [plane_axes(a)])
+        planes = [gpu.empty(4 * plane) for _ in range(4)]
         d_t = gpu.empty(4 * max(int(np.prod(vols[i].shape)) for i in occluders) if use_global else 4)
         eye4 = np.array([*eye, 1.0], np.float32)
-        for light in packed.lights:
-            lpos, lpow = light
+        for lpos, lpow in packed.lights:
             gm = global_map(packed, lpos, occluders if use_global else [])
             d_g = gpu.empty(4 * gm.size)
             cl.enqueue_fill_buffer(q, d_g, np.float32(1.0), 0, 4 * gm.size)
+            gargs = (d_g, gm.origin, gm.eu, gm.ev, gm.res)
             for vi in (light_order(packed, lpos) if use_global else range(len(vols))):
                 v = vols[vi]
                 write_t = use_global and v.material.occludes
                 lidx = light_in_index_space(lpos, v)
                 for axis, sign, owned in sweep_passes(lpos, v):
                     nu, nv = (int(v.dims[b]) for b in plane_axes(axis))
-                    gsize = (round_up(nu, 16), round_up(nv, 4))
-                    for j, k in enumerate(slice_order(lpos, v, axis, sign)):
-                        self.k_slice(q, gsize, (16, 4), d_records, np.int32(vi), d_rho, d_shaded,
-                                     d_t, np.int32(write_t), d_prev, d_cur, np.int32(axis),
-                                     np.int32(k), np.int32(sign), np.int32(j == 0), np.int32(owned),
-                                     lpos, lpow, lidx, eye4, d_g, gm.origin, gm.eu, gm.ev, gm.res)
-                        d_prev, d_cur = d_cur, d_prev
+                    (pt, pe), (ct, ce) = planes[:2], planes[2:]
+                    ks = slice_order(lpos, v, axis, sign)
+                    # the plane before the first slice is the box face, all from the global buffer
+                    self.k_border(q, (round_up((nu + 2) * (nv + 2), 64),), (64,), d_records, np.int32(vi),
+                                  pt, pe, np.int32(axis), np.float32(ks[0] - 0.5 * sign), np.int32(1),
+                                  lpos, *gargs)
+                    if not use_global:  # borders stay 1: fill the other plane once too
+                        self.k_border(q, (round_up((nu + 2) * (nv + 2), 64),), (64,), d_records,
+                                      np.int32(vi), ct, ce, np.int32(axis), np.float32(0), np.int32(1),
+                                      lpos, *gargs)
+                    for j, k in enumerate(ks):
+                        self.k_slice(q, (round_up(nu, 16), round_up(nv, 4)), (16, 4), d_records,
+                                     np.int32(vi), d_rho, d_shaded, d_t, np.int32(write_t), pt, pe, ct, ce,
+                                     np.int32(axis), np.int32(k), np.int32(sign), np.int32(j == 0),
+                                     np.int32(owned), lpos, lpow, lidx, eye4)
+                        if use_global:
+                            self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
+                                          np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
+                                          lpos, *gargs)
+                        pt, pe, ct, ce = ct, ce, pt, pe
                 if write_t:
                     w, h, faces = (int(x) for x in gm.res[:3])
                     self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
                                      d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu,
                                      gm.ev, gm.res)
-

@@ -31,6 +31,13 @@ def tilted():
                   rotation=[10, 20, 30], name="tilted")
 
 
+def sparse():
+    # density only in a few bricks: empty-space skipping must change nothing
+    d = smooth_density((29, 41, 37), seed=7)
+    return Volume(np.where(d > 0.6, d - 0.6, 0).astype(np.float32), [-1, -1.1, -0.8], [1, 1.1, 0.8],
+                  Material(sigma_t=30.0, albedo=0.8), name="sparse")
+
+
 SUN = DirectionalLight([0.3, -1, 0.5], [3, 3, 3])
 CASES = {
     "oblique-sun": ([cloud()], [SUN]),
@@ -40,6 +47,7 @@ CASES = {
     "several-lights": ([cloud()], [SUN, PointLight([-2, 1.5, -2], [15, 5, 5]),
                                    DirectionalLight([-1, -0.2, 0.1], [1, 0.5, 0.2]), AmbientLight([0.1, 0.1, 0.2])]),
     "overlap-over-add": ([cloud(), tilted(), glow()], [SUN, PointLight([2.5, 2, -1], [20, 20, 20])]),
+    "sparse-skipping": ([sparse(), glow()], [SUN]),
     "surface-terms": ([cloud(Kd=0.5, Ks=0.3, Shi=8.0)], [SUN]),
     "attenuation-curve": ([cloud(attenuation=Attenuation(scale=0.5, exponent=0.7))], [SUN]),
     "mixed-phase": ([cloud(phase={"type": "mix", "lobes": [{"type": "hg", "g": 0.8, "weight": 0.7},

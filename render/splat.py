@@ -1,0 +1,199 @@
+"""Metaball particles splatted into a density grid: NumPy reference and OpenCL kernel.
+
+Density at a world point x (dimensionless, >= 0)::
+
+    rho(x) = sum_i  w_i * F( |x - c_i|^2 / (r_i * (1 + a * n(x)))^2 )
+    F(q)   = (1 - q)^3 for q < 1, else 0
+
+c_i, r_i, w_i : particle centre, radius (world units) and peak density; n(x) in [-1, 1]:
+the periodic noise tile looked up trilinearly (:func:`skyfire.phenomena.noise.sample_tile`)
+at ``noise_to_tile @ [x, 1]``; a = amplitude in [0, 1). The noise scales every particle's
+radius by 1 + a*n(x), so a particle's support reaches at most r_i * (1 + a). F is 1 at the
+centre, falls smoothly to 0 at the (noisy) radius and is C2 there (F = F' = F'' = 0);
+overlapping particles add. F is a polynomial in q = d^2 / R^2: no sqrt, no exp.
+
+The kernel (kernels/splat.cl) gathers: the grid is cut into bricks of ROW x BRICK_Y x
+BRICK_Z voxels; the host lists, per brick, the particles whose support box touches it
+(NumPy: expand to (particle, brick) pairs, stable sort by brick); one work-item owns one
+row of ROW voxels along x, holds them in a float16 and loops over its brick's list. Each
+voxel has one owner, so no atomics; the noise factor is computed once per row, and only
+for rows that some particle reaches.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..phenomena.noise import sample_tile
+from .scene import DensityProvider
+
+ROW = 16          # voxels per work-item along x: one float16 (kernels/splat.cl)
+BRICK_Y = 8       # rows per brick along y and z: one work-group per brick
+BRICK_Z = 8
+SPLAT_FILE, SPLAT_KERNEL = "splat.cl", "splat_metaballs"
+
+
+def _split_affine(world_to_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    w2i = np.asarray(world_to_index, np.float64)
+    if w2i.shape != (3, 4):
+        raise ValueError(f"world_to_index must be a (3, 4) affine, got shape {w2i.shape}")
+    return w2i[:, :3], w2i[:, 3]
+
+
+class MetaballGrid(DensityProvider):
+    """Metaball particles to be splatted into a (nz, ny, nx) grid (see the module doc).
+
+    particles : (N, 5) float32 world x, y, z, radius (> 0), weight (>= 0).
+    shape : (nz, ny, nx) grid cells.
+    tile : (n, n, n) float32 periodic noise tile, n a power of two, values in [-1, 1].
+    noise_to_tile : (3, 4) float64 affine, world point -> tile cells (x, y, z).
+    amplitude : a in [0, 1), the relative radius change at n = +-1.
+    """
+
+    def __init__(self, particles, shape, tile, noise_to_tile, amplitude: float):
+        p = np.asarray(particles, np.float32)
+        if p.ndim != 2 or p.shape[1] != 5:
+            raise ValueError(f"particles must be (N, 5) x, y, z, radius, weight; got shape {p.shape}")
+        self.particles = np.ascontiguousarray(p)
+        shape = tuple(int(s) for s in shape)
+        if len(shape) != 3 or min(shape) < 1:
+            raise ValueError(f"grid shape must be 3 positive counts (nz, ny, nx), got {shape}")
+        self.shape = shape
+        t = np.ascontiguousarray(tile, np.float32)
+        n = t.shape[0]
+        if t.shape != (n, n, n) or n & (n - 1):
+            raise ValueError(f"noise tile must be (n, n, n) with n a power of two, got {t.shape}")
+        self.tile = t
+        self.noise_to_tile = np.asarray(noise_to_tile, np.float64).reshape(3, 4)
+        if not 0.0 <= amplitude < 1.0:
+            raise ValueError(f"noise amplitude must be in [0, 1), got {amplitude}")
+        self.amplitude = float(amplitude)
+
+    @property
+    def support(self) -> np.ndarray:
+        """(N,) float64: the largest radius a particle's density reaches, r * (1 + a)."""
+        return self.particles[:, 3].astype(np.float64) * (1.0 + self.amplitude)
+
+    def _voxel_ranges(self, world_to_index):
+        """Per particle, the inclusive voxel index ranges lo, hi : (N, 3) int64 (x, y, z)
+        holding every voxel centre within its support, clipped to the grid."""
+        lin, off = _split_affine(world_to_index)
+        c = self.particles[:, :3].astype(np.float64) @ lin.T + off
+        # a sphere of radius R spans R * |row k of the linear part| along index axis k
+        e = self.support[:, None] * np.linalg.norm(lin, axis=1)[None, :]
+        dims = np.array(self.shape[::-1])
+        lo = np.maximum(np.ceil(c - e), 0).astype(np.int64)
+        hi = np.minimum(np.floor(c + e), dims - 1).astype(np.int64)
+        return c, lo, hi
+
+    def noise_factor(self, world: np.ndarray) -> np.ndarray:
+        """1 / (1 + a n(x))^2 at world points (..., 3), float64 (the q multiplier)."""
+        u = world @ self.noise_to_tile[:, :3].T + self.noise_to_tile[:, 3]
+        return 1.0 / (1.0 + self.amplitude * sample_tile(self.tile, u)) ** 2
+
+    def to_array(self, world_to_index: np.ndarray) -> np.ndarray:
+        """(nz, ny, nx) float32: the density at voxel centres, in float64 then rounded.
+        Loops over particles in Python (each over its own support box): a test oracle
+        and host fallback, seconds for tens of thousands of particles."""
+        lin, off = _split_affine(world_to_index)
+        i2w = np.linalg.inv(lin)
+        nz, ny, nx = self.shape
+        out = np.zeros(self.shape)
+        _, lo, hi = self._voxel_ranges(world_to_index)
+        live = np.flatnonzero(np.all(hi >= lo, axis=1))
+        if live.size == 0:
+            return out.astype(np.float32)
+        ix, iy, iz = np.arange(nx), np.arange(ny), np.arange(nz)
+
+        def world_of(kz, jy, ix_):
+            idx = np.stack(np.broadcast_arrays(ix_[None, None, :], jy[None, :, None],
+                                               kz[:, None, None]), axis=-1).astype(np.float64)
+            return (idx - off) @ i2w.T
+
+        # noise factor per voxel, a z-slab at a time to bound memory
+        g = np.empty(self.shape)
+        for k0 in range(0, nz, 8):
+            kz = iz[k0:k0 + 8]
+            g[k0:k0 + 8] = self.noise_factor(world_of(kz, iy, ix))
+        for i in live:
+            x0, y0, z0 = lo[i]
+            x1, y1, z1 = hi[i] + 1
+            pos = world_of(iz[z0:z1], iy[y0:y1], ix[x0:x1])
+            cx, cy, cz, r, w = self.particles[i].astype(np.float64)
+            d2 = (pos[..., 0] - cx) ** 2 + (pos[..., 1] - cy) ** 2 + (pos[..., 2] - cz) ** 2
+            t = np.maximum(1.0 - d2 / (r * r) * g[z0:z1, y0:y1, x0:x1], 0.0)
+            out[z0:z1, y0:y1, x0:x1] += w * t ** 3
+        return out.astype(np.float32)
+
+    def bin(self, world_to_index: np.ndarray):
+        """Host binning for the kernel.
+
+        Returns records : (M, 8) float32 per particle touching the grid (centre in voxel
+        index x, y, z; support^2, 1/r^2 (world units); weight; 0, 0), brick_start :
+        (nbricks + 1,) int32 and items : (pairs,) int32 (record indices, brick by brick,
+        bricks x fastest), and the brick counts (nbx, nby, nbz).
+        """
+        c, lo, hi = self._voxel_ranges(world_to_index)
+        live = np.flatnonzero(np.all(hi >= lo, axis=1))
+        nz, ny, nx = self.shape
+        size = np.array([ROW, BRICK_Y, BRICK_Z])
+        nb = -(-np.array([nx, ny, nz]) // size)
+        b0, b1 = lo[live] // size, hi[live] // size
+        ext = b1 - b0 + 1
+        count = ext.prod(axis=1)
+        pid = np.repeat(np.arange(live.size), count)
+        # k-th brick of a particle's box, x fastest
+        k = np.arange(pid.size) - np.repeat(np.cumsum(count) - count, count)
+        e, b = ext[pid], b0[pid]
+        bx = b[:, 0] + k % e[:, 0]
+        k //= e[:, 0]
+        by = b[:, 1] + k % e[:, 1]
+        bz = b[:, 2] + k // e[:, 1]
+        brick = (bz * nb[1] + by) * nb[0] + bx
+        order = np.argsort(brick, kind="stable")
+        items = pid[order].astype(np.int32)
+        start = np.zeros(int(nb.prod()) + 1, np.int64)
+        np.cumsum(np.bincount(brick, minlength=int(nb.prod())), out=start[1:])
+        p = self.particles[live].astype(np.float64)
+        rec = np.zeros((live.size, 8), np.float32)
+        rec[:, :3] = c[live]
+        rec[:, 3] = self.support[live] ** 2
+        rec[:, 4] = 1.0 / p[:, 3] ** 2
+        rec[:, 5] = p[:, 4]
+        return rec, start.astype(np.int32), items, tuple(int(v) for v in nb)
+
+    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0):
+        """Splat on the device. Returns a cl.Buffer of nz*ny*nx float32 (x fastest): ``out``
+        if given (written from float index ``offset`` on, e.g. a scene's concatenated
+        grids), else a new buffer. Enqueued only; the queue orders later kernels."""
+        import pyopencl as cl
+
+        lin, off = _split_affine(world_to_index)
+        i2w_lin = np.linalg.inv(lin)
+        metric = i2w_lin.T @ i2w_lin  # squared world length of index steps
+        voxel = np.sqrt(np.diag(metric))
+        if np.abs(metric - np.diag(np.diag(metric))).max() > 1e-9 * metric.max():
+            raise ValueError("MetaballGrid needs a grid whose index axes are orthogonal in world "
+                             "space (a rotated box of voxels); got a sheared world_to_index")
+        rec, start, items, nb = self.bin(world_to_index)
+        nz, ny, nx = self.shape
+        n = self.tile.shape[0]
+        # index -> tile cells; the constant wraps (the tile is periodic), keeping float32
+        # coordinates small inside the kernel
+        t_lin = self.noise_to_tile[:, :3] @ i2w_lin
+        t_off = np.mod(self.noise_to_tile[:, :3] @ (-i2w_lin @ off) + self.noise_to_tile[:, 3], n)
+        rows = np.hstack([t_lin, t_off[:, None]]).astype(np.float32)
+
+        def dev(a):  # OpenCL has no empty buffers
+            return gpu.to_device(a if a.size else np.zeros(1, a.dtype))
+
+        if out is None:
+            out = gpu.empty(4 * nz * ny * nx)
+        knl = gpu.kernel(SPLAT_FILE, SPLAT_KERNEL)
+        args = (out, np.int32(offset), dev(rec), dev(start), dev(items), dev(self.tile),
+                np.int32(n.bit_length() - 1), rows[0], rows[1], rows[2], np.float32(self.amplitude),
+                np.array([*voxel, 0], np.float32), np.array([nx, ny, nz, 0], np.int32),
+                np.array([nb[0], nb[1], BRICK_Y, BRICK_Z], np.int32))
+        knl.set_args(*args)
+        cl.enqueue_nd_range_kernel(gpu.queue, knl, (nb[0], nb[1] * BRICK_Y, nb[2] * BRICK_Z),
+                                   (1, BRICK_Y, BRICK_Z))
+        return out
