@@ -6,7 +6,7 @@
 
 // Integrate one eye ray through the shaded grids: L = sum T * source * w(segment), with
 // the exact weight of a homogeneous segment, then the background behind.
-inline float4 march_shaded(__global const Volume *vols, int nvol, __global const uchar *occ,
+INLINE float4 march_shaded(__global const Volume *vols, int nvol, __global const uchar *occ,
                            __global const float4 *shaded, vec3 o, vec3 d, float step,
                            float min_t, float4 background) {
     float4 span = ray_span(vols, nvol, occ, o, d, step);
@@ -16,8 +16,9 @@ inline float4 march_shaded(__global const Volume *vols, int nvol, __global const
         vec3 x = vmad(o, d, span.x + (s + 0.5f) * span.y);
         float4 acc = (float4)(0.0f);
         for (int i = 0; i < nvol; ++i) {
-            vec3 p = affine(vols[i].w2i, x);
-            if (inside_box(p, vols[i].dims)) acc += sample_grid4(shaded, p, vols[i].dims);
+            __global const Volume *v = vols + i;
+            vec3 p = affine(v->w2i, x);
+            if (inside_box(p, grid_of(v))) acc += sample_grid4(shaded, p, grid_of(v));
         }
         float tau = acc.w * span.y;
         float tr = exp_neg(tau);
@@ -45,16 +46,17 @@ __kernel void occupancy(__global const Volume *vols, int vi, __global const floa
                         __global uchar *occ) {
     __global const Volume *v = vols + vi;
     int3 b = (int3)(get_global_id(0), get_global_id(1), get_global_id(2));
-    if (any(b >= v->occ.xyz)) return;
+    int3 nd = (int3)(v->dims[0], v->dims[1], v->dims[2]);
+    if (any(b >= (int3)(v->occ[0], v->occ[1], v->occ[2]))) return;
     int3 lo = max(b * OCC_BRICK - 1, (int3)(0));
-    int3 hi = min(b * OCC_BRICK + OCC_BRICK, v->dims.xyz - 1);
+    int3 hi = min(b * OCC_BRICK + OCC_BRICK, nd - 1);
     float m = 0.0f;
     for (int z = lo.z; z <= hi.z; ++z)
         for (int y = lo.y; y <= hi.y; ++y) {
-            __global const float *row = rho + v->dims.w + (z * v->dims.y + y) * v->dims.x;
+            __global const float *row = rho + v->offset + (z * v->dims[1] + y) * v->dims[0];
             for (int x = lo.x; x <= hi.x; ++x) m = fmax(m, row[x]);
         }
-    occ[v->occ.w + (b.z * v->occ.y + b.y) * v->occ.x + b.x] = m > 0.0f;
+    occ[v->occ_offset + (b.z * v->occ[1] + b.y) * v->occ[0] + b.x] = m > 0.0f;
 }
 
 // Warp the (w, h) composite to (out_w, out_h) pixels: both sample the same camera, so the

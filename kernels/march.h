@@ -3,16 +3,16 @@
 #include "common.h"
 
 // Ray through continuous output pixel (px, py): origin cam0, dir = cam1 + px cam2 + py cam3.
-inline vec3 camera_dir(float4 cam1, float4 cam2, float4 cam3, float px, float py) {
+INLINE vec3 camera_dir(float4 cam1, float4 cam2, float4 cam3, float px, float py) {
     return vnorm(v3(cam1.x + px * cam2.x + py * cam3.x, cam1.y + px * cam2.y + py * cam3.y,
                     cam1.z + px * cam2.z + py * cam3.z));
 }
 
 // First and last occupied brick along o + t d (index space) within [t0, t1]: a DDA over
 // the volume's occupancy grid. Returns (t_first, t_last), empty (x > y) if none.
-inline float2 occupied_span(__global const Volume *v, __global const uchar *occ, vec3 o,
+INLINE float2 occupied_span(__global const Volume *v, __global const uchar *occ, vec3 o,
                             vec3 d, float t0, float t1) {
-    int nbx = v->occ.x, nby = v->occ.y, nbz = v->occ.z;
+    int nbx = v->occ[0], nby = v->occ[1], nbz = v->occ[2];
     // brick coordinates at entry
     float gx = (o.x + d.x * t0 + 0.5f) / OCC_BRICK, gy = (o.y + d.y * t0 + 0.5f) / OCC_BRICK,
           gz = (o.z + d.z * t0 + 0.5f) / OCC_BRICK;
@@ -25,7 +25,7 @@ inline float2 occupied_span(__global const Volume *v, __global const uchar *occ,
     float tz = d.z == 0.0f ? INFINITY : t0 + (cz + (d.z > 0.0f) - gz) * iz;
     float dx = fabs(ix), dy = fabs(iy), dz = fabs(iz);
     float first = INFINITY, last = -INFINITY, tc = t0;
-    __global const uchar *o0 = occ + v->occ.w;
+    __global const uchar *o0 = occ + v->occ_offset;
     while (tc < t1 && cx >= 0 && cy >= 0 && cz >= 0 && cx < nbx && cy < nby && cz < nbz) {
         float texit = fmin(fmin(fmin(tx, ty), tz), t1);
         if (o0[(cz * nby + cy) * nbx + cx]) {
@@ -44,18 +44,19 @@ inline float2 occupied_span(__global const Volume *v, __global const uchar *occ,
 // smallest voxel size of the boxes it crosses, sample s at t0 + (s + 0.5) dt. Only samples
 // s0 <= s < s1 can meet density (occupancy), so only those are taken: skipping changes no
 // sample position, hence no result. Returns (t0, dt, s0, s1).
-inline float4 ray_span(__global const Volume *vols, int nvol, __global const uchar *occ,
+INLINE float4 ray_span(__global const Volume *vols, int nvol, __global const uchar *occ,
                        vec3 o, vec3 d, float step) {
     float t0 = INFINITY, t1 = 0.0f, h = INFINITY, c0 = INFINITY, c1 = -INFINITY;
     for (int i = 0; i < nvol; ++i) {
-        vec3 oi = affine(vols[i].w2i, o), di = lin3(vols[i].w2i, d);
-        float2 t = box_hit(oi, di, vols[i].dims);
+        __global const Volume *v = vols + i;
+        vec3 oi = affine(v->w2i, o), di = lin3(v->w2i, d);
+        float2 t = box_hit(oi, di, grid_of(v));
         t.x = fmax(t.x, 0.0f);
         if (t.x < t.y) {
             t0 = fmin(t0, t.x);
             t1 = fmax(t1, t.y);
-            h = fmin(h, vols[i].wmin.w);
-            float2 c = occupied_span(vols + i, occ, oi, di, t.x, t.y);
+            h = fmin(h, v->voxel);
+            float2 c = occupied_span(v, occ, oi, di, t.x, t.y);
             c0 = fmin(c0, c.x);
             c1 = fmax(c1, c.y);
         }

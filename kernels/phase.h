@@ -5,7 +5,7 @@
 
 #define INV_4PI 0.07957747154594767f
 
-inline float phase_lobe(float type, float g, float mu) {
+INLINE float phase_lobe(float type, float g, float mu) {
     float d = 1.0f + g * g - 2.0f * g * mu;
     float hg = INV_4PI * (1.0f - g * g) / (d * sqrt(d));
     if (type == 1.0f) return hg;
@@ -14,10 +14,11 @@ inline float phase_lobe(float type, float g, float mu) {
     return INV_4PI;
 }
 
-inline float phase_eval(__global const Volume *v, float mu) {
-    float p = v->lobe_w.x * phase_lobe(v->lobe_type.x, v->lobe_g.x, mu);
-    if (v->lobe_w.y > 0.0f) p += v->lobe_w.y * phase_lobe(v->lobe_type.y, v->lobe_g.y, mu);
-    if (v->lobe_w.z > 0.0f) p += v->lobe_w.z * phase_lobe(v->lobe_type.z, v->lobe_g.z, mu);
-    if (v->lobe_w.w > 0.0f) p += v->lobe_w.w * phase_lobe(v->lobe_type.w, v->lobe_g.w, mu);
+INLINE float phase_eval(__global const Volume *v, float mu) {
+    // written out, not looped: an inner loop keeps PoCL from vectorising the sweep
+    float p = v->lobe_w[0] * phase_lobe(v->lobe_type[0], v->lobe_g[0], mu);
+    if (v->lobe_w[1] > 0.0f) p += v->lobe_w[1] * phase_lobe(v->lobe_type[1], v->lobe_g[1], mu);
+    if (v->lobe_w[2] > 0.0f) p += v->lobe_w[2] * phase_lobe(v->lobe_type[2], v->lobe_g[2], mu);
+    if (v->lobe_w[3] > 0.0f) p += v->lobe_w[3] * phase_lobe(v->lobe_type[3], v->lobe_g[3], mu);
     return p;
 }

@@ -7,7 +7,7 @@
 
 // Transmittance from world point x toward the light: midpoint rule with steps of
 // shadow_step times each volume's voxel size, over each box the shadow ray crosses.
-inline float shadow_ray(__global const Volume *vols, int nvol, __global const float *rho,
+INLINE float shadow_ray(__global const Volume *vols, int nvol, __global const float *rho,
                         vec3 x, float4 lpos, float shadow_step) {
     vec3 d;
     float tmax;
@@ -16,17 +16,17 @@ inline float shadow_ray(__global const Volume *vols, int nvol, __global const fl
     float tau = 0.0f;
     for (int i = 0; i < nvol; ++i) {
         __global const Volume *v = vols + i;
-        if (v->wmax.w != 0.0f || v->albedo.w == 0.0f) continue;
+        if (v->blend != 0.0f || v->sigma_t == 0.0f) continue;
         vec3 o = affine(v->w2i, x), di = lin3(v->w2i, d);
-        float2 t = box_hit(o, di, v->dims);
+        float2 t = box_hit(o, di, grid_of(v));
         t.x = fmax(t.x, 0.0f);
         t.y = fmin(t.y, tmax);
         if (!(t.x < t.y)) continue;
-        int n = (int)ceil((t.y - t.x) / (shadow_step * v->wmin.w));
+        int n = (int)ceil((t.y - t.x) / (shadow_step * v->voxel));
         float dt = (t.y - t.x) / n;
         float sum = 0.0f;
         for (int s = 0; s < n; ++s)
-            sum += shadow_extinction(v, sample_grid(rho, vmad(o, di, t.x + (s + 0.5f) * dt), v->dims));
+            sum += shadow_extinction(v, sample_grid(rho, vmad(o, di, t.x + (s + 0.5f) * dt), grid_of(v)));
         tau += sum * dt;
     }
     return exp_neg(tau);
@@ -56,8 +56,8 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
             vec3 p = affine(v->w2i, x);
-            if (!inside_box(p, v->dims)) continue;
-            float r = sample_grid(rho, p, v->dims);
+            if (!inside_box(p, grid_of(v))) continue;
+            float r = sample_grid(rho, p, grid_of(v));
             if (r <= 0.0f) continue;
             ext += eye_extinction(v, r);
             src = vadd(src, shade_base(v, r, ambient));
@@ -65,7 +65,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
             if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
             for (int l = 0; l < nlights; ++l) {
                 float Tl = shadow_ray(vols, nvol, rho, x, lights[2 * l], shadow_step);
-                src = vadd(src, shade_light(v, v->albedo.w * r, x, vmul(d, -1.0f), lights[2 * l],
+                src = vadd(src, shade_light(v, v->sigma_t * r, x, vmul(d, -1.0f), lights[2 * l],
                                             lights[2 * l + 1], Tl, grad));
             }
         }

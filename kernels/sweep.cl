@@ -11,15 +11,15 @@
 
 // Continuous index point from (slice k along axis a, in-plane u, v along the other two
 // axes in x, y, z order: work-item dimension 0 then walks the smallest stride in memory).
-inline vec3 compose(int a, float k, float u, float v) {
+INLINE vec3 compose(int a, float k, float u, float v) {
     return a == 0 ? v3(k, u, v) : (a == 1 ? v3(u, k, v) : v3(u, v, k));
 }
 
-inline float in_u(int a, vec3 p) { return a == 0 ? p.y : p.x; }
-inline float in_v(int a, vec3 p) { return a == 2 ? p.y : p.z; }
+INLINE float in_u(int a, vec3 p) { return a == 0 ? p.y : p.x; }
+INLINE float in_v(int a, vec3 p) { return a == 2 ? p.y : p.z; }
 
 // Bilinear lookup in an (h, w) map clamped to its outermost texel centres.
-inline float bilinear(__global const float *m, int w, int h, float u, float v) {
+INLINE float bilinear(__global const float *m, int w, int h, float u, float v) {
     float fu, fv;
     int iu = tap(u, w, &fu), iv = tap(v, h, &fv);
     int i = iv * w + iu;
@@ -32,7 +32,7 @@ inline float bilinear(__global const float *m, int w, int h, float u, float v) {
 // at origin + (i + 0.5) eu / |eu|^2 + (j + 0.5) ev / |ev|^2 (eu, ev: axes / texel size);
 // outside it, 1. Point: six cube faces around the light, gres.x texels square, face
 // 2 * axis + (w < 0). gres.w = 0: no buffer (transmittance 1).
-inline float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, float4 geu,
+INLINE float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, float4 geu,
                        float4 gev, int4 gres, vec3 q) {
     if (gres.w == 0) return 1.0f;
     if (lpos.w == 0.0f) {
@@ -56,10 +56,10 @@ inline float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, 
 __kernel void sweep_init(__global const Volume *vols, int vi, __global const float *rho,
                          __global float *shaded, float4 ambient) {
     __global const Volume *v = vols + vi;
-    int n = v->dims.x * v->dims.y * v->dims.z;
+    int n = v->dims[0] * v->dims[1] * v->dims[2];
     int i = get_global_id(0);
     if (i >= n) return;
-    int g = v->dims.w + i;
+    int g = v->offset + i;
     float r = rho[g];
     vec3 c = shade_base(v, r, ambient);
     shaded[4 * g] = c.x;
@@ -76,8 +76,8 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
                            __global const float *gmap, float4 gorigin, float4 geu, float4 gev,
                            int4 gres) {
     __global const Volume *v = vols + vi;
-    int nu = a == 0 ? v->dims.y : v->dims.x;
-    int nv = a == 2 ? v->dims.y : v->dims.z;
+    int nu = a == 0 ? v->dims[1] : v->dims[0];
+    int nv = a == 2 ? v->dims[1] : v->dims[2];
     int i = get_global_id(0), pu, pv;
     if (full) {
         if (i >= (nu + 2) * (nv + 2)) return;
@@ -94,70 +94,96 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
     planeE[pi] = 0.0f;
 }
 
-// One slice of the sweep for one light. Work-item (u, v) owns in-plane voxel (u, v) of
-// slice k along axis a; `sgn` is the direction of the sweep along a (away from the light).
-// prev/cur: bordered planes of (transmittance, shadow extinction) of the previous slice
-// (on the first slice: the box face, border and all from the global buffer) and this one.
-// lidx: the light in index space (directional: direction of travel, unnormalised; point:
-// position). owned_only: a point light sweeps one of six pyramids and shades only the
-// voxels in it (those for which a is the dominant axis of voxel - light).
-__kernel void sweep_slice(__global const Volume *vols, int vi, __global const float *rho,
-                          __global float *shaded, __global float *tgrid, int write_t,
-                          __global const float *prevT, __global const float *prevE,
-                          __global float *curT, __global float *curE,
-                          int a, int k, int sgn, int first, int owned_only,
-                          float4 lpos, float4 lpow, float4 lidx, float4 eye) {
-    __global const Volume *v = vols + vi;
-    int nu = a == 0 ? v->dims.y : v->dims.x;
-    int nv = a == 2 ? v->dims.y : v->dims.z;
-    int u = get_global_id(0), w = get_global_id(1);
-    if (u >= nu || w >= nv) return;
-
-    vec3 p = compose(a, (float)k, (float)u, (float)w);
-    int vox = ((int)p.z * v->dims.y + (int)p.y) * v->dims.x + (int)p.x;
-    float r = rho[v->dims.w + vox];
-    float ext = shadow_extinction(v, r);
-
-    // q: where the ray toward the light crosses the previous plane (half a step back on
-    // the first slice: the box face)
-    float back = first ? 0.5f : 1.0f;
-    vec3 L = vxyz(lidx);
-    vec3 d = vsub(p, L);
-    float da = fabs(vget(d, a));
-    int at_light = lidx.w != 0.0f && da <= back;
-    vec3 q = lidx.w == 0.0f ? vmad(p, L, -back / fabs(vget(L, a)))
-                            : (at_light ? L : vmad(L, d, (da - back) / da));
-    float seg = vlen(lin3(v->i2w, vsub(p, q)));
-
-    int pw = nu + 2;
-    float fu, fv;
-    int iu = tap(in_u(a, q) + 1.0f, nu + 2, &fu), iv = tap(in_v(a, q) + 1.0f, nv + 2, &fv);
-    int i = iv * pw + iu;
-    float tprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
-    float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
-    // the first half step runs through the face voxel's (clamped) density
-    eprev = first ? ext : eprev;
-    tprev = at_light ? 1.0f : tprev;
-    eprev = at_light ? ext : eprev;
-    float T = tprev * exp_neg(seg * 0.5f * (eprev + ext));
-    int pi = (w + 1) * pw + u + 1;
-    curT[pi] = T;
-    curE[pi] = ext;
-
-    if (owned_only) {
-        float ax = fabs(d.x), ay = fabs(d.y), az = fabs(d.z);
-        int dom = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
-        if (dom != a) return;
-    }
+// Shade voxel `vox` (index point p, density r) with transmittance T from the light, and
+// remember T for the write-back to the global buffer.
+INLINE void shade_voxel(__global const Volume *v, __global const float *rho, __global float *shaded,
+                        __global float *tgrid, int write_t, int vox, vec3 p, float r, float T,
+                        float4 lpos, float4 lpow, float4 eye) {
     if (write_t) tgrid[vox] = T;
     vec3 x = affine(v->i2w, p);
     vec3 grad = v3(0.0f, 0.0f, 0.0f);
     if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
-    vec3 s = shade_light(v, v->albedo.w * r, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, T, grad);
-    int g = 4 * (v->dims.w + vox);
+    vec3 s = shade_light(v, v->sigma_t * r, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, T, grad);
+    int g = 4 * (v->offset + vox);
     shaded[g] += s.x;
     shaded[g + 1] += s.y;
     shaded[g + 2] += s.z;
+}
+
+// One slice of the sweep. Work-item (u, v) owns in-plane voxel (u, v) of the slice; the
+// global size is exactly the slice (no guard: PoCL vectorises only straight-line kernels).
+// prev/cur: bordered planes of (transmittance, shadow extinction) of the previous slice
+// (on the first slice: the box face, border and all from the global buffer) and this one.
+// ea: index-space unit vector of the sweep axis, w = this slice's index k; eu, ev: the
+// in-plane axes; strides: voxel index = strides.z + u * strides.x + v * strides.y.
+// Directional light: the point where the ray toward the light crosses the previous plane
+// is (u, v) + shift.xy for every voxel, the segment to it shift.z long (world units).
+__kernel void sweep_slice_directional(
+        __global const Volume *restrict vols, int vi, __global const float *restrict rho,
+        __global float *restrict shaded, __global float *restrict tgrid, int write_t,
+        __global const float *restrict prevT, __global const float *restrict prevE,
+        __global float *restrict curT, __global float *restrict curE, int first,
+        int4 strides, float4 ea, float4 eu, float4 ev, float4 shift,
+        float4 lpos, float4 lpow, float4 eye) {
+    __global const Volume *v = vols + vi;
+    int u = get_global_id(0), w = get_global_id(1), pw = get_global_size(0) + 2;
+    int vox = strides.z + u * strides.x + w * strides.y;
+    float r = rho[v->offset + vox];
+    float ext = shadow_extinction(v, r);
+    // uniform shift: the four taps are neighbours in memory for neighbouring work-items
+    float fdu = floor(shift.x), fdv = floor(shift.y);
+    float fu = shift.x - fdu, fv = shift.y - fdv;
+    int i = (w + 1 + (int)fdv) * pw + u + 1 + (int)fdu;
+    float tprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
+    float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
+    eprev = first ? ext : eprev;  // the first half step runs through the face voxel's density
+    float T = tprev * exp_neg(shift.z * 0.5f * (eprev + ext));
+    int pi = (w + 1) * pw + u + 1;
+    curT[pi] = T;
+    curE[pi] = ext;
+    vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
+    shade_voxel(v, rho, shaded, tgrid, write_t, vox, p, r, T, lpos, lpow, eye);
+}
+
+// The same for a point light at lidx (index space): the crossing point differs per voxel.
+// A point light sweeps one of six pyramids and shades only the voxels in it, those whose
+// dominant axis from the light is the sweep axis (ties to the lower axis: strides.w bit 0
+// / bit 1 set when the u / v axis is lower than the sweep axis).
+__kernel void sweep_slice_point(
+        __global const Volume *restrict vols, int vi, __global const float *restrict rho,
+        __global float *restrict shaded, __global float *restrict tgrid, int write_t,
+        __global const float *restrict prevT, __global const float *restrict prevE,
+        __global float *restrict curT, __global float *restrict curE, int first,
+        int4 strides, float4 ea, float4 eu, float4 ev, float4 lidx,
+        float4 lpos, float4 lpow, float4 eye) {
+    __global const Volume *v = vols + vi;
+    int u = get_global_id(0), w = get_global_id(1);
+    int nu = get_global_size(0), nv = get_global_size(1), pw = nu + 2;
+    int vox = strides.z + u * strides.x + w * strides.y;
+    float r = rho[v->offset + vox];
+    float ext = shadow_extinction(v, r);
+    vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
+    vec3 L = vxyz(lidx);
+    vec3 d = vsub(p, L);
+    float da = fabs(vdot(d, vxyz(ea)));
+    float back = first ? 0.5f : 1.0f;
+    int at_light = da <= back;
+    vec3 q = at_light ? L : vmad(L, d, (da - back) / da);
+    float seg = vlen(lin3(v->i2w, vsub(p, q)));
+    float fu, fv;
+    int iu = tap(vdot(q, vxyz(eu)) + 1.0f, nu + 2, &fu), iv = tap(vdot(q, vxyz(ev)) + 1.0f, nv + 2, &fv);
+    int i = iv * pw + iu;
+    float tprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
+    float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
+    eprev = (first || at_light) ? ext : eprev;
+    tprev = at_light ? 1.0f : tprev;
+    float T = tprev * exp_neg(seg * 0.5f * (eprev + ext));
+    int pi = (w + 1) * pw + u + 1;
+    curT[pi] = T;
+    curE[pi] = ext;
+    float du = fabs(vdot(d, vxyz(eu))), dv = fabs(vdot(d, vxyz(ev)));
+    int owned = ((strides.w & 1) ? da > du : da >= du) && ((strides.w & 2) ? da > dv : da >= dv);
+    if (owned) shade_voxel(v, rho, shaded, tgrid, write_t, vox, p, r, T, lpos, lpow, eye);
 }
 
 // After a box's sweep (section 2.3, step 1-3): every global-buffer texel whose ray crosses
@@ -179,8 +205,9 @@ __kernel void sweep_writeback(__global const Volume *vols, int vi, __global cons
         o = vxyz(lpos);
     }
     vec3 oi = affine(v->w2i, o), di = lin3(v->w2i, d);
-    float2 t = box_hit(oi, di, v->dims);
+    float2 t = box_hit(oi, di, grid_of(v));
     if (t.x >= t.y || (lpos.w != 0.0f && t.y <= 0.0f)) return;
-    int4 local_dims = (int4)(v->dims.xyz, 0);
-    gmap[(face * gres.y + j) * gres.x + i] = sample_grid(tgrid, vmad(oi, di, t.y), local_dims);
+    Grid own = grid_of(v);
+    own.off = 0;  // tgrid holds this volume only
+    gmap[(face * gres.y + j) * gres.x + i] = sample_grid(tgrid, vmad(oi, di, t.y), own);
 }

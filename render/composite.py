@@ -44,7 +44,7 @@ class Compositor:
         (empty-space skipping for compositing and the raytrace reference)."""
         d_occ = self.gpu.empty(int(packed.occ_offsets[-1]))
         for vi, rec in enumerate(packed.records):
-            nb = [int(x) for x in rec["occ"][:3]]
+            nb = [int(x) for x in rec["occ"]]
             self.k_occupancy(self.gpu.queue, (round_up(nb[0], 4), round_up(nb[1], 4), nb[2]), (4, 4, 1),
                              d_records, np.int32(vi), d_rho, d_occ)
         return d_occ

@@ -9,14 +9,17 @@ import numpy as np
 
 from .scene import BLENDS, AmbientLight, DirectionalLight, PointLight, Scene, Volume
 
-f4 = (np.float32, (4,))
+f3 = (np.float32, (3,))
 VOLUME_DTYPE = np.dtype([
-    ("w2i", np.float32, (3, 4)), ("i2w", np.float32, (3, 4)),
-    ("wmin", f4), ("wmax", f4), ("dims", np.int32, (4,)),
-    ("albedo", f4), ("emission", f4), ("surf", f4),
-    ("lobe_type", f4), ("lobe_g", f4), ("lobe_w", f4), ("occ", np.int32, (4,)),
+    ("w2i", np.float32, (12,)), ("i2w", np.float32, (12,)),
+    ("wmin", f3), ("voxel", np.float32), ("wmax", f3), ("blend", np.float32),
+    ("dims", np.int32, (3,)), ("offset", np.int32),
+    ("albedo", f3), ("sigma_t", np.float32), ("emission", f3), ("Kd", np.float32),
+    ("Ks", np.float32), ("Shi", np.float32), ("atten_scale", np.float32), ("atten_exponent", np.float32),
+    ("lobe_type", np.float32, (4,)), ("lobe_g", np.float32, (4,)), ("lobe_w", np.float32, (4,)),
+    ("occ", np.int32, (3,)), ("occ_offset", np.int32),
 ])
-assert VOLUME_DTYPE.itemsize == 16 * 16  # sizeof(Volume) in kernels/common.h
+assert VOLUME_DTYPE.itemsize == 256  # sizeof(Volume) in kernels/common.h
 OCC_BRICK = 8  # kernels/common.h
 
 
@@ -30,17 +33,17 @@ def pack_volume(vol: Volume, offset: int, occ_offset: int) -> np.ndarray:
     occ_offset: index of brick (0,0,0) in the concatenated occupancy grids."""
     m = vol.material
     rec = np.zeros((), VOLUME_DTYPE)
-    rec["w2i"] = vol.world_to_index()
-    rec["i2w"] = vol.index_to_world()
-    lo, hi = vol.world_bounds()
-    rec["wmin"] = (*lo, vol.voxel_size.min())
-    rec["wmax"] = (*hi, BLENDS[m.blend])
-    rec["dims"] = (*vol.dims, offset)
-    rec["albedo"] = (*m.albedo, m.sigma_t)
-    rec["emission"] = (*m.emission, m.Kd)
-    rec["surf"] = (m.Ks, m.Shi, m.attenuation.scale, m.attenuation.exponent)
+    rec["w2i"] = vol.world_to_index().ravel()
+    rec["i2w"] = vol.index_to_world().ravel()
+    rec["wmin"], rec["wmax"] = vol.world_bounds()
+    rec["voxel"] = vol.voxel_size.min()
+    rec["blend"] = BLENDS[m.blend]
+    rec["dims"], rec["offset"] = vol.dims, offset
+    rec["albedo"], rec["sigma_t"] = m.albedo, m.sigma_t
+    rec["emission"], rec["Kd"], rec["Ks"], rec["Shi"] = m.emission, m.Kd, m.Ks, m.Shi
+    rec["atten_scale"], rec["atten_exponent"] = m.attenuation.scale, m.attenuation.exponent
     rec["lobe_type"], rec["lobe_g"], rec["lobe_w"] = m.phase.packed()
-    rec["occ"] = (*occupancy_dims(vol), occ_offset)
+    rec["occ"], rec["occ_offset"] = occupancy_dims(vol), occ_offset
     return rec
 
 

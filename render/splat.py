@@ -14,10 +14,11 @@ overlapping particles add. F is a polynomial in q = d^2 / R^2: no sqrt, no exp.
 
 The kernel (kernels/splat.cl) gathers: the grid is cut into bricks of ROW x BRICK_Y x
 BRICK_Z voxels; the host lists, per brick, the particles whose support box touches it
-(NumPy: expand to (particle, brick) pairs, stable sort by brick); one work-item owns one
-row of ROW voxels along x, holds them in a float16 and loops over its brick's list. Each
-voxel has one owner, so no atomics; the noise factor is computed once per row, and only
-for rows that some particle reaches.
+(NumPy: expand to (particle, brick) pairs, radix-sort them by brick); one work-item owns a
+brick, accumulates its rows of ROW voxels in private float16s while looping over the
+brick's list (visiting only the rows inside each particle's support), and writes every
+voxel once: no atomics. The noise factor 1 / (1 + a n)^2 is computed once per voxel, and
+only in rows that some particle reaches.
 """
 from __future__ import annotations
 
@@ -27,9 +28,16 @@ from ..phenomena.noise import sample_tile
 from .scene import DensityProvider
 
 ROW = 16          # voxels per work-item along x: one float16 (kernels/splat.cl)
-BRICK_Y = 8       # rows per brick along y and z: one work-group per brick
+BRICK_Y = 8       # rows per brick along y and z (powers of two): one work-item per brick
 BRICK_Z = 8
+BRICK_SHIFTS = np.log2([ROW, BRICK_Y, BRICK_Z]).astype(np.int32)  # x, y, z
 SPLAT_FILE, SPLAT_KERNEL = "splat.cl", "splat_metaballs"
+
+
+def falloff(q):
+    """F(q) = (1 - q)^3 for q < 1, else 0, with q = (distance / radius)^2: 1 at the centre,
+    0 with zero slope at the radius."""
+    return np.maximum(1.0 - np.asarray(q, np.float64), 0.0) ** 3
 
 
 def _split_affine(world_to_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,20 +82,22 @@ class MetaballGrid(DensityProvider):
         return self.particles[:, 3].astype(np.float64) * (1.0 + self.amplitude)
 
     def _voxel_ranges(self, world_to_index):
-        """Per particle, the inclusive voxel index ranges lo, hi : (N, 3) int64 (x, y, z)
-        holding every voxel centre within its support, clipped to the grid."""
+        """Per particle: centre in voxel index space (N, 3) float64 and the inclusive voxel
+        ranges lo, hi : (N, 3) int32 (x, y, z) holding every voxel centre within its
+        support, clipped to the grid (empty where hi < lo)."""
         lin, off = _split_affine(world_to_index)
-        c = self.particles[:, :3].astype(np.float64) @ lin.T + off
+        # einsum: numpy's matmul of (N, 3) by (3, 3) is ten times slower
+        c = np.einsum("ij,kj->ik", self.particles[:, :3].astype(np.float64), lin) + off
         # a sphere of radius R spans R * |row k of the linear part| along index axis k
         e = self.support[:, None] * np.linalg.norm(lin, axis=1)[None, :]
         dims = np.array(self.shape[::-1])
-        lo = np.maximum(np.ceil(c - e), 0).astype(np.int64)
-        hi = np.minimum(np.floor(c + e), dims - 1).astype(np.int64)
+        lo = np.maximum(np.ceil(c - e), 0).astype(np.int32)
+        hi = np.minimum(np.floor(c + e), dims - 1).astype(np.int32)
         return c, lo, hi
 
     def noise_factor(self, world: np.ndarray) -> np.ndarray:
         """1 / (1 + a n(x))^2 at world points (..., 3), float64 (the q multiplier)."""
-        u = world @ self.noise_to_tile[:, :3].T + self.noise_to_tile[:, 3]
+        u = np.einsum("...j,kj->...k", world, self.noise_to_tile[:, :3]) + self.noise_to_tile[:, 3]
         return 1.0 / (1.0 + self.amplitude * sample_tile(self.tile, u)) ** 2
 
     def to_array(self, world_to_index: np.ndarray) -> np.ndarray:
@@ -107,7 +117,7 @@ class MetaballGrid(DensityProvider):
         def world_of(kz, jy, ix_):
             idx = np.stack(np.broadcast_arrays(ix_[None, None, :], jy[None, :, None],
                                                kz[:, None, None]), axis=-1).astype(np.float64)
-            return (idx - off) @ i2w.T
+            return np.einsum("...j,kj->...k", idx - off, i2w)
 
         # noise factor per voxel, a z-slab at a time to bound memory
         g = np.empty(self.shape)
@@ -120,46 +130,58 @@ class MetaballGrid(DensityProvider):
             pos = world_of(iz[z0:z1], iy[y0:y1], ix[x0:x1])
             cx, cy, cz, r, w = self.particles[i].astype(np.float64)
             d2 = (pos[..., 0] - cx) ** 2 + (pos[..., 1] - cy) ** 2 + (pos[..., 2] - cz) ** 2
-            t = np.maximum(1.0 - d2 / (r * r) * g[z0:z1, y0:y1, x0:x1], 0.0)
-            out[z0:z1, y0:y1, x0:x1] += w * t ** 3
+            out[z0:z1, y0:y1, x0:x1] += w * falloff(d2 / (r * r) * g[z0:z1, y0:y1, x0:x1])
         return out.astype(np.float32)
 
     def bin(self, world_to_index: np.ndarray):
         """Host binning for the kernel.
 
         Returns records : (M, 8) float32 per particle touching the grid (centre in voxel
-        index x, y, z; support^2, 1/r^2 (world units); weight; 0, 0), brick_start :
+        index x, y, z; support^2, 1/r^2, weight, support (world units); 0), brick_start :
         (nbricks + 1,) int32 and items : (pairs,) int32 (record indices, brick by brick,
-        bricks x fastest), and the brick counts (nbx, nby, nbz).
+        bricks x fastest; in record order within a brick), and the brick counts
+        (nbx, nby, nbz).
         """
         c, lo, hi = self._voxel_ranges(world_to_index)
         live = np.flatnonzero(np.all(hi >= lo, axis=1))
-        nz, ny, nx = self.shape
-        size = np.array([ROW, BRICK_Y, BRICK_Z])
-        nb = -(-np.array([nx, ny, nz]) // size)
-        b0, b1 = lo[live] // size, hi[live] // size
-        ext = b1 - b0 + 1
-        count = ext.prod(axis=1)
-        pid = np.repeat(np.arange(live.size), count)
-        # k-th brick of a particle's box, x fastest
-        k = np.arange(pid.size) - np.repeat(np.cumsum(count) - count, count)
-        e, b = ext[pid], b0[pid]
-        bx = b[:, 0] + k % e[:, 0]
-        k //= e[:, 0]
-        by = b[:, 1] + k % e[:, 1]
-        bz = b[:, 2] + k // e[:, 1]
-        brick = (bz * nb[1] + by) * nb[0] + bx
-        order = np.argsort(brick, kind="stable")
-        items = pid[order].astype(np.int32)
-        start = np.zeros(int(nb.prod()) + 1, np.int64)
-        np.cumsum(np.bincount(brick, minlength=int(nb.prod())), out=start[1:])
+        # shifts: much cheaper than numpy's integer division
+        sh = BRICK_SHIFTS
+        nb = (np.array(self.shape[::-1], np.int32) + (1 << sh) - 1) >> sh
+        b0 = lo[live] >> sh
+        ext = (hi[live] >> sh) - b0 + 1
+        first = (b0[:, 2] * nb[1] + b0[:, 1]) * nb[0] + b0[:, 0]
+        # particles with the same brick-box shape (a few tens of shapes) expand together:
+        # brick ids = first brick + the shape's brick offsets
+        shape_id = (ext[:, 2].astype(np.int64) * (nb[1] + 1) + ext[:, 1]) * (nb[0] + 1) + ext[:, 0]
+        shapes, group = np.unique(shape_id, return_inverse=True)
+        by_group = np.argsort(group, kind="stable")
+        bounds = np.searchsorted(group[by_group], np.arange(len(shapes) + 1))
+        bricks, owners = [], []
+        for g in range(len(shapes)):
+            sel = by_group[bounds[g]:bounds[g + 1]]
+            ex, ey, ez = ext[sel[0]]
+            offs = ((np.arange(ez)[:, None, None] * nb[1] + np.arange(ey)[None, :, None]) * nb[0]
+                    + np.arange(ex)[None, None, :]).ravel()
+            bricks.append((first[sel][:, None] + offs[None, :]).ravel())
+            owners.append(np.repeat(sel.astype(np.int32), offs.size))
+        brick = np.concatenate(bricks) if bricks else np.zeros(0, np.int32)
+        owner = np.concatenate(owners) if owners else np.zeros(0, np.int32)
+        total = int(nb.prod())
+        # a stable sort of 16-bit keys is a radix sort: several times faster than int32
+        keys = brick.astype(np.uint16 if total <= 2**16 else np.int32)
+        order = np.argsort(keys, kind="stable")
+        items = owner[order]
+        start = np.zeros(total + 1, np.int32)
+        np.cumsum(np.bincount(brick, minlength=total), out=start[1:])
         p = self.particles[live].astype(np.float64)
+        sup = self.support[live]
         rec = np.zeros((live.size, 8), np.float32)
         rec[:, :3] = c[live]
-        rec[:, 3] = self.support[live] ** 2
+        rec[:, 3] = sup ** 2
         rec[:, 4] = 1.0 / p[:, 3] ** 2
         rec[:, 5] = p[:, 4]
-        return rec, start.astype(np.int32), items, tuple(int(v) for v in nb)
+        rec[:, 6] = sup
+        return rec, start, items, tuple(int(v) for v in nb)
 
     def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0):
         """Splat on the device. Returns a cl.Buffer of nz*ny*nx float32 (x fastest): ``out``
@@ -188,12 +210,13 @@ class MetaballGrid(DensityProvider):
 
         if out is None:
             out = gpu.empty(4 * nz * ny * nx)
-        knl = gpu.kernel(SPLAT_FILE, SPLAT_KERNEL)
-        args = (out, np.int32(offset), dev(rec), dev(start), dev(items), dev(self.tile),
-                np.int32(n.bit_length() - 1), rows[0], rows[1], rows[2], np.float32(self.amplitude),
-                np.array([*voxel, 0], np.float32), np.array([nx, ny, nz, 0], np.int32),
-                np.array([nb[0], nb[1], BRICK_Y, BRICK_Z], np.int32))
-        knl.set_args(*args)
-        cl.enqueue_nd_range_kernel(gpu.queue, knl, (nb[0], nb[1] * BRICK_Y, nb[2] * BRICK_Z),
-                                   (1, BRICK_Y, BRICK_Z))
+        knl = gpu.kernel(SPLAT_FILE, SPLAT_KERNEL, {"BRICK_Y": BRICK_Y, "BRICK_Z": BRICK_Z})
+        # the input buffers must stay referenced until enqueued: set_args does not keep them
+        inputs = [dev(rec), dev(start), dev(items), dev(self.tile)]
+        knl.set_args(out, np.int32(offset), *inputs, np.int32(n.bit_length() - 1), rows[0], rows[1],
+                     rows[2], np.float32(self.amplitude), np.array([*voxel, 0], np.float32),
+                     np.array([nx, ny, nz, 0], np.int32), np.array(nb[:2], np.int32))
+        # one work-item per brick, no local cooperation; a fixed local size means one JIT
+        # for every grid size
+        cl.enqueue_nd_range_kernel(gpu.queue, knl, nb, (1, 1, 1))
         return out

@@ -94,7 +94,8 @@ class LightSweep:
         self.gpu = gpu
         self.k_init = gpu.kernel("sweep.cl", "sweep_init")
         self.k_border = gpu.kernel("sweep.cl", "sweep_border")
-        self.k_slice = gpu.kernel("sweep.cl", "sweep_slice")
+        self.k_directional = gpu.kernel("sweep.cl", "sweep_slice_directional")
+        self.k_point = gpu.kernel("sweep.cl", "sweep_slice_point")
         self.k_writeback = gpu.kernel("sweep.cl", "sweep_writeback")
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray):
@@ -127,22 +128,35 @@ class LightSweep:
                 write_t = use_global and v.material.occludes
                 lidx = light_in_index_space(lpos, v)
                 for axis, sign, owned in sweep_passes(lpos, v):
-                    nu, nv = (int(v.dims[b]) for b in plane_axes(axis))
+                    ub, vb = plane_axes(axis)
+                    nu, nv = int(v.dims[ub]), int(v.dims[vb])
+                    stride = np.array([1, v.dims[0], v.dims[0] * v.dims[1]])
+                    e = np.eye(4, dtype=np.float32)
+                    ties = int(ub < axis) | (int(vb < axis) << 1)
                     (pt, pe), (ct, ce) = planes[:2], planes[2:]
                     ks = slice_order(lpos, v, axis, sign)
+                    full = (round_up((nu + 2) * (nv + 2), 64),)
                     # the plane before the first slice is the box face, all from the global buffer
-                    self.k_border(q, (round_up((nu + 2) * (nv + 2), 64),), (64,), d_records, np.int32(vi),
-                                  pt, pe, np.int32(axis), np.float32(ks[0] - 0.5 * sign), np.int32(1),
-                                  lpos, *gargs)
+                    self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
+                                  np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
                     if not use_global:  # borders stay 1: fill the other plane once too
-                        self.k_border(q, (round_up((nu + 2) * (nv + 2), 64),), (64,), d_records,
-                                      np.int32(vi), ct, ce, np.int32(axis), np.float32(0), np.int32(1),
-                                      lpos, *gargs)
+                        self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
+                                      np.float32(0), np.int32(1), lpos, *gargs)
                     for j, k in enumerate(ks):
-                        self.k_slice(q, (round_up(nu, 16), round_up(nv, 4)), (16, 4), d_records,
-                                     np.int32(vi), d_rho, d_shaded, d_t, np.int32(write_t), pt, pe, ct, ce,
-                                     np.int32(axis), np.int32(k), np.int32(sign), np.int32(j == 0),
-                                     np.int32(owned), lpos, lpow, lidx, eye4)
+                        first = j == 0
+                        strides = np.array([stride[ub], stride[vb], k * stride[axis], ties], np.int32)
+                        ea = e[axis].copy()
+                        ea[3] = k
+                        common = (d_records, np.int32(vi), d_rho, d_shaded, d_t, np.int32(write_t),
+                                  pt, pe, ct, ce, np.int32(first), strides, ea, e[ub], e[vb])
+                        if lidx[3] == 0:
+                            back = 0.5 if first else 1.0
+                            la = abs(float(lidx[axis]))
+                            seg = back * np.linalg.norm(v.index_to_world()[:, :3] @ lidx[:3]) / la
+                            shift = np.array([-lidx[ub] * back / la, -lidx[vb] * back / la, seg, 0], np.float32)
+                            self.k_directional(q, (nu, nv), None, *common, shift, lpos, lpow, eye4)
+                        else:
+                            self.k_point(q, (nu, nv), None, *common, lidx, lpos, lpow, eye4)
                         if use_global:
                             self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
                                           np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),

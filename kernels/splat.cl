@@ -1,0 +1,121 @@
+// Metaball splat, gather form: density definition and host binning in
+// skyfire/render/splat.py. One work-item owns one brick of BRICK_Y x BRICK_Z rows of ROW
+// voxels along x, accumulates them in private float16s while looping over the particles
+// binned to its brick, and writes each voxel once: no atomics. PoCL runs loops scalar per
+// work-item, so each row is explicit SIMD. For each particle only the rows inside its
+// support are visited (y span from the z offset), so no work is spent on missed rows.
+// BRICK_Y, BRICK_Z : -D from splat.py (they size the private arrays).
+// float16 on AVX2 hosts: clang warns that the vector ABI differs from AVX-512; harmless
+#pragma clang diagnostic ignored "-Wpsabi"
+
+#define ROW 16
+#define ROWS (BRICK_Y * BRICK_Z)
+#define LANES ((float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
+
+// 1 / (1 + a n)^2 for the ROW voxels of a row, n looked up at tile coordinates u0 + i du:
+// coordinates and weights as vectors, the 8 corner fetches per voxel as scalar loads
+inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0, float3 du,
+                                float amplitude) {
+    int mask = (1 << shift) - 1;
+    float16 ux = u0.x + LANES * du.x, uy = u0.y + LANES * du.y, uz = u0.z + LANES * du.z;
+    float16 cx = floor(ux), cy = floor(uy), cz = floor(uz);
+    float16 fx = ux - cx, fy = uy - cy, fz = uz - cz;
+    int16 x0 = convert_int16(cx) & mask;  // two's complement: & wraps negatives too
+    int16 y0 = convert_int16(cy) & mask, z0 = convert_int16(cz) & mask;
+    int16 x1 = (x0 + 1) & mask;
+    int16 y1 = ((y0 + 1) & mask) << shift, z1 = ((z0 + 1) & mask) << (2 * shift);
+    y0 <<= shift;
+    z0 <<= 2 * shift;
+    int r00[ROW], r01[ROW], r10[ROW], r11[ROW], xa[ROW], xb[ROW];
+    vstore16(z0 + y0, 0, r00);
+    vstore16(z0 + y1, 0, r01);
+    vstore16(z1 + y0, 0, r10);
+    vstore16(z1 + y1, 0, r11);
+    vstore16(x0, 0, xa);
+    vstore16(x1, 0, xb);
+    float v[8][ROW];
+    for (int i = 0; i < ROW; ++i) {
+        v[0][i] = tile[r00[i] + xa[i]];
+        v[1][i] = tile[r00[i] + xb[i]];
+        v[2][i] = tile[r01[i] + xa[i]];
+        v[3][i] = tile[r01[i] + xb[i]];
+        v[4][i] = tile[r10[i] + xa[i]];
+        v[5][i] = tile[r10[i] + xb[i]];
+        v[6][i] = tile[r11[i] + xa[i]];
+        v[7][i] = tile[r11[i] + xb[i]];
+    }
+    float16 a = mix(vload16(0, v[0]), vload16(0, v[1]), fx);
+    float16 b = mix(vload16(0, v[2]), vload16(0, v[3]), fx);
+    float16 c = mix(vload16(0, v[4]), vload16(0, v[5]), fx);
+    float16 d = mix(vload16(0, v[6]), vload16(0, v[7]), fx);
+    float16 s = 1.0f + amplitude * mix(mix(a, b, fy), mix(c, d, fy), fz);
+    return 1.0f / (s * s);
+}
+
+// density: output, nx*ny*nz floats (x fastest) from float index `offset` on.
+// records: per particle (cx, cy, cz voxel index; support^2, 1/r^2, weight, support in world
+// units; -). noise_x/y/z: rows of the affine voxel index -> tile cells. voxel: world size of
+// a voxel along x, y, z. dims: nx, ny, nz. nbricks: bricks along x, y.
+__kernel void splat_metaballs(__global float *density, int offset,
+                              __global const float8 *records,
+                              __global const int *brick_start, __global const int *brick_items,
+                              __global const float *tile, int tile_shift,
+                              float4 noise_x, float4 noise_y, float4 noise_z, float amplitude,
+                              float4 voxel, int4 dims, int2 nbricks) {
+    int bx = get_global_id(0), by = get_global_id(1), bz = get_global_id(2);
+    int b = (bz * nbricks.y + by) * nbricks.x + bx;
+    int x0 = bx * ROW, y0 = by * BRICK_Y, z0 = bz * BRICK_Z;
+    int y1 = min(y0 + BRICK_Y, dims.y) - 1, z1 = min(z0 + BRICK_Z, dims.z) - 1;
+    float16 xs = LANES + (float)x0;
+    float3 du = (float3)(noise_x.x, noise_y.x, noise_z.x);
+    float16 acc[ROWS], g[ROWS];
+    bool ready[ROWS];  // noise factor of the row computed (lazily: only rows some particle reaches)
+    for (int r = 0; r < ROWS; ++r) {
+        acc[r] = 0.0f;
+        g[r] = 1.0f;
+        ready[r] = amplitude == 0.0f;
+    }
+    int end = brick_start[b + 1];
+    for (int k = brick_start[b]; k < end; ++k) {
+        float8 p = records[brick_items[k]];
+        int za = max(z0, (int)ceil(p.s2 - p.s6 / voxel.z));
+        int zc = min(z1, (int)floor(p.s2 + p.s6 / voxel.z));
+        float16 dx = (xs - p.s0) * voxel.x;
+        float16 dx2 = dx * dx;
+        for (int z = za; z <= zc; ++z) {
+            float dz = ((float)z - p.s2) * voxel.z;
+            float rem = p.s3 - dz * dz;  // support^2 left for y
+            if (rem <= 0.0f)
+                continue;
+            float ry = sqrt(rem) / voxel.y;
+            int ya = max(y0, (int)ceil(p.s1 - ry));
+            int yc = min(y1, (int)floor(p.s1 + ry));
+            for (int y = ya; y <= yc; ++y) {
+                float dy = ((float)y - p.s1) * voxel.y;
+                int r = (z - z0) * BRICK_Y + (y - y0);
+                if (!ready[r]) {
+                    float3 i0 = (float3)(x0, y, z);
+                    float3 u0 = (float3)(dot(noise_x.xyz, i0) + noise_x.w, dot(noise_y.xyz, i0) + noise_y.w,
+                                         dot(noise_z.xyz, i0) + noise_z.w);
+                    g[r] = row_noise_factor(tile, tile_shift, u0, du, amplitude);
+                    ready[r] = true;
+                }
+                float16 t = fmax(1.0f - (dx2 + (dy * dy + dz * dz)) * p.s4 * g[r], 0.0f);
+                acc[r] += p.s5 * (t * t * t);
+            }
+        }
+    }
+    for (int z = z0; z <= z1; ++z)
+        for (int y = y0; y <= y1; ++y) {
+            float16 a = acc[(z - z0) * BRICK_Y + (y - y0)];
+            __global float *dst = density + offset + ((size_t)z * dims.y + y) * dims.x + x0;
+            if (x0 + ROW <= dims.x) {
+                vstore16(a, 0, dst);
+            } else {
+                float s[ROW];
+                vstore16(a, 0, s);
+                for (int i = 0; i < dims.x - x0; ++i)
+                    dst[i] = s[i];
+            }
+        }
+}
