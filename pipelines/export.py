@@ -30,6 +30,8 @@ import OpenImageIO as oiio
 from skyfire import __version__
 
 EXR_DTYPES = ("half", "float")
+# OpenEXR's lossless codecs; "zip" is what compositors default to, "none" the fastest to write
+EXR_COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "pxr24")
 DEFAULT_PATTERN = "out/frame.####.exr"
 _FRAME_RUN = re.compile(r"#+")
 
@@ -44,6 +46,8 @@ class OutputSettings:
     dtype : EXR pixel type, "half" or "float".
     overwrite : replace existing outputs (otherwise an existing output is an error).
     exposure : PNG preview exposure in stops (the EXR is never scaled).
+    compression : EXR codec, one of EXR_COMPRESSIONS (all lossless; "pxr24" rounds float to
+        24 bits).
     """
 
     path: Path = Path(DEFAULT_PATTERN)
@@ -51,6 +55,7 @@ class OutputSettings:
     dtype: str = "half"
     overwrite: bool = False
     exposure: float = 0.0
+    compression: str = "zip"
 
     def __post_init__(self):
         object.__setattr__(self, "path", Path(self.path))
@@ -60,6 +65,8 @@ class OutputSettings:
             raise ValueError(f"'path' must end in .exr, got '{self.path}'")
         if self.dtype not in EXR_DTYPES:
             raise ValueError(f"'dtype' must be one of {list(EXR_DTYPES)}, got {self.dtype!r}")
+        if self.compression not in EXR_COMPRESSIONS:
+            raise ValueError(f"'compression' must be one of {list(EXR_COMPRESSIONS)}, got {self.compression!r}")
         if not np.isfinite(self.exposure):
             raise ValueError(f"'exposure' must be a finite number of stops, got {self.exposure}")
 
@@ -75,7 +82,8 @@ class OutputSettings:
     def write(self, frame: int, rgba: np.ndarray, metadata: dict | None = None) -> list[Path]:
         """Write ``frame``'s EXR (with ``metadata``) and PNG preview; returns their paths."""
         exr, *png = self.paths(frame)
-        written = [write_exr(exr, rgba, dtype=self.dtype, metadata=metadata, overwrite=self.overwrite)]
+        written = [write_exr(exr, rgba, dtype=self.dtype, metadata=metadata, overwrite=self.overwrite,
+                             compression=self.compression)]
         written += [write_png(p, rgba, exposure=self.exposure, overwrite=self.overwrite) for p in png]
         return written
 
@@ -158,7 +166,7 @@ def _oiio_write(filename: str, spec: "oiio.ImageSpec", pixels: np.ndarray) -> No
 
 
 def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | None = None,
-              overwrite: bool = False) -> Path:
+              overwrite: bool = False, compression: str = "zip") -> Path:
     """Write premultiplied linear RGBA, (H, W, 4) float32, as an OpenEXR file of ``dtype``
     ("half" or "float") pixels; ``metadata`` values (int, float, str or number arrays)
     become header attributes. Returns the path."""
@@ -166,7 +174,9 @@ def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | N
         raise ValueError(f"'dtype' must be one of {list(EXR_DTYPES)}, got {dtype!r}")
     rgba = _check_rgba(rgba)
     spec = oiio.ImageSpec(rgba.shape[1], rgba.shape[0], 4, dtype)
-    spec.attribute("compression", "zip")
+    if compression not in EXR_COMPRESSIONS:
+        raise ValueError(f"'compression' must be one of {list(EXR_COMPRESSIONS)}, got {compression!r}")
+    spec.attribute("compression", compression)
     for name, value in (metadata or {}).items():
         _set_attribute(spec, name, value)
     return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, rgba), overwrite)

@@ -1,0 +1,191 @@
+"""``skyfire bench``: speed against accuracy, measured side by side in one run.
+
+``skyfire bench core`` renders a cloud-like 256^3 grid lit by one sun at 500x424 and
+1600x1200 with the paper's method (``zbuffer``) and prints the time of each stage, the
+time of the brute-force reference (``raytrace``) at matched sampling, their ratio, and the
+relative RMS error of ``zbuffer`` against a converged ``raytrace``; then it charts time
+against error over the settings that trade one for the other (PNG and JSON in --out).
+
+The reference is far too slow to trace every pixel of every setting, so it traces a
+regular lattice of pixels: its per-ray cost does not depend on the image size, so the
+full-frame time is that cost times the pixel count (said so in the output), and errors
+are measured on those pixels, where ``zbuffer``'s image is read at the same pixel centres.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SIZES = ((500, 424), (1600, 1200))
+TARGETS = {"zbuffer_1600_s": 0.5, "hd_over_sd": 1.5, "speedup": 100.0, "rrms": 0.02}
+
+
+def lattice(width: int, height: int, count: int) -> np.ndarray:
+    """(n, 2) float32 pixel centres on a regular lattice of about `count` pixels."""
+    stride = max(1, int(np.sqrt(width * height / count)))
+    y, x = np.mgrid[stride // 2:height:stride, stride // 2:width:stride]
+    return np.stack([x.ravel() + 0.5, y.ravel() + 0.5], 1).astype(np.float32)
+
+
+def at_pixels(rgba: np.ndarray, px: np.ndarray) -> np.ndarray:
+    return rgba[px[:, 1].astype(int), px[:, 0].astype(int)]
+
+
+def rrms(a: np.ndarray, b: np.ndarray) -> float:
+    """Relative RMS error of radiance (RGB) of a against b."""
+    return float(np.sqrt(((a[..., :3] - b[..., :3]) ** 2).mean()) / np.sqrt((b[..., :3] ** 2).mean()))
+
+
+def core_scene(n: int, width: int, height: int):
+    from skyfire.phenomena.fields import fractal_blob
+    from skyfire.render import Camera, DirectionalLight, Material, Scene, Volume
+    vol = Volume(fractal_blob((n, n, n), seed=1), [-1, -1, -1], [1, 1, 1],
+                 Material(sigma_t=20.0, albedo=0.95, phase={"type": "hg", "g": 0.5}), name="cloud")
+    return Scene(Camera([0, 0.3, -3.5], [0, 0, 0], fov_y=40, width=width, height=height), [vol],
+                 [DirectionalLight([0.5, -1, 0.4], [3, 3, 3])], background=[0.3, 0.4, 0.6])
+
+
+def timed_frames(renderer, scene, settings, runs: int, export_dir: Path | None = None):
+    """Median stage times over `runs` frames (after one warm-up), and the last frame."""
+    from skyfire.pipelines.export import write_exr
+    renderer.render(scene, settings)
+    rows = []
+    for i in range(runs):
+        f = renderer.render(scene, settings)
+        t = dict(f.timings)
+        if export_dir is not None:
+            t0 = time.perf_counter()
+            write_exr(export_dir / f"bench.{i}.exr", f.rgba, metadata={"skyfire:bench": 1}, overwrite=True)
+            t["export"] = time.perf_counter() - t0
+            t["total"] += t["export"]
+        rows.append(t)
+    return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}, f
+
+
+def run_core(args) -> dict:
+    from skyfire.render import Renderer, RenderSettings
+    renderer = Renderer(args.device)
+    print(f"device: {renderer.description}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = {"device": renderer.description, "grid": args.size, "runs": args.runs, "sizes": {}}
+    default = RenderSettings()
+    with tempfile.TemporaryDirectory() as tmp:
+        for (w, h) in SIZES:
+            scene = core_scene(args.size, w, h)
+            t_zb, frame = timed_frames(renderer, scene, default, args.runs, Path(tmp))
+            px = lattice(w, h, args.rays)
+            matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
+            # the kernel's time only: the upload is the same for both methods
+            per_ray = renderer.render(scene, matched, pixels=px).timings["raytrace"] / len(px)
+            ref_px = px[:: max(1, len(px) // args.reference_rays)]
+            converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
+            ref = renderer.render(scene, converged, pixels=ref_px).rgba
+            row = {"zbuffer": t_zb, "composite_resolution": frame.metadata["composite_resolution"],
+                   "raytrace_per_ray_s": per_ray, "raytrace_frame_s": per_ray * w * h,
+                   "raytrace_rays_traced": len(px),
+                   "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref),
+                   "reference_rays": len(ref_px)}
+            row["raytrace_frame_s"] += t_zb["upload"]
+            row["speedup"] = row["raytrace_frame_s"] / (t_zb["total"] - t_zb["export"])
+            report["sizes"][f"{w}x{h}"] = row
+            stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
+            print(f"{w}x{h} zbuffer: {stages}  (composited at {row['composite_resolution'][0]}x"
+                  f"{row['composite_resolution'][1]})")
+            print(f"{w}x{h} raytrace at matched sampling: {per_ray * 1e6:.0f} us/ray x {w * h} pixels + upload = "
+                  f"{row['raytrace_frame_s']:.1f} s (timed on {len(px)} rays); zbuffer (without export) is "
+                  f"{row['speedup']:.0f}x faster")
+            print(f"{w}x{h} zbuffer relative RMS error vs raytrace (step {args.converged_step}): "
+                  f"{row['rrms_vs_converged'] * 100:.2f} % on {len(ref_px)} pixels")
+        report["chart"] = chart(renderer, args, out)
+    sd, hd = report["sizes"]["500x424"], report["sizes"]["1600x1200"]
+    def render_only(row):
+        return row["zbuffer"]["total"] - row["zbuffer"]["export"]
+
+    checks = {
+        f"zbuffer 1600x1200 under {TARGETS['zbuffer_1600_s']} s with export": hd["zbuffer"]["total"] < TARGETS["zbuffer_1600_s"],
+        f"1600x1200 at most {TARGETS['hd_over_sd']}x 500x424, with export": hd["zbuffer"]["total"] <= TARGETS["hd_over_sd"] * sd["zbuffer"]["total"],
+        f"1600x1200 at most {TARGETS['hd_over_sd']}x 500x424, render only": render_only(hd) <= TARGETS["hd_over_sd"] * render_only(sd),
+        f"at least {TARGETS['speedup']:.0f}x faster than raytrace": min(sd["speedup"], hd["speedup"]) >= TARGETS["speedup"],
+        f"relative RMS error under {TARGETS['rrms'] * 100:.0f} %": max(sd["rrms_vs_converged"], hd["rrms_vs_converged"]) < TARGETS["rrms"],
+    }
+    print(f"1600x1200 / 500x424 frame time: {hd['zbuffer']['total'] / sd['zbuffer']['total']:.2f} with export, "
+          f"{render_only(hd) / render_only(sd):.2f} render only")
+    for name, ok in checks.items():
+        print(f"target: {name}: {'met' if ok else 'NOT met'}")
+    report["targets"] = {k: bool(v) for k, v in checks.items()}
+    (out / "core.json").write_text(json.dumps(report, indent=2))
+    print(f"wrote {out / 'core.json'} and {out / 'core_speed_accuracy.png'}")
+    return report
+
+
+def chart(renderer, args, out: Path) -> list[dict]:
+    """Time against error at 1600x1200 for zbuffer settings and raytrace steps."""
+    from skyfire.render import RenderSettings
+    w, h = SIZES[1]
+    scene = core_scene(args.size, w, h)
+    ref_px = lattice(w, h, args.reference_rays)
+    ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
+                                                shadow_step=args.converged_step), pixels=ref_px).rgba
+    points = []
+    for ppv in (0.5, 1.0, 1.5, 2.5):
+        for step in (2.0, 1.0, 0.5):
+            s = RenderSettings(pixels_per_voxel=ppv, step=step)
+            t, f = timed_frames(renderer, scene, s, 1)
+            points.append({"method": "zbuffer", "pixels_per_voxel": ppv, "step": step, "seconds": t["total"],
+                           "rrms": rrms(at_pixels(f.rgba, ref_px), ref)})
+    for step in (2.0, 1.0):
+        s = RenderSettings(method="raytrace", step=step, shadow_step=step)
+        f = renderer.render(scene, s, pixels=ref_px)
+        points.append({"method": "raytrace", "step": step, "rrms": rrms(f.rgba, ref),
+                       "seconds": f.timings["raytrace"] / len(ref_px) * w * h + f.timings["upload"]})
+    print("speed against accuracy at 1600x1200 (raytrace times extrapolated from the traced rays):")
+    for p in points:
+        knobs = f"pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" if p["method"] == "zbuffer" \
+            else f"step {p['step']}"
+        print(f"  {p['method']:<8} {knobs:<32} {p['seconds']:8.3f} s  error {p['rrms'] * 100:6.2f} %")
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib not installed (pip install skyfire[bench]): no chart drawn")
+        return points
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for method, marker in (("zbuffer", "o"), ("raytrace", "s")):
+        pts = [p for p in points if p["method"] == method]
+        ax.scatter([p["seconds"] for p in pts], [p["rrms"] * 100 for p in pts], marker=marker, label=method)
+        for p in pts:
+            label = f"ppv {p['pixels_per_voxel']}, step {p['step']}" if method == "zbuffer" else f"step {p['step']}"
+            ax.annotate(label, (p["seconds"], p["rrms"] * 100), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_xlabel("seconds per 1600x1200 frame")
+    ax.set_ylabel(f"relative RMS error vs raytrace step {args.converged_step} (%)")
+    ax.set_title(f"speed against accuracy, {args.size}^3 cloud, one sun")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "core_speed_accuracy.png", dpi=120)
+    return points
+
+
+BENCHES = {"core": run_core}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="skyfire bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("name", choices=sorted(BENCHES))
+    p.add_argument("--device", default=None)
+    p.add_argument("--size", type=int, default=256, help="grid voxels per side")
+    p.add_argument("--runs", type=int, default=3, help="timed frames per measurement (median)")
+    p.add_argument("--rays", type=int, default=2000, help="raytrace rays timed at matched sampling")
+    p.add_argument("--reference-rays", type=int, default=400, help="pixels of the converged reference")
+    p.add_argument("--converged-step", type=float, default=0.5, help="steps of the converged raytrace")
+    p.add_argument("--out", default="bench-out", help="folder for the chart and the JSON report")
+    args = p.parse_args(argv)
+    BENCHES[args.name](args)
+    return 0
