@@ -1,0 +1,563 @@
+"""Clouds as metaball particles (the paper's section 3.1 and figure 6).
+
+A cloud is a set of particles, (N, 5) float32 columns x, y, z, radius, weight (world
+units; weight = peak density), each a soft sphere whose radius is perturbed by 3D noise.
+The density they make (``skyfire.render.splat``)::
+
+    rho(x) = sum_i w_i * F(|x - c_i|^2 / (r_i * (1 + a * n(x)))^2),  F(q) = (1 - q)^3 on q < 1
+
+so F is 1 at a centre and reaches 0 at the noisy radius with zero slope (C2), and
+overlapping particles add. a = ``noise_amplitude``; n(x) in [-1, 1] is one fBm noise field
+for the whole cloud (below), so every particle reaches at most r_i * (1 + a): its support.
+Scaling the radius (not the density) displaces each particle's edge by a * r_i * n: big
+particles get big lumps and small ones small lumps, and together with the hierarchical
+placement that gives the cauliflower edges of cumulus.
+
+Noise field: a periodic fBm tile (:func:`skyfire.phenomena.noise.fbm_tile`, 2**octaves
+tile cells per coarse lattice cell) looked up in the cloud's own frame::
+
+    u(x, t) = 2**octaves * noise_frequency * M (x - bbox_min - (wind + noise_speed) t) + u0
+
+with M a random rotation and u0 a random offset (both from the seed). Evaluating one field
+in world space, rather than a noise per particle, keeps the cost one lookup per voxel (a
+per-particle lookup would cost one per voxel *and* particle: 75,290 particles overlap many
+times) and makes the edges of overlapping particles move together. Repetition of the
+tile is hidden by the rotation (the tile's period lattice is oblique to the box and the
+grid) and by the frequency being a free real number, not a divisor of the box. With the
+default frequency (one coarse cell per largest radius) a 64^3, 4-octave tile repeats every
+4 largest radii: 0.8 world units in the default box, two to three periods across the
+default cumulus, along oblique directions and under the particles' own structure;
+``noise_size = 128`` doubles the period.
+
+Animation (frame = pure function of the parameters and time t in seconds): particles drift
+by ``wind * t`` (world units per second), radii scale by ``exp(growth * t)``, and the noise
+pattern moves through the cloud at ``noise_speed`` (world units per second; a number means
+rising, (0, s, 0)), so edges boil while the cloud drifts. The volume's box drifts with the
+wind, so the cloud stays inside its grid.
+
+Placements (``placement``), each seeded and reproducible, looked up in :data:`PLACEMENTS`:
+"cumulus" (hierarchical heap with a flat base), "mesh" (fill a closed mesh), "file" (an
+explicit particle array). Generated particles keep their support inside the box.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..render.scene import Material, Volume, _vec3
+from .noise import fbm_tile
+
+DEFAULT_COUNT = 75290  # the paper's figure 6 cloud
+DEFAULT_RESOLUTION = 128
+MESH_VOXELS = 96  # cells along the longest axis of the mesh's depth map
+
+# name -> function(cloud, rng) -> (N, 5) float64 particles at time 0
+PLACEMENTS: dict[str, Callable[["Cloud", np.random.Generator], np.ndarray]] = {}
+
+
+def placement(name: str):
+    """Register a placement method under ``name``."""
+    def register(fn):
+        PLACEMENTS[name] = fn
+        return fn
+    return register
+
+
+@dataclass
+class Cloud:
+    """Metaball cloud; the field names are the keys of a ``[[volumes]] type = "cloud"`` table.
+
+    placement : "cumulus", "mesh" or "file" (see the module doc).
+    count : number of particles; None = 75,290 (generated) or the file's count (for "file"
+        it must match when given).
+    seed : seeds the placement, the noise tile and the noise frame.
+    bbox_min, bbox_max : world corners of the cloud's box (its volume's box at t = 0).
+    mesh : path of a closed mesh (any format trimesh reads) for "mesh".
+    file : path of a .npy / .npz (N, 5) particle array for "file".
+    radius : world radius of the largest particles; None = 0.2 * the smallest box extent.
+    levels : particle sizes, radius * radius_ratio**l for l < levels ("cumulus", "mesh").
+    radius_ratio : radius of one level over the one before, in (0, 1).
+    weight : peak density of each generated particle (>= 0).
+    noise_octaves, noise_size : fBm octaves and tile cells per side (power of two).
+    noise_frequency : coarse noise cells per world unit; None = 1 / the largest radius
+        ("file": 1 / its largest radius).
+    noise_amplitude : a in [0, 1), relative radius change at noise +-1.
+    wind : world units per second, 3 numbers. noise_speed : world units per second, a
+        number (rising) or 3 numbers. growth : radius growth rate per second.
+
+    "file" uses none of radius, levels, radius_ratio, weight (the file has them). The box
+    is axis-aligned. Tile and particles are made once per Cloud: keep one Cloud for all
+    frames of an animation.
+    """
+
+    placement: str = "cumulus"
+    count: int | None = None
+    seed: int = 1
+    bbox_min: tuple = (-1.0, 0.0, -1.0)
+    bbox_max: tuple = (1.0, 1.0, 1.0)
+    mesh: str | None = None
+    file: str | None = None
+    radius: float | None = None
+    levels: int = 5
+    radius_ratio: float = 0.5
+    weight: float = 1.0
+    noise_octaves: int = 4
+    noise_size: int = 64
+    noise_frequency: float | None = None
+    noise_amplitude: float = 0.35
+    wind: tuple = (0.0, 0.0, 0.0)
+    noise_speed: float | tuple = 0.0
+    growth: float = 0.0
+
+    def __post_init__(self):
+        if self.placement not in PLACEMENTS:
+            raise ValueError(f"cloud 'placement' must be one of {sorted(PLACEMENTS)}, got {self.placement!r}")
+        self.bbox_min, self.bbox_max = _vec3(self.bbox_min, "bbox_min"), _vec3(self.bbox_max, "bbox_max")
+        if np.any(self.bbox_max <= self.bbox_min):
+            raise ValueError(f"cloud box has zero or negative size: bbox_min {self.bbox_min.tolist()}, "
+                             f"bbox_max {self.bbox_max.tolist()}")
+        if int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError(f"cloud 'seed' must be an integer >= 0, got {self.seed!r}")
+        if self.count is not None and (int(self.count) != self.count or self.count < 1):
+            raise ValueError(f"cloud 'count' must be a positive integer, got {self.count!r}")
+        if int(self.levels) != self.levels or self.levels < 1:
+            raise ValueError(f"cloud 'levels' must be a positive integer, got {self.levels!r}")
+        if not 0.0 < self.radius_ratio < 1.0:
+            raise ValueError(f"cloud 'radius_ratio' must be in (0, 1), got {self.radius_ratio}")
+        for name in ("radius", "noise_frequency"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"cloud '{name}' must be a number > 0, got {v!r}")
+        if not (np.isfinite(self.weight) and self.weight >= 0):
+            raise ValueError(f"cloud 'weight' must be a number >= 0, got {self.weight!r}")
+        if not 0.0 <= self.noise_amplitude < 1.0:
+            raise ValueError(f"cloud 'noise_amplitude' must be in [0, 1), got {self.noise_amplitude}")
+        if not np.isfinite(self.growth):
+            raise ValueError(f"cloud 'growth' must be a finite number, got {self.growth!r}")
+        self.wind = _vec3(self.wind, "wind")
+        speed = self.noise_speed
+        self.noise_speed = _vec3((0.0, speed, 0.0) if np.isscalar(speed) else speed, "noise_speed")
+        for key in ("mesh", "file"):
+            if (getattr(self, key) is not None) != (self.placement == key):
+                raise ValueError(f"cloud '{key}' is given exactly when placement = {key!r} "
+                                 f"(placement {self.placement!r}, {key} {getattr(self, key)!r})")
+        # validates octaves and size now, not at the first frame
+        self._tile = fbm_tile([self.seed, 1], self.noise_size, self.noise_octaves)
+        self._base = None
+
+    @classmethod
+    def keys(cls) -> tuple[str, ...]:
+        """The config keys a Cloud takes."""
+        return tuple(f.name for f in fields(cls))
+
+    # -- sizes --------------------------------------------------------------------------
+    @property
+    def largest_radius(self) -> float:
+        if self.radius is not None:
+            return float(self.radius)
+        return 0.2 * float(np.min(self.bbox_max - self.bbox_min))
+
+    def level_radii(self) -> np.ndarray:
+        """(levels,) float64 world radii, largest first."""
+        return self.largest_radius * self.radius_ratio ** np.arange(self.levels)
+
+    @property
+    def support_scale(self) -> float:
+        """Largest radius reached by a particle, as a multiple of its radius: 1 + a."""
+        return 1.0 + self.noise_amplitude
+
+    def fitted_mesh(self) -> "trimesh.Trimesh":
+        """The "mesh" placement's closed mesh in world units: scaled uniformly and centred
+        into the box less the support of the smallest particles."""
+        import trimesh
+
+        if self.placement != "mesh":
+            raise ValueError(f"cloud 'mesh' is only used by placement 'mesh', not {self.placement!r}")
+        mesh = load_closed_mesh(self.mesh)
+        margin = self.support_scale * self.level_radii()[-1]
+        lo, hi = self.bbox_min + margin, self.bbox_max - margin
+        if np.any(hi <= lo):
+            raise ValueError(f"cloud box {self.bbox_min.tolist()} - {self.bbox_max.tolist()} is smaller than "
+                             f"the support of its smallest particles ({margin:g})")
+        vmin, vmax = mesh.bounds
+        scale = np.min((hi - lo) / np.maximum(vmax - vmin, 1e-300))
+        v = (mesh.vertices - 0.5 * (vmin + vmax)) * scale + 0.5 * (lo + hi)
+        return trimesh.Trimesh(v, mesh.faces, process=False)
+
+    # -- data ---------------------------------------------------------------------------
+    def base_particles(self) -> np.ndarray:
+        """(N, 5) float64 particles at t = 0 (computed once per Cloud)."""
+        if self._base is None:
+            p = PLACEMENTS[self.placement](self, np.random.default_rng([self.seed, 0]))
+            self._base = np.ascontiguousarray(p, np.float64)
+        return self._base
+
+    def particles(self, time: float = 0.0) -> np.ndarray:
+        """(N, 5) float32 x, y, z, radius, weight at ``time`` seconds."""
+        p = self.base_particles().copy()
+        p[:, :3] += self.wind * time
+        p[:, 3] *= np.exp(self.growth * time)
+        return p.astype(np.float32)
+
+    def noise_tile(self) -> np.ndarray:
+        """(n, n, n) float32 periodic fBm tile in [-1, 1], n = noise_size."""
+        return self._tile
+
+    def noise_to_tile(self, time: float = 0.0) -> np.ndarray:
+        """(3, 4) float64 affine: world point -> tile cells at ``time`` (see module doc)."""
+        rng = np.random.default_rng([self.seed, 2])
+        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+        rot = q * np.sign(np.diag(r))
+        if np.linalg.det(rot) < 0:
+            rot[:, 0] = -rot[:, 0]
+        u0 = rng.uniform(0.0, self.noise_size, 3)
+        freq = self.noise_frequency
+        if freq is None:
+            freq = 1.0 / float(self.base_particles()[:, 3].max() if self.placement == "file"
+                               else self.largest_radius)
+        lin = 2.0 ** self.noise_octaves * freq * rot
+        origin = self.bbox_min + (self.wind + self.noise_speed) * time
+        return np.hstack([lin, (u0 - lin @ origin)[:, None]])
+
+    def grid_shape(self, resolution=DEFAULT_RESOLUTION) -> tuple[int, int, int]:
+        """(nz, ny, nx) from ``resolution``: [nx, ny, nz] voxel counts, or one count for the
+        longest box axis (the others in proportion, near-cubic voxels)."""
+        try:
+            r = np.asarray(resolution, np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            r = np.zeros(0)
+        if r.size not in (1, 3) or not np.all((r >= 1) & (r == np.round(r))):
+            raise ValueError(f"cloud 'resolution' must be a positive integer or 3 of them [nx, ny, nz], "
+                             f"got {resolution!r}")
+        ext = self.bbox_max - self.bbox_min
+        dims = (np.maximum(np.rint(r[0] * ext / ext.max()), 1) if r.size == 1 else r).astype(int)
+        return int(dims[2]), int(dims[1]), int(dims[0])
+
+    def density(self, time: float = 0.0, resolution=DEFAULT_RESOLUTION):
+        """The density provider at ``time``: a :class:`skyfire.render.splat.MetaballGrid`
+        of :meth:`grid_shape` (resolution) voxels, for a box of this cloud's size (the
+        particles are in world units: a box that stays at bbox_min/bbox_max sees the cloud
+        drift through it with the wind)."""
+        # imported here: render.splat imports phenomena.noise, a cycle at import time
+        from ..render.splat import MetaballGrid
+
+        return MetaballGrid(self.particles(time), self.grid_shape(resolution), self._tile,
+                            self.noise_to_tile(time), self.noise_amplitude)
+
+    def volume(self, time: float = 0.0, resolution=DEFAULT_RESOLUTION, name: str = "cloud",
+               **material) -> Volume:
+        """The cloud at ``time`` as a :class:`Volume` whose box drifts with the wind
+        (bbox + wind * time), so the cloud stays in its grid; the density is built on the
+        device by the renderer (:meth:`density`). material : keyword arguments of
+        :class:`skyfire.render.scene.Material` (sigma_t, albedo, phase, attenuation, ...)."""
+        shift = self.wind * time
+        return Volume(self.density(time, resolution), self.bbox_min + shift, self.bbox_max + shift,
+                      Material(**material), name=name)
+
+
+def _split(total: int, weights) -> np.ndarray:
+    """Non-negative integers proportional to ``weights`` summing exactly to ``total``
+    (largest remainders)."""
+    w = np.asarray(weights, np.float64)
+    share = total * w / w.sum()
+    n = np.floor(share).astype(np.int64)
+    n[np.argsort(-(share - n), kind="stable")[:total - n.sum()]] += 1
+    return n
+
+
+def _unit_vectors(rng: np.random.Generator, m: int) -> np.ndarray:
+    v = rng.normal(size=(m, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _pack(centres: np.ndarray, radii: np.ndarray, weight: float) -> np.ndarray:
+    return np.column_stack([centres, radii, np.full(len(radii), weight)])
+
+
+# -- cumulus ------------------------------------------------------------------------------
+BURIED = 0.5              # a child centre deeper than this fraction of an earlier radius is hidden
+CHILD_DEPTH = (0.6, 1.0)  # child centre distance from its parent's centre, in parent radii
+UPWARD = 0.5              # fraction of children flipped to the upper hemisphere (cumulus grow up)
+BASE_CUT = 0.2            # the heap grows this fraction of the box height below its floor
+MAX_ROUNDS = 64           # sampling rounds per level before giving up on the preferred sites
+
+
+@placement("cumulus")
+def _cumulus(cloud: Cloud, rng: np.random.Generator) -> np.ndarray:
+    """A flat-based heap grown hierarchically.
+
+    Level 0: a few particles of the largest radius, half on the floor across the dome's
+    footprint, half uniform in a half-ellipsoid dome. Level l: particles of radius
+    radius * ratio**l on the surfaces of random level l-1 particles (between 0.6 and 1
+    parent radii out, three quarters pointing up), not buried deeper than half a radius
+    inside any earlier particle. Counts per level grow as ratio**-3 (each level has the
+    same total particle volume, spread over ever thinner shells: small particles crowd the
+    surface). The heap grows on a floor BASE_CUT of the box height below bbox_min.y; then
+    every particle whose support crosses bbox_min.y is lifted to rest on it, so the bottom
+    slice of the heap, particles of every size, lines one plane: the flat base. The dome
+    is shrunk by the farthest a descendant can reach, so every support stays in the box.
+    """
+    from scipy.spatial import cKDTree  # scipy imports slowly: only when a heap is grown
+
+    count = DEFAULT_COUNT if cloud.count is None else int(cloud.count)
+    radii = cloud.level_radii()
+    k = cloud.support_scale
+    if count < cloud.levels:
+        raise ValueError(f"cumulus 'count' ({count}) must be at least 'levels' ({cloud.levels})")
+    counts = 1 + _split(count - cloud.levels, cloud.radius_ratio ** (-3.0 * np.arange(cloud.levels)))
+    lo, hi = cloud.bbox_min, cloud.bbox_max
+    reach = CHILD_DEPTH[1] * radii[:-1].sum() + k * radii[-1]  # descendant support beyond a level-0 centre
+    floor = lo[1]
+    grow_floor = floor - BASE_CUT * (hi[1] - lo[1])
+    base_y = grow_floor + k * radii[0]
+    centre = 0.5 * (lo + hi)
+    semi = np.array([0.5 * (hi[0] - lo[0]) - reach, hi[1] - reach - base_y, 0.5 * (hi[2] - lo[2]) - reach])
+    if np.any(semi <= 0) or hi[1] - lo[1] < 2 * k * radii[0]:
+        raise ValueError(f"cumulus 'radius' {radii[0]:g} is too large for the box {lo.tolist()} - {hi.tolist()}: "
+                         f"descendants reach {reach:g} beyond a level-0 centre, and a particle on the floor "
+                         f"needs a height of {2 * k * radii[0]:g}")
+    # level 0: half on the growth floor, uniform in the dome's footprint; the rest uniform
+    # in the half-ellipsoid (a unit half-ball by rejection, then scaled)
+    pts = np.zeros((0, 3))
+    while len(pts) < counts[0]:
+        v = rng.uniform(-1.0, 1.0, (4 * counts[0], 3))
+        v[:, 1] = np.abs(v[:, 1])
+        pts = np.vstack([pts, v[np.einsum("ij,ij->i", v, v) <= 1.0]])
+    pts = pts[:counts[0]]
+    pts[: counts[0] // 2, 1] = 0.0
+    level = centre * [1, 0, 1] + [0, base_y, 0] + semi * pts
+    levels = [level]
+    trees = [cKDTree(level)]
+    for l in range(1, cloud.levels):
+        need, r, rp = int(counts[l]), radii[l], radii[l - 1]
+        kept, spare = [], []
+        accept = 0.5  # expected fraction not buried; updated from each round
+        for _ in range(MAX_ROUNDS):
+            m = int(1.2 * need / accept) + 64
+            parent = levels[-1][rng.integers(0, len(levels[-1]), m)]
+            u = _unit_vectors(rng, m)
+            up = rng.random(m) < UPWARD
+            u[up, 1] = np.abs(u[up, 1])
+            c = parent + u * (rp * rng.uniform(*CHILD_DEPTH, m))[:, None]
+            c[:, 1] = np.maximum(c[:, 1], grow_floor + k * r)  # none sinks through the floor
+            visible = np.ones(m, bool)
+            for j in reversed(range(l)):  # the most crowded level first: fewer queries after
+                d, _ = trees[j].query(c[visible], distance_upper_bound=BURIED * radii[j], workers=-1)
+                visible[np.flatnonzero(visible)[np.isfinite(d)]] = False
+            kept.append(c[visible])
+            spare.append(c[~visible])
+            accept = max(visible.mean(), 0.05)
+            need -= len(kept[-1])
+            if need <= 0:
+                break
+        c = np.vstack(kept)
+        if len(c) < counts[l]:  # crowded: fill with hidden ones rather than miss the count
+            c = np.vstack([c, np.vstack(spare)])
+        level = c[:counts[l]]
+        levels.append(level)
+        trees.append(cKDTree(level))
+    radius = np.concatenate([np.full(n, r) for n, r in zip(counts, radii)])
+    centres = np.vstack(levels)
+    centres[:, 1] = np.maximum(centres[:, 1], floor + k * radius)  # the cut: a flat base
+    return _pack(centres, radius, cloud.weight)
+
+
+# -- mesh ---------------------------------------------------------------------------------
+class MeshRays:
+    """Crossings of rays parallel to +x with a closed triangle mesh, NumPy only (trimesh's
+    ``contains`` needs the optional rtree).
+
+    Watertight: each edge's side test is computed from its two vertices in index order,
+    so both triangles of an edge get the same number (with opposite signs), and exact zeros
+    are broken as a fixed tiny shift of the ray would break them; a ray through an edge or
+    a vertex therefore crosses a closed surface consistently. Triangles are binned into a
+    (y, z) cell grid so a ray tests only the triangles of its cell.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        v = np.asarray(vertices, np.float64)
+        f = np.asarray(faces, np.int64)
+        self.x = v[f, 0]  # (F, 3) x of the corners
+        # edge k is the one opposite corner k: corners (k+1, k+2)
+        ia, ib = f[:, [1, 2, 0]], f[:, [2, 0, 1]]
+        self.sign = np.where(ia < ib, 1.0, -1.0)  # (F, 3) canonical -> triangle orientation
+        lo, hi = np.minimum(ia, ib), np.maximum(ia, ib)
+        self.a = v[lo][..., 1:]          # (F, 3, 2) canonical edge start (y, z)
+        self.d = v[hi][..., 1:] - self.a  # (F, 3, 2) canonical edge vector
+        self.tie = np.where(self.d[..., 1] != 0, -np.sign(self.d[..., 1]), np.sign(self.d[..., 0]))
+        yz = v[:, 1:]
+        tri = yz[f]
+        g = int(np.clip(2 * np.sqrt(len(f)), 1, 1024))
+        self.g, self.lo = g, yz.min(axis=0)
+        self.scale = g / np.maximum(np.ptp(yz, axis=0), 1e-300)
+        c0, c1 = self._cell(tri.min(axis=1)), self._cell(tri.max(axis=1))
+        span = c1 - c0 + 1
+        n = span.prod(axis=1)
+        tid = np.repeat(np.arange(len(f)), n)
+        k = np.arange(tid.size) - np.repeat(np.cumsum(n) - n, n)
+        key = (c0[tid, 1] + k // span[tid, 0]) * g + c0[tid, 0] + k % span[tid, 0]
+        self.tri = tid[np.argsort(key, kind="stable")]
+        self.start = np.concatenate([[0], np.cumsum(np.bincount(key, minlength=g * g))])
+
+    def _cell(self, yz):
+        return np.clip(((yz - self.lo) * self.scale).astype(np.int64), 0, self.g - 1)
+
+    def crossings(self, rays: np.ndarray):
+        """rays : (R, 2) (y, z) points. Returns (ray index (C,), crossing x (C,))."""
+        c = self._cell(rays)
+        key = c[:, 1] * self.g + c[:, 0]
+        n = self.start[key + 1] - self.start[key]
+        rid = np.repeat(np.arange(len(rays)), n)
+        t = self.tri[np.repeat(self.start[key], n) + np.arange(rid.size) - np.repeat(np.cumsum(n) - n, n)]
+        p = rays[rid][:, None, :]
+        a, d = self.a[t], self.d[t]
+        e = d[..., 0] * (p[..., 1] - a[..., 1]) - d[..., 1] * (p[..., 0] - a[..., 0])
+        e = np.where(e == 0, self.tie[t] * np.finfo(np.float64).tiny, e) * self.sign[t]
+        hit = np.all(e > 0, axis=1) | np.all(e < 0, axis=1)
+        e, t = e[hit], t[hit]
+        # barycentric weights are the edge values: x on the triangle's plane at the ray
+        return rid[hit], np.einsum("ij,ij->i", e, self.x[t]) / e.sum(axis=1)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(P,) bool: points (P, 3) inside the mesh (odd number of crossings beyond them)."""
+        rid, x = self.crossings(points[:, 1:])
+        beyond = x > points[rid, 0]
+        return np.bincount(rid[beyond], minlength=len(points)) % 2 == 1
+
+    def inside_grid(self, origin: np.ndarray, h: float, shape) -> np.ndarray:
+        """(nz, ny, nx) bool: voxel centres origin + (i + 0.5) h inside, one ray per x row."""
+        nz, ny, nx = shape
+        zz, yy = np.meshgrid(origin[2] + (np.arange(nz) + 0.5) * h, origin[1] + (np.arange(ny) + 0.5) * h,
+                             indexing="ij")
+        rid, x = self.crossings(np.column_stack([yy.ravel(), zz.ravel()]))
+        # a crossing flips inside/outside for every centre beyond it
+        first = np.clip(np.ceil((x - origin[0]) / h - 0.5), 0, nx).astype(np.int64)
+        flips = np.zeros((nz * ny, nx + 1), np.int64)
+        np.add.at(flips, (rid, first), 1)
+        return (np.cumsum(flips[:, :nx], axis=1) % 2 == 1).reshape(shape)
+
+
+def load_closed_mesh(path) -> "trimesh.Trimesh":
+    """A watertight trimesh from ``path``. A mesh with holes is repaired with trimesh's
+    ``fill_holes`` (a warning names the file) or rejected (ValueError naming the file).
+    Errors are ValueErrors starting with the key, "cloud 'mesh' ..."."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"cloud 'mesh' no such file: {path}")
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds for unreadable files
+        raise ValueError(f"cloud 'mesh' {path}: trimesh cannot read it ({exc})") from exc
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"cloud 'mesh' {path}: no triangles in it")
+    if not mesh.is_watertight:
+        before = len(mesh.faces)
+        trimesh.repair.fill_holes(mesh)
+        if not mesh.is_watertight:
+            raise ValueError(f"cloud 'mesh' {path} is not watertight (open edges) and trimesh.repair.fill_holes "
+                             f"could not close it; a cloud needs a closed surface to fill")
+        warnings.warn(f"cloud 'mesh' {path} was not watertight; repaired with trimesh.repair.fill_holes "
+                      f"({len(mesh.faces) - before} faces added)", stacklevel=2)
+    return mesh
+
+
+@placement("mesh")
+def _mesh(cloud: Cloud, rng: np.random.Generator) -> np.ndarray:
+    """Fill a closed mesh, big particles deep inside and ever smaller ones toward the surface.
+
+    The mesh is :meth:`Cloud.fitted_mesh`. A depth map (distance to the surface, from an
+    inside/outside grid of MESH_VOXELS cells along the longest axis and scipy's Euclidean
+    distance transform) splits the interior into shells: level l < L-1
+    takes centres at depth >= its support (so it stays inside the mesh), down to the next
+    bigger level's threshold; the smallest level takes the outer shell up to the surface,
+    which gives crisp edges. Counts per level follow shell volume / radius**3 (the same
+    overlap in every shell, so number density grows toward the surface). Centres are drawn
+    uniformly in shell voxels; each is checked exactly against the mesh (crossing parity),
+    so no centre lies outside it.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    mesh = cloud.fitted_mesh()
+    count = DEFAULT_COUNT if cloud.count is None else int(cloud.count)
+    radii = cloud.level_radii()
+    k = cloud.support_scale
+    v = np.asarray(mesh.vertices, np.float64)
+    faces = np.asarray(mesh.faces, np.int64)
+    vmin, vmax = v.min(axis=0), v.max(axis=0)
+    h = float(np.max(vmax - vmin)) / MESH_VOXELS
+    origin = vmin - h
+    shape = tuple(int(s) for s in (np.ceil((vmax - vmin) / h).astype(int) + 2)[::-1])
+    rays = MeshRays(v, faces)
+    inside = rays.inside_grid(origin, h, shape)
+    if not inside.any():
+        raise ValueError(f"cloud 'mesh' {cloud.mesh} is thinner than its depth map's voxels ({h:g} world units)")
+    depth = (distance_transform_edt(inside) - 0.5) * h
+    # shell of level l: depth in [k r_l, k r_{l-1}), the smallest level from 0
+    lower = np.append(k * radii[:-1], 0.0)
+    upper = np.concatenate([[np.inf], lower[:-1]])
+    shells = [np.flatnonzero(inside.ravel() & (depth.ravel() >= a) & (depth.ravel() < b))
+              for a, b in zip(lower, upper)]
+    counts = _split(count, [len(s) / r ** 3 for s, r in zip(shells, radii)])
+    centres, radius = [], []
+    for cells, n, r in zip(shells, counts, radii):
+        got = np.zeros((0, 3))
+        for _ in range(MAX_ROUNDS):
+            if len(got) >= n:
+                break
+            m = 2 * (n - len(got)) + 64
+            idx = np.column_stack(np.unravel_index(rng.choice(cells, m), shape))[:, ::-1]
+            c = origin + (idx + rng.random((m, 3))) * h
+            ok = rays.contains(c)
+            ok &= np.all((c - k * r >= cloud.bbox_min) & (c + k * r <= cloud.bbox_max), axis=1)
+            got = np.vstack([got, c[ok]])
+        if len(got) < n:
+            raise ValueError(f"cloud 'mesh' {cloud.mesh}: could not place {n} particles of radius {r:g} inside it")
+        centres.append(got[:n])
+        radius.append(np.full(n, r))
+    return _pack(np.vstack(centres), np.concatenate(radius), cloud.weight)
+
+
+# -- file ---------------------------------------------------------------------------------
+@placement("file")
+def _file(cloud: Cloud, rng: np.random.Generator) -> np.ndarray:
+    """Particles from a .npy (N, 5) array or a .npz holding one (key "particles", or its
+    only array); columns x, y, z, radius, weight in world units."""
+    path = Path(cloud.file)
+    if not path.is_file():
+        raise ValueError(f"cloud 'file' no such file: {path}")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise ValueError(f"cloud 'file' {path}: not a NumPy .npy/.npz file ({exc})") from exc
+    if isinstance(data, np.lib.npyio.NpzFile):
+        with data:
+            names = data.files
+            if "particles" in names:
+                data = data["particles"]
+            elif len(names) == 1:
+                data = data[names[0]]
+            else:
+                raise ValueError(f"cloud 'file' {path}: holds {names}; name the array 'particles'")
+    p = np.asarray(data)
+    if p.ndim != 2 or p.shape[1] != 5 or len(p) == 0:
+        raise ValueError(f"cloud 'file' {path}: need an (N, 5) array x, y, z, radius, weight "
+                         f"with N >= 1, got shape {p.shape}")
+    if not np.issubdtype(p.dtype, np.number):
+        raise ValueError(f"cloud 'file' {path}: numbers needed, got dtype {p.dtype}")
+    p = p.astype(np.float64)
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"cloud 'file' {path}: rows {np.flatnonzero(~np.isfinite(p).all(1))[:5].tolist()} "
+                         f"hold NaN or infinity")
+    for col, name, bad in ((3, "radius", p[:, 3] <= 0), (4, "weight", p[:, 4] < 0)):
+        if bad.any():
+            raise ValueError(f"cloud 'file' {path}: {name} must be {'> 0' if col == 3 else '>= 0'}; "
+                             f"rows {np.flatnonzero(bad)[:5].tolist()} are not")
+    if cloud.count is not None and cloud.count != len(p):
+        raise ValueError(f"cloud 'file' {path} holds {len(p)} particles, but 'count' is {cloud.count}")
+    return p

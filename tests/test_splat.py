@@ -1,0 +1,128 @@
+"""The metaball splat kernel (kernels/splat.cl) against its NumPy reference."""
+import numpy as np
+import pytest
+
+from skyfire.phenomena import Cloud
+from skyfire.phenomena.noise import fbm_tile
+from skyfire.render.scene import Volume
+from skyfire.render.splat import MetaballGrid, falloff
+
+from .tolerances import KERNEL_VS_REFERENCE_ATOL as ATOL, KERNEL_VS_REFERENCE_RTOL as RTOL
+
+SHAPE = (29, 41, 37)  # nz, ny, nx: no size a multiple of a brick
+LO, HI = np.array([-1.0, -1.2, -0.9]), np.array([1.1, 1.0, 0.8])
+TILE = fbm_tile(3, 32, 3)
+
+
+@pytest.fixture(scope="module")
+def gpu():
+    from skyfire.render.context import GPU
+    return GPU()
+
+
+def noise_affine(freq=3.1, seed=0):
+    q, _ = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    lin = freq * 8 * q  # 8 tile cells per coarse cell for 3 octaves
+    return np.hstack([lin, np.array([[5.3], [-2.1], [17.9]])])
+
+
+def mixed_particles(n=300, seed=1):
+    """Radii from a fifth of a voxel to a third of the box, some centres outside the box."""
+    rng = np.random.default_rng(seed)
+    p = np.zeros((n, 5), np.float32)
+    p[:, :3] = rng.uniform(LO - 0.3, HI + 0.3, (n, 3))
+    voxel = ((HI - LO) / SHAPE[::-1]).min()
+    p[:, 3] = np.exp(rng.uniform(np.log(0.2 * voxel), np.log(0.7), n))
+    p[:, 4] = rng.uniform(0.0, 2.0, n)
+    return p
+
+
+def splat(gpu, grid, vol):
+    return gpu.to_host(grid.upload(gpu, vol.world_to_index()), grid.shape)
+
+
+@pytest.mark.parametrize("amplitude, rotation", [(0.4, None), (0.0, None), (0.3, (20, -35, 50))])
+def test_kernel_matches_reference(gpu, amplitude, rotation):
+    p = mixed_particles()
+    voxel = ((HI - LO) / SHAPE[::-1]).min()
+    outside = np.any((p[:, :3] < LO) | (p[:, :3] > HI), axis=1)
+    assert outside.sum() > 20 and (p[:, 3] < voxel).sum() > 20  # the cases the kernel must handle
+    grid = MetaballGrid(p, SHAPE, TILE, noise_affine(), amplitude)
+    vol = Volume(grid, LO, HI, rotation=rotation)
+    ref = grid.to_array(vol.world_to_index())
+    got = splat(gpu, grid, vol)
+    assert ref.max() > 2.0 and (ref > 0).mean() > 0.3
+    np.testing.assert_allclose(got, ref, rtol=RTOL, atol=ATOL)
+
+
+def test_overlapping_particles_add(gpu):
+    a = np.array([[0.0, 0.0, 0.0, 0.5, 1.0]], np.float32)
+    b = np.array([[0.3, 0.1, -0.1, 0.4, 0.7]], np.float32)
+    vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
+    one = [splat(gpu, MetaballGrid(x, SHAPE, TILE, noise_affine(), 0.3), vol) for x in (a, b)]
+    both = splat(gpu, MetaballGrid(np.vstack([a, b]), SHAPE, TILE, noise_affine(), 0.3), vol)
+    assert ((one[0] > 0) & (one[1] > 0)).sum() > 100  # they overlap
+    np.testing.assert_allclose(both, one[0] + one[1], rtol=RTOL, atol=ATOL)
+
+
+def test_single_particle_profile(gpu):
+    """Without noise a particle is w * F(d^2 / r^2) at every voxel centre."""
+    vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
+    i2w = vol.index_to_world()
+    centre = i2w[:, :3] @ [18, 20, 14] + i2w[:, 3]
+    grid = MetaballGrid(np.array([[*centre, 0.45, 1.5]], np.float32), SHAPE, TILE, noise_affine(), 0.0)
+    got = splat(gpu, grid, vol)
+    k, j, i = np.meshgrid(*[np.arange(n) for n in SHAPE], indexing="ij")
+    world = np.stack([i, j, k], -1) @ i2w[:, :3].T + i2w[:, 3]
+    want = 1.5 * falloff(((world - centre) ** 2).sum(-1) / 0.45 ** 2)
+    assert got[14, 20, 18] == pytest.approx(1.5, rel=1e-6)
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL)
+
+
+def test_upload_into_a_shared_buffer_at_an_offset(gpu):
+    import pyopencl as cl
+
+    grid = MetaballGrid(mixed_particles(50), SHAPE, TILE, noise_affine(), 0.2)
+    vol = Volume(grid, LO, HI)
+    n, offset = int(np.prod(SHAPE)), 1000
+    host = np.full(offset + n + 300, -1.0, np.float32)
+    buf = gpu.empty(host.nbytes)
+    cl.enqueue_copy(gpu.queue, buf, host)
+    assert grid.upload(gpu, vol.world_to_index(), out=buf, offset=offset) is buf
+    back = gpu.to_host(buf, host.shape)
+    assert np.all(back[:offset] == -1.0) and np.all(back[offset + n:] == -1.0)
+    np.testing.assert_array_equal(back[offset:offset + n].reshape(SHAPE), splat(gpu, grid, vol))
+
+
+def test_no_particles_in_the_grid_gives_zeros(gpu):
+    vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
+    far = np.array([[5.0, 5.0, 5.0, 0.5, 1.0]], np.float32)
+    for p in (far, np.zeros((0, 5), np.float32)):
+        grid = MetaballGrid(p, SHAPE, TILE, noise_affine(), 0.3)
+        assert np.all(splat(gpu, grid, vol) == 0.0)
+        assert np.all(grid.to_array(vol.world_to_index()) == 0.0)
+
+
+def test_deterministic(gpu):
+    grid = MetaballGrid(mixed_particles(), SHAPE, TILE, noise_affine(), 0.4)
+    vol = Volume(grid, LO, HI)
+    np.testing.assert_array_equal(splat(gpu, grid, vol), splat(gpu, grid, vol))
+
+
+def test_sheared_grid_is_rejected(gpu):
+    grid = MetaballGrid(mixed_particles(5), SHAPE, TILE, noise_affine(), 0.0)
+    w2i = np.hstack([np.array([[10.0, 3.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, 10.0]]), np.zeros((3, 1))])
+    with pytest.raises(ValueError, match="sheared"):
+        grid.upload(gpu, w2i)
+
+
+def test_cloud_volume_on_the_device(gpu):
+    """A generated cloud with its own noise frame (large tile offsets, drift): the device
+    build equals the reference."""
+    cloud = Cloud(count=1500, seed=3, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), wind=(0.4, 0, 0),
+                  noise_speed=0.3, noise_frequency=7.3)
+    vol = cloud.volume(time=3.0, resolution=(33, 19, 27))
+    got = splat(gpu, vol.density, vol)
+    ref = vol.density_array()
+    assert ref.max() > 1.0
+    np.testing.assert_allclose(got, ref, rtol=RTOL, atol=ATOL)
