@@ -29,10 +29,12 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from skyfire.render import LIGHTS, Attenuation, Camera, Material, Phase, RenderSettings, Scene, Volume
 
 from .export import DEFAULT_PATTERN, OutputSettings
-from .volume_types import VOLUME_TYPES
+from .volume_types import VOLUME_TYPES, Box
 
 
 class ConfigError(ValueError):
@@ -56,6 +58,10 @@ KINDS = {
     "vec3": ("3 finite numbers [x, y, z]", _vec3),
     "rgb": ("a finite number or 3 finite numbers [r, g, b]", lambda v: _number(v) or _vec3(v)),
     "table": ("a table", lambda v: isinstance(v, dict)),
+    "number_or_vec3": ("a finite number or 3 finite numbers", lambda v: _number(v) or _vec3(v)),
+    "count_or_3": ("a positive integer or 3 of them [nx, ny, nz]",
+                   lambda v: (isinstance(v, int) and not isinstance(v, bool))
+                   or (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int) and not isinstance(x, bool) for x in v))),
     "phase": ("a phase type name or a table {type = ..., ...}", lambda v: isinstance(v, (str, dict))),
     "frames": ('"A-B", "A" or [A, B]', lambda v: isinstance(v, (str, list))),
 }
@@ -273,8 +279,11 @@ class Config:
         where = _Where(self.path, f"[[volumes]] #{i}")
         vtype = VOLUME_TYPES[table["type"]]
         own = {k: v for k, v in table.items() if k in vtype.keys}
-        density = where.build(vtype.build, own, frame, time, self.base_dir)
         geometry = {k: v for k, v in table.items() if k in _GEOMETRY_KEYS}
+        box = Box(np.asarray(geometry["bbox_min"], np.float64), np.asarray(geometry["bbox_max"], np.float64))
+        built = where.build(vtype.build, own, frame, time, self.base_dir, box)
+        density, box = built if isinstance(built, tuple) else (built, box)
+        geometry["bbox_min"], geometry["bbox_max"] = box
         geometry.setdefault("name", f"{vtype.name}{i}")
         return where.build(Volume, density=density, material=self._material(where, table), **geometry)
 

@@ -2,15 +2,17 @@
 
 A new type is one builder function and one decorator::
 
-    @volume_type("cloud", keys={"particles": "string", "seed": "integer"}, required=("particles",))
-    def cloud(table, frame, time, config_dir):
+    @volume_type("pulse", keys={"peak": "number"}, required=("peak",))
+    def pulse(table, frame, time, config_dir, box):
         ...
         return density  # (nz, ny, nx) float32 array >= 0, or a render.scene.DensityProvider
 
 The builder gets ``table``, holding only its own keys (already checked: no unknown key,
 required ones present, each value of its kind), the frame number, the frame's time in
-seconds, ``(frame - first) / fps``, and the config file's folder (for relative paths). It is
-called once per frame and must depend on nothing else. The config layer handles the keys
+seconds, ``(frame - first) / fps``, the config file's folder (for relative paths) and the
+table's :class:`Box`. It returns the density, or ``(density, Box)`` when the volume's box
+moves with time (a cloud drifting with the wind). It is called once per frame and must
+depend on nothing else. The config layer handles the keys
 every volume shares: ``bbox_min``, ``bbox_max``, ``rotation``, ``name`` and the Material
 fields, so a type's keys may not reuse those names.
 
@@ -24,12 +26,14 @@ Kinds of keys (checked by pipelines/config.py): "number" (finite int or float), 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
+from skyfire.phenomena.cloud import DEFAULT_RESOLUTION, Cloud
 from skyfire.render import Material, Volume
 
 # Keys the config layer owns in every [[volumes]] table.
@@ -37,9 +41,17 @@ SHARED_KEYS = frozenset({"type"} | {f.name for f in dataclasses.fields(Volume)}
                         | {f.name for f in dataclasses.fields(Material)})
 
 
+class Box(NamedTuple):
+    """World corners of a volume's box, (3,) float64 each."""
+
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+
+
 @dataclass(frozen=True)
 class VolumeType:
-    """name : the ``type`` value. build : ``(table, frame, time, config_dir) -> density``.
+    """name : the ``type`` value. build : ``(table, frame, time, config_dir, box) -> density``
+    (or ``(density, box)``).
     keys : type-specific key -> kind. required : keys that must be present."""
 
     name: str
@@ -71,11 +83,11 @@ def volume_type(name: str, *, keys: dict[str, str], required=()):
 
 
 @volume_type("grid", keys={"file": "string", "key": "string"}, required=("file",))
-def grid(table: dict, frame: int, time: float, config_dir: Path) -> np.ndarray:
+def grid(table: dict, frame: int, time: float, config_dir: Path, box: Box) -> np.ndarray:
     """A static density grid read from ``file``: a .npy array, or one array of a .npz
     archive named by ``key`` (optional when the archive holds one array). The array is
     (nz, ny, nx), x fastest (render/scene.py's grid convention), of any real dtype, >= 0;
-    returned as float32. ``frame`` and ``time`` are unused: the grid does not animate."""
+    returned as float32. ``frame``, ``time`` and ``box`` are unused: the grid does not animate."""
     path = Path(config_dir) / table["file"]
     key = table.get("key")
     if path.suffix.lower() not in (".npy", ".npz"):
@@ -112,3 +124,41 @@ def grid(table: dict, frame: int, time: float, config_dir: Path) -> np.ndarray:
     if density.min() < 0:
         raise ValueError(f"'file' {source}: density must be >= 0, min {float(density.min())}")
     return density
+
+
+# Cloud keys whose dataclass annotation does not give their kind; "bbox_min"/"bbox_max"
+# are the volume's box (shared keys), handed to the builder as `box`.
+_CLOUD_KINDS = {"placement": "string", "count": "integer", "seed": "integer", "mesh": "string",
+                "file": "string", "radius": "number", "levels": "integer", "radius_ratio": "number",
+                "weight": "number", "noise_octaves": "integer", "noise_size": "integer",
+                "noise_frequency": "number", "noise_amplitude": "number", "wind": "vec3",
+                "noise_speed": "number_or_vec3", "growth": "number"}
+
+
+@volume_type("cloud", keys={**_CLOUD_KINDS, "resolution": "count_or_3"})
+def cloud(table: dict, frame: int, time: float, config_dir: Path, box: Box):
+    """Metaball particles (:class:`skyfire.phenomena.Cloud`, whose fields are these keys)
+    splatted on the device into a grid of ``resolution`` voxels (one number: along the
+    longest box axis). The box drifts with ``wind``. ``mesh`` and ``file`` paths are
+    relative to the config's folder."""
+    c = _cloud(_freeze(table), str(config_dir), tuple(box.bbox_min), tuple(box.bbox_max))
+    resolution = table.get("resolution", DEFAULT_RESOLUTION)
+    shift = c.wind * time
+    return c.density(time, resolution), Box(c.bbox_min + shift, c.bbox_max + shift)
+
+
+def _freeze(table: dict) -> tuple:
+    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in table.items()))
+
+
+@functools.lru_cache(maxsize=8)
+def _cloud(frozen: tuple, config_dir: str, bbox_min: tuple, bbox_max: tuple) -> Cloud:
+    # One Cloud per table for all frames: placement and noise tile are made once.
+    kwargs = {k: (list(v) if isinstance(v, tuple) else v) for k, v in frozen if k != "resolution"}
+    for key in ("mesh", "file"):
+        if key in kwargs:
+            path = Path(config_dir) / kwargs[key]
+            if not path.is_file():
+                raise ValueError(f"'{key}' no such file: {path}")
+            kwargs[key] = str(path)
+    return Cloud(bbox_min=bbox_min, bbox_max=bbox_max, **kwargs)

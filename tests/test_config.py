@@ -395,8 +395,8 @@ def test_registering_a_volume_type(tmp_path, temporary_types):
     calls = []
 
     @volume_type("test_pulse", keys={"peak": "number", "n": "integer"}, required=("peak",))
-    def pulse(table, frame, time, config_dir):
-        calls.append((table, frame, time, config_dir))
+    def pulse(table, frame, time, config_dir, box):
+        calls.append((table, frame, time, config_dir, tuple(map(tuple, box))))
         if frame == 13:
             raise ValueError(f"'peak' cannot pulse at frame {frame}")
         return np.full((table.get("n", 2),) * 3, table["peak"] * (1 + time), np.float32)
@@ -408,8 +408,9 @@ def test_registering_a_volume_type(tmp_path, temporary_types):
     path = write_config(tmp_path, data)
     config = load_config(path)
     scene, _ = config.scene(11)
-    # The builder sees only its own keys, the frame, its time in seconds and the config folder.
-    assert calls == [({"peak": 2.0, "n": 3}, 11, 0.5, tmp_path)]
+    # The builder sees only its own keys, the frame, its time in seconds, the config folder
+    # and the box.
+    assert calls == [({"peak": 2.0, "n": 3}, 11, 0.5, tmp_path, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)))]
     np.testing.assert_array_equal(scene.volumes[0].density, np.full((3, 3, 3), 3.0, np.float32))
     assert scene.volumes[0].material.sigma_t == 4.0 and scene.volumes[0].name == "test_pulse1"
     # check() builds every frame, so a failure at the last frame shows before any render.
@@ -425,7 +426,7 @@ def test_registering_a_volume_type(tmp_path, temporary_types):
 
 
 def test_volume_type_registration_errors(temporary_types):
-    def build(table, frame, time, config_dir):
+    def build(table, frame, time, config_dir, box):
         return np.ones((1, 1, 1), np.float32)
 
     with pytest.raises(ValueError, match="already registered"):
@@ -457,3 +458,15 @@ def test_config_pickles(tmp_path):
     copy_ = pickle.loads(pickle.dumps(config))
     assert copy_ == config
     np.testing.assert_array_equal(copy_.scene(3)[0].volumes[0].density, config.scene(3)[0].volumes[0].density)
+
+
+CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
+def test_example_configs_load_and_check(path):
+    # every example scene runs as it is: its inputs exist and every frame builds
+    config = load_config(path)
+    config.check(config.frames)
+    scene, settings = config.scene(config.frames[0])
+    assert scene.volumes and scene.lights
