@@ -44,9 +44,7 @@ class Renderer:
             if isinstance(v.density, np.ndarray):
                 cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * int(off))
             else:
-                d_v = v.density.upload(gpu, v.world_to_index())
-                cl.enqueue_copy(gpu.queue, d_rho, d_v, dst_offset=4 * int(off),
-                                byte_count=4 * int(np.prod(v.shape)))
+                v.density.upload(gpu, v.world_to_index(), out=d_rho, offset=int(off))
         return d_records, d_rho, self.compositor.occupancy(packed, d_records, d_rho)
 
     def render(self, scene: Scene, settings: RenderSettings | None = None,

@@ -126,7 +126,9 @@ class DensityProvider:
 
     shape : (nz, ny, nx) of the grid it builds.
     to_array(world_to_index) -> (nz, ny, nx) float32: the NumPy reference build.
-    upload(gpu, world_to_index) -> cl.Buffer of nz*ny*nx float32 (x fastest): the device build.
+    upload(gpu, world_to_index, out, offset) -> cl.Buffer: the device build, nz*ny*nx float32
+        (x fastest) written into `out` from float index `offset` on (the scene's
+        concatenated grids), or into a new buffer when `out` is None.
     world_to_index : (3, 4) float64 affine of the volume (see Volume.world_to_index).
     """
 
@@ -135,7 +137,7 @@ class DensityProvider:
     def to_array(self, world_to_index: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def upload(self, gpu, world_to_index: np.ndarray):
+    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0):
         raise NotImplementedError
 
 

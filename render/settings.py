@@ -23,7 +23,7 @@ class RenderSettings:
     method: str = "zbuffer"
     step: float = 1.0
     shadow_step: float = 1.0
-    pixels_per_voxel: float = 1.5
+    pixels_per_voxel: float = 1.0
     min_transmittance: float = 1e-4
 
     def __post_init__(self):
