@@ -10,6 +10,9 @@ The reference is far too slow to trace every pixel of every setting, so it trace
 regular lattice of pixels: its per-ray cost does not depend on the image size, so the
 full-frame time is that cost times the pixel count (said so in the output), and errors
 are measured on those pixels, where ``zbuffer``'s image is read at the same pixel centres.
+
+``skyfire bench cloud`` does the same for the paper's cloud row (configs/cumulus.toml:
+75,290 particles), with the particle generation timed apart and the splat in "upload".
 """
 from __future__ import annotations
 
@@ -67,68 +70,101 @@ def timed_frames(renderer, scene, settings, runs: int, export_dir: Path | None =
     return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}, f
 
 
+def measure(renderer, scene, args, export_dir: Path) -> dict:
+    """One row of the report: zbuffer stage times, raytrace at matched sampling (timed on a
+    lattice of rays, extrapolated to the frame), zbuffer's error against a converged raytrace."""
+    from skyfire.render import RenderSettings
+    w, h = scene.camera.width, scene.camera.height
+    default = RenderSettings()
+    t_zb, frame = timed_frames(renderer, scene, default, args.runs, export_dir)
+    px = lattice(w, h, args.rays)
+    matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
+    # the kernel's time only: the upload is the same for both methods
+    per_ray = renderer.render(scene, matched, pixels=px).timings["raytrace"] / len(px)
+    ref_px = px[:: max(1, len(px) // args.reference_rays)]
+    converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
+    ref = renderer.render(scene, converged, pixels=ref_px).rgba
+    row = {"zbuffer": t_zb, "composite_resolution": frame.metadata["composite_resolution"],
+           "raytrace_per_ray_s": per_ray, "raytrace_frame_s": per_ray * w * h + t_zb["upload"],
+           "raytrace_rays_traced": len(px), "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref),
+           "reference_rays": len(ref_px)}
+    row["speedup"] = row["raytrace_frame_s"] / (t_zb["total"] - t_zb["export"])
+    stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
+    print(f"{w}x{h} zbuffer: {stages}  (composited at {row['composite_resolution'][0]}x"
+          f"{row['composite_resolution'][1]}; upload includes building the texture)")
+    print(f"{w}x{h} raytrace at matched sampling: {per_ray * 1e6:.0f} us/ray x {w * h} pixels + upload = "
+          f"{row['raytrace_frame_s']:.1f} s (timed on {len(px)} rays); zbuffer (without export) is "
+          f"{row['speedup']:.0f}x faster")
+    print(f"{w}x{h} zbuffer relative RMS error vs raytrace (step {args.converged_step}): "
+          f"{row['rrms_vs_converged'] * 100:.2f} % on {len(ref_px)} pixels")
+    return row
+
+
 def run_core(args) -> dict:
-    from skyfire.render import Renderer, RenderSettings
+    """The core renderer on a cloud-like grid (targets of the core issue)."""
+    return run(args, "core", lambda w, h: core_scene(args.size, w, h), {}, TARGETS)
+
+
+def run_cloud(args) -> dict:
+    """The paper's cloud row: 75,290 metaball particles (configs/cumulus.toml)."""
+    from skyfire.pipelines.config import load_config
+    config_path = Path(__file__).resolve().parent.parent / "configs" / "cumulus.toml"
+    t0 = time.perf_counter()
+    base, _ = load_config(config_path).scene(1)   # places the particles, builds the noise tile
+    generation = time.perf_counter() - t0
+
+    def make(w, h):
+        cam = base.camera
+        from skyfire.render import Camera, Scene
+        return Scene(Camera(cam.position, cam.look_at, cam.up, cam.fov_y, w, h), base.volumes,
+                     base.lights, base.background)
+
+    extra = {"generation_s": generation}
+    print(f"generation of {len(base.volumes[0].density.particles)} particles: {generation * 1e3:.0f} ms "
+          "(once per animation; each frame then only moves them)")
+    # the cloud issue's targets: 1.5 s per HD frame, flat in image size, 100x; no error bound
+    return run(args, "cloud", make, extra, {k: v for k, v in {**TARGETS, "zbuffer_1600_s": 1.5}.items() if k != "rrms"})
+
+
+def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
+    from skyfire.render import Renderer
     renderer = Renderer(args.device)
     print(f"device: {renderer.description}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"device": renderer.description, "grid": args.size, "runs": args.runs, "sizes": {}}
-    default = RenderSettings()
+    report = {"device": renderer.description, "runs": args.runs, "sizes": {}, **extra}
     with tempfile.TemporaryDirectory() as tmp:
         for (w, h) in SIZES:
-            scene = core_scene(args.size, w, h)
-            t_zb, frame = timed_frames(renderer, scene, default, args.runs, Path(tmp))
-            px = lattice(w, h, args.rays)
-            matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
-            # the kernel's time only: the upload is the same for both methods
-            per_ray = renderer.render(scene, matched, pixels=px).timings["raytrace"] / len(px)
-            ref_px = px[:: max(1, len(px) // args.reference_rays)]
-            converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
-            ref = renderer.render(scene, converged, pixels=ref_px).rgba
-            row = {"zbuffer": t_zb, "composite_resolution": frame.metadata["composite_resolution"],
-                   "raytrace_per_ray_s": per_ray, "raytrace_frame_s": per_ray * w * h,
-                   "raytrace_rays_traced": len(px),
-                   "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref),
-                   "reference_rays": len(ref_px)}
-            row["raytrace_frame_s"] += t_zb["upload"]
-            row["speedup"] = row["raytrace_frame_s"] / (t_zb["total"] - t_zb["export"])
-            report["sizes"][f"{w}x{h}"] = row
-            stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
-            print(f"{w}x{h} zbuffer: {stages}  (composited at {row['composite_resolution'][0]}x"
-                  f"{row['composite_resolution'][1]})")
-            print(f"{w}x{h} raytrace at matched sampling: {per_ray * 1e6:.0f} us/ray x {w * h} pixels + upload = "
-                  f"{row['raytrace_frame_s']:.1f} s (timed on {len(px)} rays); zbuffer (without export) is "
-                  f"{row['speedup']:.0f}x faster")
-            print(f"{w}x{h} zbuffer relative RMS error vs raytrace (step {args.converged_step}): "
-                  f"{row['rrms_vs_converged'] * 100:.2f} % on {len(ref_px)} pixels")
-        report["chart"] = chart(renderer, args, out)
+            report["sizes"][f"{w}x{h}"] = measure(renderer, make_scene(w, h), args, Path(tmp))
+        report["chart"] = chart(renderer, make_scene(*SIZES[1]), args, out / f"{name}_speed_accuracy.png")
     sd, hd = report["sizes"]["500x424"], report["sizes"]["1600x1200"]
+
     def render_only(row):
         return row["zbuffer"]["total"] - row["zbuffer"]["export"]
 
     checks = {
-        f"zbuffer 1600x1200 under {TARGETS['zbuffer_1600_s']} s with export": hd["zbuffer"]["total"] < TARGETS["zbuffer_1600_s"],
-        f"1600x1200 at most {TARGETS['hd_over_sd']}x 500x424, with export": hd["zbuffer"]["total"] <= TARGETS["hd_over_sd"] * sd["zbuffer"]["total"],
-        f"1600x1200 at most {TARGETS['hd_over_sd']}x 500x424, render only": render_only(hd) <= TARGETS["hd_over_sd"] * render_only(sd),
-        f"at least {TARGETS['speedup']:.0f}x faster than raytrace": min(sd["speedup"], hd["speedup"]) >= TARGETS["speedup"],
-        f"relative RMS error under {TARGETS['rrms'] * 100:.0f} %": max(sd["rrms_vs_converged"], hd["rrms_vs_converged"]) < TARGETS["rrms"],
+        f"zbuffer 1600x1200 under {targets['zbuffer_1600_s']} s with export": hd["zbuffer"]["total"] < targets["zbuffer_1600_s"],
+        f"1600x1200 at most {targets['hd_over_sd']}x 500x424, with export": hd["zbuffer"]["total"] <= targets["hd_over_sd"] * sd["zbuffer"]["total"],
+        f"1600x1200 at most {targets['hd_over_sd']}x 500x424, render only": render_only(hd) <= targets["hd_over_sd"] * render_only(sd),
+        f"at least {targets['speedup']:.0f}x faster than raytrace": min(sd["speedup"], hd["speedup"]) >= targets["speedup"],
     }
+    if "rrms" in targets:
+        checks[f"relative RMS error under {targets['rrms'] * 100:.0f} %"] = \
+            max(sd["rrms_vs_converged"], hd["rrms_vs_converged"]) < targets["rrms"]
     print(f"1600x1200 / 500x424 frame time: {hd['zbuffer']['total'] / sd['zbuffer']['total']:.2f} with export, "
           f"{render_only(hd) / render_only(sd):.2f} render only")
-    for name, ok in checks.items():
-        print(f"target: {name}: {'met' if ok else 'NOT met'}")
+    for check, ok in checks.items():
+        print(f"target: {check}: {'met' if ok else 'NOT met'}")
     report["targets"] = {k: bool(v) for k, v in checks.items()}
-    (out / "core.json").write_text(json.dumps(report, indent=2))
-    print(f"wrote {out / 'core.json'} and {out / 'core_speed_accuracy.png'}")
+    (out / f"{name}.json").write_text(json.dumps(report, indent=2))
+    print(f"wrote {out / (name + '.json')} and {out / (name + '_speed_accuracy.png')}")
     return report
 
 
-def chart(renderer, args, out: Path) -> list[dict]:
-    """Time against error at 1600x1200 for zbuffer settings and raytrace steps."""
+def chart(renderer, scene, args, png: Path) -> list[dict]:
+    """Time against error (at the scene's size) over zbuffer settings and raytrace steps."""
     from skyfire.render import RenderSettings
-    w, h = SIZES[1]
-    scene = core_scene(args.size, w, h)
+    w, h = scene.camera.width, scene.camera.height
     ref_px = lattice(w, h, args.reference_rays)
     ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
                                                 shadow_step=args.converged_step), pixels=ref_px).rgba
@@ -144,7 +180,7 @@ def chart(renderer, args, out: Path) -> list[dict]:
         f = renderer.render(scene, s, pixels=ref_px)
         points.append({"method": "raytrace", "step": step, "rrms": rrms(f.rgba, ref),
                        "seconds": f.timings["raytrace"] / len(ref_px) * w * h + f.timings["upload"]})
-    print("speed against accuracy at 1600x1200 (raytrace times extrapolated from the traced rays):")
+    print(f"speed against accuracy at {w}x{h} (raytrace times extrapolated from the traced rays):")
     for p in points:
         knobs = f"pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" if p["method"] == "zbuffer" \
             else f"step {p['step']}"
@@ -164,16 +200,16 @@ def chart(renderer, args, out: Path) -> list[dict]:
             label = f"ppv {p['pixels_per_voxel']}, step {p['step']}" if method == "zbuffer" else f"step {p['step']}"
             ax.annotate(label, (p["seconds"], p["rrms"] * 100), fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax.set_xscale("log")
-    ax.set_xlabel("seconds per 1600x1200 frame")
+    ax.set_xlabel(f"seconds per {w}x{h} frame")
     ax.set_ylabel(f"relative RMS error vs raytrace step {args.converged_step} (%)")
-    ax.set_title(f"speed against accuracy, {args.size}^3 cloud, one sun")
+    ax.set_title(f"speed against accuracy, {png.stem.split('_')[0]} scene")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "core_speed_accuracy.png", dpi=120)
+    fig.savefig(png, dpi=120)
     return points
 
 
-BENCHES = {"core": run_core}
+BENCHES = {"core": run_core, "cloud": run_cloud}
 
 
 def main(argv: list[str] | None = None) -> int:
