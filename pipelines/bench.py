@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from skyfire.render.metrics import relative_rms as rrms
+
 SIZES = ((500, 424), (1600, 1200))
 TARGETS = {"zbuffer_1600_s": 0.5, "hd_over_sd": 1.5, "speedup": 100.0, "rrms": 0.02}
 
@@ -37,11 +39,6 @@ def lattice(width: int, height: int, count: int) -> np.ndarray:
 
 def at_pixels(rgba: np.ndarray, px: np.ndarray) -> np.ndarray:
     return rgba[px[:, 1].astype(int), px[:, 0].astype(int)]
-
-
-def rrms(a: np.ndarray, b: np.ndarray) -> float:
-    """Relative RMS error of radiance (RGB) of a against b."""
-    return float(np.sqrt(((a[..., :3] - b[..., :3]) ** 2).mean()) / np.sqrt((b[..., :3] ** 2).mean()))
 
 
 def core_scene(n: int, width: int, height: int):

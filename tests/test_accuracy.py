@@ -1,14 +1,12 @@
 """The paper's method against the brute-force reference it replaces."""
 import numpy as np
 
+from skyfire.render.metrics import relative_rms as rrms
 from skyfire.render import Camera, DirectionalLight, Material, RenderSettings, Scene, Volume
 
 from .conftest import smooth_density
 from .tolerances import RAYTRACE_CONVERGED_RRMS, ZBUFFER_VS_RAYTRACE_RRMS
 
-
-def rrms(a, b):
-    return float(np.sqrt(((a - b) ** 2).mean()) / np.sqrt((b ** 2).mean()))
 
 
 def test_zbuffer_matches_converged_raytrace(renderer):

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from skyfire.render.metrics import relative_rms as rrms
 from skyfire.render import (AmbientLight, Camera, DirectionalLight, Material, Phase, PointLight,
                             RenderSettings, Scene, Volume)
 
@@ -82,9 +83,6 @@ def test_additive_medium_adds_and_does_not_absorb(renderer):
         np.testing.assert_allclose(centre(f)[:3], Le * depth + bg, rtol=HOMOGENEOUS_EXACT_RTOL)
         assert centre(f)[3] == 0.0
 
-
-def rrms(a, b):
-    return float(np.sqrt(((a - b) ** 2).mean()) / np.sqrt((b ** 2).mean()))
 
 
 def test_halving_the_raytrace_step_converges(renderer):

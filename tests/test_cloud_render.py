@@ -1,0 +1,55 @@
+"""Clouds through the renderer: the paper's method against the reference, and the
+shadow attenuation curve."""
+import numpy as np
+
+from skyfire.phenomena import Cloud
+from skyfire.render.metrics import relative_rms as rrms
+from skyfire.render import Attenuation, Camera, DirectionalLight, RenderSettings, Scene
+
+from .tolerances import KERNEL_VS_REFERENCE_RTOL, ZBUFFER_VS_RAYTRACE_RRMS
+
+
+
+def tiny_cloud_scene(sigma_t=2.0, resolution=64, **material):
+    cloud = Cloud(count=400, seed=5, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), levels=3)
+    vol = cloud.volume(resolution=resolution, sigma_t=sigma_t, albedo=0.9, phase={"type": "hg", "g": 0.4},
+                       **material)
+    cam = Camera([0.3, 0.8, -3.5], [0, 0.45, 0], fov_y=40, width=48, height=36)
+    return Scene(cam, [vol], [DirectionalLight([0.5, -1, 0.3], [3, 3, 3])])
+
+
+def zbuffer_error(renderer, scene):
+    ref = renderer.render(scene, RenderSettings(method="raytrace", step=0.25, shadow_step=0.25)).rgba
+    zb = renderer.render(scene, RenderSettings(pixels_per_voxel=0)).rgba
+    assert ref[..., 3].max() > 0.5  # the cloud is in view
+    return rrms(zb, ref)
+
+
+def test_tiny_cloud_zbuffer_matches_raytrace(renderer):
+    # densest voxel: optical depth sigma_t * rho_max * h = 2 * 4.7 * 2/64 = 0.3, the regime
+    # of the core bound
+    assert zbuffer_error(renderer, tiny_cloud_scene()) < ZBUFFER_VS_RAYTRACE_RRMS
+
+
+def test_thick_cloud_error_shrinks_with_resolution(renderer):
+    # optically thick voxels (depth ~2 at 48^3) are the method's weak spot: the error is
+    # discretisation, so doubling the resolution must cut it substantially
+    coarse = zbuffer_error(renderer, tiny_cloud_scene(sigma_t=12.0, resolution=48))
+    fine = zbuffer_error(renderer, tiny_cloud_scene(sigma_t=12.0, resolution=96))
+    assert fine < 0.6 * coarse, (coarse, fine)
+
+
+def test_identity_attenuation_is_the_physical_result(renderer):
+    # the default curve is the identity: the same image as with it spelled out, and the
+    # reference (which integrates sigma_t * density toward the light) agrees with zbuffer
+    thick = dict(sigma_t=12.0, resolution=48)  # self-shadowing matters
+    plain = renderer.render(tiny_cloud_scene(**thick), RenderSettings(pixels_per_voxel=0)).rgba
+    identity = renderer.render(tiny_cloud_scene(**thick, attenuation=Attenuation(scale=1.0, exponent=1.0)),
+                               RenderSettings(pixels_per_voxel=0)).rgba
+    np.testing.assert_array_equal(identity, plain)
+    # a softer curve lets more light in (brighter scattering) but the eye sees the same
+    # extinction: alpha is unchanged
+    soft = renderer.render(tiny_cloud_scene(**thick, attenuation=Attenuation(scale=0.3, exponent=0.8)),
+                           RenderSettings(pixels_per_voxel=0)).rgba
+    np.testing.assert_allclose(soft[..., 3], plain[..., 3], rtol=KERNEL_VS_REFERENCE_RTOL, atol=1e-6)
+    assert soft[..., :3].sum() > 1.2 * plain[..., :3].sum()
