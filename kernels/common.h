@@ -11,8 +11,9 @@
 // exp() on PoCL. Flushes to 2^-126 below (no denormals deep in clouds).
 INLINE float exp2_fast(float x) {
     x = clamp(x, -126.0f, 126.0f);
-    float xi = floor(x);
-    float f = x - xi;
+    int i = (int)x;
+    i -= x < (float)i;  // floor, cheaper than the builtin's vector code
+    float f = x - (float)i;
     // fit of 2^f on [0, 1) exact at both ends (exp(0) = 1: empty space stays
     // transparent), relative error 2.0e-07
     float p = 1.87831768e-03f;
@@ -21,7 +22,7 @@ INLINE float exp2_fast(float x) {
     p = p * f + 2.40156129e-01f;
     p = p * f + 6.93152308e-01f;
     p = p * f + 1.00000000e+00f;
-    return p * as_float(((int)xi + 127) << 23);
+    return p * as_float((i + 127) << 23);
 }
 
 // exp(-x) for x >= 0
@@ -101,6 +102,10 @@ INLINE float vdot(vec3 a, vec3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 INLINE float vlen(vec3 a) { return sqrt(vdot(a, a)); }
 INLINE vec3 vnorm(vec3 a) { return vmul(a, rsqrt(vdot(a, a))); }
 INLINE vec3 vxyz(float4 a) { return v3(a.x, a.y, a.z); }
+// Per-component select: a vec3-valued ?: (or a vec3 assigned in a branch) leaves the
+// {<2 x float>, float} pieces of the x86-64 struct ABI in the kernel, which PoCL cannot
+// vectorise; scalar selects it can.
+INLINE vec3 vsel(int c, vec3 a, vec3 b) { return v3(c ? a.x : b.x, c ? a.y : b.y, c ? a.z : b.z); }
 INLINE float vget(vec3 a, int axis) { return axis == 0 ? a.x : (axis == 1 ? a.y : a.z); }
 
 // m: 3x4 row-major affine
@@ -136,7 +141,7 @@ INLINE int inside_box(vec3 p, Grid g) {
 // value within half a voxel of a face being the face voxel's.
 INLINE int tap(float p, int n, float *f) {
     p = clamp(p, 0.0f, (float)(n - 1));
-    float fl = fmin(floor(p), fmax((float)(n - 2), 0.0f));
+    float fl = fmin((float)(int)p, fmax((float)(n - 2), 0.0f));  // p >= 0: floor, cheaper than the builtin
     *f = p - fl;
     return (int)fl;
 }
@@ -166,10 +171,19 @@ INLINE float4 sample_grid4(__global const float4 *g, vec3 p, Grid d) {
     return mix(mix(c00, c10, fy), mix(c01, c11, fy), fz);
 }
 
+// shadow_extinction with the curve's power applied only when `curve` (atten_exponent != 1),
+// a constant in the light sweep's kernels: a vectorised branch costs both of its paths.
+// Fields are read before the selects: a load under a condition keeps PoCL from vectorising.
+INLINE float shadow_extinction_n(__global const Volume *v, float rho, int curve) {
+    float k = v->sigma_t * v->atten_scale, a = v->atten_exponent;
+    int shadows = v->blend == 0.0f;  // "add" media do not shadow
+    float e = curve ? pow_pos(fmax(rho, 1e-30f), a) : rho;
+    return (shadows && rho > 0.0f) ? k * e : 0.0f;
+}
+
 // Extinction seen by shadow rays: sigma_t * the paper's attenuation curve of density.
 INLINE float shadow_extinction(__global const Volume *v, float rho) {
-    float e = v->atten_exponent == 1.0f ? rho : pow_pos(fmax(rho, 1e-30f), v->atten_exponent);
-    return (v->blend != 0.0f || rho <= 0.0f) ? 0.0f : v->sigma_t * v->atten_scale * e;  // "add" media do not shadow
+    return shadow_extinction_n(v, rho, v->atten_exponent != 1.0f);
 }
 
 // Extinction seen by eye rays.

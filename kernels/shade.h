@@ -13,8 +13,15 @@ INLINE vec3 light_at(float4 pos, float4 power, vec3 x, vec3 *travel) {
     float d2 = fmax(vdot(r, r), 1e-12f);
     float inv = rsqrt(d2);
     int point = pos.w != 0.0f;
-    *travel = point ? vmul(r, inv) : vxyz(pos);
+    *travel = vsel(point, vmul(r, inv), vxyz(pos));
     return vmul(vxyz(power), point ? inv * inv : 1.0f);
+}
+
+// d rho / d world = (d index / d world)^T d rho / d index
+INLINE vec3 world_gradient(__global const Volume *v, float gx, float gy, float gz) {
+    __global const float *m = v->w2i;
+    return v3(m[0] * gx + m[4] * gy + m[8] * gz, m[1] * gx + m[5] * gy + m[9] * gz,
+              m[2] * gx + m[6] * gy + m[10] * gz);
 }
 
 // World-space density gradient at continuous index p (central differences, one voxel).
@@ -23,26 +30,55 @@ INLINE vec3 density_gradient(__global const Volume *v, __global const float *rho
     float gx = sample_grid(rho, v3(p.x + 0.5f, p.y, p.z), d) - sample_grid(rho, v3(p.x - 0.5f, p.y, p.z), d);
     float gy = sample_grid(rho, v3(p.x, p.y + 0.5f, p.z), d) - sample_grid(rho, v3(p.x, p.y - 0.5f, p.z), d);
     float gz = sample_grid(rho, v3(p.x, p.y, p.z + 0.5f), d) - sample_grid(rho, v3(p.x, p.y, p.z - 0.5f), d);
-    // d rho / d world = (d index / d world)^T d rho / d index
-    __global const float *m = v->w2i;
-    return v3(m[0] * gx + m[4] * gy + m[8] * gz, m[1] * gx + m[5] * gy + m[9] * gz,
-              m[2] * gx + m[6] * gy + m[10] * gz);
+    return world_gradient(v, gx, gy, gz);
+}
+
+// density_gradient at the centre p (whole numbers) of voxel i of the volume: there each of
+// its six lookups is the mean of the voxel and a neighbour (the voxel itself past a face):
+// six loads instead of 48, few enough for PoCL to vectorise the sweep's surface kernels.
+INLINE vec3 voxel_gradient(__global const Volume *v, __global const float *rho, int i, vec3 p) {
+    int x = (int)p.x, y = (int)p.y, z = (int)p.z;
+    int nx = v->dims[0], ny = v->dims[1], nz = v->dims[2], sz = nx * ny;
+    __global const float *r = rho + v->offset + i;
+    float c = r[0];
+    float xp = x < nx - 1 ? 0.5f * (c + r[1]) : c, xm = x > 0 ? 0.5f * (c + r[-1]) : c;
+    float yp = y < ny - 1 ? 0.5f * (c + r[nx]) : c, ym = y > 0 ? 0.5f * (c + r[-nx]) : c;
+    float zp = z < nz - 1 ? 0.5f * (c + r[sz]) : c, zm = z > 0 ? 0.5f * (c + r[-sz]) : c;
+    return world_gradient(v, xp - xm, yp - ym, zp - zm);
 }
 
 // Weight of the paper's surface terms (eq. 4-6) for normals from the density gradient:
-// Kd max(n . L, 0) + Ks max(r . V, 0)^Shi, with n pointing toward lower density.
+// Kd max(n . L, 0) + Ks max(r . V, 0)^Shi, with n pointing toward lower density, 0 where
+// the gradient vanishes. Fields read first, no early return, pow_pos for the builtin pow
+// (a call): what PoCL needs to vectorise the sweep's shading kernels with surface terms.
 INLINE float surface_terms(__global const Volume *v, vec3 grad, vec3 travel, vec3 to_eye) {
+    float kd = v->Kd, ks = v->Ks, shi = v->Shi;
     float gl = vlen(grad);
-    if (!(gl > 1e-20f)) return 0.0f;
-    vec3 n = vmul(grad, -1.0f / gl);
+    int has_normal = gl > 1e-20f;
+    vec3 n = vmul(grad, has_normal ? -1.0f / gl : 0.0f);
     float ndl = -vdot(n, travel);
     vec3 r = vmad(travel, n, -2.0f * vdot(travel, n));   // mirror of the incoming light
-    float rv = fmax(vdot(r, to_eye), 0.0f);
-    return v->Kd * fmax(ndl, 0.0f) + (ndl > 0.0f ? v->Ks * pow(rv, v->Shi) : 0.0f);
+    float rv = vdot(r, to_eye);
+    float spec = rv > 0.0f ? pow_pos(rv, shi) : (shi == 0.0f ? 1.0f : 0.0f);  // pow(0, Shi)
+    float w = kd * fmax(ndl, 0.0f) + (ndl > 0.0f ? ks * spec : 0.0f);
+    return has_normal ? w : 0.0f;
 }
 
 INLINE int has_surface_terms(__global const Volume *v) {
     return v->Kd > 0.0f || v->Ks > 0.0f;
+}
+
+// shade_light with the phase's first `lobes` lobes, and the surface terms when `surface`:
+// the light sweep passes constants (the material's lobe count, has_surface_terms(v)),
+// because a vectorised branch costs both of its paths.
+INLINE vec3 shade_light_n(__global const Volume *v, float ext, vec3 x, vec3 to_eye, float4 lpos,
+                          float4 lpow, float T, vec3 grad, int lobes, int surface) {
+    vec3 travel;
+    vec3 E = light_at(lpos, lpow, x, &travel);
+    float w = phase_eval_n(v, vdot(travel, to_eye), lobes);
+    if (surface) w += surface_terms(v, grad, travel, to_eye);
+    float k = ext * T * w;
+    return v3(k * v->albedo[0] * E.x, k * v->albedo[1] * E.y, k * v->albedo[2] * E.z);
 }
 
 // Radiance source per world unit scattered toward the eye from one light, for extinction
@@ -50,12 +86,7 @@ INLINE int has_surface_terms(__global const Volume *v) {
 // direction toward the eye `to_eye`, and the density gradient (used only with Kd, Ks).
 INLINE vec3 shade_light(__global const Volume *v, float ext, vec3 x, vec3 to_eye,
                         float4 lpos, float4 lpow, float T, vec3 grad) {
-    vec3 travel;
-    vec3 E = light_at(lpos, lpow, x, &travel);
-    float w = phase_eval(v, vdot(travel, to_eye));
-    if (has_surface_terms(v)) w += surface_terms(v, grad, travel, to_eye);
-    float k = ext * T * w;
-    return v3(k * v->albedo[0] * E.x, k * v->albedo[1] * E.y, k * v->albedo[2] * E.z);
+    return shade_light_n(v, ext, x, to_eye, lpos, lpow, T, grad, MAX_LOBES, has_surface_terms(v));
 }
 
 // Emission plus unshadowed ambient scattering, per world unit.

@@ -2,10 +2,16 @@
 // volume across the sweep axis, is carried through the voxels in light order. Each launch
 // advances it by one slice: read the transmittance the light had on the previous slice
 // (bilinear, at the point where the ray toward the light crosses it), attenuate over the
-// segment between the slices, shade the voxel with it, and store it for the next slice.
+// segment between the slices, and store it for the next slice and in a transmittance grid.
 // The buffer has a one-texel border outside the box holding what the global shadow buffer
 // says there, so rays entering through a side or the first face read it without a branch.
+// Shading (step 1-3) is a separate pass over the grid in memory order (sweep_shade_*).
 // The NumPy twin of every kernel here is render/reference.py.
+//
+// PoCL runs a kernel fast only when it vectorises it across work-items; what keeps it from
+// doing so here: a loop or an early return, a call, a load under a condition, and any
+// vector-typed value (float4 loads, a vec3 through ?: or a phi, and the float4 stores and
+// loads that LLVM's SLP vectoriser makes out of a record's four adjacent channels).
 #include "common.h"
 #include "shade.h"
 
@@ -51,23 +57,6 @@ INLINE float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, 
                     (in_u(a, w) * s + 0.5f * gres.x) - 0.5f, (in_v(a, w) * s + 0.5f * gres.x) - 0.5f);
 }
 
-// Start of a frame: every voxel gets emission plus ambient scattering (eq. 8's first two
-// terms) and its eye-ray extinction.
-__kernel void sweep_init(__global const Volume *vols, int vi, __global const float *rho,
-                         __global float *shaded, float4 ambient) {
-    __global const Volume *v = vols + vi;
-    int n = v->dims[0] * v->dims[1] * v->dims[2];
-    int i = get_global_id(0);
-    if (i >= n) return;
-    int g = v->offset + i;
-    float r = rho[g];
-    vec3 c = shade_base(v, r, ambient);
-    shaded[4 * g] = c.x;
-    shaded[4 * g + 1] = c.y;
-    shaded[4 * g + 2] = c.z;
-    shaded[4 * g + 3] = eye_extinction(v, r);
-}
-
 // Fill the border of a shadow-buffer plane (all of it when `full`) lying at coordinate
 // `k` along axis a with the global buffer's transmittance there. Planes are
 // (nu + 2) x (nv + 2) floats, texel (u, v) at [(v + 1) * (nu + 2) + u + 1], u, v from -1.
@@ -94,81 +83,60 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
     planeE[pi] = 0.0f;
 }
 
-// Shade voxel `vox` (index point p, density r) with transmittance T from the light, and
-// remember T for the write-back to the global buffer.
-INLINE void shade_voxel(__global const Volume *v, __global const float *rho, __global float *shaded,
-                        __global float *tgrid, int write_t, int vox, vec3 p, float r, float T,
-                        float4 lpos, float4 lpow, float4 eye) {
-    if (write_t) tgrid[vox] = T;
-    vec3 x = affine(v->i2w, p);
-    vec3 grad = v3(0.0f, 0.0f, 0.0f);
-    if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
-    vec3 s = shade_light(v, v->sigma_t * r, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, T, grad);
-    int g = 4 * (v->offset + vox);
-    shaded[g] += s.x;
-    shaded[g + 1] += s.y;
-    shaded[g + 2] += s.z;
-}
+// Arguments of the slice kernels. prev/cur: bordered planes of (transmittance, shadow
+// extinction) of the previous slice (on the first slice: the box face, border and all
+// from the global buffer) and this one; tgrid: the volume's transmittance grid, written.
+// In-plane voxel (u, v) is tgrid[strides.y + u + v * strides.x] and rho[strides.z + that]:
+// u has stride 1 (a strided access makes PoCL run the kernel scalar), so the sweep along
+// x reads and writes copies of rho and tgrid with y fastest (sweep_transpose).
+#define SLICE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho, \
+        __global float *restrict tgrid, __global const float *restrict prevT,                       \
+        __global const float *restrict prevE, __global float *restrict curT,                         \
+        __global float *restrict curE, int first, int4 strides
+#define SLICE_ARGS vols, vi, rho, tgrid, prevT, prevE, curT, curE, first, strides
 
 // One slice of the sweep. Work-item (u, v) owns in-plane voxel (u, v) of the slice; the
-// global size is exactly the slice (no guard: PoCL vectorises only straight-line kernels).
-// prev/cur: bordered planes of (transmittance, shadow extinction) of the previous slice
-// (on the first slice: the box face, border and all from the global buffer) and this one.
-// ea: index-space unit vector of the sweep axis, w = this slice's index k; eu, ev: the
-// in-plane axes; strides: voxel index = strides.z + u * strides.x + v * strides.y.
-// Directional light: the point where the ray toward the light crosses the previous plane
-// is (u, v) + shift.xy for every voxel, the segment to it shift.z long (world units).
-__kernel void sweep_slice_directional(
-        __global const Volume *restrict vols, int vi, __global const float *restrict rho,
-        __global float *restrict shaded, __global float *restrict tgrid, int write_t,
-        __global const float *restrict prevT, __global const float *restrict prevE,
-        __global float *restrict curT, __global float *restrict curE, int first,
-        int4 strides, float4 ea, float4 eu, float4 ev, float4 shift,
-        float4 lpos, float4 lpow, float4 eye) {
+// global size is exactly the slice (no guard). `curve`: the material's attenuation curve
+// has a power (a constant of each kernel, see shadow_extinction_n).
+// Directional light: the ray toward the light crosses the previous plane at the same
+// offset from every voxel; its bilinear taps are texel `tap` (relative to the voxel's own)
+// and the three after and above it, with weights shift.xy; the segment is shift.z long
+// (world units). Both from the host: a floor() here would be computed per work-item and
+// turn the taps into gathers.
+INLINE void slice_directional(SLICE_PARAMS, int tap, float4 shift, int curve) {
     __global const Volume *v = vols + vi;
     int u = get_global_id(0), w = get_global_id(1), pw = get_global_size(0) + 2;
-    int vox = strides.z + u * strides.x + w * strides.y;
-    float r = rho[v->offset + vox];
-    float ext = shadow_extinction(v, r);
-    // uniform shift: the four taps are neighbours in memory for neighbouring work-items
-    float fdu = floor(shift.x), fdv = floor(shift.y);
-    float fu = shift.x - fdu, fv = shift.y - fdv;
-    int i = (w + 1 + (int)fdv) * pw + u + 1 + (int)fdu;
+    int t = strides.y + u + w * strides.x;
+    float ext = shadow_extinction_n(v, rho[strides.z + t], curve);
+    int pi = (w + 1) * pw + u + 1, i = pi + tap;
+    float fu = shift.x, fv = shift.y;
     float tprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
     float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
     eprev = first ? ext : eprev;  // the first half step runs through the face voxel's density
     float T = tprev * exp_neg(shift.z * 0.5f * (eprev + ext));
-    int pi = (w + 1) * pw + u + 1;
     curT[pi] = T;
     curE[pi] = ext;
-    vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
-    shade_voxel(v, rho, shaded, tgrid, write_t, vox, p, r, T, lpos, lpow, eye);
+    tgrid[t] = T;
 }
 
 // The same for a point light at lidx (index space): the crossing point differs per voxel.
-// A point light sweeps one of six pyramids and shades only the voxels in it, those whose
-// dominant axis from the light is the sweep axis (ties to the lower axis: strides.w bit 0
-// / bit 1 set when the u / v axis is lower than the sweep axis).
-__kernel void sweep_slice_point(
-        __global const Volume *restrict vols, int vi, __global const float *restrict rho,
-        __global float *restrict shaded, __global float *restrict tgrid, int write_t,
-        __global const float *restrict prevT, __global const float *restrict prevE,
-        __global float *restrict curT, __global float *restrict curE, int first,
-        int4 strides, float4 ea, float4 eu, float4 ev, float4 lidx,
-        float4 lpos, float4 lpow, float4 eye) {
+// A point light sweeps one of six pyramids and keeps T only for the voxels in it, those
+// whose dominant axis from the light is the sweep axis (ties to the lower axis: strides.w
+// bit 0 / bit 1 set when the u / v axis is lower than the sweep axis). ea, eu, ev: the
+// index-space unit vectors of the sweep axis (ea.w = this slice's index) and of u and v.
+INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx, int curve) {
     __global const Volume *v = vols + vi;
     int u = get_global_id(0), w = get_global_id(1);
     int nu = get_global_size(0), nv = get_global_size(1), pw = nu + 2;
-    int vox = strides.z + u * strides.x + w * strides.y;
-    float r = rho[v->offset + vox];
-    float ext = shadow_extinction(v, r);
+    int t = strides.y + u + w * strides.x;
+    float ext = shadow_extinction_n(v, rho[strides.z + t], curve);
     vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
     vec3 L = vxyz(lidx);
     vec3 d = vsub(p, L);
     float da = fabs(vdot(d, vxyz(ea)));
     float back = first ? 0.5f : 1.0f;
     int at_light = da <= back;
-    vec3 q = at_light ? L : vmad(L, d, (da - back) / da);
+    vec3 q = vsel(at_light, L, vmad(L, d, (da - back) / da));
     float seg = vlen(lin3(v->i2w, vsub(p, q)));
     float fu, fv;
     int iu = tap(vdot(q, vxyz(eu)) + 1.0f, nu + 2, &fu), iv = tap(vdot(q, vxyz(ev)) + 1.0f, nv + 2, &fv);
@@ -183,8 +151,108 @@ __kernel void sweep_slice_point(
     curE[pi] = ext;
     float du = fabs(vdot(d, vxyz(eu))), dv = fabs(vdot(d, vxyz(ev)));
     int owned = ((strides.w & 1) ? da > du : da >= du) && ((strides.w & 2) ? da > dv : da >= dv);
-    if (owned) shade_voxel(v, rho, shaded, tgrid, write_t, vox, p, r, T, lpos, lpow, eye);
+    if (owned) tgrid[t] = T;
 }
+
+__kernel void sweep_slice_directional(SLICE_PARAMS, int tap, float4 shift) {
+    slice_directional(SLICE_ARGS, tap, shift, 0);
+}
+__kernel void sweep_slice_directional_curve(SLICE_PARAMS, int tap, float4 shift) {
+    slice_directional(SLICE_ARGS, tap, shift, 1);
+}
+__kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
+    slice_point(SLICE_ARGS, ea, eu, ev, lidx, 0);
+}
+__kernel void sweep_slice_point_curve(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
+    slice_point(SLICE_ARGS, ea, eu, ev, lidx, 1);
+}
+
+// Plane-wise transpose: dst[(z * b + c) * a + r] = src[src_off + (z * a + r) * b + c] for a
+// grid of a x b planes (r < a, c < b, global size (a, b, planes)): rho to the copy with y
+// fastest that the sweep along x reads, and its transmittance back.
+__kernel void sweep_transpose(__global const float *restrict src, int src_off, __global float *restrict dst) {
+    int r = get_global_id(0), c = get_global_id(1), z = get_global_id(2);
+    int a = get_global_size(0), b = get_global_size(1);
+    dst[(z * b + c) * a + r] = src[src_off + (z * a + r) * b + c];
+}
+
+// A voxel's record in the shaded grid (r, g, b source per world unit, eye extinction) at
+// float g. Its channels are g + k * channel_stride(), which is 1, but not a constant until
+// PoCL specialises a kernel for its local size, after the optimisation pass that runs
+// LLVM's SLP vectoriser: adjacent channels it would fuse into a float4 access, which stops
+// the loop vectoriser; these stay scalar and become interleaved vector accesses there.
+INLINE int channel_stride(void) { return min((int)get_local_size(0), 1); }
+
+INLINE void write_record(__global float *shaded, int g, vec3 src, float ext) {
+    int c = channel_stride();
+    shaded[g] = src.x;
+    shaded[g + c] = src.y;
+    shaded[g + 2 * c] = src.z;
+    shaded[g + 3 * c] = ext;
+}
+
+INLINE void add_record(__global float *shaded, int g, vec3 src) {
+    int c = channel_stride();
+    shaded[g] += src.x;
+    shaded[g + c] += src.y;
+    shaded[g + 2 * c] += src.z;
+}
+
+// The voxel of this work-item in a launch over a volume's grid (global size = its dims
+// exactly, no guard): its index in the volume and its continuous index point.
+INLINE int grid_voxel(__global const Volume *v, vec3 *p) {
+    int x = get_global_id(0), y = get_global_id(1), z = get_global_id(2);
+    *p = v3((float)x, (float)y, (float)z);
+    return (z * v->dims[1] + y) * v->dims[0] + x;
+}
+
+// No direct light: every voxel gets emission plus ambient scattering (eq. 8's first two
+// terms) and its eye-ray extinction.
+__kernel void sweep_init(__global const Volume *restrict vols, int vi, __global const float *restrict rho,
+                         __global float *restrict shaded, float4 ambient) {
+    __global const Volume *v = vols + vi;
+    vec3 p;
+    int i = grid_voxel(v, &p);
+    float r = rho[v->offset + i];
+    write_record(shaded, 4 * (v->offset + i), shade_base(v, r, ambient), eye_extinction(v, r));
+}
+
+// Shade every voxel with one light from the transmittance its sweep left in tgrid
+// (section 2.1, step 1-3): add the light's source to the voxel's record or, for the first
+// light (`first`), write the whole record: emission, ambient scattering, this light, eye
+// extinction (eq. 8). `first`, `lobes` (the phase's lobe count: 1, or MAX_LOBES for a mix)
+// and `surface` (Kd or Ks > 0: normals from the density gradient) are constants of each
+// kernel below: a vectorised branch costs both of its paths.
+INLINE void shade_grid(__global const Volume *v, __global const float *rho, __global const float *tgrid,
+                       __global float *shaded, float4 lpos, float4 lpow, float4 eye, float4 ambient,
+                       int first, int lobes, int surface) {
+    vec3 p;
+    int i = grid_voxel(v, &p);
+    float r = rho[v->offset + i];
+    vec3 x = affine(v->i2w, p);
+    vec3 grad = v3(0.0f, 0.0f, 0.0f);
+    if (surface) grad = voxel_gradient(v, rho, i, p);
+    vec3 s = shade_light_n(v, v->sigma_t * r, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad,
+                           lobes, surface);
+    int g = 4 * (v->offset + i);
+    if (first) write_record(shaded, g, vadd(shade_base(v, r, ambient), s), eye_extinction(v, r));
+    else add_record(shaded, g, s);
+}
+
+#define SHADE_KERNEL(name, first, lobes, surface)                                                  \
+    __kernel void name(__global const Volume *restrict vols, int vi, __global const float *restrict rho, \
+                       __global const float *restrict tgrid, __global float *restrict shaded,    \
+                       float4 lpos, float4 lpow, float4 eye, float4 ambient) {                   \
+        shade_grid(vols + vi, rho, tgrid, shaded, lpos, lpow, eye, ambient, first, lobes, surface); \
+    }
+SHADE_KERNEL(sweep_shade_first, 1, 1, 0)
+SHADE_KERNEL(sweep_shade_first_mix, 1, MAX_LOBES, 0)
+SHADE_KERNEL(sweep_shade_add, 0, 1, 0)
+SHADE_KERNEL(sweep_shade_add_mix, 0, MAX_LOBES, 0)
+SHADE_KERNEL(sweep_shade_first_surface, 1, 1, 1)
+SHADE_KERNEL(sweep_shade_first_mix_surface, 1, MAX_LOBES, 1)
+SHADE_KERNEL(sweep_shade_add_surface, 0, 1, 1)
+SHADE_KERNEL(sweep_shade_add_mix_surface, 0, MAX_LOBES, 1)
 
 // After a box's sweep (section 2.3, step 1-3): every global-buffer texel whose ray crosses
 // the box takes the transmittance where the ray leaves it (tgrid sampled at the exit).

@@ -243,16 +243,17 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
                         dom = np.where((dd[..., 0] >= dd[..., 1]) & (dd[..., 0] >= dd[..., 2]), 0,
                                        np.where(dd[..., 1] >= dd[..., 2], 1, 2))
                         mine = dom == a
-                    x = affine(i2w, p)
-                    to_eye = eye - x
-                    to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
-                    grad = density_gradient(v, rho, p) if (v.material.Kd > 0 or v.material.Ks > 0) else np.zeros_like(p)
-                    src = shade_light(v, v.material.sigma_t * r, x, to_eye, light_row, T, grad)
                     sel = ip[mine]
-                    shaded[vi][sel[:, 2], sel[:, 1], sel[:, 0], :3] += src[mine]
                     T_all[sel[:, 2], sel[:, 1], sel[:, 0]] = T[mine]
             if use_global and v.material.occludes:
                 _writeback(v, T_all, gmap, gm, lpos)
+            # the shading pass over the grid (sweep.cl: shade_grid)
+            p = np.moveaxis(np.indices(rho.shape)[::-1], 0, -1).astype(float)  # (x, y, z) per voxel
+            x = affine(i2w, p)
+            to_eye = eye - x
+            to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
+            grad = density_gradient(v, rho, p) if (v.material.Kd > 0 or v.material.Ks > 0) else np.zeros_like(p)
+            shaded[vi][..., :3] += shade_light(v, v.material.sigma_t * rho, x, to_eye, light_row, T_all, grad)
     return shaded
 
 

@@ -86,84 +86,167 @@ def light_order(packed: PackedScene, light_row: np.ndarray) -> list[int]:
     return sorted(range(len(vols)), key=lambda i: key[i])
 
 
+def _directional_step(v, lidx: np.ndarray, axis: int, nu: int, back: float) -> tuple:
+    """(tap, shift) of sweep_slice_directional for slices `back` apart along axis: the
+    bilinear taps of the crossing point on the previous plane (bordered, nu + 2 wide) and
+    the segment's length in world units."""
+    ub, vb = plane_axes(axis)
+    la = abs(float(lidx[axis]))
+    du, dv = -float(lidx[ub]) * back / la, -float(lidx[vb]) * back / la
+    seg = back * np.linalg.norm(v.index_to_world()[:, :3] @ lidx[:3]) / la
+    tap = int(np.floor(dv)) * (nu + 2) + int(np.floor(du))
+    return np.int32(tap), np.array([du - np.floor(du), dv - np.floor(dv), seg, 0], np.float32)
+
+
+class _Launcher:
+    """Enqueues kernels, setting only the arguments that differ from the kernel's previous
+    launch through this launcher (the first sets them all): PyOpenCL's call sets every
+    argument, about 10 us each on PoCL, which for the sweep's launch per slice costs more
+    than the slice itself. One per LightSweep.run, so it holds no buffer past a frame."""
+
+    def __init__(self, queue):
+        self.queue = queue
+        self.last: dict = {}
+
+    def __call__(self, kernel, gsize, lsize, *args):
+        import pyopencl as cl
+        last = self.last.get(kernel)
+        keys = [a.tobytes() if isinstance(a, (np.ndarray, np.generic)) else a for a in args]
+        for i, key in enumerate(keys):
+            if last is None or last[i] is not key and last[i] != key:
+                kernel.set_arg(i, args[i])
+        self.last[kernel] = keys
+        cl.enqueue_nd_range_kernel(self.queue, kernel, gsize, lsize)
+
+
 class LightSweep:
-    """Shades every voxel of every volume: emission + ambient, then for each light the
-    sweep of section 2.1-2.3. Writes the (r, g, b, extinction) grid the compositor reads."""
+    """Shades every voxel of every volume: for each light the sweep of section 2.1-2.3
+    (transmittance into a per-voxel grid), then a shading pass over the grid that adds the
+    light (the first light's pass also writes emission, ambient and extinction). Writes
+    the (r, g, b, extinction) grid the compositor reads."""
 
     def __init__(self, gpu):
         self.gpu = gpu
         self.k_init = gpu.kernel("sweep.cl", "sweep_init")
         self.k_border = gpu.kernel("sweep.cl", "sweep_border")
-        self.k_directional = gpu.kernel("sweep.cl", "sweep_slice_directional")
-        self.k_point = gpu.kernel("sweep.cl", "sweep_slice_point")
         self.k_writeback = gpu.kernel("sweep.cl", "sweep_writeback")
+        self.k_transpose = gpu.kernel("sweep.cl", "sweep_transpose")
+        # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
+        # slices by light kind and curve (attenuation exponent != 1); shading passes by
+        # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
+        self.k_slice = {(point, curve): gpu.kernel("sweep.cl", f"sweep_slice_{'point' if point else 'directional'}"
+                                                   f"{'_curve' if curve else ''}")
+                        for point in (False, True) for curve in (False, True)}
+        self.k_shade = {(first, mix, surface): gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}"
+                                                          f"{'_mix' if mix else ''}{'_surface' if surface else ''}")
+                        for first in (False, True) for mix in (False, True) for surface in (False, True)}
+        self._scratch: dict = {}
+        self._max_row = min(gpu.device.max_work_group_size, gpu.device.max_work_item_sizes[0])
+
+    def _buffer(self, name: str, nbytes: int):
+        """A device buffer kept across frames: a fresh one costs the OS's zeroing of its
+        pages at first touch inside a kernel (about 10 ms per 64 MB on PoCL)."""
+        buf = self._scratch.get(name)
+        if buf is None or buf.size < nbytes:
+            buf = self._scratch[name] = self.gpu.empty(nbytes)
+        return buf
+
+    def _rows(self, gsize: tuple) -> tuple | None:
+        """Local size for a launch of exactly gsize work-items: a work-group per row along
+        dimension 0 (PoCL's fastest choice) where the device allows it, else its own."""
+        if gsize[0] > self._max_row:
+            return None
+        return (gsize[0],) + (1,) * (len(gsize) - 1)
+
+    def _grid_launch(self, v) -> tuple[tuple, tuple | None]:
+        """Global and local size of a launch over a volume's grid, one work-item per voxel."""
+        gsize = tuple(int(d) for d in v.dims)
+        return gsize, self._rows(gsize)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox, 4)
         float32, written. eye : (3,) camera position (the view direction of each voxel)."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
+        launch = _Launcher(q)
         vols = packed.scene.volumes
-        for vi, v in enumerate(vols):
-            n = int(np.prod(v.shape))
-            self.k_init(q, (round_up(n, 64),), (64,), d_records, np.int32(vi), d_rho, d_shaded,
-                        packed.ambient)
-        if len(packed.lights) == 0 or not vols:
+        if not vols:
+            return
+        if len(packed.lights) == 0:
+            for vi, v in enumerate(vols):
+                launch(self.k_init, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
             return
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
         use_global = len(vols) > 1 and bool(occluders)
         plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for v in vols for a in range(3)
                     for b, c in [plane_axes(a)])
-        planes = [gpu.empty(4 * plane) for _ in range(4)]
-        d_t = gpu.empty(4 * max(int(np.prod(vols[i].shape)) for i in occluders) if use_global else 4)
+        planes = [self._buffer(f"plane{i}", 4 * plane) for i in range(4)]
+        nbytes = 4 * max(int(np.prod(v.shape)) for v in vols)  # a grid of the largest volume
+        d_t = self._buffer("transmittance", nbytes)
+        rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
-        for lpos, lpow in packed.lights:
+        for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
             d_g = gpu.empty(4 * gm.size)
             cl.enqueue_fill_buffer(q, d_g, np.float32(1.0), 0, 4 * gm.size)
             gargs = (d_g, gm.origin, gm.eu, gm.ev, gm.res)
             for vi in (light_order(packed, lpos) if use_global else range(len(vols))):
                 v = vols[vi]
-                write_t = use_global and v.material.occludes
+                m = v.material
+                nx, ny, nz = (int(d) for d in v.dims)
                 lidx = light_in_index_space(lpos, v)
-                for axis, sign, owned in sweep_passes(lpos, v):
+                k_slice = self.k_slice[(bool(lidx[3]), m.attenuation.exponent != 1.0)]
+                # Sweeps along x run on copies with y fastest (sweep.cl, SLICE_PARAMS), and
+                # run first: copying their transmittance back writes the whole grid, so a point
+                # light's other pyramids must come after.
+                passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
+                for ip, (axis, sign, owned) in enumerate(passes):
+                    if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
+                        d_r, r_off, layout = self._buffer("rho_yx", nbytes), 0, (ny, 1, nx * ny)
+                        d_tg = self._buffer("transmittance_yx", nbytes)
+                        if rho_yx != vi:
+                            launch(self.k_transpose, (ny, nx, nz), self._rows((ny, nx, nz)), d_rho,
+                                   np.int32(packed.offsets[vi]), d_r)
+                            rho_yx = vi
+                    else:
+                        d_r, r_off, d_tg, layout = d_rho, int(packed.offsets[vi]), d_t, (1, nx, nx * ny)
                     ub, vb = plane_axes(axis)
                     nu, nv = int(v.dims[ub]), int(v.dims[vb])
-                    stride = np.array([1, v.dims[0], v.dims[0] * v.dims[1]])
                     e = np.eye(4, dtype=np.float32)
                     ties = int(ub < axis) | (int(vb < axis) << 1)
                     (pt, pe), (ct, ce) = planes[:2], planes[2:]
                     ks = slice_order(lpos, v, axis, sign)
                     full = (round_up((nu + 2) * (nv + 2), 64),)
+                    rows = self._rows((nu, nv))
+                    if lidx[3] == 0:  # the step to the previous plane: a half step from the first slice
+                        steps = {back: _directional_step(v, lidx, axis, nu, back) for back in (0.5, 1.0)}
                     # the plane before the first slice is the box face, all from the global buffer
-                    self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
-                                  np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
+                    launch(self.k_border, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
+                           np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
                     if not use_global:  # borders stay 1: fill the other plane once too
-                        self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
-                                      np.float32(0), np.int32(1), lpos, *gargs)
+                        launch(self.k_border, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
+                               np.float32(0), np.int32(1), lpos, *gargs)
                     for j, k in enumerate(ks):
                         first = j == 0
-                        strides = np.array([stride[ub], stride[vb], k * stride[axis], ties], np.int32)
-                        ea = e[axis].copy()
-                        ea[3] = k
-                        common = (d_records, np.int32(vi), d_rho, d_shaded, d_t, np.int32(write_t),
-                                  pt, pe, ct, ce, np.int32(first), strides, ea, e[ub], e[vb])
+                        strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
+                        common = (d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce, np.int32(first), strides)
                         if lidx[3] == 0:
-                            back = 0.5 if first else 1.0
-                            la = abs(float(lidx[axis]))
-                            seg = back * np.linalg.norm(v.index_to_world()[:, :3] @ lidx[:3]) / la
-                            shift = np.array([-lidx[ub] * back / la, -lidx[vb] * back / la, seg, 0], np.float32)
-                            self.k_directional(q, (nu, nv), None, *common, shift, lpos, lpow, eye4)
+                            launch(k_slice, (nu, nv), rows, *common, *steps[0.5 if first else 1.0])
                         else:
-                            self.k_point(q, (nu, nv), None, *common, lidx, lpos, lpow, eye4)
+                            ea = e[axis].copy()
+                            ea[3] = k
+                            launch(k_slice, (nu, nv), rows, *common, ea, e[ub], e[vb], lidx)
                         if use_global:
-                            self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
-                                          np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
-                                          lpos, *gargs)
+                            launch(self.k_border, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
+                                   np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
+                                   lpos, *gargs)
                         pt, pe, ct, ce = ct, ce, pt, pe
-                if write_t:
+                    if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
+                        launch(self.k_transpose, (nx, ny, nz), self._rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
+                if use_global and m.occludes:
                     w, h, faces = (int(x) for x in gm.res[:3])
-                    self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
-                                     d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu,
-                                     gm.ev, gm.res)
+                    launch(self.k_writeback, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
+                           d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
+                launch(self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0)], *self._grid_launch(v),
+                       d_records, np.int32(vi), d_rho, d_t, d_shaded, lpos, lpow, eye4, packed.ambient)

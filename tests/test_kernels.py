@@ -24,11 +24,12 @@ def glow():
                   Material(sigma_t=1.0, emission=[2, 1, 0.5], blend="add"), name="glow")
 
 
-def tilted():
+def tilted(**kw):
     # overlaps the cloud's box, rotated, scattering and emitting
+    mat = dict(sigma_t=4.0, albedo=0.9, emission=[0.5, 0.2, 0.1], phase={"type": "rayleigh"})
+    mat.update(kw)
     return Volume(smooth_density((13, 17, 19), seed=3), [0.2, -0.5, -0.5], [1.4, 0.7, 0.9],
-                  Material(sigma_t=4.0, albedo=0.9, emission=[0.5, 0.2, 0.1], phase={"type": "rayleigh"}),
-                  rotation=[10, 20, 30], name="tilted")
+                  Material(**mat), rotation=[10, 20, 30], name="tilted")
 
 
 def sparse():
@@ -39,19 +40,26 @@ def sparse():
 
 
 SUN = DirectionalLight([0.3, -1, 0.5], [3, 3, 3])
+LAMP = PointLight([2.5, 2, -1], [20, 20, 20])
+MIX = {"type": "mix", "lobes": [{"type": "hg", "g": 0.8, "weight": 0.7},
+                                {"type": "cornette_shanks", "g": -0.2, "weight": 0.3}]}
+# Between them the cases run every kernel variant of the sweep (kernels/sweep.cl): slices
+# per light kind with and without an attenuation curve, shading passes for the first and a
+# later light, one or several phase lobes, with and without surface terms.
 CASES = {
     "oblique-sun": ([cloud()], [SUN]),
     "grazing-sun": ([cloud()], [DirectionalLight([1, -0.05, 0.02], [2, 2, 2])]),
-    "point-outside": ([cloud()], [PointLight([2.5, 2, -1], [20, 20, 20])]),
+    "point-outside": ([cloud()], [LAMP]),
     "point-inside": ([cloud()], [PointLight([0.1, -0.2, 0.05], [2, 2, 2])]),
     "several-lights": ([cloud()], [SUN, PointLight([-2, 1.5, -2], [15, 5, 5]),
                                    DirectionalLight([-1, -0.2, 0.1], [1, 0.5, 0.2]), AmbientLight([0.1, 0.1, 0.2])]),
-    "overlap-over-add": ([cloud(), tilted(), glow()], [SUN, PointLight([2.5, 2, -1], [20, 20, 20])]),
+    "overlap-over-add": ([cloud(), tilted(), glow()], [SUN, LAMP]),
     "sparse-skipping": ([sparse(), glow()], [SUN]),
     "surface-terms": ([cloud(Kd=0.5, Ks=0.3, Shi=8.0)], [SUN]),
     "attenuation-curve": ([cloud(attenuation=Attenuation(scale=0.5, exponent=0.7))], [SUN]),
-    "mixed-phase": ([cloud(phase={"type": "mix", "lobes": [{"type": "hg", "g": 0.8, "weight": 0.7},
-                                                          {"type": "cornette_shanks", "g": -0.2, "weight": 0.3}]})], [SUN]),
+    "mixed-phase": ([cloud(phase=MIX)], [SUN, LAMP]),
+    "surface-curve-lobes": ([cloud(Kd=0.5, Ks=0.3, Shi=8.0, attenuation=Attenuation(scale=0.5, exponent=0.7)),
+                             tilted(Kd=0.4, Ks=0.2, Shi=4.0, phase=MIX)], [LAMP, SUN]),
 }
 
 
