@@ -14,11 +14,18 @@ INLINE float4 march_shaded(__global const Volume *vols, int nvol, __global const
     float T = 1.0f;
     for (int s = (int)span.z; s < (int)span.w && T > min_t; ++s) {
         vec3 x = vmad(o, d, span.x + (s + 0.5f) * span.y);
-        float4 acc = (float4)(0.0f);
+        float4 acc = (float4)(0.0f);  // source rgb, extinction
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
             vec3 p = affine(v->w2i, x);
-            if (inside_box(p, grid_of(v))) acc += sample_grid4(shaded, p, grid_of(v));
+            if (inside_box(p, grid_of(v))) {
+                // scattered radiance per extinction and density, each interpolated: their
+                // product stays right where a voxel is optically thick
+                float4 s = sample_grid4(shaded, p, grid_of(v));
+                float k = v->sigma_t * s.w;
+                acc += (float4)(k * s.x + s.w * v->emission[0], k * s.y + s.w * v->emission[1],
+                                k * s.z + s.w * v->emission[2], eye_extinction(v, s.w));
+            }
         }
         float tau = acc.w * span.y;
         float tr = exp_neg(tau);

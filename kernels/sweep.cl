@@ -176,19 +176,21 @@ __kernel void sweep_transpose(__global const float *restrict src, int src_off, _
     dst[(z * b + c) * a + r] = src[src_off + (z * a + r) * b + c];
 }
 
-// A voxel's record in the shaded grid (r, g, b source per world unit, eye extinction) at
-// float g. Its channels are g + k * channel_stride(), which is 1, but not a constant until
+// A voxel's record in the shaded grid at float g: (r, g, b) radiance scattered toward the
+// eye per unit extinction, and the density. The compositor multiplies the two after
+// interpolating each (kernels/composite.cl), which stays right in optically thick voxels
+// where interpolating their product does not. Its channels are g + k * channel_stride(), which is 1, but not a constant until
 // PoCL specialises a kernel for its local size, after the optimisation pass that runs
 // LLVM's SLP vectoriser: adjacent channels it would fuse into a float4 access, which stops
 // the loop vectoriser; these stay scalar and become interleaved vector accesses there.
 INLINE int channel_stride(void) { return min((int)get_local_size(0), 1); }
 
-INLINE void write_record(__global float *shaded, int g, vec3 src, float ext) {
+INLINE void write_record(__global float *shaded, int g, vec3 src, float rho) {
     int c = channel_stride();
     shaded[g] = src.x;
     shaded[g + c] = src.y;
     shaded[g + 2 * c] = src.z;
-    shaded[g + 3 * c] = ext;
+    shaded[g + 3 * c] = rho;
 }
 
 INLINE void add_record(__global float *shaded, int g, vec3 src) {
@@ -206,21 +208,21 @@ INLINE int grid_voxel(__global const Volume *v, vec3 *p) {
     return (z * v->dims[1] + y) * v->dims[0] + x;
 }
 
-// No direct light: every voxel gets emission plus ambient scattering (eq. 8's first two
-// terms) and its eye-ray extinction.
+// No direct light: every voxel gets ambient scattering (with emission, eq. 8's first two
+// terms, added by the compositor) and its density.
 __kernel void sweep_init(__global const Volume *restrict vols, int vi, __global const float *restrict rho,
                          __global float *restrict shaded, float4 ambient) {
     __global const Volume *v = vols + vi;
     vec3 p;
     int i = grid_voxel(v, &p);
     float r = rho[v->offset + i];
-    write_record(shaded, 4 * (v->offset + i), shade_base(v, r, ambient), eye_extinction(v, r));
+    write_record(shaded, 4 * (v->offset + i), ambient_scatter(v, ambient), r);
 }
 
 // Shade every voxel with one light from the transmittance its sweep left in tgrid
-// (section 2.1, step 1-3): add the light's source to the voxel's record or, for the first
-// light (`first`), write the whole record: emission, ambient scattering, this light, eye
-// extinction (eq. 8). `first`, `lobes` (the phase's lobe count: 1, or MAX_LOBES for a mix)
+// (section 2.1, step 1-3): add the light's scattered radiance to the voxel's record or,
+// for the first light (`first`), write the whole record: ambient scattering, this light,
+// the density (eq. 8; emission is added by the compositor). `first`, `lobes` (the phase's lobe count: 1, or MAX_LOBES for a mix)
 // and `surface` (Kd or Ks > 0: normals from the density gradient) are constants of each
 // kernel below: a vectorised branch costs both of its paths.
 INLINE void shade_grid(__global const Volume *v, __global const float *rho, __global const float *tgrid,
@@ -232,10 +234,10 @@ INLINE void shade_grid(__global const Volume *v, __global const float *rho, __gl
     vec3 x = affine(v->i2w, p);
     vec3 grad = v3(0.0f, 0.0f, 0.0f);
     if (surface) grad = voxel_gradient(v, rho, i, p);
-    vec3 s = shade_light_n(v, v->sigma_t * r, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad,
-                           lobes, surface);
+    // per unit extinction: ext = 1
+    vec3 s = shade_light_n(v, 1.0f, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad, lobes, surface);
     int g = 4 * (v->offset + i);
-    if (first) write_record(shaded, g, vadd(shade_base(v, r, ambient), s), eye_extinction(v, r));
+    if (first) write_record(shaded, g, vadd(ambient_scatter(v, ambient), s), r);
     else add_record(shaded, g, s);
 }
 

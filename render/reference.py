@@ -176,8 +176,8 @@ def _writeback(vol, T: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray):
 
 
 def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
-    """Shaded grids, one (nz, ny, nx, 4) float64 per volume: source rgb per world unit and
-    eye extinction (LightSweep.run with kernels/sweep.cl)."""
+    """Shaded grids, one (nz, ny, nx, 4) float64 per volume: radiance scattered toward the
+    eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl)."""
     scene = packed.scene
     vols = scene.volumes
     eye = scene.camera.position
@@ -185,8 +185,8 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
     shaded = []
     for v, rho in zip(vols, rhos):
         s = np.zeros(rho.shape + (4,))
-        s[..., :3] = shade_base(v, rho, packed.ambient.astype(np.float64))
-        s[..., 3] = eye_extinction(v, rho)
+        s[..., :3] = v.material.albedo * packed.ambient[:3].astype(np.float64)
+        s[..., 3] = rho
         shaded.append(s)
     occluders = [i for i, v in enumerate(vols) if v.material.occludes]
     use_global = len(vols) > 1 and bool(occluders)
@@ -253,7 +253,7 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
             to_eye = eye - x
             to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
             grad = density_gradient(v, rho, p) if (v.material.Kd > 0 or v.material.Ks > 0) else np.zeros_like(p)
-            shaded[vi][..., :3] += shade_light(v, v.material.sigma_t * rho, x, to_eye, light_row, T_all, grad)
+            shaded[vi][..., :3] += shade_light(v, np.ones_like(rho), x, to_eye, light_row, T_all, grad)
     return shaded
 
 
@@ -312,7 +312,10 @@ def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: l
         for v, s in zip(scene.volumes, shaded):
             p = affine(v.world_to_index(), x)
             ins = inside_box(p, v.dims)
-            acc[ins] += sample_grid(s, p[ins])
+            g = sample_grid(s, p[ins])
+            rho = g[:, 3:]
+            acc[ins, :3] += rho * (v.material.sigma_t * g[:, :3] + v.material.emission)
+            acc[ins, 3] += eye_extinction(v, rho[:, 0])
         return acc[:, :3], acc[:, 3]
 
     small = march(scene.volumes, o, d, settings.step, settings.min_transmittance,

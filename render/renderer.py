@@ -27,6 +27,7 @@ class Renderer:
         self.raytracer = RayTracer(self.gpu)
         # method registry: name -> (packed scene, settings, device buffers) -> (rgba, info)
         self.methods = {"zbuffer": self._zbuffer, "raytrace": self._raytrace}
+        self._shaded = None  # kept across frames: a fresh one costs the OS zeroing its pages
 
     @property
     def description(self) -> str:
@@ -73,7 +74,9 @@ class Renderer:
     def _zbuffer(self, packed, settings, buffers, pixels, timings):
         d_records, d_rho, d_occ = buffers
         t = time.perf_counter()
-        d_shaded = self.gpu.empty(16 * packed.nvox)
+        if self._shaded is None or self._shaded.size < 16 * packed.nvox:
+            self._shaded = self.gpu.empty(16 * packed.nvox)
+        d_shaded = self._shaded
         self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t

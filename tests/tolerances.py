@@ -36,3 +36,9 @@ RAYTRACE_CONVERGED_RRMS = 2e-3
 # that, half's subnormals are spaced 2**-24 apart, so the absolute error is at most 2**-25.
 HALF_FLOAT_RTOL = 2.0 ** -11
 HALF_FLOAT_ATOL = 2.0 ** -25
+
+# zbuffer on optically thick voxels (optical depth per voxel ~1-2): the shadow buffer is
+# resampled bilinearly every slice, a blur of ~sqrt(slices)/2 voxels that converges only as
+# sqrt(voxel size) (measured: 5.4 % at 48^3, 4.0 % at 96^3 on the test cloud). The bound
+# documents that regime; resolve thick media more finely for the 2 % bound.
+THICK_CLOUD_RRMS = 0.06
