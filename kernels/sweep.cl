@@ -58,8 +58,14 @@ INLINE float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, 
 }
 
 // Fill the border of a shadow-buffer plane (all of it when `full`) lying at coordinate
-// `k` along axis a with the global buffer's transmittance there. Planes are
+// `k` along axis a with the optical depth the global buffer's transmittance means there.
+// Planes hold optical depth, not transmittance: interpolating the convex exp(-depth)
+// between texels brightens every slice a little, a bias that grows with depth. Planes are
 // (nu + 2) x (nv + 2) floats, texel (u, v) at [(v + 1) * (nu + 2) + u + 1], u, v from -1.
+// Optical depth of transmittance T, capped where exp(-depth) is 0 in float anyway (an
+// infinite depth would make NaN of the bilinear weights).
+INLINE float depth_of(float T) { return fmin(-log2_pos(fmax(T, 1e-37f)) / LOG2E, 88.0f); }
+
 __kernel void sweep_border(__global const Volume *vols, int vi, __global float *planeT,
                            __global float *planeE, int a, float k, int full, float4 lpos,
                            __global const float *gmap, float4 gorigin, float4 geu, float4 gev,
@@ -79,12 +85,12 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
     }
     vec3 q = affine(v->i2w, compose(a, k, (float)pu, (float)pv));
     int pi = (pv + 1) * (nu + 2) + pu + 1;
-    planeT[pi] = gmap_read(gmap, lpos, gorigin, geu, gev, gres, q);
+    planeT[pi] = depth_of(gmap_read(gmap, lpos, gorigin, geu, gev, gres, q));
     planeE[pi] = 0.0f;
 }
 
-// Arguments of the slice kernels. prev/cur: bordered planes of (transmittance, shadow
-// extinction) of the previous slice (on the first slice: the box face, border and all
+// Arguments of the slice kernels. prev/cur: bordered planes of (optical depth toward the
+// light, shadow extinction) of the previous slice (on the first slice: the box face, border and all
 // from the global buffer) and this one; tgrid: the volume's transmittance grid, written.
 // In-plane voxel (u, v) is tgrid[strides.y + u + v * strides.x] and rho[strides.z + that]:
 // u has stride 1 (a strided access makes PoCL run the kernel scalar), so the sweep along
@@ -110,11 +116,12 @@ INLINE void slice_directional(SLICE_PARAMS, int tap, float4 shift, int curve) {
     float ext = shadow_extinction_n(v, rho[strides.z + t], curve);
     int pi = (w + 1) * pw + u + 1, i = pi + tap;
     float fu = shift.x, fv = shift.y;
-    float tprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
+    float dprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
     float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
     eprev = first ? ext : eprev;  // the first half step runs through the face voxel's density
-    float T = tprev * exp_neg(shift.z * 0.5f * (eprev + ext));
-    curT[pi] = T;
+    float depth = dprev + shift.z * 0.5f * (eprev + ext);
+    float T = exp_neg(depth);
+    curT[pi] = depth;
     curE[pi] = ext;
     tgrid[t] = T;
 }
@@ -141,13 +148,14 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     float fu, fv;
     int iu = tap(vdot(q, vxyz(eu)) + 1.0f, nu + 2, &fu), iv = tap(vdot(q, vxyz(ev)) + 1.0f, nv + 2, &fv);
     int i = iv * pw + iu;
-    float tprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
+    float dprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
     float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
     eprev = (first || at_light) ? ext : eprev;
-    tprev = at_light ? 1.0f : tprev;
-    float T = tprev * exp_neg(seg * 0.5f * (eprev + ext));
+    dprev = at_light ? 0.0f : dprev;
+    float depth = dprev + seg * 0.5f * (eprev + ext);
+    float T = exp_neg(depth);
     int pi = (w + 1) * pw + u + 1;
-    curT[pi] = T;
+    curT[pi] = depth;
     curE[pi] = ext;
     float du = fabs(vdot(d, vxyz(eu))), dv = fabs(vdot(d, vxyz(ev)));
     int owned = ((strides.w & 1) ? da > du : da >= du) && ((strides.w & 2) ? da > dv : da >= dv);

@@ -208,8 +208,10 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
                 ring[1:-1, 1:-1] = False
 
                 def border(k):
-                    # the bordered plane at coordinate k along a, from the global buffer
-                    return gmap_read(gmap, gm, lpos, affine(i2w, _compose(a, np.full(pu.shape, float(k)), pu, pv)))
+                    # optical depth on the bordered plane at coordinate k along a, from the
+                    # global buffer (planes interpolate depth: no bias from exp's convexity)
+                    T = gmap_read(gmap, gm, lpos, affine(i2w, _compose(a, np.full(pu.shape, float(k)), pu, pv)))
+                    return np.minimum(-np.log(np.maximum(T, 1e-37)), 88.0)
 
                 prev = np.stack([border(ks[0] - 0.5 * sgn), np.zeros(pu.shape)], -1)
                 uu, vv = pu[1:-1, 1:-1], pv[1:-1, 1:-1]
@@ -232,11 +234,12 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
                                          lidx[:3] + d * ((da - back) / da)[..., None])
                     seg = np.linalg.norm((p - q) @ i2w[:, :3].T, axis=-1)
                     b = bilinear(prev, _in_plane(a, q) + 1.0)
-                    tprev = np.where(at_light, 1.0, b[..., 0])
+                    dprev = np.where(at_light, 0.0, b[..., 0])
                     eprev = np.where(at_light | first, ext, b[..., 1])
-                    T = tprev * np.exp(-seg * 0.5 * (eprev + ext))
+                    depth = dprev + seg * 0.5 * (eprev + ext)
+                    T = np.exp(-depth)
                     prev = np.stack([np.where(ring, border(k), 0.0), np.zeros(pu.shape)], -1)
-                    prev[1:-1, 1:-1] = np.stack([T, ext], -1)
+                    prev[1:-1, 1:-1] = np.stack([depth, ext], -1)
                     mine = np.ones(uu.shape, bool)
                     if owned:
                         dd = np.abs(p - lidx[:3])

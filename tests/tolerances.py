@@ -42,3 +42,14 @@ HALF_FLOAT_ATOL = 2.0 ** -25
 # sqrt(voxel size) (measured: 5.4 % at 48^3, 4.0 % at 96^3 on the test cloud). The bound
 # documents that regime; resolve thick media more finely for the 2 % bound.
 THICK_CLOUD_RRMS = 0.06
+
+# zbuffer with a point light inside the medium: irradiance ~ 1/d^2 varies by orders of
+# magnitude across the voxels next to the light, and the pyramid sweeps run at slopes up
+# to 1 there; measured 3.4 % on the stability scene (light inside a 28^3 grid, behind the
+# camera). Bound: 5 %.
+POINT_LIGHT_INSIDE_RRMS = 0.05
+
+# zbuffer seen from inside a medium: the view is the volume's deep interior, where the
+# slice-to-slice bilinear resampling of the shadow buffer has blurred shadow maxima most
+# (transmittance there 3.5 % too high on the stability scene, image 4.0 %). Bound: 5 %.
+DEEP_INTERIOR_RRMS = 0.05

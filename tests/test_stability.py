@@ -1,0 +1,75 @@
+"""Where methods fail: extreme densities, degenerate grids and lights along axes, diagonals
+or inside the medium, cameras inside a volume. Every case must stay finite, and zbuffer
+must stay close to the reference."""
+import numpy as np
+import pytest
+
+from skyfire.render import (Camera, DirectionalLight, Material, PointLight, RenderSettings, Scene,
+                            Volume)
+from skyfire.render import reference as ref
+from skyfire.render.gpu_scene import pack_scene
+from skyfire.render.metrics import relative_rms as rrms
+
+from .conftest import smooth_density
+from .tolerances import (DEEP_INTERIOR_RRMS, KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL,
+                         POINT_LIGHT_INSIDE_RRMS, ZBUFFER_VS_RAYTRACE_RRMS)
+
+CAM = Camera([0.3, 0.4, -4], [0, 0, 0], fov_y=35, width=24, height=20)
+
+
+def both(renderer, scene):
+    zb = renderer.render(scene, RenderSettings(pixels_per_voxel=0)).rgba
+    rt = renderer.render(scene, RenderSettings(method="raytrace", step=0.5, shadow_step=0.5)).rgba
+    assert np.all(np.isfinite(zb)) and np.all(np.isfinite(rt))
+    return zb, rt
+
+
+@pytest.mark.parametrize("sigma_t", [1e3, 1e5])
+def test_very_dense_medium_stays_finite_and_opaque(renderer, sigma_t):
+    vol = Volume(smooth_density((21, 23, 19)) + 0.5, [-1, -1, -1], [1, 1, 1], Material(sigma_t=sigma_t))
+    zb, rt = both(renderer, Scene(CAM, [vol], [DirectionalLight([0.3, -1, 0.2], [3, 3, 3])]))
+    centre = zb[10, 12]
+    assert centre[3] == pytest.approx(1.0, abs=1e-4) and rt[10, 12, 3] == pytest.approx(1.0, abs=1e-4)
+    assert np.all(zb[..., :3] >= 0)
+
+
+@pytest.mark.parametrize("direction", [[0, -1, 0], [1, 0, 0], [0, 0, 1], [1, -1, 1], [1, 1, 0], [-1, -1, -1]],
+                         ids=lambda d: "_".join(map(str, d)))
+def test_lights_along_axes_and_diagonals(renderer, direction):
+    # axis-parallel (zero in-plane shift, infinite slopes in the box test) and exact
+    # diagonals (ties between sweep axes)
+    vol = Volume(smooth_density((32, 32, 32), seed=2), [-1, -1, -1], [1, 1, 1], Material(sigma_t=6.0, albedo=0.9))
+    zb, rt = both(renderer, Scene(CAM, [vol], [DirectionalLight(direction, [3, 3, 3])]))
+    assert rrms(zb, rt) < ZBUFFER_VS_RAYTRACE_RRMS
+
+
+@pytest.mark.parametrize("shape", [(1, 1, 1), (1, 7, 5), (9, 1, 3), (2, 2, 2)])
+def test_degenerate_grids_match_the_reference(renderer, shape):
+    rng = np.random.default_rng(3)
+    vol = Volume(rng.uniform(0.2, 1.0, shape).astype(np.float32), [-1, -0.5, -0.7], [0.8, 0.6, 0.9],
+                 Material(sigma_t=3.0, albedo=0.8))
+    scene = Scene(CAM, [vol], [DirectionalLight([0.4, -1, 0.3], [2, 2, 2]), PointLight([1.5, 1.5, -1.5], [9, 9, 9])])
+    settings = RenderSettings(pixels_per_voxel=0)
+    got = renderer.render(scene, settings).rgba
+    want = ref.zbuffer_reference(pack_scene(scene), settings)
+    np.testing.assert_allclose(got, want, rtol=KERNEL_VS_REFERENCE_RTOL,
+                               atol=KERNEL_VS_REFERENCE_ATOL * np.abs(want).max())
+
+
+def inside_scene(light):
+    vol = Volume(smooth_density((28, 28, 28), seed=6) * 0.5, [-1, -1, -1], [1, 1, 1], Material(sigma_t=3.0, albedo=0.9))
+    cam = Camera([0.1, 0.05, -0.3], [0.2, 0.1, 1.0], fov_y=60, width=20, height=16)
+    return Scene(cam, [vol], [light])
+
+
+def test_camera_inside_the_medium(renderer):
+    zb, rt = both(renderer, inside_scene(DirectionalLight([0.4, -1, 0.3], [3, 3, 3])))
+    assert zb[..., 3].min() > 0  # every ray starts inside the medium
+    assert rrms(zb, rt) < DEEP_INTERIOR_RRMS
+
+
+def test_point_light_inside_the_medium(renderer):
+    # six pyramid sweeps around the light; behind the camera, so no eye ray meets the
+    # inverse-square singularity itself (in view, one pixel's error dominates any norm)
+    zb, rt = both(renderer, inside_scene(PointLight([-0.2, 0.3, -0.6], [1, 1, 1])))
+    assert rrms(zb, rt) < POINT_LIGHT_INSIDE_RRMS
