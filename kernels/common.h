@@ -146,29 +146,34 @@ INLINE int tap(float p, int n, float *f) {
     return (int)fl;
 }
 
-// Trilinear lookup at continuous index p in grid d.
+// The eight voxels of a trilinear lookup at continuous index p in grid d: the first's
+// index, the steps to the others along x, y, z, and the weights of the upper ones.
+typedef struct { int b, sx, sy, sz; float fx, fy, fz; } Corners;
+
+INLINE Corners corners(vec3 p, Grid d) {
+    Corners c;
+    int ix = tap(p.x, d.nx, &c.fx), iy = tap(p.y, d.ny, &c.fy), iz = tap(p.z, d.nz, &c.fz);
+    c.sx = d.nx > 1 ? 1 : 0;
+    c.sy = d.ny > 1 ? d.nx : 0;
+    c.sz = d.nz > 1 ? d.nx * d.ny : 0;
+    c.b = d.off + (iz * d.ny + iy) * d.nx + ix;
+    return c;
+}
+
+// Trilinear blend of grid g (float or float4 elements) at corners c.
+#define TRILINEAR(g, c)                                                                           \
+    mix(mix(mix(g[c.b], g[c.b + c.sx], c.fx), mix(g[c.b + c.sy], g[c.b + c.sy + c.sx], c.fx), c.fy), \
+        mix(mix(g[c.b + c.sz], g[c.b + c.sz + c.sx], c.fx),                                     \
+            mix(g[c.b + c.sz + c.sy], g[c.b + c.sz + c.sy + c.sx], c.fx), c.fy), c.fz)
+
 INLINE float sample_grid(__global const float *g, vec3 p, Grid d) {
-    float fx, fy, fz;
-    int ix = tap(p.x, d.nx, &fx), iy = tap(p.y, d.ny, &fy), iz = tap(p.z, d.nz, &fz);
-    int sx = d.nx > 1 ? 1 : 0, sy = d.ny > 1 ? d.nx : 0, sz = d.nz > 1 ? d.nx * d.ny : 0;
-    int b = d.off + (iz * d.ny + iy) * d.nx + ix;
-    float c00 = mix(g[b], g[b + sx], fx);
-    float c10 = mix(g[b + sy], g[b + sy + sx], fx);
-    float c01 = mix(g[b + sz], g[b + sz + sx], fx);
-    float c11 = mix(g[b + sz + sy], g[b + sz + sy + sx], fx);
-    return mix(mix(c00, c10, fy), mix(c01, c11, fy), fz);
+    Corners c = corners(p, d);
+    return TRILINEAR(g, c);
 }
 
 INLINE float4 sample_grid4(__global const float4 *g, vec3 p, Grid d) {
-    float fx, fy, fz;
-    int ix = tap(p.x, d.nx, &fx), iy = tap(p.y, d.ny, &fy), iz = tap(p.z, d.nz, &fz);
-    int sx = d.nx > 1 ? 1 : 0, sy = d.ny > 1 ? d.nx : 0, sz = d.nz > 1 ? d.nx * d.ny : 0;
-    int b = d.off + (iz * d.ny + iy) * d.nx + ix;
-    float4 c00 = mix(g[b], g[b + sx], fx);
-    float4 c10 = mix(g[b + sy], g[b + sy + sx], fx);
-    float4 c01 = mix(g[b + sz], g[b + sz + sx], fx);
-    float4 c11 = mix(g[b + sz + sy], g[b + sz + sy + sx], fx);
-    return mix(mix(c00, c10, fy), mix(c01, c11, fy), fz);
+    Corners c = corners(p, d);
+    return TRILINEAR(g, c);
 }
 
 // shadow_extinction with the curve's power applied only when `curve` (atten_exponent != 1),
