@@ -53,18 +53,26 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
         vec3 x = vmad(o, d, t0 + (s + 0.5f) * dt);
         vec3 src = v3(0.0f, 0.0f, 0.0f);
         float ext = 0.0f;
+        int lit = 0;  // some volume here scatters: trace the shadow rays
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
             vec3 p = affine(v->w2i, x);
             if (!inside_box(p, grid_of(v))) continue;
             float r = sample_grid(rho, p, grid_of(v));
-            if (r <= 0.0f) continue;
             ext += eye_extinction(v, r);
             src = vadd(src, shade_base(v, r, ambient));
-            vec3 grad = v3(0.0f, 0.0f, 0.0f);
-            if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
-            for (int l = 0; l < nlights; ++l) {
-                float Tl = shadow_ray(vols, nvol, rho, x, lights[2 * l], shadow_step);
+            lit |= r > 0.0f && v->sigma_t > 0.0f;
+        }
+        // one shadow ray per light per sample, shared by the volumes that overlap here
+        for (int l = 0; l < nlights && lit; ++l) {
+            float Tl = shadow_ray(vols, nvol, rho, x, lights[2 * l], shadow_step);
+            for (int i = 0; i < nvol; ++i) {
+                __global const Volume *v = vols + i;
+                vec3 p = affine(v->w2i, x);
+                if (!inside_box(p, grid_of(v))) continue;
+                float r = sample_grid(rho, p, grid_of(v));
+                vec3 grad = v3(0.0f, 0.0f, 0.0f);
+                if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
                 src = vadd(src, shade_light(v, v->sigma_t * r, x, vmul(d, -1.0f), lights[2 * l],
                                             lights[2 * l + 1], Tl, grad));
             }

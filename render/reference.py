@@ -375,6 +375,7 @@ def raytrace_reference(packed: PackedScene, settings: RenderSettings,
     def sample(x, dl):
         to_eye = -dl
         src, ext = np.zeros((len(x), 3)), np.zeros(len(x))
+        here = []
         for v, rho in zip(vols, rhos):
             p = affine(v.world_to_index(), x)
             ins = inside_box(p, v.dims)
@@ -382,8 +383,10 @@ def raytrace_reference(packed: PackedScene, settings: RenderSettings,
             ext += np.where(ins, eye_extinction(v, r), 0.0)
             src += shade_base(v, r, packed.ambient.astype(np.float64))
             grad = density_gradient(v, rho, p) if (v.material.Kd > 0 or v.material.Ks > 0) else np.zeros_like(p)
-            for lrow in lights:
-                Tl = shadow_transmittance(vols, rhos, x, lrow[0], settings.shadow_step)
+            here.append((v, r, grad))
+        for lrow in lights:  # one shadow ray per light, shared by overlapping volumes
+            Tl = shadow_transmittance(vols, rhos, x, lrow[0], settings.shadow_step)
+            for v, r, grad in here:
                 src += shade_light(v, v.material.sigma_t * r, x, to_eye, lrow, Tl, grad)
         return src, ext
 
