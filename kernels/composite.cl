@@ -21,10 +21,10 @@ INLINE float4 march_shaded(__global const Volume *vols, int nvol, __global const
             if (inside_box(p, grid_of(v))) {
                 // scattered radiance per extinction and density, each interpolated: their
                 // product stays right where a voxel is optically thick
-                float4 s = sample_grid4(shaded, p, grid_of(v));
-                float k = v->sigma_t * s.w;
-                acc += (float4)(k * s.x + s.w * v->emission[0], k * s.y + s.w * v->emission[1],
-                                k * s.z + s.w * v->emission[2], eye_extinction(v, s.w));
+                float4 g = sample_grid4(shaded, p, grid_of(v));
+                float k = v->sigma_t * g.w;
+                acc += (float4)(k * g.x + g.w * v->emission[0], k * g.y + g.w * v->emission[1],
+                                k * g.z + g.w * v->emission[2], eye_extinction(v, g.w));
             }
         }
         float tau = acc.w * span.y;
