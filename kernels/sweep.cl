@@ -101,29 +101,57 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
         __global float *restrict curE, int first, int4 strides
 #define SLICE_ARGS vols, vi, rho, tgrid, prevT, prevE, curT, curE, first, strides
 
-// One slice of the sweep. Work-item (u, v) owns in-plane voxel (u, v) of the slice; the
-// global size is exactly the slice (no guard). `curve`: the material's attenuation curve
-// has a power (a constant of each kernel, see shadow_extinction_n).
-// Directional light: the ray toward the light crosses the previous plane at the same
-// offset from every voxel; its bilinear taps are texel `tap` (relative to the voxel's own)
-// and the three after and above it, with weights shift.xy; the segment is shift.z long
-// (world units). Both from the host: a floor() here would be computed per work-item and
-// turn the taps into gathers.
-INLINE void slice_directional(SLICE_PARAMS, int tap, float4 shift, int curve) {
+// Directional light: the shadow buffer's texels are light rays ("columns") that keep
+// their place across slices, so no slice resamples the buffer (resampling every slice
+// blurs shadows by about half the square root of the slice count in voxels). On the
+// current slice, texel (i, k) of the bordered plane is the ray through in-plane point
+// (i - 1 + frac.x, k - 1 + frac.y); from slice to slice a ray moves by a constant offset,
+// so texel (i, k) continues texel (i - carry.x, k - carry.y) of the previous plane and the
+// sub-texel part `frac` is the same for all (both from the host). A ray entering the box
+// starts at depth 0; the global buffer's transmittance, constant along a directional ray,
+// multiplies in when voxels read the buffer (sweep_voxels_directional).
+// One work-item per texel of the bordered plane (nu + 2) x (nv + 2): the ray's extinction
+// here (bilinear in the slice, 0 outside the box) and its depth after the segment of
+// frac.z world units from the previous slice (half of it from the face on the first).
+INLINE void columns_directional(SLICE_PARAMS, int4 carry, float4 frac, int curve) {
+    __global const Volume *v = vols + vi;
+    int i = get_global_id(0), k = get_global_id(1);
+    int pw = get_global_size(0), ph = get_global_size(1), nu = pw - 2, nv = ph - 2;
+    float pu = i - 1 + frac.x, pv = k - 1 + frac.y;
+    float fu, fv;
+    int iu = tap(pu, nu, &fu), iv = tap(pv, nv, &fv);
+    int su = nu > 1 ? 1 : 0, sv = nv > 1 ? strides.x : 0;
+    int t = strides.z + strides.y + iu + iv * strides.x;
+    float r = mix(mix(rho[t], rho[t + su], fu), mix(rho[t + sv], rho[t + sv + su], fu), fv);
+    int inside = pu >= -0.5f && pv >= -0.5f && pu <= nu - 0.5f && pv <= nv - 0.5f;
+    float ext = inside ? shadow_extinction_n(v, r, curve) : 0.0f;
+    int si = i - carry.x, sk = k - carry.y;
+    int from = !first && si >= 0 && sk >= 0 && si < pw && sk < ph;
+    int src = clamp(sk, 0, ph - 1) * pw + clamp(si, 0, pw - 1);
+    float dprev = from ? prevT[src] : 0.0f;
+    float eprev = first ? ext : (from ? prevE[src] : 0.0f);
+    curT[k * pw + i] = dprev + frac.z * 0.5f * (eprev + ext);
+    curE[k * pw + i] = ext;
+}
+
+// Each voxel of the slice reads its transmittance from the four rays around it: voxel
+// (u, v) lies between texels u, u + 1 and v, v + 1 of the bordered plane, with the upper
+// ones' weights 1 - frac (the same for every voxel), times the global buffer's value.
+INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *planeD,
+                               __global float *tgrid, int4 strides, float4 frac, float4 ea, float4 eu,
+                               float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
+                               float4 geu, float4 gev, int4 gres, int with_global) {
     __global const Volume *v = vols + vi;
     int u = get_global_id(0), w = get_global_id(1), pw = get_global_size(0) + 2;
-    int t = strides.y + u + w * strides.x;
-    float ext = shadow_extinction_n(v, rho[strides.z + t], curve);
-    int pi = (w + 1) * pw + u + 1, i = pi + tap;
-    float fu = shift.x, fv = shift.y;
-    float dprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
-    float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
-    eprev = first ? ext : eprev;  // the first half step runs through the face voxel's density
-    float depth = dprev + shift.z * 0.5f * (eprev + ext);
+    int i = w * pw + u;
+    float wu = 1.0f - frac.x, wv = 1.0f - frac.y;
+    float depth = mix(mix(planeD[i], planeD[i + 1], wu), mix(planeD[i + pw], planeD[i + pw + 1], wu), wv);
     float T = exp_neg(depth);
-    curT[pi] = depth;
-    curE[pi] = ext;
-    tgrid[t] = T;
+    if (with_global) {
+        vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
+        T *= gmap_read(gmap, lpos, gorigin, geu, gev, gres, affine(v->i2w, p));
+    }
+    tgrid[strides.y + u + w * strides.x] = T;
 }
 
 // The same for a point light at lidx (index space): the crossing point differs per voxel.
@@ -162,12 +190,18 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     if (owned) tgrid[t] = T;
 }
 
-__kernel void sweep_slice_directional(SLICE_PARAMS, int tap, float4 shift) {
-    slice_directional(SLICE_ARGS, tap, shift, 0);
+__kernel void sweep_columns_directional(SLICE_PARAMS, int4 carry, float4 frac) {
+    columns_directional(SLICE_ARGS, carry, frac, 0);
 }
-__kernel void sweep_slice_directional_curve(SLICE_PARAMS, int tap, float4 shift) {
-    slice_directional(SLICE_ARGS, tap, shift, 1);
+__kernel void sweep_columns_directional_curve(SLICE_PARAMS, int4 carry, float4 frac) {
+    columns_directional(SLICE_ARGS, carry, frac, 1);
 }
+#define VOXELS_PARAMS __global const Volume *vols, int vi, __global const float *planeD,               \
+        __global float *tgrid, int4 strides, float4 frac, float4 ea, float4 eu, float4 ev, float4 lpos, \
+        __global const float *gmap, float4 gorigin, float4 geu, float4 gev, int4 gres
+#define VOXELS_ARGS vols, vi, planeD, tgrid, strides, frac, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres
+__kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0); }
+__kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1); }
 __kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
     slice_point(SLICE_ARGS, ea, eu, ev, lidx, 0);
 }

@@ -12,7 +12,7 @@ from .composite import composite_resolution
 from .gpu_scene import PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .raytrace import all_pixels
 from .settings import RenderSettings
-from .sweep import global_map, light_order
+from .sweep import column_steps, global_map, light_order
 
 # ---------------------------------------------------------------- sampling and shading
 
@@ -175,6 +175,84 @@ def _writeback(vol, T: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray):
         maps[face][hit] = vals[hit]
 
 
+def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
+    """A directional light's sweep: plane texels are rays that keep their place from slice
+    to slice (sweep.cl: columns_directional, voxels_directional)."""
+    i2w = v.index_to_world()
+    ub, vb = plane_axes(a)
+    nu, nv = int(v.dims[ub]), int(v.dims[vb])
+    ks = slice_order(lpos.astype(np.float32), v, a, sgn)
+    ti, tk = np.meshgrid(np.arange(nu + 2), np.arange(nv + 2))   # texels of the bordered plane
+    uu, vv = np.meshgrid(np.arange(nu, dtype=float), np.arange(nv, dtype=float))
+    depth = ext_prev = None
+    for j, (k, (carry, frac, seg)) in enumerate(zip(ks, column_steps(v, lidx, a, len(ks)))):
+        p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
+        ip = p.astype(np.int64)
+        plane_rho = rho[ip[..., 2], ip[..., 1], ip[..., 0]]           # (nv, nu)
+        pu, pv = ti - 1 + frac[0], tk - 1 + frac[1]
+        inside = (pu >= -0.5) & (pv >= -0.5) & (pu <= nu - 0.5) & (pv <= nv - 0.5)
+        ext = np.where(inside, shadow_extinction(v, bilinear(plane_rho, np.stack([pu, pv], -1))), 0.0)
+        if j == 0:
+            dprev, eprev = np.zeros(ext.shape), ext
+        else:
+            si, sk = ti - carry[0], tk - carry[1]
+            src = (si >= 0) & (sk >= 0) & (si < nu + 2) & (sk < nv + 2)
+            si, sk = np.clip(si, 0, nu + 1), np.clip(sk, 0, nv + 1)
+            dprev = np.where(src, depth[sk, si], 0.0)
+            eprev = np.where(src, ext_prev[sk, si], 0.0)
+        depth, ext_prev = dprev + seg * 0.5 * (eprev + ext), ext
+        d_vox = bilinear(depth, np.stack([uu + 1 - frac[0], vv + 1 - frac[1]], -1))
+        T = np.exp(-d_vox) * gmap_read(gmap, gm, lpos, affine(i2w, p))
+        T_all[ip[..., 2], ip[..., 1], ip[..., 0]] = T
+
+
+def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
+    """One pyramid of a point light's sweep: each voxel reads the bordered plane of the
+    previous slice where its ray toward the light crosses it (sweep.cl: slice_point)."""
+    i2w = v.index_to_world()
+    nu, nv = (int(v.dims[b]) for b in plane_axes(a))
+    ks = slice_order(lpos.astype(np.float32), v, a, sgn)
+    pu, pv = np.meshgrid(np.arange(-1, nu + 1, dtype=float), np.arange(-1, nv + 1, dtype=float))
+    ring = np.ones(pu.shape, bool)
+    ring[1:-1, 1:-1] = False
+
+    def border(k):
+        # optical depth on the bordered plane at coordinate k along a, from the
+        # global buffer (planes interpolate depth: no bias from exp's convexity)
+        T = gmap_read(gmap, gm, lpos, affine(i2w, _compose(a, np.full(pu.shape, float(k)), pu, pv)))
+        return np.minimum(-np.log(np.maximum(T, 1e-37)), 88.0)
+
+    prev = np.stack([border(ks[0] - 0.5 * sgn), np.zeros(pu.shape)], -1)
+    uu, vv = pu[1:-1, 1:-1], pv[1:-1, 1:-1]
+    for j, k in enumerate(ks):
+        first = j == 0
+        p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
+        ip = p.astype(np.int64)
+        r = rho[ip[..., 2], ip[..., 1], ip[..., 0]]
+        ext = shadow_extinction(v, r)
+        back = 0.5 if first else 1.0
+        d = p - lidx[:3]
+        da = np.abs(d[..., a])
+        at_light = da <= back
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = np.where(at_light[..., None], lidx[:3], lidx[:3] + d * ((da - back) / da)[..., None])
+        seg = np.linalg.norm((p - q) @ i2w[:, :3].T, axis=-1)
+        b = bilinear(prev, _in_plane(a, q) + 1.0)
+        dprev = np.where(at_light, 0.0, b[..., 0])
+        eprev = np.where(at_light | first, ext, b[..., 1])
+        depth = dprev + seg * 0.5 * (eprev + ext)
+        T = np.exp(-depth)
+        prev = np.stack([np.where(ring, border(k), 0.0), np.zeros(pu.shape)], -1)
+        prev[1:-1, 1:-1] = np.stack([depth, ext], -1)
+        # the voxels of this pyramid: the sweep axis is their dominant axis from the light
+        dd = np.abs(d)
+        dom = np.where((dd[..., 0] >= dd[..., 1]) & (dd[..., 0] >= dd[..., 2]), 0,
+                       np.where(dd[..., 1] >= dd[..., 2], 1, 2))
+        mine = dom == a
+        sel = ip[mine]
+        T_all[sel[:, 2], sel[:, 1], sel[:, 0]] = T[mine]
+
+
 def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
     """Shaded grids, one (nz, ny, nx, 4) float64 per volume: radiance scattered toward the
     eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl)."""
@@ -201,53 +279,8 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
             lidx = light_in_index_space(lpos.astype(np.float32), v).astype(np.float64)
             i2w = v.index_to_world()
             for a, sgn, owned in sweep_passes(lpos.astype(np.float32), v):
-                nu, nv = (int(v.dims[b]) for b in plane_axes(a))
-                ks = slice_order(lpos.astype(np.float32), v, a, sgn)
-                pu, pv = np.meshgrid(np.arange(-1, nu + 1, dtype=float), np.arange(-1, nv + 1, dtype=float))
-                ring = np.ones(pu.shape, bool)
-                ring[1:-1, 1:-1] = False
-
-                def border(k):
-                    # optical depth on the bordered plane at coordinate k along a, from the
-                    # global buffer (planes interpolate depth: no bias from exp's convexity)
-                    T = gmap_read(gmap, gm, lpos, affine(i2w, _compose(a, np.full(pu.shape, float(k)), pu, pv)))
-                    return np.minimum(-np.log(np.maximum(T, 1e-37)), 88.0)
-
-                prev = np.stack([border(ks[0] - 0.5 * sgn), np.zeros(pu.shape)], -1)
-                uu, vv = pu[1:-1, 1:-1], pv[1:-1, 1:-1]
-                for j, k in enumerate(ks):
-                    first = j == 0
-                    p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
-                    ip = p.astype(np.int64)
-                    r = rho[ip[..., 2], ip[..., 1], ip[..., 0]]
-                    ext = shadow_extinction(v, r)
-                    back = 0.5 if first else 1.0
-                    at_light = np.zeros(uu.shape, bool)
-                    if lidx[3] == 0:
-                        q = p - lidx[:3] * (back / abs(lidx[a]))
-                    else:
-                        d = p - lidx[:3]
-                        da = np.abs(d[..., a])
-                        at_light = da <= back
-                        with np.errstate(divide="ignore", invalid="ignore"):
-                            q = np.where(at_light[..., None], lidx[:3],
-                                         lidx[:3] + d * ((da - back) / da)[..., None])
-                    seg = np.linalg.norm((p - q) @ i2w[:, :3].T, axis=-1)
-                    b = bilinear(prev, _in_plane(a, q) + 1.0)
-                    dprev = np.where(at_light, 0.0, b[..., 0])
-                    eprev = np.where(at_light | first, ext, b[..., 1])
-                    depth = dprev + seg * 0.5 * (eprev + ext)
-                    T = np.exp(-depth)
-                    prev = np.stack([np.where(ring, border(k), 0.0), np.zeros(pu.shape)], -1)
-                    prev[1:-1, 1:-1] = np.stack([depth, ext], -1)
-                    mine = np.ones(uu.shape, bool)
-                    if owned:
-                        dd = np.abs(p - lidx[:3])
-                        dom = np.where((dd[..., 0] >= dd[..., 1]) & (dd[..., 0] >= dd[..., 2]), 0,
-                                       np.where(dd[..., 1] >= dd[..., 2], 1, 2))
-                        mine = dom == a
-                    sel = ip[mine]
-                    T_all[sel[:, 2], sel[:, 1], sel[:, 0]] = T[mine]
+                sweep = _columns_pass if lidx[3] == 0 else _point_pass
+                sweep(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all)
             if use_global and v.material.occludes:
                 _writeback(v, T_all, gmap, gm, lpos)
             # the shading pass over the grid (sweep.cl: shade_grid)

@@ -86,16 +86,27 @@ def light_order(packed: PackedScene, light_row: np.ndarray) -> list[int]:
     return sorted(range(len(vols)), key=lambda i: key[i])
 
 
-def _directional_step(v, lidx: np.ndarray, axis: int, nu: int, back: float) -> tuple:
-    """(tap, shift) of sweep_slice_directional for slices `back` apart along axis: the
-    bilinear taps of the crossing point on the previous plane (bordered, nu + 2 wide) and
-    the segment's length in world units."""
+def _directional_move(v, lidx: np.ndarray, axis: int) -> tuple[np.ndarray, float]:
+    """How a directional light's rays move from one slice to the next along `axis`: the
+    in-plane offset (u, v) in voxels, and the world length of the step."""
     ub, vb = plane_axes(axis)
     la = abs(float(lidx[axis]))
-    du, dv = -float(lidx[ub]) * back / la, -float(lidx[vb]) * back / la
-    seg = back * np.linalg.norm(v.index_to_world()[:, :3] @ lidx[:3]) / la
-    tap = int(np.floor(dv)) * (nu + 2) + int(np.floor(du))
-    return np.int32(tap), np.array([du - np.floor(du), dv - np.floor(dv), seg, 0], np.float32)
+    move = np.array([float(lidx[ub]) / la, float(lidx[vb]) / la])
+    return move, float(np.linalg.norm(v.index_to_world()[:, :3] @ lidx[:3]) / la)
+
+
+def column_steps(v, lidx: np.ndarray, axis: int, count: int):
+    """(carry (2,) int, frac (2,) float, segment) for each of `count` slices of a directional
+    sweep (sweep.cl, columns_directional): the plane's texel i is the ray at i - 1 + frac,
+    and continues texel i - carry of the previous plane."""
+    move, seg = _directional_move(v, lidx, axis)
+    frac = np.zeros(2)
+    steps = [(np.zeros(2, int), frac.copy(), 0.5 * seg)]  # the first slice: half a step from the face
+    for _ in range(count - 1):
+        carry = np.floor(frac + move)
+        frac = frac + move - carry
+        steps.append((carry.astype(int), frac.copy(), seg))
+    return steps
 
 
 class _Launcher:
@@ -134,9 +145,11 @@ class LightSweep:
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
-        self.k_slice = {(point, curve): gpu.kernel("sweep.cl", f"sweep_slice_{'point' if point else 'directional'}"
+        self.k_slice = {(point, curve): gpu.kernel("sweep.cl", f"sweep_{'slice_point' if point else 'columns_directional'}"
                                                    f"{'_curve' if curve else ''}")
                         for point in (False, True) for curve in (False, True)}
+        self.k_voxels = {g: gpu.kernel("sweep.cl", f"sweep_voxels_directional{'_global' if g else ''}")
+                         for g in (False, True)}
         self.k_shade = {(first, mix, surface): gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}"
                                                           f"{'_mix' if mix else ''}{'_surface' if surface else ''}")
                         for first in (False, True) for mix in (False, True) for surface in (False, True)}
@@ -213,34 +226,41 @@ class LightSweep:
                         d_r, r_off, d_tg, layout = d_rho, int(packed.offsets[vi]), d_t, (1, nx, nx * ny)
                     ub, vb = plane_axes(axis)
                     nu, nv = int(v.dims[ub]), int(v.dims[vb])
-                    e = np.eye(4, dtype=np.float32)
                     ties = int(ub < axis) | (int(vb < axis) << 1)
                     (pt, pe), (ct, ce) = planes[:2], planes[2:]
                     ks = slice_order(lpos, v, axis, sign)
                     full = (round_up((nu + 2) * (nv + 2), 64),)
                     rows = self._rows((nu, nv))
-                    if lidx[3] == 0:  # the step to the previous plane: a half step from the first slice
-                        steps = {back: _directional_step(v, lidx, axis, nu, back) for back in (0.5, 1.0)}
-                    # the plane before the first slice is the box face, all from the global buffer
-                    launch(self.k_border, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
-                           np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
-                    if not use_global:  # borders stay 1: fill the other plane once too
-                        launch(self.k_border, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
-                               np.float32(0), np.int32(1), lpos, *gargs)
+                    e = np.eye(4, dtype=np.float32)
+                    if lidx[3] == 0:
+                        steps = column_steps(v, lidx, axis, len(ks))
+                        k_voxels = self.k_voxels[use_global]
+                    else:
+                        # the plane before the first slice is the box face, all from the global buffer
+                        launch(self.k_border, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
+                               np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
+                        if not use_global:  # borders stay at depth 0: fill the other plane once too
+                            launch(self.k_border, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
+                                   np.float32(0), np.int32(1), lpos, *gargs)
                     for j, k in enumerate(ks):
                         first = j == 0
                         strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
                         common = (d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce, np.int32(first), strides)
+                        ea = e[axis].copy()
+                        ea[3] = k
                         if lidx[3] == 0:
-                            launch(k_slice, (nu, nv), rows, *common, *steps[0.5 if first else 1.0])
+                            carry, frac, seg = steps[j]
+                            frac4 = np.array([*frac, seg, 0], np.float32)
+                            launch(k_slice, (nu + 2, nv + 2), self._rows((nu + 2, nv + 2)), *common,
+                                   np.array([*carry, 0, 0], np.int32), frac4)
+                            launch(k_voxels, (nu, nv), rows, d_records, np.int32(vi), ct, d_tg, strides, frac4,
+                                   ea, e[ub], e[vb], lpos, *gargs)
                         else:
-                            ea = e[axis].copy()
-                            ea[3] = k
                             launch(k_slice, (nu, nv), rows, *common, ea, e[ub], e[vb], lidx)
-                        if use_global:
-                            launch(self.k_border, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
-                                   np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
-                                   lpos, *gargs)
+                            if use_global:
+                                launch(self.k_border, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
+                                       np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
+                                       lpos, *gargs)
                         pt, pe, ct, ce = ct, ce, pt, pe
                     if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
                         launch(self.k_transpose, (nx, ny, nz), self._rows((nx, ny, nz)), d_tg, np.int32(0), d_t)

@@ -36,7 +36,7 @@ def test_thick_cloud_error_is_bounded_and_shrinks_with_resolution(renderer):
     # discretisation, so it stays bounded and doubling the resolution reduces it
     coarse = zbuffer_error(renderer, tiny_cloud_scene(sigma_t=12.0, resolution=48))
     fine = zbuffer_error(renderer, tiny_cloud_scene(sigma_t=12.0, resolution=96))
-    assert coarse < THICK_CLOUD_RRMS and fine < 0.9 * coarse, (coarse, fine)
+    assert coarse < THICK_CLOUD_RRMS and fine < 0.6 * coarse, (coarse, fine)
 
 
 def test_identity_attenuation_is_the_physical_result(renderer):

@@ -37,11 +37,11 @@ RAYTRACE_CONVERGED_RRMS = 2e-3
 HALF_FLOAT_RTOL = 2.0 ** -11
 HALF_FLOAT_ATOL = 2.0 ** -25
 
-# zbuffer on optically thick voxels (optical depth per voxel ~1-2): the shadow buffer is
-# resampled bilinearly every slice, a blur of ~sqrt(slices)/2 voxels that converges only as
-# sqrt(voxel size) (measured: 5.4 % at 48^3, 4.0 % at 96^3 on the test cloud). The bound
-# documents that regime; resolve thick media more finely for the 2 % bound.
-THICK_CLOUD_RRMS = 0.06
+# zbuffer on optically thick voxels (optical depth per voxel ~1-2): shading at voxel
+# centres and trapezoidal depth along the light are first order in the voxel size there
+# (measured: 3.4 % at 48^3, 1.6 % at 96^3 on the test cloud). The bound documents that
+# regime; resolve thick media more finely for the 2 % bound.
+THICK_CLOUD_RRMS = 0.045
 
 # zbuffer with a point light inside the medium: irradiance ~ 1/d^2 varies by orders of
 # magnitude across the voxels next to the light, and the pyramid sweeps run at slopes up
@@ -49,7 +49,9 @@ THICK_CLOUD_RRMS = 0.06
 # camera). Bound: 5 %.
 POINT_LIGHT_INSIDE_RRMS = 0.05
 
-# zbuffer seen from inside a medium: the view is the volume's deep interior, where the
-# slice-to-slice bilinear resampling of the shadow buffer has blurred shadow maxima most
-# (transmittance there 3.5 % too high on the stability scene, image 4.0 %). Bound: 5 %.
-DEEP_INTERIOR_RRMS = 0.05
+
+# zbuffer seen from inside a medium: every pixel looks through the deep interior, where
+# transmittance toward the light has accumulated the most trapezoid and interpolation
+# error (measured 2.05 % on the 28^3 stability scene, the same against raytrace at
+# quarter-voxel steps). Bound: 3 %.
+DEEP_INTERIOR_RRMS = 0.03
