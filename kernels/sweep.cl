@@ -110,28 +110,60 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // sub-texel part `frac` is the same for all (both from the host). A ray entering the box
 // starts at depth 0; the global buffer's transmittance, constant along a directional ray,
 // multiplies in when voxels read the buffer (sweep_voxels_directional).
-// One work-item per texel of the bordered plane (nu + 2) x (nv + 2): the ray's extinction
-// here (bilinear in the slice, 0 outside the box) and its depth after the segment of
-// frac.z world units from the previous slice (half of it from the face on the first).
-INLINE void columns_directional(SLICE_PARAMS, int4 carry, float4 frac, int curve) {
+// The ray of texel (i, k) of the bordered plane (nu + 2) x (nv + 2) on this slice: its
+// extinction here (bilinear in the slice, 0 outside the box) and its depth after the
+// segment of frac.z world units from the previous slice (half of it from the face on the
+// first). Texels 1..nu-1 x 1..nv-1 have all four taps inside the slice, at fixed offsets
+// from the texel (`interior`: neighbouring work-items load neighbouring voxels); the ring
+// around them clamps its taps to the slice.
+INLINE void column_texel(SLICE_PARAMS, int4 carry, float4 frac, int curve, int i, int k, int pw, int ph,
+                         int interior) {
     __global const Volume *v = vols + vi;
-    int i = get_global_id(0), k = get_global_id(1);
-    int pw = get_global_size(0), ph = get_global_size(1), nu = pw - 2, nv = ph - 2;
+    int nu = pw - 2, nv = ph - 2;
     float pu = i - 1 + frac.x, pv = k - 1 + frac.y;
-    float fu, fv;
-    int iu = tap(pu, nu, &fu), iv = tap(pv, nv, &fv);
-    int su = nu > 1 ? 1 : 0, sv = nv > 1 ? strides.x : 0;
+    float fu = frac.x, fv = frac.y;
+    int iu = i - 1, iv = k - 1, su = 1, sv = strides.x;
+    if (!interior) {
+        iu = tap(pu, nu, &fu);
+        iv = tap(pv, nv, &fv);
+        su = nu > 1 ? 1 : 0;
+        sv = nv > 1 ? strides.x : 0;
+    }
     int t = strides.z + strides.y + iu + iv * strides.x;
     float r = mix(mix(rho[t], rho[t + su], fu), mix(rho[t + sv], rho[t + sv + su], fu), fv);
-    int inside = pu >= -0.5f && pv >= -0.5f && pu <= nu - 0.5f && pv <= nv - 0.5f;
+    int inside = interior || (pu >= -0.5f && pv >= -0.5f && pu <= nu - 0.5f && pv <= nv - 0.5f);
     float ext = inside ? shadow_extinction_n(v, r, curve) : 0.0f;
+    // |carry| <= 1, so an interior texel's ray always continues one of the previous plane
     int si = i - carry.x, sk = k - carry.y;
-    int from = !first && si >= 0 && sk >= 0 && si < pw && sk < ph;
-    int src = clamp(sk, 0, ph - 1) * pw + clamp(si, 0, pw - 1);
+    int from = !first && (interior || (si >= 0 && sk >= 0 && si < pw && sk < ph));
+    int src = interior ? sk * pw + si : clamp(sk, 0, ph - 1) * pw + clamp(si, 0, pw - 1);
     float dprev = from ? prevT[src] : 0.0f;
     float eprev = first ? ext : (from ? prevE[src] : 0.0f);
     curT[k * pw + i] = dprev + frac.z * 0.5f * (eprev + ext);
     curE[k * pw + i] = ext;
+}
+
+// Interior texels: global size (nu - 1) x (nv - 1), texel = id + (1, 1).
+INLINE void columns_interior(SLICE_PARAMS, int4 carry, float4 frac, int curve) {
+    int pw = get_global_size(0) + 3, ph = get_global_size(1) + 3;
+    column_texel(SLICE_ARGS, carry, frac, curve, get_global_id(0) + 1, get_global_id(1) + 1, pw, ph, 1);
+}
+
+// The ring: rows 0, nv, nv + 1 whole, then columns 0, nu, nu + 1 of rows 1..nv-1; one
+// work-item each (3 (nu + 2) + 3 (nv - 1) of them; carry.zw = nu, nv).
+INLINE void columns_ring(SLICE_PARAMS, int4 carry, float4 frac, int curve) {
+    int nu = carry.z, nv = carry.w, pw = nu + 2, r = get_global_id(0), i, k;
+    if (r >= 3 * pw + 3 * (nv - 1)) return;
+    if (r < 3 * pw) {
+        int row = r / pw;
+        k = row == 0 ? 0 : nv + row - 1;
+        i = r % pw;
+    } else {
+        int q = r - 3 * pw, col = q % 3;
+        k = 1 + q / 3;
+        i = col == 0 ? 0 : nu + col - 1;
+    }
+    column_texel(SLICE_ARGS, carry, frac, curve, i, k, pw, nv + 2, 0);
 }
 
 // Each voxel of the slice reads its transmittance from the four rays around it: voxel
@@ -190,12 +222,10 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     if (owned) tgrid[t] = T;
 }
 
-__kernel void sweep_columns_directional(SLICE_PARAMS, int4 carry, float4 frac) {
-    columns_directional(SLICE_ARGS, carry, frac, 0);
-}
-__kernel void sweep_columns_directional_curve(SLICE_PARAMS, int4 carry, float4 frac) {
-    columns_directional(SLICE_ARGS, carry, frac, 1);
-}
+__kernel void sweep_columns(SLICE_PARAMS, int4 carry, float4 frac) { columns_interior(SLICE_ARGS, carry, frac, 0); }
+__kernel void sweep_columns_curve(SLICE_PARAMS, int4 carry, float4 frac) { columns_interior(SLICE_ARGS, carry, frac, 1); }
+__kernel void sweep_columns_ring(SLICE_PARAMS, int4 carry, float4 frac) { columns_ring(SLICE_ARGS, carry, frac, 0); }
+__kernel void sweep_columns_ring_curve(SLICE_PARAMS, int4 carry, float4 frac) { columns_ring(SLICE_ARGS, carry, frac, 1); }
 #define VOXELS_PARAMS __global const Volume *vols, int vi, __global const float *planeD,               \
         __global float *tgrid, int4 strides, float4 frac, float4 ea, float4 eu, float4 ev, float4 lpos, \
         __global const float *gmap, float4 gorigin, float4 geu, float4 gev, int4 gres

@@ -145,9 +145,11 @@ class LightSweep:
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
-        self.k_slice = {(point, curve): gpu.kernel("sweep.cl", f"sweep_{'slice_point' if point else 'columns_directional'}"
+        self.k_slice = {(point, curve): gpu.kernel("sweep.cl", f"sweep_{'slice_point' if point else 'columns'}"
                                                    f"{'_curve' if curve else ''}")
                         for point in (False, True) for curve in (False, True)}
+        self.k_ring = {curve: gpu.kernel("sweep.cl", f"sweep_columns_ring{'_curve' if curve else ''}")
+                       for curve in (False, True)}
         self.k_voxels = {g: gpu.kernel("sweep.cl", f"sweep_voxels_directional{'_global' if g else ''}")
                          for g in (False, True)}
         self.k_shade = {(first, mix, surface): gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}"
@@ -235,6 +237,8 @@ class LightSweep:
                     if lidx[3] == 0:
                         steps = column_steps(v, lidx, axis, len(ks))
                         k_voxels = self.k_voxels[use_global]
+                        k_ring = self.k_ring[m.attenuation.exponent != 1.0]
+                        ring = round_up(3 * (nu + 2) + 3 * (nv - 1), 64)
                     else:
                         # the plane before the first slice is the box face, all from the global buffer
                         launch(self.k_border, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
@@ -251,8 +255,10 @@ class LightSweep:
                         if lidx[3] == 0:
                             carry, frac, seg = steps[j]
                             frac4 = np.array([*frac, seg, 0], np.float32)
-                            launch(k_slice, (nu + 2, nv + 2), self._rows((nu + 2, nv + 2)), *common,
-                                   np.array([*carry, 0, 0], np.int32), frac4)
+                            carry4 = np.array([*carry, nu, nv], np.int32)
+                            if nu > 1 and nv > 1:
+                                launch(k_slice, (nu - 1, nv - 1), self._rows((nu - 1, nv - 1)), *common, carry4, frac4)
+                            launch(k_ring, (ring,), (64,), *common, carry4, frac4)
                             launch(k_voxels, (nu, nv), rows, d_records, np.int32(vi), ct, d_tg, strides, frac4,
                                    ea, e[ub], e[vb], lpos, *gargs)
                         else:
