@@ -110,49 +110,62 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // sub-texel part `frac` is the same for all (both from the host). A ray entering the box
 // starts at depth 0; the global buffer's transmittance, constant along a directional ray,
 // multiplies in when voxels read the buffer (sweep_voxels_directional).
-// The ray of texel (i, k) of the bordered plane (nu + 2) x (nv + 2) on this slice: its
+// The per-slice values come from tables the host fills once per sweep (render/sweep.py,
+// column_steps), so a slice's launch changes one argument, j: isteps[j] = (carry.x,
+// carry.y, memory offset of the slice's voxel (0, 0), first slice), fsteps[j] = (frac.x,
+// frac.y, segment length, slice index), 4 scalars each (a vector-typed load would keep
+// PoCL from vectorising). layout = (memory stride of v, offset of the
+// volume's rho, nu, nv). depths, exts: two bordered planes each, slice j writes plane j & 1.
+#define COLUMN_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,   \
+        __global float *restrict depths, __global float *restrict exts,                                \
+        __global const int *restrict isteps, __global const float *restrict fsteps, int j, int4 layout
+#define COLUMN_ARGS vols, vi, rho, depths, exts, isteps, fsteps, j, layout
+
+// The ray of texel (i, k) of the bordered plane (nu + 2) x (nv + 2) on slice j: its
 // extinction here (bilinear in the slice, 0 outside the box) and its depth after the
-// segment of frac.z world units from the previous slice (half of it from the face on the
-// first). Texels 1..nu-1 x 1..nv-1 have all four taps inside the slice, at fixed offsets
-// from the texel (`interior`: neighbouring work-items load neighbouring voxels); the ring
-// around them clamps its taps to the slice.
-INLINE void column_texel(SLICE_PARAMS, int4 carry, float4 frac, int curve, int i, int k, int pw, int ph,
-                         int interior) {
+// segment from the previous slice (half of it from the face on the first). Texels
+// 1..nu-1 x 1..nv-1 have all four taps inside the slice, at fixed offsets from the texel
+// (`interior`: neighbouring work-items load neighbouring voxels); the ring around them
+// clamps its taps to the slice.
+INLINE void column_texel(COLUMN_PARAMS, int curve, int i, int k, int interior) {
     __global const Volume *v = vols + vi;
-    int nu = pw - 2, nv = ph - 2;
-    float pu = i - 1 + frac.x, pv = k - 1 + frac.y;
-    float fu = frac.x, fv = frac.y;
-    int iu = i - 1, iv = k - 1, su = 1, sv = strides.x;
+    int cx = isteps[4 * j], cy = isteps[4 * j + 1], base = isteps[4 * j + 2], first = isteps[4 * j + 3];
+    float frx = fsteps[4 * j], fry = fsteps[4 * j + 1], seg = fsteps[4 * j + 2];
+    int nu = layout.z, nv = layout.w, pw = nu + 2, ph = nv + 2;
+    __global const float *prevD = depths + ((j + 1) & 1) * pw * ph, *prevE = exts + ((j + 1) & 1) * pw * ph;
+    float pu = i - 1 + frx, pv = k - 1 + fry;
+    float fu = frx, fv = fry;
+    int iu = i - 1, iv = k - 1, su = 1, sv = layout.x;
     if (!interior) {
         iu = tap(pu, nu, &fu);
         iv = tap(pv, nv, &fv);
         su = nu > 1 ? 1 : 0;
-        sv = nv > 1 ? strides.x : 0;
+        sv = nv > 1 ? layout.x : 0;
     }
-    int t = strides.z + strides.y + iu + iv * strides.x;
+    int t = layout.y + base + iu + iv * layout.x;
     float r = mix(mix(rho[t], rho[t + su], fu), mix(rho[t + sv], rho[t + sv + su], fu), fv);
     int inside = interior || (pu >= -0.5f && pv >= -0.5f && pu <= nu - 0.5f && pv <= nv - 0.5f);
     float ext = inside ? shadow_extinction_n(v, r, curve) : 0.0f;
     // |carry| <= 1, so an interior texel's ray always continues one of the previous plane
-    int si = i - carry.x, sk = k - carry.y;
+    int si = i - cx, sk = k - cy;
     int from = !first && (interior || (si >= 0 && sk >= 0 && si < pw && sk < ph));
     int src = interior ? sk * pw + si : clamp(sk, 0, ph - 1) * pw + clamp(si, 0, pw - 1);
-    float dprev = from ? prevT[src] : 0.0f;
+    float dprev = from ? prevD[src] : 0.0f;
     float eprev = first ? ext : (from ? prevE[src] : 0.0f);
-    curT[k * pw + i] = dprev + frac.z * 0.5f * (eprev + ext);
-    curE[k * pw + i] = ext;
+    int out = (j & 1) * pw * ph + k * pw + i;
+    depths[out] = dprev + seg * 0.5f * (eprev + ext);
+    exts[out] = ext;
 }
 
 // Interior texels: global size (nu - 1) x (nv - 1), texel = id + (1, 1).
-INLINE void columns_interior(SLICE_PARAMS, int4 carry, float4 frac, int curve) {
-    int pw = get_global_size(0) + 3, ph = get_global_size(1) + 3;
-    column_texel(SLICE_ARGS, carry, frac, curve, get_global_id(0) + 1, get_global_id(1) + 1, pw, ph, 1);
+INLINE void columns_interior(COLUMN_PARAMS, int curve) {
+    column_texel(COLUMN_ARGS, curve, get_global_id(0) + 1, get_global_id(1) + 1, 1);
 }
 
 // The ring: rows 0, nv, nv + 1 whole, then columns 0, nu, nu + 1 of rows 1..nv-1; one
-// work-item each (3 (nu + 2) + 3 (nv - 1) of them; carry.zw = nu, nv).
-INLINE void columns_ring(SLICE_PARAMS, int4 carry, float4 frac, int curve) {
-    int nu = carry.z, nv = carry.w, pw = nu + 2, r = get_global_id(0), i, k;
+// work-item each, 3 (nu + 2) + 3 (nv - 1) of them.
+INLINE void columns_ring(COLUMN_PARAMS, int curve) {
+    int nu = layout.z, nv = layout.w, pw = nu + 2, r = get_global_id(0), i, k;
     if (r >= 3 * pw + 3 * (nv - 1)) return;
     if (r < 3 * pw) {
         int row = r / pw;
@@ -163,27 +176,30 @@ INLINE void columns_ring(SLICE_PARAMS, int4 carry, float4 frac, int curve) {
         k = 1 + q / 3;
         i = col == 0 ? 0 : nu + col - 1;
     }
-    column_texel(SLICE_ARGS, carry, frac, curve, i, k, pw, nv + 2, 0);
+    column_texel(COLUMN_ARGS, curve, i, k, 0);
 }
 
-// Each voxel of the slice reads its transmittance from the four rays around it: voxel
+// Each voxel of slice j reads its transmittance from the four rays around it: voxel
 // (u, v) lies between texels u, u + 1 and v, v + 1 of the bordered plane, with the upper
 // ones' weights 1 - frac (the same for every voxel), times the global buffer's value.
-INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *planeD,
-                               __global float *tgrid, int4 strides, float4 frac, float4 ea, float4 eu,
+// tgrid: the volume's transmittance grid (voxel (u, v) of the slice at isteps[j].z + u +
+// v * layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
+INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
+                               __global float *tgrid, __global const int *isteps,
+                               __global const float *fsteps, int j, int4 layout, float4 ea, float4 eu,
                                float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
                                float4 geu, float4 gev, int4 gres, int with_global) {
     __global const Volume *v = vols + vi;
-    int u = get_global_id(0), w = get_global_id(1), pw = get_global_size(0) + 2;
-    int i = w * pw + u;
-    float wu = 1.0f - frac.x, wv = 1.0f - frac.y;
-    float depth = mix(mix(planeD[i], planeD[i + 1], wu), mix(planeD[i + pw], planeD[i + pw + 1], wu), wv);
+    int u = get_global_id(0), w = get_global_id(1), pw = layout.z + 2;
+    int i = (j & 1) * pw * (layout.w + 2) + w * pw + u;
+    float wu = 1.0f - fsteps[4 * j], wv = 1.0f - fsteps[4 * j + 1];
+    float depth = mix(mix(depths[i], depths[i + 1], wu), mix(depths[i + pw], depths[i + pw + 1], wu), wv);
     float T = exp_neg(depth);
     if (with_global) {
-        vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
+        vec3 p = vadd(vmul(vxyz(ea), fsteps[4 * j + 3]), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
         T *= gmap_read(gmap, lpos, gorigin, geu, gev, gres, affine(v->i2w, p));
     }
-    tgrid[strides.y + u + w * strides.x] = T;
+    tgrid[isteps[4 * j + 2] + u + w * layout.x] = T;
 }
 
 // The same for a point light at lidx (index space): the crossing point differs per voxel.
@@ -222,14 +238,15 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     if (owned) tgrid[t] = T;
 }
 
-__kernel void sweep_columns(SLICE_PARAMS, int4 carry, float4 frac) { columns_interior(SLICE_ARGS, carry, frac, 0); }
-__kernel void sweep_columns_curve(SLICE_PARAMS, int4 carry, float4 frac) { columns_interior(SLICE_ARGS, carry, frac, 1); }
-__kernel void sweep_columns_ring(SLICE_PARAMS, int4 carry, float4 frac) { columns_ring(SLICE_ARGS, carry, frac, 0); }
-__kernel void sweep_columns_ring_curve(SLICE_PARAMS, int4 carry, float4 frac) { columns_ring(SLICE_ARGS, carry, frac, 1); }
-#define VOXELS_PARAMS __global const Volume *vols, int vi, __global const float *planeD,               \
-        __global float *tgrid, int4 strides, float4 frac, float4 ea, float4 eu, float4 ev, float4 lpos, \
-        __global const float *gmap, float4 gorigin, float4 geu, float4 gev, int4 gres
-#define VOXELS_ARGS vols, vi, planeD, tgrid, strides, frac, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres
+__kernel void sweep_columns(COLUMN_PARAMS) { columns_interior(COLUMN_ARGS, 0); }
+__kernel void sweep_columns_curve(COLUMN_PARAMS) { columns_interior(COLUMN_ARGS, 1); }
+__kernel void sweep_columns_ring(COLUMN_PARAMS) { columns_ring(COLUMN_ARGS, 0); }
+__kernel void sweep_columns_ring_curve(COLUMN_PARAMS) { columns_ring(COLUMN_ARGS, 1); }
+#define VOXELS_PARAMS __global const Volume *vols, int vi, __global const float *depths,                \
+        __global float *tgrid, __global const int *isteps, __global const float *fsteps, int j,          \
+        int4 layout, float4 ea, float4 eu, float4 ev, float4 lpos, __global const float *gmap,         \
+        float4 gorigin, float4 geu, float4 gev, int4 gres
+#define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres
 __kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0); }
 __kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1); }
 __kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {

@@ -145,9 +145,10 @@ class LightSweep:
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
-        self.k_slice = {(point, curve): gpu.kernel("sweep.cl", f"sweep_{'slice_point' if point else 'columns'}"
-                                                   f"{'_curve' if curve else ''}")
-                        for point in (False, True) for curve in (False, True)}
+        self.k_slice = {curve: gpu.kernel("sweep.cl", f"sweep_slice_point{'_curve' if curve else ''}")
+                        for curve in (False, True)}
+        self.k_columns = {curve: gpu.kernel("sweep.cl", f"sweep_columns{'_curve' if curve else ''}")
+                          for curve in (False, True)}
         self.k_ring = {curve: gpu.kernel("sweep.cl", f"sweep_columns_ring{'_curve' if curve else ''}")
                        for curve in (False, True)}
         self.k_voxels = {g: gpu.kernel("sweep.cl", f"sweep_voxels_directional{'_global' if g else ''}")
@@ -156,6 +157,7 @@ class LightSweep:
                                                           f"{'_mix' if mix else ''}{'_surface' if surface else ''}")
                         for first in (False, True) for mix in (False, True) for surface in (False, True)}
         self._scratch: dict = {}
+        self._tables: list = []
         self._max_row = min(gpu.device.max_work_group_size, gpu.device.max_work_item_sizes[0])
 
     def _buffer(self, name: str, nbytes: int):
@@ -178,12 +180,39 @@ class LightSweep:
         gsize = tuple(int(d) for d in v.dims)
         return gsize, self._rows(gsize)
 
+    def _columns(self, launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos, gargs,
+                 use_global):
+        """A directional light's sweep along `axis` (sweep.cl, columns_directional): the
+        per-slice values go to the device once, so each launch changes only the slice."""
+        ub, vb = plane_axes(axis)
+        nu, nv = int(v.dims[ub]), int(v.dims[vb])
+        steps = column_steps(v, lidx, axis, len(ks))
+        isteps = np.array([[*c, k * layout[axis], j == 0] for j, (k, (c, f, s)) in enumerate(zip(ks, steps))], np.int32)
+        fsteps = np.array([[*f, s, k] for k, (c, f, s) in zip(ks, steps)], np.float32)
+        d_is, d_fs = self.gpu.to_device(isteps), self.gpu.to_device(fsteps)
+        plane = (nu + 2) * (nv + 2)
+        d_depths, d_exts = self._buffer("depths", 8 * plane), self._buffer("exts", 8 * plane)
+        lay = np.array([layout[vb], r_off, nu, nv], np.int32)
+        curve = v.material.attenuation.exponent != 1.0
+        k_cols, k_ring, k_vox = self.k_columns[curve], self.k_ring[curve], self.k_voxels[use_global]
+        e = np.eye(4, dtype=np.float32)
+        ring = (round_up(3 * (nu + 2) + 3 * (nv - 1), 64),)
+        self._tables.append((d_is, d_fs))  # alive until the queue has run the sweep
+        for j in range(len(ks)):
+            cols = (d_records, np.int32(vi), d_r, d_depths, d_exts, d_is, d_fs, np.int32(j), lay)
+            if nu > 1 and nv > 1:
+                launch(k_cols, (nu - 1, nv - 1), self._rows((nu - 1, nv - 1)), *cols)
+            launch(k_ring, ring, (64,), *cols)
+            launch(k_vox, (nu, nv), self._rows((nu, nv)), d_records, np.int32(vi), d_depths, d_tg, d_is, d_fs,
+                   np.int32(j), lay, e[axis], e[ub], e[vb], lpos, *gargs)
+
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox, 4)
         float32, written. eye : (3,) camera position (the view direction of each voxel)."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         launch = _Launcher(q)
+        self._tables.clear()
         vols = packed.scene.volumes
         if not vols:
             return
@@ -211,7 +240,7 @@ class LightSweep:
                 m = v.material
                 nx, ny, nz = (int(d) for d in v.dims)
                 lidx = light_in_index_space(lpos, v)
-                k_slice = self.k_slice[(bool(lidx[3]), m.attenuation.exponent != 1.0)]
+                k_slice = self.k_slice[m.attenuation.exponent != 1.0]
                 # Sweeps along x run on copies with y fastest (sweep.cl, SLICE_PARAMS), and
                 # run first: copying their transmittance back writes the whole grid, so a point
                 # light's other pyramids must come after.
@@ -235,10 +264,8 @@ class LightSweep:
                     rows = self._rows((nu, nv))
                     e = np.eye(4, dtype=np.float32)
                     if lidx[3] == 0:
-                        steps = column_steps(v, lidx, axis, len(ks))
-                        k_voxels = self.k_voxels[use_global]
-                        k_ring = self.k_ring[m.attenuation.exponent != 1.0]
-                        ring = round_up(3 * (nu + 2) + 3 * (nv - 1), 64)
+                        self._columns(launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg,
+                                      lpos, gargs, use_global)
                     else:
                         # the plane before the first slice is the box face, all from the global buffer
                         launch(self.k_border, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
@@ -246,28 +273,17 @@ class LightSweep:
                         if not use_global:  # borders stay at depth 0: fill the other plane once too
                             launch(self.k_border, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
                                    np.float32(0), np.int32(1), lpos, *gargs)
-                    for j, k in enumerate(ks):
-                        first = j == 0
-                        strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
-                        common = (d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce, np.int32(first), strides)
-                        ea = e[axis].copy()
-                        ea[3] = k
-                        if lidx[3] == 0:
-                            carry, frac, seg = steps[j]
-                            frac4 = np.array([*frac, seg, 0], np.float32)
-                            carry4 = np.array([*carry, nu, nv], np.int32)
-                            if nu > 1 and nv > 1:
-                                launch(k_slice, (nu - 1, nv - 1), self._rows((nu - 1, nv - 1)), *common, carry4, frac4)
-                            launch(k_ring, (ring,), (64,), *common, carry4, frac4)
-                            launch(k_voxels, (nu, nv), rows, d_records, np.int32(vi), ct, d_tg, strides, frac4,
-                                   ea, e[ub], e[vb], lpos, *gargs)
-                        else:
-                            launch(k_slice, (nu, nv), rows, *common, ea, e[ub], e[vb], lidx)
+                        for j, k in enumerate(ks):
+                            strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
+                            ea = e[axis].copy()
+                            ea[3] = k
+                            launch(k_slice, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
+                                   np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
                             if use_global:
                                 launch(self.k_border, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
                                        np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
                                        lpos, *gargs)
-                        pt, pe, ct, ce = ct, ce, pt, pe
+                            pt, pe, ct, ce = ct, ce, pt, pe
                     if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
                         launch(self.k_transpose, (nx, ny, nz), self._rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
                 if use_global and m.occludes:
