@@ -133,8 +133,8 @@ class _Launcher:
 class LightSweep:
     """Shades every voxel of every volume: for each light the sweep of section 2.1-2.3
     (transmittance into a per-voxel grid), then a shading pass over the grid that adds the
-    light (the first light's pass also writes emission, ambient and extinction). Writes
-    the (r, g, b, extinction) grid the compositor reads."""
+    light (the first light's pass also writes ambient scattering and density). Writes the
+    grid the compositor reads: (r, g, b) radiance scattered per unit extinction, density."""
 
     def __init__(self, gpu):
         self.gpu = gpu
