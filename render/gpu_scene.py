@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import BLENDS, AmbientLight, DirectionalLight, PointLight, Scene, Volume
+from .scene import BLENDS, DirectionalLight, PointLight, Scene, Volume
 
 f3 = (np.float32, (3,))
 VOLUME_DTYPE = np.dtype([
@@ -109,8 +109,8 @@ def plane_axes(axis: int) -> tuple[int, int]:
     return tuple(b for b in range(3) if b != axis)
 
 
-def sweep_passes(light_row: np.ndarray, vol: Volume) -> list[tuple[int, int, bool]]:
-    """The sweeps that cover a volume for one light: (axis, sign, owned_only) each.
+def sweep_passes(light_row: np.ndarray, vol: Volume) -> list[tuple[int, int]]:
+    """The sweeps that cover a volume for one light: (axis, sign) each.
 
     Directional: one sweep along the index axis most aligned with the light, in its
     direction of travel. Point: one per pyramid (+-x, +-y, +-z around the light) that owns
@@ -119,7 +119,7 @@ def sweep_passes(light_row: np.ndarray, vol: Volume) -> list[tuple[int, int, boo
     li = light_in_index_space(light_row, vol)
     if li[3] == 0:
         a = int(np.argmax(np.abs(li[:3])))
-        return [(a, 1 if li[a] > 0 else -1, False)]
+        return [(a, 1 if li[a] > 0 else -1)]
     lo, hi = np.zeros(3), vol.dims - 1.0
     P = li[:3].astype(np.float64)
     near = np.abs(np.clip(P, lo, hi) - P)   # smallest |voxel - light| per axis
@@ -129,7 +129,7 @@ def sweep_passes(light_row: np.ndarray, vol: Volume) -> list[tuple[int, int, boo
             far = (hi[a] - P[a]) if s > 0 else (P[a] - lo[a])
             others = [near[b] for b in range(3) if b != a]
             if far > 0 and far >= max(others):
-                passes.append((a, s, True))
+                passes.append((a, s))
     return passes
 
 

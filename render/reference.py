@@ -278,7 +278,7 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
             T_all = np.zeros(rho.shape)
             lidx = light_in_index_space(lpos.astype(np.float32), v).astype(np.float64)
             i2w = v.index_to_world()
-            for a, sgn, owned in sweep_passes(lpos.astype(np.float32), v):
+            for a, sgn in sweep_passes(lpos.astype(np.float32), v):
                 sweep = _columns_pass if lidx[3] == 0 else _point_pass
                 sweep(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all)
             if use_global and v.material.occludes:

@@ -245,7 +245,7 @@ class LightSweep:
                 # run first: copying their transmittance back writes the whole grid, so a point
                 # light's other pyramids must come after.
                 passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
-                for ip, (axis, sign, owned) in enumerate(passes):
+                for ip, (axis, sign) in enumerate(passes):
                     if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
                         d_r, r_off, layout = self._buffer("rho_yx", nbytes), 0, (ny, 1, nx * ny)
                         d_tg = self._buffer("transmittance_yx", nbytes)

@@ -1,6 +1,4 @@
 """The paper's method against the brute-force reference it replaces."""
-import numpy as np
-
 from skyfire.render.metrics import relative_rms as rrms
 from skyfire.render import Camera, DirectionalLight, Material, RenderSettings, Scene, Volume
 

@@ -160,7 +160,7 @@ def test_relative_paths_resolve_against_the_config_folder(tmp_path, monkeypatch)
     data = copy.deepcopy(BASE)
     data["volumes"][0]["file"] = "grids/d.npy"
     data["output"] = {"path": "renders/f.####.exr"}
-    path = write_config(folder, data)
+    write_config(folder, data)
     (folder / "grids").mkdir()
     np.save(folder / "grids" / "d.npy", 2 * blob())
     elsewhere = tmp_path / "elsewhere"
