@@ -118,6 +118,7 @@ class GPU:
         self.queue = cl.CommandQueue(self.ctx)
         self._programs: dict = {}
         self._kernels: dict = {}
+        self._kept: dict = {}
 
     @property
     def description(self) -> str:
@@ -150,6 +151,14 @@ class GPU:
     def empty(self, nbytes: int):
         cl = _cl()
         return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, size=max(int(nbytes), 4))
+
+    def kept(self, name: str, nbytes: int):
+        """A device buffer of at least nbytes kept under `name` across frames: a fresh one
+        costs the OS's zeroing of its pages at first touch (about 10 ms per 64 MB on PoCL)."""
+        buf = self._kept.get(name)
+        if buf is None or buf.size < nbytes:
+            buf = self._kept[name] = self.empty(nbytes)
+        return buf
 
     def to_host(self, buf, shape, dtype=np.float32) -> np.ndarray:
         cl = _cl()

@@ -27,7 +27,6 @@ class Renderer:
         self.raytracer = RayTracer(self.gpu)
         # method registry: name -> (packed scene, settings, device buffers) -> (rgba, info)
         self.methods = {"zbuffer": self._zbuffer, "raytrace": self._raytrace}
-        self._shaded = None  # kept across frames: a fresh one costs the OS zeroing its pages
 
     @property
     def description(self) -> str:
@@ -40,7 +39,7 @@ class Renderer:
         import pyopencl as cl
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
-        d_rho = gpu.empty(4 * packed.nvox)
+        d_rho = gpu.kept("rho", 4 * packed.nvox)
         for v, off in zip(packed.scene.volumes, packed.offsets[:-1]):
             if isinstance(v.density, np.ndarray):
                 cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * int(off))
@@ -74,9 +73,7 @@ class Renderer:
     def _zbuffer(self, packed, settings, buffers, pixels, timings):
         d_records, d_rho, d_occ = buffers
         t = time.perf_counter()
-        if self._shaded is None or self._shaded.size < 16 * packed.nvox:
-            self._shaded = self.gpu.empty(16 * packed.nvox)
-        d_shaded = self._shaded
+        d_shaded = self.gpu.kept("shaded", 16 * packed.nvox)
         self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t

@@ -156,17 +156,11 @@ class LightSweep:
         self.k_shade = {(first, mix, surface): gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}"
                                                           f"{'_mix' if mix else ''}{'_surface' if surface else ''}")
                         for first in (False, True) for mix in (False, True) for surface in (False, True)}
-        self._scratch: dict = {}
         self._tables: list = []
         self._max_row = min(gpu.device.max_work_group_size, gpu.device.max_work_item_sizes[0])
 
     def _buffer(self, name: str, nbytes: int):
-        """A device buffer kept across frames: a fresh one costs the OS's zeroing of its
-        pages at first touch inside a kernel (about 10 ms per 64 MB on PoCL)."""
-        buf = self._scratch.get(name)
-        if buf is None or buf.size < nbytes:
-            buf = self._scratch[name] = self.gpu.empty(nbytes)
-        return buf
+        return self.gpu.kept(f"sweep.{name}", nbytes)
 
     def _rows(self, gsize: tuple) -> tuple | None:
         """Local size for a launch of exactly gsize work-items: a work-group per row along
