@@ -96,8 +96,7 @@ INLINE vec3 ambient_scatter(__global const Volume *v, float4 ambient) {
 }
 
 INLINE vec3 shade_base(__global const Volume *v, float rho, float4 ambient) {
+    vec3 a = ambient_scatter(v, ambient);
     float s = v->sigma_t * rho;
-    return v3(rho * v->emission[0] + s * v->albedo[0] * ambient.x,
-              rho * v->emission[1] + s * v->albedo[1] * ambient.y,
-              rho * v->emission[2] + s * v->albedo[2] * ambient.z);
+    return v3(rho * v->emission[0] + s * a.x, rho * v->emission[1] + s * a.y, rho * v->emission[2] + s * a.z);
 }

@@ -23,8 +23,7 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
     pixel = 2 * np.tan(np.radians(cam.fov_y) / 2) / cam.height
     voxel = np.inf
     for v in packed.scene.volumes:
-        lo, hi = v.world_bounds()
-        dist = np.linalg.norm(cam.position - np.clip(cam.position, lo, hi))
+        dist = v.distance(cam.position)
         if dist == 0:
             return cam.width, cam.height
         voxel = min(voxel, v.voxel_size.min() / dist)

@@ -218,12 +218,22 @@ class Volume:
         inv = np.linalg.inv(m[:, :3])
         return np.hstack([inv, (-inv @ m[:, 3])[:, None]])
 
-    def world_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned world bounds of the (rotated) box."""
+    def corners(self) -> np.ndarray:
+        """(8, 3) world corners of the (rotated) box."""
         c = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T
         corners = self.bbox_min + c * (self.bbox_max - self.bbox_min)
-        corners = (corners - self.center) @ self.rotation.T + self.center
+        return (corners - self.center) @ self.rotation.T + self.center
+
+    def world_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned world bounds of the (rotated) box."""
+        corners = self.corners()
         return corners.min(0), corners.max(0)
+
+    def distance(self, point) -> float:
+        """World distance from `point` to the box's world bounds (0 inside)."""
+        lo, hi = self.world_bounds()
+        p = np.asarray(point, np.float64)
+        return float(np.linalg.norm(p - np.clip(p, lo, hi)))
 
 
 @dataclass

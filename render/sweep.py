@@ -48,7 +48,7 @@ def global_map(packed: PackedScene, light_row: np.ndarray, occluders: list[int])
     if light_row[3] == 0:
         d = light_row[:3].astype(np.float64)
         u, v = perpendicular_basis(d)
-        corners = np.concatenate([_corners(vols[i]) for i in occluders])
+        corners = np.concatenate([vols[i].corners() for i in occluders])
         uu, vv = corners @ u, corners @ v
         span = max(uu.max() - uu.min(), vv.max() - vv.min())
         texel = max(texel, span / (MAX_GLOBAL_RES - 2))
@@ -59,21 +59,10 @@ def global_map(packed: PackedScene, light_row: np.ndarray, occluders: list[int])
                          np.array([*(v / texel), 0], np.float32), np.array([w, h, 1, 1], np.int32))
     P = light_row[:3].astype(np.float64)
     # a texel near a face centre spans 2/res radians: match the nearest occluder's voxel
-    dist = min(max(_box_distance(vols[i], P), vols[i].voxel_size.min()) for i in occluders)
+    dist = min(max(vols[i].distance(P), vols[i].voxel_size.min()) for i in occluders)
     res = int(min(MAX_CUBE_RES, max(8, np.ceil(2.0 * dist / texel))))
     z = np.zeros(4, np.float32)
     return GlobalMap(z, z, z, np.array([res, res, 6, 1], np.int32))
-
-
-def _corners(vol) -> np.ndarray:
-    lo, hi = vol.world_bounds()
-    c = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T
-    return lo + c * (hi - lo)
-
-
-def _box_distance(vol, p: np.ndarray) -> float:
-    lo, hi = vol.world_bounds()
-    return float(np.linalg.norm(p - np.clip(p, lo, hi)))
 
 
 def light_order(packed: PackedScene, light_row: np.ndarray) -> list[int]:
@@ -82,7 +71,7 @@ def light_order(packed: PackedScene, light_row: np.ndarray) -> list[int]:
     if light_row[3] == 0:
         key = [float(v.center @ light_row[:3]) for v in vols]
     else:
-        key = [_box_distance(v, light_row[:3].astype(np.float64)) for v in vols]
+        key = [v.distance(light_row[:3]) for v in vols]
     return sorted(range(len(vols)), key=lambda i: key[i])
 
 
