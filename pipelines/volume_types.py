@@ -95,6 +95,18 @@ def grid(table: dict, frame: int, time: float, config_dir: Path, box: Box) -> np
     if key is not None and path.suffix.lower() != ".npz":
         raise ValueError(f"'key' applies to .npz files only, and {path.name} is not one")
     try:
+        stat = path.stat()
+    except FileNotFoundError:
+        raise ValueError(f"'file' no such file: {path}") from None
+    # every frame of an animation (and the up-front check of all frames) asks for the same
+    # file: read and check it once while it is unchanged on disk; each frame gets its own copy
+    return _load_grid(str(path), key, stat.st_mtime_ns, stat.st_size).copy()
+
+
+@functools.lru_cache(maxsize=4)
+def _load_grid(filename: str, key: str | None, mtime_ns: int, size: int) -> np.ndarray:
+    path = Path(filename)
+    try:
         loaded = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise ValueError(f"'file' no such file: {path}") from None
@@ -123,6 +135,7 @@ def grid(table: dict, frame: int, time: float, config_dir: Path, box: Box) -> np
         raise ValueError(f"'file' {source}: density contains NaN or infinity")
     if density.min() < 0:
         raise ValueError(f"'file' {source}: density must be >= 0, min {float(density.min())}")
+    density.setflags(write=False)  # the cached original: frames get copies
     return density
 
 
