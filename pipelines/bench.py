@@ -17,6 +17,7 @@ are measured on those pixels, where ``zbuffer``'s image is read at the same pixe
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import tempfile
 import time
@@ -41,10 +42,16 @@ def at_pixels(rgba: np.ndarray, px: np.ndarray) -> np.ndarray:
     return rgba[px[:, 1].astype(int), px[:, 0].astype(int)]
 
 
-def core_scene(n: int, width: int, height: int):
+@functools.lru_cache(maxsize=1)
+def _core_grid(n: int) -> np.ndarray:
+    # made once per run (about 2 s at 256^3): every size and the chart share it
     from skyfire.phenomena.fields import fractal_blob
+    return fractal_blob((n, n, n), seed=1)
+
+
+def core_scene(n: int, width: int, height: int):
     from skyfire.render import Camera, DirectionalLight, Material, Scene, Volume
-    vol = Volume(fractal_blob((n, n, n), seed=1), [-1, -1, -1], [1, 1, 1],
+    vol = Volume(_core_grid(n), [-1, -1, -1], [1, 1, 1],
                  Material(sigma_t=20.0, albedo=0.95, phase={"type": "hg", "g": 0.5}), name="cloud")
     return Scene(Camera([0, 0.3, -3.5], [0, 0, 0], fov_y=40, width=width, height=height), [vol],
                  [DirectionalLight([0.5, -1, 0.4], [3, 3, 3])], background=[0.3, 0.4, 0.6])
