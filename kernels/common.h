@@ -8,25 +8,30 @@
 #define LOG2E 1.4426950408889634f
 
 // 2^x for |x| <= 126: branch-free polynomial, ~2e-7 relative error; much cheaper than
-// exp() on PoCL. Flushes to 2^-126 below (no denormals deep in clouds).
-INLINE float exp2_fast(float x) {
-    x = clamp(x, -126.0f, 126.0f);
-    int i = (int)x;
-    i -= x < (float)i;  // floor, cheaper than the builtin's vector code
-    float f = x - (float)i;
-    // fit of 2^f on [0, 1) exact at both ends (exp(0) = 1: empty space stays
-    // transparent), relative error 2.0e-07
-    float p = 1.87831768e-03f;
-    p = p * f + 8.99005681e-03f;
-    p = p * f + 5.58231920e-02f;
-    p = p * f + 2.40156129e-01f;
-    p = p * f + 6.93152308e-01f;
-    p = p * f + 1.00000000e+00f;
-    return p * as_float((i + 127) << 23);
-}
+// exp() on PoCL. Flushes to 2^-126 below (no denormals deep in clouds). Defined for float
+// and, for kernels that vectorise by hand (8 pixels per work-item), float8.
+// The fit of 2^f on [0, 1) is exact at both ends (exp(0) = 1: empty space stays
+// transparent), relative error 2.0e-07.
+#define DEFINE_EXP2(name, N)                                                               \
+    INLINE float##N name(float##N x) {                                                     \
+        x = clamp(x, -126.0f, 126.0f);                                                     \
+        int##N i = convert_int##N(x);                                                      \
+        i = select(i, i - 1, x < convert_float##N(i)); /* floor, cheaper than the builtin */ \
+        float##N f = x - convert_float##N(i);                                              \
+        float##N p = 1.87831768e-03f;                                                      \
+        p = p * f + 8.99005681e-03f;                                                       \
+        p = p * f + 5.58231920e-02f;                                                       \
+        p = p * f + 2.40156129e-01f;                                                       \
+        p = p * f + 6.93152308e-01f;                                                       \
+        p = p * f + 1.00000000e+00f;                                                       \
+        return p * as_float##N((i + 127) << 23);                                           \
+    }
+DEFINE_EXP2(exp2_fast, )
+DEFINE_EXP2(exp2_fast8, 8)
 
 // exp(-x) for x >= 0
 INLINE float exp_neg(float x) { return exp2_fast(-x * LOG2E); }
+INLINE float8 exp_neg8(float8 x) { return exp2_fast8(-x * LOG2E); }
 
 // log2(x) for x > 0 from the float's exponent and a polynomial of its mantissa (absolute
 // error 7e-7): the builtin is a call, and a call keeps PoCL from vectorising a kernel.
@@ -48,9 +53,12 @@ INLINE float log2_pos(float x) {
 INLINE float pow_pos(float x, float p) { return exp2_fast(p * log2_pos(x)); }
 
 // (1 - exp(-x)) / x, stable for small x: the weight of a constant source over a segment
-// of optical depth x (exact integral of a homogeneous segment).
+// of optical depth x (exact integral of a homogeneous segment); tr = exp(-x).
 INLINE float segment_weight(float x, float tr) {
     return x > 1e-3f ? (1.0f - tr) / x : 1.0f - 0.5f * x;
+}
+INLINE float8 segment_weight8(float8 x, float8 tr) {
+    return select(1.0f - 0.5f * x, (1.0f - tr) / x, x > 1e-3f);
 }
 
 // A volume's record. Scalar fields only: a vector-typed load inside a kernel stops PoCL
@@ -76,6 +84,13 @@ typedef struct {
     int occ[3];         // occupancy bricks along x, y, z
     int occ_offset;     // index of brick (0,0,0) in the concatenated occupancy grids
 } Volume;
+
+// The distance between adjacent channels of a record (1), as a value that is not a
+// constant until PoCL specialises a kernel for its local size, after the optimisation pass
+// that runs LLVM's SLP vectoriser: adjacent channels it would fuse into a float4 access,
+// which stops the loop vectoriser; these stay scalar and become interleaved vector
+// accesses there.
+INLINE int channel_stride(void) { return min((int)get_local_size(0), 1); }
 
 // A grid's extent and place in a shared buffer.
 typedef struct { int nx, ny, nz, off; } Grid;
@@ -141,9 +156,11 @@ INLINE int inside_box(vec3 p, Grid g) {
 // value within half a voxel of a face being the face voxel's.
 INLINE int tap(float p, int n, float *f) {
     p = clamp(p, 0.0f, (float)(n - 1));
-    float fl = fmin((float)(int)p, fmax((float)(n - 2), 0.0f));  // p >= 0: floor, cheaper than the builtin
-    *f = p - fl;
-    return (int)fl;
+    // p >= 0: truncation is floor. Integer min/max: with float ones, two taps in a kernel
+    // tip LLVM's cost model into leaving it scalar.
+    int i = min((int)p, max(n - 2, 0));
+    *f = p - (float)i;
+    return i;
 }
 
 // The eight voxels of a trilinear lookup at continuous index p in grid d: the first's

@@ -79,3 +79,106 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
     int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
     dst[y * out_w + x] = mix(mix(src[i], src[i + sx], f.x), mix(src[i + sy], src[i + sy + sx], f.x), f.y);
 }
+
+// Shear-warp compositing of one volume (Lacroute and Levoy 1994), object order like the
+// light sweep. Eye rays are fixed by their point on the base plane (the box face nearest
+// the eye, across the principal axis): the intermediate image's pixel (i, k) is the ray
+// through base point (u0 + i du, v0 + k dv). The volume is cut into planes across the
+// principal axis, front to back, one launch per plane; on plane j that ray is at in-plane
+// point (Au + Bu i, Av + Bv k) (the perspective scales each plane about the eye), where it
+// takes the shaded grid (bilinear in the slice; `tri`: also between two slices, for planes
+// that are not at voxel centres) and composites under what is in front, as march_shaded
+// does. Per plane, from tables the host fills once per frame (render/composite.py,
+// slice_plan): itab[4j..] = (voxel index of slice k_lo's (0, 0), step to slice k_lo + 1,
+// 0, 0); ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, 0, 0, 0). layout = (in-plane
+// voxel strides su, sv, sizes nu, nv). The ray's segment between planes has squared length
+// (world units, the same on every plane) q0.x + q0.y i + q0.z k + q1.x i^2 + q1.y i k +
+// q1.z k^2. acc: 4 planes of n pixels, the intermediate image's radiance r, g, b and
+// transmittance, updated in place (the host fills them with 0 and 1 first). A launch may
+// cover only the rows that can meet density on its plane (a global offset).
+//
+// Each work-item takes 8 neighbouring pixels of a row as float8: the taps are gathers at
+// positions that vary per pixel, and with 16 of them LLVM's cost model leaves the
+// kernel scalar (3x slower) if it is written per pixel.
+#define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict shaded, \
+        __global float *restrict acc, int n, __global const int *restrict itab,                          \
+        __global const float *restrict ftab, int j, int4 layout, float4 q0, float4 q1
+#define SLICES_ARGS vols, vi, shaded, acc, n, itab, ftab, j, layout, q0, q1
+
+// Channel c of the shaded records at index t (per lane) + off, as float8.
+#define GATHER8(t, off)                                                                        \
+    (float8)(shaded[t.s0 + (off)], shaded[t.s1 + (off)], shaded[t.s2 + (off)], shaded[t.s3 + (off)], \
+             shaded[t.s4 + (off)], shaded[t.s5 + (off)], shaded[t.s6 + (off)], shaded[t.s7 + (off)])
+#define SLICE_TAP8(c, s) mix(mix(GATHER8(t, (s) + (c)), GATHER8(t, (s) + tu + (c)), fu), \
+                             mix(GATHER8(t, (s) + tv + (c)), GATHER8(t, (s) + tv + tu + (c)), fu), fv)
+#define PLANE_TAP8(c) (tri ? mix(SLICE_TAP8(c, 0), SLICE_TAP8(c, tz), fz) : SLICE_TAP8(c, 0))
+
+INLINE void composite_plane(SLICES_PARAMS, int tri) {
+    __global const Volume *v = vols + vi;
+    int i0 = 8 * get_global_id(0), k = get_global_id(1), w = 8 * get_global_size(0);
+    int nu = layout.z, nv = layout.w;
+    float8 fi = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f) + (float)i0;
+    float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
+    float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
+    float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f) *
+                (float)(pv >= -0.5f && pv <= nv - 0.5f);
+    float8 cu = clamp(pu, 0.0f, (float)(nu - 1));
+    int8 iu = min(convert_int8(cu), (int8)(max(nu - 2, 0)));  // cu >= 0: truncation is floor
+    float8 fu = cu - convert_float8(iu);
+    float fv;
+    int iv = tap(pv, nv, &fv);
+    int8 t = 4 * (itab[4 * j] + iu * layout.x + iv * layout.y);
+    int tu = nu > 1 ? 4 * layout.x : 0, tv = nv > 1 ? 4 * layout.y : 0, tz = 4 * itab[4 * j + 1];
+    float8 sr = PLANE_TAP8(0), sg = PLANE_TAP8(1), sb = PLANE_TAP8(2), rho = PLANE_TAP8(3);
+    float8 kx = v->sigma_t * rho;
+    float8 ext = in * eye_extinction(v, 1.0f) * rho;  // linear in density
+    float fk = (float)k;
+    float8 ds = sqrt(q0.x + fi * (q0.y + fi * q1.x + fk * q1.y) + fk * (q0.z + fk * q1.z));
+    float8 tau = ext * ds, tr = exp_neg8(tau);
+    float8 wgt = in * ds * segment_weight8(tau, tr);
+    int p = k * w + i0;
+    float8 T = vload8(0, acc + p + 3 * n), tw = T * wgt;
+    vstore8(vload8(0, acc + p) + tw * (kx * sr + rho * v->emission[0]), 0, acc + p);
+    vstore8(vload8(0, acc + p + n) + tw * (kx * sg + rho * v->emission[1]), 0, acc + p + n);
+    vstore8(vload8(0, acc + p + 2 * n) + tw * (kx * sb + rho * v->emission[2]), 0, acc + p + 2 * n);
+    // flushed to 0 far below anything visible: denormals deep in a cloud slow every pixel
+    float8 T1 = T * tr;
+    vstore8(select(T1, (float8)(0.0f), T1 < 1e-20f), 0, acc + p + 3 * n);
+}
+
+__kernel void composite_plane_bilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 0); }
+__kernel void composite_plane_trilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 1); }
+
+// The warp of the shear-warp factorisation: output pixel (x, y)'s ray meets the base plane
+// (coordinate base.w along principal axis `axes.x`, in-plane axes axes.y, axes.z) at a
+// point whose intermediate pixel is read (bilinear; its outermost pixels are empty, so
+// clamping there gives the background). eye = (e_u, e_v, e_a) in index space; texel =
+// (u0, du, v0, dv) of the intermediate image (w, h). Rays that do not head for the base
+// plane miss the box.
+__kernel void warp_slices(__global const Volume *vols, int vi, __global const float *acc, int w, int h,
+                          float4 cam1, float4 cam2, float4 cam3, float4 eye, float4 texel, int4 axes,
+                          float base, float4 background, __global float4 *dst, int out_w, int out_h) {
+    __global const Volume *v = vols + vi;
+    int x = get_global_id(0), y = get_global_id(1);
+    if (x >= out_w || y >= out_h) return;
+    vec3 d = lin3(v->w2i, camera_dir(cam1, cam2, cam3, x + 0.5f, y + 0.5f));
+    float da = vget(d, axes.x);
+    float t = (base - eye.z) / da;
+    float u = (eye.x + t * vget(d, axes.y) - texel.x) / texel.y;
+    float q = (eye.y + t * vget(d, axes.z) - texel.z) / texel.w;
+    int hit = t > 0.0f && isfinite(t);
+    u = clamp(hit ? u : 0.0f, 0.0f, w - 1.0f);
+    q = clamp(hit ? q : 0.0f, 0.0f, h - 1.0f);
+    float fu, fv;
+    int iu = tap(u, w, &fu), iv = tap(q, h, &fv);
+    int i = iv * w + iu, n = w * h;
+    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
+    float4 c00 = (float4)(acc[i], acc[i + n], acc[i + 2 * n], acc[i + 3 * n]);
+    float4 c10 = (float4)(acc[i + sx], acc[i + sx + n], acc[i + sx + 2 * n], acc[i + sx + 3 * n]);
+    float4 c01 = (float4)(acc[i + sy], acc[i + sy + n], acc[i + sy + 2 * n], acc[i + sy + 3 * n]);
+    float4 c11 = (float4)(acc[i + sy + sx], acc[i + sy + sx + n], acc[i + sy + sx + 2 * n], acc[i + sy + sx + 3 * n]);
+    float4 c = mix(mix(c00, c10, fu), mix(c01, c11, fu), fv);
+    float T = hit ? c.w : 1.0f;
+    c = hit ? c : (float4)(0.0f);
+    dst[y * out_w + x] = (float4)(c.x + T * background.x, c.y + T * background.y, c.z + T * background.z, 1.0f - T);
+}

@@ -268,12 +268,8 @@ __kernel void sweep_transpose(__global const float *restrict src, int src_off, _
 // A voxel's record in the shaded grid at float g: (r, g, b) radiance scattered toward the
 // eye per unit extinction, and the density. The compositor multiplies the two after
 // interpolating each (kernels/composite.cl), which stays right in optically thick voxels
-// where interpolating their product does not. Its channels are g + k * channel_stride(), which is 1, but not a constant until
-// PoCL specialises a kernel for its local size, after the optimisation pass that runs
-// LLVM's SLP vectoriser: adjacent channels it would fuse into a float4 access, which stops
-// the loop vectoriser; these stay scalar and become interleaved vector accesses there.
-INLINE int channel_stride(void) { return min((int)get_local_size(0), 1); }
-
+// where interpolating their product does not. Channels are g + k * channel_stride()
+// (common.h).
 INLINE void write_record(__global float *shaded, int g, vec3 src, float rho) {
     int c = channel_stride();
     shaded[g] = src.x;

@@ -1,10 +1,21 @@
-"""Owner of kernels/composite.cl: front-to-back compositing at the volumes' own resolution,
-then the warp to the output image."""
+"""Owner of kernels/composite.cl: front-to-back compositing toward the camera at the
+volumes' own resolution, then the warp to the output image. Two ways, one result:
+
+- "slices": shear-warp (Lacroute and Levoy 1994) for a scene of one volume seen from
+  outside: object order, plane by plane across the principal axis, like the light sweep;
+  PoCL vectorises it across pixels.
+- "rays": one eye ray per composite pixel through every volume (overlaps summed); any scene.
+
+RenderSettings.composite picks one; "auto" takes "slices" where its plan exists.
+"""
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
-from .context import round_up
+from .context import Launcher, round_up
+from .gpu_scene import OCC_BRICK, plane_axes
 from .gpu_scene import PackedScene
 from .settings import RenderSettings
 
@@ -31,12 +42,164 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
     return max(1, int(np.ceil(cam.width * scale))), max(1, int(np.ceil(cam.height * scale)))
 
 
+# The slice compositor's planes may sit at most this far apart along a ray, in voxels along
+# the principal axis per unit of ray (1 / cos of the angle to it): beyond, "auto" marches rays.
+MAX_SLICE_OBLIQUITY = 2.0
+MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
+
+
+@dataclass
+class SlicePlan:
+    """Geometry of the shear-warp composite of one volume (kernels/composite.cl,
+    composite_plane and warp_slices), all in the volume's continuous index space.
+
+    axis, ub, vb : principal axis and in-plane axes. base : the base plane's coordinate
+    along axis (the box face nearest the eye). eye : (3,) = (e_u, e_v, e_a).
+    texel : (4,) = (u0, du, v0, dv): intermediate pixel (i, k) is the ray through base point
+    (u0 + i du, v0 + k dv). size : (w, h) of the intermediate image, w a multiple of 8.
+    positions : (m,) plane coordinates along axis, front to back.
+    ftab : (m, 8) float32 and itab : (m, 4) int32, the kernel's per-plane tables.
+    layout : (4,) int32 = (su, sv, nu, nv), in-plane voxel strides and sizes.
+    q0, q1 : (4,) float32, the squared world length of pixel (i, k)'s segment between
+    planes is q0.x + q0.y i + q0.z k + q1.x i^2 + q1.y i k + q1.z k^2.
+    k_lo : (m,) int, the slice below each plane (the one above weighs ftab[:, 4]).
+    trilinear : some plane is not at voxel centres (step != 1).
+    """
+
+    axis: int
+    ub: int
+    vb: int
+    base: float
+    eye: np.ndarray
+    texel: np.ndarray
+    size: tuple[int, int]
+    positions: np.ndarray
+    ftab: np.ndarray
+    itab: np.ndarray
+    layout: np.ndarray
+    q0: np.ndarray
+    q1: np.ndarray
+    k_lo: np.ndarray
+    trilinear: bool
+
+    def rows(self, occ: np.ndarray | None) -> np.ndarray:
+        """(m, 2) int: the intermediate rows [k0, k1) each plane composites, given the
+        volume's (nbz, nby, nbx) occupancy (None: all rows). Elsewhere on the plane the
+        taps read only empty voxels, which leave a pixel as it is; k1 <= k0: skip the plane."""
+        m, h = len(self.positions), self.size[1]
+        out = np.tile([0, h], (m, 1))
+        if occ is None:
+            return out
+        # (slab along axis, v brick): numpy's (z, y, x) order keeps the in-plane axes
+        # descending, v first
+        per_v = np.moveaxis(occ.astype(bool), 2 - self.axis, 0).any(axis=2)
+        for j in range(m):
+            ks = [self.k_lo[j], self.k_lo[j] + 1] if self.ftab[j, 4] != 0 else [self.k_lo[j]]
+            bricks = np.flatnonzero(per_v[[k // OCC_BRICK for k in ks]].any(axis=0))
+            if len(bricks) == 0:
+                out[j] = (0, 0)
+                continue
+            # a brick's flag covers voxels one beyond it; taps reach one voxel further
+            lo, hi = OCC_BRICK * bricks[0] - 2.0, OCC_BRICK * (bricks[-1] + 1) + 1.0
+            av, bv = float(self.ftab[j, 2]), float(self.ftab[j, 3])
+            out[j] = (max(0, int(np.floor((lo - av) / bv))), min(h, int(np.ceil((hi - av) / bv)) + 1))
+        return out
+
+
+def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | None:
+    """The shear-warp plan of the scene, or None where it does not apply: not exactly one
+    volume, the eye inside its box along every axis, rays more oblique to the principal
+    axis than MAX_SLICE_OBLIQUITY, or pixels_per_voxel 0 (compositing per output pixel).
+
+    The principal axis is the one, of those the eye lies outside of, most aligned with
+    every ray to the box. Planes are `step` voxels apart along it (evened out over the
+    box), at voxel centres when step is 1. Intermediate pixels are `pixels_per_voxel` per
+    voxel on the base plane, never smaller than an output pixel there.
+    """
+    scene = packed.scene
+    if len(scene.volumes) != 1 or settings.pixels_per_voxel == 0:
+        return None
+    vol, cam = scene.volumes[0], scene.camera
+    n = vol.dims.astype(np.float64)
+    w2i = vol.world_to_index().astype(np.float64)
+    e = w2i[:, :3] @ cam.position + w2i[:, 3]
+    cube = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T
+    r = -0.5 + cube * n - e             # eye to the index-space box corners
+    best, axis = 1.0 / MAX_SLICE_OBLIQUITY, None
+    for a in range(3):
+        if -0.5 <= e[a] <= n[a] - 0.5:
+            continue
+        cos = float(np.min(np.abs(r[:, a]) / np.linalg.norm(r, axis=1)))
+        if cos >= best:
+            best, axis = cos, a
+    if axis is None:
+        return None
+    ub, vb = plane_axes(axis)
+    sign = 1.0 if e[axis] < 0 else -1.0
+    base = -0.5 if sign > 0 else n[axis] - 0.5
+    proj = e + r * ((base - e[axis]) / r[:, axis])[:, None]   # the corners on the base plane
+    vox = vol.voxel_size.astype(np.float64)
+    pixel = 2 * np.tan(np.radians(cam.fov_y) / 2) / cam.height * vol.distance(cam.position)
+    size_w = max(vox.min() / settings.pixels_per_voxel, pixel)  # world size of an intermediate pixel
+    du, dv = size_w / vox[ub], size_w / vox[vb]
+    lo_u, hi_u, lo_v, hi_v = proj[:, ub].min(), proj[:, ub].max(), proj[:, vb].min(), proj[:, vb].max()
+    w = round_up(int(np.ceil((hi_u - lo_u) / du)) + 3, 8)  # an empty pixel beyond each side
+    h = int(np.ceil((hi_v - lo_v) / dv)) + 3
+    if max(w, h) > MAX_INTERMEDIATE:
+        return None
+    u0, v0 = lo_u - du, lo_v - dv
+    na = int(n[axis])
+    m = int(np.ceil(na / settings.step))
+    hstep = na / m
+    positions = base + sign * (np.arange(m) + 0.5) * hstep
+    scale = (positions - e[axis]) / (base - e[axis])
+    ftab = np.zeros((m, 8), np.float32)
+    ftab[:, 0] = e[ub] + (u0 - e[ub]) * scale
+    ftab[:, 1] = du * scale
+    ftab[:, 2] = e[vb] + (v0 - e[vb]) * scale
+    ftab[:, 3] = dv * scale
+    at = np.clip(positions, 0, na - 1)
+    k_lo = np.floor(at).astype(np.int64)
+    ftab[:, 4] = at - k_lo     # 0 on the last slice, whose step to the next is 0
+    strides = np.array([1, vol.dims[0], vol.dims[0] * vol.dims[1]], np.int64)
+    itab = np.zeros((m, 4), np.int32)
+    itab[:, 0] = int(packed.offsets[0]) + k_lo * strides[axis]
+    itab[:, 1] = np.where(k_lo < na - 1, strides[axis], 0)
+    i2w = vol.index_to_world()[:, :3].astype(np.float64)
+    per = hstep / abs(base - e[axis])        # ray length per unit of (b - e), plane to plane
+    ea, eu, ev = np.eye(3)[axis], np.eye(3)[ub], np.eye(3)[vb]
+    g0 = i2w @ ((u0 - e[ub]) * eu + (v0 - e[vb]) * ev + (base - e[axis]) * ea) * per
+    gu, gv = i2w @ (du * eu) * per, i2w @ (dv * ev) * per
+    q0 = np.array([g0 @ g0, 2 * g0 @ gu, 2 * g0 @ gv, 0.0], np.float32)
+    q1 = np.array([gu @ gu, 2 * gu @ gv, gv @ gv, 0.0], np.float32)
+    return SlicePlan(axis, ub, vb, float(base), np.array([e[ub], e[vb], e[axis]]),
+                     np.array([u0, du, v0, dv]), (w, h), positions, ftab, itab,
+                     np.array([strides[ub], strides[vb], vol.dims[ub], vol.dims[vb]], np.int32), q0, q1,
+                     k_lo, bool(np.any(ftab[:, 4] != 0)))
+
+
+def composite_way(packed: PackedScene, settings: RenderSettings) -> str:
+    """The compositing way settings.composite asks for ("auto": "slices" where it applies)."""
+    if settings.composite != "rays" and slice_plan(packed, settings) is not None:
+        return "slices"
+    if settings.composite == "slices":
+        raise ValueError("composite = 'slices' needs one volume seen from outside its box, rays "
+                         f"within {MAX_SLICE_OBLIQUITY} voxels per plane and pixels_per_voxel > 0; "
+                         "use 'auto' or 'rays'")
+    return "rays"
+
+
 class Compositor:
     def __init__(self, gpu):
         self.gpu = gpu
         self.k_composite = gpu.kernel("composite.cl", "composite")
         self.k_warp = gpu.kernel("composite.cl", "warp")
         self.k_occupancy = gpu.kernel("composite.cl", "occupancy")
+        self.k_plane = {tri: gpu.kernel("composite.cl", f"composite_plane_{'trilinear' if tri else 'bilinear'}")
+                        for tri in (False, True)}
+        self.k_warp_slices = gpu.kernel("composite.cl", "warp_slices")
+        # compositing way by name: (packed, settings, records, occupancy, shaded) -> (rgba, info)
+        self.ways = {"rays": self._rays, "slices": self._slices}
 
     def occupancy(self, packed: PackedScene, d_records, d_rho):
         """(total bricks,) uint8 on the device: which bricks of each volume hold density
@@ -49,7 +212,13 @@ class Compositor:
         return d_occ
 
     def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, d_shaded):
-        """Returns ((height, width, 4) float32 premultiplied RGBA, composite (w, h))."""
+        """Returns ((height, width, 4) float32 premultiplied RGBA, info: the way and the
+        composite's (w, h))."""
+        way = composite_way(packed, settings)
+        rgba, size = self.ways[way](packed, settings, d_records, d_occ, d_shaded)
+        return rgba, {"composite": way, "composite_resolution": list(size)}
+
+    def _rays(self, packed, settings, d_records, d_occ, d_shaded):
         gpu, q = self.gpu, self.gpu.queue
         cam = packed.scene.camera
         W, H = cam.width, cam.height
@@ -68,3 +237,31 @@ class Compositor:
                     np.int32(h), d_out, np.int32(W), np.int32(H))
         return gpu.to_host(d_out, (H, W, 4)), (w, h)
 
+    def _slices(self, packed, settings, d_records, d_occ, d_shaded):
+        import pyopencl as cl
+        gpu, q = self.gpu, self.gpu.queue
+        plan = slice_plan(packed, settings)
+        w, h = plan.size
+        occ = gpu.to_host(d_occ, tuple(int(x) for x in packed.records[0]["occ"][::-1]), np.uint8)
+        rows = plan.rows(occ)
+        d_acc = gpu.kept("composite.acc", 16 * w * h)
+        cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
+        cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance
+        d_itab, d_ftab = gpu.to_device(plan.itab), gpu.to_device(plan.ftab)
+        launch = Launcher(q)
+        kernel, w8 = self.k_plane[plan.trilinear], w // 8
+        for j, (k0, k1) in enumerate(rows):
+            if k1 > k0:  # the same work-group size for every plane: one compiled kernel
+                launch(kernel, (w8, int(k1 - k0)), gpu.rows((w8, 1)), d_records, np.int32(0), d_shaded, d_acc,
+                       np.int32(w * h), d_itab, d_ftab, np.int32(j), plan.layout, plan.q0, plan.q1,
+                       offset=(0, int(k0)))
+        cam, c = packed.scene.camera, packed.camera
+        W, H = cam.width, cam.height
+        d_out = gpu.kept("composite.out", 16 * W * H)
+        self.k_warp_slices(q, (round_up(W, 16), round_up(H, 4)), (16, 4), d_records, np.int32(0), d_acc,
+                           np.int32(w), np.int32(h), c[1], c[2], c[3], np.array([*plan.eye, 0], np.float32),
+                           plan.texel.astype(np.float32), np.array([plan.axis, plan.ub, plan.vb, 0], np.int32),
+                           np.float32(plan.base), packed.background, d_out, np.int32(W), np.int32(H))
+        rgba = gpu.to_host(d_out, (H, W, 4))
+        del d_itab, d_ftab  # to_host waited for the queue
+        return rgba, (w, h)

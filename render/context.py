@@ -143,6 +143,13 @@ class GPU:
             self._kernels[key] = cl.Kernel(self.program(filename, defines), name)
         return self._kernels[key]
 
+    def rows(self, gsize: tuple) -> tuple | None:
+        """Local size for a launch of exactly gsize work-items: a work-group per row along
+        dimension 0 (PoCL's fastest choice) where the device allows it, else its own."""
+        if gsize[0] > min(self.device.max_work_group_size, self.device.max_work_item_sizes[0]):
+            return None
+        return (gsize[0],) + (1,) * (len(gsize) - 1)
+
     def to_device(self, array: np.ndarray):
         cl = _cl()
         a = np.ascontiguousarray(array)
@@ -165,3 +172,25 @@ class GPU:
         out = np.empty(shape, dtype)
         cl.enqueue_copy(self.queue, out, buf)
         return out
+
+
+class Launcher:
+    """Enqueues kernels, setting only the arguments that differ from the kernel's previous
+    launch through this launcher (the first sets them all): PyOpenCL's call sets every
+    argument, about 10 us each on PoCL, which for a launch per slice (the light sweep, the
+    slice compositor) costs more than the slice itself. One per frame and owner, so it holds
+    no buffer past a frame."""
+
+    def __init__(self, queue):
+        self.queue = queue
+        self.last: dict = {}
+
+    def __call__(self, kernel, gsize, lsize, *args, offset=None):
+        import pyopencl as cl
+        last = self.last.get(kernel)
+        keys = [a.tobytes() if isinstance(a, (np.ndarray, np.generic)) else a for a in args]
+        for i, key in enumerate(keys):
+            if last is None or last[i] is not key and last[i] != key:
+                kernel.set_arg(i, args[i])
+        self.last[kernel] = keys
+        cl.enqueue_nd_range_kernel(self.queue, kernel, gsize, lsize, global_work_offset=offset)

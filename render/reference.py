@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .composite import composite_resolution
+from .composite import composite_resolution, composite_way, slice_plan
 from .gpu_scene import PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .raytrace import all_pixels
 from .settings import RenderSettings
@@ -334,8 +334,56 @@ def march(vols, o, d, step, min_t, background, sample):
     return np.concatenate([L + T[:, None] * background[:3], (1 - T)[:, None]], 1)
 
 
+def composite_slices_reference(packed: PackedScene, settings: RenderSettings,
+                               shaded: list[np.ndarray]) -> np.ndarray:
+    """(height, width, 4) premultiplied RGBA by shear-warp (composite_plane, warp_slices):
+    every intermediate pixel's ray sampled (trilinear) where it crosses each plane."""
+    plan = slice_plan(packed, settings)
+    vol, grid = packed.scene.volumes[0], shaded[0]
+    w, h = plan.size
+    k, i = np.mgrid[0:h, 0:w].astype(np.float64)
+    u0, du, v0, dv = plan.texel
+    eu, ev, ea = plan.eye
+    a, ub, vb = plan.axis, plan.ub, plan.vb
+    # the ray of pixel (i, k), index space: from the eye through its base-plane point
+    r = np.zeros((h, w, 3))
+    r[..., ub], r[..., vb], r[..., a] = u0 + i * du - eu, v0 + k * dv - ev, plan.base - ea
+    hstep = vol.dims[a] / len(plan.positions)
+    ds = np.linalg.norm(r @ vol.index_to_world()[:, :3].T, axis=-1) * hstep / abs(plan.base - ea)
+    L, T = np.zeros((h, w, 3)), np.ones((h, w))
+    m = vol.material
+    for pos in plan.positions:
+        p = np.array([0.0, 0.0, 0.0]) + r * ((pos - ea) / (plan.base - ea))
+        p[..., ub] += eu
+        p[..., vb] += ev
+        p[..., a] = pos
+        ins = inside_box(p, vol.dims)
+        g = sample_grid(grid, p)
+        rho = np.where(ins, g[..., 3], 0.0)
+        src = rho[..., None] * (m.sigma_t * g[..., :3] + m.emission)
+        tau = eye_extinction(vol, rho) * ds
+        L += (T * ds * segment_weight(tau))[..., None] * src
+        T = T * np.exp(-tau)
+    cam = packed.scene.camera
+    o, d = cam.rays(*all_pixels(cam.width, cam.height).astype(np.float64).T)
+    di = d @ vol.world_to_index()[:, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (plan.base - ea) / di[:, a]
+    hit = np.isfinite(t) & (t > 0)
+    t = np.where(hit, t, 0.0)
+    uv = np.stack([(eu + t * di[:, ub] - u0) / du, (ev + t * di[:, vb] - v0) / dv], -1)
+    c = bilinear(np.concatenate([L, T[..., None]], -1), uv)
+    c[~hit] = [0, 0, 0, 1]
+    bg = packed.background[:3].astype(np.float64)
+    out = np.concatenate([c[:, :3] + c[:, 3:] * bg, 1 - c[:, 3:]], -1)
+    return out.reshape(cam.height, cam.width, 4)
+
+
 def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: list[np.ndarray]) -> np.ndarray:
-    """(height, width, 4) premultiplied RGBA from the shaded grids (Compositor.run)."""
+    """(height, width, 4) premultiplied RGBA from the shaded grids (Compositor.run), the
+    way settings.composite chooses."""
+    if composite_way(packed, settings) == "slices":
+        return composite_slices_reference(packed, settings, shaded)
     scene = packed.scene
     cam = scene.camera
     W, H = cam.width, cam.height

@@ -78,9 +78,9 @@ class Renderer:
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t
         t = time.perf_counter()
-        rgba, (w, h) = self.compositor.run(packed, settings, d_records, d_occ, d_shaded)
+        rgba, info = self.compositor.run(packed, settings, d_records, d_occ, d_shaded)
         timings["composite"] = time.perf_counter() - t
-        return rgba, {"composite_resolution": [w, h]}
+        return rgba, info
 
     def _raytrace(self, packed, settings, buffers, pixels, timings):
         d_records, d_rho, d_occ = buffers

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 METHODS = ("zbuffer", "raytrace")
+COMPOSITES = ("auto", "slices", "rays")
 
 
 @dataclass
@@ -18,6 +19,9 @@ class RenderSettings:
         samples per voxel footprint at the nearest box, then warps (bilinear) to the output;
         never more samples than output pixels. 0 composites at the output resolution.
     min_transmittance : eye rays stop once their transmittance falls below this.
+    composite : how "zbuffer" composites toward the camera (render/composite.py): "slices"
+        (shear-warp, plane by plane: one volume seen from outside), "rays" (an eye ray per
+        composite pixel: any scene), or "auto", "slices" where it applies.
     """
 
     method: str = "zbuffer"
@@ -25,10 +29,13 @@ class RenderSettings:
     shadow_step: float = 1.0
     pixels_per_voxel: float = 1.0
     min_transmittance: float = 1e-4
+    composite: str = "auto"
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"'method' must be one of {list(METHODS)}, got {self.method!r}")
+        if self.composite not in COMPOSITES:
+            raise ValueError(f"'composite' must be one of {list(COMPOSITES)}, got {self.composite!r}")
         for name in ("step", "shadow_step"):
             v = getattr(self, name)
             if not (np.isfinite(v) and 0 < v <= 4):

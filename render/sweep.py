@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .context import round_up
+from .context import Launcher, round_up
 from .gpu_scene import PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
@@ -98,27 +98,6 @@ def column_steps(v, lidx: np.ndarray, axis: int, count: int):
     return steps
 
 
-class _Launcher:
-    """Enqueues kernels, setting only the arguments that differ from the kernel's previous
-    launch through this launcher (the first sets them all): PyOpenCL's call sets every
-    argument, about 10 us each on PoCL, which for the sweep's launch per slice costs more
-    than the slice itself. One per LightSweep.run, so it holds no buffer past a frame."""
-
-    def __init__(self, queue):
-        self.queue = queue
-        self.last: dict = {}
-
-    def __call__(self, kernel, gsize, lsize, *args):
-        import pyopencl as cl
-        last = self.last.get(kernel)
-        keys = [a.tobytes() if isinstance(a, (np.ndarray, np.generic)) else a for a in args]
-        for i, key in enumerate(keys):
-            if last is None or last[i] is not key and last[i] != key:
-                kernel.set_arg(i, args[i])
-        self.last[kernel] = keys
-        cl.enqueue_nd_range_kernel(self.queue, kernel, gsize, lsize)
-
-
 class LightSweep:
     """Shades every voxel of every volume: for each light the sweep of section 2.1-2.3
     (transmittance into a per-voxel grid), then a shading pass over the grid that adds the
@@ -146,22 +125,14 @@ class LightSweep:
                                                           f"{'_mix' if mix else ''}{'_surface' if surface else ''}")
                         for first in (False, True) for mix in (False, True) for surface in (False, True)}
         self._tables: list = []
-        self._max_row = min(gpu.device.max_work_group_size, gpu.device.max_work_item_sizes[0])
 
     def _buffer(self, name: str, nbytes: int):
         return self.gpu.kept(f"sweep.{name}", nbytes)
 
-    def _rows(self, gsize: tuple) -> tuple | None:
-        """Local size for a launch of exactly gsize work-items: a work-group per row along
-        dimension 0 (PoCL's fastest choice) where the device allows it, else its own."""
-        if gsize[0] > self._max_row:
-            return None
-        return (gsize[0],) + (1,) * (len(gsize) - 1)
-
     def _grid_launch(self, v) -> tuple[tuple, tuple | None]:
         """Global and local size of a launch over a volume's grid, one work-item per voxel."""
         gsize = tuple(int(d) for d in v.dims)
-        return gsize, self._rows(gsize)
+        return gsize, self.gpu.rows(gsize)
 
     def _columns(self, launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos, gargs,
                  use_global):
@@ -184,9 +155,9 @@ class LightSweep:
         for j in range(len(ks)):
             cols = (d_records, np.int32(vi), d_r, d_depths, d_exts, d_is, d_fs, np.int32(j), lay)
             if nu > 1 and nv > 1:
-                launch(k_cols, (nu - 1, nv - 1), self._rows((nu - 1, nv - 1)), *cols)
+                launch(k_cols, (nu - 1, nv - 1), self.gpu.rows((nu - 1, nv - 1)), *cols)
             launch(k_ring, ring, (64,), *cols)
-            launch(k_vox, (nu, nv), self._rows((nu, nv)), d_records, np.int32(vi), d_depths, d_tg, d_is, d_fs,
+            launch(k_vox, (nu, nv), self.gpu.rows((nu, nv)), d_records, np.int32(vi), d_depths, d_tg, d_is, d_fs,
                    np.int32(j), lay, e[axis], e[ub], e[vb], lpos, *gargs)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray):
@@ -194,7 +165,7 @@ class LightSweep:
         float32, written. eye : (3,) camera position (the view direction of each voxel)."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
-        launch = _Launcher(q)
+        launch = Launcher(q)
         self._tables.clear()
         vols = packed.scene.volumes
         if not vols:
@@ -233,7 +204,7 @@ class LightSweep:
                         d_r, r_off, layout = self._buffer("rho_yx", nbytes), 0, (ny, 1, nx * ny)
                         d_tg = self._buffer("transmittance_yx", nbytes)
                         if rho_yx != vi:
-                            launch(self.k_transpose, (ny, nx, nz), self._rows((ny, nx, nz)), d_rho,
+                            launch(self.k_transpose, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
                                    np.int32(packed.offsets[vi]), d_r)
                             rho_yx = vi
                     else:
@@ -244,7 +215,7 @@ class LightSweep:
                     (pt, pe), (ct, ce) = planes[:2], planes[2:]
                     ks = slice_order(lpos, v, axis, sign)
                     full = (round_up((nu + 2) * (nv + 2), 64),)
-                    rows = self._rows((nu, nv))
+                    rows = self.gpu.rows((nu, nv))
                     e = np.eye(4, dtype=np.float32)
                     if lidx[3] == 0:
                         self._columns(launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg,
@@ -268,7 +239,7 @@ class LightSweep:
                                        lpos, *gargs)
                             pt, pe, ct, ce = ct, ce, pt, pe
                     if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
-                        launch(self.k_transpose, (nx, ny, nz), self._rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
+                        launch(self.k_transpose, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
                 if use_global and m.occludes:
                     w, h, faces = (int(x) for x in gm.res[:3])
                     launch(self.k_writeback, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),

@@ -7,10 +7,23 @@ from skyfire.render import (AmbientLight, Camera, DirectionalLight, Material, Ph
                             RenderSettings, Scene, Volume)
 
 from .conftest import smooth_density
-from .tolerances import (HOMOGENEOUS_EXACT_RTOL, RAYTRACE_CONVERGED_RRMS,
+from .tolerances import (HOMOGENEOUS_EXACT_RTOL, HOMOGENEOUS_SLICES_RTOL, RAYTRACE_CONVERGED_RRMS,
                          SLAB_SINGLE_SCATTER_RTOL)
 
-METHODS = ["zbuffer", "raytrace"]
+# zbuffer composites by slices (shear-warp) by default for one volume; both ways are
+# held to the closed forms (slices within HOMOGENEOUS_SLICES_RTOL, for the warp).
+SETTINGS = {"zbuffer-slices": dict(method="zbuffer", composite="slices"),
+            "zbuffer-rays": dict(method="zbuffer", composite="rays"),
+            "raytrace": dict(method="raytrace")}
+METHODS = list(SETTINGS)
+
+
+def settings_for(method, **kw):
+    return RenderSettings(**SETTINGS[method], **kw)
+
+
+def exact_rtol(method):
+    return HOMOGENEOUS_SLICES_RTOL if method == "zbuffer-slices" else HOMOGENEOUS_EXACT_RTOL
 
 
 def slab_scene(sigma_t, depth, material=None, lights=(), n=(8, 8, 32), background=(0, 0, 0)):
@@ -30,10 +43,10 @@ def centre(frame):
 @pytest.mark.parametrize("sigma_t,depth", [(0.5, 1.0), (3.0, 0.7), (20.0, 0.3)])
 def test_slab_transmittance(renderer, method, sigma_t, depth):
     bg = np.array([0.2, 0.5, 1.0])
-    f = renderer.render(slab_scene(sigma_t, depth, background=bg), RenderSettings(method=method))
+    f = renderer.render(slab_scene(sigma_t, depth, background=bg), settings_for(method))
     T = np.exp(-sigma_t * depth)
-    np.testing.assert_allclose(centre(f)[3], 1 - T, rtol=HOMOGENEOUS_EXACT_RTOL)
-    np.testing.assert_allclose(centre(f)[:3], T * bg, rtol=HOMOGENEOUS_EXACT_RTOL)
+    np.testing.assert_allclose(centre(f)[3], 1 - T, rtol=exact_rtol(method))
+    np.testing.assert_allclose(centre(f)[:3], T * bg, rtol=exact_rtol(method))
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -45,7 +58,7 @@ def test_slab_single_scatter_lit_from_behind_camera(renderer, method, phase):
     mat = Material(sigma_t=sigma_t, albedo=albedo, phase=phase)
     n = (8, 8, 256)  # sigma_t * h = 0.016
     scene = slab_scene(sigma_t, depth, mat, [DirectionalLight([0, 0, 1], [E] * 3)], n=n)
-    f = renderer.render(scene, RenderSettings(method=method))
+    f = renderer.render(scene, settings_for(method))
     p = Phase.from_spec(phase)(-1.0)
     expected = albedo * p * E * (1 - np.exp(-2 * sigma_t * depth)) / 2
     np.testing.assert_allclose(centre(f)[:3], expected, rtol=SLAB_SINGLE_SCATTER_RTOL)
@@ -59,7 +72,7 @@ def test_zero_density_leaves_background(renderer, method):
     scene = Scene(Camera([0.3, 0.2, -4], [0, 0, 0], fov_y=40, width=17, height=13), [vol],
                   [DirectionalLight([0.2, -1, 0.3], [5, 5, 5]), PointLight([1, 1, -1], [9, 9, 9]),
                    AmbientLight([1, 1, 1])], background=bg)
-    f = renderer.render(scene, RenderSettings(method=method))
+    f = renderer.render(scene, settings_for(method))
     np.testing.assert_array_equal(f.rgba[..., 3], 0.0)
     np.testing.assert_allclose(f.rgba[..., :3], np.broadcast_to(bg, f.rgba[..., :3].shape), rtol=1e-6)
 
@@ -69,9 +82,9 @@ def test_emission_only_medium(renderer, method):
     # L = Le (1 - exp(-sigma_t d)) / sigma_t for a source Le per unit length at density 1
     sigma_t, depth, Le = 2.5, 0.8, np.array([1.0, 0.5, 0.25])
     mat = Material(sigma_t=sigma_t, albedo=0.0, emission=Le)
-    f = renderer.render(slab_scene(sigma_t, depth, mat), RenderSettings(method=method))
+    f = renderer.render(slab_scene(sigma_t, depth, mat), settings_for(method))
     np.testing.assert_allclose(centre(f)[:3], Le * (1 - np.exp(-sigma_t * depth)) / sigma_t,
-                               rtol=HOMOGENEOUS_EXACT_RTOL)
+                               rtol=exact_rtol(method))
 
 
 def test_additive_medium_adds_and_does_not_absorb(renderer):
@@ -79,8 +92,8 @@ def test_additive_medium_adds_and_does_not_absorb(renderer):
     depth, Le, bg = 0.8, np.array([1.0, 0.5, 0.25]), np.array([0.1, 0.2, 0.3])
     mat = Material(sigma_t=2.5, albedo=0.0, emission=Le, blend="add")
     for method in METHODS:
-        f = renderer.render(slab_scene(2.5, depth, mat, background=bg), RenderSettings(method=method))
-        np.testing.assert_allclose(centre(f)[:3], Le * depth + bg, rtol=HOMOGENEOUS_EXACT_RTOL)
+        f = renderer.render(slab_scene(2.5, depth, mat, background=bg), settings_for(method))
+        np.testing.assert_allclose(centre(f)[:3], Le * depth + bg, rtol=exact_rtol(method))
         assert centre(f)[3] == 0.0
 
 

@@ -81,14 +81,57 @@ def test_kernel_matches_reference(renderer, case, method):
     close(f.rgba, expected)
 
 
-def test_composite_warp_matches_reference(renderer):
+@pytest.mark.parametrize("composite", ["rays", "slices"])
+def test_composite_warp_matches_reference(renderer, composite):
     # composite at fewer samples than pixels, then warp
     scene = Scene(Camera([0.2, 0.1, -6], [0, 0, 0], fov_y=30, width=61, height=47), [cloud()], [SUN])
-    settings = RenderSettings(pixels_per_voxel=0.6)
+    settings = RenderSettings(pixels_per_voxel=0.6, composite=composite)
     f = renderer.render(scene, settings)
     w, h = f.metadata["composite_resolution"]
-    assert w < 61 and h < 47
+    assert f.metadata["composite"] == composite and w < 61 and h < 47
     close(f.rgba, ref.zbuffer_reference(pack_scene(scene), settings))
+
+
+# The slice compositor (shear-warp) from each side of the box: the principal axis and the
+# direction of the planes change with the view, planes between voxel centres when step != 1.
+SLICE_VIEWS = {
+    "from-z": Camera([0.5, 0.3, -5], [0, 0, 0], fov_y=35, width=23, height=19),
+    "from+x": Camera([5, 0.4, 0.3], [0, 0, 0], fov_y=35, width=23, height=19),
+    "from-y": Camera([0.3, -5, 0.4], [0, 0, 0], up=[0, 0, 1], fov_y=35, width=23, height=19),
+    "from+z-near-wide": Camera([0.2, 0.3, 2.5], [0, 0, 0], fov_y=60, width=29, height=23),
+}
+
+
+@pytest.mark.parametrize("view", SLICE_VIEWS)
+@pytest.mark.parametrize("vol,settings", [
+    (cloud, RenderSettings(composite="slices")),
+    (tilted, RenderSettings(composite="slices", step=0.7, pixels_per_voxel=1.7)),
+], ids=["cloud-step1", "rotated-step0.7"])
+def test_slices_match_reference(renderer, view, vol, settings):
+    scene = Scene(SLICE_VIEWS[view], [vol()], [SUN, LAMP], background=[0.05, 0.1, 0.2])
+    if view == "from+z-near-wide" and vol is tilted:
+        # too oblique for planes: "slices" says so, "auto" marches rays
+        with pytest.raises(ValueError, match="slices"):
+            renderer.render(scene, settings)
+        auto = RenderSettings(composite="auto", step=settings.step, pixels_per_voxel=settings.pixels_per_voxel)
+        assert renderer.render(scene, auto).metadata["composite"] == "rays"
+        return
+    f = renderer.render(scene, settings)
+    expected = ref.zbuffer_reference(pack_scene(scene), settings)
+    assert np.abs(expected[..., 3]).max() > 0.5
+    close(f.rgba, expected)
+
+
+def test_auto_composite_takes_slices_only_where_they_apply(renderer):
+    settings = RenderSettings()
+    one = Scene(CAM, [cloud()], [SUN])
+    assert renderer.render(one, settings).metadata["composite"] == "slices"
+    two = Scene(CAM, [cloud(), glow()], [SUN])
+    assert renderer.render(two, settings).metadata["composite"] == "rays"
+    inside = Scene(Camera([0.1, 0.2, 0.3], [0, 0, 1], fov_y=50, width=9, height=7), [cloud()], [SUN])
+    assert renderer.render(inside, settings).metadata["composite"] == "rays"
+    with pytest.raises(ValueError, match="one volume seen from outside"):
+        renderer.render(inside, RenderSettings(composite="slices"))
 
 
 def test_raytrace_pixel_subset_matches_reference(renderer):

@@ -22,6 +22,14 @@ SLAB_SINGLE_SCATTER_RTOL = 3e-3
 # per segment; only float32 and the polynomial exp2 remain.
 HOMOGENEOUS_EXACT_RTOL = 2e-5
 
+# The same homogeneous media composited by slices (shear-warp): the image is warped
+# (bilinear) from intermediate pixels whose rays are up to one output pixel (about 1.1
+# degrees in the analytic scenes) off the pixel's own ray, and a ray at angle theta crosses
+# the slab on a path longer by 1 / cos(theta) - 1, 1.9e-4 at 1.1 degrees; interpolating
+# between two such neighbours errs by at most that times the optical depth, and
+# transmittance relatively by the same. The slab tests' optical depth is at most 6.
+HOMOGENEOUS_SLICES_RTOL = 1.9e-4 * 6
+
 # zbuffer against converged raytrace on the smooth test volume (relative RMS over the
 # image's radiance). The sweep resamples the shadow buffer bilinearly every slice (shadow
 # blur of about a voxel) and shades at voxel centres; documented bound: 2 %.
