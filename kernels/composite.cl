@@ -105,12 +105,12 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
         __global const float *restrict ftab, int j, int4 layout, float4 q0, float4 q1
 #define SLICES_ARGS vols, vi, shaded, acc, n, itab, ftab, j, layout, q0, q1
 
-// Channel c of the shaded records at index t (per lane) + off, as float8.
-#define GATHER8(t, off)                                                                        \
-    (float8)(shaded[t.s0 + (off)], shaded[t.s1 + (off)], shaded[t.s2 + (off)], shaded[t.s3 + (off)], \
-             shaded[t.s4 + (off)], shaded[t.s5 + (off)], shaded[t.s6 + (off)], shaded[t.s7 + (off)])
-#define SLICE_TAP8(c, s) mix(mix(GATHER8(t, (s) + (c)), GATHER8(t, (s) + tu + (c)), fu), \
-                             mix(GATHER8(t, (s) + tv + (c)), GATHER8(t, (s) + tv + tu + (c)), fu), fv)
+// m[t + off] for the 8 lanes of index vector t.
+#define GATHER8(m, t, off)                                                                     \
+    (float8)(m[t.s0 + (off)], m[t.s1 + (off)], m[t.s2 + (off)], m[t.s3 + (off)],               \
+             m[t.s4 + (off)], m[t.s5 + (off)], m[t.s6 + (off)], m[t.s7 + (off)])
+#define SLICE_TAP8(c, s) mix(mix(GATHER8(shaded, t, (s) + (c)), GATHER8(shaded, t, (s) + tu + (c)), fu), \
+                             mix(GATHER8(shaded, t, (s) + tv + (c)), GATHER8(shaded, t, (s) + tv + tu + (c)), fu), fv)
 #define PLANE_TAP8(c) (tri ? mix(SLICE_TAP8(c, 0), SLICE_TAP8(c, tz), fz) : SLICE_TAP8(c, 0))
 
 INLINE void composite_plane(SLICES_PARAMS, int tri) {
@@ -150,35 +150,44 @@ __kernel void composite_plane_bilinear(SLICES_PARAMS) { composite_plane(SLICES_A
 __kernel void composite_plane_trilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 1); }
 
 // The warp of the shear-warp factorisation: output pixel (x, y)'s ray meets the base plane
-// (coordinate base.w along principal axis `axes.x`, in-plane axes axes.y, axes.z) at a
+// (coordinate `base` along principal axis axes.x, in-plane axes axes.y, axes.z) at a
 // point whose intermediate pixel is read (bilinear; its outermost pixels are empty, so
 // clamping there gives the background). eye = (e_u, e_v, e_a) in index space; texel =
-// (u0, du, v0, dv) of the intermediate image (w, h). Rays that do not head for the base
-// plane miss the box.
+// (u0, du, v0, dv) of the intermediate image (w, h), planes of n = w * h. Rays that do
+// not head for the base plane miss the box. 8 output pixels of a row per work-item (as
+// composite_plane, for the 16 gathers); lanes past the row's end write nothing.
+#define PICK8(axis, x, y, z) ((axis) == 0 ? (x) : ((axis) == 1 ? (y) : (z)))
+#define WARP_STORE(l)                                                                              \
+    if (x0 + l < out_w) vstore4((float4)(r.s##l, g.s##l, b.s##l, 1.0f - T.s##l), y * out_w + x0 + l, dst)
 __kernel void warp_slices(__global const Volume *vols, int vi, __global const float *acc, int w, int h,
                           float4 cam1, float4 cam2, float4 cam3, float4 eye, float4 texel, int4 axes,
-                          float base, float4 background, __global float4 *dst, int out_w, int out_h) {
+                          float base, float4 background, __global float *dst, int out_w) {
     __global const Volume *v = vols + vi;
-    int x = get_global_id(0), y = get_global_id(1);
-    if (x >= out_w || y >= out_h) return;
-    vec3 d = lin3(v->w2i, camera_dir(cam1, cam2, cam3, x + 0.5f, y + 0.5f));
-    float da = vget(d, axes.x);
-    float t = (base - eye.z) / da;
-    float u = (eye.x + t * vget(d, axes.y) - texel.x) / texel.y;
-    float q = (eye.y + t * vget(d, axes.z) - texel.z) / texel.w;
-    int hit = t > 0.0f && isfinite(t);
-    u = clamp(hit ? u : 0.0f, 0.0f, w - 1.0f);
-    q = clamp(hit ? q : 0.0f, 0.0f, h - 1.0f);
-    float fu, fv;
-    int iu = tap(u, w, &fu), iv = tap(q, h, &fv);
-    int i = iv * w + iu, n = w * h;
+    int x0 = 8 * get_global_id(0), y = get_global_id(1), n = w * h;
+    float8 px = (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f) + (float)x0;
+    float py = y + 0.5f;
+    // the ray's direction, unnormalised (its scale drops out of the base-plane point)
+    float8 wx = cam1.x + px * cam2.x + py * cam3.x, wy = cam1.y + px * cam2.y + py * cam3.y,
+           wz = cam1.z + px * cam2.z + py * cam3.z;
+    __global const float *m = v->w2i;
+    float8 dx = m[0] * wx + m[1] * wy + m[2] * wz, dy = m[4] * wx + m[5] * wy + m[6] * wz,
+           dz = m[8] * wx + m[9] * wy + m[10] * wz;
+    float8 t = (base - eye.z) / PICK8(axes.x, dx, dy, dz);
+    int8 hit = t > 0.0f && t < FLT_MAX;  // NaN and infinity: parallel to the base plane
+    float8 u = clamp((eye.x + t * PICK8(axes.y, dx, dy, dz) - texel.x) / texel.y, 0.0f, w - 1.0f);
+    float8 q = clamp((eye.y + t * PICK8(axes.z, dx, dy, dz) - texel.z) / texel.w, 0.0f, h - 1.0f);
+    u = select(0.0f, u, hit);
+    q = select(0.0f, q, hit);
+    int8 iu = min(convert_int8(u), (int8)(max(w - 2, 0))), iv = min(convert_int8(q), (int8)(max(h - 2, 0)));
+    float8 fu = u - convert_float8(iu), fv = q - convert_float8(iv);
+    int8 i = iv * w + iu;
     int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
-    float4 c00 = (float4)(acc[i], acc[i + n], acc[i + 2 * n], acc[i + 3 * n]);
-    float4 c10 = (float4)(acc[i + sx], acc[i + sx + n], acc[i + sx + 2 * n], acc[i + sx + 3 * n]);
-    float4 c01 = (float4)(acc[i + sy], acc[i + sy + n], acc[i + sy + 2 * n], acc[i + sy + 3 * n]);
-    float4 c11 = (float4)(acc[i + sy + sx], acc[i + sy + sx + n], acc[i + sy + sx + 2 * n], acc[i + sy + sx + 3 * n]);
-    float4 c = mix(mix(c00, c10, fu), mix(c01, c11, fu), fv);
-    float T = hit ? c.w : 1.0f;
-    c = hit ? c : (float4)(0.0f);
-    dst[y * out_w + x] = (float4)(c.x + T * background.x, c.y + T * background.y, c.z + T * background.z, 1.0f - T);
+#define WARP_TAP(c) mix(mix(GATHER8(acc, i, (c) * n), GATHER8(acc, i, (c) * n + sx), fu), \
+                        mix(GATHER8(acc, i, (c) * n + sy), GATHER8(acc, i, (c) * n + sy + sx), fu), fv)
+    float8 T = select(1.0f, WARP_TAP(3), hit);
+    float8 r = select(0.0f, WARP_TAP(0), hit) + T * background.x;
+    float8 g = select(0.0f, WARP_TAP(1), hit) + T * background.y;
+    float8 b = select(0.0f, WARP_TAP(2), hit) + T * background.z;
+    WARP_STORE(0); WARP_STORE(1); WARP_STORE(2); WARP_STORE(3);
+    WARP_STORE(4); WARP_STORE(5); WARP_STORE(6); WARP_STORE(7);
 }

@@ -93,16 +93,17 @@ class SlicePlan:
         # (slab along axis, v brick): numpy's (z, y, x) order keeps the in-plane axes
         # descending, v first
         per_v = np.moveaxis(occ.astype(bool), 2 - self.axis, 0).any(axis=2)
-        for j in range(m):
-            ks = [self.k_lo[j], self.k_lo[j] + 1] if self.ftab[j, 4] != 0 else [self.k_lo[j]]
-            bricks = np.flatnonzero(per_v[[k // OCC_BRICK for k in ks]].any(axis=0))
-            if len(bricks) == 0:
-                out[j] = (0, 0)
-                continue
-            # a brick's flag covers voxels one beyond it; taps reach one voxel further
-            lo, hi = OCC_BRICK * bricks[0] - 2.0, OCC_BRICK * (bricks[-1] + 1) + 1.0
-            av, bv = float(self.ftab[j, 2]), float(self.ftab[j, 3])
-            out[j] = (max(0, int(np.floor((lo - av) / bv))), min(h, int(np.ceil((hi - av) / bv)) + 1))
+        k_hi = np.where(self.ftab[:, 4] != 0, self.k_lo + 1, self.k_lo)
+        occupied = per_v[self.k_lo // OCC_BRICK] | per_v[k_hi // OCC_BRICK]   # (m, v bricks)
+        some = occupied.any(axis=1)
+        first = np.argmax(occupied, axis=1)
+        last = occupied.shape[1] - 1 - np.argmax(occupied[:, ::-1], axis=1)
+        # a brick's flag covers voxels one beyond it; taps reach one voxel further
+        lo, hi = OCC_BRICK * first - 2.0, OCC_BRICK * (last + 1) + 1.0
+        av, bv = self.ftab[:, 2].astype(np.float64), self.ftab[:, 3].astype(np.float64)
+        out[:, 0] = np.clip(np.floor((lo - av) / bv), 0, h)
+        out[:, 1] = np.clip(np.ceil((hi - av) / bv) + 1, 0, h)
+        out[~some] = 0
         return out
 
 
@@ -258,10 +259,11 @@ class Compositor:
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
         d_out = gpu.kept("composite.out", 16 * W * H)
-        self.k_warp_slices(q, (round_up(W, 16), round_up(H, 4)), (16, 4), d_records, np.int32(0), d_acc,
-                           np.int32(w), np.int32(h), c[1], c[2], c[3], np.array([*plan.eye, 0], np.float32),
-                           plan.texel.astype(np.float32), np.array([plan.axis, plan.ub, plan.vb, 0], np.int32),
-                           np.float32(plan.base), packed.background, d_out, np.int32(W), np.int32(H))
+        gx = -(-W // 8)
+        self.k_warp_slices(q, (gx, H), gpu.rows((gx, 1)), d_records, np.int32(0), d_acc, np.int32(w), np.int32(h),
+                           c[1], c[2], c[3], np.array([*plan.eye, 0], np.float32), plan.texel.astype(np.float32),
+                           np.array([plan.axis, plan.ub, plan.vb, 0], np.int32), np.float32(plan.base),
+                           packed.background, d_out, np.int32(W))
         rgba = gpu.to_host(d_out, (H, W, 4))
         del d_itab, d_ftab  # to_host waited for the queue
         return rgba, (w, h)

@@ -106,7 +106,8 @@ SLICE_VIEWS = {
 @pytest.mark.parametrize("vol,settings", [
     (cloud, RenderSettings(composite="slices")),
     (tilted, RenderSettings(composite="slices", step=0.7, pixels_per_voxel=1.7)),
-], ids=["cloud-step1", "rotated-step0.7"])
+    (sparse, RenderSettings(composite="slices")),  # most rows and planes skipped as empty
+], ids=["cloud-step1", "rotated-step0.7", "sparse"])
 def test_slices_match_reference(renderer, view, vol, settings):
     scene = Scene(SLICE_VIEWS[view], [vol()], [SUN, LAMP], background=[0.05, 0.1, 0.2])
     if view == "from+z-near-wide" and vol is tilted:
