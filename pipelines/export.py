@@ -17,6 +17,7 @@ unless ``overwrite`` is set.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import re
 import uuid
@@ -165,6 +166,26 @@ def _oiio_write(filename: str, spec: "oiio.ImageSpec", pixels: np.ndarray) -> No
         raise OSError(f"OpenImageIO could not write {filename}: {error or out.geterror()}")
 
 
+_WORKERS = max(1, os.cpu_count() or 1)
+
+
+@functools.lru_cache(maxsize=1)
+def _pool():
+    from concurrent.futures import ThreadPoolExecutor
+    return ThreadPoolExecutor(_WORKERS)
+
+
+def _to_half(rgba: np.ndarray) -> np.ndarray:
+    """(H, W, 4) float32 -> float16 (round to nearest even, as OpenEXR's half), in bands of
+    rows on every core: NumPy's cast releases the GIL, and it is a third of a 1600x1200
+    frame's EXR write when done in one thread (OpenImageIO's own cast is slower still)."""
+    out = np.empty(rgba.shape, np.float16)
+    bands = np.array_split(np.arange(rgba.shape[0]), _WORKERS)
+    list(_pool().map(lambda b: out.__setitem__(slice(b[0], b[-1] + 1), rgba[b[0]:b[-1] + 1]),
+                     [b for b in bands if len(b)]))
+    return out
+
+
 def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | None = None,
               overwrite: bool = False, compression: str = "zip") -> Path:
     """Write premultiplied linear RGBA, (H, W, 4) float32, as an OpenEXR file of ``dtype``
@@ -179,7 +200,8 @@ def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | N
     spec.attribute("compression", compression)
     for name, value in (metadata or {}).items():
         _set_attribute(spec, name, value)
-    return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, rgba), overwrite)
+    pixels = _to_half(rgba) if dtype == "half" else rgba
+    return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, pixels), overwrite)
 
 
 def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
