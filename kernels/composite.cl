@@ -48,22 +48,53 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
                                     step, min_t, background);
 }
 
-// One work-item per brick of volume vi: is there any density a sample in it can see?
-__kernel void occupancy(__global const Volume *vols, int vi, __global const float *rho,
-                        __global uchar *occ) {
+// Occupancy of volume vi: brick (bx, by, bz) is set when any voxel a sample in it can read
+// (the brick grown by one voxel on every side) has density > 0. Three loop-free passes,
+// each the maximum of 10 taps along one axis (x, then y, then z), so PoCL vectorises them
+// (one work-item per brick with three nested loops ran scalar: 13 ms at 256^3).
+// Taps beyond the grid are clamped to its edge, which leaves a maximum unchanged.
+#define MAX10(T) fmax(fmax(fmax(fmax(T(-1), T(0)), fmax(T(1), T(2))), fmax(fmax(T(3), T(4)), fmax(T(5), T(6)))), \
+                      fmax(T(7), T(8)))
+
+// rho (nz, ny, nx) -> mx (nz, ny, nbx); global size (nbx, ny, nz). Along x the brick's
+// 8 voxels are one vector load (10 gathers per work-item ran at 17 ms for 256^3); a brick
+// cut short by the grid's edge takes clamped taps instead.
+__kernel void occupancy_x(__global const Volume *vols, int vi, __global const float *restrict rho,
+                          __global float *restrict mx) {
     __global const Volume *v = vols + vi;
-    int3 b = (int3)(get_global_id(0), get_global_id(1), get_global_id(2));
-    int3 nd = (int3)(v->dims[0], v->dims[1], v->dims[2]);
-    if (any(b >= (int3)(v->occ[0], v->occ[1], v->occ[2]))) return;
-    int3 lo = max(b * OCC_BRICK - 1, (int3)(0));
-    int3 hi = min(b * OCC_BRICK + OCC_BRICK, nd - 1);
-    float m = 0.0f;
-    for (int z = lo.z; z <= hi.z; ++z)
-        for (int y = lo.y; y <= hi.y; ++y) {
-            __global const float *row = rho + v->offset + (z * v->dims[1] + y) * v->dims[0];
-            for (int x = lo.x; x <= hi.x; ++x) m = fmax(m, row[x]);
-        }
-    occ[v->occ_offset + (b.z * v->occ[1] + b.y) * v->occ[0] + b.x] = m > 0.0f;
+    int bx = get_global_id(0), y = get_global_id(1), z = get_global_id(2), nbx = get_global_size(0);
+    int nx = v->dims[0], row = v->offset + (z * v->dims[1] + y) * nx, x0 = OCC_BRICK * bx;
+    float m;
+    if (x0 + OCC_BRICK <= nx) {
+        float8 a = vload8(0, rho + row + x0);
+        float4 b = fmax(a.lo, a.hi);
+        float2 c = fmax(b.lo, b.hi);
+        m = fmax(fmax(c.x, c.y), fmax(rho[row + max(x0 - 1, 0)], rho[row + min(x0 + OCC_BRICK, nx - 1)]));
+    } else {
+#define TX(k) rho[row + clamp(x0 + (k), 0, nx - 1)]
+        m = MAX10(TX);
+    }
+    mx[(z * v->dims[1] + y) * nbx + bx] = m;
+}
+
+// mx (nz, ny, nbx) -> mxy (nz, nby, nbx); global size (nbx, nby, nz)
+__kernel void occupancy_y(__global const Volume *vols, int vi, __global const float *restrict mx,
+                          __global float *restrict mxy) {
+    __global const Volume *v = vols + vi;
+    int bx = get_global_id(0), by = get_global_id(1), z = get_global_id(2);
+    int nbx = get_global_size(0), nby = get_global_size(1), ny = v->dims[1];
+#define TY(k) mx[(z * ny + clamp(OCC_BRICK * by + (k), 0, ny - 1)) * nbx + bx]
+    mxy[(z * nby + by) * nbx + bx] = MAX10(TY);
+}
+
+// mxy (nz, nby, nbx) -> occ of volume vi, one byte per brick; global size (nbx, nby, nbz)
+__kernel void occupancy_z(__global const Volume *vols, int vi, __global const float *restrict mxy,
+                          __global uchar *restrict occ) {
+    __global const Volume *v = vols + vi;
+    int bx = get_global_id(0), by = get_global_id(1), bz = get_global_id(2);
+    int nbx = get_global_size(0), nby = get_global_size(1), nz = v->dims[2];
+#define TZ(k) mxy[(clamp(OCC_BRICK * bz + (k), 0, nz - 1) * nby + by) * nbx + bx]
+    occ[v->occ_offset + (bz * nby + by) * nbx + bx] = MAX10(TZ) > 0.0f;
 }
 
 // Warp the (w, h) composite to (out_w, out_h) pixels: both sample the same camera, so the

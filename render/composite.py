@@ -195,7 +195,7 @@ class Compositor:
         self.gpu = gpu
         self.k_composite = gpu.kernel("composite.cl", "composite")
         self.k_warp = gpu.kernel("composite.cl", "warp")
-        self.k_occupancy = gpu.kernel("composite.cl", "occupancy")
+        self.k_occ_x, self.k_occ_y, self.k_occ_z = (gpu.kernel("composite.cl", f"occupancy_{a}") for a in "xyz")
         self.k_plane = {tri: gpu.kernel("composite.cl", f"composite_plane_{'trilinear' if tri else 'bilinear'}")
                         for tri in (False, True)}
         self.k_warp_slices = gpu.kernel("composite.cl", "warp_slices")
@@ -205,11 +205,15 @@ class Compositor:
     def occupancy(self, packed: PackedScene, d_records, d_rho):
         """(total bricks,) uint8 on the device: which bricks of each volume hold density
         (empty-space skipping for compositing and the raytrace reference)."""
-        d_occ = self.gpu.empty(int(packed.occ_offsets[-1]))
-        for vi, rec in enumerate(packed.records):
-            nb = [int(x) for x in rec["occ"]]
-            self.k_occupancy(self.gpu.queue, (round_up(nb[0], 4), round_up(nb[1], 4), nb[2]), (4, 4, 1),
-                             d_records, np.int32(vi), d_rho, d_occ)
+        gpu = self.gpu
+        d_occ = gpu.empty(max(1, int(packed.occ_offsets[-1])))
+        for vi, v in enumerate(packed.scene.volumes):
+            nbx, nby, nbz = (int(x) for x in packed.records[vi]["occ"])
+            ny, nz = int(v.dims[1]), int(v.dims[2])
+            d_mx, d_mxy = gpu.kept("occupancy.x", 4 * nbx * ny * nz), gpu.kept("occupancy.xy", 4 * nbx * nby * nz)
+            self.k_occ_x(gpu.queue, (nbx, ny, nz), gpu.rows((nbx, ny, nz)), d_records, np.int32(vi), d_rho, d_mx)
+            self.k_occ_y(gpu.queue, (nbx, nby, nz), gpu.rows((nbx, nby, nz)), d_records, np.int32(vi), d_mx, d_mxy)
+            self.k_occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
         return d_occ
 
     def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, d_shaded):

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .composite import composite_resolution, composite_way, slice_plan
-from .gpu_scene import PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
+from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .raytrace import all_pixels
 from .settings import RenderSettings
 from .sweep import column_steps, global_map, light_order
@@ -332,6 +332,19 @@ def march(vols, o, d, step, min_t, background, sample):
         L[live] += (T[live] * dt[live] * segment_weight(tau))[:, None] * src
         T[live] *= np.exp(-tau)
     return np.concatenate([L + T[:, None] * background[:3], (1 - T)[:, None]], 1)
+
+
+def occupancy_reference(vol) -> np.ndarray:
+    """(nbz, nby, nbx) bool (Compositor.occupancy): a brick is occupied when any voxel of
+    it grown by one voxel on every side has density > 0."""
+    rho = vol.density_array()
+    nb = -(-vol.dims // OCC_BRICK)
+    occ = np.zeros(nb[::-1], bool)
+    for bz, by, bx in np.ndindex(*occ.shape):
+        lo = np.maximum(np.array([bz, by, bx]) * OCC_BRICK - 1, 0)
+        occ[bz, by, bx] = (rho[lo[0]:(bz + 1) * OCC_BRICK + 1, lo[1]:(by + 1) * OCC_BRICK + 1,
+                               lo[2]:(bx + 1) * OCC_BRICK + 1] > 0).any()
+    return occ
 
 
 def composite_slices_reference(packed: PackedScene, settings: RenderSettings,

@@ -123,6 +123,18 @@ def test_slices_match_reference(renderer, view, vol, settings):
     close(f.rgba, expected)
 
 
+@pytest.mark.parametrize("vol", [sparse, glow, cloud])
+def test_occupancy_matches_reference(renderer, vol):
+    scene = Scene(CAM, [glow(), vol()], [SUN])
+    packed = pack_scene(scene)
+    d_records, _, d_occ = renderer.upload(packed)
+    occ = renderer.gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8).astype(bool)
+    for v, a, b in zip(scene.volumes, packed.occ_offsets[:-1], packed.occ_offsets[1:]):
+        expected = ref.occupancy_reference(v)
+        assert 0 < expected.sum()
+        np.testing.assert_array_equal(occ[a:b].reshape(expected.shape), expected)
+
+
 def test_auto_composite_takes_slices_only_where_they_apply(renderer):
     settings = RenderSettings()
     one = Scene(CAM, [cloud()], [SUN])
