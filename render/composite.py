@@ -199,7 +199,8 @@ class Compositor:
         self.k_plane = {tri: gpu.kernel("composite.cl", f"composite_plane_{'trilinear' if tri else 'bilinear'}")
                         for tri in (False, True)}
         self.k_warp_slices = gpu.kernel("composite.cl", "warp_slices")
-        # compositing way by name: (packed, settings, records, occupancy, shaded) -> (rgba, info)
+        # compositing way by name: (packed, settings, records, occupancy on the device and
+        # the host, shaded) -> (rgba, size)
         self.ways = {"rays": self._rays, "slices": self._slices}
 
     def occupancy(self, packed: PackedScene, d_records, d_rho):
@@ -216,14 +217,14 @@ class Compositor:
             self.k_occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
         return d_occ
 
-    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, d_shaded):
+    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, occ, d_shaded):
         """Returns ((height, width, 4) float32 premultiplied RGBA, info: the way and the
         composite's (w, h))."""
         way = composite_way(packed, settings)
-        rgba, size = self.ways[way](packed, settings, d_records, d_occ, d_shaded)
+        rgba, size = self.ways[way](packed, settings, d_records, d_occ, occ, d_shaded)
         return rgba, {"composite": way, "composite_resolution": list(size)}
 
-    def _rays(self, packed, settings, d_records, d_occ, d_shaded):
+    def _rays(self, packed, settings, d_records, d_occ, occ, d_shaded):
         gpu, q = self.gpu, self.gpu.queue
         cam = packed.scene.camera
         W, H = cam.width, cam.height
@@ -242,13 +243,12 @@ class Compositor:
                     np.int32(h), d_out, np.int32(W), np.int32(H))
         return gpu.to_host(d_out, (H, W, 4)), (w, h)
 
-    def _slices(self, packed, settings, d_records, d_occ, d_shaded):
+    def _slices(self, packed, settings, d_records, d_occ, occ, d_shaded):
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         plan = slice_plan(packed, settings)
         w, h = plan.size
-        occ = gpu.to_host(d_occ, tuple(int(x) for x in packed.records[0]["occ"][::-1]), np.uint8)
-        rows = plan.rows(occ)
+        rows = plan.rows(occ[:int(packed.occ_offsets[1])].reshape(tuple(int(x) for x in packed.records[0]["occ"][::-1])))
         d_acc = gpu.kept("composite.acc", 16 * w * h)
         cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
         cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance

@@ -33,19 +33,21 @@ class Renderer:
         return self.gpu.description
 
     def upload(self, packed: PackedScene):
-        """Volume records, the concatenated density grids and their occupancy on the device:
-        (d_records, d_rho, d_occ). Density providers (e.g. metaball particles) build their
-        grid on the device."""
+        """Volume records, the concatenated density grids and their occupancy on the device,
+        and the occupancy on the host: (d_records, d_rho, d_occ, occ). Density providers
+        (e.g. metaball particles) build their grid on the device."""
         import pyopencl as cl
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
-        d_rho = gpu.kept("rho", 4 * packed.nvox)
+        d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
         for v, off in zip(packed.scene.volumes, packed.offsets[:-1]):
             if isinstance(v.density, np.ndarray):
                 cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * int(off))
             else:
                 v.density.upload(gpu, v.world_to_index(), out=d_rho, offset=int(off))
-        return d_records, d_rho, self.compositor.occupancy(packed, d_records, d_rho)
+        d_occ = self.compositor.occupancy(packed, d_records, d_rho)
+        occ = gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8)
+        return d_records, d_rho, d_occ, occ
 
     def render(self, scene: Scene, settings: RenderSettings | None = None,
                pixels: np.ndarray | None = None) -> Frame:
@@ -71,19 +73,19 @@ class Renderer:
         return Frame(rgba, timings, meta)
 
     def _zbuffer(self, packed, settings, buffers, pixels, timings):
-        d_records, d_rho, d_occ = buffers
+        d_records, d_rho, d_occ, occ = buffers
         t = time.perf_counter()
-        d_shaded = self.gpu.kept("shaded", 16 * packed.nvox)
-        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position)
+        d_shaded = self.gpu.kept("shaded", 16 * (packed.nvox + 1))  # one scratch record past the grids
+        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, occ)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t
         t = time.perf_counter()
-        rgba, info = self.compositor.run(packed, settings, d_records, d_occ, d_shaded)
+        rgba, info = self.compositor.run(packed, settings, d_records, d_occ, occ, d_shaded)
         timings["composite"] = time.perf_counter() - t
         return rgba, info
 
     def _raytrace(self, packed, settings, buffers, pixels, timings):
-        d_records, d_rho, d_occ = buffers
+        d_records, d_rho, d_occ, _ = buffers
         t = time.perf_counter()
         rgba = self.raytracer.run(packed, settings, d_records, d_occ, d_rho, pixels)
         timings["raytrace"] = time.perf_counter() - t

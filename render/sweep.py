@@ -9,10 +9,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import Launcher, round_up
-from .gpu_scene import PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
+from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
+SPARSE_OCCUPANCY = 0.5  # below this fraction of occupied bricks a volume is shaded brick by brick
 
 
 @dataclass
@@ -121,13 +122,21 @@ class LightSweep:
                        for curve in (False, True)}
         self.k_voxels = {g: gpu.kernel("sweep.cl", f"sweep_voxels_directional{'_global' if g else ''}")
                          for g in (False, True)}
-        self.k_shade = {(first, mix, surface): gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}"
-                                                          f"{'_mix' if mix else ''}{'_surface' if surface else ''}")
-                        for first in (False, True) for mix in (False, True) for surface in (False, True)}
+        self.k_shade = {(first, mix, surface, bricked):
+                        gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
+                                               f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}")
+                        for first in (False, True) for mix in (False, True) for surface in (False, True)
+                        for bricked in (False, True)}
+        self.k_clear = gpu.kernel("sweep.cl", "sweep_clear_bricks")
         self._tables: list = []
 
     def _buffer(self, name: str, nbytes: int):
         return self.gpu.kept(f"sweep.{name}", nbytes)
+
+    @staticmethod
+    def _brick_launch(count: int) -> tuple[tuple, tuple]:
+        """Global and local size of a launch over `count` listed bricks (sweep.cl, brick_voxel)."""
+        return (OCC_BRICK, OCC_BRICK, OCC_BRICK * count), (OCC_BRICK, OCC_BRICK, 1)
 
     def _grid_launch(self, v) -> tuple[tuple, tuple | None]:
         """Global and local size of a launch over a volume's grid, one work-item per voxel."""
@@ -160,9 +169,11 @@ class LightSweep:
             launch(k_vox, (nu, nv), self.gpu.rows((nu, nv)), d_records, np.int32(vi), d_depths, d_tg, d_is, d_fs,
                    np.int32(j), lay, e[axis], e[ub], e[vb], lpos, *gargs)
 
-    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray):
-        """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox, 4)
-        float32, written. eye : (3,) camera position (the view direction of each voxel)."""
+    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, occ: np.ndarray):
+        """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
+        float32, written where bricks are occupied (the last record is scratch). eye : (3,)
+        camera position (the view direction of each voxel). occ : (total bricks,) uint8, the
+        volumes' occupancy (Compositor.occupancy)."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         launch = Launcher(q)
@@ -184,6 +195,23 @@ class LightSweep:
         d_t = self._buffer("transmittance", nbytes)
         rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
+        scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
+        # A sparse volume is shaded on its occupied bricks only and its other records are
+        # cleared: shading 4 phase lobes cost 35 ms over the cumulus's grid, 9 ms over its
+        # 20 % occupied bricks. A brick-shaped launch costs more per voxel than rows, so a
+        # dense volume is shaded whole.
+        sparse = {}  # volume -> (its occupied bricks' list on the device, their count)
+        for vi, (a, b) in enumerate(zip(packed.occ_offsets[:-1], packed.occ_offsets[1:])):
+            flags = occ[a:b] != 0
+            if flags.mean() >= SPARSE_OCCUPANCY:
+                continue
+            full, empty = (gpu.to_device(np.flatnonzero(f).astype(np.int32)) if f.any() else None
+                           for f in (flags, ~flags))
+            self._tables.extend([full, empty])  # alive until the queue has run the sweep
+            sparse[vi] = (full, int(flags.sum()))
+            if empty is not None:
+                launch(self.k_clear, *self._brick_launch(int((~flags).sum())), d_records, np.int32(vi), d_shaded,
+                       empty, scratch)
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
             d_g = gpu.empty(4 * gm.size)
@@ -244,5 +272,10 @@ class LightSweep:
                     w, h, faces = (int(x) for x in gm.res[:3])
                     launch(self.k_writeback, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
                            d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
-                launch(self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0)], *self._grid_launch(v),
-                       d_records, np.int32(vi), d_rho, d_t, d_shaded, lpos, lpow, eye4, packed.ambient)
+                shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
+                if vi not in sparse:
+                    launch(shade, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                           d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
+                elif sparse[vi][1]:
+                    launch(shade, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                           sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)

@@ -55,6 +55,8 @@ CASES = {
                                    DirectionalLight([-1, -0.2, 0.1], [1, 0.5, 0.2]), AmbientLight([0.1, 0.1, 0.2])]),
     "overlap-over-add": ([cloud(), tilted(), glow()], [SUN, LAMP]),
     "sparse-skipping": ([sparse(), glow()], [SUN]),
+    # a sparse volume alone: shaded brick by brick (sweep.py, SPARSE_OCCUPANCY), two lights
+    "sparse-bricks-two-lights": ([sparse()], [SUN, LAMP]),
     "surface-terms": ([cloud(Kd=0.5, Ks=0.3, Shi=8.0)], [SUN]),
     "attenuation-curve": ([cloud(attenuation=Attenuation(scale=0.5, exponent=0.7))], [SUN]),
     "mixed-phase": ([cloud(phase=MIX)], [SUN, LAMP]),
@@ -127,7 +129,7 @@ def test_slices_match_reference(renderer, view, vol, settings):
 def test_occupancy_matches_reference(renderer, vol):
     scene = Scene(CAM, [glow(), vol()], [SUN])
     packed = pack_scene(scene)
-    d_records, _, d_occ = renderer.upload(packed)
+    _, _, d_occ, _ = renderer.upload(packed)
     occ = renderer.gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8).astype(bool)
     for v, a, b in zip(scene.volumes, packed.occ_offsets[:-1], packed.occ_offsets[1:]):
         expected = ref.occupancy_reference(v)
