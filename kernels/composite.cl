@@ -133,8 +133,8 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // kernel scalar (3x slower) if it is written per pixel.
 #define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict shaded, \
         __global float *restrict acc, int n, __global const int *restrict itab,                          \
-        __global const float *restrict ftab, int j, int4 layout, float4 q0, float4 q1
-#define SLICES_ARGS vols, vi, shaded, acc, n, itab, ftab, j, layout, q0, q1
+        __global const float *restrict ftab, int j, int4 layout, float4 q0, float4 q1, float min_t
+#define SLICES_ARGS vols, vi, shaded, acc, n, itab, ftab, j, layout, q0, q1, min_t
 
 // m[t + off] for the 8 lanes of index vector t.
 #define GATHER8(m, t, off)                                                                     \
@@ -151,7 +151,12 @@ INLINE void composite_plane(SLICES_PARAMS, int tri) {
     float8 fi = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f) + (float)i0;
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
-    float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f) *
+    // a ray stops once its transmittance is below min_t, as march_shaded's (returning early
+    // where all 8 have, 18 % of the benchmark's samples, made PoCL's kernel 20 % slower)
+    int p = k * w + i0;
+    float8 T = vload8(0, acc + p + 3 * n);
+    int8 live = T > min_t;
+    float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f && live) *
                 (float)(pv >= -0.5f && pv <= nv - 0.5f);
     float8 cu = clamp(pu, 0.0f, (float)(nu - 1));
     int8 iu = min(convert_int8(cu), (int8)(max(nu - 2, 0)));  // cu >= 0: truncation is floor
@@ -167,8 +172,7 @@ INLINE void composite_plane(SLICES_PARAMS, int tri) {
     float8 ds = sqrt(q0.x + fi * (q0.y + fi * q1.x + fk * q1.y) + fk * (q0.z + fk * q1.z));
     float8 tau = ext * ds, tr = exp_neg8(tau);
     float8 wgt = in * ds * segment_weight8(tau, tr);
-    int p = k * w + i0;
-    float8 T = vload8(0, acc + p + 3 * n), tw = T * wgt;
+    float8 tw = T * wgt;
     vstore8(vload8(0, acc + p) + tw * (kx * sr + rho * v->emission[0]), 0, acc + p);
     vstore8(vload8(0, acc + p + n) + tw * (kx * sg + rho * v->emission[1]), 0, acc + p + n);
     vstore8(vload8(0, acc + p + 2 * n) + tw * (kx * sb + rho * v->emission[2]), 0, acc + p + 2 * n);

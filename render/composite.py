@@ -259,7 +259,7 @@ class Compositor:
             if k1 > k0:  # the same work-group size for every plane: one compiled kernel
                 launch(kernel, (w8, int(k1 - k0)), gpu.rows((w8, 1)), d_records, np.int32(0), d_shaded, d_acc,
                        np.int32(w * h), d_itab, d_ftab, np.int32(j), plan.layout, plan.q0, plan.q1,
-                       offset=(0, int(k0)))
+                       np.float32(settings.min_transmittance), offset=(0, int(k0)))
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
         d_out = gpu.kept("composite.out", 16 * W * H)

@@ -370,7 +370,7 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings,
         p[..., ub] += eu
         p[..., vb] += ev
         p[..., a] = pos
-        ins = inside_box(p, vol.dims)
+        ins = inside_box(p, vol.dims) & (T > settings.min_transmittance)  # as the ray march stops
         g = sample_grid(grid, p)
         rho = np.where(ins, g[..., 3], 0.0)
         src = rho[..., None] * (m.sigma_t * g[..., :3] + m.emission)
