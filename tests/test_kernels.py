@@ -101,7 +101,10 @@ SLICE_VIEWS = {
     "from+x": Camera([5, 0.4, 0.3], [0, 0, 0], fov_y=35, width=23, height=19),
     "from-y": Camera([0.3, -5, 0.4], [0, 0, 0], up=[0, 0, 1], fov_y=35, width=23, height=19),
     "from+z-near-wide": Camera([0.2, 0.3, 2.5], [0, 0, 0], fov_y=60, width=29, height=23),
+    "diagonal": Camera([3.0, 2.5, -3.2], [0, 0, 0], fov_y=40, width=23, height=19),
 }
+# rays to the box's far corners nearly parallel to every axis's planes: beyond MAX_SLICE_OBLIQUITY
+GRAZING = Camera([0.1, 0.0, -0.82], [0, 0, 0], fov_y=100, width=9, height=7)
 
 
 @pytest.mark.parametrize("view", SLICE_VIEWS)
@@ -112,13 +115,6 @@ SLICE_VIEWS = {
 ], ids=["cloud-step1", "rotated-step0.7", "sparse"])
 def test_slices_match_reference(renderer, view, vol, settings):
     scene = Scene(SLICE_VIEWS[view], [vol()], [SUN, LAMP], background=[0.05, 0.1, 0.2])
-    if view == "from+z-near-wide" and vol is tilted:
-        # too oblique for planes: "slices" says so, "auto" marches rays
-        with pytest.raises(ValueError, match="slices"):
-            renderer.render(scene, settings)
-        auto = RenderSettings(composite="auto", step=settings.step, pixels_per_voxel=settings.pixels_per_voxel)
-        assert renderer.render(scene, auto).metadata["composite"] == "rays"
-        return
     f = renderer.render(scene, settings)
     expected = ref.zbuffer_reference(pack_scene(scene), settings)
     assert np.abs(expected[..., 3]).max() > 0.5
@@ -144,9 +140,11 @@ def test_auto_composite_takes_slices_only_where_they_apply(renderer):
     two = Scene(CAM, [cloud(), glow()], [SUN])
     assert renderer.render(two, settings).metadata["composite"] == "rays"
     inside = Scene(Camera([0.1, 0.2, 0.3], [0, 0, 1], fov_y=50, width=9, height=7), [cloud()], [SUN])
-    assert renderer.render(inside, settings).metadata["composite"] == "rays"
-    with pytest.raises(ValueError, match="one volume seen from outside"):
-        renderer.render(inside, RenderSettings(composite="slices"))
+    grazing = Scene(GRAZING, [cloud()], [SUN])
+    for scene in (inside, grazing):
+        assert renderer.render(scene, settings).metadata["composite"] == "rays"
+        with pytest.raises(ValueError, match="one volume seen from outside"):
+            renderer.render(scene, RenderSettings(composite="slices"))
 
 
 def test_raytrace_pixel_subset_matches_reference(renderer):
