@@ -88,13 +88,14 @@ def measure(renderer, scene, args, export_dir: Path) -> dict:
     ref_px = px[:: max(1, len(px) // args.reference_rays)]
     converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
     ref = renderer.render(scene, converged, pixels=ref_px).rgba
-    row = {"zbuffer": t_zb, "composite_resolution": frame.metadata["composite_resolution"],
+    row = {"zbuffer": t_zb, "composite": frame.metadata["composite"],
+           "composite_resolution": frame.metadata["composite_resolution"],
            "raytrace_per_ray_s": per_ray, "raytrace_frame_s": per_ray * w * h + t_zb["upload"],
            "raytrace_rays_traced": len(px), "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref),
            "reference_rays": len(ref_px)}
     row["speedup"] = row["raytrace_frame_s"] / (t_zb["total"] - t_zb["export"])
     stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
-    print(f"{w}x{h} zbuffer: {stages}  (composited at {row['composite_resolution'][0]}x"
+    print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
           f"{row['composite_resolution'][1]}; upload includes building the texture)")
     print(f"{w}x{h} raytrace at matched sampling: {per_ray * 1e6:.0f} us/ray x {w * h} pixels + upload = "
           f"{row['raytrace_frame_s']:.1f} s (timed on {len(px)} rays); zbuffer (without export) is "
@@ -173,12 +174,13 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
     ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
                                                 shadow_step=args.converged_step), pixels=ref_px).rgba
     points = []
-    for ppv in (0.5, 1.0, 1.5, 2.5):
-        for step in (2.0, 1.0, 0.5):
-            s = RenderSettings(pixels_per_voxel=ppv, step=step)
-            t, f = timed_frames(renderer, scene, s, 1)
-            points.append({"method": "zbuffer", "pixels_per_voxel": ppv, "step": step, "seconds": t["total"],
-                           "rrms": rrms(at_pixels(f.rgba, ref_px), ref)})
+    # zbuffer over its settings (compositing "auto"), and the ray compositor at two of them
+    knobs = [(ppv, step, "auto") for ppv in (0.5, 1.0, 1.5, 2.5) for step in (2.0, 1.0, 0.5)]
+    for ppv, step, composite in knobs + [(1.0, 1.0, "rays"), (2.5, 1.0, "rays")]:
+        s = RenderSettings(pixels_per_voxel=ppv, step=step, composite=composite)
+        t, f = timed_frames(renderer, scene, s, 1)
+        points.append({"method": "zbuffer", "composite": f.metadata["composite"], "pixels_per_voxel": ppv,
+                       "step": step, "seconds": t["total"], "rrms": rrms(at_pixels(f.rgba, ref_px), ref)})
     for step in (2.0, 1.0):
         s = RenderSettings(method="raytrace", step=step, shadow_step=step)
         f = renderer.render(scene, s, pixels=ref_px)
@@ -186,9 +188,9 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
                        "seconds": f.timings["raytrace"] / len(ref_px) * w * h + f.timings["upload"]})
     print(f"speed against accuracy at {w}x{h} (raytrace times extrapolated from the traced rays):")
     for p in points:
-        knobs = f"pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" if p["method"] == "zbuffer" \
-            else f"step {p['step']}"
-        print(f"  {p['method']:<8} {knobs:<32} {p['seconds']:8.3f} s  error {p['rrms'] * 100:6.2f} %")
+        knobs = f"{p['composite']:<6} pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" \
+            if p["method"] == "zbuffer" else f"step {p['step']}"
+        print(f"  {p['method']:<8} {knobs:<40} {p['seconds']:8.3f} s  error {p['rrms'] * 100:6.2f} %")
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -197,11 +199,16 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
         print("matplotlib not installed (pip install skyfire[bench]): no chart drawn")
         return points
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for method, marker in (("zbuffer", "o"), ("raytrace", "s")):
-        pts = [p for p in points if p["method"] == method]
-        ax.scatter([p["seconds"] for p in pts], [p["rrms"] * 100 for p in pts], marker=marker, label=method)
+    groups = {"zbuffer, slices": ("o", lambda p: p.get("composite") == "slices"),
+              "zbuffer, rays": ("^", lambda p: p.get("composite") == "rays"),
+              "raytrace": ("s", lambda p: p["method"] == "raytrace")}
+    for name, (marker, member) in groups.items():
+        pts = [p for p in points if member(p)]
+        if not pts:
+            continue
+        ax.scatter([p["seconds"] for p in pts], [p["rrms"] * 100 for p in pts], marker=marker, label=name)
         for p in pts:
-            label = f"ppv {p['pixels_per_voxel']}, step {p['step']}" if method == "zbuffer" else f"step {p['step']}"
+            label = f"ppv {p['pixels_per_voxel']}, step {p['step']}" if p["method"] == "zbuffer" else f"step {p['step']}"
             ax.annotate(label, (p["seconds"], p["rrms"] * 100), fontsize=7, xytext=(3, 3), textcoords="offset points")
     ax.set_xscale("log")
     ax.set_xlabel(f"seconds per {w}x{h} frame")
