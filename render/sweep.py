@@ -129,6 +129,7 @@ class LightSweep:
                         for bricked in (False, True)}
         self.k_clear = gpu.kernel("sweep.cl", "sweep_clear_bricks")
         self._tables: list = []
+        self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
 
     def _buffer(self, name: str, nbytes: int):
         return self.gpu.kept(f"sweep.{name}", nbytes)
@@ -180,7 +181,15 @@ class LightSweep:
         self._tables.clear()
         vols = packed.scene.volumes
         if not vols:
+            self._zero_layout = None
             return
+        # Every record a sweep does not shade is one of an empty brick (density 0), and one
+        # whose brick is still empty needs no clearing if the buffer and the grids' layout
+        # are the same as last frame's (a still cloud, or a camera moving around one,
+        # clears nothing after its first frame).
+        layout = (d_shaded, tuple((int(o), tuple(v.dims)) for o, v in zip(packed.offsets, vols)))
+        known = self._zero_bricks if self._zero_layout == layout else None
+        self._zero_layout, self._zero_bricks = layout, occ == 0
         if len(packed.lights) == 0:
             for vi, v in enumerate(vols):
                 launch(self.k_init, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
@@ -205,12 +214,13 @@ class LightSweep:
             flags = occ[a:b] != 0
             if flags.mean() >= SPARSE_OCCUPANCY:
                 continue
+            clear = ~flags if known is None else ~flags & ~known[a:b]
             full, empty = (gpu.to_device(np.flatnonzero(f).astype(np.int32)) if f.any() else None
-                           for f in (flags, ~flags))
+                           for f in (flags, clear))
             self._tables.extend([full, empty])  # alive until the queue has run the sweep
             sparse[vi] = (full, int(flags.sum()))
             if empty is not None:
-                launch(self.k_clear, *self._brick_launch(int((~flags).sum())), d_records, np.int32(vi), d_shaded,
+                launch(self.k_clear, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
                        empty, scratch)
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])

@@ -121,6 +121,18 @@ def test_slices_match_reference(renderer, view, vol, settings):
     close(f.rgba, expected)
 
 
+def test_sparse_records_follow_the_density_from_frame_to_frame(renderer):
+    # a sparse volume's empty bricks are not shaded, and cleared only when they were not
+    # already empty in the same layout last frame: moving the density must leave no trace
+    first = sparse()
+    moved = Volume(np.roll(first.density, (9, -7), axis=(2, 1)), first.bbox_min, first.bbox_max,
+                   first.material)
+    settings = RenderSettings()
+    for vol in (first, moved, first):
+        scene = Scene(CAM, [vol], [SUN, LAMP], background=[0.05, 0.1, 0.2])
+        close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))
+
+
 @pytest.mark.parametrize("vol", [sparse, glow, cloud])
 def test_occupancy_matches_reference(renderer, vol):
     scene = Scene(CAM, [glow(), vol()], [SUN])
