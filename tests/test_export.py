@@ -152,9 +152,15 @@ def test_srgb_preview_known_values():
 
 
 def test_srgb_preview_matches_colour_science():
-    rgba = np.random.default_rng(7).uniform(0, 1, (6, 5, 4)).astype(np.float32)
-    expected = np.round(colour.cctf_encoding(np.clip(rgba[..., :3] * 0.5, 0, 1), function="sRGB") * 255)
-    np.testing.assert_array_equal(srgb_preview(rgba, exposure=-1.0), expected)
+    # random values, and a dense ramp over the dark end where the codes are closest
+    rgba = np.random.default_rng(7).uniform(-0.1, 2.2, (60, 50, 4)).astype(np.float32)
+    rgba[0, :, 0] = np.linspace(0, 0.02, 50)
+    ramp = np.zeros((1, 200_001, 4), np.float32)
+    ramp[0, :, :3] = np.linspace(0, 1, 200_001)[:, None]
+    for image, exposure in ((rgba, -1.0), (rgba, 0.3), (ramp, 0.0)):
+        linear = np.clip(image[..., :3].astype(np.float64) * 2.0 ** exposure, 0, 1)
+        expected = np.round(colour.cctf_encoding(linear, function="sRGB") * 255)
+        np.testing.assert_array_equal(srgb_preview(image, exposure=exposure), expected)
 
 
 def test_png_file(tmp_path):
