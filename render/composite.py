@@ -2,8 +2,8 @@
 volumes' own resolution, then the warp to the output image. Two ways, one result:
 
 - "slices": shear-warp (Lacroute and Levoy 1994) for a scene of one volume seen from
-  outside: object order, plane by plane across the principal axis, like the light sweep;
-  PoCL vectorises it across pixels.
+  outside: object order, plane by plane across the principal axis, like the light sweep,
+  8 pixels per work-item (SIMD on a CPU).
 - "rays": one eye ray per composite pixel through every volume (overlaps summed); any scene.
 
 RenderSettings.composite picks one; "auto" takes "slices" where its plan exists.
@@ -15,8 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import Launcher, round_up
-from .gpu_scene import OCC_BRICK, plane_axes
-from .gpu_scene import PackedScene
+from .gpu_scene import OCC_BRICK, PackedScene, plane_axes
 from .settings import RenderSettings
 
 
@@ -250,7 +249,8 @@ class Compositor:
         gpu, q = self.gpu, self.gpu.queue
         plan = slice_plan(packed, settings)
         w, h = plan.size
-        rows = plan.rows(occ[:int(packed.occ_offsets[1])].reshape(tuple(int(x) for x in packed.records[0]["occ"][::-1])))
+        bricks = tuple(int(x) for x in packed.records[0]["occ"][::-1])   # (nbz, nby, nbx)
+        rows = plan.rows(occ[:int(packed.occ_offsets[1])].reshape(bricks))
         d_acc = gpu.kept("composite.acc", 16 * w * h)
         cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
         cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance
