@@ -189,10 +189,11 @@ class LightSweep:
         # clears nothing after its first frame).
         layout = (d_shaded, tuple((int(o), tuple(v.dims)) for o, v in zip(packed.offsets, vols)))
         known = self._zero_bricks if self._zero_layout == layout else None
-        self._zero_layout, self._zero_bricks = layout, occ == 0
+        self._zero_layout = None  # until this sweep is enqueued whole
         if len(packed.lights) == 0:
             for vi, v in enumerate(vols):
                 launch(self.k_init, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
+            self._zero_layout, self._zero_bricks = layout, occ == 0
             return
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
@@ -289,3 +290,4 @@ class LightSweep:
                 elif sparse[vi][1]:
                     launch(shade, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
                            sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
+        self._zero_layout, self._zero_bricks = layout, occ == 0
