@@ -128,9 +128,9 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // transmittance, updated in place (the host fills them with 0 and 1 first). A launch may
 // cover only the rows that can meet density on its plane (a global offset).
 //
-// Each work-item takes 8 neighbouring pixels of a row as float8: the taps are gathers at
-// positions that vary per pixel, and with 16 of them LLVM's cost model leaves the
-// kernel scalar (3x slower) if it is written per pixel.
+// Each work-item takes 8 neighbouring pixels of a row as float8: the taps are at positions
+// that vary per pixel, and with 16 gathers LLVM's cost model leaves the kernel scalar (3x
+// slower) if it is written per pixel.
 #define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict shaded, \
         __global float *restrict acc, int n, __global const int *restrict itab,                          \
         __global const float *restrict ftab, int j, int4 layout, float4 q0, float4 q1, float min_t
@@ -140,9 +140,12 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 #define GATHER8(m, t, off)                                                                     \
     (float8)(m[t.s0 + (off)], m[t.s1 + (off)], m[t.s2 + (off)], m[t.s3 + (off)],               \
              m[t.s4 + (off)], m[t.s5 + (off)], m[t.s6 + (off)], m[t.s7 + (off)])
-#define SLICE_TAP8(c, s) mix(mix(GATHER8(shaded, t, (s) + (c)), GATHER8(shaded, t, (s) + tu + (c)), fu), \
-                             mix(GATHER8(shaded, t, (s) + tv + (c)), GATHER8(shaded, t, (s) + tv + tu + (c)), fu), fv)
-#define PLANE_TAP8(c) (tri ? mix(SLICE_TAP8(c, 0), SLICE_TAP8(c, tz), fz) : SLICE_TAP8(c, 0))
+// Lane l's record (radiance r, g, b per unit extinction, density) bilinear in the slice at
+// float offset o from its lower taps: each tap one 16-byte load (14 % faster than gathering
+// the 4 channels of 8 lanes one float at a time); `tri`: also between two slices.
+#define LANE_REC(l, o) mix(mix(vload4(0, shaded + t.s##l + (o)), vload4(0, shaded + t.s##l + (o) + tu), fu.s##l), \
+                           mix(vload4(0, shaded + t.s##l + (o) + tv), vload4(0, shaded + t.s##l + (o) + tv + tu), fu.s##l), fv)
+#define LANE_PLANE(l) (tri ? mix(LANE_REC(l, 0), LANE_REC(l, tz), fz) : LANE_REC(l, 0))
 
 INLINE void composite_plane(SLICES_PARAMS, int tri) {
     __global const Volume *v = vols + vi;
@@ -165,7 +168,12 @@ INLINE void composite_plane(SLICES_PARAMS, int tri) {
     int iv = tap(pv, nv, &fv);
     int8 t = 4 * (itab[4 * j] + iu * layout.x + iv * layout.y);
     int tu = nu > 1 ? 4 * layout.x : 0, tv = nv > 1 ? 4 * layout.y : 0, tz = 4 * itab[4 * j + 1];
-    float8 sr = PLANE_TAP8(0), sg = PLANE_TAP8(1), sb = PLANE_TAP8(2), rho = PLANE_TAP8(3);
+    float4 r0 = LANE_PLANE(0), r1 = LANE_PLANE(1), r2 = LANE_PLANE(2), r3 = LANE_PLANE(3);
+    float4 r4 = LANE_PLANE(4), r5 = LANE_PLANE(5), r6 = LANE_PLANE(6), r7 = LANE_PLANE(7);
+    float8 sr = (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
+    float8 sg = (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
+    float8 sb = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+    float8 rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
     float8 kx = v->sigma_t * rho;
     float8 ext = in * eye_extinction(v, 1.0f) * rho;  // linear in density
     float fk = (float)k;
