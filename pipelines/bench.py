@@ -83,8 +83,9 @@ def measure(renderer, scene, args, export_dir: Path) -> dict:
     t_zb, frame = timed_frames(renderer, scene, default, args.runs, export_dir)
     px = lattice(w, h, args.rays)
     matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
-    # the kernel's time only: the upload is the same for both methods
-    per_ray = renderer.render(scene, matched, pixels=px).timings["raytrace"] / len(px)
+    # the kernel's time only (the upload is the same for both methods), median of `runs`
+    per_ray = float(np.median([renderer.render(scene, matched, pixels=px).timings["raytrace"]
+                               for _ in range(args.runs)])) / len(px)
     ref_px = px[:: max(1, len(px) // args.reference_rays)]
     converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
     ref = renderer.render(scene, converged, pixels=ref_px).rgba
@@ -98,7 +99,7 @@ def measure(renderer, scene, args, export_dir: Path) -> dict:
     print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
           f"{row['composite_resolution'][1]}; upload includes building the texture)")
     print(f"{w}x{h} raytrace at matched sampling: {per_ray * 1e6:.0f} us/ray x {w * h} pixels + upload = "
-          f"{row['raytrace_frame_s']:.1f} s (timed on {len(px)} rays); zbuffer (without export) is "
+          f"{row['raytrace_frame_s']:.1f} s (timed on {len(px)} rays, median of {args.runs}); zbuffer (without export) is "
           f"{row['speedup']:.0f}x faster")
     print(f"{w}x{h} zbuffer relative RMS error vs raytrace (step {args.converged_step}): "
           f"{row['rrms_vs_converged'] * 100:.2f} % on {len(ref_px)} pixels")
