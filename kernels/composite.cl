@@ -115,7 +115,7 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // light sweep. Eye rays are fixed by their point on the base plane (the box face nearest
 // the eye, across the principal axis): the intermediate image's pixel (i, k) is the ray
 // through base point (u0 + i du, v0 + k dv). The volume is cut into planes across the
-// principal axis, front to back, one launch per plane; on plane j that ray is at in-plane
+// principal axis, front to back, 4 planes a launch; on plane j that ray is at in-plane
 // point (Au + Bu i, Av + Bv k) (the perspective scales each plane about the eye), where it
 // takes the shaded grid (bilinear in the slice; `tri`: also between two slices, for planes
 // that are not at voxel centres) and composites under what is in front, as march_shaded
@@ -147,19 +147,17 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
                            mix(vload4(0, shaded + t.s##l + (o) + tv), vload4(0, shaded + t.s##l + (o) + tv + tu), fu.s##l), fv)
 #define LANE_PLANE(l) (tri ? mix(LANE_REC(l, 0), LANE_REC(l, tz), fz) : LANE_REC(l, 0))
 
-INLINE void composite_plane(SLICES_PARAMS, int tri) {
-    __global const Volume *v = vols + vi;
-    int i0 = 8 * get_global_id(0), k = get_global_id(1), w = 8 * get_global_size(0);
+// Plane j's samples of the 8 rays of row k, columns fi, composited under (L, T).
+INLINE void plane_sample(__global const Volume *v, __global const float *restrict shaded,
+                         __global const int *restrict itab, __global const float *restrict ftab, int j,
+                         int4 layout, float8 fi, int k, float8 ds, float min_t, int tri, float8 *T,
+                         float8 *Lr, float8 *Lg, float8 *Lb) {
     int nu = layout.z, nv = layout.w;
-    float8 fi = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f) + (float)i0;
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
     // a ray stops once its transmittance is below min_t, as march_shaded's (returning early
     // where all 8 have, 18 % of the benchmark's samples, made PoCL's kernel 20 % slower)
-    int p = k * w + i0;
-    float8 T = vload8(0, acc + p + 3 * n);
-    int8 live = T > min_t;
-    float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f && live) *
+    float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f && *T > min_t) *
                 (float)(pv >= -0.5f && pv <= nv - 0.5f);
     float8 cu = clamp(pu, 0.0f, (float)(nu - 1));
     int8 iu = min(convert_int8(cu), (int8)(max(nu - 2, 0)));  // cu >= 0: truncation is floor
@@ -176,17 +174,36 @@ INLINE void composite_plane(SLICES_PARAMS, int tri) {
     float8 rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
     float8 kx = v->sigma_t * rho;
     float8 ext = in * eye_extinction(v, 1.0f) * rho;  // linear in density
+    float8 tau = ext * ds, tr = exp_neg8(tau);
+    float8 tw = *T * in * ds * segment_weight8(tau, tr);
+    *Lr += tw * (kx * sr + rho * v->emission[0]);
+    *Lg += tw * (kx * sg + rho * v->emission[1]);
+    *Lb += tw * (kx * sb + rho * v->emission[2]);
+    // flushed to 0 far below anything visible: denormals deep in a cloud slow every pixel
+    float8 T1 = *T * tr;
+    *T = select(T1, (float8)(0.0f), T1 < 1e-20f);
+}
+
+// Planes j to j + PLANES_PER_LAUNCH - 1 (the host pads the tables with planes outside the
+// box): the intermediate image is read and written once per 4 planes (256 planes of the
+// benchmark's 256^3 grid: 67 ms one a launch, 56 two, 54 four).
+#define PLANES_PER_LAUNCH 4  // render/composite.py
+INLINE void composite_plane(SLICES_PARAMS, int tri) {
+    __global const Volume *v = vols + vi;
+    int i0 = 8 * get_global_id(0), k = get_global_id(1), w = 8 * get_global_size(0);
+    float8 fi = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f) + (float)i0;
     float fk = (float)k;
     float8 ds = sqrt(q0.x + fi * (q0.y + fi * q1.x + fk * q1.y) + fk * (q0.z + fk * q1.z));
-    float8 tau = ext * ds, tr = exp_neg8(tau);
-    float8 wgt = in * ds * segment_weight8(tau, tr);
-    float8 tw = T * wgt;
-    vstore8(vload8(0, acc + p) + tw * (kx * sr + rho * v->emission[0]), 0, acc + p);
-    vstore8(vload8(0, acc + p + n) + tw * (kx * sg + rho * v->emission[1]), 0, acc + p + n);
-    vstore8(vload8(0, acc + p + 2 * n) + tw * (kx * sb + rho * v->emission[2]), 0, acc + p + 2 * n);
-    // flushed to 0 far below anything visible: denormals deep in a cloud slow every pixel
-    float8 T1 = T * tr;
-    vstore8(select(T1, (float8)(0.0f), T1 < 1e-20f), 0, acc + p + 3 * n);
+    int p = k * w + i0;
+    float8 Lr = vload8(0, acc + p), Lg = vload8(0, acc + p + n), Lb = vload8(0, acc + p + 2 * n);
+    float8 T = vload8(0, acc + p + 3 * n);
+#pragma unroll
+    for (int q = 0; q < PLANES_PER_LAUNCH; ++q)
+        plane_sample(v, shaded, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, &T, &Lr, &Lg, &Lb);
+    vstore8(Lr, 0, acc + p);
+    vstore8(Lg, 0, acc + p + n);
+    vstore8(Lb, 0, acc + p + 2 * n);
+    vstore8(T, 0, acc + p + 3 * n);
 }
 
 __kernel void composite_plane_bilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 0); }

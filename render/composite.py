@@ -47,6 +47,7 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
 # (0.18 %) and from near a box corner (1.0 %) were as accurate as rays (0.21 %, 1.3 %).
 MAX_SLICE_OBLIQUITY = 4.0
 MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
+PLANES_PER_LAUNCH = 4    # kernels/composite.cl
 
 
 @dataclass
@@ -254,14 +255,22 @@ class Compositor:
         d_acc = gpu.kept("composite.acc", 16 * w * h)
         cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
         cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance
-        d_itab, d_ftab = gpu.to_device(plan.itab), gpu.to_device(plan.ftab)
+        # PLANES_PER_LAUNCH planes a launch (kernels/composite.cl, composite_plane), the
+        # tables padded with planes whose samples all lie outside the box
+        pad = PLANES_PER_LAUNCH - 1
+        outside = np.tile(np.array([-1e9, 0, -1e9, 0, 0, 0, 0, 0], np.float32), (pad, 1))
+        d_itab = gpu.to_device(np.concatenate([plan.itab, np.zeros((pad, 4), np.int32)]))
+        d_ftab = gpu.to_device(np.concatenate([plan.ftab, outside]))
         launch = Launcher(q)
         kernel, w8 = self.k_plane[plan.trilinear], w // 8
-        for j, (k0, k1) in enumerate(rows):
-            if k1 > k0:  # the same work-group size for every plane: one compiled kernel
-                launch(kernel, (w8, int(k1 - k0)), gpu.rows((w8, 1)), d_records, np.int32(0), d_shaded, d_acc,
+        for j in range(0, len(rows), PLANES_PER_LAUNCH):
+            group = rows[j:j + PLANES_PER_LAUNCH]
+            live = group[group[:, 1] > group[:, 0]]
+            if len(live):  # the same work-group size for every launch: one compiled kernel
+                k0, k1 = int(live[:, 0].min()), int(live[:, 1].max())
+                launch(kernel, (w8, k1 - k0), gpu.rows((w8, 1)), d_records, np.int32(0), d_shaded, d_acc,
                        np.int32(w * h), d_itab, d_ftab, np.int32(j), plan.layout, plan.q0, plan.q1,
-                       np.float32(settings.min_transmittance), offset=(0, int(k0)))
+                       np.float32(settings.min_transmittance), offset=(0, k0))
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
         d_out = gpu.kept("composite.out", 16 * W * H)
