@@ -163,6 +163,14 @@ INLINE int tap(float p, int n, float *f) {
     return i;
 }
 
+// tap for 8 lanes (kernels that vectorise by hand)
+INLINE int8 tap8(float8 p, int n, float8 *f) {
+    p = clamp(p, 0.0f, (float)(n - 1));
+    int8 i = min(convert_int8(p), (int8)(max(n - 2, 0)));
+    *f = p - convert_float8(i);
+    return i;
+}
+
 // The eight voxels of a trilinear lookup at continuous index p in grid d: the first's
 // index, the steps to the others along x, y, z, and the weights of the upper ones.
 typedef struct { int b, sx, sy, sz; float fx, fy, fz; } Corners;

@@ -159,10 +159,9 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     // where all 8 have, 18 % of the benchmark's samples, made PoCL's kernel 20 % slower)
     float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f && *T > min_t) *
                 (float)(pv >= -0.5f && pv <= nv - 0.5f);
-    float8 cu = clamp(pu, 0.0f, (float)(nu - 1));
-    int8 iu = min(convert_int8(cu), (int8)(max(nu - 2, 0)));  // cu >= 0: truncation is floor
-    float8 fu = cu - convert_float8(iu);
+    float8 fu;
     float fv;
+    int8 iu = tap8(pu, nu, &fu);
     int iv = tap(pv, nv, &fv);
     int8 t = 4 * (itab[4 * j] + iu * layout.x + iv * layout.y);
     int tu = nu > 1 ? 4 * layout.x : 0, tv = nv > 1 ? 4 * layout.y : 0, tz = 4 * itab[4 * j + 1];
@@ -234,13 +233,10 @@ __kernel void warp_slices(__global const Volume *vols, int vi, __global const fl
            dz = m[8] * wx + m[9] * wy + m[10] * wz;
     float8 t = (base - eye.z) / PICK8(axes.x, dx, dy, dz);
     int8 hit = t > 0.0f && t < FLT_MAX;  // NaN and infinity: parallel to the base plane
-    float8 u = clamp((eye.x + t * PICK8(axes.y, dx, dy, dz) - texel.x) / texel.y, 0.0f, w - 1.0f);
-    float8 q = clamp((eye.y + t * PICK8(axes.z, dx, dy, dz) - texel.z) / texel.w, 0.0f, h - 1.0f);
-    u = select(0.0f, u, hit);
-    q = select(0.0f, q, hit);
-    int8 iu = min(convert_int8(u), (int8)(max(w - 2, 0))), iv = min(convert_int8(q), (int8)(max(h - 2, 0)));
-    float8 fu = u - convert_float8(iu), fv = q - convert_float8(iv);
-    int8 i = iv * w + iu;
+    float8 u = select(0.0f, (eye.x + t * PICK8(axes.y, dx, dy, dz) - texel.x) / texel.y, hit);
+    float8 q = select(0.0f, (eye.y + t * PICK8(axes.z, dx, dy, dz) - texel.z) / texel.w, hit);
+    float8 fu, fv;
+    int8 i = tap8(q, h, &fv) * w + tap8(u, w, &fu);
     int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
 #define WARP_TAP(c) mix(mix(GATHER8(acc, i, (c) * n), GATHER8(acc, i, (c) * n + sx), fu), \
                         mix(GATHER8(acc, i, (c) * n + sy), GATHER8(acc, i, (c) * n + sy + sx), fu), fv)

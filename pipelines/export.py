@@ -180,9 +180,7 @@ def _to_half(rgba: np.ndarray) -> np.ndarray:
     rows on every core: NumPy's cast releases the GIL, and it is a third of a 1600x1200
     frame's EXR write when done in one thread (OpenImageIO's own cast is slower still)."""
     out = np.empty(rgba.shape, np.float16)
-    bands = np.array_split(np.arange(rgba.shape[0]), _WORKERS)
-    list(_pool().map(lambda b: out.__setitem__(slice(b[0], b[-1] + 1), rgba[b[0]:b[-1] + 1]),
-                     [b for b in bands if len(b)]))
+    list(_pool().map(np.copyto, np.array_split(out, _WORKERS), np.array_split(rgba, _WORKERS)))
     return out
 
 

@@ -6,7 +6,8 @@ volumes' own resolution, then the warp to the output image. Two ways, one result
   8 pixels per work-item (SIMD on a CPU).
 - "rays": one eye ray per composite pixel through every volume (overlaps summed); any scene.
 
-RenderSettings.composite picks one; "auto" takes "slices" where its plan exists.
+RenderSettings.composite picks one (composite_plan); "auto" takes "slices" where its plan
+exists.
 """
 from __future__ import annotations
 
@@ -126,8 +127,7 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     n = vol.dims.astype(np.float64)
     w2i = vol.world_to_index().astype(np.float64)
     e = w2i[:, :3] @ cam.position + w2i[:, 3]
-    cube = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T
-    r = -0.5 + cube * n - e             # eye to the index-space box corners
+    r = vol.corners() @ w2i[:, :3].T + w2i[:, 3] - e   # eye to the box corners, index space
     best, axis = 1.0 / MAX_SLICE_OBLIQUITY, None
     for a in range(3):
         if -0.5 <= e[a] <= n[a] - 0.5:
@@ -181,15 +181,15 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
                      k_lo, bool(np.any(ftab[:, 4] != 0)))
 
 
-def composite_way(packed: PackedScene, settings: RenderSettings) -> str:
-    """The compositing way settings.composite asks for ("auto": "slices" where it applies)."""
-    if settings.composite != "rays" and slice_plan(packed, settings) is not None:
-        return "slices"
-    if settings.composite == "slices":
+def composite_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | None:
+    """How settings.composite composites the scene: the slice plan, or None for rays
+    ("auto": slices where they apply)."""
+    plan = None if settings.composite == "rays" else slice_plan(packed, settings)
+    if plan is None and settings.composite == "slices":
         raise ValueError("composite = 'slices' needs one volume seen from outside its box, rays "
                          f"within {MAX_SLICE_OBLIQUITY} voxels per plane and pixels_per_voxel > 0; "
                          "use 'auto' or 'rays'")
-    return "rays"
+    return plan
 
 
 class Compositor:
@@ -201,9 +201,6 @@ class Compositor:
         self.k_plane = {tri: gpu.kernel("composite.cl", f"composite_plane_{'trilinear' if tri else 'bilinear'}")
                         for tri in (False, True)}
         self.k_warp_slices = gpu.kernel("composite.cl", "warp_slices")
-        # compositing way by name: (packed, settings, records, occupancy on the device and
-        # the host, shaded) -> (rgba, size)
-        self.ways = {"rays": self._rays, "slices": self._slices}
 
     def occupancy(self, packed: PackedScene, d_records, d_rho):
         """(total bricks,) uint8 on the device: which bricks of each volume hold density
@@ -222,11 +219,14 @@ class Compositor:
     def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, occ, d_shaded):
         """Returns ((height, width, 4) float32 premultiplied RGBA, info: the way and the
         composite's (w, h))."""
-        way = composite_way(packed, settings)
-        rgba, size = self.ways[way](packed, settings, d_records, d_occ, occ, d_shaded)
-        return rgba, {"composite": way, "composite_resolution": list(size)}
+        plan = composite_plan(packed, settings)
+        if plan is None:
+            rgba, size = self._rays(packed, settings, d_records, d_occ, d_shaded)
+        else:
+            rgba, size = self._slices(packed, settings, plan, d_records, occ, d_shaded)
+        return rgba, {"composite": "rays" if plan is None else "slices", "composite_resolution": list(size)}
 
-    def _rays(self, packed, settings, d_records, d_occ, occ, d_shaded):
+    def _rays(self, packed, settings, d_records, d_occ, d_shaded):
         gpu, q = self.gpu, self.gpu.queue
         cam = packed.scene.camera
         W, H = cam.width, cam.height
@@ -245,10 +245,9 @@ class Compositor:
                     np.int32(h), d_out, np.int32(W), np.int32(H))
         return gpu.to_host(d_out, (H, W, 4)), (w, h)
 
-    def _slices(self, packed, settings, d_records, d_occ, occ, d_shaded):
+    def _slices(self, packed, settings, plan, d_records, occ, d_shaded):
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
-        plan = slice_plan(packed, settings)
         w, h = plan.size
         bricks = tuple(int(x) for x in packed.records[0]["occ"][::-1])   # (nbz, nby, nbx)
         rows = plan.rows(occ[:int(packed.occ_offsets[1])].reshape(bricks))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .composite import composite_resolution, composite_way, slice_plan
+from .composite import SlicePlan, composite_plan, composite_resolution
 from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .raytrace import all_pixels
 from .settings import RenderSettings
@@ -347,11 +347,10 @@ def occupancy_reference(vol) -> np.ndarray:
     return occ
 
 
-def composite_slices_reference(packed: PackedScene, settings: RenderSettings,
+def composite_slices_reference(packed: PackedScene, settings: RenderSettings, plan: SlicePlan,
                                shaded: list[np.ndarray]) -> np.ndarray:
     """(height, width, 4) premultiplied RGBA by shear-warp (composite_plane, warp_slices):
     every intermediate pixel's ray sampled (trilinear) where it crosses each plane."""
-    plan = slice_plan(packed, settings)
     vol, grid = packed.scene.volumes[0], shaded[0]
     w, h = plan.size
     k, i = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -395,8 +394,9 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings,
 def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: list[np.ndarray]) -> np.ndarray:
     """(height, width, 4) premultiplied RGBA from the shaded grids (Compositor.run), the
     way settings.composite chooses."""
-    if composite_way(packed, settings) == "slices":
-        return composite_slices_reference(packed, settings, shaded)
+    plan = composite_plan(packed, settings)
+    if plan is not None:
+        return composite_slices_reference(packed, settings, plan, shaded)
     scene = packed.scene
     cam = scene.camera
     W, H = cam.width, cam.height
