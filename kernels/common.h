@@ -35,22 +35,26 @@ INLINE float8 exp_neg8(float8 x) { return exp2_fast8(-x * LOG2E); }
 
 // log2(x) for x > 0 from the float's exponent and a polynomial of its mantissa (absolute
 // error 7e-7): the builtin is a call, and a call keeps PoCL from vectorising a kernel.
-INLINE float log2_pos(float x) {
-    int bits = as_int(x);
-    float e = (float)(((bits >> 23) & 255) - 127);
-    float t = as_float((bits & 0x7fffff) | 0x3f800000) - 1.0f;
-    float q = 1.52510498e-02f;
-    q = q * t - 7.83569142e-02f;
-    q = q * t + 1.92307100e-01f;
-    q = q * t - 3.24294865e-01f;
-    q = q * t + 4.72893397e-01f;
-    q = q * t - 7.20458269e-01f;
-    q = q * t + 1.44265926e+00f;
-    return e + q * t;
-}
+#define DEFINE_LOG2(name, N)                                                               \
+    INLINE float##N name(float##N x) {                                                     \
+        int##N bits = as_int##N(x);                                                        \
+        float##N e = convert_float##N(((bits >> 23) & 255) - 127);                         \
+        float##N t = as_float##N((bits & 0x7fffff) | 0x3f800000) - 1.0f;                   \
+        float##N q = 1.52510498e-02f;                                                      \
+        q = q * t - 7.83569142e-02f;                                                       \
+        q = q * t + 1.92307100e-01f;                                                       \
+        q = q * t - 3.24294865e-01f;                                                       \
+        q = q * t + 4.72893397e-01f;                                                       \
+        q = q * t - 7.20458269e-01f;                                                       \
+        q = q * t + 1.44265926e+00f;                                                       \
+        return e + q * t;                                                                  \
+    }
+DEFINE_LOG2(log2_pos, )
+DEFINE_LOG2(log2_pos8, 8)
 
 // x^p for x > 0 (results between 2^-126 and 2^126)
 INLINE float pow_pos(float x, float p) { return exp2_fast(p * log2_pos(x)); }
+INLINE float8 pow_pos8(float8 x, float p) { return exp2_fast8(p * log2_pos8(x)); }
 
 // (1 - exp(-x)) / x, stable for small x: the weight of a constant source over a segment
 // of optical depth x (exact integral of a homogeneous segment); tr = exp(-x).

@@ -1,15 +1,18 @@
 // The paper's light sweep (sections 2.1-2.3): a 2D shadow buffer, here one slice of the
-// volume across the sweep axis, is carried through the voxels in light order. Each launch
-// advances it by one slice: read the transmittance the light had on the previous slice
-// (bilinear, at the point where the ray toward the light crosses it), attenuate over the
-// segment between the slices, and store it for the next slice and in a transmittance grid.
-// The buffer has a one-texel border outside the box holding what the global shadow buffer
-// says there, so rays entering through a side or the first face read it without a branch.
-// Shading (step 1-3) is a separate pass over the grid in memory order (sweep_shade_*).
+// volume across the sweep axis, is carried through the voxels in light order: on each
+// slice, read the optical depth the light had on the previous slice, add the segment
+// between the slices, and keep it for the next slice and in a transmittance grid. A point
+// light does so a launch per slice (bilinear in the previous slice, where the ray toward
+// the light crosses it; the buffer has a one-texel border outside the box holding what the
+// global shadow buffer says there, so rays entering through a side or the first face read
+// it without a branch); a directional light's rays are parallel and followed whole
+// (sweep_rays). Shading (step 1-3) is a separate pass over the grid in memory order
+// (sweep_shade_*).
 // The NumPy twin of every kernel here is render/reference.py.
 //
-// PoCL runs a kernel fast only when it vectorises it across work-items; what keeps it from
-// doing so here: a loop or an early return, a call, a load under a condition, and any
+// PoCL runs a kernel fast only when it vectorises it across work-items, or when it is
+// written 8 lanes wide by hand (float8: then loops and branches are free); what keeps it
+// from vectorising across work-items: a loop or an early return, a call, a load under a condition, and any
 // vector-typed value (float4 loads, a vec3 through ?: or a phi, and the float4 stores and
 // loads that LLVM's SLP vectoriser makes out of a record's four adjacent channels).
 #include "common.h"
@@ -103,103 +106,126 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 
 // Directional light: the shadow buffer's texels are light rays ("columns") that keep
 // their place across slices, so no slice resamples the buffer (resampling every slice
-// blurs shadows by about half the square root of the slice count in voxels). On the
-// current slice, texel (i, k) of the bordered plane is the ray through in-plane point
+// blurs shadows by about half the square root of the slice count in voxels). On slice j,
+// texel (i, k) of the bordered plane (nu + 2) x (nv + 2) is the ray through in-plane point
 // (i - 1 + frac.x, k - 1 + frac.y); from slice to slice a ray moves by a constant offset,
-// so texel (i, k) continues texel (i - carry.x, k - carry.y) of the previous plane and the
-// sub-texel part `frac` is the same for all (both from the host). A ray entering the box
-// starts at depth 0; the global buffer's transmittance, constant along a directional ray,
-// multiplies in when voxels read the buffer (sweep_voxels_directional).
+// so the ray at texel (i, k) of slice 0 is at texel (i + C.x, k + C.y) of slice j, C the
+// whole-texel part of its moves so far, and `frac` is the same for every ray (both from
+// the host). Rays are independent: a work-item follows 8 neighbouring rays through a run of
+// slices (explicit float8, so PoCL needs no vectorising across work-items, and a loop and
+// branches cost nothing), instead of a launch per slice and texel (768 launches over a
+// 256^3 grid). Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
+// get_global_id(1), covers every texel a ray takes on some slice; its state (depth toward
+// the light, extinction at its last slice) waits in `state` between runs of slices.
+// A ray outside the box has extinction 0, so it starts at depth 0 where it enters through
+// the first face or a side; the global buffer's transmittance, constant along a
+// directional ray, multiplies in when voxels read the buffer (sweep_voxels_directional).
 // The per-slice values come from tables the host fills once per sweep (render/sweep.py,
-// column_steps), so a slice's launch changes one argument, j: isteps[j] = (carry.x,
-// carry.y, memory offset of the slice's voxel (0, 0), first slice), fsteps[j] = (frac.x,
-// frac.y, segment length, slice index), 4 scalars each (a vector-typed load would keep
-// PoCL from vectorising). layout = (memory stride of v, offset of the
-// volume's rho, nu, nv). depths, exts: two bordered planes each, slice j writes plane j & 1.
-#define COLUMN_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,   \
-        __global float *restrict depths, __global float *restrict exts,                                \
-        __global const int *restrict isteps, __global const float *restrict fsteps, int j, int4 layout
-#define COLUMN_ARGS vols, vi, rho, depths, exts, isteps, fsteps, j, layout
+// column_steps): isteps[j] = (C.x, C.y, memory offset of the slice's voxel (0, 0), first
+// slice), fsteps[j] = (frac.x, frac.y, segment length, slice index). layout = (memory
+// stride of v, offset of the volume's rho, nu, nv); lattice = (a0, b0, state row length
+// (a multiple of 8), slices j0 .. lattice.w - 1 of this run). depths: the depth of every
+// texel of the run's slices, slice j at plane j - j0.
+#define RAYS_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,       \
+        __global float *restrict depths, __global float *restrict state, __global const int *restrict isteps, \
+        __global const float *restrict fsteps, int j0, int4 layout, int4 lattice
 
-// The ray of texel (i, k) of the bordered plane (nu + 2) x (nv + 2) on slice j: its
-// extinction here (bilinear in the slice, 0 outside the box) and its depth after the
-// segment from the previous slice (half of it from the face on the first). Texels
-// 1..nu-1 x 1..nv-1 have all four taps inside the slice, at fixed offsets from the texel
-// (`interior`: neighbouring work-items load neighbouring voxels); the ring around them
-// clamps its taps to the slice.
-INLINE void column_texel(COLUMN_PARAMS, int curve, int i, int k, int interior) {
+// Extinction seen by shadow rays at 8 densities (shadow_extinction_n for kernels that
+// vectorise by hand).
+INLINE float8 shadow_extinction8(__global const Volume *v, float8 rho, int curve) {
+    float8 e = curve ? pow_pos8(fmax(rho, 1e-30f), v->atten_exponent) : rho;
+    float8 ext = select((float8)0.0f, v->sigma_t * v->atten_scale * e, rho > 0.0f);
+    return v->blend == 0.0f ? ext : (float8)0.0f;  // "add" media do not shadow
+}
+
+INLINE void rays_directional(RAYS_PARAMS, int curve) {
     __global const Volume *v = vols + vi;
-    int cx = isteps[4 * j], cy = isteps[4 * j + 1], base = isteps[4 * j + 2], first = isteps[4 * j + 3];
-    float frx = fsteps[4 * j], fry = fsteps[4 * j + 1], seg = fsteps[4 * j + 2];
-    int nu = layout.z, nv = layout.w, pw = nu + 2, ph = nv + 2;
-    __global const float *prevD = depths + ((j + 1) & 1) * pw * ph, *prevE = exts + ((j + 1) & 1) * pw * ph;
-    float pu = i - 1 + frx, pv = k - 1 + fry;
-    float fu = frx, fv = fry;
-    int iu = i - 1, iv = k - 1, su = 1, sv = layout.x;
-    if (!interior) {
-        iu = tap(pu, nu, &fu);
-        iv = tap(pv, nv, &fv);
-        su = nu > 1 ? 1 : 0;
-        sv = nv > 1 ? layout.x : 0;
+    int sv = layout.x, nu = layout.z, nv = layout.w, pw = nu + 2, ph = nv + 2;
+    int a = lattice.x + 8 * get_global_id(0), b = lattice.y + get_global_id(1);
+    __global float *sd = state + 2 * (get_global_id(1) * lattice.z + 8 * get_global_id(0));
+    float8 d = 0.0f, e = 0.0f;
+    if (j0 > 0) {
+        d = vload8(0, sd);
+        e = vload8(1, sd);
     }
-    int t = layout.y + base + iu + iv * layout.x;
-    float r = mix(mix(rho[t], rho[t + su], fu), mix(rho[t + sv], rho[t + sv + su], fu), fv);
-    int inside = interior || (pu >= -0.5f && pv >= -0.5f && pu <= nu - 0.5f && pv <= nv - 0.5f);
-    float ext = inside ? shadow_extinction_n(v, r, curve) : 0.0f;
-    // |carry| <= 1, so an interior texel's ray always continues one of the previous plane
-    int si = i - cx, sk = k - cy;
-    int from = !first && (interior || (si >= 0 && sk >= 0 && si < pw && sk < ph));
-    int src = interior ? sk * pw + si : clamp(sk, 0, ph - 1) * pw + clamp(si, 0, pw - 1);
-    float dprev = from ? prevD[src] : 0.0f;
-    float eprev = first ? ext : (from ? prevE[src] : 0.0f);
-    int out = (j & 1) * pw * ph + k * pw + i;
-    depths[out] = dprev + seg * 0.5f * (eprev + ext);
-    exts[out] = ext;
-}
-
-// Interior texels: global size (nu - 1) x (nv - 1), texel = id + (1, 1).
-INLINE void columns_interior(COLUMN_PARAMS, int curve) {
-    column_texel(COLUMN_ARGS, curve, get_global_id(0) + 1, get_global_id(1) + 1, 1);
-}
-
-// The ring: rows 0, nv, nv + 1 whole, then columns 0, nu, nu + 1 of rows 1..nv-1; one
-// work-item each, 3 (nu + 2) + 3 (nv - 1) of them.
-INLINE void columns_ring(COLUMN_PARAMS, int curve) {
-    int nu = layout.z, nv = layout.w, pw = nu + 2, r = get_global_id(0), i, k;
-    if (r >= 3 * pw + 3 * (nv - 1)) return;
-    if (r < 3 * pw) {
-        int row = r / pw;
-        k = row == 0 ? 0 : nv + row - 1;
-        i = r % pw;
-    } else {
-        int q = r - 3 * pw, col = q % 3;
-        k = 1 + q / 3;
-        i = col == 0 ? 0 : nu + col - 1;
+    const float8 lane = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+    for (int j = j0; j < lattice.w; ++j) {
+        int i = a + isteps[4 * j], k = b + isteps[4 * j + 1], base = layout.y + isteps[4 * j + 2];
+        float frx = fsteps[4 * j], fry = fsteps[4 * j + 1], seg = fsteps[4 * j + 2];
+        if (k < 0 || k >= ph || i + 7 < 0 || i >= pw) {  // all 8 off the plane: in no voxel's reach
+            e = 0.0f;
+            continue;
+        }
+        float8 r;
+        int iu = i - 1, iv = k - 1;
+        if (iu >= 0 && iu + 8 <= nu - 1 && iv >= 0 && iv <= nv - 2) {
+            // all taps inside the slice, at fixed offsets: four unaligned 8-wide loads
+            __global const float *t = rho + base + iu + iv * sv;
+            r = mix(mix(vload8(0, t), vload8(0, t + 1), frx), mix(vload8(0, t + sv), vload8(0, t + sv + 1), frx), fry);
+        } else {
+            // near the box's sides: taps clamped to the slice, 0 outside the box
+            float8 pu = (float)iu + frx + lane, fu;
+            float pv = iv + fry, fv;
+            int8 tu = tap8(pu, nu, &fu);
+            int tv = tap(pv, nv, &fv), su = nu > 1 ? 1 : 0, s2 = nv > 1 ? sv : 0;
+            float r0[8], r1[8];
+            for (int m = 0; m < 8; ++m) {
+                __global const float *t = rho + base + tu[m] + tv * sv;
+                r0[m] = mix(t[0], t[su], fu[m]);
+                r1[m] = mix(t[s2], t[s2 + su], fu[m]);
+            }
+            r = mix(vload8(0, r0), vload8(0, r1), fv);
+            int rows_in = pv >= -0.5f && pv <= nv - 0.5f;
+            r = select((float8)0.0f, r, (pu >= -0.5f) & (pu <= nu - 0.5f) & (int8)(rows_in ? -1 : 0));
+        }
+        float8 ext = shadow_extinction8(v, r, curve);
+        if (isteps[4 * j + 3]) e = ext;  // the first slice: half a step from the face
+        d += seg * 0.5f * (e + ext);
+        e = ext;
+        __global float *out = depths + (j - j0) * pw * ph + k * pw + i;
+        if (i >= 0 && i + 7 < pw) {
+            vstore8(d, 0, out);
+        } else {
+            for (int m = 0; m < 8; ++m)
+                if (i + m >= 0 && i + m < pw) out[m] = d[m];
+        }
     }
-    column_texel(COLUMN_ARGS, curve, i, k, 0);
+    vstore8(d, 0, sd);
+    vstore8(e, 1, sd);
 }
 
-// Each voxel of slice j reads its transmittance from the four rays around it: voxel
-// (u, v) lies between texels u, u + 1 and v, v + 1 of the bordered plane, with the upper
-// ones' weights 1 - frac (the same for every voxel), times the global buffer's value.
-// tgrid: the volume's transmittance grid (voxel (u, v) of the slice at isteps[j].z + u +
-// v * layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
+// Each voxel of slice j = j0 + get_global_id(2) reads its transmittance from the four rays
+// around it: voxel (u, v) lies between texels u, u + 1 and v, v + 1 of the bordered plane
+// (plane j - j0 of `depths`, as sweep_rays wrote it), with the upper ones' weights
+// 1 - frac (the same for every voxel), times the global buffer's value. tgrid: the
+// volume's transmittance grid (voxel (u, v) of the slice at isteps[j].z + u + v *
+// layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
+// 8 voxels of a row per work-item, by hand (23 -> 17 ms at 256^3); the depth buffer has
+// 8 floats past its last plane for the taps of a row's last group.
 INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
                                __global float *tgrid, __global const int *isteps,
-                               __global const float *fsteps, int j, int4 layout, float4 ea, float4 eu,
+                               __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
                                float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
                                float4 geu, float4 gev, int4 gres, int with_global) {
     __global const Volume *v = vols + vi;
-    int u = get_global_id(0), w = get_global_id(1), pw = layout.z + 2;
-    int i = (j & 1) * pw * (layout.w + 2) + w * pw + u;
+    int u = 8 * get_global_id(0), w = get_global_id(1), nu = layout.z, pw = nu + 2;
+    int j = j0 + get_global_id(2);
+    __global const float *t = depths + get_global_id(2) * pw * (layout.w + 2) + w * pw + u;
     float wu = 1.0f - fsteps[4 * j], wv = 1.0f - fsteps[4 * j + 1];
-    float depth = mix(mix(depths[i], depths[i + 1], wu), mix(depths[i + pw], depths[i + pw + 1], wu), wv);
-    float T = exp_neg(depth);
+    float8 depth = mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv);
+    float8 T = exp_neg8(depth);
+    __global float *out = tgrid + isteps[4 * j + 2] + u + w * layout.x;
     if (with_global) {
-        vec3 p = vadd(vmul(vxyz(ea), fsteps[4 * j + 3]), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
-        T *= gmap_read(gmap, lpos, gorigin, geu, gev, gres, affine(v->i2w, p));
+        for (int m = 0; m < 8; ++m) {
+            vec3 p = vadd(vmul(vxyz(ea), fsteps[4 * j + 3]), vadd(vmul(vxyz(eu), (float)(u + m)), vmul(vxyz(ev), (float)w)));
+            T[m] *= gmap_read(gmap, lpos, gorigin, geu, gev, gres, affine(v->i2w, p));
+        }
     }
-    tgrid[isteps[4 * j + 2] + u + w * layout.x] = T;
+    if (u + 8 <= nu) {
+        vstore8(T, 0, out);
+    } else {
+        for (int m = 0; m < nu - u; ++m) out[m] = T[m];
+    }
 }
 
 // The same for a point light at lidx (index space): the crossing point differs per voxel.
@@ -238,15 +264,14 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     if (owned) tgrid[t] = T;
 }
 
-__kernel void sweep_columns(COLUMN_PARAMS) { columns_interior(COLUMN_ARGS, 0); }
-__kernel void sweep_columns_curve(COLUMN_PARAMS) { columns_interior(COLUMN_ARGS, 1); }
-__kernel void sweep_columns_ring(COLUMN_PARAMS) { columns_ring(COLUMN_ARGS, 0); }
-__kernel void sweep_columns_ring_curve(COLUMN_PARAMS) { columns_ring(COLUMN_ARGS, 1); }
+#define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice
+__kernel void sweep_rays(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0); }
+__kernel void sweep_rays_curve(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1); }
 #define VOXELS_PARAMS __global const Volume *vols, int vi, __global const float *depths,                \
-        __global float *tgrid, __global const int *isteps, __global const float *fsteps, int j,          \
+        __global float *tgrid, __global const int *isteps, __global const float *fsteps, int j0,         \
         int4 layout, float4 ea, float4 eu, float4 ev, float4 lpos, __global const float *gmap,         \
         float4 gorigin, float4 geu, float4 gev, int4 gres
-#define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres
+#define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j0, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres
 __kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0); }
 __kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1); }
 __kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {

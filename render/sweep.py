@@ -14,6 +14,7 @@ from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes,
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
 SPARSE_OCCUPANCY = 0.5  # below this fraction of occupied bricks a volume is shaded brick by brick
+RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
 
 
 @dataclass
@@ -116,9 +117,7 @@ class LightSweep:
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
         self.k_slice = {curve: gpu.kernel("sweep.cl", f"sweep_slice_point{'_curve' if curve else ''}")
                         for curve in (False, True)}
-        self.k_columns = {curve: gpu.kernel("sweep.cl", f"sweep_columns{'_curve' if curve else ''}")
-                          for curve in (False, True)}
-        self.k_ring = {curve: gpu.kernel("sweep.cl", f"sweep_columns_ring{'_curve' if curve else ''}")
+        self.k_rays = {curve: gpu.kernel("sweep.cl", f"sweep_rays{'_curve' if curve else ''}")
                        for curve in (False, True)}
         self.k_voxels = {g: gpu.kernel("sweep.cl", f"sweep_voxels_directional{'_global' if g else ''}")
                          for g in (False, True)}
@@ -146,29 +145,35 @@ class LightSweep:
 
     def _columns(self, launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos, gargs,
                  use_global):
-        """A directional light's sweep along `axis` (sweep.cl, columns_directional): the
-        per-slice values go to the device once, so each launch changes only the slice."""
+        """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
+        followed through runs of slices, then the voxels of those slices read them; the
+        per-slice values go to the device once."""
         ub, vb = plane_axes(axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
+        pw, ph = nu + 2, nv + 2
         steps = column_steps(v, lidx, axis, len(ks))
-        isteps = np.array([[*c, k * layout[axis], j == 0] for j, (k, (c, f, s)) in enumerate(zip(ks, steps))], np.int32)
+        moved = np.cumsum([c for c, f, s in steps], axis=0)  # whole texels each ray has moved
+        isteps = np.array([[*m, k * layout[axis], j == 0] for j, (k, m) in enumerate(zip(ks, moved))], np.int32)
         fsteps = np.array([[*f, s, k] for k, (c, f, s) in zip(ks, steps)], np.float32)
         d_is, d_fs = self.gpu.to_device(isteps), self.gpu.to_device(fsteps)
-        plane = (nu + 2) * (nv + 2)
-        d_depths, d_exts = self._buffer("depths", 8 * plane), self._buffer("exts", 8 * plane)
+        # the lattice of rays: every ray that is on the bordered plane on some slice
+        a0, b0 = -moved.max(0)
+        width = round_up(pw - 1 - int(moved[:, 0].min()) - a0 + 1, 8)
+        height = ph - 1 - int(moved[:, 1].min()) - b0 + 1
+        run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
+        d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a last 8-voxel group reads past
+        d_state = self._buffer("ray_state", 8 * width * height)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
-        curve = v.material.attenuation.exponent != 1.0
-        k_cols, k_ring, k_vox = self.k_columns[curve], self.k_ring[curve], self.k_voxels[use_global]
+        k_rays = self.k_rays[v.material.attenuation.exponent != 1.0]
+        k_vox = self.k_voxels[use_global]
         e = np.eye(4, dtype=np.float32)
-        ring = (round_up(3 * (nu + 2) + 3 * (nv - 1), 64),)
         self._tables.append((d_is, d_fs))  # alive until the queue has run the sweep
-        for j in range(len(ks)):
-            cols = (d_records, np.int32(vi), d_r, d_depths, d_exts, d_is, d_fs, np.int32(j), lay)
-            if nu > 1 and nv > 1:
-                launch(k_cols, (nu - 1, nv - 1), self.gpu.rows((nu - 1, nv - 1)), *cols)
-            launch(k_ring, ring, (64,), *cols)
-            launch(k_vox, (nu, nv), self.gpu.rows((nu, nv)), d_records, np.int32(vi), d_depths, d_tg, d_is, d_fs,
-                   np.int32(j), lay, e[axis], e[ub], e[vb], lpos, *gargs)
+        for j0 in range(0, len(ks), run):
+            j1 = min(len(ks), j0 + run)
+            launch(k_rays, (width // 8, height), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
+                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32))
+            launch(k_vox, (-(-nu // 8), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
+                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, occ: np.ndarray):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
