@@ -3,6 +3,7 @@
 // Every volume a ray crosses is sampled at each step, so overlapping boxes sum their
 // extinction and source exactly and the result does not depend on volume order.
 #include "march.h"
+#include "shade.h"
 
 // Integrate one eye ray through the shaded grids: L = sum T * source * w(segment), with
 // the exact weight of a homogeneous segment, then the background behind.
@@ -117,24 +118,32 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // through base point (u0 + i du, v0 + k dv). The volume is cut into planes across the
 // principal axis, front to back, 4 planes a launch; on plane j that ray is at in-plane
 // point (Au + Bu i, Av + Bv k) (the perspective scales each plane about the eye), where it
-// takes the shaded grid (bilinear in the slice; `tri`: also between two slices, for planes
-// that are not at voxel centres) and composites under what is in front, as march_shaded
-// does. Per plane, from tables the host fills once per frame (render/composite.py,
+// takes the grid (bilinear in the slice; `tri`: also between two slices, for planes that
+// are not at voxel centres) and composites under what is in front, as march_shaded does.
+// Per plane, from tables the host fills once per frame (render/composite.py,
 // slice_plan): itab[4j..] = (voxel index of slice k_lo's (0, 0), step to slice k_lo + 1,
 // 0, 0); ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, 0, 0, 0). layout = (in-plane
 // voxel strides su, sv, sizes nu, nv). The ray's segment between planes has squared length
 // (world units, the same on every plane) q0.x + q0.y i + q0.z k + q1.x i^2 + q1.y i k +
-// q1.z k^2. acc: 4 planes of n pixels, the intermediate image's radiance r, g, b and
-// transmittance, updated in place (the host fills them with 0 and 1 first). A launch may
-// cover only the rows that can meet density on its plane (a global offset).
+// q1.z k^2. acc: planes of n pixels, the intermediate image's radiance r, g, b and
+// transmittance, updated in place (the host fills them with 0 and 1 first), then with
+// `shade` the light per ray (composite_ray_light). A launch may cover only the rows that
+// can meet density on its plane (a global offset).
+//
+// The grid: without `shade`, the sweep's shaded records (radiance r, g, b per unit
+// extinction, density) per voxel; with `shade` (RenderSettings.shading "ray"), the
+// transmittance toward the one directional light per voxel, the density coming from rho:
+// along an eye ray the phase function is constant, so the light's irradiance times albedo
+// times phase is found once per ray and each sample scatters ambient + that times T.
 //
 // Each work-item takes 8 neighbouring pixels of a row as float8: the taps are at positions
 // that vary per pixel, and with 16 gathers LLVM's cost model leaves the kernel scalar (3x
 // slower) if it is written per pixel.
-#define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict shaded, \
-        __global float *restrict acc, int n, __global const int *restrict itab,                          \
-        __global const float *restrict ftab, int j, int4 layout, float4 q0, float4 q1, float min_t
-#define SLICES_ARGS vols, vi, shaded, acc, n, itab, ftab, j, layout, q0, q1, min_t
+#define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict grid, \
+        __global const float *restrict rho, __global float *restrict acc, int n,                       \
+        __global const int *restrict itab, __global const float *restrict ftab, int j, int4 layout,    \
+        float4 q0, float4 q1, float min_t, float4 ambient
+#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, j, layout, q0, q1, min_t, ambient
 
 // m[t + off] for the 8 lanes of index vector t.
 #define GATHER8(m, t, off)                                                                     \
@@ -143,15 +152,21 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // Lane l's record (radiance r, g, b per unit extinction, density) bilinear in the slice at
 // float offset o from its lower taps: each tap one 16-byte load (14 % faster than gathering
 // the 4 channels of 8 lanes one float at a time); `tri`: also between two slices.
-#define LANE_REC(l, o) mix(mix(vload4(0, shaded + t.s##l + (o)), vload4(0, shaded + t.s##l + (o) + tu), fu.s##l), \
-                           mix(vload4(0, shaded + t.s##l + (o) + tv), vload4(0, shaded + t.s##l + (o) + tv + tu), fu.s##l), fv)
+#define LANE_REC(l, o) mix(mix(vload4(0, grid + t.s##l + (o)), vload4(0, grid + t.s##l + (o) + tu), fu.s##l), \
+                           mix(vload4(0, grid + t.s##l + (o) + tv), vload4(0, grid + t.s##l + (o) + tv + tu), fu.s##l), fv)
 #define LANE_PLANE(l) (tri ? mix(LANE_REC(l, 0), LANE_REC(l, tz), fz) : LANE_REC(l, 0))
+// The same for one float per voxel, 8 lanes at once (gathers).
+#define TAPS8(m, o) mix(mix(GATHER8(m, t, o), GATHER8(m, t, (o) + tu), fu), \
+                        mix(GATHER8(m, t, (o) + tv), GATHER8(m, t, (o) + tv + tu), fu), fv)
+#define PLANE8(m) (tri ? mix(TAPS8(m, 0), TAPS8(m, tz), fz) : TAPS8(m, 0))
 
-// Plane j's samples of the 8 rays of row k, columns fi, composited under (L, T).
-INLINE void plane_sample(__global const Volume *v, __global const float *restrict shaded,
-                         __global const int *restrict itab, __global const float *restrict ftab, int j,
-                         int4 layout, float8 fi, int k, float8 ds, float min_t, int tri, float8 *T,
-                         float8 *Lr, float8 *Lg, float8 *Lb) {
+// Plane j's samples of the 8 rays of row k, columns fi, composited under (L, T); with
+// `shade`, C = the light per ray (irradiance times albedo times phase, r, g, b).
+INLINE void plane_sample(__global const Volume *v, __global const float *restrict grid,
+                         __global const float *restrict rho_grid, __global const int *restrict itab,
+                         __global const float *restrict ftab, int j, int4 layout, float8 fi, int k, float8 ds,
+                         float min_t, int tri, int shade, float4 ambient, float8 Cr, float8 Cg, float8 Cb,
+                         float8 *T, float8 *Lr, float8 *Lg, float8 *Lb) {
     int nu = layout.z, nv = layout.w;
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
@@ -163,14 +178,25 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     float fv;
     int8 iu = tap8(pu, nu, &fu);
     int iv = tap(pv, nv, &fv);
-    int8 t = 4 * (itab[4 * j] + iu * layout.x + iv * layout.y);
-    int tu = nu > 1 ? 4 * layout.x : 0, tv = nv > 1 ? 4 * layout.y : 0, tz = 4 * itab[4 * j + 1];
-    float4 r0 = LANE_PLANE(0), r1 = LANE_PLANE(1), r2 = LANE_PLANE(2), r3 = LANE_PLANE(3);
-    float4 r4 = LANE_PLANE(4), r5 = LANE_PLANE(5), r6 = LANE_PLANE(6), r7 = LANE_PLANE(7);
-    float8 sr = (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
-    float8 sg = (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
-    float8 sb = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
-    float8 rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
+    int c = shade ? 1 : 4;  // floats per voxel
+    int8 t = c * (itab[4 * j] + iu * layout.x + iv * layout.y);
+    int tu = nu > 1 ? c * layout.x : 0, tv = nv > 1 ? c * layout.y : 0, tz = c * itab[4 * j + 1];
+    float8 sr, sg, sb, rho;
+    if (shade) {
+        vec3 a = ambient_scatter(v, ambient);
+        float8 Tl = PLANE8(grid);
+        rho = PLANE8(rho_grid);
+        sr = a.x + Cr * Tl;
+        sg = a.y + Cg * Tl;
+        sb = a.z + Cb * Tl;
+    } else {
+        float4 r0 = LANE_PLANE(0), r1 = LANE_PLANE(1), r2 = LANE_PLANE(2), r3 = LANE_PLANE(3);
+        float4 r4 = LANE_PLANE(4), r5 = LANE_PLANE(5), r6 = LANE_PLANE(6), r7 = LANE_PLANE(7);
+        sr = (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
+        sg = (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
+        sb = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+        rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
+    }
     float8 kx = v->sigma_t * rho;
     float8 ext = in * eye_extinction(v, 1.0f) * rho;  // linear in density
     float8 tau = ext * ds, tr = exp_neg8(tau);
@@ -187,7 +213,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
 // box): the intermediate image is read and written once per 4 planes (256 planes of the
 // benchmark's 256^3 grid: 67 ms one a launch, 56 two, 54 four).
 #define PLANES_PER_LAUNCH 4  // render/composite.py
-INLINE void composite_plane(SLICES_PARAMS, int tri) {
+INLINE void composite_plane(SLICES_PARAMS, int tri, int shade) {
     __global const Volume *v = vols + vi;
     int i0 = 8 * get_global_id(0), k = get_global_id(1), w = 8 * get_global_size(0);
     float8 fi = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f) + (float)i0;
@@ -195,18 +221,45 @@ INLINE void composite_plane(SLICES_PARAMS, int tri) {
     float8 ds = sqrt(q0.x + fi * (q0.y + fi * q1.x + fk * q1.y) + fk * (q0.z + fk * q1.z));
     int p = k * w + i0;
     float8 Lr = vload8(0, acc + p), Lg = vload8(0, acc + p + n), Lb = vload8(0, acc + p + 2 * n);
-    float8 T = vload8(0, acc + p + 3 * n);
+    float8 T = vload8(0, acc + p + 3 * n), Cr = 0.0f, Cg = 0.0f, Cb = 0.0f;
+    if (shade) {
+        Cr = vload8(0, acc + p + 4 * n);
+        Cg = vload8(0, acc + p + 5 * n);
+        Cb = vload8(0, acc + p + 6 * n);
+    }
 #pragma unroll
     for (int q = 0; q < PLANES_PER_LAUNCH; ++q)
-        plane_sample(v, shaded, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, &T, &Lr, &Lg, &Lb);
+        plane_sample(v, grid, rho, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, shade, ambient, Cr, Cg, Cb,
+                     &T, &Lr, &Lg, &Lb);
     vstore8(Lr, 0, acc + p);
     vstore8(Lg, 0, acc + p + n);
     vstore8(Lb, 0, acc + p + 2 * n);
     vstore8(T, 0, acc + p + 3 * n);
 }
 
-__kernel void composite_plane_bilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 0); }
-__kernel void composite_plane_trilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 1); }
+__kernel void composite_plane_bilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 0, 0); }
+__kernel void composite_plane_trilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 1, 0); }
+__kernel void composite_plane_bilinear_shade(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 0, 1); }
+__kernel void composite_plane_trilinear_shade(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 1, 1); }
+
+// The eye ray of intermediate pixel (i, k) (as composite_plane and warp_slices: from the
+// eye through base point (u0 + i du, v0 + k dv), in index space eye = (e_u, e_v, e_a),
+// texel = (u0, du, v0, dv), axes = (principal, u, v)) and the light it scatters toward the
+// eye per unit extinction and transmittance: irradiance times albedo times the phase at
+// the angle between the light (lpos: direction it travels, lpow: irradiance) and the
+// ray's way back to the eye. Written to planes 4, 5, 6 of acc (n pixels, row length w).
+__kernel void composite_ray_light(__global const Volume *vols, int vi, __global float *acc, int n, int w,
+                                  float4 eye, float4 texel, int4 axes, float base, float4 lpos, float4 lpow) {
+    __global const Volume *v = vols + vi;
+    int i = get_global_id(0), k = get_global_id(1);
+    float du = texel.x + i * texel.y - eye.x, dv = texel.z + k * texel.w - eye.y, da = base - eye.z;
+    vec3 to_eye = vmul(vnorm(lin3(v->i2w, compose(axes.x, da, du, dv))), -1.0f);
+    float c = phase_eval(v, vdot(vxyz(lpos), to_eye));
+    int p = k * w + i;
+    acc[p + 4 * n] = c * v->albedo[0] * lpow.x;
+    acc[p + 5 * n] = c * v->albedo[1] * lpow.y;
+    acc[p + 6 * n] = c * v->albedo[2] * lpow.z;
+}
 
 // The warp of the shear-warp factorisation: output pixel (x, y)'s ray meets the base plane
 // (coordinate `base` along principal axis axes.x, in-plane axes axes.y, axes.z) at a

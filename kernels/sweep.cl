@@ -18,12 +18,6 @@
 #include "common.h"
 #include "shade.h"
 
-// Continuous index point from (slice k along axis a, in-plane u, v along the other two
-// axes in x, y, z order: work-item dimension 0 then walks the smallest stride in memory).
-INLINE vec3 compose(int a, float k, float u, float v) {
-    return a == 0 ? v3(k, u, v) : (a == 1 ? v3(u, k, v) : v3(u, v, k));
-}
-
 INLINE float in_u(int a, vec3 p) { return a == 0 ? p.y : p.x; }
 INLINE float in_v(int a, vec3 p) { return a == 2 ? p.y : p.z; }
 

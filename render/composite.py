@@ -192,14 +192,32 @@ def composite_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan |
     return plan
 
 
+def ray_shading(packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None) -> bool:
+    """Whether settings.shading lights the samples in the slice compositor ("ray"): then
+    the light sweep leaves its transmittance grid and skips the shading pass (67 of the
+    sweep's 118 ms at 256^3), and the compositor applies the light's irradiance, albedo and
+    phase once per eye ray. That needs the phase constant along a ray: one directional
+    light (the slice plan already means one volume), no surface terms (their normals vary
+    per sample)."""
+    lights = packed.lights
+    fits = (plan is not None and len(lights) == 1 and lights[0, 0, 3] == 0
+            and not any(v.material.Kd > 0 or v.material.Ks > 0 for v in packed.scene.volumes))
+    if settings.shading == "ray" and not fits:
+        raise ValueError("shading = 'ray' needs slice compositing, one directional light and no surface "
+                         "terms (Kd = Ks = 0); use 'auto' or 'voxel'")
+    return fits and settings.shading != "voxel"
+
+
 class Compositor:
     def __init__(self, gpu):
         self.gpu = gpu
         self.k_composite = gpu.kernel("composite.cl", "composite")
         self.k_warp = gpu.kernel("composite.cl", "warp")
         self.k_occ_x, self.k_occ_y, self.k_occ_z = (gpu.kernel("composite.cl", f"occupancy_{a}") for a in "xyz")
-        self.k_plane = {tri: gpu.kernel("composite.cl", f"composite_plane_{'trilinear' if tri else 'bilinear'}")
-                        for tri in (False, True)}
+        self.k_plane = {(tri, shade): gpu.kernel("composite.cl", f"composite_plane_{'trilinear' if tri else 'bilinear'}"
+                                                                  f"{'_shade' if shade else ''}")
+                        for tri in (False, True) for shade in (False, True)}
+        self.k_ray_light = gpu.kernel("composite.cl", "composite_ray_light")
         self.k_warp_slices = gpu.kernel("composite.cl", "warp_slices")
 
     def occupancy(self, packed: PackedScene, d_records, d_rho):
@@ -216,15 +234,18 @@ class Compositor:
             self.k_occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
         return d_occ
 
-    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, occ, d_shaded):
-        """Returns ((height, width, 4) float32 premultiplied RGBA, info: the way and the
-        composite's (w, h))."""
-        plan = composite_plan(packed, settings)
+    def run(self, packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None, d_records, d_occ, occ,
+            d_grid, d_rho, ray_shaded: bool):
+        """Composite by slices along `plan` (composite_plan) or by rays (None). d_grid: the
+        shaded records (LightSweep.run), or if `ray_shaded` (ray_shading) the transmittance
+        toward the light, d_rho then giving the density. Returns ((height, width, 4)
+        float32 premultiplied RGBA, info: the way and the composite's (w, h))."""
         if plan is None:
-            rgba, size = self._rays(packed, settings, d_records, d_occ, d_shaded)
+            rgba, size = self._rays(packed, settings, d_records, d_occ, d_grid)
         else:
-            rgba, size = self._slices(packed, settings, plan, d_records, occ, d_shaded)
-        return rgba, {"composite": "rays" if plan is None else "slices", "composite_resolution": list(size)}
+            rgba, size = self._slices(packed, settings, plan, d_records, occ, d_grid, d_rho, ray_shaded)
+        return rgba, {"composite": "rays" if plan is None else "slices", "composite_resolution": list(size),
+                      "shading": "ray" if ray_shaded else "voxel"}
 
     def _rays(self, packed, settings, d_records, d_occ, d_shaded):
         gpu, q = self.gpu, self.gpu.queue
@@ -245,15 +266,21 @@ class Compositor:
                     np.int32(h), d_out, np.int32(W), np.int32(H))
         return gpu.to_host(d_out, (H, W, 4)), (w, h)
 
-    def _slices(self, packed, settings, plan, d_records, occ, d_shaded):
+    def _slices(self, packed, settings, plan, d_records, occ, d_grid, d_rho, ray_shaded):
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         w, h = plan.size
         bricks = tuple(int(x) for x in packed.records[0]["occ"][::-1])   # (nbz, nby, nbx)
         rows = plan.rows(occ[:int(packed.occ_offsets[1])].reshape(bricks))
-        d_acc = gpu.kept("composite.acc", 16 * w * h)
+        d_acc = gpu.kept("composite.acc", 4 * (7 if ray_shaded else 4) * w * h)
         cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
         cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance
+        eye, texel = np.array([*plan.eye, 0], np.float32), plan.texel.astype(np.float32)
+        axes = np.array([plan.axis, plan.ub, plan.vb, 0], np.int32)
+        if ray_shaded:  # the light each ray scatters, planes 4-6
+            (lpos, lpow), = packed.lights
+            self.k_ray_light(q, (w, h), gpu.rows((w, 1)), d_records, np.int32(0), d_acc, np.int32(w * h), np.int32(w),
+                             eye, texel, axes, np.float32(plan.base), lpos, lpow)
         # PLANES_PER_LAUNCH planes a launch (kernels/composite.cl, composite_plane), the
         # tables padded with planes whose samples all lie outside the box
         pad = PLANES_PER_LAUNCH - 1
@@ -261,23 +288,22 @@ class Compositor:
         d_itab = gpu.to_device(np.concatenate([plan.itab, np.zeros((pad, 4), np.int32)]))
         d_ftab = gpu.to_device(np.concatenate([plan.ftab, outside]))
         launch = Launcher(q)
-        kernel, w8 = self.k_plane[plan.trilinear], w // 8
+        kernel, w8 = self.k_plane[(plan.trilinear, ray_shaded)], w // 8
         for j in range(0, len(rows), PLANES_PER_LAUNCH):
             group = rows[j:j + PLANES_PER_LAUNCH]
             live = group[group[:, 1] > group[:, 0]]
             if len(live):  # the same work-group size for every launch: one compiled kernel
                 k0, k1 = int(live[:, 0].min()), int(live[:, 1].max())
-                launch(kernel, (w8, k1 - k0), gpu.rows((w8, 1)), d_records, np.int32(0), d_shaded, d_acc,
+                launch(kernel, (w8, k1 - k0), gpu.rows((w8, 1)), d_records, np.int32(0), d_grid, d_rho, d_acc,
                        np.int32(w * h), d_itab, d_ftab, np.int32(j), plan.layout, plan.q0, plan.q1,
-                       np.float32(settings.min_transmittance), offset=(0, k0))
+                       np.float32(settings.min_transmittance), packed.ambient, offset=(0, k0))
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
         d_out = gpu.kept("composite.out", 16 * W * H)
         gx = -(-W // 8)
         self.k_warp_slices(q, (gx, H), gpu.rows((gx, 1)), d_records, np.int32(0), d_acc, np.int32(w), np.int32(h),
-                           c[1], c[2], c[3], np.array([*plan.eye, 0], np.float32), plan.texel.astype(np.float32),
-                           np.array([plan.axis, plan.ub, plan.vb, 0], np.int32), np.float32(plan.base),
-                           packed.background, d_out, np.int32(W))
+                           c[1], c[2], c[3], eye, texel, axes, np.float32(plan.base), packed.background, d_out,
+                           np.int32(W))
         rgba = gpu.to_host(d_out, (H, W, 4))
         del d_itab, d_ftab  # to_host waited for the queue
         return rgba, (w, h)

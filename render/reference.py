@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .composite import SlicePlan, composite_plan, composite_resolution
+from .composite import SlicePlan, composite_plan, composite_resolution, ray_shading
 from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .raytrace import all_pixels
 from .settings import RenderSettings
@@ -253,9 +253,11 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
         T_all[sel[:, 2], sel[:, 1], sel[:, 0]] = T[mine]
 
 
-def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
+def sweep_reference(packed: PackedScene, shade: bool = True) -> list[np.ndarray]:
     """Shaded grids, one (nz, ny, nx, 4) float64 per volume: radiance scattered toward the
-    eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl)."""
+    eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl).
+    shade=False (one light): the grids of transmittance toward it and density instead,
+    (nz, ny, nx, 2), what the compositor shades per ray (RenderSettings.shading "ray")."""
     scene = packed.scene
     vols = scene.volumes
     eye = scene.camera.position
@@ -283,6 +285,9 @@ def sweep_reference(packed: PackedScene) -> list[np.ndarray]:
                 sweep(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all)
             if use_global and v.material.occludes:
                 _writeback(v, T_all, gmap, gm, lpos)
+            if not shade:
+                shaded[vi] = np.stack([T_all, rho], -1)
+                continue
             # the shading pass over the grid (sweep.cl: shade_grid)
             p = np.moveaxis(np.indices(rho.shape)[::-1], 0, -1).astype(float)  # (x, y, z) per voxel
             x = affine(i2w, p)
@@ -348,10 +353,12 @@ def occupancy_reference(vol) -> np.ndarray:
 
 
 def composite_slices_reference(packed: PackedScene, settings: RenderSettings, plan: SlicePlan,
-                               shaded: list[np.ndarray]) -> np.ndarray:
+                               grids: list[np.ndarray], ray_shaded: bool = False) -> np.ndarray:
     """(height, width, 4) premultiplied RGBA by shear-warp (composite_plane, warp_slices):
-    every intermediate pixel's ray sampled (trilinear) where it crosses each plane."""
-    vol, grid = packed.scene.volumes[0], shaded[0]
+    every intermediate pixel's ray sampled (trilinear) where it crosses each plane. grids:
+    sweep_reference's, shaded, or with ray_shaded transmittance and density (the
+    light scattered once per ray, composite_ray_light)."""
+    vol, grid = packed.scene.volumes[0], grids[0]
     w, h = plan.size
     k, i = np.mgrid[0:h, 0:w].astype(np.float64)
     u0, du, v0, dv = plan.texel
@@ -361,9 +368,15 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
     r = np.zeros((h, w, 3))
     r[..., ub], r[..., vb], r[..., a] = u0 + i * du - eu, v0 + k * dv - ev, plan.base - ea
     hstep = vol.dims[a] / len(plan.positions)
-    ds = np.linalg.norm(r @ vol.index_to_world()[:, :3].T, axis=-1) * hstep / abs(plan.base - ea)
+    world = r @ vol.index_to_world()[:, :3].T
+    ds = np.linalg.norm(world, axis=-1) * hstep / abs(plan.base - ea)
     L, T = np.zeros((h, w, 3)), np.ones((h, w))
     m = vol.material
+    if ray_shaded:
+        (lpos, lpow), = packed.lights.astype(np.float64)
+        to_eye = -world / np.linalg.norm(world, axis=-1, keepdims=True)
+        light = m.phase((to_eye * lpos[:3]).sum(-1))[..., None] * m.albedo * lpow[:3]
+        ambient = m.albedo * packed.ambient[:3].astype(np.float64)
     for pos in plan.positions:
         p = np.array([0.0, 0.0, 0.0]) + r * ((pos - ea) / (plan.base - ea))
         p[..., ub] += eu
@@ -371,8 +384,9 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
         p[..., a] = pos
         ins = inside_box(p, vol.dims) & (T > settings.min_transmittance)  # as the ray march stops
         g = sample_grid(grid, p)
-        rho = np.where(ins, g[..., 3], 0.0)
-        src = rho[..., None] * (m.sigma_t * g[..., :3] + m.emission)
+        rho = np.where(ins, g[..., -1], 0.0)
+        scattered = ambient + light * g[..., :1] if ray_shaded else g[..., :3]
+        src = rho[..., None] * (m.sigma_t * scattered + m.emission)
         tau = eye_extinction(vol, rho) * ds
         L += (T * ds * segment_weight(tau))[..., None] * src
         T = T * np.exp(-tau)
@@ -391,12 +405,13 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
     return out.reshape(cam.height, cam.width, 4)
 
 
-def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: list[np.ndarray]) -> np.ndarray:
-    """(height, width, 4) premultiplied RGBA from the shaded grids (Compositor.run), the
-    way settings.composite chooses."""
+def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: list[np.ndarray],
+                        ray_shaded: bool = False) -> np.ndarray:
+    """(height, width, 4) premultiplied RGBA from sweep_reference's grids (Compositor.run),
+    the way settings.composite chooses; `ray_shaded` as composite_slices_reference's."""
     plan = composite_plan(packed, settings)
     if plan is not None:
-        return composite_slices_reference(packed, settings, plan, shaded)
+        return composite_slices_reference(packed, settings, plan, shaded, ray_shaded)
     scene = packed.scene
     cam = scene.camera
     W, H = cam.width, cam.height
@@ -424,7 +439,8 @@ def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: l
 
 
 def zbuffer_reference(packed: PackedScene, settings: RenderSettings) -> np.ndarray:
-    return composite_reference(packed, settings, sweep_reference(packed))
+    ray_shaded = ray_shading(packed, settings, composite_plan(packed, settings))
+    return composite_reference(packed, settings, sweep_reference(packed, shade=not ray_shaded), ray_shaded)
 
 
 def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_step: float) -> np.ndarray:

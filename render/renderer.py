@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 
-from .composite import Compositor
+from .composite import Compositor, composite_plan, ray_shading
 from .context import GPU
 from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
 from .raytrace import RayTracer
@@ -75,12 +75,15 @@ class Renderer:
     def _zbuffer(self, packed, settings, buffers, pixels, timings):
         d_records, d_rho, d_occ, occ = buffers
         t = time.perf_counter()
+        plan = composite_plan(packed, settings)
+        ray_shaded = ray_shading(packed, settings, plan)
         d_shaded = self.gpu.kept("shaded", 16 * (packed.nvox + 1))  # one scratch record past the grids
-        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, occ)
+        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, occ, shade=not ray_shaded)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t
         t = time.perf_counter()
-        rgba, info = self.compositor.run(packed, settings, d_records, d_occ, occ, d_shaded)
+        d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded
+        rgba, info = self.compositor.run(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)
         timings["composite"] = time.perf_counter() - t
         return rgba, info
 

@@ -7,6 +7,7 @@ import numpy as np
 
 METHODS = ("zbuffer", "raytrace")
 COMPOSITES = ("auto", "slices", "rays")
+SHADINGS = ("auto", "voxel", "ray")
 
 
 @dataclass
@@ -22,6 +23,11 @@ class RenderSettings:
     composite : how "zbuffer" composites toward the camera (render/composite.py): "slices"
         (shear-warp, plane by plane: one volume seen from outside), "rays" (an eye ray per
         composite pixel: any scene), or "auto", "slices" where it applies.
+    shading : where "zbuffer" turns the light sweep's transmittance into scattered light:
+        "voxel" (a pass over the grid after each light's sweep: any lights and materials),
+        "ray" (in the slice compositor, the phase function once per eye ray: one volume
+        composited by slices under one directional light, no surface terms), or "auto",
+        "ray" where it applies. The same light either way, up to interpolation.
     """
 
     method: str = "zbuffer"
@@ -30,12 +36,15 @@ class RenderSettings:
     pixels_per_voxel: float = 1.0
     min_transmittance: float = 1e-4
     composite: str = "auto"
+    shading: str = "auto"
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"'method' must be one of {list(METHODS)}, got {self.method!r}")
         if self.composite not in COMPOSITES:
             raise ValueError(f"'composite' must be one of {list(COMPOSITES)}, got {self.composite!r}")
+        if self.shading not in SHADINGS:
+            raise ValueError(f"'shading' must be one of {list(SHADINGS)}, got {self.shading!r}")
         for name in ("step", "shadow_step"):
             v = getattr(self, name)
             if not (np.isfinite(v) and 0 < v <= 4):

@@ -175,11 +175,18 @@ class LightSweep:
             launch(k_vox, (-(-nu // 8), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
                    d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs)
 
-    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, occ: np.ndarray):
+    def transmittance(self, packed: PackedScene):
+        """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
+        (with run(shade=False): of the one volume toward the one light)."""
+        return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes))
+
+    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, occ: np.ndarray,
+            shade: bool = True):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
         camera position (the view direction of each voxel). occ : (total bricks,) uint8, the
-        volumes' occupancy (Compositor.occupancy)."""
+        volumes' occupancy (Compositor.occupancy). shade=False: sweep only, no shading pass
+        (RenderSettings.shading "ray": the compositor lights the samples), d_shaded untouched."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         launch = Launcher(q)
@@ -194,6 +201,7 @@ class LightSweep:
         # clears nothing after its first frame).
         layout = (d_shaded, tuple((int(o), tuple(v.dims)) for o, v in zip(packed.offsets, vols)))
         known = self._zero_bricks if self._zero_layout == layout else None
+        kept_state = self._zero_layout, self._zero_bricks
         self._zero_layout = None  # until this sweep is enqueued whole
         if len(packed.lights) == 0:
             for vi, v in enumerate(vols):
@@ -207,7 +215,7 @@ class LightSweep:
                     for b, c in [plane_axes(a)])
         planes = [self._buffer(f"plane{i}", 4 * plane) for i in range(4)]
         nbytes = 4 * max(int(np.prod(v.shape)) for v in vols)  # a grid of the largest volume
-        d_t = self._buffer("transmittance", nbytes)
+        d_t = self.transmittance(packed)
         rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
         scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
@@ -216,7 +224,7 @@ class LightSweep:
         # 20 % occupied bricks. A brick-shaped launch costs more per voxel than rows, so a
         # dense volume is shaded whole.
         sparse = {}  # volume -> (its occupied bricks' list on the device, their count)
-        for vi, (a, b) in enumerate(zip(packed.occ_offsets[:-1], packed.occ_offsets[1:])):
+        for vi, (a, b) in enumerate(zip(packed.occ_offsets[:-1], packed.occ_offsets[1:]) if shade else []):
             flags = occ[a:b] != 0
             if flags.mean() >= SPARSE_OCCUPANCY:
                 continue
@@ -288,11 +296,16 @@ class LightSweep:
                     w, h, faces = (int(x) for x in gm.res[:3])
                     launch(self.k_writeback, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
                            d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
-                shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
+                if not shade:
+                    continue
+                k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
                 if vi not in sparse:
-                    launch(shade, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                    launch(k_shade, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
                            d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
                 elif sparse[vi][1]:
-                    launch(shade, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                    launch(k_shade, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
                            sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
-        self._zero_layout, self._zero_bricks = layout, occ == 0
+        if shade:
+            self._zero_layout, self._zero_bricks = layout, occ == 0
+        else:  # the records are as the last shading pass left them
+            self._zero_layout, self._zero_bricks = kept_state

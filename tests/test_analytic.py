@@ -11,11 +11,13 @@ from .tolerances import (HOMOGENEOUS_EXACT_RTOL, HOMOGENEOUS_SLICES_RTOL, RAYTRA
                          SLAB_SINGLE_SCATTER_RTOL)
 
 # zbuffer composites by slices (shear-warp) by default for one volume; both ways are
-# held to the closed forms (slices within HOMOGENEOUS_SLICES_RTOL, for the warp).
-SETTINGS = {"zbuffer-slices": dict(method="zbuffer", composite="slices"),
+# held to the closed forms (slices within HOMOGENEOUS_SLICES_RTOL, for the warp). Under one
+# directional light the slice compositor can also do the shading (RenderSettings.shading).
+SETTINGS = {"zbuffer-slices": dict(method="zbuffer", composite="slices", shading="voxel"),
             "zbuffer-rays": dict(method="zbuffer", composite="rays"),
-            "raytrace": dict(method="raytrace")}
-METHODS = list(SETTINGS)
+            "raytrace": dict(method="raytrace"),
+            "zbuffer-slices-ray-shading": dict(method="zbuffer", composite="slices", shading="ray")}
+METHODS = [m for m in SETTINGS if m != "zbuffer-slices-ray-shading"]
 
 
 def settings_for(method, **kw):
@@ -23,7 +25,7 @@ def settings_for(method, **kw):
 
 
 def exact_rtol(method):
-    return HOMOGENEOUS_SLICES_RTOL if method == "zbuffer-slices" else HOMOGENEOUS_EXACT_RTOL
+    return HOMOGENEOUS_SLICES_RTOL if method.startswith("zbuffer-slices") else HOMOGENEOUS_EXACT_RTOL
 
 
 def slab_scene(sigma_t, depth, material=None, lights=(), n=(8, 8, 32), background=(0, 0, 0)):
@@ -49,7 +51,7 @@ def test_slab_transmittance(renderer, method, sigma_t, depth):
     np.testing.assert_allclose(centre(f)[:3], T * bg, rtol=exact_rtol(method))
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", SETTINGS)
 @pytest.mark.parametrize("phase", [{"type": "isotropic"}, {"type": "hg", "g": 0.6}, {"type": "rayleigh"}])
 def test_slab_single_scatter_lit_from_behind_camera(renderer, method, phase):
     # light travels +z like the eye ray; at depth t both paths have length t, so

@@ -103,7 +103,8 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     data = copy.deepcopy(BASE)
     data["camera"].update(up=[1.0, 0.0, 0.0], fov_y=45.0)
     data["render"] = {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "pixels_per_voxel": 0.0,
-                      "min_transmittance": 0.01, "composite": "rays", "background": [0.1, 0.2, 0.3]}
+                      "min_transmittance": 0.01, "composite": "rays", "shading": "voxel",
+                      "background": [0.1, 0.2, 0.3]}
     data["output"] = {"path": "frames/x.##.exr", "png": True, "dtype": "float", "overwrite": True,
                       "exposure": -1.5}
     data["animation"] = {"frames": [3, 5], "fps": 12.0}
@@ -116,7 +117,8 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     config = load_config(write_config(tmp_path, data))
     scene, settings = config.scene(4)
     assert settings.as_dict() == {"method": "raytrace", "step": 0.5, "shadow_step": 2.0,
-                                  "pixels_per_voxel": 0.0, "min_transmittance": 0.01, "composite": "rays"}
+                                  "pixels_per_voxel": 0.0, "min_transmittance": 0.01, "composite": "rays",
+                                  "shading": "voxel"}
     np.testing.assert_array_equal(scene.background, [0.1, 0.2, 0.3])
     assert scene.camera.fov_y == 45.0 and (scene.camera.width, scene.camera.height) == (16, 12)
     np.testing.assert_array_equal(scene.camera.up, [1, 0, 0])
@@ -305,6 +307,7 @@ ERRORS = {
     "unknown volume type": (_set(("volumes", 0, "type"), "smoke"), ["[[volumes]] #1 'type'", "'smoke'", "grid"]),
     "unknown light type": (_set(("lights", 0, "type"), "spot"), ["[[lights]] #1 'type'", "'spot'", "directional"]),
     "bad method": (_set(("render",), {"method": "path"}), ["[render] 'method'", "zbuffer", "'path'"]),
+    "bad shading": (_set(("render",), {"shading": "pixel"}), ["[render] 'shading'", "voxel", "'pixel'"]),
     "bad step": (_set(("render",), {"step": 0.0}), ["[render] 'step'"]),
     "negative background": (_set(("render",), {"background": -1.0}), ["[render] 'background'"]),
     "zero light direction": (_set(("lights", 0, "direction"), [0.0, 0.0, 0.0]), ["[[lights]] #1 'direction'"]),

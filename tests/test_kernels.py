@@ -5,10 +5,11 @@ import pytest
 from skyfire.render import (AmbientLight, Attenuation, Camera, DirectionalLight, Material, PointLight,
                             RenderSettings, Scene, Volume)
 from skyfire.render import reference as ref
+from skyfire.render.metrics import relative_rms as rrms
 from skyfire.render.gpu_scene import pack_scene
 
 from .conftest import smooth_density
-from .tolerances import KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL
+from .tolerances import KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL, SHADING_PER_RAY_VS_VOXEL_RRMS
 
 CAM = Camera([0.5, 0.3, -5], [0, 0, 0], fov_y=35, width=23, height=19)
 
@@ -109,16 +110,34 @@ GRAZING = Camera([0.1, 0.0, -0.82], [0, 0, 0], fov_y=100, width=9, height=7)
 
 @pytest.mark.parametrize("view", SLICE_VIEWS)
 @pytest.mark.parametrize("vol,settings", [
-    (cloud, RenderSettings(composite="slices")),
-    (tilted, RenderSettings(composite="slices", step=0.7, pixels_per_voxel=1.7)),
-    (sparse, RenderSettings(composite="slices")),  # most rows and planes skipped as empty
+    (cloud, dict(composite="slices")),
+    (tilted, dict(composite="slices", step=0.7, pixels_per_voxel=1.7)),
+    (sparse, dict(composite="slices")),  # most rows and planes skipped as empty
 ], ids=["cloud-step1", "rotated-step0.7", "sparse"])
-def test_slices_match_reference(renderer, view, vol, settings):
-    scene = Scene(SLICE_VIEWS[view], [vol()], [SUN, LAMP], background=[0.05, 0.1, 0.2])
+@pytest.mark.parametrize("lights,shading", [([SUN, LAMP], "voxel"), ([SUN, AmbientLight([0.2, 0.1, 0.1])], "ray")],
+                         ids=["sun-lamp", "sun-shaded-per-ray"])
+def test_slices_match_reference(renderer, view, vol, settings, lights, shading):
+    scene = Scene(SLICE_VIEWS[view], [vol()], lights, background=[0.05, 0.1, 0.2])
+    settings = RenderSettings(**settings, shading=shading)
     f = renderer.render(scene, settings)
+    assert f.metadata["shading"] == shading
     expected = ref.zbuffer_reference(pack_scene(scene), settings)
     assert np.abs(expected[..., 3]).max() > 0.5
     close(f.rgba, expected)
+
+
+@pytest.mark.parametrize("material", [dict(phase=MIX), dict(attenuation=Attenuation(scale=0.5, exponent=0.7)),
+                                      dict(emission=[0.4, 0.2, 0.1], albedo=[0.5, 0.9, 0.7])],
+                         ids=["mixed-phase", "attenuation-curve", "emission"])
+def test_shading_per_ray_matches_reference_and_the_shading_pass(renderer, material):
+    # the same light as shading every voxel, up to where the phase is taken (each voxel's
+    # view direction interpolated, or each ray's exactly)
+    # looking up into the light: the phase's forward peak changes fastest with direction
+    scene = Scene(SLICE_VIEWS["from-y"], [cloud(**material)], [SUN], background=[0.05, 0.1, 0.2])
+    per_ray = renderer.render(scene, RenderSettings(shading="ray"))
+    close(per_ray.rgba, ref.zbuffer_reference(pack_scene(scene), RenderSettings(shading="ray")))
+    per_voxel = renderer.render(scene, RenderSettings(shading="voxel")).rgba
+    assert rrms(per_ray.rgba, per_voxel) < SHADING_PER_RAY_VS_VOXEL_RRMS
 
 
 def test_sparse_records_follow_the_density_from_frame_to_frame(renderer):
@@ -143,6 +162,17 @@ def test_occupancy_matches_reference(renderer, vol):
         expected = ref.occupancy_reference(v)
         assert 0 < expected.sum()
         np.testing.assert_array_equal(occ[a:b].reshape(expected.shape), expected)
+
+
+def test_auto_shading_is_per_ray_only_where_it_applies(renderer):
+    settings = RenderSettings()
+    assert renderer.render(Scene(CAM, [cloud()], [SUN]), settings).metadata["shading"] == "ray"
+    for vols, lights in [([cloud()], [SUN, LAMP]), ([cloud()], [LAMP]), ([cloud(Kd=0.5)], [SUN]),
+                         ([cloud(), glow()], [SUN]), ([cloud()], [])]:
+        scene = Scene(CAM, vols, lights)
+        assert renderer.render(scene, settings).metadata["shading"] == "voxel"
+        with pytest.raises(ValueError, match="one directional light"):
+            renderer.render(scene, RenderSettings(shading="ray"))
 
 
 def test_auto_composite_takes_slices_only_where_they_apply(renderer):

@@ -63,3 +63,12 @@ POINT_LIGHT_INSIDE_RRMS = 0.05
 # error (measured 2.05 % on the 28^3 stability scene, the same against raytrace at
 # quarter-voxel steps). Bound: 3 %.
 DEEP_INTERIOR_RRMS = 0.03
+
+# Shading per eye ray (RenderSettings.shading "ray") against shading every voxel: the same
+# light, but the voxel pass takes the phase at each voxel centre's view direction and the
+# compositor interpolates the product, where shading per ray takes the ray's own direction.
+# View directions of neighbouring voxels differ by about voxel / distance (0.01 rad on the
+# 37-voxel test cloud), so the two differ at second order in that: measured over the five
+# slice test views, 1e-5 to 2e-4 from the side and 1.5e-3 looking up into the forward peak
+# of g = 0.8 (where the phase changes fastest with direction). Bound: 3e-3.
+SHADING_PER_RAY_VS_VOXEL_RRMS = 3e-3
