@@ -89,7 +89,7 @@ def measure(renderer, scene, args, export_dir: Path) -> dict:
     ref_px = px[:: max(1, len(px) // args.reference_rays)]
     converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
     ref = renderer.render(scene, converged, pixels=ref_px).rgba
-    row = {"zbuffer": t_zb, "composite": frame.metadata["composite"],
+    row = {"zbuffer": t_zb, "composite": frame.metadata["composite"], "shading": frame.metadata["shading"],
            "composite_resolution": frame.metadata["composite_resolution"],
            "raytrace_per_ray_s": per_ray, "raytrace_frame_s": per_ray * w * h + t_zb["upload"],
            "raytrace_rays_traced": len(px), "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref),
@@ -97,7 +97,7 @@ def measure(renderer, scene, args, export_dir: Path) -> dict:
     row["speedup"] = row["raytrace_frame_s"] / (t_zb["total"] - t_zb["export"])
     stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
     print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
-          f"{row['composite_resolution'][1]}; upload includes building the texture)")
+          f"{row['composite_resolution'][1]}, shaded per {row['shading']}; upload includes building the texture)")
     print(f"{w}x{h} raytrace at matched sampling: {per_ray * 1e6:.0f} us/ray x {w * h} pixels + upload = "
           f"{row['raytrace_frame_s']:.1f} s (timed on {len(px)} rays, median of {args.runs}); zbuffer (without export) is "
           f"{row['speedup']:.0f}x faster")
@@ -175,13 +175,16 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
     ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
                                                 shadow_step=args.converged_step), pixels=ref_px).rgba
     points = []
-    # zbuffer over its settings (compositing "auto"), and the ray compositor at two of them
-    knobs = [(ppv, step, "auto") for ppv in (0.5, 1.0, 1.5, 2.5) for step in (2.0, 1.0, 0.5)]
-    for ppv, step, composite in knobs + [(1.0, 1.0, "rays"), (2.5, 1.0, "rays")]:
-        s = RenderSettings(pixels_per_voxel=ppv, step=step, composite=composite)
-        t, f = timed_frames(renderer, scene, s, 1)
-        points.append({"method": "zbuffer", "composite": f.metadata["composite"], "pixels_per_voxel": ppv,
-                       "step": step, "seconds": t["total"], "rrms": rrms(at_pixels(f.rgba, ref_px), ref)})
+    # zbuffer over its settings (compositing and shading "auto"), and at two of them the
+    # ray compositor and the shading pass over the voxels
+    knobs = [dict(pixels_per_voxel=ppv, step=step) for ppv in (0.5, 1.0, 1.5, 2.5) for step in (2.0, 1.0, 0.5)]
+    knobs += [dict(pixels_per_voxel=ppv, step=1.0, **way) for way in (dict(composite="rays"), dict(shading="voxel"))
+              for ppv in (1.0, 2.5)]
+    for knob in knobs:
+        t, f = timed_frames(renderer, scene, RenderSettings(**knob), 1)
+        points.append({"method": "zbuffer", "composite": f.metadata["composite"], "shading": f.metadata["shading"],
+                       "pixels_per_voxel": knob["pixels_per_voxel"], "step": knob["step"], "seconds": t["total"],
+                       "rrms": rrms(at_pixels(f.rgba, ref_px), ref)})
     for step in (2.0, 1.0):
         s = RenderSettings(method="raytrace", step=step, shadow_step=step)
         f = renderer.render(scene, s, pixels=ref_px)
@@ -189,9 +192,9 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
                        "seconds": f.timings["raytrace"] / len(ref_px) * w * h + f.timings["upload"]})
     print(f"speed against accuracy at {w}x{h} (raytrace times extrapolated from the traced rays):")
     for p in points:
-        knobs = f"{p['composite']:<6} pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" \
+        knobs = f"{p['composite']:<6} {p['shading']:<5} pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" \
             if p["method"] == "zbuffer" else f"step {p['step']}"
-        print(f"  {p['method']:<8} {knobs:<40} {p['seconds']:8.3f} s  error {p['rrms'] * 100:6.2f} %")
+        print(f"  {p['method']:<8} {knobs:<46} {p['seconds']:8.3f} s  error {p['rrms'] * 100:6.2f} %")
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -200,7 +203,8 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
         print("matplotlib not installed (pip install skyfire[bench]): no chart drawn")
         return points
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    groups = {"zbuffer, slices": ("o", lambda p: p.get("composite") == "slices"),
+    groups = {"zbuffer, slices, shaded per ray": ("o", lambda p: (p.get("composite"), p.get("shading")) == ("slices", "ray")),
+              "zbuffer, slices, shaded per voxel": ("D", lambda p: (p.get("composite"), p.get("shading")) == ("slices", "voxel")),
               "zbuffer, rays": ("^", lambda p: p.get("composite") == "rays"),
               "raytrace": ("s", lambda p: p["method"] == "raytrace")}
     for name, (marker, member) in groups.items():
