@@ -2,8 +2,8 @@
 
 Prints the median of REPEATS runs after one warm-up run (program build, JIT, first-touch
 of buffers) for: generating the paper's 75,290-particle cumulus (noise tile + placement),
-and splatting it into 128^3- and 256^3-class grids (host binning + upload + kernel, up to
-the queue's finish; the output buffer is allocated per run, as a renderer frame does).
+and splatting it into 128^3- and 256^3-class grids (upload, binning and splat kernels, up
+to the queue's finish; the output buffer is allocated per run, as a renderer frame does).
 
 Run: ``python benchmarks/bench_splat.py [--repeats N]``.
 """
@@ -45,11 +45,9 @@ def main():
             grid.upload(gpu, w2i)
             gpu.queue.finish()
 
-        t_bin = median_time(lambda: grid.bin(w2i), args.repeats)
         t = median_time(run, args.repeats)
         nz, ny, nx = vol.shape
-        print(f"splat into {nx}x{ny}x{nz} ({nx * ny * nz / 1e6:.1f} M voxels): {1e3 * t:7.1f} ms "
-              f"(host binning {1e3 * t_bin:.1f} ms)")
+        print(f"splat into {nx}x{ny}x{nz} ({nx * ny * nz / 1e6:.1f} M voxels): {1e3 * t:7.1f} ms")
 
 
 if __name__ == "__main__":

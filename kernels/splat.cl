@@ -1,7 +1,10 @@
-// Metaball splat, gather form: density definition and host binning in
-// skyfire/render/splat.py. One work-item owns one brick of BRICK_Y x BRICK_Z rows of ROW
-// voxels along x, accumulates them in private float16s while looping over the particles
-// binned to its brick, and writes each voxel once: no atomics. PoCL runs loops scalar per
+// Metaball splat, gather form: density definition in skyfire/render/splat.py. Binning:
+// each particle's box of bricks (from the host) is counted into its bricks, a prefix sum
+// gives each brick its list's start, and a fill writes the particle into each list
+// (splat_count, splat_scan, splat_fill; atomics, so a list's order varies from run to
+// run). Then one work-item owns one brick of BRICK_Y x BRICK_Z rows of ROW voxels along
+// x, sorts its list, accumulates the rows in private float16s while looping over the
+// list, and writes each voxel once. PoCL runs loops scalar per
 // work-item, so each row is explicit SIMD. For each particle only the rows inside its
 // support are visited (y span from the z offset), so no work is spent on missed rows.
 // BRICK_Y, BRICK_Z : -D from splat.py (they size the private arrays).
@@ -52,13 +55,69 @@ inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0
     return 1.0f / (s * s);
 }
 
+// Particle i's brick box: boxes[8 i ..] = (first brick x, y, z, 0, bricks spanned x, y, z,
+// 0); nb = bricks along x, y, z. Calls visit(brick index) for each brick of the box.
+#define FOR_BRICKS(boxes, i, nb, visit)                                                      \
+    {                                                                                       \
+        __global const int *bx = boxes + 8 * (i);                                            \
+        for (int z = bx[2]; z < bx[2] + bx[6]; ++z)                                          \
+            for (int y = bx[1]; y < bx[1] + bx[5]; ++y)                                      \
+                for (int x = bx[0]; x < bx[0] + bx[4]; ++x)                                  \
+                    visit((z * nb.y + y) * nb.x + x);                                        \
+    }
+
+// Particle i (particles[5 i ..] = world x, y, z, radius, weight): its record for
+// splat_metaballs (records[8 i ..] = centre in voxel index x, y, z; support^2, 1/r^2,
+// weight, support in world units; 0), its brick box (boxes, as FOR_BRICKS; empty when its
+// support misses the grid) and count[b] += 1 for every brick b of the box (count zeroed by
+// the host). w2i_*: rows of world -> voxel index; reach: voxels per world unit along
+// x, y, z; dims: nx, ny, nz; nb: bricks along x, y, z.
+__kernel void splat_count(__global const float *particles, int n, float4 w2i_x, float4 w2i_y, float4 w2i_z,
+                          float4 reach, float amplitude, int4 dims, int4 nb, __global float *records,
+                          __global int *boxes, __global int *count) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+    __global const float *p = particles + 5 * i;
+    float3 x = (float3)(p[0], p[1], p[2]);
+    float r = p[3], sup = r * (1.0f + amplitude);
+    float3 c = (float3)(dot(w2i_x.xyz, x) + w2i_x.w, dot(w2i_y.xyz, x) + w2i_y.w, dot(w2i_z.xyz, x) + w2i_z.w);
+    float3 e = sup * reach.xyz + 1e-3f;
+    int3 lo = max(convert_int3(ceil(c - e)), (int3)(0));
+    int3 hi = min(convert_int3(floor(c + e)), dims.xyz - 1);
+    int3 size = (int3)(ROW, BRICK_Y, BRICK_Z);
+    int3 b0 = lo / size, ext = any(hi < lo) ? (int3)(0) : hi / size - b0 + 1;
+    vstore8((float8)(c, sup * sup, 1.0f / (r * r), p[4], sup, 0.0f), i, records);
+    vstore8((int8)(b0, 0, ext, 0), i, boxes);
+#define COUNT(b) atomic_inc(count + (b))
+    FOR_BRICKS(boxes, i, nb, COUNT)
+}
+
+// start[b] = the sum of count before b (start[bricks] = all pairs), fill = start: one
+// work-item (a few thousand bricks)
+__kernel void splat_scan(__global const int *count, int bricks, __global int *start, __global int *fill) {
+    int s = 0;
+    for (int b = 0; b < bricks; ++b) {
+        start[b] = fill[b] = s;
+        s += count[b];
+    }
+    start[bricks] = s;
+}
+
+// items[start[b] ..] = the particles of brick b, in no particular order
+__kernel void splat_fill(__global const int *boxes, int n, __global int *fill, __global int *items, int4 nb) {
+    int i = get_global_id(0);
+    if (i >= n) return;
+#define FILL(b) items[atomic_inc(fill + (b))] = i
+    FOR_BRICKS(boxes, i, nb, FILL)
+}
+
 // density: output, nx*ny*nz floats (x fastest) from float index `offset` on.
 // records: per particle (cx, cy, cz voxel index; support^2, 1/r^2, weight, support in world
 // units; -). noise_x/y/z: rows of the affine voxel index -> tile cells. voxel: world size of
 // a voxel along x, y, z. dims: nx, ny, nz. nbricks: bricks along x, y.
 __kernel void splat_metaballs(__global float *density, int offset,
                               __global const float8 *records,
-                              __global const int *brick_start, __global const int *brick_items,
+                              __global const int *brick_start, __global int *brick_items,
                               __global const float *tile, int tile_shift,
                               float4 noise_x, float4 noise_y, float4 noise_z, float amplitude,
                               float4 voxel, int4 dims, int2 nbricks) {
@@ -75,8 +134,16 @@ __kernel void splat_metaballs(__global float *density, int offset,
         g[r] = 1.0f;
         ready[r] = amplitude == 0.0f;
     }
-    int end = brick_start[b + 1];
-    for (int k = brick_start[b]; k < end; ++k) {
+    int begin = brick_start[b], end = brick_start[b + 1];
+    // particle order, so every run adds the same floats in the same order (insertion sort:
+    // lists are tens of particles)
+    for (int k = begin + 1; k < end; ++k) {
+        int item = brick_items[k], m = k;
+        for (; m > begin && brick_items[m - 1] > item; --m)
+            brick_items[m] = brick_items[m - 1];
+        brick_items[m] = item;
+    }
+    for (int k = begin; k < end; ++k) {
         float8 p = records[brick_items[k]];
         int za = max(z0, (int)ceil(p.s2 - p.s6 / voxel.z));
         int zc = min(z1, (int)floor(p.s2 + p.s6 / voxel.z));

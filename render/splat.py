@@ -13,11 +13,13 @@ centre, falls smoothly to 0 at the (noisy) radius and is C2 there (F = F' = F'' 
 overlapping particles add. F is a polynomial in q = d^2 / R^2: no sqrt, no exp.
 
 The kernel (kernels/splat.cl) gathers: the grid is cut into bricks of ROW x BRICK_Y x
-BRICK_Z voxels; the host lists, per brick, the particles whose support box touches it
-(NumPy: expand to (particle, brick) pairs, radix-sort them by brick); one work-item owns a
-brick, accumulates its rows of ROW voxels in private float16s while looping over the
-brick's list (visiting only the rows inside each particle's support), and writes every
-voxel once: no atomics. The noise factor 1 / (1 + a n)^2 is computed once per voxel, and
+BRICK_Z voxels; per particle, the device finds the box of bricks its support reaches
+(widened by a thousandth of a voxel against float32 rounding: a brick too many costs
+nothing, the rows are clipped to the support again) and lists per brick the particles
+whose box holds it (a count, a prefix sum and a fill, with atomics); one work-item owns a brick,
+sorts its list (so the sum's order, and the result, is the same every run), accumulates
+its rows of ROW voxels in private float16s while looping over the list (visiting only
+the rows inside each particle's support), and writes every voxel once. The noise factor 1 / (1 + a n)^2 is computed once per voxel, and
 only in rows that some particle reaches.
 """
 from __future__ import annotations
@@ -25,13 +27,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..phenomena.noise import sample_tile
+from .context import round_up
 from .scene import DensityProvider
 
 ROW = 16          # voxels per work-item along x: one float16 (kernels/splat.cl)
 BRICK_Y = 8       # rows per brick along y and z (powers of two): one work-item per brick
 BRICK_Z = 8
-BRICK_SHIFTS = np.log2([ROW, BRICK_Y, BRICK_Z]).astype(np.int32)  # x, y, z
-SPLAT_FILE, SPLAT_KERNEL = "splat.cl", "splat_metaballs"
+SPLAT_FILE = "splat.cl"
+SPLAT_KERNELS = ("splat_count", "splat_scan", "splat_fill", "splat_metaballs")
 
 
 def falloff(q):
@@ -133,60 +136,11 @@ class MetaballGrid(DensityProvider):
             out[z0:z1, y0:y1, x0:x1] += w * falloff(d2 / (r * r) * g[z0:z1, y0:y1, x0:x1])
         return out.astype(np.float32)
 
-    def bin(self, world_to_index: np.ndarray):
-        """Host binning for the kernel.
-
-        Returns records : (M, 8) float32 per particle touching the grid (centre in voxel
-        index x, y, z; support^2, 1/r^2, weight, support (world units); 0), brick_start :
-        (nbricks + 1,) int32 and items : (pairs,) int32 (record indices, brick by brick,
-        bricks x fastest; in record order within a brick), and the brick counts
-        (nbx, nby, nbz).
-        """
-        c, lo, hi = self._voxel_ranges(world_to_index)
-        live = np.flatnonzero(np.all(hi >= lo, axis=1))
-        # shifts: much cheaper than numpy's integer division
-        sh = BRICK_SHIFTS
-        nb = (np.array(self.shape[::-1], np.int32) + (1 << sh) - 1) >> sh
-        b0 = lo[live] >> sh
-        ext = (hi[live] >> sh) - b0 + 1
-        first = (b0[:, 2] * nb[1] + b0[:, 1]) * nb[0] + b0[:, 0]
-        # particles with the same brick-box shape (a few tens of shapes) expand together:
-        # brick ids = first brick + the shape's brick offsets
-        shape_id = (ext[:, 2].astype(np.int64) * (nb[1] + 1) + ext[:, 1]) * (nb[0] + 1) + ext[:, 0]
-        shapes, group = np.unique(shape_id, return_inverse=True)
-        by_group = np.argsort(group, kind="stable")
-        bounds = np.searchsorted(group[by_group], np.arange(len(shapes) + 1))
-        bricks, owners = [], []
-        for g in range(len(shapes)):
-            sel = by_group[bounds[g]:bounds[g + 1]]
-            ex, ey, ez = ext[sel[0]]
-            offs = ((np.arange(ez)[:, None, None] * nb[1] + np.arange(ey)[None, :, None]) * nb[0]
-                    + np.arange(ex)[None, None, :]).ravel()
-            bricks.append((first[sel][:, None] + offs[None, :]).ravel())
-            owners.append(np.repeat(sel.astype(np.int32), offs.size))
-        brick = np.concatenate(bricks) if bricks else np.zeros(0, np.int32)
-        owner = np.concatenate(owners) if owners else np.zeros(0, np.int32)
-        total = int(nb.prod())
-        # a stable sort of 16-bit keys is a radix sort: several times faster than int32
-        keys = brick.astype(np.uint16 if total <= 2**16 else np.int32)
-        order = np.argsort(keys, kind="stable")
-        items = owner[order]
-        start = np.zeros(total + 1, np.int32)
-        np.cumsum(np.bincount(brick, minlength=total), out=start[1:])
-        p = self.particles[live].astype(np.float64)
-        sup = self.support[live]
-        rec = np.zeros((live.size, 8), np.float32)
-        rec[:, :3] = c[live]
-        rec[:, 3] = sup ** 2
-        rec[:, 4] = 1.0 / p[:, 3] ** 2
-        rec[:, 5] = p[:, 4]
-        rec[:, 6] = sup
-        return rec, start, items, tuple(int(v) for v in nb)
-
     def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0):
         """Splat on the device. Returns a cl.Buffer of nz*ny*nx float32 (x fastest): ``out``
         if given (written from float index ``offset`` on, e.g. a scene's concatenated
-        grids), else a new buffer. Enqueued only; the queue orders later kernels."""
+        grids), else a new buffer. Enqueued, but for one wait on the binning's pair count
+        (the size of the brick lists)."""
         import pyopencl as cl
 
         lin, off = _split_affine(world_to_index)
@@ -196,7 +150,6 @@ class MetaballGrid(DensityProvider):
         if np.abs(metric - np.diag(np.diag(metric))).max() > 1e-9 * metric.max():
             raise ValueError("MetaballGrid needs a grid whose index axes are orthogonal in world "
                              "space (a rotated box of voxels); got a sheared world_to_index")
-        rec, start, items, nb = self.bin(world_to_index)
         nz, ny, nx = self.shape
         n = self.tile.shape[0]
         # index -> tile cells; the constant wraps (the tile is periodic), keeping float32
@@ -204,19 +157,38 @@ class MetaballGrid(DensityProvider):
         t_lin = self.noise_to_tile[:, :3] @ i2w_lin
         t_off = np.mod(self.noise_to_tile[:, :3] @ (-i2w_lin @ off) + self.noise_to_tile[:, 3], n)
         rows = np.hstack([t_lin, t_off[:, None]]).astype(np.float32)
-
-        def dev(a):  # OpenCL has no empty buffers
-            return gpu.to_device(a if a.size else np.zeros(1, a.dtype))
-
+        w2i = np.asarray(world_to_index, np.float32)
+        # a sphere of radius R spans R * |row k of the linear part| voxels along index axis k
+        reach = np.array([*np.linalg.norm(lin, axis=1), 0], np.float32)
+        dims = np.array([nx, ny, nz, 0], np.int32)
+        nb = -(-dims[:3] // [ROW, BRICK_Y, BRICK_Z])
+        nb4 = np.array([*nb, 0], np.int32)
+        bricks, m = int(nb.prod()), len(self.particles)
         if out is None:
             out = gpu.empty(4 * nz * ny * nx)
-        knl = gpu.kernel(SPLAT_FILE, SPLAT_KERNEL, {"BRICK_Y": BRICK_Y, "BRICK_Z": BRICK_Z})
+        defines = {"BRICK_Y": BRICK_Y, "BRICK_Z": BRICK_Z}
+        k_count, k_scan, k_fill, k_splat = (gpu.kernel(SPLAT_FILE, name, defines) for name in SPLAT_KERNELS)
+        count, fill = gpu.kept("splat.count", 4 * bricks), gpu.kept("splat.fill", 4 * bricks)
+        start = gpu.kept("splat.start", 4 * (bricks + 1))
+        records, boxes = gpu.kept("splat.records", 32 * max(m, 1)), gpu.kept("splat.boxes", 32 * max(m, 1))
         # the input buffers must stay referenced until enqueued: set_args does not keep them
-        inputs = [dev(rec), dev(start), dev(items), dev(self.tile)]
-        knl.set_args(out, np.int32(offset), *inputs, np.int32(n.bit_length() - 1), rows[0], rows[1],
-                     rows[2], np.float32(self.amplitude), np.array([*voxel, 0], np.float32),
-                     np.array([nx, ny, nz, 0], np.int32), np.array(nb[:2], np.int32))
+        d_particles = gpu.to_device(self.particles if m else np.zeros((1, 5), np.float32))
+        d_tile = gpu.to_device(self.tile)
+        q = gpu.queue
+        cl.enqueue_fill_buffer(q, count, np.int32(0), 0, 4 * bricks)
+        if m:
+            k_count(q, (round_up(m, 64),), (64,), d_particles, np.int32(m), w2i[0], w2i[1], w2i[2], reach,
+                    np.float32(self.amplitude), dims, nb4, records, boxes, count)
+        k_scan(q, (1,), (1,), count, np.int32(bricks), start, fill)
+        pairs = np.zeros(1, np.int32)
+        cl.enqueue_copy(q, pairs, start, src_offset=4 * bricks)  # waits
+        items = gpu.kept("splat.items", 4 * max(int(pairs[0]), 1))
+        if m:
+            k_fill(q, (round_up(m, 64),), (64,), boxes, np.int32(m), fill, items, nb4)
+        k_splat.set_args(out, np.int32(offset), records, start, items, d_tile, np.int32(n.bit_length() - 1),
+                         rows[0], rows[1], rows[2], np.float32(self.amplitude), np.array([*voxel, 0], np.float32),
+                         dims, nb4[:2].copy())
         # one work-item per brick, no local cooperation; a fixed local size means one JIT
         # for every grid size
-        cl.enqueue_nd_range_kernel(gpu.queue, knl, nb, (1, 1, 1))
+        cl.enqueue_nd_range_kernel(q, k_splat, tuple(int(b) for b in nb), (1, 1, 1))
         return out

@@ -5,7 +5,7 @@ import pytest
 from skyfire.phenomena import Cloud
 from skyfire.phenomena.noise import fbm_tile
 from skyfire.render.scene import Volume
-from skyfire.render.splat import MetaballGrid, falloff
+from skyfire.render.splat import BRICK_Y, BRICK_Z, ROW, MetaballGrid, falloff
 
 from .tolerances import KERNEL_VS_REFERENCE_ATOL as ATOL, KERNEL_VS_REFERENCE_RTOL as RTOL
 
@@ -107,6 +107,36 @@ def test_deterministic(gpu):
     grid = MetaballGrid(mixed_particles(), SHAPE, TILE, noise_affine(), 0.4)
     vol = Volume(grid, LO, HI)
     np.testing.assert_array_equal(splat(gpu, grid, vol), splat(gpu, grid, vol))
+
+
+def test_brick_lists_hold_every_reaching_particle_in_order(gpu):
+    # the device bins with atomics (any order) and each brick sorts its list before adding:
+    # the lists must be sorted (the same sum every run) and hold every particle whose
+    # support reaches the brick's voxels (found here in float64)
+    # enough particles for many work-groups on every core: their atomics interleave
+    grid = MetaballGrid(mixed_particles(4000), SHAPE, TILE, noise_affine(), 0.4)
+    vol = Volume(grid, LO, HI)
+    splat(gpu, grid, vol)
+    nb = -(-np.array(SHAPE[::-1]) // [ROW, BRICK_Y, BRICK_Z])
+    count = int(nb.prod())
+    start = gpu.to_host(gpu.kept("splat.start", 0), (count + 1,), np.int32)
+    items = gpu.to_host(gpu.kept("splat.items", 0), (start[-1],), np.int32)
+    _, lo, hi = grid._voxel_ranges(vol.world_to_index())
+    expected = [set() for _ in range(count)]
+    for i in np.flatnonzero(np.all(hi >= lo, axis=1)):
+        (x0, y0, z0), (x1, y1, z1) = lo[i] // [ROW, BRICK_Y, BRICK_Z], hi[i] // [ROW, BRICK_Y, BRICK_Z]
+        for z in range(z0, z1 + 1):
+            for y in range(y0, y1 + 1):
+                for x in range(x0, x1 + 1):
+                    expected[(z * nb[1] + y) * nb[0] + x].add(i)
+    extra = 0
+    for b in range(count):
+        listed = items[start[b]:start[b + 1]]
+        assert np.all(np.diff(listed) > 0)
+        assert expected[b] <= set(listed.tolist())
+        extra += len(listed) - len(expected[b])
+    # boxes are widened by 1e-3 voxel against float32 rounding: a brick too many is rare
+    assert extra <= 0.01 * start[-1]
 
 
 def test_sheared_grid_is_rejected(gpu):
