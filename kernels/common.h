@@ -131,7 +131,8 @@ INLINE float vget(vec3 a, int axis) { return axis == 0 ? a.x : (axis == 1 ? a.y 
 // Continuous index point from (slice k along axis a, in-plane u, v along the other two
 // axes in x, y, z order: work-item dimension 0 then walks the smallest stride in memory).
 INLINE vec3 compose(int a, float k, float u, float v) {
-    return a == 0 ? v3(k, u, v) : (a == 1 ? v3(u, k, v) : v3(u, v, k));
+    // scalar selects: a vec3 through ?: keeps PoCL from vectorising a kernel
+    return v3(a == 0 ? k : u, a == 0 ? u : (a == 1 ? k : v), a == 2 ? k : v);
 }
 
 INLINE vec3 affine(__global const float *m, vec3 p) {

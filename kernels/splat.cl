@@ -29,28 +29,14 @@ inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0
     int16 y1 = ((y0 + 1) & mask) << shift, z1 = ((z0 + 1) & mask) << (2 * shift);
     y0 <<= shift;
     z0 <<= 2 * shift;
-    int r00[ROW], r01[ROW], r10[ROW], r11[ROW], xa[ROW], xb[ROW];
-    vstore16(z0 + y0, 0, r00);
-    vstore16(z0 + y1, 0, r01);
-    vstore16(z1 + y0, 0, r10);
-    vstore16(z1 + y1, 0, r11);
-    vstore16(x0, 0, xa);
-    vstore16(x1, 0, xb);
-    float v[8][ROW];
-    for (int i = 0; i < ROW; ++i) {
-        v[0][i] = tile[r00[i] + xa[i]];
-        v[1][i] = tile[r00[i] + xb[i]];
-        v[2][i] = tile[r01[i] + xa[i]];
-        v[3][i] = tile[r01[i] + xb[i]];
-        v[4][i] = tile[r10[i] + xa[i]];
-        v[5][i] = tile[r10[i] + xb[i]];
-        v[6][i] = tile[r11[i] + xa[i]];
-        v[7][i] = tile[r11[i] + xb[i]];
-    }
-    float16 a = mix(vload16(0, v[0]), vload16(0, v[1]), fx);
-    float16 b = mix(vload16(0, v[2]), vload16(0, v[3]), fx);
-    float16 c = mix(vload16(0, v[4]), vload16(0, v[5]), fx);
-    float16 d = mix(vload16(0, v[6]), vload16(0, v[7]), fx);
+    int16 r00 = z0 + y0, r01 = z0 + y1, r10 = z1 + y0, r11 = z1 + y1;
+#define G16(i) (float16)(tile[(i).s0], tile[(i).s1], tile[(i).s2], tile[(i).s3], tile[(i).s4], tile[(i).s5], \
+                         tile[(i).s6], tile[(i).s7], tile[(i).s8], tile[(i).s9], tile[(i).sa], tile[(i).sb], \
+                         tile[(i).sc], tile[(i).sd], tile[(i).se], tile[(i).sf])
+    float16 a = mix(G16(r00 + x0), G16(r00 + x1), fx);
+    float16 b = mix(G16(r01 + x0), G16(r01 + x1), fx);
+    float16 c = mix(G16(r10 + x0), G16(r10 + x1), fx);
+    float16 d = mix(G16(r11 + x0), G16(r11 + x1), fx);
     float16 s = 1.0f + amplitude * mix(mix(a, b, fy), mix(c, d, fy), fz);
     return 1.0f / (s * s);
 }
