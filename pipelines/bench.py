@@ -195,14 +195,21 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
         knobs = f"{p['composite']:<6} {p['shading']:<5} pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" \
             if p["method"] == "zbuffer" else f"step {p['step']}"
         print(f"  {p['method']:<8} {knobs:<46} {p['seconds']:8.3f} s  error {p['rrms'] * 100:6.2f} %")
+    plot(points, png, f"{w}x{h}", args.converged_step)
+    return points
+
+
+def plot(points: list[dict], png: Path, size: str, converged_step: float) -> None:
+    """The chart of chart()'s points: seconds (log) against error, a marker per way; zbuffer
+    points at steps other than 1 are left unlabelled (the step barely moves the error)."""
     try:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
         print("matplotlib not installed (pip install skyfire[bench]): no chart drawn")
-        return points
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+        return
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
     groups = {"zbuffer, slices, shaded per ray": ("o", lambda p: (p.get("composite"), p.get("shading")) == ("slices", "ray")),
               "zbuffer, slices, shaded per voxel": ("D", lambda p: (p.get("composite"), p.get("shading")) == ("slices", "voxel")),
               "zbuffer, rays": ("^", lambda p: p.get("composite") == "rays"),
@@ -213,16 +220,17 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
             continue
         ax.scatter([p["seconds"] for p in pts], [p["rrms"] * 100 for p in pts], marker=marker, label=name)
         for p in pts:
-            label = f"ppv {p['pixels_per_voxel']}, step {p['step']}" if p["method"] == "zbuffer" else f"step {p['step']}"
-            ax.annotate(label, (p["seconds"], p["rrms"] * 100), fontsize=7, xytext=(3, 3), textcoords="offset points")
+            if p["method"] == "zbuffer" and p["step"] != 1.0:
+                continue
+            label = f"ppv {p['pixels_per_voxel']}" if p["method"] == "zbuffer" else f"step {p['step']}"
+            ax.annotate(label, (p["seconds"], p["rrms"] * 100), fontsize=7, xytext=(4, 4), textcoords="offset points")
     ax.set_xscale("log")
-    ax.set_xlabel(f"seconds per {w}x{h} frame")
-    ax.set_ylabel(f"relative RMS error vs raytrace step {args.converged_step} (%)")
-    ax.set_title(f"speed against accuracy, {png.stem.split('_')[0]} scene")
+    ax.set_xlabel(f"seconds per {size} frame (render, no export)")
+    ax.set_ylabel(f"relative RMS error vs raytrace step {converged_step} (%)")
+    ax.set_title(f"speed against accuracy, {png.stem.split('_')[0]} scene (zbuffer: steps 0.5, 1, 2 at each ppv)")
     ax.legend()
     fig.tight_layout()
     fig.savefig(png, dpi=120)
-    return points
 
 
 BENCHES = {"core": run_core, "cloud": run_cloud}
