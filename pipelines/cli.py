@@ -59,8 +59,9 @@ def _render(args) -> int:
         start = time.perf_counter()
         frame = renderer.render(scene, settings)
         seconds = time.perf_counter() - start
+        ways = {k: frame.metadata[k] for k in ("composite", "shading") if k in frame.metadata}
         metadata = frame_metadata(frame=f, time=config.time(f), scene=scene, settings=settings,
-                                  device=device, seconds=seconds, timings=frame.timings)
+                                  device=device, seconds=seconds, timings=frame.timings, ways=ways)
         written = config.output.write(f, frame.rgba, metadata)
         print(f"frame {f}: {', '.join(map(str, written))} ({seconds:.2f} s)", flush=True)
     return 0

@@ -102,11 +102,13 @@ def check_outputs(paths, overwrite: bool = False) -> None:
 
 
 def frame_metadata(*, frame: int, time: float, scene, settings, device: str, seconds: float,
-                   timings: dict | None = None) -> dict:
+                   timings: dict | None = None, ways: dict | None = None) -> dict:
     """EXR header attributes of a rendered frame: ``skyfire:version``, ``skyfire:frame``,
     ``skyfire:time`` (s), every render setting as ``skyfire:<field>`` (``skyfire:method``,
     ``skyfire:step``, ...), the camera as ``skyfire:camera:<field>``, ``skyfire:device``,
-    ``skyfire:render_seconds`` (wall time of the render) and ``skyfire:timing:<stage>`` (s)."""
+    ``skyfire:render_seconds`` (wall time of the render), ``skyfire:timing:<stage>`` (s) and
+    what "auto" settings chose as ``skyfire:used:<setting>`` (``ways``, e.g. composite
+    "slices", shading "ray": the Frame's metadata)."""
     md = {"Software": f"skyfire {__version__}", "skyfire:version": __version__,
           "skyfire:frame": frame, "skyfire:time": time}
     md.update({f"skyfire:{k}": v for k, v in settings.as_dict().items()})
@@ -114,6 +116,7 @@ def frame_metadata(*, frame: int, time: float, scene, settings, device: str, sec
                for f in dataclasses.fields(scene.camera)})
     md.update({"skyfire:device": device, "skyfire:render_seconds": seconds})
     md.update({f"skyfire:timing:{k}": v for k, v in (timings or {}).items()})
+    md.update({f"skyfire:used:{k}": v for k, v in (ways or {}).items()})
     return md
 
 

@@ -111,6 +111,7 @@ def test_render_end_to_end(tmp_path, capsys, monkeypatch):
         assert rgba.shape == (12, 16, 4)
         assert spec.getattribute("skyfire:frame") == frame
         assert spec.getattribute("skyfire:method") == "raytrace"  # --method beat [render]
+        assert spec.getattribute("skyfire:used:composite") is None  # raytrace composites nothing
         assert rgba[6, 8, 3] > 0.5 and rgba[0, 0, 3] < 0.05  # the blob covers the centre only
         assert np.all(rgba[..., :3] <= rgba[..., 3:] * 1e3)  # finite, no stray light
         assert exr.with_suffix(".png").exists()
@@ -119,3 +120,9 @@ def test_render_end_to_end(tmp_path, capsys, monkeypatch):
     # A second run refuses to overwrite; --overwrite renders again.
     assert run(["render", path, "--out", "out/e.####.exr"], capsys)[0] == 2
     assert run(["render", path, "--out", "out/e.####.exr", "--overwrite", "--frames", "2"], capsys)[0] == 0
+    # [render] method zbuffer this time: the header says how "auto" composited and shaded
+    inp = oiio.ImageInput.open(str(tmp_path / "out" / "e.0002.exr"))
+    spec = inp.spec()
+    inp.close()
+    assert spec.getattribute("skyfire:method") == "zbuffer"
+    assert (spec.getattribute("skyfire:used:composite"), spec.getattribute("skyfire:used:shading")) == ("slices", "ray")

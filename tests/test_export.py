@@ -70,7 +70,8 @@ def test_exr_metadata(tmp_path):
     camera = Camera(position=[0, 1, -4], look_at=[0, 0, 0], fov_y=40.0, width=7, height=5)
     settings = RenderSettings(method="raytrace", step=0.5)
     md = frame_metadata(frame=12, time=0.5, scene=Scene(camera), settings=settings,
-                        device="PoCL / cpu", seconds=1.25, timings={"sweep": 0.75})
+                        device="PoCL / cpu", seconds=1.25, timings={"sweep": 0.75},
+                        ways={"composite": "slices", "shading": "ray"})
     _, spec = read(write_exr(tmp_path / "f.exr", premultiplied_rgba(), metadata=md))
     get = spec.getattribute
     assert get("skyfire:version") == skyfire.__version__
@@ -85,6 +86,7 @@ def test_exr_metadata(tmp_path):
     assert (get("skyfire:camera:width"), get("skyfire:camera:height")) == (7, 5)
     assert get("skyfire:device") == "PoCL / cpu"
     assert get("skyfire:render_seconds") == 1.25 and get("skyfire:timing:sweep") == 0.75
+    assert get("skyfire:used:composite") == "slices" and get("skyfire:used:shading") == "ray"
 
 
 def test_write_creates_folders_and_leaves_no_temporary_files(tmp_path):
