@@ -40,13 +40,15 @@ def test_thick_cloud_error_is_bounded_and_shrinks_with_resolution(renderer):
 
 
 def test_identity_attenuation_is_the_physical_result(renderer):
-    # the default curve is the identity: the same image as with it spelled out, and the
-    # reference (which integrates sigma_t * density toward the light) agrees with zbuffer
+    # the default curve is the identity: the same image as with it spelled out, and that
+    # image is the physical one: it matches the reference's shadow rays, which integrate
+    # sigma_t * density toward the light, within the thick-voxel bound
     thick = dict(sigma_t=12.0, resolution=48)  # self-shadowing matters
     plain = renderer.render(tiny_cloud_scene(**thick), RenderSettings(pixels_per_voxel=0)).rgba
-    identity = renderer.render(tiny_cloud_scene(**thick, attenuation=Attenuation(scale=1.0, exponent=1.0)),
-                               RenderSettings(pixels_per_voxel=0)).rgba
+    scene = tiny_cloud_scene(**thick, attenuation=Attenuation(scale=1.0, exponent=1.0))
+    identity = renderer.render(scene, RenderSettings(pixels_per_voxel=0)).rgba
     np.testing.assert_array_equal(identity, plain)
+    assert zbuffer_error(renderer, scene) < THICK_CLOUD_RRMS
     # a softer curve lets more light in (brighter scattering) but the eye sees the same
     # extinction: alpha is unchanged
     soft = renderer.render(tiny_cloud_scene(**thick, attenuation=Attenuation(scale=0.3, exponent=0.8)),
