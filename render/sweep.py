@@ -199,14 +199,14 @@ class LightSweep:
         # whose brick is still empty needs no clearing if the buffer and the grids' layout
         # are the same as last frame's (a still cloud, or a camera moving around one,
         # clears nothing after its first frame).
-        layout = (d_shaded, tuple((int(o), tuple(v.dims)) for o, v in zip(packed.offsets, vols)))
-        known = self._zero_bricks if self._zero_layout == layout else None
+        records = (d_shaded, tuple((int(o), tuple(v.dims)) for o, v in zip(packed.offsets, vols)))
+        known = self._zero_bricks if self._zero_layout == records else None
         kept_state = self._zero_layout, self._zero_bricks
         self._zero_layout = None  # until this sweep is enqueued whole
         if len(packed.lights) == 0:
             for vi, v in enumerate(vols):
                 launch(self.k_init, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
-            self._zero_layout, self._zero_bricks = layout, occ == 0
+            self._zero_layout, self._zero_bricks = records, occ == 0
             return
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
@@ -306,6 +306,6 @@ class LightSweep:
                     launch(k_shade, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
                            sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
         if shade:
-            self._zero_layout, self._zero_bricks = layout, occ == 0
+            self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them
             self._zero_layout, self._zero_bricks = kept_state

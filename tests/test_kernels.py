@@ -152,6 +152,21 @@ def test_sparse_records_follow_the_density_from_frame_to_frame(renderer):
         close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))
 
 
+def test_sparse_records_survive_frames_shaded_per_ray(renderer):
+    # a frame shaded per ray leaves the records alone, so the next shading pass must still
+    # clear what the last one left: the bricks the old density filled and the new leaves
+    # empty (its right half, in the same rows of the planes as density that stays)
+    first = sparse()
+    d = first.density.copy()
+    d[:, :, d.shape[2] // 2:] = 0
+    moved = Volume(d, first.bbox_min, first.bbox_max, first.material)
+    for vol, shading in ((first, "voxel"), (moved, "ray"), (moved, "voxel")):
+        assert vol is first or np.abs(vol.density - first.density).max() > 0.1
+        scene = Scene(CAM, [vol], [SUN], background=[0.05, 0.1, 0.2])
+        settings = RenderSettings(shading=shading)
+        close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))
+
+
 @pytest.mark.parametrize("vol", [sparse, glow, cloud])
 def test_occupancy_matches_reference(renderer, vol):
     scene = Scene(CAM, [glow(), vol()], [SUN])
