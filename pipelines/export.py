@@ -227,16 +227,28 @@ def _srgb_codes() -> tuple[np.ndarray, np.ndarray]:
 def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """The PNG preview of (H, W, 4) linear RGBA: (H, W, 3) uint8 sRGB (see the module
     docstring for the view transform). Computed through _srgb_codes: the same codes as
-    rounding colour-science's encoding (ties aside), about 5x faster at 1600x1200."""
+    rounding colour-science's encoding (ties aside), about 5x faster at 1600x1200; in bands
+    of rows on every core (NumPy releases the GIL)."""
     code, following = _srgb_codes()
-    rgb = np.clip(_check_rgba(rgba)[..., :3].astype(np.float64) * 2.0 ** exposure, 0.0, 1.0)
-    b = (rgb * (_BINS - 1)).astype(np.int64)
-    return code[b] + (rgb >= following[b])
+    rgba = _check_rgba(rgba)
+    out = np.empty(rgba.shape[:2] + (3,), np.uint8)
+
+    def encode(rows: slice) -> None:
+        rgb = np.clip(rgba[rows, :, :3].astype(np.float64) * 2.0 ** exposure, 0.0, 1.0)
+        b = (rgb * (_BINS - 1)).astype(np.int64)
+        out[rows] = code[b] + (rgb >= following[b])
+
+    bands = np.array_split(np.arange(rgba.shape[0]), _WORKERS)
+    list(_pool().map(encode, [slice(int(r[0]), int(r[-1]) + 1) for r in bands if len(r)]))
+    return out
 
 
 def write_png(path, rgba: np.ndarray, *, exposure: float = 0.0, overwrite: bool = False) -> Path:
     """Write the 8-bit sRGB preview of (H, W, 4) linear RGBA (alpha dropped) as a PNG."""
     pixels = srgb_preview(rgba, exposure)
     spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, "uint8")
-    spec.attribute("png:compressionLevel", 3)  # a preview: 30 % faster than zlib's 6, 40 % larger
+    # a preview: zlib level 1 with every row filtered "up" (libpng's PNG_FILTER_UP) is 3x
+    # faster than level 3 with libpng's per-row choice of filter, for 5 % larger files
+    spec.attribute("png:compressionLevel", 1)
+    spec.attribute("png:filter", 32)
     return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, pixels), overwrite)
