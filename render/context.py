@@ -155,6 +155,19 @@ class GPU:
         a = np.ascontiguousarray(array)
         return cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
 
+    @property
+    def host_memory(self) -> bool:
+        """Whether the device works in host memory (a CPU device): a buffer over a host
+        array then costs no copy."""
+        return bool(self.device.type & _cl().device_type.CPU)
+
+    def wrap(self, array: np.ndarray):
+        """A read-only device buffer over a C-contiguous host array, without copying it on
+        a host_memory device (the array must not change while kernels use it)."""
+        cl = _cl()
+        return cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.USE_HOST_PTR,
+                         hostbuf=np.ascontiguousarray(array))
+
     def empty(self, nbytes: int):
         cl = _cl()
         return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, size=max(int(nbytes), 4))

@@ -39,12 +39,16 @@ class Renderer:
         import pyopencl as cl
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
-        d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
-        for v, off in zip(packed.scene.volumes, packed.offsets[:-1]):
-            if isinstance(v.density, np.ndarray):
-                cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * int(off))
-            else:
-                v.density.upload(gpu, v.world_to_index(), out=d_rho, offset=int(off))
+        vols = packed.scene.volumes
+        if gpu.host_memory and len(vols) == 1 and isinstance(vols[0].density, np.ndarray):
+            d_rho = gpu.wrap(vols[0].density)  # read where it is: a 256^3 copy costs 7 ms
+        else:
+            d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
+            for v, off in zip(vols, packed.offsets[:-1]):
+                if isinstance(v.density, np.ndarray):
+                    cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * int(off))
+                else:
+                    v.density.upload(gpu, v.world_to_index(), out=d_rho, offset=int(off))
         d_occ = self.compositor.occupancy(packed, d_records, d_rho)
         occ = gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8)
         return d_records, d_rho, d_occ, occ
