@@ -196,9 +196,9 @@ def ray_shading(packed: PackedScene, settings: RenderSettings, plan: SlicePlan |
     """Whether settings.shading lights the samples in the slice compositor ("ray"): then
     the light sweep leaves its transmittance grid and skips the shading pass (the 256^3
     benchmark grid's sweep 100 -> 54 ms), and the compositor applies the light's
-    irradiance, albedo and phase once per eye ray. That needs the phase constant along a ray: one directional
-    light (the slice plan already means one volume), no surface terms (their normals vary
-    per sample)."""
+    irradiance, albedo and phase once per eye ray. That needs the phase constant along a
+    ray: one directional light (the slice plan already means one volume), no surface terms
+    (their normals vary per sample)."""
     lights = packed.lights
     fits = (plan is not None and len(lights) == 1 and lights[0, 0, 3] == 0
             and not any(v.material.Kd > 0 or v.material.Ks > 0 for v in packed.scene.volumes))
