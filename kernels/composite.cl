@@ -5,48 +5,89 @@
 #include "march.h"
 #include "shade.h"
 
-// Integrate one eye ray through the shaded grids: L = sum T * source * w(segment), with
-// the exact weight of a homogeneous segment, then the background behind.
-INLINE float4 march_shaded(__global const Volume *vols, int nvol, __global const uchar *occ,
-                           __global const float4 *shaded, vec3 o, vec3 d, float step,
-                           float min_t, float4 background) {
-    float4 span = ray_span(vols, nvol, occ, o, d, step);
-    float4 L = (float4)(0.0f);
-    float T = 1.0f;
-    for (int s = (int)span.z; s < (int)span.w && T > min_t; ++s) {
-        vec3 x = vmad(o, d, span.x + (s + 0.5f) * span.y);
-        float4 acc = (float4)(0.0f);  // source rgb, extinction
-        for (int i = 0; i < nvol; ++i) {
-            __global const Volume *v = vols + i;
-            vec3 p = affine(v->w2i, x);
-            if (inside_box(p, grid_of(v))) {
-                // scattered radiance per extinction and density, each interpolated: their
-                // product stays right where a voxel is optically thick
-                float4 g = sample_grid4(shaded, p, grid_of(v));
-                float k = v->sigma_t * g.w;
-                acc += (float4)(k * g.x + g.w * v->emission[0], k * g.y + g.w * v->emission[1],
-                                k * g.z + g.w * v->emission[2], eye_extinction(v, g.w));
-            }
-        }
-        float tau = acc.w * span.y;
-        float tr = exp_neg(tau);
-        L += T * acc * (span.y * segment_weight(tau, tr));
-        T *= tr;
-    }
-    return (float4)(L.xyz + T * background.xyz, 1.0f - T);
-}
+// Lane l's record (radiance r, g, b per unit extinction, density) trilinear at the taps of
+// a Corners-like set: lower index b (int8), steps sx, sy, sz, upper weights fx, fy, fz (float8).
+#define LANE_TRI(l)                                                                                  \
+    mix(mix(mix(vload4(b.s##l, shaded), vload4(b.s##l + sx, shaded), fx.s##l),                     \
+            mix(vload4(b.s##l + sy, shaded), vload4(b.s##l + sy + sx, shaded), fx.s##l), fy.s##l),  \
+        mix(mix(vload4(b.s##l + sz, shaded), vload4(b.s##l + sz + sx, shaded), fx.s##l),            \
+            mix(vload4(b.s##l + sz + sy, shaded), vload4(b.s##l + sz + sy + sx, shaded), fx.s##l), fy.s##l), fz.s##l)
 
-// Composite at (w, h) samples spread over the output's (out_w, out_h) pixels.
+// Composite at (w, h) samples spread over the output's (out_w, out_h) pixels: 8 samples
+// of a row per work-item, their eye rays marched in step (explicit float8: a ray march
+// per work-item runs scalar on PoCL). Each ray integrates L = sum T * source * w(segment)
+// over its own samples (ray_span), with the exact weight of a homogeneous segment, stops
+// below min_t, then takes the background behind; lanes outside their span or stopped
+// only mask their samples.
 __kernel void composite(__global const Volume *vols, int nvol, __global const uchar *occ,
-                        __global const float4 *shaded,
+                        __global const float *shaded,
                         float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                         int w, int h, int out_w, int out_h, float step, float min_t,
                         float4 background, __global float4 *image) {
-    int x = get_global_id(0), y = get_global_id(1);
-    if (x >= w || y >= h) return;
-    float px = (x + 0.5f) * ((float)out_w / w), py = (y + 0.5f) * ((float)out_h / h);
-    image[y * w + x] = march_shaded(vols, nvol, occ, shaded, vxyz(cam0), camera_dir(cam1, cam2, cam3, px, py),
-                                    step, min_t, background);
+    int x0 = 8 * get_global_id(0), y = get_global_id(1);
+    vec3 o = vxyz(cam0);
+    float py = (y + 0.5f) * ((float)out_h / h);
+    float t0[8], dt[8], s0[8], s1[8], dx[8], dy[8], dz[8];
+    int first = INT_MAX, last = 0;
+    for (int l = 0; l < 8; ++l) {
+        vec3 d = camera_dir(cam1, cam2, cam3, (min(x0 + l, w - 1) + 0.5f) * ((float)out_w / w), py);
+        float4 span = ray_span(vols, nvol, occ, o, d, step);
+        t0[l] = span.x; dt[l] = span.y; s0[l] = span.z; s1[l] = x0 + l < w ? span.w : 0.0f;
+        dx[l] = d.x; dy[l] = d.y; dz[l] = d.z;
+        if (s1[l] > s0[l]) {
+            first = min(first, (int)span.z);
+            last = max(last, (int)s1[l]);
+        }
+    }
+    float8 vt0 = vload8(0, t0), vdt = vload8(0, dt), vs0 = vload8(0, s0), vs1 = vload8(0, s1);
+    float8 ddx = vload8(0, dx), ddy = vload8(0, dy), ddz = vload8(0, dz);
+    float8 T = 1.0f, Lr = 0.0f, Lg = 0.0f, Lb = 0.0f;
+    for (int s = first; s < last; ++s) {
+        float fs = (float)s;
+        int8 live = fs >= vs0 && fs < vs1 && T > min_t;
+        if (!any(live)) {
+            if (all(fs >= vs1 || T <= min_t)) break;
+            continue;
+        }
+        float8 t = vt0 + (fs + 0.5f) * vdt;
+        float8 wx = o.x + ddx * t, wy = o.y + ddy * t, wz = o.z + ddz * t;
+        float8 ar = 0.0f, ag = 0.0f, ab = 0.0f, ae = 0.0f;  // source rgb, extinction
+        for (int i = 0; i < nvol; ++i) {
+            __global const Volume *v = vols + i;
+            __global const float *m = v->w2i;
+            float8 px = m[0] * wx + m[1] * wy + m[2] * wz + m[3];
+            float8 qy = m[4] * wx + m[5] * wy + m[6] * wz + m[7];
+            float8 pz = m[8] * wx + m[9] * wy + m[10] * wz + m[11];
+            Grid g = grid_of(v);
+            int8 in = live && px >= -0.5f && qy >= -0.5f && pz >= -0.5f && px <= g.nx - 0.5f &&
+                      qy <= g.ny - 0.5f && pz <= g.nz - 0.5f;
+            if (!any(in)) continue;
+            float8 fx, fy, fz;
+            int8 ix = tap8(px, g.nx, &fx), iy = tap8(qy, g.ny, &fy), iz = tap8(pz, g.nz, &fz);
+            int8 b = g.off + (iz * g.ny + iy) * g.nx + ix;
+            int sx = g.nx > 1 ? 1 : 0, sy = g.ny > 1 ? g.nx : 0, sz = g.nz > 1 ? g.nx * g.ny : 0;
+            // scattered radiance per extinction and density, each interpolated: their
+            // product stays right where a voxel is optically thick
+            float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
+            float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
+            float8 rho = select((float8)0.0f, (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w), in);
+            float8 k = v->sigma_t * rho;
+            ar += k * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x) + rho * v->emission[0];
+            ag += k * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y) + rho * v->emission[1];
+            ab += k * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z) + rho * v->emission[2];
+            ae += eye_extinction(v, 1.0f) * rho;  // linear in density
+        }
+        float8 tau = ae * vdt, tr = exp_neg8(tau);
+        float8 tw = T * vdt * segment_weight8(tau, tr);
+        Lr += tw * ar;
+        Lg += tw * ag;
+        Lb += tw * ab;
+        T = select(T, T * tr, live);
+    }
+    for (int l = 0; l < 8; ++l)
+        if (x0 + l < w && y < h)
+            image[y * w + x0 + l] = (float4)(Lr[l] + T[l] * background.x, Lg[l] + T[l] * background.y,
+                                             Lb[l] + T[l] * background.z, 1.0f - T[l]);
 }
 
 // Occupancy of volume vi: brick (bx, by, bz) is set when any voxel a sample in it can read

@@ -254,7 +254,7 @@ class Compositor:
         w, h = composite_resolution(packed, settings)
         d_small = gpu.empty(16 * w * h)
         c = packed.camera
-        self.k_composite(q, (round_up(w, 16), round_up(h, 4)), (16, 4), d_records,
+        self.k_composite(q, (-(-w // 8), h), None, d_records,
                          np.int32(len(packed.records)), d_occ, d_shaded, c[0], c[1], c[2], c[3],
                          np.int32(w), np.int32(h), np.int32(W), np.int32(H),
                          np.float32(settings.step), np.float32(settings.min_transmittance),
