@@ -207,6 +207,21 @@ INLINE float sample_grid(__global const float *g, vec3 p, Grid d) {
     return TRILINEAR(g, c);
 }
 
+// m[t + off] for the 8 lanes of index vector t.
+#define GATHER8(m, t, off)                                                                     \
+    (float8)(m[t.s0 + (off)], m[t.s1 + (off)], m[t.s2 + (off)], m[t.s3 + (off)],               \
+             m[t.s4 + (off)], m[t.s5 + (off)], m[t.s6 + (off)], m[t.s7 + (off)])
+
+// sample_grid at 8 continuous index points (kernels that vectorise by hand).
+INLINE float8 sample_grid8(__global const float *g, float8 px, float8 py, float8 pz, Grid d) {
+    float8 fx, fy, fz;
+    int8 t = d.off + (tap8(pz, d.nz, &fz) * d.ny + tap8(py, d.ny, &fy)) * d.nx + tap8(px, d.nx, &fx);
+    int sx = d.nx > 1 ? 1 : 0, sy = d.ny > 1 ? d.nx : 0, sz = d.nz > 1 ? d.nx * d.ny : 0;
+#define ROW8(o) mix(GATHER8(g, t, o), GATHER8(g, t, (o) + sx), fx)
+    return mix(mix(ROW8(0), ROW8(sy), fy), mix(ROW8(sz), ROW8(sz + sy), fy), fz);
+#undef ROW8
+}
+
 INLINE float4 sample_grid4(__global const float4 *g, vec3 p, Grid d) {
     Corners c = corners(p, d);
     return TRILINEAR(g, c);
@@ -220,6 +235,14 @@ INLINE float shadow_extinction_n(__global const Volume *v, float rho, int curve)
     int shadows = v->blend == 0.0f;  // "add" media do not shadow
     float e = curve ? pow_pos(fmax(rho, 1e-30f), a) : rho;
     return (shadows && rho > 0.0f) ? k * e : 0.0f;
+}
+
+// Extinction seen by shadow rays at 8 densities (shadow_extinction_n for kernels that
+// vectorise by hand).
+INLINE float8 shadow_extinction8(__global const Volume *v, float8 rho, int curve) {
+    float8 e = curve ? pow_pos8(fmax(rho, 1e-30f), v->atten_exponent) : rho;
+    float8 ext = select((float8)0.0f, v->sigma_t * v->atten_scale * e, rho > 0.0f);
+    return v->blend == 0.0f ? ext : (float8)0.0f;  // "add" media do not shadow
 }
 
 // Extinction seen by shadow rays: sigma_t * the paper's attenuation curve of density.

@@ -186,10 +186,6 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
         float4 q0, float4 q1, float min_t, float4 ambient
 #define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, j, layout, q0, q1, min_t, ambient
 
-// m[t + off] for the 8 lanes of index vector t.
-#define GATHER8(m, t, off)                                                                     \
-    (float8)(m[t.s0 + (off)], m[t.s1 + (off)], m[t.s2 + (off)], m[t.s3 + (off)],               \
-             m[t.s4 + (off)], m[t.s5 + (off)], m[t.s6 + (off)], m[t.s7 + (off)])
 // Lane l's record (radiance r, g, b per unit extinction, density) bilinear in the slice at
 // float offset o from its lower taps: each tap one 16-byte load (14 % faster than gathering
 // the 4 channels of 8 lanes one float at a time); `tri`: also between two slices.

@@ -5,35 +5,57 @@
 #include "march.h"
 #include "shade.h"
 
-// Transmittance from world point x toward the light: midpoint rule with steps of
-// shadow_step times each volume's voxel size, over each box the shadow ray crosses.
-INLINE float shadow_ray(__global const Volume *vols, int nvol, __global const float *rho,
-                        vec3 x, float4 lpos, float shadow_step) {
-    vec3 d;
-    float tmax;
-    if (lpos.w == 0.0f) { d = vmul(vxyz(lpos), -1.0f); tmax = INFINITY; }
-    else { vec3 r = vsub(vxyz(lpos), x); tmax = vlen(r); d = vmul(r, 1.0f / tmax); }
-    float tau = 0.0f;
+// Transmittance from the world points (x, y, z) of 8 lanes toward the light: midpoint rule
+// with steps of shadow_step times each volume's voxel size, over each box the shadow ray
+// crosses; the lanes' shadow rays are marched in step (explicit float8), a lane outside
+// its own steps masked. Lanes not `live` get 1.
+INLINE float8 shadow_rays(__global const Volume *vols, int nvol, __global const float *rho, float8 x,
+                          float8 y, float8 z, int8 live, float4 lpos, float shadow_step) {
+    float8 dx = -lpos.x, dy = -lpos.y, dz = -lpos.z, tmax = INFINITY;
+    if (lpos.w != 0.0f) {
+        float8 rx = lpos.x - x, ry = lpos.y - y, rz = lpos.z - z;
+        tmax = sqrt(rx * rx + ry * ry + rz * rz);
+        dx = rx / tmax;
+        dy = ry / tmax;
+        dz = rz / tmax;
+    }
+    float8 tau = 0.0f;
     for (int i = 0; i < nvol; ++i) {
         __global const Volume *v = vols + i;
         if (v->blend != 0.0f || v->sigma_t == 0.0f) continue;
-        vec3 o = affine(v->w2i, x), di = lin3(v->w2i, d);
-        float2 t = box_hit(o, di, grid_of(v));
-        t.x = fmax(t.x, 0.0f);
-        t.y = fmin(t.y, tmax);
-        if (!(t.x < t.y)) continue;
-        int n = (int)ceil((t.y - t.x) / (shadow_step * v->voxel));
-        float dt = (t.y - t.x) / n;
-        float sum = 0.0f;
-        for (int s = 0; s < n; ++s)
-            sum += shadow_extinction(v, sample_grid(rho, vmad(o, di, t.x + (s + 0.5f) * dt), grid_of(v)));
-        tau += sum * dt;
+        __global const float *m = v->w2i;
+        Grid g = grid_of(v);
+        float8 ox = m[0] * x + m[1] * y + m[2] * z + m[3], oy = m[4] * x + m[5] * y + m[6] * z + m[7],
+               oz = m[8] * x + m[9] * y + m[10] * z + m[11];
+        float8 ex = m[0] * dx + m[1] * dy + m[2] * dz, ey = m[4] * dx + m[5] * dy + m[6] * dz,
+               ez = m[8] * dx + m[9] * dy + m[10] * dz;
+        float t0[8], dt[8], count[8];
+        int steps = 0;
+        for (int l = 0; l < 8; ++l) {
+            float2 t = box_hit(v3(ox[l], oy[l], oz[l]), v3(ex[l], ey[l], ez[l]), g);
+            t.x = fmax(t.x, 0.0f);
+            t.y = fmin(t.y, tmax[l]);
+            int n = live[l] && t.x < t.y ? (int)ceil((t.y - t.x) / (shadow_step * v->voxel)) : 0;
+            t0[l] = t.x;
+            dt[l] = n ? (t.y - t.x) / n : 0.0f;
+            count[l] = n;
+            steps = max(steps, n);
+        }
+        float8 vt0 = vload8(0, t0), vdt = vload8(0, dt), vn = vload8(0, count), sum = 0.0f;
+        for (int s = 0; s < steps; ++s) {
+            float8 t = vt0 + (s + 0.5f) * vdt;
+            float8 r = sample_grid8(rho, ox + ex * t, oy + ey * t, oz + ez * t, g);
+            sum += select((float8)0.0f, shadow_extinction8(v, r, v->atten_exponent != 1.0f), (float8)s < vn);
+        }
+        tau += sum * vdt;
     }
-    return exp_neg(tau);
+    return exp_neg8(tau);
 }
 
-// Rays through the listed continuous pixel coordinates (npix of them); out: radiance and
-// alpha per ray.
+// Rays through the listed continuous pixel coordinates (npix of them), 8 consecutive ones
+// per work-item marched in step (as composite.cl's ray compositor); out: radiance and alpha
+// per ray. The shading of a sample (shade.h) is scalar per lane: the shadow rays, one per
+// light per sample shared by the volumes that overlap there, are the cost.
 __kernel void raytrace(__global const Volume *vols, int nvol, __global const uchar *occ,
                        __global const float *rho,
                        __global const float4 *lights, int nlights, float4 ambient,
@@ -41,46 +63,81 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                        __global const float2 *pixels, int npix,
                        float step, float shadow_step, float min_t, float4 background,
                        __global float4 *out) {
-    int gid = get_global_id(0);
-    if (gid >= npix) return;
-    vec3 o = vxyz(cam0), d = camera_dir(cam1, cam2, cam3, pixels[gid].x, pixels[gid].y);
-
-    float4 span = ray_span(vols, nvol, occ, o, d, step);
-    vec3 L = v3(0.0f, 0.0f, 0.0f);
-    float T = 1.0f;
-    float t0 = span.x, dt = span.y;
-    for (int s = (int)span.z; s < (int)span.w && T > min_t; ++s) {
-        vec3 x = vmad(o, d, t0 + (s + 0.5f) * dt);
-        vec3 src = v3(0.0f, 0.0f, 0.0f);
-        float ext = 0.0f;
-        int lit = 0;  // some volume here scatters: trace the shadow rays
+    int g0 = 8 * get_global_id(0);
+    vec3 o = vxyz(cam0);
+    float t0[8], dt[8], s0[8], s1[8], dx[8], dy[8], dz[8];
+    int first = INT_MAX, last = 0;
+    for (int l = 0; l < 8; ++l) {
+        float2 px = pixels[min(g0 + l, npix - 1)];
+        vec3 d = camera_dir(cam1, cam2, cam3, px.x, px.y);
+        float4 span = ray_span(vols, nvol, occ, o, d, step);
+        t0[l] = span.x; dt[l] = span.y; s0[l] = span.z; s1[l] = g0 + l < npix ? span.w : 0.0f;
+        dx[l] = d.x; dy[l] = d.y; dz[l] = d.z;
+        if (s1[l] > s0[l]) {
+            first = min(first, (int)span.z);
+            last = max(last, (int)s1[l]);
+        }
+    }
+    float8 vt0 = vload8(0, t0), vdt = vload8(0, dt), vs0 = vload8(0, s0), vs1 = vload8(0, s1);
+    float8 ddx = vload8(0, dx), ddy = vload8(0, dy), ddz = vload8(0, dz);
+    float8 T = 1.0f, Lr = 0.0f, Lg = 0.0f, Lb = 0.0f;
+    for (int s = first; s < last; ++s) {
+        float fs = (float)s;
+        int8 live = fs >= vs0 && fs < vs1 && T > min_t;
+        if (!any(live)) {
+            if (all(fs >= vs1 || T <= min_t)) break;
+            continue;
+        }
+        float8 t = vt0 + (fs + 0.5f) * vdt;
+        float8 wx = o.x + ddx * t, wy = o.y + ddy * t, wz = o.z + ddz * t;
+        float8 ext = 0.0f, sr = 0.0f, sg = 0.0f, sb = 0.0f;
+        int8 lit = 0;  // some volume here scatters: trace the shadow rays
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
-            vec3 p = affine(v->w2i, x);
-            if (!inside_box(p, grid_of(v))) continue;
-            float r = sample_grid(rho, p, grid_of(v));
-            ext += eye_extinction(v, r);
-            src = vadd(src, shade_base(v, r, ambient));
-            lit |= r > 0.0f && v->sigma_t > 0.0f;
+            __global const float *m = v->w2i;
+            Grid g = grid_of(v);
+            float8 px = m[0] * wx + m[1] * wy + m[2] * wz + m[3], py = m[4] * wx + m[5] * wy + m[6] * wz + m[7],
+                   pz = m[8] * wx + m[9] * wy + m[10] * wz + m[11];
+            int8 in = live && px >= -0.5f && py >= -0.5f && pz >= -0.5f && px <= g.nx - 0.5f &&
+                      py <= g.ny - 0.5f && pz <= g.nz - 0.5f;
+            if (!any(in)) continue;
+            float8 r = select((float8)0.0f, sample_grid8(rho, px, py, pz, g), in);
+            ext += eye_extinction(v, 1.0f) * r;  // linear in density
+            vec3 a = ambient_scatter(v, ambient);
+            sr += r * (v->emission[0] + v->sigma_t * a.x);
+            sg += r * (v->emission[1] + v->sigma_t * a.y);
+            sb += r * (v->emission[2] + v->sigma_t * a.z);
+            lit |= in && r > 0.0f && (v->sigma_t > 0.0f);
         }
-        // one shadow ray per light per sample, shared by the volumes that overlap here
-        for (int l = 0; l < nlights && lit; ++l) {
-            float Tl = shadow_ray(vols, nvol, rho, x, lights[2 * l], shadow_step);
-            for (int i = 0; i < nvol; ++i) {
-                __global const Volume *v = vols + i;
-                vec3 p = affine(v->w2i, x);
-                if (!inside_box(p, grid_of(v))) continue;
-                float r = sample_grid(rho, p, grid_of(v));
-                vec3 grad = v3(0.0f, 0.0f, 0.0f);
-                if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
-                src = vadd(src, shade_light(v, v->sigma_t * r, x, vmul(d, -1.0f), lights[2 * l],
-                                            lights[2 * l + 1], Tl, grad));
+        for (int li = 0; li < nlights && any(lit); ++li) {
+            float8 Tl = shadow_rays(vols, nvol, rho, wx, wy, wz, lit, lights[2 * li], shadow_step);
+            for (int l = 0; l < 8; ++l) {
+                if (!lit[l]) continue;
+                vec3 x = v3(wx[l], wy[l], wz[l]), to_eye = v3(-ddx[l], -ddy[l], -ddz[l]);
+                vec3 src = v3(0.0f, 0.0f, 0.0f);
+                for (int i = 0; i < nvol; ++i) {
+                    __global const Volume *v = vols + i;
+                    vec3 p = affine(v->w2i, x);
+                    if (!inside_box(p, grid_of(v))) continue;
+                    float r = sample_grid(rho, p, grid_of(v));
+                    vec3 grad = v3(0.0f, 0.0f, 0.0f);
+                    if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
+                    src = vadd(src, shade_light(v, v->sigma_t * r, x, to_eye, lights[2 * li], lights[2 * li + 1],
+                                                Tl[l], grad));
+                }
+                sr[l] += src.x;
+                sg[l] += src.y;
+                sb[l] += src.z;
             }
         }
-        float tau = ext * dt;
-        float tr = exp_neg(tau);
-        L = vmad(L, src, T * dt * segment_weight(tau, tr));
-        T *= tr;
+        float8 tau = ext * vdt, tr = exp_neg8(tau);
+        float8 tw = select((float8)0.0f, T * vdt * segment_weight8(tau, tr), live);
+        Lr += tw * sr;
+        Lg += tw * sg;
+        Lb += tw * sb;
+        T = select(T, T * tr, live);
     }
-    out[gid] = (float4)(L.x + T * background.x, L.y + T * background.y, L.z + T * background.z, 1.0f - T);
+    for (int l = 0; l < 8 && g0 + l < npix; ++l)
+        out[g0 + l] = (float4)(Lr[l] + T[l] * background.x, Lg[l] + T[l] * background.y,
+                               Lb[l] + T[l] * background.z, 1.0f - T[l]);
 }

@@ -124,14 +124,6 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
         __global float *restrict depths, __global float *restrict state, __global const int *restrict isteps, \
         __global const float *restrict fsteps, int j0, int4 layout, int4 lattice
 
-// Extinction seen by shadow rays at 8 densities (shadow_extinction_n for kernels that
-// vectorise by hand).
-INLINE float8 shadow_extinction8(__global const Volume *v, float8 rho, int curve) {
-    float8 e = curve ? pow_pos8(fmax(rho, 1e-30f), v->atten_exponent) : rho;
-    float8 ext = select((float8)0.0f, v->sigma_t * v->atten_scale * e, rho > 0.0f);
-    return v->blend == 0.0f ? ext : (float8)0.0f;  // "add" media do not shadow
-}
-
 INLINE void rays_directional(RAYS_PARAMS, int curve) {
     __global const Volume *v = vols + vi;
     int sv = layout.x, nu = layout.z, nv = layout.w, pw = nu + 2, ph = nv + 2;

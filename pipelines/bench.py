@@ -6,10 +6,10 @@ time of the brute-force reference (``raytrace``) at matched sampling, their rati
 relative RMS error of ``zbuffer`` against a converged ``raytrace``; then it charts time
 against error over the settings that trade one for the other (PNG and JSON in --out).
 
-The reference is far too slow to trace every pixel of every setting, so it traces a
-regular lattice of pixels: its per-ray cost does not depend on the image size, so the
-full-frame time is that cost times the pixel count (said so in the output), and errors
-are measured on those pixels, where ``zbuffer``'s image is read at the same pixel centres.
+The reference at matched sampling traces whole frames (its rays run 8 neighbours to a
+work-item and share caches with the next, so the per-ray cost of a sparse subset of rays
+overstated a frame by 1.2x to 1.6x). The converged reference traces a regular lattice of
+pixels, where errors are measured and ``zbuffer``'s image is read at the same centres.
 
 ``skyfire bench cloud`` does the same for the paper's cloud row (configs/cumulus.toml:
 75,290 particles), with the particle generation timed apart and the splat in "upload".
@@ -74,33 +74,33 @@ def timed_frames(renderer, scene, settings, runs: int, export_dir: Path | None =
     return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}, f
 
 
+def raytrace_frame(renderer, scene, settings, runs: int) -> float:
+    """Seconds of a whole raytrace frame (upload and kernel), median of `runs`."""
+    return float(np.median([sum(renderer.render(scene, settings).timings[k] for k in ("upload", "raytrace"))
+                            for _ in range(runs)]))
+
+
 def measure(renderer, scene, args, export_dir: Path) -> dict:
-    """One row of the report: zbuffer stage times, raytrace at matched sampling (timed on a
-    lattice of rays, extrapolated to the frame), zbuffer's error against a converged raytrace."""
+    """One row of the report: zbuffer stage times, raytrace at matched sampling (a whole
+    frame), zbuffer's error against a converged raytrace (on a lattice of pixels)."""
     from skyfire.render import RenderSettings
     w, h = scene.camera.width, scene.camera.height
     default = RenderSettings()
     t_zb, frame = timed_frames(renderer, scene, default, args.runs, export_dir)
-    px = lattice(w, h, args.rays)
-    matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
-    # the kernel's time only (the upload is the same for both methods), median of `runs`
-    per_ray = float(np.median([renderer.render(scene, matched, pixels=px).timings["raytrace"]
-                               for _ in range(args.runs)])) / len(px)
-    ref_px = px[:: max(1, len(px) // args.reference_rays)]
+    ref_px = lattice(w, h, args.reference_rays)
     converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
-    ref = renderer.render(scene, converged, pixels=ref_px).rgba
+    ref = renderer.render(scene, converged, pixels=ref_px).rgba  # (also builds the raytrace kernel)
+    matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
+    t_rt = raytrace_frame(renderer, scene, matched, args.raytrace_runs)
     row = {"zbuffer": t_zb, "composite": frame.metadata["composite"], "shading": frame.metadata["shading"],
-           "composite_resolution": frame.metadata["composite_resolution"],
-           "raytrace_per_ray_s": per_ray, "raytrace_frame_s": per_ray * w * h + t_zb["upload"],
-           "raytrace_rays_traced": len(px), "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref),
-           "reference_rays": len(ref_px)}
-    row["speedup"] = row["raytrace_frame_s"] / (t_zb["total"] - t_zb["export"])
+           "composite_resolution": frame.metadata["composite_resolution"], "raytrace_frame_s": t_rt,
+           "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref), "reference_rays": len(ref_px)}
+    row["speedup"] = t_rt / (t_zb["total"] - t_zb["export"])
     stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
     print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
           f"{row['composite_resolution'][1]}, shaded per {row['shading']}; upload includes building the texture)")
-    print(f"{w}x{h} raytrace at matched sampling: {per_ray * 1e6:.0f} us/ray x {w * h} pixels + upload = "
-          f"{row['raytrace_frame_s']:.1f} s (timed on {len(px)} rays, median of {args.runs}); zbuffer (without export) is "
-          f"{row['speedup']:.0f}x faster")
+    print(f"{w}x{h} raytrace at matched sampling, whole frame: {t_rt:.1f} s (median of {args.raytrace_runs}); "
+          f"zbuffer (without export) is {row['speedup']:.0f}x faster")
     print(f"{w}x{h} zbuffer relative RMS error vs raytrace (step {args.converged_step}): "
           f"{row['rrms_vs_converged'] * 100:.2f} % on {len(ref_px)} pixels")
     return row
@@ -187,10 +187,9 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
                        "rrms": rrms(at_pixels(f.rgba, ref_px), ref)})
     for step in (2.0, 1.0):
         s = RenderSettings(method="raytrace", step=step, shadow_step=step)
-        f = renderer.render(scene, s, pixels=ref_px)
-        points.append({"method": "raytrace", "step": step, "rrms": rrms(f.rgba, ref),
-                       "seconds": f.timings["raytrace"] / len(ref_px) * w * h + f.timings["upload"]})
-    print(f"speed against accuracy at {w}x{h} (raytrace times extrapolated from the traced rays):")
+        points.append({"method": "raytrace", "step": step, "rrms": rrms(renderer.render(scene, s, pixels=ref_px).rgba, ref),
+                       "seconds": raytrace_frame(renderer, scene, s, 1)})
+    print(f"speed against accuracy at {w}x{h} (one frame each):")
     for p in points:
         knobs = f"{p['composite']:<6} {p['shading']:<5} pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" \
             if p["method"] == "zbuffer" else f"step {p['step']}"
@@ -242,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default=None)
     p.add_argument("--size", type=int, default=256, help="grid voxels per side")
     p.add_argument("--runs", type=int, default=3, help="timed frames per measurement (median)")
-    p.add_argument("--rays", type=int, default=2000, help="raytrace rays timed at matched sampling")
+    p.add_argument("--raytrace-runs", type=int, default=1, help="whole raytrace frames timed (median)")
     p.add_argument("--reference-rays", type=int, default=400, help="pixels of the converged reference")
     p.add_argument("--converged-step", type=float, default=0.5, help="steps of the converged raytrace")
     p.add_argument("--out", default="bench-out", help="folder for the chart and the JSON report")

@@ -3,9 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .context import round_up
 from .gpu_scene import PackedScene
 from .settings import RenderSettings
+
+
+PACKET = 8  # rays traced together by one work-item (kernels/raytrace.cl)
 
 
 def all_pixels(width: int, height: int) -> np.ndarray:
@@ -32,7 +34,7 @@ class RayTracer:
         lights = packed.lights if len(packed.lights) else np.zeros((1, 2, 4), np.float32)
         d_lights = gpu.to_device(lights)
         c = packed.camera
-        self.k_raytrace(q, (round_up(n, 64),), (64,), d_records, np.int32(len(packed.records)),
+        self.k_raytrace(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)),
                         d_occ, d_rho, d_lights, np.int32(len(packed.lights)), packed.ambient,
                         c[0], c[1], c[2], c[3], d_px, np.int32(n), np.float32(settings.step),
                         np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
