@@ -212,6 +212,17 @@ INLINE float sample_grid(__global const float *g, vec3 p, Grid d) {
     (float8)(m[t.s0 + (off)], m[t.s1 + (off)], m[t.s2 + (off)], m[t.s3 + (off)],               \
              m[t.s4 + (off)], m[t.s5 + (off)], m[t.s6 + (off)], m[t.s7 + (off)])
 
+// affine() and inside_box() for 8 lanes (kernels that vectorise by hand).
+INLINE void affine8(__global const float *m, float8 x, float8 y, float8 z, float8 *px, float8 *py, float8 *pz) {
+    *px = m[0] * x + m[1] * y + m[2] * z + m[3];
+    *py = m[4] * x + m[5] * y + m[6] * z + m[7];
+    *pz = m[8] * x + m[9] * y + m[10] * z + m[11];
+}
+
+INLINE int8 inside_box8(float8 px, float8 py, float8 pz, Grid g) {
+    return px >= -0.5f && py >= -0.5f && pz >= -0.5f && px <= g.nx - 0.5f && py <= g.ny - 0.5f && pz <= g.nz - 0.5f;
+}
+
 // sample_grid at 8 continuous index points (kernels that vectorise by hand).
 INLINE float8 sample_grid8(__global const float *g, float8 px, float8 py, float8 pz, Grid d) {
     float8 fx, fy, fz;

@@ -26,44 +26,29 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
                         float4 background, __global float4 *image) {
     int x0 = 8 * get_global_id(0), y = get_global_id(1);
     vec3 o = vxyz(cam0);
-    float py = (y + 0.5f) * ((float)out_h / h);
-    float t0[8], dt[8], s0[8], s1[8], dx[8], dy[8], dz[8];
-    int first = INT_MAX, last = 0;
+    float px[8], py[8];
     for (int l = 0; l < 8; ++l) {
-        vec3 d = camera_dir(cam1, cam2, cam3, (min(x0 + l, w - 1) + 0.5f) * ((float)out_w / w), py);
-        float4 span = ray_span(vols, nvol, occ, o, d, step);
-        t0[l] = span.x; dt[l] = span.y; s0[l] = span.z; s1[l] = x0 + l < w ? span.w : 0.0f;
-        dx[l] = d.x; dy[l] = d.y; dz[l] = d.z;
-        if (s1[l] > s0[l]) {
-            first = min(first, (int)span.z);
-            last = max(last, (int)s1[l]);
-        }
+        px[l] = (min(x0 + l, w - 1) + 0.5f) * ((float)out_w / w);
+        py[l] = (y + 0.5f) * ((float)out_h / h);
     }
-    float8 vt0 = vload8(0, t0), vdt = vload8(0, dt), vs0 = vload8(0, s0), vs1 = vload8(0, s1);
-    float8 ddx = vload8(0, dx), ddy = vload8(0, dy), ddz = vload8(0, dz);
+    Packet k = packet(vols, nvol, occ, o, cam1, cam2, cam3, px, py, min(w - x0, 8), step);
     float8 T = 1.0f, Lr = 0.0f, Lg = 0.0f, Lb = 0.0f;
-    for (int s = first; s < last; ++s) {
-        float fs = (float)s;
-        int8 live = fs >= vs0 && fs < vs1 && T > min_t;
-        if (!any(live)) {
-            if (all(fs >= vs1 || T <= min_t)) break;
-            continue;
-        }
-        float8 t = vt0 + (fs + 0.5f) * vdt;
-        float8 wx = o.x + ddx * t, wy = o.y + ddy * t, wz = o.z + ddz * t;
+    for (int s = k.first; s < k.last; ++s) {
+        PacketSample q = packet_sample(&k, o, s, T, min_t);
+        if (q.go < 0) break;
+        if (q.go == 0) continue;
+        int8 live = q.live;
+        float8 wx = q.x, wy = q.y, wz = q.z;
         float8 ar = 0.0f, ag = 0.0f, ab = 0.0f, ae = 0.0f;  // source rgb, extinction
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
-            __global const float *m = v->w2i;
-            float8 px = m[0] * wx + m[1] * wy + m[2] * wz + m[3];
-            float8 qy = m[4] * wx + m[5] * wy + m[6] * wz + m[7];
-            float8 pz = m[8] * wx + m[9] * wy + m[10] * wz + m[11];
+            float8 qx, qy, qz;
+            affine8(v->w2i, wx, wy, wz, &qx, &qy, &qz);
             Grid g = grid_of(v);
-            int8 in = live && px >= -0.5f && qy >= -0.5f && pz >= -0.5f && px <= g.nx - 0.5f &&
-                      qy <= g.ny - 0.5f && pz <= g.nz - 0.5f;
+            int8 in = live && inside_box8(qx, qy, qz, g);
             if (!any(in)) continue;
             float8 fx, fy, fz;
-            int8 ix = tap8(px, g.nx, &fx), iy = tap8(qy, g.ny, &fy), iz = tap8(pz, g.nz, &fz);
+            int8 ix = tap8(qx, g.nx, &fx), iy = tap8(qy, g.ny, &fy), iz = tap8(qz, g.nz, &fz);
             int8 b = g.off + (iz * g.ny + iy) * g.nx + ix;
             int sx = g.nx > 1 ? 1 : 0, sy = g.ny > 1 ? g.nx : 0, sz = g.nz > 1 ? g.nx * g.ny : 0;
             // scattered radiance per extinction and density, each interpolated: their
@@ -71,14 +56,14 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
             float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
             float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
             float8 rho = select((float8)0.0f, (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w), in);
-            float8 k = v->sigma_t * rho;
-            ar += k * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x) + rho * v->emission[0];
-            ag += k * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y) + rho * v->emission[1];
-            ab += k * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z) + rho * v->emission[2];
+            float8 kx = v->sigma_t * rho;
+            ar += kx * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x) + rho * v->emission[0];
+            ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y) + rho * v->emission[1];
+            ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z) + rho * v->emission[2];
             ae += eye_extinction(v, 1.0f) * rho;  // linear in density
         }
-        float8 tau = ae * vdt, tr = exp_neg8(tau);
-        float8 tw = T * vdt * segment_weight8(tau, tr);
+        float8 tau = ae * k.dt, tr = exp_neg8(tau);
+        float8 tw = T * k.dt * segment_weight8(tau, tr);
         Lr += tw * ar;
         Lg += tw * ag;
         Lb += tw * ab;

@@ -66,3 +66,46 @@ INLINE float4 ray_span(__global const Volume *vols, int nvol, __global const uch
     float dt = (t1 - t0) / n;
     return (float4)(t0, dt, fmax(floor((c0 - t0) / dt - 0.5f), 0.0f), fmin(ceil((c1 - t0) / dt + 0.5f), n));
 }
+
+// 8 eye rays from o marched in step (the ray compositor and the raytrace reference): per
+// lane its ray_span (t0, dt, s0, s1) and direction; lanes past `lanes` have no samples.
+// Samples first <= s < last cover every lane's.
+typedef struct { float8 t0, dt, s0, s1, dx, dy, dz; int first, last; } Packet;
+
+INLINE Packet packet(__global const Volume *vols, int nvol, __global const uchar *occ, vec3 o, float4 cam1,
+                     float4 cam2, float4 cam3, const float *px, const float *py, int lanes, float step) {
+    float t0[8], dt[8], s0[8], s1[8], dx[8], dy[8], dz[8];
+    Packet k;
+    k.first = INT_MAX;
+    k.last = 0;
+    for (int l = 0; l < 8; ++l) {
+        vec3 d = camera_dir(cam1, cam2, cam3, px[l], py[l]);
+        float4 span = ray_span(vols, nvol, occ, o, d, step);
+        t0[l] = span.x; dt[l] = span.y; s0[l] = span.z; s1[l] = l < lanes ? span.w : 0.0f;
+        dx[l] = d.x; dy[l] = d.y; dz[l] = d.z;
+        if (s1[l] > s0[l]) {
+            k.first = min(k.first, (int)span.z);
+            k.last = max(k.last, (int)s1[l]);
+        }
+    }
+    k.t0 = vload8(0, t0); k.dt = vload8(0, dt); k.s0 = vload8(0, s0); k.s1 = vload8(0, s1);
+    k.dx = vload8(0, dx); k.dy = vload8(0, dy); k.dz = vload8(0, dz);
+    return k;
+}
+
+// Sample s of the packet: `live` = the lanes that take it (inside their span, transmittance
+// T still above min_t) and their world points (x, y, z); go = 0 when none does, -1 when no
+// lane has samples left (the march is over).
+typedef struct { int8 live; float8 x, y, z; int go; } PacketSample;
+
+INLINE PacketSample packet_sample(const Packet *k, vec3 o, int s, float8 T, float min_t) {
+    PacketSample p;
+    float fs = (float)s;
+    p.live = fs >= k->s0 && fs < k->s1 && T > min_t;
+    p.go = any(p.live) ? 1 : (all(fs >= k->s1 || T <= min_t) ? -1 : 0);
+    float8 t = k->t0 + (fs + 0.5f) * k->dt;
+    p.x = o.x + k->dx * t;
+    p.y = o.y + k->dy * t;
+    p.z = o.z + k->dz * t;
+    return p;
+}

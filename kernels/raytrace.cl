@@ -25,8 +25,8 @@ INLINE float8 shadow_rays(__global const Volume *vols, int nvol, __global const 
         if (v->blend != 0.0f || v->sigma_t == 0.0f) continue;
         __global const float *m = v->w2i;
         Grid g = grid_of(v);
-        float8 ox = m[0] * x + m[1] * y + m[2] * z + m[3], oy = m[4] * x + m[5] * y + m[6] * z + m[7],
-               oz = m[8] * x + m[9] * y + m[10] * z + m[11];
+        float8 ox, oy, oz;
+        affine8(m, x, y, z, &ox, &oy, &oz);
         float8 ex = m[0] * dx + m[1] * dy + m[2] * dz, ey = m[4] * dx + m[5] * dy + m[6] * dz,
                ez = m[8] * dx + m[9] * dy + m[10] * dz;
         float t0[8], dt[8], count[8];
@@ -65,43 +65,30 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                        __global float4 *out) {
     int g0 = 8 * get_global_id(0);
     vec3 o = vxyz(cam0);
-    float t0[8], dt[8], s0[8], s1[8], dx[8], dy[8], dz[8];
-    int first = INT_MAX, last = 0;
+    float px[8], py[8];
     for (int l = 0; l < 8; ++l) {
-        float2 px = pixels[min(g0 + l, npix - 1)];
-        vec3 d = camera_dir(cam1, cam2, cam3, px.x, px.y);
-        float4 span = ray_span(vols, nvol, occ, o, d, step);
-        t0[l] = span.x; dt[l] = span.y; s0[l] = span.z; s1[l] = g0 + l < npix ? span.w : 0.0f;
-        dx[l] = d.x; dy[l] = d.y; dz[l] = d.z;
-        if (s1[l] > s0[l]) {
-            first = min(first, (int)span.z);
-            last = max(last, (int)s1[l]);
-        }
+        float2 p = pixels[min(g0 + l, npix - 1)];
+        px[l] = p.x;
+        py[l] = p.y;
     }
-    float8 vt0 = vload8(0, t0), vdt = vload8(0, dt), vs0 = vload8(0, s0), vs1 = vload8(0, s1);
-    float8 ddx = vload8(0, dx), ddy = vload8(0, dy), ddz = vload8(0, dz);
+    Packet k = packet(vols, nvol, occ, o, cam1, cam2, cam3, px, py, min(npix - g0, 8), step);
     float8 T = 1.0f, Lr = 0.0f, Lg = 0.0f, Lb = 0.0f;
-    for (int s = first; s < last; ++s) {
-        float fs = (float)s;
-        int8 live = fs >= vs0 && fs < vs1 && T > min_t;
-        if (!any(live)) {
-            if (all(fs >= vs1 || T <= min_t)) break;
-            continue;
-        }
-        float8 t = vt0 + (fs + 0.5f) * vdt;
-        float8 wx = o.x + ddx * t, wy = o.y + ddy * t, wz = o.z + ddz * t;
+    for (int s = k.first; s < k.last; ++s) {
+        PacketSample q = packet_sample(&k, o, s, T, min_t);
+        if (q.go < 0) break;
+        if (q.go == 0) continue;
+        int8 live = q.live;
+        float8 wx = q.x, wy = q.y, wz = q.z;
         float8 ext = 0.0f, sr = 0.0f, sg = 0.0f, sb = 0.0f;
         int8 lit = 0;  // some volume here scatters: trace the shadow rays
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
-            __global const float *m = v->w2i;
             Grid g = grid_of(v);
-            float8 px = m[0] * wx + m[1] * wy + m[2] * wz + m[3], py = m[4] * wx + m[5] * wy + m[6] * wz + m[7],
-                   pz = m[8] * wx + m[9] * wy + m[10] * wz + m[11];
-            int8 in = live && px >= -0.5f && py >= -0.5f && pz >= -0.5f && px <= g.nx - 0.5f &&
-                      py <= g.ny - 0.5f && pz <= g.nz - 0.5f;
+            float8 qx, qy, qz;
+            affine8(v->w2i, wx, wy, wz, &qx, &qy, &qz);
+            int8 in = live && inside_box8(qx, qy, qz, g);
             if (!any(in)) continue;
-            float8 r = select((float8)0.0f, sample_grid8(rho, px, py, pz, g), in);
+            float8 r = select((float8)0.0f, sample_grid8(rho, qx, qy, qz, g), in);
             ext += eye_extinction(v, 1.0f) * r;  // linear in density
             vec3 a = ambient_scatter(v, ambient);
             sr += r * (v->emission[0] + v->sigma_t * a.x);
@@ -113,7 +100,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
             float8 Tl = shadow_rays(vols, nvol, rho, wx, wy, wz, lit, lights[2 * li], shadow_step);
             for (int l = 0; l < 8; ++l) {
                 if (!lit[l]) continue;
-                vec3 x = v3(wx[l], wy[l], wz[l]), to_eye = v3(-ddx[l], -ddy[l], -ddz[l]);
+                vec3 x = v3(wx[l], wy[l], wz[l]), to_eye = v3(-k.dx[l], -k.dy[l], -k.dz[l]);
                 vec3 src = v3(0.0f, 0.0f, 0.0f);
                 for (int i = 0; i < nvol; ++i) {
                     __global const Volume *v = vols + i;
@@ -130,8 +117,8 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                 sb[l] += src.z;
             }
         }
-        float8 tau = ext * vdt, tr = exp_neg8(tau);
-        float8 tw = select((float8)0.0f, T * vdt * segment_weight8(tau, tr), live);
+        float8 tau = ext * k.dt, tr = exp_neg8(tau);
+        float8 tw = select((float8)0.0f, T * k.dt * segment_weight8(tau, tr), live);
         Lr += tw * sr;
         Lg += tw * sg;
         Lb += tw * sb;
