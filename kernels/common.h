@@ -212,24 +212,41 @@ INLINE float sample_grid(__global const float *g, vec3 p, Grid d) {
     (float8)(m[t.s0 + (off)], m[t.s1 + (off)], m[t.s2 + (off)], m[t.s3 + (off)],               \
              m[t.s4 + (off)], m[t.s5 + (off)], m[t.s6 + (off)], m[t.s7 + (off)])
 
-// affine() and inside_box() for 8 lanes (kernels that vectorise by hand).
+// lin3(), affine() and inside_box() for 8 lanes (kernels that vectorise by hand).
+INLINE void lin8(__global const float *m, float8 x, float8 y, float8 z, float8 *px, float8 *py, float8 *pz) {
+    *px = m[0] * x + m[1] * y + m[2] * z;
+    *py = m[4] * x + m[5] * y + m[6] * z;
+    *pz = m[8] * x + m[9] * y + m[10] * z;
+}
+
 INLINE void affine8(__global const float *m, float8 x, float8 y, float8 z, float8 *px, float8 *py, float8 *pz) {
-    *px = m[0] * x + m[1] * y + m[2] * z + m[3];
-    *py = m[4] * x + m[5] * y + m[6] * z + m[7];
-    *pz = m[8] * x + m[9] * y + m[10] * z + m[11];
+    lin8(m, x, y, z, px, py, pz);
+    *px += m[3];
+    *py += m[7];
+    *pz += m[11];
 }
 
 INLINE int8 inside_box8(float8 px, float8 py, float8 pz, Grid g) {
     return px >= -0.5f && py >= -0.5f && pz >= -0.5f && px <= g.nx - 0.5f && py <= g.ny - 0.5f && pz <= g.nz - 0.5f;
 }
 
-// sample_grid at 8 continuous index points (kernels that vectorise by hand).
+// corners() for 8 continuous index points (kernels that vectorise by hand).
+typedef struct { int8 b; int sx, sy, sz; float8 fx, fy, fz; } Corners8;
+
+INLINE Corners8 corners8(float8 px, float8 py, float8 pz, Grid d) {
+    Corners8 c;
+    c.b = d.off + (tap8(pz, d.nz, &c.fz) * d.ny + tap8(py, d.ny, &c.fy)) * d.nx + tap8(px, d.nx, &c.fx);
+    c.sx = d.nx > 1 ? 1 : 0;
+    c.sy = d.ny > 1 ? d.nx : 0;
+    c.sz = d.nz > 1 ? d.nx * d.ny : 0;
+    return c;
+}
+
+// sample_grid at 8 continuous index points.
 INLINE float8 sample_grid8(__global const float *g, float8 px, float8 py, float8 pz, Grid d) {
-    float8 fx, fy, fz;
-    int8 t = d.off + (tap8(pz, d.nz, &fz) * d.ny + tap8(py, d.ny, &fy)) * d.nx + tap8(px, d.nx, &fx);
-    int sx = d.nx > 1 ? 1 : 0, sy = d.ny > 1 ? d.nx : 0, sz = d.nz > 1 ? d.nx * d.ny : 0;
-#define ROW8(o) mix(GATHER8(g, t, o), GATHER8(g, t, (o) + sx), fx)
-    return mix(mix(ROW8(0), ROW8(sy), fy), mix(ROW8(sz), ROW8(sz + sy), fy), fz);
+    Corners8 c = corners8(px, py, pz, d);
+#define ROW8(o) mix(GATHER8(g, c.b, o), GATHER8(g, c.b, (o) + c.sx), c.fx)
+    return mix(mix(ROW8(0), ROW8(c.sy), c.fy), mix(ROW8(c.sz), ROW8(c.sz + c.sy), c.fy), c.fz);
 #undef ROW8
 }
 

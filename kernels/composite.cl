@@ -5,13 +5,14 @@
 #include "march.h"
 #include "shade.h"
 
-// Lane l's record (radiance r, g, b per unit extinction, density) trilinear at the taps of
-// a Corners-like set: lower index b (int8), steps sx, sy, sz, upper weights fx, fy, fz (float8).
-#define LANE_TRI(l)                                                                                  \
-    mix(mix(mix(vload4(b.s##l, shaded), vload4(b.s##l + sx, shaded), fx.s##l),                     \
-            mix(vload4(b.s##l + sy, shaded), vload4(b.s##l + sy + sx, shaded), fx.s##l), fy.s##l),  \
-        mix(mix(vload4(b.s##l + sz, shaded), vload4(b.s##l + sz + sx, shaded), fx.s##l),            \
-            mix(vload4(b.s##l + sz + sy, shaded), vload4(b.s##l + sz + sy + sx, shaded), fx.s##l), fy.s##l), fz.s##l)
+// Lane l's record (radiance r, g, b per unit extinction, density) trilinear at Corners8 c.
+#define LANE_TRI(l)                                                                                       \
+    mix(mix(mix(vload4(c.b.s##l, shaded), vload4(c.b.s##l + c.sx, shaded), c.fx.s##l),                  \
+            mix(vload4(c.b.s##l + c.sy, shaded), vload4(c.b.s##l + c.sy + c.sx, shaded), c.fx.s##l),     \
+            c.fy.s##l),                                                                                 \
+        mix(mix(vload4(c.b.s##l + c.sz, shaded), vload4(c.b.s##l + c.sz + c.sx, shaded), c.fx.s##l),     \
+            mix(vload4(c.b.s##l + c.sz + c.sy, shaded), vload4(c.b.s##l + c.sz + c.sy + c.sx, shaded),   \
+                c.fx.s##l), c.fy.s##l), c.fz.s##l)
 
 // Composite at (w, h) samples spread over the output's (out_w, out_h) pixels: 8 samples
 // of a row per work-item, their eye rays marched in step (explicit float8: a ray march
@@ -37,20 +38,15 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
         PacketSample q = packet_sample(&k, o, s, T, min_t);
         if (q.go < 0) break;
         if (q.go == 0) continue;
-        int8 live = q.live;
-        float8 wx = q.x, wy = q.y, wz = q.z;
         float8 ar = 0.0f, ag = 0.0f, ab = 0.0f, ae = 0.0f;  // source rgb, extinction
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
             float8 qx, qy, qz;
-            affine8(v->w2i, wx, wy, wz, &qx, &qy, &qz);
+            affine8(v->w2i, q.x, q.y, q.z, &qx, &qy, &qz);
             Grid g = grid_of(v);
-            int8 in = live && inside_box8(qx, qy, qz, g);
+            int8 in = q.live && inside_box8(qx, qy, qz, g);
             if (!any(in)) continue;
-            float8 fx, fy, fz;
-            int8 ix = tap8(qx, g.nx, &fx), iy = tap8(qy, g.ny, &fy), iz = tap8(qz, g.nz, &fz);
-            int8 b = g.off + (iz * g.ny + iy) * g.nx + ix;
-            int sx = g.nx > 1 ? 1 : 0, sy = g.ny > 1 ? g.nx : 0, sz = g.nz > 1 ? g.nx * g.ny : 0;
+            Corners8 c = corners8(qx, qy, qz, g);
             // scattered radiance per extinction and density, each interpolated: their
             // product stays right where a voxel is optically thick
             float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
@@ -62,12 +58,7 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
             ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z) + rho * v->emission[2];
             ae += eye_extinction(v, 1.0f) * rho;  // linear in density
         }
-        float8 tau = ae * k.dt, tr = exp_neg8(tau);
-        float8 tw = T * k.dt * segment_weight8(tau, tr);
-        Lr += tw * ar;
-        Lg += tw * ag;
-        Lb += tw * ab;
-        T = select(T, T * tr, live);
+        packet_composite(&k, q.live, ae, ar, ag, ab, &T, &Lr, &Lg, &Lb);
     }
     for (int l = 0; l < 8; ++l)
         if (x0 + l < w && y < h)
@@ -145,7 +136,7 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // principal axis, front to back, 4 planes a launch; on plane j that ray is at in-plane
 // point (Au + Bu i, Av + Bv k) (the perspective scales each plane about the eye), where it
 // takes the grid (bilinear in the slice; `tri`: also between two slices, for planes that
-// are not at voxel centres) and composites under what is in front, as march_shaded does.
+// are not at voxel centres) and composites under what is in front, as the ray compositor (composite) does.
 // Per plane, from tables the host fills once per frame (render/composite.py,
 // slice_plan): itab[4j..] = (voxel index of slice k_lo's (0, 0), step to slice k_lo + 1,
 // 0, 0); ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, 0, 0, 0). layout = (in-plane
@@ -192,7 +183,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     int nu = layout.z, nv = layout.w;
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
-    // a ray stops once its transmittance is below min_t, as march_shaded's (returning early
+    // a ray stops once its transmittance is below min_t, as in the ray compositor (returning early
     // where all 8 have, 18 % of the benchmark's samples, made PoCL's kernel 20 % slower)
     float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f && *T > min_t) *
                 (float)(pv >= -0.5f && pv <= nv - 0.5f);
@@ -303,9 +294,8 @@ __kernel void warp_slices(__global const Volume *vols, int vi, __global const fl
     // the ray's direction, unnormalised (its scale drops out of the base-plane point)
     float8 wx = cam1.x + px * cam2.x + py * cam3.x, wy = cam1.y + px * cam2.y + py * cam3.y,
            wz = cam1.z + px * cam2.z + py * cam3.z;
-    __global const float *m = v->w2i;
-    float8 dx = m[0] * wx + m[1] * wy + m[2] * wz, dy = m[4] * wx + m[5] * wy + m[6] * wz,
-           dz = m[8] * wx + m[9] * wy + m[10] * wz;
+    float8 dx, dy, dz;
+    lin8(v->w2i, wx, wy, wz, &dx, &dy, &dz);
     float8 t = (base - eye.z) / PICK8(axes.x, dx, dy, dz);
     int8 hit = t > 0.0f && t < FLT_MAX;  // NaN and infinity: parallel to the base plane
     float8 u = select(0.0f, (eye.x + t * PICK8(axes.y, dx, dy, dz) - texel.x) / texel.y, hit);

@@ -109,3 +109,16 @@ INLINE PacketSample packet_sample(const Packet *k, vec3 o, int s, float8 T, floa
     p.z = o.z + k->dz * t;
     return p;
 }
+
+// One sample of the packet's rays composited under (L, T): extinction ext and source
+// (sr, sg, sb) per world unit over a segment of k->dt, with the exact weight of a
+// homogeneous segment; only `live` lanes change.
+INLINE void packet_composite(const Packet *k, int8 live, float8 ext, float8 sr, float8 sg, float8 sb, float8 *T,
+                             float8 *Lr, float8 *Lg, float8 *Lb) {
+    float8 tau = ext * k->dt, tr = exp_neg8(tau);
+    float8 tw = select((float8)0.0f, *T * k->dt * segment_weight8(tau, tr), live);
+    *Lr += tw * sr;
+    *Lg += tw * sg;
+    *Lb += tw * sb;
+    *T = select(*T, *T * tr, live);
+}

@@ -23,12 +23,10 @@ INLINE float8 shadow_rays(__global const Volume *vols, int nvol, __global const 
     for (int i = 0; i < nvol; ++i) {
         __global const Volume *v = vols + i;
         if (v->blend != 0.0f || v->sigma_t == 0.0f) continue;
-        __global const float *m = v->w2i;
         Grid g = grid_of(v);
-        float8 ox, oy, oz;
-        affine8(m, x, y, z, &ox, &oy, &oz);
-        float8 ex = m[0] * dx + m[1] * dy + m[2] * dz, ey = m[4] * dx + m[5] * dy + m[6] * dz,
-               ez = m[8] * dx + m[9] * dy + m[10] * dz;
+        float8 ox, oy, oz, ex, ey, ez;
+        affine8(v->w2i, x, y, z, &ox, &oy, &oz);
+        lin8(v->w2i, dx, dy, dz, &ex, &ey, &ez);
         float t0[8], dt[8], count[8];
         int steps = 0;
         for (int l = 0; l < 8; ++l) {
@@ -77,16 +75,14 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
         PacketSample q = packet_sample(&k, o, s, T, min_t);
         if (q.go < 0) break;
         if (q.go == 0) continue;
-        int8 live = q.live;
-        float8 wx = q.x, wy = q.y, wz = q.z;
         float8 ext = 0.0f, sr = 0.0f, sg = 0.0f, sb = 0.0f;
         int8 lit = 0;  // some volume here scatters: trace the shadow rays
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
             Grid g = grid_of(v);
             float8 qx, qy, qz;
-            affine8(v->w2i, wx, wy, wz, &qx, &qy, &qz);
-            int8 in = live && inside_box8(qx, qy, qz, g);
+            affine8(v->w2i, q.x, q.y, q.z, &qx, &qy, &qz);
+            int8 in = q.live && inside_box8(qx, qy, qz, g);
             if (!any(in)) continue;
             float8 r = select((float8)0.0f, sample_grid8(rho, qx, qy, qz, g), in);
             ext += eye_extinction(v, 1.0f) * r;  // linear in density
@@ -97,10 +93,10 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
             lit |= in && r > 0.0f && (v->sigma_t > 0.0f);
         }
         for (int li = 0; li < nlights && any(lit); ++li) {
-            float8 Tl = shadow_rays(vols, nvol, rho, wx, wy, wz, lit, lights[2 * li], shadow_step);
+            float8 Tl = shadow_rays(vols, nvol, rho, q.x, q.y, q.z, lit, lights[2 * li], shadow_step);
             for (int l = 0; l < 8; ++l) {
                 if (!lit[l]) continue;
-                vec3 x = v3(wx[l], wy[l], wz[l]), to_eye = v3(-k.dx[l], -k.dy[l], -k.dz[l]);
+                vec3 x = v3(q.x[l], q.y[l], q.z[l]), to_eye = v3(-k.dx[l], -k.dy[l], -k.dz[l]);
                 vec3 src = v3(0.0f, 0.0f, 0.0f);
                 for (int i = 0; i < nvol; ++i) {
                     __global const Volume *v = vols + i;
@@ -117,12 +113,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                 sb[l] += src.z;
             }
         }
-        float8 tau = ext * k.dt, tr = exp_neg8(tau);
-        float8 tw = select((float8)0.0f, T * k.dt * segment_weight8(tau, tr), live);
-        Lr += tw * sr;
-        Lg += tw * sg;
-        Lb += tw * sb;
-        T = select(T, T * tr, live);
+        packet_composite(&k, q.live, ext, sr, sg, sb, &T, &Lr, &Lg, &Lb);
     }
     for (int l = 0; l < 8 && g0 + l < npix; ++l)
         out[g0 + l] = (float4)(Lr[l] + T[l] * background.x, Lg[l] + T[l] * background.y,

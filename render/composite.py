@@ -252,7 +252,7 @@ class Compositor:
         cam = packed.scene.camera
         W, H = cam.width, cam.height
         w, h = composite_resolution(packed, settings)
-        d_small = gpu.empty(16 * w * h)
+        d_small = gpu.kept("composite.small", 16 * w * h)
         c = packed.camera
         self.k_composite(q, (-(-w // 8), h), None, d_records,
                          np.int32(len(packed.records)), d_occ, d_shaded, c[0], c[1], c[2], c[3],
@@ -261,7 +261,7 @@ class Compositor:
                          packed.background, d_small)
         if (w, h) == (W, H):
             return gpu.to_host(d_small, (H, W, 4)), (w, h)
-        d_out = gpu.empty(16 * W * H)
+        d_out = gpu.kept("composite.out", 16 * W * H)
         self.k_warp(q, (round_up(W, 16), round_up(H, 4)), (16, 4), d_small, np.int32(w),
                     np.int32(h), d_out, np.int32(W), np.int32(H))
         return gpu.to_host(d_out, (H, W, 4)), (w, h)

@@ -177,7 +177,7 @@ def _writeback(vol, T: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray):
 
 def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
     """A directional light's sweep: plane texels are rays that keep their place from slice
-    to slice (sweep.cl: columns_directional, voxels_directional)."""
+    to slice (sweep.cl: rays_directional, voxels_directional)."""
     i2w = v.index_to_world()
     ub, vb = plane_axes(a)
     nu, nv = int(v.dims[ub]), int(v.dims[vb])

@@ -88,7 +88,7 @@ def _directional_move(v, lidx: np.ndarray, axis: int) -> tuple[np.ndarray, float
 
 def column_steps(v, lidx: np.ndarray, axis: int, count: int):
     """(carry (2,) int, frac (2,) float, segment) for each of `count` slices of a directional
-    sweep (sweep.cl, columns_directional): the plane's texel i is the ray at i - 1 + frac,
+    sweep (sweep.cl, rays_directional): the plane's texel i is the ray at i - 1 + frac,
     and continues texel i - carry of the previous plane."""
     move, seg = _directional_move(v, lidx, axis)
     frac = np.zeros(2)
@@ -261,18 +261,18 @@ class LightSweep:
                             rho_yx = vi
                     else:
                         d_r, r_off, d_tg, layout = d_rho, int(packed.offsets[vi]), d_t, (1, nx, nx * ny)
-                    ub, vb = plane_axes(axis)
-                    nu, nv = int(v.dims[ub]), int(v.dims[vb])
-                    ties = int(ub < axis) | (int(vb < axis) << 1)
-                    (pt, pe), (ct, ce) = planes[:2], planes[2:]
                     ks = slice_order(lpos, v, axis, sign)
-                    full = (round_up((nu + 2) * (nv + 2), 64),)
-                    rows = self.gpu.rows((nu, nv))
-                    e = np.eye(4, dtype=np.float32)
                     if lidx[3] == 0:
                         self._columns(launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg,
                                       lpos, gargs, use_global)
                     else:
+                        ub, vb = plane_axes(axis)
+                        nu, nv = int(v.dims[ub]), int(v.dims[vb])
+                        ties = int(ub < axis) | (int(vb < axis) << 1)
+                        (pt, pe), (ct, ce) = planes[:2], planes[2:]
+                        full = (round_up((nu + 2) * (nv + 2), 64),)
+                        rows = self.gpu.rows((nu, nv))
+                        e = np.eye(4, dtype=np.float32)
                         # the plane before the first slice is the box face, all from the global buffer
                         launch(self.k_border, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
                                np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
