@@ -108,6 +108,19 @@ INLINE Grid grid_of(__global const Volume *v) {
 // inside the brick interpolates from (the brick grown by one voxel) has density > 0.
 #define OCC_BRICK 8
 
+// Whether a brick holding any of voxels u0 .. u1 (0 <= u0 <= u1) of row w on slice k is
+// occupied, for kernels that work plane by plane: k along the plane's axis, u and w in the
+// plane, bstr = the occupancy grid's brick strides along (axis, u, w). A sample whose
+// lower taps all lie in unoccupied bricks reads density 0 only (its upper taps are one
+// voxel on, inside the grown brick), so plane kernels skip it and change nothing.
+INLINE int occupied_row(__global const Volume *v, __global const uchar *occ, int4 bstr, int k, int u0, int u1,
+                        int w) {
+    __global const uchar *o = occ + v->occ_offset + (k / OCC_BRICK) * bstr.x + (w / OCC_BRICK) * bstr.z;
+    for (int b = u0 / OCC_BRICK; b <= u1 / OCC_BRICK; ++b)
+        if (o[b * bstr.y]) return 1;
+    return 0;
+}
+
 // Points and directions are structs of three floats, not float3: PoCL vectorises a kernel
 // across work-items only when its body is scalar code (measured 7x on normalize()).
 typedef struct { float x, y, z; } vec3;

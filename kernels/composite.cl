@@ -139,7 +139,7 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // are not at voxel centres) and composites under what is in front, as the ray compositor (composite) does.
 // Per plane, from tables the host fills once per frame (render/composite.py,
 // slice_plan): itab[4j..] = (voxel index of slice k_lo's (0, 0), step to slice k_lo + 1,
-// 0, 0); ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, 0, 0, 0). layout = (in-plane
+// k_lo, 0); ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, 0, 0, 0). layout = (in-plane
 // voxel strides su, sv, sizes nu, nv). The ray's segment between planes has squared length
 // (world units, the same on every plane) q0.x + q0.y i + q0.z k + q1.x i^2 + q1.y i k +
 // q1.z k^2. acc: planes of n pixels, the intermediate image's radiance r, g, b and
@@ -159,8 +159,8 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 #define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict grid, \
         __global const float *restrict rho, __global float *restrict acc, int n,                       \
         __global const int *restrict itab, __global const float *restrict ftab, int j, int4 layout,    \
-        float4 q0, float4 q1, float min_t, float4 ambient
-#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, j, layout, q0, q1, min_t, ambient
+        float4 q0, float4 q1, float min_t, float4 ambient, __global const uchar *restrict occ, int4 bstr
+#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, j, layout, q0, q1, min_t, ambient, occ, bstr
 
 // Lane l's record (radiance r, g, b per unit extinction, density) bilinear in the slice at
 // float offset o from its lower taps: each tap one 16-byte load (14 % faster than gathering
@@ -178,8 +178,8 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 INLINE void plane_sample(__global const Volume *v, __global const float *restrict grid,
                          __global const float *restrict rho_grid, __global const int *restrict itab,
                          __global const float *restrict ftab, int j, int4 layout, float8 fi, int k, float8 ds,
-                         float min_t, int tri, int shade, float4 ambient, float8 Cr, float8 Cg, float8 Cb,
-                         float8 *T, float8 *Lr, float8 *Lg, float8 *Lb) {
+                         float min_t, int tri, int shade, float4 ambient, __global const uchar *restrict occ,
+                         int4 bstr, float8 Cr, float8 Cg, float8 Cb, float8 *T, float8 *Lr, float8 *Lg, float8 *Lb) {
     int nu = layout.z, nv = layout.w;
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
@@ -191,6 +191,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     float fv;
     int8 iu = tap8(pu, nu, &fu);
     int iv = tap(pv, nv, &fv);
+    if (!occupied_row(v, occ, bstr, itab[4 * j + 2], iu.s0, iu.s7, iv)) return;  // only density 0 here
     int c = shade ? 1 : 4;  // floats per voxel
     int8 t = c * (itab[4 * j] + iu * layout.x + iv * layout.y);
     int tu = nu > 1 ? c * layout.x : 0, tv = nv > 1 ? c * layout.y : 0, tz = c * itab[4 * j + 1];
@@ -242,8 +243,8 @@ INLINE void composite_plane(SLICES_PARAMS, int tri, int shade) {
     }
 #pragma unroll
     for (int q = 0; q < PLANES_PER_LAUNCH; ++q)
-        plane_sample(v, grid, rho, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, shade, ambient, Cr, Cg, Cb,
-                     &T, &Lr, &Lg, &Lb);
+        plane_sample(v, grid, rho, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, shade, ambient, occ, bstr,
+                     Cr, Cg, Cb, &T, &Lr, &Lg, &Lb);
     vstore8(Lr, 0, acc + p);
     vstore8(Lg, 0, acc + p + n);
     vstore8(Lb, 0, acc + p + 2 * n);

@@ -122,7 +122,8 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // texel of the run's slices, slice j at plane j - j0.
 #define RAYS_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,       \
         __global float *restrict depths, __global float *restrict state, __global const int *restrict isteps, \
-        __global const float *restrict fsteps, int j0, int4 layout, int4 lattice
+        __global const float *restrict fsteps, int j0, int4 layout, int4 lattice,                      \
+        __global const uchar *restrict occ, int4 bstr
 
 INLINE void rays_directional(RAYS_PARAMS, int curve) {
     __global const Volume *v = vols + vi;
@@ -144,7 +145,10 @@ INLINE void rays_directional(RAYS_PARAMS, int curve) {
         }
         float8 r;
         int iu = i - 1, iv = k - 1;
-        if (iu >= 0 && iu + 8 <= nu - 1 && iv >= 0 && iv <= nv - 2) {
+        if (!occupied_row(v, occ, bstr, (int)fsteps[4 * j + 3], clamp(iu, 0, nu - 1), clamp(iu + 7, 0, nu - 1),
+                          clamp(iv, 0, nv - 1))) {
+            r = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
+        } else if (iu >= 0 && iu + 8 <= nu - 1 && iv >= 0 && iv <= nv - 2) {
             // all taps inside the slice, at fixed offsets: four unaligned 8-wide loads
             __global const float *t = rho + base + iu + iv * sv;
             r = mix(mix(vload8(0, t), vload8(0, t + 1), frx), mix(vload8(0, t + sv), vload8(0, t + sv + 1), frx), fry);
@@ -192,10 +196,15 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
                                __global float *tgrid, __global const int *isteps,
                                __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
                                float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
-                               float4 geu, float4 gev, int4 gres, int with_global) {
+                               float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr,
+                               int with_global) {
     __global const Volume *v = vols + vi;
     int u = 8 * get_global_id(0), w = get_global_id(1), nu = layout.z, pw = nu + 2;
     int j = j0 + get_global_id(2);
+    // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
+    // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
+    // by the global buffer's write-back at the box's exit.
+    if (!with_global && !occupied_row(v, occ, bstr, (int)fsteps[4 * j + 3], u, u, w)) return;
     __global const float *t = depths + get_global_id(2) * pw * (layout.w + 2) + w * pw + u;
     float wu = 1.0f - fsteps[4 * j], wv = 1.0f - fsteps[4 * j + 1];
     float8 depth = mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv);
@@ -250,14 +259,15 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     if (owned) tgrid[t] = T;
 }
 
-#define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice
+#define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, bstr
 __kernel void sweep_rays(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0); }
 __kernel void sweep_rays_curve(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1); }
 #define VOXELS_PARAMS __global const Volume *vols, int vi, __global const float *depths,                \
         __global float *tgrid, __global const int *isteps, __global const float *fsteps, int j0,         \
         int4 layout, float4 ea, float4 eu, float4 ev, float4 lpos, __global const float *gmap,         \
-        float4 gorigin, float4 geu, float4 gev, int4 gres
-#define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j0, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres
+        float4 gorigin, float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr
+#define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j0, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres, \
+        occ, bstr
 __kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0); }
 __kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1); }
 __kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {

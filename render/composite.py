@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import Launcher, round_up
-from .gpu_scene import OCC_BRICK, PackedScene, plane_axes
+from .gpu_scene import OCC_BRICK, PackedScene, brick_strides, plane_axes
 from .settings import RenderSettings
 
 
@@ -168,6 +168,7 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     itab = np.zeros((m, 4), np.int32)
     itab[:, 0] = int(packed.offsets[0]) + k_lo * strides[axis]
     itab[:, 1] = np.where(k_lo < na - 1, strides[axis], 0)
+    itab[:, 2] = k_lo
     i2w = vol.index_to_world()[:, :3].astype(np.float64)
     per = hstep / abs(base - e[axis])        # ray length per unit of (b - e), plane to plane
     ea, eu, ev = np.eye(3)[axis], np.eye(3)[ub], np.eye(3)[vb]
@@ -243,7 +244,7 @@ class Compositor:
         if plan is None:
             rgba, size = self._rays(packed, settings, d_records, d_occ, d_grid)
         else:
-            rgba, size = self._slices(packed, settings, plan, d_records, occ, d_grid, d_rho, ray_shaded)
+            rgba, size = self._slices(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)
         return rgba, {"composite": "rays" if plan is None else "slices", "composite_resolution": list(size),
                       "shading": "ray" if ray_shaded else "voxel"}
 
@@ -266,7 +267,7 @@ class Compositor:
                     np.int32(h), d_out, np.int32(W), np.int32(H))
         return gpu.to_host(d_out, (H, W, 4)), (w, h)
 
-    def _slices(self, packed, settings, plan, d_records, occ, d_grid, d_rho, ray_shaded):
+    def _slices(self, packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded):
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         w, h = plan.size
@@ -289,6 +290,7 @@ class Compositor:
         d_ftab = gpu.to_device(np.concatenate([plan.ftab, outside]))
         launch = Launcher(q)
         kernel, w8 = self.k_plane[(plan.trilinear, ray_shaded)], w // 8
+        bstr = brick_strides(packed.scene.volumes[0], plan.axis)
         for j in range(0, len(rows), PLANES_PER_LAUNCH):
             group = rows[j:j + PLANES_PER_LAUNCH]
             live = group[group[:, 1] > group[:, 0]]
@@ -296,7 +298,7 @@ class Compositor:
                 k0, k1 = int(live[:, 0].min()), int(live[:, 1].max())
                 launch(kernel, (w8, k1 - k0), gpu.rows((w8, 1)), d_records, np.int32(0), d_grid, d_rho, d_acc,
                        np.int32(w * h), d_itab, d_ftab, np.int32(j), plan.layout, plan.q0, plan.q1,
-                       np.float32(settings.min_transmittance), packed.ambient, offset=(0, k0))
+                       np.float32(settings.min_transmittance), packed.ambient, d_occ, bstr, offset=(0, k0))
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
         d_out = gpu.kept("composite.out", 16 * W * H)

@@ -172,12 +172,16 @@ class GPU:
         cl = _cl()
         return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, size=max(int(nbytes), 4))
 
-    def kept(self, name: str, nbytes: int):
+    def kept(self, name: str, nbytes: int, fill: float | None = None):
         """A device buffer of at least nbytes kept under `name` across frames: a fresh one
-        costs the OS's zeroing of its pages at first touch (about 10 ms per 64 MB on PoCL)."""
+        costs the OS's zeroing of its pages at first touch (about 10 ms per 64 MB on PoCL).
+        fill: float32 value a fresh buffer starts with (for kernels that leave parts of it
+        as they were)."""
         buf = self._kept.get(name)
         if buf is None or buf.size < nbytes:
             buf = self._kept[name] = self.empty(nbytes)
+            if fill is not None:
+                _cl().enqueue_fill_buffer(self.queue, buf, np.float32(fill), 0, buf.size)
         return buf
 
     def to_host(self, buf, shape, dtype=np.float32) -> np.ndarray:

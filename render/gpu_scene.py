@@ -28,6 +28,15 @@ def occupancy_dims(vol: Volume) -> np.ndarray:
     return -(-vol.dims // OCC_BRICK)
 
 
+def brick_strides(v: Volume, axis: int) -> np.ndarray:
+    """(4,) int32: the strides of v's occupancy grid (bricks (nbz, nby, nbx)) along the
+    sweep or slice axis and the plane's u and v axes (common.h, occupied_row)."""
+    nbx, nby, _ = (int(n) for n in occupancy_dims(v))
+    s = (1, nbx, nbx * nby)
+    ub, vb = plane_axes(axis)
+    return np.array([s[axis], s[ub], s[vb], 0], np.int32)
+
+
 def pack_volume(vol: Volume, offset: int, occ_offset: int) -> np.ndarray:
     """One VOLUME_DTYPE record; offset: index of voxel (0,0,0) in the concatenated grids,
     occ_offset: index of brick (0,0,0) in the concatenated occupancy grids."""

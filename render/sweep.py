@@ -9,7 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import Launcher, round_up
-from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
+from .gpu_scene import (OCC_BRICK, PackedScene, brick_strides, light_in_index_space, plane_axes, slice_order,
+                        sweep_passes)
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
@@ -144,11 +145,13 @@ class LightSweep:
         return gsize, self.gpu.rows(gsize)
 
     def _columns(self, launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos, gargs,
-                 use_global):
+                 use_global, d_occ):
         """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
         followed through runs of slices, then the voxels of those slices read them; the
-        per-slice values go to the device once."""
+        per-slice values go to the device once. Both skip unoccupied bricks (d_occ, the
+        occupancy of Compositor.occupancy; common.h, occupied_row)."""
         ub, vb = plane_axes(axis)
+        bstr = brick_strides(v, axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = nu + 2, nv + 2
         steps = column_steps(v, lidx, axis, len(ks))
@@ -171,21 +174,23 @@ class LightSweep:
         for j0 in range(0, len(ks), run):
             j1 = min(len(ks), j0 + run)
             launch(k_rays, (width // 8, height), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
-                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32))
+                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_occ, bstr)
             launch(k_vox, (-(-nu // 8), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
-                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs)
+                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_occ, bstr)
 
     def transmittance(self, packed: PackedScene):
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
-        (with run(shade=False): of the one volume toward the one light)."""
-        return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes))
+        (with run(shade=False): of the one volume toward the one light). Right wherever a
+        sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
+        return self.gpu.kept("sweep.transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes),
+                             fill=1.0)
 
-    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, occ: np.ndarray,
+    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ: np.ndarray,
             shade: bool = True):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
-        camera position (the view direction of each voxel). occ : (total bricks,) uint8, the
-        volumes' occupancy (Compositor.occupancy). shade=False: sweep only, no shading pass
+        camera position (the view direction of each voxel). d_occ, occ : (total bricks,)
+        uint8 on the device and the host, the volumes' occupancy (Compositor.occupancy). shade=False: sweep only, no shading pass
         (RenderSettings.shading "ray": the compositor lights the samples), d_shaded untouched."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
@@ -254,7 +259,7 @@ class LightSweep:
                 for ip, (axis, sign) in enumerate(passes):
                     if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
                         d_r, r_off, layout = self._buffer("rho_yx", nbytes), 0, (ny, 1, nx * ny)
-                        d_tg = self._buffer("transmittance_yx", nbytes)
+                        d_tg = self.gpu.kept("sweep.transmittance_yx", nbytes, fill=1.0)
                         if rho_yx != vi:
                             launch(self.k_transpose, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
                                    np.int32(packed.offsets[vi]), d_r)
@@ -264,7 +269,7 @@ class LightSweep:
                     ks = slice_order(lpos, v, axis, sign)
                     if lidx[3] == 0:
                         self._columns(launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                      lpos, gargs, use_global)
+                                      lpos, gargs, use_global, d_occ)
                     else:
                         ub, vb = plane_axes(axis)
                         nu, nv = int(v.dims[ub]), int(v.dims[vb])

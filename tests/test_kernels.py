@@ -56,6 +56,8 @@ CASES = {
                                    DirectionalLight([-1, -0.2, 0.1], [1, 0.5, 0.2]), AmbientLight([0.1, 0.1, 0.2])]),
     "overlap-over-add": ([cloud(), tilted(), glow()], [SUN, LAMP]),
     "sparse-skipping": ([sparse(), glow()], [SUN]),
+    # swept along x (on the copy with y fastest), empty bricks skipped there too
+    "sparse-grazing-sun": ([sparse()], [DirectionalLight([1, -0.05, 0.02], [2, 2, 2])]),
     # a sparse volume alone: shaded brick by brick (sweep.py, SPARSE_OCCUPANCY), two lights
     "sparse-bricks-two-lights": ([sparse()], [SUN, LAMP]),
     "surface-terms": ([cloud(Kd=0.5, Ks=0.3, Shi=8.0)], [SUN]),
