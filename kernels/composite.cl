@@ -275,21 +275,34 @@ __kernel void composite_ray_light(__global const Volume *vols, int vi, __global 
     acc[p + 6 * n] = c * v->albedo[2] * lpow.z;
 }
 
+// The intermediate image's planes r, g, b, transmittance (n pixels each, in acc) as one
+// float4 per pixel, so that each of the warp's taps is one 16-byte load (global size n).
+__kernel void interleave_rgbt(__global const float *acc, int n, __global float4 *rgbt) {
+    int i = get_global_id(0);
+    rgbt[i] = (float4)(acc[i], acc[i + n], acc[i + 2 * n], acc[i + 3 * n]);
+}
+
 // The warp of the shear-warp factorisation: output pixel (x, y)'s ray meets the base plane
 // (coordinate `base` along principal axis axes.x, in-plane axes axes.y, axes.z) at a
 // point whose intermediate pixel is read (bilinear; its outermost pixels are empty, so
 // clamping there gives the background). eye = (e_u, e_v, e_a) in index space; texel =
-// (u0, du, v0, dv) of the intermediate image (w, h), planes of n = w * h. Rays that do
-// not head for the base plane miss the box. 8 output pixels of a row per work-item (as
-// composite_plane, for the 16 gathers); lanes past the row's end write nothing.
+// (u0, du, v0, dv) of the intermediate image (w, h), rgbt its pixels (interleave_rgbt).
+// Rays that do not head for the base plane miss the box. 8 output pixels of a row per
+// work-item (as composite_plane, for the gathers); lanes past the row's end write nothing.
 #define PICK8(axis, x, y, z) ((axis) == 0 ? (x) : ((axis) == 1 ? (y) : (z)))
-#define WARP_STORE(l)                                                                              \
-    if (x0 + l < out_w) vstore4((float4)(r.s##l, g.s##l, b.s##l, 1.0f - T.s##l), y * out_w + x0 + l, dst)
-__kernel void warp_slices(__global const Volume *vols, int vi, __global const float *acc, int w, int h,
+#define WARP_LANE(l)                                                                                      \
+    mix(mix(rgbt[i.s##l], rgbt[i.s##l + sx], fu.s##l), mix(rgbt[i.s##l + sy], rgbt[i.s##l + sy + sx], fu.s##l), \
+        fv.s##l)
+#define WARP_STORE(l)                                                                                     \
+    if (x0 + l < out_w) {                                                                                 \
+        float4 p = hit.s##l ? WARP_LANE(l) : (float4)(0.0f, 0.0f, 0.0f, 1.0f);                            \
+        vstore4((float4)(p.xyz + p.w * background.xyz, 1.0f - p.w), y * out_w + x0 + l, dst);            \
+    }
+__kernel void warp_slices(__global const Volume *vols, int vi, __global const float4 *rgbt, int w, int h,
                           float4 cam1, float4 cam2, float4 cam3, float4 eye, float4 texel, int4 axes,
                           float base, float4 background, __global float *dst, int out_w) {
     __global const Volume *v = vols + vi;
-    int x0 = 8 * get_global_id(0), y = get_global_id(1), n = w * h;
+    int x0 = 8 * get_global_id(0), y = get_global_id(1);
     float8 px = (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f) + (float)x0;
     float py = y + 0.5f;
     // the ray's direction, unnormalised (its scale drops out of the base-plane point)
@@ -304,12 +317,6 @@ __kernel void warp_slices(__global const Volume *vols, int vi, __global const fl
     float8 fu, fv;
     int8 i = tap8(q, h, &fv) * w + tap8(u, w, &fu);
     int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
-#define WARP_TAP(c) mix(mix(GATHER8(acc, i, (c) * n), GATHER8(acc, i, (c) * n + sx), fu), \
-                        mix(GATHER8(acc, i, (c) * n + sy), GATHER8(acc, i, (c) * n + sy + sx), fu), fv)
-    float8 T = select(1.0f, WARP_TAP(3), hit);
-    float8 r = select(0.0f, WARP_TAP(0), hit) + T * background.x;
-    float8 g = select(0.0f, WARP_TAP(1), hit) + T * background.y;
-    float8 b = select(0.0f, WARP_TAP(2), hit) + T * background.z;
     WARP_STORE(0); WARP_STORE(1); WARP_STORE(2); WARP_STORE(3);
     WARP_STORE(4); WARP_STORE(5); WARP_STORE(6); WARP_STORE(7);
 }

@@ -220,6 +220,7 @@ class Compositor:
                         for tri in (False, True) for shade in (False, True)}
         self.k_ray_light = gpu.kernel("composite.cl", "composite_ray_light")
         self.k_warp_slices = gpu.kernel("composite.cl", "warp_slices")
+        self.k_interleave = gpu.kernel("composite.cl", "interleave_rgbt")
 
     def occupancy(self, packed: PackedScene, d_records, d_rho):
         """(total bricks,) uint8 on the device: which bricks of each volume hold density
@@ -253,19 +254,23 @@ class Compositor:
         cam = packed.scene.camera
         W, H = cam.width, cam.height
         w, h = composite_resolution(packed, settings)
-        d_small = gpu.kept("composite.small", 16 * w * h)
+        direct = (w, h) == (W, H)
+        if direct:
+            rgba, d_small = gpu.output("composite.out", (H, W, 4))
+        else:
+            d_small = gpu.kept("composite.small", 16 * w * h)
         c = packed.camera
         self.k_composite(q, (-(-w // 8), h), None, d_records,
                          np.int32(len(packed.records)), d_occ, d_shaded, c[0], c[1], c[2], c[3],
                          np.int32(w), np.int32(h), np.int32(W), np.int32(H),
                          np.float32(settings.step), np.float32(settings.min_transmittance),
                          packed.background, d_small)
-        if (w, h) == (W, H):
-            return gpu.to_host(d_small, (H, W, 4)), (w, h)
-        d_out = gpu.kept("composite.out", 16 * W * H)
+        if direct:
+            return gpu.fetch(d_small, rgba), (w, h)
+        rgba, d_out = gpu.output("composite.out", (H, W, 4))
         self.k_warp(q, (round_up(W, 16), round_up(H, 4)), (16, 4), d_small, np.int32(w),
                     np.int32(h), d_out, np.int32(W), np.int32(H))
-        return gpu.to_host(d_out, (H, W, 4)), (w, h)
+        return gpu.fetch(d_out, rgba), (w, h)
 
     def _slices(self, packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded):
         import pyopencl as cl
@@ -301,11 +306,13 @@ class Compositor:
                        np.float32(settings.min_transmittance), packed.ambient, d_occ, bstr, offset=(0, k0))
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
-        d_out = gpu.kept("composite.out", 16 * W * H)
+        rgba, d_out = gpu.output("composite.out", (H, W, 4))
         gx = -(-W // 8)
-        self.k_warp_slices(q, (gx, H), gpu.rows((gx, 1)), d_records, np.int32(0), d_acc, np.int32(w), np.int32(h),
+        d_rgbt = gpu.kept("composite.rgbt", 16 * w * h)
+        self.k_interleave(q, (w * h,), None, d_acc, np.int32(w * h), d_rgbt)
+        self.k_warp_slices(q, (gx, H), gpu.rows((gx, 1)), d_records, np.int32(0), d_rgbt, np.int32(w), np.int32(h),
                            c[1], c[2], c[3], eye, texel, axes, np.float32(plan.base), packed.background, d_out,
                            np.int32(W))
-        rgba = gpu.to_host(d_out, (H, W, 4))
-        del d_itab, d_ftab  # to_host waited for the queue
+        gpu.fetch(d_out, rgba)
+        del d_itab, d_ftab  # fetch waited for the queue
         return rgba, (w, h)

@@ -190,6 +190,31 @@ class GPU:
         cl.enqueue_copy(self.queue, out, buf)
         return out
 
+    def output(self, name: str, shape, dtype=np.float32):
+        """(array, buffer) for a result kernels write and the host keeps: a fresh host
+        array and a buffer over it. On a host_memory device the buffer is the array's own
+        memory (a 1600x1200 image's copy back cost 8 ms); elsewhere a buffer kept under
+        `name`. Read the array after fetch(buffer, array)."""
+        out = np.empty(shape, dtype)
+        if self.host_memory:
+            cl = _cl()
+            return out, cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=out)
+        return out, self.kept(name, out.nbytes)
+
+    def fetch(self, buf, out: np.ndarray) -> np.ndarray:
+        """Wait for the kernels writing `out` through buf (from output()) and return it."""
+        cl = _cl()
+        if self.host_memory:
+            # mapping a USE_HOST_PTR buffer makes the host memory current (OpenCL 1.2,
+            # 5.4.2: the mapped pointer is derived from host_ptr); no copy on a CPU
+            mapped, _ = cl.enqueue_map_buffer(self.queue, buf, cl.map_flags.READ, 0, out.shape, out.dtype,
+                                              is_blocking=True)
+            mapped.base.release(self.queue)
+            self.queue.finish()
+        else:
+            cl.enqueue_copy(self.queue, out, buf)
+        return out
+
 
 class Launcher:
     """Enqueues kernels, setting only the arguments that differ from the kernel's previous

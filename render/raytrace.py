@@ -30,7 +30,8 @@ class RayTracer:
         whole = pixels is None
         px = all_pixels(cam.width, cam.height) if whole else np.ascontiguousarray(pixels, np.float32)
         n = len(px)
-        d_px, d_out = gpu.to_device(px), gpu.empty(16 * n)
+        d_px = gpu.to_device(px)
+        out, d_out = gpu.output("raytrace.out", (n, 4))
         lights = packed.lights if len(packed.lights) else np.zeros((1, 2, 4), np.float32)
         d_lights = gpu.to_device(lights)
         c = packed.camera
@@ -39,6 +40,6 @@ class RayTracer:
                         c[0], c[1], c[2], c[3], d_px, np.int32(n), np.float32(settings.step),
                         np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
                         packed.background, d_out)
-        out = gpu.to_host(d_out, (n, 4))
+        gpu.fetch(d_out, out)
         return out.reshape(cam.height, cam.width, 4) if whole else out
 
