@@ -10,6 +10,9 @@ The reference at matched sampling traces whole frames (its rays run 8 neighbours
 work-item and share caches with the next, so the per-ray cost of a sparse subset of rays
 overstated a frame by 1.2x to 1.6x). The converged reference traces a regular lattice of
 pixels, where errors are measured and ``zbuffer``'s image is read at the same centres.
+This machine's speed drifts by 10-20 % over minutes, so the two sizes' zbuffer frames take
+turns, and each raytrace frame's speed-up is taken against zbuffer frames timed just before
+and after it.
 
 ``skyfire bench cloud`` does the same for the paper's cloud row (configs/cumulus.toml:
 75,290 particles), with the particle generation timed apart and the splat in "upload".
@@ -57,21 +60,25 @@ def core_scene(n: int, width: int, height: int):
                  [DirectionalLight([0.5, -1, 0.4], [3, 3, 3])], background=[0.3, 0.4, 0.6])
 
 
-def timed_frames(renderer, scene, settings, runs: int, export_dir: Path | None = None):
-    """Median stage times over `runs` frames (after one warm-up), and the last frame."""
+def timed_frames(renderer, scenes, settings, runs: int, export_dir: Path | None = None):
+    """For each scene, the median stage times over `runs` frames (after one warm-up) and its
+    last frame. The scenes take turns frame by frame, so that every size sees the machine
+    alike (its speed drifts 10-20 % over minutes)."""
     from skyfire.pipelines.export import write_exr
-    renderer.render(scene, settings)
-    rows = []
+    for scene in scenes:
+        renderer.render(scene, settings)
+    rows, last = [[] for _ in scenes], [None] * len(scenes)
     for i in range(runs):
-        f = renderer.render(scene, settings)
-        t = dict(f.timings)
-        if export_dir is not None:
-            t0 = time.perf_counter()
-            write_exr(export_dir / f"bench.{i}.exr", f.rgba, metadata={"skyfire:bench": 1}, overwrite=True)
-            t["export"] = time.perf_counter() - t0
-            t["total"] += t["export"]
-        rows.append(t)
-    return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}, f
+        for j, scene in enumerate(scenes):
+            f = last[j] = renderer.render(scene, settings)
+            t = dict(f.timings)
+            if export_dir is not None:
+                t0 = time.perf_counter()
+                write_exr(export_dir / f"bench.{j}.{i}.exr", f.rgba, metadata={"skyfire:bench": 1}, overwrite=True)
+                t["export"] = time.perf_counter() - t0
+                t["total"] += t["export"]
+            rows[j].append(t)
+    return [({k: float(np.median([r[k] for r in rs])) for k in rs[0]}, f) for rs, f in zip(rows, last)]
 
 
 def raytrace_frame(renderer, scene, settings, runs: int) -> float:
@@ -80,27 +87,49 @@ def raytrace_frame(renderer, scene, settings, runs: int) -> float:
                             for _ in range(runs)]))
 
 
-def measure(renderer, scene, args, export_dir: Path) -> dict:
-    """One row of the report: zbuffer stage times, raytrace at matched sampling (a whole
-    frame), zbuffer's error against a converged raytrace (on a lattice of pixels)."""
+def paired_speedup(renderer, scene, raytrace, runs: int, frames: int = 3) -> tuple[float, float, float]:
+    """(median seconds of a whole raytrace frame, of the zbuffer frames around them, median
+    speed-up): each of `runs` raytrace
+    frames is timed between two sets of `frames` zbuffer frames (render only, default
+    settings), and divided by their median, so a ratio never pairs two phases of the
+    machine's drifting speed."""
+    from skyfire.render import RenderSettings
+
+    def zbuffer() -> float:
+        return float(np.median([renderer.render(scene, RenderSettings()).timings["total"] for _ in range(frames)]))
+
+    times, around, ratios = [], [], []
+    for _ in range(runs):
+        before = zbuffer()
+        times.append(raytrace_frame(renderer, scene, raytrace, 1))
+        around.append(np.median([before, zbuffer()]))
+        ratios.append(times[-1] / around[-1])
+    return float(np.median(times)), float(np.median(around)), float(np.median(ratios))
+
+
+def measure(renderer, scene, zbuffer, args) -> dict:
+    """One row of the report: zbuffer stage times and frame (from timed_frames), raytrace at
+    matched sampling (a whole frame), zbuffer's error against a converged raytrace (on a
+    lattice of pixels)."""
     from skyfire.render import RenderSettings
     w, h = scene.camera.width, scene.camera.height
     default = RenderSettings()
-    t_zb, frame = timed_frames(renderer, scene, default, args.runs, export_dir)
+    t_zb, frame = zbuffer
     ref_px = lattice(w, h, args.reference_rays)
     converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
     ref = renderer.render(scene, converged, pixels=ref_px).rgba  # (also builds the raytrace kernel)
     matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
-    t_rt = raytrace_frame(renderer, scene, matched, args.raytrace_runs)
+    t_rt, t_around, speedup = paired_speedup(renderer, scene, matched, args.raytrace_runs)
     row = {"zbuffer": t_zb, "composite": frame.metadata["composite"], "shading": frame.metadata["shading"],
            "composite_resolution": frame.metadata["composite_resolution"], "raytrace_frame_s": t_rt,
-           "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref), "reference_rays": len(ref_px)}
-    row["speedup"] = t_rt / (t_zb["total"] - t_zb["export"])
+           "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref), "reference_rays": len(ref_px),
+           "zbuffer_around_raytrace_s": t_around, "speedup": speedup}
     stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
     print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
           f"{row['composite_resolution'][1]}, shaded per {row['shading']}; upload includes building the texture)")
     print(f"{w}x{h} raytrace at matched sampling, whole frame: {t_rt:.1f} s (median of {args.raytrace_runs}); "
-          f"zbuffer (without export) is {row['speedup']:.0f}x faster")
+          f"zbuffer (without export) is {row['speedup']:.0f}x faster (median of the ratios to the zbuffer "
+          f"frames timed around each: {t_around * 1e3:.0f} ms)")
     print(f"{w}x{h} zbuffer relative RMS error vs raytrace (step {args.converged_step}): "
           f"{row['rrms_vs_converged'] * 100:.2f} % on {len(ref_px)} pixels")
     return row
@@ -139,10 +168,13 @@ def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = {"device": renderer.description, "runs": args.runs, "sizes": {}, **extra}
+    from skyfire.render import RenderSettings
+    scenes = [make_scene(w, h) for (w, h) in SIZES]
     with tempfile.TemporaryDirectory() as tmp:
-        for (w, h) in SIZES:
-            report["sizes"][f"{w}x{h}"] = measure(renderer, make_scene(w, h), args, Path(tmp))
-        report["chart"] = chart(renderer, make_scene(*SIZES[1]), args, out / f"{name}_speed_accuracy.png")
+        zbuffer = timed_frames(renderer, scenes, RenderSettings(), args.runs, Path(tmp))
+    for (w, h), scene, zb in zip(SIZES, scenes, zbuffer):
+        report["sizes"][f"{w}x{h}"] = measure(renderer, scene, zb, args)
+    report["chart"] = chart(renderer, scenes[1], args, out / f"{name}_speed_accuracy.png")
     sd, hd = report["sizes"]["500x424"], report["sizes"]["1600x1200"]
 
     def render_only(row):
@@ -181,7 +213,7 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
     knobs += [dict(pixels_per_voxel=ppv, step=1.0, **way) for way in (dict(composite="rays"), dict(shading="voxel"))
               for ppv in (1.0, 2.5)]
     for knob in knobs:
-        t, f = timed_frames(renderer, scene, RenderSettings(**knob), 1)
+        (t, f), = timed_frames(renderer, [scene], RenderSettings(**knob), 1)
         points.append({"method": "zbuffer", "composite": f.metadata["composite"], "shading": f.metadata["shading"],
                        "pixels_per_voxel": knob["pixels_per_voxel"], "step": knob["step"], "seconds": t["total"],
                        "rrms": rrms(at_pixels(f.rgba, ref_px), ref)})
@@ -241,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default=None)
     p.add_argument("--size", type=int, default=256, help="grid voxels per side")
     p.add_argument("--runs", type=int, default=3, help="timed frames per measurement (median)")
-    p.add_argument("--raytrace-runs", type=int, default=1, help="whole raytrace frames timed (median)")
+    p.add_argument("--raytrace-runs", type=int, default=3, help="whole raytrace frames timed (median)")
     p.add_argument("--reference-rays", type=int, default=400, help="pixels of the converged reference")
     p.add_argument("--converged-step", type=float, default=0.5, help="steps of the converged raytrace")
     p.add_argument("--out", default="bench-out", help="folder for the chart and the JSON report")

@@ -190,8 +190,9 @@ class LightSweep:
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
         camera position (the view direction of each voxel). d_occ, occ : (total bricks,)
-        uint8 on the device and the host, the volumes' occupancy (Compositor.occupancy). shade=False: sweep only, no shading pass
-        (RenderSettings.shading "ray": the compositor lights the samples), d_shaded untouched."""
+        uint8 on the device and the host, the volumes' occupancy (Compositor.occupancy).
+        shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
+        compositor lights the samples), d_shaded untouched."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         launch = Launcher(q)
