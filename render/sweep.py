@@ -150,6 +150,7 @@ class LightSweep:
         followed through runs of slices, then the voxels of those slices read them; the
         per-slice values go to the device once. Both skip unoccupied bricks (d_occ, the
         occupancy of Compositor.occupancy; common.h, occupied_row)."""
+        import pyopencl as cl
         ub, vb = plane_axes(axis)
         bstr = brick_strides(v, axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
@@ -166,6 +167,10 @@ class LightSweep:
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
         d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a last 8-voxel group reads past
         d_state = self._buffer("ray_state", 8 * width * height)
+        # each run launches only the rays on the plane during it (half the lattice over a
+        # sweep); one that enters later starts from this zero state, and one that has left
+        # never returns (a ray's moves are monotone), so its state is no longer read
+        cl.enqueue_fill_buffer(self.gpu.queue, d_state, np.float32(0.0), 0, 8 * width * height)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
         k_rays = self.k_rays[v.material.attenuation.exponent != 1.0]
         k_vox = self.k_voxels[use_global]
@@ -173,8 +178,13 @@ class LightSweep:
         self._tables.append((d_is, d_fs))  # alive until the queue has run the sweep
         for j0 in range(0, len(ks), run):
             j1 = min(len(ks), j0 + run)
-            launch(k_rays, (width // 8, height), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
-                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_occ, bstr)
+            m = moved[j0:j1]
+            g0 = max(0, (-7 - int(m[:, 0].max()) - a0) // 8)
+            g1 = min(width // 8, (pw - 1 - int(m[:, 0].min()) - a0) // 8 + 1)
+            r0 = max(0, -int(m[:, 1].max()) - b0)
+            r1 = min(height, ph - 1 - int(m[:, 1].min()) - b0 + 1)
+            launch(k_rays, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
+                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_occ, bstr, offset=(g0, r0))
             launch(k_vox, (-(-nu // 8), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
                    d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_occ, bstr)
 

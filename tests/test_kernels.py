@@ -86,6 +86,19 @@ def test_kernel_matches_reference(renderer, case, method):
     close(f.rgba, expected)
 
 
+@pytest.mark.parametrize("case", ["oblique-sun", "grazing-sun", "sparse-grazing-sun"])
+def test_directional_sweep_in_short_runs_matches_reference(renderer, case, monkeypatch):
+    # large grids are swept in runs of slices (sweep.py, RUN_BYTES), the rays' state kept
+    # between runs and each run launching only the rays on the plane during it; runs of 2
+    # slices here, so rays enter and leave the plane from run to run
+    from skyfire.render import sweep
+    monkeypatch.setattr(sweep, "RUN_BYTES", 12_000)
+    vols, lights = CASES[case]
+    scene = Scene(CAM, vols, lights, background=[0.05, 0.1, 0.2])
+    settings = RenderSettings(pixels_per_voxel=0)
+    close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))
+
+
 @pytest.mark.parametrize("composite", ["rays", "slices"])
 def test_composite_warp_matches_reference(renderer, composite):
     # composite at fewer samples than pixels, then warp
