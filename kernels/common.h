@@ -107,16 +107,17 @@ INLINE Grid grid_of(__global const Volume *v) {
 // Occupancy: one byte per brick of OCC_BRICK^3 voxels, set when any voxel that a sample
 // inside the brick interpolates from (the brick grown by one voxel) has density > 0.
 #define OCC_BRICK 8
+#define OCC_SHIFT 3  // log2(OCC_BRICK): a shift, not a signed division, where indices are >= 0
 
-// Whether a brick holding any of voxels u0 .. u1 (0 <= u0 <= u1) of row w on slice k is
+// Whether a brick holding any of voxels u0 .. u1 (0 <= u0 <= u1, k, w >= 0) of row w on slice k is
 // occupied, for kernels that work plane by plane: k along the plane's axis, u and w in the
 // plane, bstr = the occupancy grid's brick strides along (axis, u, w). A sample whose
 // lower taps all lie in unoccupied bricks reads density 0 only (its upper taps are one
 // voxel on, inside the grown brick), so plane kernels skip it and change nothing.
 INLINE int occupied_row(__global const Volume *v, __global const uchar *occ, int4 bstr, int k, int u0, int u1,
                         int w) {
-    __global const uchar *o = occ + v->occ_offset + (k / OCC_BRICK) * bstr.x + (w / OCC_BRICK) * bstr.z;
-    for (int b = u0 / OCC_BRICK; b <= u1 / OCC_BRICK; ++b)
+    __global const uchar *o = occ + v->occ_offset + (k >> OCC_SHIFT) * bstr.x + (w >> OCC_SHIFT) * bstr.z;
+    for (int b = u0 >> OCC_SHIFT; b <= u1 >> OCC_SHIFT; ++b)
         if (o[b * bstr.y]) return 1;
     return 0;
 }
