@@ -110,7 +110,10 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // branches cost nothing), instead of a launch per slice and texel (768 launches over a
 // 256^3 grid). Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
 // get_global_id(1), covers every texel a ray takes on some slice; its state (depth toward
-// the light, extinction at its last slice) waits in `state` between runs of slices.
+// the light, extinction at its last slice) waits in `state` between runs of slices (each
+// run launches only the rays on the plane during it, from a global offset; the host zeroes
+// the state first). Taps in unoccupied bricks (occ, bstr: common.h, occupied_row) are 0
+// without loading them.
 // A ray outside the box has extinction 0, so it starts at depth 0 where it enters through
 // the first face or a side; the global buffer's transmittance, constant along a
 // directional ray, multiplies in when voxels read the buffer (sweep_voxels_directional).
