@@ -141,7 +141,6 @@ INLINE vec3 vxyz(float4 a) { return v3(a.x, a.y, a.z); }
 INLINE vec3 vsel(int c, vec3 a, vec3 b) { return v3(c ? a.x : b.x, c ? a.y : b.y, c ? a.z : b.z); }
 INLINE float vget(vec3 a, int axis) { return axis == 0 ? a.x : (axis == 1 ? a.y : a.z); }
 
-// m: 3x4 row-major affine
 // Continuous index point from (slice k along axis a, in-plane u, v along the other two
 // axes in x, y, z order: work-item dimension 0 then walks the smallest stride in memory).
 INLINE vec3 compose(int a, float k, float u, float v) {
@@ -149,6 +148,7 @@ INLINE vec3 compose(int a, float k, float u, float v) {
     return v3(a == 0 ? k : u, a == 0 ? u : (a == 1 ? k : v), a == 2 ? k : v);
 }
 
+// m: 3x4 row-major affine
 INLINE vec3 affine(__global const float *m, vec3 p) {
     return v3(m[0] * p.x + m[1] * p.y + m[2] * p.z + m[3],
               m[4] * p.x + m[5] * p.y + m[6] * p.z + m[7],

@@ -60,10 +60,9 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
         }
         packet_composite(&k, q.live, ae, ar, ag, ab, &T, &Lr, &Lg, &Lb);
     }
-    for (int l = 0; l < 8; ++l)
-        if (x0 + l < w && y < h)
-            image[y * w + x0 + l] = (float4)(Lr[l] + T[l] * background.x, Lg[l] + T[l] * background.y,
-                                             Lb[l] + T[l] * background.z, 1.0f - T[l]);
+    for (int l = 0; l < 8 && x0 + l < w; ++l)
+        image[y * w + x0 + l] = (float4)(Lr[l] + T[l] * background.x, Lg[l] + T[l] * background.y,
+                                         Lb[l] + T[l] * background.z, 1.0f - T[l]);
 }
 
 // Occupancy of volume vi: brick (bx, by, bz) is set when any voxel a sample in it can read

@@ -89,14 +89,14 @@ def raytrace_frame(renderer, scene, settings, runs: int) -> float:
 
 def paired_speedup(renderer, scene, raytrace, runs: int, frames: int = 3) -> tuple[float, float, float]:
     """(median seconds of a whole raytrace frame, of the zbuffer frames around them, median
-    speed-up): each of `runs` raytrace
-    frames is timed between two sets of `frames` zbuffer frames (render only, default
-    settings), and divided by their median, so a ratio never pairs two phases of the
-    machine's drifting speed."""
+    speed-up): each of `runs` raytrace frames is timed between two sets of `frames` zbuffer
+    frames (timed_frames: render only, default settings), and divided by their median, so a
+    ratio never pairs two phases of the machine's drifting speed."""
     from skyfire.render import RenderSettings
 
     def zbuffer() -> float:
-        return float(np.median([renderer.render(scene, RenderSettings()).timings["total"] for _ in range(frames)]))
+        (t, _), = timed_frames(renderer, [scene], RenderSettings(), frames)
+        return t["total"]
 
     times, around, ratios = [], [], []
     for _ in range(runs):

@@ -196,7 +196,7 @@ def composite_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan |
 def ray_shading(packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None) -> bool:
     """Whether settings.shading lights the samples in the slice compositor ("ray"): then
     the light sweep leaves its transmittance grid and skips the shading pass (the 256^3
-    benchmark grid's sweep 100 -> 54 ms), and the compositor applies the light's
+    benchmark grid's sweep 90 -> 45 ms), and the compositor applies the light's
     irradiance, albedo and phase once per eye ray. That needs the phase constant along a
     ray: one directional light (the slice plan already means one volume), no surface terms
     (their normals vary per sample)."""

@@ -405,11 +405,11 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
     return out.reshape(cam.height, cam.width, 4)
 
 
-def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: list[np.ndarray],
-                        ray_shaded: bool = False) -> np.ndarray:
+def composite_reference(packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None,
+                        shaded: list[np.ndarray], ray_shaded: bool = False) -> np.ndarray:
     """(height, width, 4) premultiplied RGBA from sweep_reference's grids (Compositor.run),
-    the way settings.composite chooses; `ray_shaded` as composite_slices_reference's."""
-    plan = composite_plan(packed, settings)
+    by slices along `plan` (composite_plan) or by rays (None); `ray_shaded` as
+    composite_slices_reference's."""
     if plan is not None:
         return composite_slices_reference(packed, settings, plan, shaded, ray_shaded)
     scene = packed.scene
@@ -439,8 +439,9 @@ def composite_reference(packed: PackedScene, settings: RenderSettings, shaded: l
 
 
 def zbuffer_reference(packed: PackedScene, settings: RenderSettings) -> np.ndarray:
-    ray_shaded = ray_shading(packed, settings, composite_plan(packed, settings))
-    return composite_reference(packed, settings, sweep_reference(packed, shade=not ray_shaded), ray_shaded)
+    plan = composite_plan(packed, settings)
+    ray_shaded = ray_shading(packed, settings, plan)
+    return composite_reference(packed, settings, plan, sweep_reference(packed, shade=not ray_shaded), ray_shaded)
 
 
 def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_step: float) -> np.ndarray:

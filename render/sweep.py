@@ -131,8 +131,8 @@ class LightSweep:
         self._tables: list = []
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
 
-    def _buffer(self, name: str, nbytes: int):
-        return self.gpu.kept(f"sweep.{name}", nbytes)
+    def _buffer(self, name: str, nbytes: int, fill: float | None = None):
+        return self.gpu.kept(f"sweep.{name}", nbytes, fill)
 
     @staticmethod
     def _brick_launch(count: int) -> tuple[tuple, tuple]:
@@ -192,8 +192,7 @@ class LightSweep:
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
         (with run(shade=False): of the one volume toward the one light). Right wherever a
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
-        return self.gpu.kept("sweep.transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes),
-                             fill=1.0)
+        return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ: np.ndarray,
             shade: bool = True):
@@ -270,7 +269,7 @@ class LightSweep:
                 for ip, (axis, sign) in enumerate(passes):
                     if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
                         d_r, r_off, layout = self._buffer("rho_yx", nbytes), 0, (ny, 1, nx * ny)
-                        d_tg = self.gpu.kept("sweep.transmittance_yx", nbytes, fill=1.0)
+                        d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
                         if rho_yx != vi:
                             launch(self.k_transpose, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
                                    np.int32(packed.offsets[vi]), d_r)
