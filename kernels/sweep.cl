@@ -17,6 +17,8 @@
 // loads that LLVM's SLP vectoriser makes out of a record's four adjacent channels).
 #include "common.h"
 #include "shade.h"
+// float16 loads on AVX2 hosts: clang warns that the vector ABI differs from AVX-512; harmless
+#pragma clang diagnostic ignored "-Wpsabi"
 
 INLINE float in_u(int a, vec3 p) { return a == 0 ? p.y : p.x; }
 INLINE float in_v(int a, vec3 p) { return a == 2 ? p.y : p.z; }
@@ -100,9 +102,11 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 
 // Directional light: the shadow buffer's texels are light rays ("columns") that keep
 // their place across slices, so no slice resamples the buffer (resampling every slice
-// blurs shadows by about half the square root of the slice count in voxels). On slice j,
-// texel (i, k) of the bordered plane (nu + 2) x (nv + 2) is the ray through in-plane point
-// (i - 1 + frac.x, k - 1 + frac.y); from slice to slice a ray moves by a constant offset,
+// blurs shadows by about half the square root of the slice count in voxels). Rays lie
+// `s` voxels apart (the spacing, 1 or 2: RenderSettings.shadow_spacing; code for each is
+// its own kernel). On slice j, texel (i, k) of the bordered plane pw x ph (plane_texels)
+// is the ray through in-plane point s (i - 1 + frac.x, k - 1 + frac.y), frac in texels;
+// from slice to slice a ray moves by a constant offset,
 // so the ray at texel (i, k) of slice 0 is at texel (i + C.x, k + C.y) of slice j, C the
 // whole-texel part of its moves so far, and `frac` is the same for every ray (both from
 // the host). Rays are independent: a work-item follows 8 neighbouring rays through a run of
@@ -128,9 +132,13 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
         __global const float *restrict fsteps, int j0, int4 layout, int4 lattice,                      \
         __global const uchar *restrict occ, int4 bstr
 
-INLINE void rays_directional(RAYS_PARAMS, int curve) {
+// Texels along one side of a bordered plane of n voxels with rays s apart: a ray on each
+// side of every voxel, whatever frac is.
+INLINE int plane_texels(int n, int s) { return (n - 1) / s + 3; }
+
+INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
     __global const Volume *v = vols + vi;
-    int sv = layout.x, nu = layout.z, nv = layout.w, pw = nu + 2, ph = nv + 2;
+    int sv = layout.x, nu = layout.z, nv = layout.w, pw = plane_texels(nu, s), ph = plane_texels(nv, s);
     int a = lattice.x + 8 * get_global_id(0), b = lattice.y + get_global_id(1);
     __global float *sd = state + 2 * (get_global_id(1) * lattice.z + 8 * get_global_id(0));
     float8 d = 0.0f, e = 0.0f;
@@ -147,18 +155,28 @@ INLINE void rays_directional(RAYS_PARAMS, int curve) {
             continue;
         }
         float8 r;
-        int iu = i - 1, iv = k - 1;
-        if (!occupied_row(v, occ, bstr, (int)fsteps[4 * j + 3], clamp(iu, 0, nu - 1), clamp(iu + 7, 0, nu - 1),
+        // lane 0's ray at in-plane point (iu + fu0, iv + fv0) = s (i - 1 + frx, k - 1 + fry)
+        int hu = (int)(s * frx), hv = (int)(s * fry);
+        float fu0 = s * frx - hu, fv0 = s * fry - hv;
+        int iu = s * (i - 1) + hu, iv = s * (k - 1) + hv;
+        if (!occupied_row(v, occ, bstr, (int)fsteps[4 * j + 3], clamp(iu, 0, nu - 1), clamp(iu + 7 * s, 0, nu - 1),
                           clamp(iv, 0, nv - 1))) {
             r = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
-        } else if (iu >= 0 && iu + 8 <= nu - 1 && iv >= 0 && iv <= nv - 2) {
-            // all taps inside the slice, at fixed offsets: four unaligned 8-wide loads
+        } else if (iu >= 0 && iu + 7 * s + 1 <= nu - 1 && iv >= 0 && iv <= nv - 2) {
+            // all taps inside the slice, at fixed offsets: unaligned 8-wide loads (rays 2
+            // apart: a 16-wide load per row holds both taps of each ray)
             __global const float *t = rho + base + iu + iv * sv;
-            r = mix(mix(vload8(0, t), vload8(0, t + 1), frx), mix(vload8(0, t + sv), vload8(0, t + sv + 1), frx), fry);
+            if (s == 1) {
+                r = mix(mix(vload8(0, t), vload8(0, t + 1), fu0), mix(vload8(0, t + sv), vload8(0, t + sv + 1), fu0),
+                        fv0);
+            } else {
+                float16 r0 = vload16(0, t), r1 = vload16(0, t + sv);
+                r = mix(mix(r0.even, r0.odd, fu0), mix(r1.even, r1.odd, fu0), fv0);
+            }
         } else {
             // near the box's sides: taps clamped to the slice, 0 outside the box
-            float8 pu = (float)iu + frx + lane, fu;
-            float pv = iv + fry, fv;
+            float8 pu = (float)iu + fu0 + s * lane, fu;
+            float pv = iv + fv0, fv;
             int8 tu = tap8(pu, nu, &fu);
             int tv = tap(pv, nv, &fv), su = nu > 1 ? 1 : 0, s2 = nv > 1 ? sv : 0;
             float r0[8], r1[8];
@@ -187,12 +205,24 @@ INLINE void rays_directional(RAYS_PARAMS, int curve) {
     vstore8(e, 1, sd);
 }
 
+// Rays 2 apart: lanes 2c and 2c + 1 of a row of 8 voxels from texel row t (its first texel
+// the voxels' first): texels c, c + 1 mixed by wu, and for the odd lane texels c + h,
+// c + h + 1 mixed by wo. Unaligned 4-wide loads, not shuffles of one 8-wide load (PoCL's
+// shuffle() took this kernel 12 -> 22 ms).
+INLINE float8 paired_texels(__global const float *t, int h, float wu, float wo) {
+    float4 a = vload4(0, t), b = vload4(0, t + 1), even = mix(a, b, wu);
+    float4 odd = h ? mix(b, vload4(0, t + 2), wo) : mix(a, b, wo);
+    return (float8)(even.x, odd.x, even.y, odd.y, even.z, odd.z, even.w, odd.w);
+}
+
 // Each voxel of slice j = j0 + get_global_id(2) reads its transmittance from the four rays
-// around it: voxel (u, v) lies between texels u, u + 1 and v, v + 1 of the bordered plane
-// (plane j - j0 of `depths`, as sweep_rays wrote it), with the upper ones' weights
-// 1 - frac (the same for every voxel), times the global buffer's value. tgrid: the
-// volume's transmittance grid (voxel (u, v) of the slice at isteps[j].z + u + v *
-// layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
+// around it, times the global buffer's value: voxel (u, v) is at texel (u / s + 1 - frac.x,
+// v / s + 1 - frac.y) of the bordered plane (plane j - j0 of `depths`, as sweep_rays wrote
+// it). Rays 1 apart: between texels u, u + 1 and v, v + 1, the upper ones' weights 1 - frac
+// (the same for every voxel); 2 apart: even and odd voxels of a row have weights of their
+// own (paired_texels). tgrid: the volume's transmittance grid (voxel (u, v) of the slice
+// at isteps[j].z + u + v * layout.x); ea, eu, ev: index-space unit vectors of the sweep
+// axis and of u and v.
 // 8 voxels of a row per work-item, by hand (23 -> 17 ms at 256^3); the depth buffer has
 // 8 floats past its last plane for the taps of a row's last group.
 INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
@@ -200,17 +230,30 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
                                __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
                                float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
                                float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr,
-                               int with_global) {
+                               int with_global, int s) {
     __global const Volume *v = vols + vi;
-    int u = 8 * get_global_id(0), w = get_global_id(1), nu = layout.z, pw = nu + 2;
+    int u = 8 * get_global_id(0), w = get_global_id(1), nu = layout.z;
+    int pw = plane_texels(nu, s), ph = plane_texels(layout.w, s);
     int j = j0 + get_global_id(2);
     // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
     // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
     // by the global buffer's write-back at the box's exit.
     if (!with_global && !occupied_row(v, occ, bstr, (int)fsteps[4 * j + 3], u, u, w)) return;
-    __global const float *t = depths + get_global_id(2) * pw * (layout.w + 2) + w * pw + u;
+    __global const float *plane = depths + get_global_id(2) * pw * ph;
     float wu = 1.0f - fsteps[4 * j], wv = 1.0f - fsteps[4 * j + 1];
-    float8 depth = mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv);
+    float8 depth;
+    if (s == 1) {
+        __global const float *t = plane + w * pw + u;
+        depth = mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv);
+    } else {
+        // lanes 2c and 2c + 1 of the row: texels u / 2 + c, + 1 at weight wu, and the odd
+        // lane half a texel on (one texel further where that passes a texel)
+        float cv = 0.5f * w + wv;
+        int tv = (int)cv, h = wu >= 0.5f;
+        __global const float *t = plane + tv * pw + u / 2;
+        float wo = h ? wu - 0.5f : wu + 0.5f;
+        depth = mix(paired_texels(t, h, wu, wo), paired_texels(t + pw, h, wu, wo), cv - tv);
+    }
     float8 T = exp_neg8(depth);
     __global float *out = tgrid + isteps[4 * j + 2] + u + w * layout.x;
     if (with_global) {
@@ -263,16 +306,20 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
 }
 
 #define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, bstr
-__kernel void sweep_rays(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0); }
-__kernel void sweep_rays_curve(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1); }
+__kernel void sweep_rays(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0, 1); }
+__kernel void sweep_rays_curve(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1, 1); }
+__kernel void sweep_rays_s2(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0, 2); }
+__kernel void sweep_rays_curve_s2(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1, 2); }
 #define VOXELS_PARAMS __global const Volume *vols, int vi, __global const float *depths,                \
         __global float *tgrid, __global const int *isteps, __global const float *fsteps, int j0,         \
         int4 layout, float4 ea, float4 eu, float4 ev, float4 lpos, __global const float *gmap,         \
         float4 gorigin, float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr
 #define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j0, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres, \
         occ, bstr
-__kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0); }
-__kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1); }
+__kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 1); }
+__kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1); }
+__kernel void sweep_voxels_directional_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 2); }
+__kernel void sweep_voxels_directional_global_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 2); }
 __kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
     slice_point(SLICE_ARGS, ea, eu, ev, lidx, 0);
 }

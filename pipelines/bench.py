@@ -87,30 +87,28 @@ def raytrace_frame(renderer, scene, settings, runs: int) -> float:
                             for _ in range(runs)]))
 
 
-def paired_speedup(renderer, scene, raytrace, runs: int, frames: int = 3) -> tuple[float, float, float]:
-    """(median seconds of a whole raytrace frame, of the zbuffer frames around them, median
-    speed-up): each of `runs` raytrace frames is timed between two sets of `frames` zbuffer
-    frames (timed_frames: render only, default settings), and divided by their median, so a
-    ratio never pairs two phases of the machine's drifting speed."""
-    from skyfire.render import RenderSettings
-
-    def zbuffer() -> float:
-        (t, _), = timed_frames(renderer, [scene], RenderSettings(), frames)
-        return t["total"]
+def paired_speedup(renderer, scene, raytrace, ways, runs: int, frames: int = 3):
+    """(median seconds of a whole raytrace frame, then per zbuffer settings in `ways`: median
+    seconds of its frames around them, median speed-up): each of `runs` raytrace frames is
+    timed between two sets of `frames` frames of each way (timed_frames: render only), and
+    divided by their median, so a ratio never pairs two phases of the machine's drifting
+    speed."""
+    def zbuffer() -> list[float]:
+        return [t["total"] for t, _ in (timed_frames(renderer, [scene], way, frames)[0] for way in ways)]
 
     times, around, ratios = [], [], []
     for _ in range(runs):
         before = zbuffer()
         times.append(raytrace_frame(renderer, scene, raytrace, 1))
-        around.append(np.median([before, zbuffer()]))
+        around.append(np.median([before, zbuffer()], axis=0))
         ratios.append(times[-1] / around[-1])
-    return float(np.median(times)), float(np.median(around)), float(np.median(ratios))
+    return float(np.median(times)), np.median(around, axis=0).tolist(), np.median(ratios, axis=0).tolist()
 
 
 def measure(renderer, scene, zbuffer, args) -> dict:
     """One row of the report: zbuffer stage times and frame (from timed_frames), raytrace at
     matched sampling (a whole frame), zbuffer's error against a converged raytrace (on a
-    lattice of pixels)."""
+    lattice of pixels); and the same ratio and error with light rays 2 voxels apart."""
     from skyfire.render import RenderSettings
     w, h = scene.camera.width, scene.camera.height
     default = RenderSettings()
@@ -119,11 +117,16 @@ def measure(renderer, scene, zbuffer, args) -> dict:
     converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
     ref = renderer.render(scene, converged, pixels=ref_px).rgba  # (also builds the raytrace kernel)
     matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
-    t_rt, t_around, speedup = paired_speedup(renderer, scene, matched, args.raytrace_runs)
+    spaced = RenderSettings(shadow_spacing=2)
+    t_rt, (t_around, t_spaced), (speedup, speedup_spaced) = paired_speedup(renderer, scene, matched,
+                                                                           [default, spaced], args.raytrace_runs)
+    spaced_err = rrms(at_pixels(renderer.render(scene, spaced).rgba, ref_px), ref)
     row = {"zbuffer": t_zb, "composite": frame.metadata["composite"], "shading": frame.metadata["shading"],
            "composite_resolution": frame.metadata["composite_resolution"], "raytrace_frame_s": t_rt,
            "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref), "reference_rays": len(ref_px),
-           "zbuffer_around_raytrace_s": t_around, "speedup": speedup}
+           "zbuffer_around_raytrace_s": t_around, "speedup": speedup,
+           "shadow_spacing_2": {"zbuffer_around_raytrace_s": t_spaced, "speedup": speedup_spaced,
+                                "rrms_vs_converged": spaced_err}}
     stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
     print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
           f"{row['composite_resolution'][1]}, shaded per {row['shading']}; upload includes building the texture)")
@@ -132,6 +135,8 @@ def measure(renderer, scene, zbuffer, args) -> dict:
           f"frames timed around each: {t_around * 1e3:.0f} ms)")
     print(f"{w}x{h} zbuffer relative RMS error vs raytrace (step {args.converged_step}): "
           f"{row['rrms_vs_converged'] * 100:.2f} % on {len(ref_px)} pixels")
+    print(f"{w}x{h} zbuffer with shadow_spacing 2 (light rays 2 voxels apart): {t_spaced * 1e3:.0f} ms, "
+          f"{speedup_spaced:.0f}x faster than the same raytrace frames, error {spaced_err * 100:.2f} %")
     return row
 
 
@@ -208,14 +213,15 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
                                                 shadow_step=args.converged_step), pixels=ref_px).rgba
     points = []
     # zbuffer over its settings (compositing and shading "auto"), and at two of them the
-    # ray compositor and the shading pass over the voxels
+    # ray compositor, the shading pass over the voxels and light rays 2 voxels apart
     knobs = [dict(pixels_per_voxel=ppv, step=step) for ppv in (0.5, 1.0, 1.5, 2.5) for step in (2.0, 1.0, 0.5)]
-    knobs += [dict(pixels_per_voxel=ppv, step=1.0, **way) for way in (dict(composite="rays"), dict(shading="voxel"))
-              for ppv in (1.0, 2.5)]
+    knobs += [dict(pixels_per_voxel=ppv, step=1.0, **way)
+              for way in (dict(composite="rays"), dict(shading="voxel"), dict(shadow_spacing=2)) for ppv in (1.0, 2.5)]
     for knob in knobs:
         (t, f), = timed_frames(renderer, [scene], RenderSettings(**knob), 1)
         points.append({"method": "zbuffer", "composite": f.metadata["composite"], "shading": f.metadata["shading"],
-                       "pixels_per_voxel": knob["pixels_per_voxel"], "step": knob["step"], "seconds": t["total"],
+                       "pixels_per_voxel": knob["pixels_per_voxel"], "step": knob["step"],
+                       "shadow_spacing": f.metadata["settings"]["shadow_spacing"], "seconds": t["total"],
                        "rrms": rrms(at_pixels(f.rgba, ref_px), ref)})
     for step in (2.0, 1.0):
         s = RenderSettings(method="raytrace", step=step, shadow_step=step)
@@ -223,9 +229,9 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
                        "seconds": raytrace_frame(renderer, scene, s, 1)})
     print(f"speed against accuracy at {w}x{h} (one frame each):")
     for p in points:
-        knobs = f"{p['composite']:<6} {p['shading']:<5} pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']}" \
-            if p["method"] == "zbuffer" else f"step {p['step']}"
-        print(f"  {p['method']:<8} {knobs:<46} {p['seconds']:8.3f} s  error {p['rrms'] * 100:6.2f} %")
+        knobs = f"{p['composite']:<6} {p['shading']:<5} pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']:<4}" \
+                f"shadow_spacing {p['shadow_spacing']}" if p["method"] == "zbuffer" else f"step {p['step']}"
+        print(f"  {p['method']:<8} {knobs:<68} {p['seconds']:8.3f} s  error {p['rrms'] * 100:6.2f} %")
     plot(points, png, f"{w}x{h}", args.converged_step)
     return points
 
@@ -241,8 +247,12 @@ def plot(points: list[dict], png: Path, size: str, converged_step: float) -> Non
         print("matplotlib not installed (pip install skyfire[bench]): no chart drawn")
         return
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    groups = {"zbuffer, slices, shaded per ray": ("o", lambda p: (p.get("composite"), p.get("shading")) == ("slices", "ray")),
-              "zbuffer, slices, shaded per voxel": ("D", lambda p: (p.get("composite"), p.get("shading")) == ("slices", "voxel")),
+    def way(p):
+        return p.get("composite"), p.get("shading"), p.get("shadow_spacing")
+
+    groups = {"zbuffer, slices, shaded per ray": ("o", lambda p: way(p) == ("slices", "ray", 1)),
+              "zbuffer, slices, shaded per ray, light rays 2 apart": ("v", lambda p: way(p) == ("slices", "ray", 2)),
+              "zbuffer, slices, shaded per voxel": ("D", lambda p: way(p)[:2] == ("slices", "voxel")),
               "zbuffer, rays": ("^", lambda p: p.get("composite") == "rays"),
               "raytrace": ("s", lambda p: p["method"] == "raytrace")}
     for name, (marker, member) in groups.items():

@@ -12,7 +12,7 @@ from .composite import SlicePlan, composite_plan, composite_resolution, ray_shad
 from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .raytrace import all_pixels
 from .settings import RenderSettings
-from .sweep import column_steps, global_map, light_order
+from .sweep import column_steps, global_map, light_order, plane_texels
 
 # ---------------------------------------------------------------- sampling and shading
 
@@ -175,33 +175,34 @@ def _writeback(vol, T: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray):
         maps[face][hit] = vals[hit]
 
 
-def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
-    """A directional light's sweep: plane texels are rays that keep their place from slice
-    to slice (sweep.cl: rays_directional, voxels_directional)."""
+def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, spacing):
+    """A directional light's sweep: plane texels are rays `spacing` voxels apart that keep
+    their place from slice to slice (sweep.cl: rays_directional, voxels_directional)."""
     i2w = v.index_to_world()
     ub, vb = plane_axes(a)
     nu, nv = int(v.dims[ub]), int(v.dims[vb])
+    pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
     ks = slice_order(lpos.astype(np.float32), v, a, sgn)
-    ti, tk = np.meshgrid(np.arange(nu + 2), np.arange(nv + 2))   # texels of the bordered plane
+    ti, tk = np.meshgrid(np.arange(pw), np.arange(ph))   # texels of the bordered plane
     uu, vv = np.meshgrid(np.arange(nu, dtype=float), np.arange(nv, dtype=float))
     depth = ext_prev = None
-    for j, (k, (carry, frac, seg)) in enumerate(zip(ks, column_steps(v, lidx, a, len(ks)))):
+    for j, (k, (carry, frac, seg)) in enumerate(zip(ks, column_steps(v, lidx, a, len(ks), spacing))):
         p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
         ip = p.astype(np.int64)
         plane_rho = rho[ip[..., 2], ip[..., 1], ip[..., 0]]           # (nv, nu)
-        pu, pv = ti - 1 + frac[0], tk - 1 + frac[1]
+        pu, pv = spacing * (ti - 1 + frac[0]), spacing * (tk - 1 + frac[1])
         inside = (pu >= -0.5) & (pv >= -0.5) & (pu <= nu - 0.5) & (pv <= nv - 0.5)
         ext = np.where(inside, shadow_extinction(v, bilinear(plane_rho, np.stack([pu, pv], -1))), 0.0)
         if j == 0:
             dprev, eprev = np.zeros(ext.shape), ext
         else:
             si, sk = ti - carry[0], tk - carry[1]
-            src = (si >= 0) & (sk >= 0) & (si < nu + 2) & (sk < nv + 2)
-            si, sk = np.clip(si, 0, nu + 1), np.clip(sk, 0, nv + 1)
+            src = (si >= 0) & (sk >= 0) & (si < pw) & (sk < ph)
+            si, sk = np.clip(si, 0, pw - 1), np.clip(sk, 0, ph - 1)
             dprev = np.where(src, depth[sk, si], 0.0)
             eprev = np.where(src, ext_prev[sk, si], 0.0)
         depth, ext_prev = dprev + seg * 0.5 * (eprev + ext), ext
-        d_vox = bilinear(depth, np.stack([uu + 1 - frac[0], vv + 1 - frac[1]], -1))
+        d_vox = bilinear(depth, np.stack([uu / spacing + 1 - frac[0], vv / spacing + 1 - frac[1]], -1))
         T = np.exp(-d_vox) * gmap_read(gmap, gm, lpos, affine(i2w, p))
         T_all[ip[..., 2], ip[..., 1], ip[..., 0]] = T
 
@@ -253,9 +254,10 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
         T_all[sel[:, 2], sel[:, 1], sel[:, 0]] = T[mine]
 
 
-def sweep_reference(packed: PackedScene, shade: bool = True) -> list[np.ndarray]:
+def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int = 1) -> list[np.ndarray]:
     """Shaded grids, one (nz, ny, nx, 4) float64 per volume: radiance scattered toward the
-    eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl).
+    eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl);
+    shadow_spacing as RenderSettings'.
     shade=False (one light): the grids of transmittance toward it and density instead,
     (nz, ny, nx, 2), what the compositor shades per ray (RenderSettings.shading "ray")."""
     scene = packed.scene
@@ -281,8 +283,10 @@ def sweep_reference(packed: PackedScene, shade: bool = True) -> list[np.ndarray]
             lidx = light_in_index_space(lpos.astype(np.float32), v).astype(np.float64)
             i2w = v.index_to_world()
             for a, sgn in sweep_passes(lpos.astype(np.float32), v):
-                sweep = _columns_pass if lidx[3] == 0 else _point_pass
-                sweep(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all)
+                if lidx[3] == 0:
+                    _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, shadow_spacing)
+                else:
+                    _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all)
             if use_global and v.material.occludes:
                 _writeback(v, T_all, gmap, gm, lpos)
             if not shade:
@@ -441,7 +445,9 @@ def composite_reference(packed: PackedScene, settings: RenderSettings, plan: Sli
 def zbuffer_reference(packed: PackedScene, settings: RenderSettings) -> np.ndarray:
     plan = composite_plan(packed, settings)
     ray_shaded = ray_shading(packed, settings, plan)
-    return composite_reference(packed, settings, plan, sweep_reference(packed, shade=not ray_shaded), ray_shaded)
+    return composite_reference(packed, settings, plan, sweep_reference(packed, shade=not ray_shaded,
+                                                                       shadow_spacing=settings.shadow_spacing),
+                               ray_shaded)
 
 
 def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_step: float) -> np.ndarray:

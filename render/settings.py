@@ -8,6 +8,7 @@ import numpy as np
 METHODS = ("zbuffer", "raytrace")
 COMPOSITES = ("auto", "slices", "rays")
 SHADINGS = ("auto", "voxel", "ray")
+SHADOW_SPACINGS = (1, 2)
 
 
 @dataclass
@@ -16,6 +17,10 @@ class RenderSettings:
         shadow rays at every eye sample, the reference).
     step : eye-ray step as a fraction of the smallest voxel size of the volumes a ray meets.
     shadow_step : shadow-ray step of "raytrace", as a fraction of the voxel size.
+    shadow_spacing : voxels between neighbouring light rays of a directional light's sweep
+        in "zbuffer", across the light: 1 (a ray per voxel) or 2 (a quarter of the rays, the
+        shadow bilinear between them: the sweep about 1.5x as fast, and shadow detail finer
+        than 2 voxels blurred; point lights always sweep every voxel).
     pixels_per_voxel : "zbuffer" composites at the volumes' own resolution: this many image
         samples per voxel footprint at the nearest box, then warps (bilinear) to the output;
         never more samples than output pixels. 0 composites at the output resolution.
@@ -33,6 +38,7 @@ class RenderSettings:
     method: str = "zbuffer"
     step: float = 1.0
     shadow_step: float = 1.0
+    shadow_spacing: int = 1
     pixels_per_voxel: float = 1.0
     min_transmittance: float = 1e-4
     composite: str = "auto"
@@ -49,6 +55,8 @@ class RenderSettings:
             v = getattr(self, name)
             if not (np.isfinite(v) and 0 < v <= 4):
                 raise ValueError(f"'{name}' must be in (0, 4] voxels, got {v}")
+        if self.shadow_spacing not in SHADOW_SPACINGS or isinstance(self.shadow_spacing, bool):
+            raise ValueError(f"'shadow_spacing' must be one of {list(SHADOW_SPACINGS)} voxels, got {self.shadow_spacing!r}")
         if not (np.isfinite(self.pixels_per_voxel) and self.pixels_per_voxel >= 0):
             raise ValueError(f"'pixels_per_voxel' must be >= 0, got {self.pixels_per_voxel}")
         if not 0 <= self.min_transmittance < 1:

@@ -87,11 +87,18 @@ def _directional_move(v, lidx: np.ndarray, axis: int) -> tuple[np.ndarray, float
     return move, float(np.linalg.norm(v.index_to_world()[:, :3] @ lidx[:3]) / la)
 
 
-def column_steps(v, lidx: np.ndarray, axis: int, count: int):
+def plane_texels(n: int, spacing: int) -> int:
+    """Texels along one side of a directional sweep's bordered plane across n voxels, rays
+    `spacing` voxels apart (sweep.cl, plane_texels)."""
+    return (n - 1) // spacing + 3
+
+
+def column_steps(v, lidx: np.ndarray, axis: int, count: int, spacing: int = 1):
     """(carry (2,) int, frac (2,) float, segment) for each of `count` slices of a directional
-    sweep (sweep.cl, rays_directional): the plane's texel i is the ray at i - 1 + frac,
-    and continues texel i - carry of the previous plane."""
+    sweep (sweep.cl, rays_directional): the plane's texel i is the ray at spacing * (i - 1 +
+    frac) voxels, and continues texel i - carry of the previous plane."""
     move, seg = _directional_move(v, lidx, axis)
+    move = move / spacing
     frac = np.zeros(2)
     steps = [(np.zeros(2, int), frac.copy(), 0.5 * seg)]  # the first slice: half a step from the face
     for _ in range(count - 1):
@@ -118,10 +125,12 @@ class LightSweep:
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
         self.k_slice = {curve: gpu.kernel("sweep.cl", f"sweep_slice_point{'_curve' if curve else ''}")
                         for curve in (False, True)}
-        self.k_rays = {curve: gpu.kernel("sweep.cl", f"sweep_rays{'_curve' if curve else ''}")
-                       for curve in (False, True)}
-        self.k_voxels = {g: gpu.kernel("sweep.cl", f"sweep_voxels_directional{'_global' if g else ''}")
-                         for g in (False, True)}
+        # directional sweeps by light-ray spacing (RenderSettings.shadow_spacing) too
+        spaced = {1: "", 2: "_s2"}
+        self.k_rays = {(curve, s): gpu.kernel("sweep.cl", f"sweep_rays{'_curve' if curve else ''}{suffix}")
+                       for curve in (False, True) for s, suffix in spaced.items()}
+        self.k_voxels = {(g, s): gpu.kernel("sweep.cl", f"sweep_voxels_directional{'_global' if g else ''}{suffix}")
+                         for g in (False, True) for s, suffix in spaced.items()}
         self.k_shade = {(first, mix, surface, bricked):
                         gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
                                                f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}")
@@ -145,7 +154,7 @@ class LightSweep:
         return gsize, self.gpu.rows(gsize)
 
     def _columns(self, launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos, gargs,
-                 use_global, d_occ):
+                 use_global, d_occ, spacing):
         """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
         followed through runs of slices, then the voxels of those slices read them; the
         per-slice values go to the device once. Both skip unoccupied bricks (d_occ, the
@@ -154,8 +163,8 @@ class LightSweep:
         ub, vb = plane_axes(axis)
         bstr = brick_strides(v, axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
-        pw, ph = nu + 2, nv + 2
-        steps = column_steps(v, lidx, axis, len(ks))
+        pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
+        steps = column_steps(v, lidx, axis, len(ks), spacing)
         moved = np.cumsum([c for c, f, s in steps], axis=0)  # whole texels each ray has moved
         isteps = np.array([[*m, k * layout[axis], j == 0] for j, (k, m) in enumerate(zip(ks, moved))], np.int32)
         fsteps = np.array([[*f, s, k] for k, (c, f, s) in zip(ks, steps)], np.float32)
@@ -172,8 +181,8 @@ class LightSweep:
         # never returns (a ray's moves are monotone), so its state is no longer read
         cl.enqueue_fill_buffer(self.gpu.queue, d_state, np.float32(0.0), 0, 8 * width * height)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
-        k_rays = self.k_rays[v.material.attenuation.exponent != 1.0]
-        k_vox = self.k_voxels[use_global]
+        k_rays = self.k_rays[v.material.attenuation.exponent != 1.0, spacing]
+        k_vox = self.k_voxels[use_global, spacing]
         e = np.eye(4, dtype=np.float32)
         self._tables.append((d_is, d_fs))  # alive until the queue has run the sweep
         for j0 in range(0, len(ks), run):
@@ -195,13 +204,14 @@ class LightSweep:
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ: np.ndarray,
-            shade: bool = True):
+            shade: bool = True, shadow_spacing: int = 1):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
         camera position (the view direction of each voxel). d_occ, occ : (total bricks,)
         uint8 on the device and the host, the volumes' occupancy (Compositor.occupancy).
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
-        compositor lights the samples), d_shaded untouched."""
+        compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
+        directional light's rays (RenderSettings)."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         launch = Launcher(q)
@@ -279,7 +289,7 @@ class LightSweep:
                     ks = slice_order(lpos, v, axis, sign)
                     if lidx[3] == 0:
                         self._columns(launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                      lpos, gargs, use_global, d_occ)
+                                      lpos, gargs, use_global, d_occ, shadow_spacing)
                     else:
                         ub, vb = plane_axes(axis)
                         nu, nv = int(v.dims[ub]), int(v.dims[vb])

@@ -15,9 +15,11 @@ def test_zbuffer_matches_converged_raytrace(renderer):
     fine = renderer.render(scene, RenderSettings(method="raytrace", step=0.25, shadow_step=0.25)).rgba
     finer = renderer.render(scene, RenderSettings(method="raytrace", step=0.125, shadow_step=0.125)).rgba
     assert rrms(fine[..., :3], finer[..., :3]) < RAYTRACE_CONVERGED_RRMS
-    zb = renderer.render(scene, RenderSettings(method="zbuffer", pixels_per_voxel=0)).rgba
-    err = rrms(zb[..., :3], finer[..., :3])
-    assert err < ZBUFFER_VS_RAYTRACE_RRMS, err
+    for spacing in (1, 2):  # light rays a voxel apart and two (the smooth volume loses nothing)
+        zb = renderer.render(scene, RenderSettings(method="zbuffer", pixels_per_voxel=0,
+                                                   shadow_spacing=spacing)).rgba
+        err = rrms(zb[..., :3], finer[..., :3])
+        assert err < ZBUFFER_VS_RAYTRACE_RRMS, (spacing, err)
     # and the method is not trivially right: without self-shadowing the error is large
     unshadowed = Scene(scene.camera, [vol], scene.lights)
     unshadowed.volumes[0].material.attenuation.scale = 0.0

@@ -16,7 +16,11 @@ from .tolerances import (HOMOGENEOUS_EXACT_RTOL, HOMOGENEOUS_SLICES_RTOL, RAYTRA
 SETTINGS = {"zbuffer-slices": dict(method="zbuffer", composite="slices", shading="voxel"),
             "zbuffer-rays": dict(method="zbuffer", composite="rays"),
             "raytrace": dict(method="raytrace"),
-            "zbuffer-slices-ray-shading": dict(method="zbuffer", composite="slices", shading="ray")}
+            "zbuffer-slices-ray-shading": dict(method="zbuffer", composite="slices", shading="ray"),
+            # light rays 2 voxels apart: a homogeneous medium's depth toward the light is
+            # linear across the light, which the bilinear between rays reproduces exactly
+            "zbuffer-slices-spaced-light-rays": dict(method="zbuffer", composite="slices", shading="voxel",
+                                                     shadow_spacing=2)}
 METHODS = [m for m in SETTINGS if m != "zbuffer-slices-ray-shading"]
 
 

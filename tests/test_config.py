@@ -102,7 +102,8 @@ def test_example_config(monkeypatch, tmp_path):
 def test_every_key_reaches_its_dataclass(tmp_path):
     data = copy.deepcopy(BASE)
     data["camera"].update(up=[1.0, 0.0, 0.0], fov_y=45.0)
-    data["render"] = {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "pixels_per_voxel": 0.0,
+    data["render"] = {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
+                      "pixels_per_voxel": 0.0,
                       "min_transmittance": 0.01, "composite": "rays", "shading": "voxel",
                       "background": [0.1, 0.2, 0.3]}
     data["output"] = {"path": "frames/x.##.exr", "png": True, "dtype": "float", "overwrite": True,
@@ -116,7 +117,7 @@ def test_every_key_reaches_its_dataclass(tmp_path):
         phase={"type": "mix", "lobes": [{"type": "hg", "g": 0.8, "weight": 3.0}, {"type": "rayleigh"}]})
     config = load_config(write_config(tmp_path, data))
     scene, settings = config.scene(4)
-    assert settings.as_dict() == {"method": "raytrace", "step": 0.5, "shadow_step": 2.0,
+    assert settings.as_dict() == {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                                   "pixels_per_voxel": 0.0, "min_transmittance": 0.01, "composite": "rays",
                                   "shading": "voxel"}
     np.testing.assert_array_equal(scene.background, [0.1, 0.2, 0.3])
@@ -309,6 +310,9 @@ ERRORS = {
     "bad method": (_set(("render",), {"method": "path"}), ["[render] 'method'", "zbuffer", "'path'"]),
     "bad shading": (_set(("render",), {"shading": "pixel"}), ["[render] 'shading'", "voxel", "'pixel'"]),
     "bad step": (_set(("render",), {"step": 0.0}), ["[render] 'step'"]),
+    "bad shadow_spacing": (_set(("render",), {"shadow_spacing": 3}), ["[render] 'shadow_spacing'", "[1, 2]", "3"]),
+    "shadow_spacing not an integer": (_set(("render",), {"shadow_spacing": 1.5}),
+                                      ["[render] 'shadow_spacing'", "an integer"]),
     "negative background": (_set(("render",), {"background": -1.0}), ["[render] 'background'"]),
     "zero light direction": (_set(("lights", 0, "direction"), [0.0, 0.0, 0.0]), ["[[lights]] #1 'direction'"]),
     "missing position": (_set(("camera", "position"), None), ["[camera] 'position'", "missing"]),

@@ -99,6 +99,27 @@ def test_directional_sweep_in_short_runs_matches_reference(renderer, case, monke
     close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))
 
 
+# Between them: both kernels of rays 2 voxels apart, with the attenuation curve, with the
+# global buffer (several volumes), on the copy swept along x, and with empty bricks skipped.
+SPACED_CASES = ["oblique-sun", "grazing-sun", "sparse-grazing-sun", "overlap-over-add", "attenuation-curve",
+                "several-lights"]
+
+
+@pytest.mark.parametrize("case", SPACED_CASES + ["oblique-sun short runs", "sparse-grazing-sun short runs"])
+def test_light_rays_two_voxels_apart_match_reference(renderer, case, monkeypatch):
+    if case.endswith("short runs"):
+        from skyfire.render import sweep
+        monkeypatch.setattr(sweep, "RUN_BYTES", 12_000)  # as test_directional_sweep_in_short_runs...
+    vols, lights = CASES[case.removesuffix(" short runs")]
+    scene = Scene(CAM, vols, lights, background=[0.05, 0.1, 0.2])
+    spaced = RenderSettings(pixels_per_voxel=0, shadow_spacing=2)
+    expected = ref.zbuffer_reference(pack_scene(scene), spaced)
+    close(renderer.render(scene, spaced).rgba, expected)
+    # the spacing shows: rays a voxel apart give another image, beyond the tolerance
+    every_voxel = ref.zbuffer_reference(pack_scene(scene), RenderSettings(pixels_per_voxel=0))
+    assert np.abs(every_voxel - expected).max() > 20 * KERNEL_VS_REFERENCE_ATOL * np.abs(expected).max()
+
+
 @pytest.mark.parametrize("composite", ["rays", "slices"])
 def test_composite_warp_matches_reference(renderer, composite):
     # composite at fewer samples than pixels, then warp
