@@ -205,60 +205,15 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
     vstore8(e, 1, sd);
 }
 
-// Rays 2 apart: lanes 2c and 2c + 1 of a row of 8 voxels from texel row t (its first texel
-// the voxels' first): texels c, c + 1 mixed by wu, and for the odd lane texels c + h,
-// c + h + 1 mixed by wo. Unaligned 4-wide loads, not shuffles of one 8-wide load (PoCL's
-// shuffle() took this kernel 12 -> 22 ms).
-INLINE float8 paired_texels(__global const float *t, int h, float wu, float wo) {
-    float4 a = vload4(0, t), b = vload4(0, t + 1), even = mix(a, b, wu);
-    float4 odd = h ? mix(b, vload4(0, t + 2), wo) : mix(a, b, wo);
-    return (float8)(even.x, odd.x, even.y, odd.y, even.z, odd.z, even.w, odd.w);
-}
-
-// Each voxel of slice j = j0 + get_global_id(2) reads its transmittance from the four rays
-// around it, times the global buffer's value: voxel (u, v) is at texel (u / s + 1 - frac.x,
-// v / s + 1 - frac.y) of the bordered plane (plane j - j0 of `depths`, as sweep_rays wrote
-// it). Rays 1 apart: between texels u, u + 1 and v, v + 1, the upper ones' weights 1 - frac
-// (the same for every voxel); 2 apart: even and odd voxels of a row have weights of their
-// own (paired_texels). tgrid: the volume's transmittance grid (voxel (u, v) of the slice
-// at isteps[j].z + u + v * layout.x); ea, eu, ev: index-space unit vectors of the sweep
-// axis and of u and v.
-// 8 voxels of a row per work-item, by hand (23 -> 17 ms at 256^3); the depth buffer has
-// 8 floats past its last plane for the taps of a row's last group.
-INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
-                               __global float *tgrid, __global const int *isteps,
-                               __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
-                               float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
-                               float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr,
-                               int with_global, int s) {
-    __global const Volume *v = vols + vi;
-    int u = 8 * get_global_id(0), w = get_global_id(1), nu = layout.z;
-    int pw = plane_texels(nu, s), ph = plane_texels(layout.w, s);
-    int j = j0 + get_global_id(2);
-    // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
-    // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
-    // by the global buffer's write-back at the box's exit.
-    if (!with_global && !occupied_row(v, occ, bstr, (int)fsteps[4 * j + 3], u, u, w)) return;
-    __global const float *plane = depths + get_global_id(2) * pw * ph;
-    float wu = 1.0f - fsteps[4 * j], wv = 1.0f - fsteps[4 * j + 1];
-    float8 depth;
-    if (s == 1) {
-        __global const float *t = plane + w * pw + u;
-        depth = mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv);
-    } else {
-        // lanes 2c and 2c + 1 of the row: texels u / 2 + c, + 1 at weight wu, and the odd
-        // lane half a texel on (one texel further where that passes a texel)
-        float cv = 0.5f * w + wv;
-        int tv = (int)cv, h = wu >= 0.5f;
-        __global const float *t = plane + tv * pw + u / 2;
-        float wo = h ? wu - 0.5f : wu + 0.5f;
-        depth = mix(paired_texels(t, h, wu, wo), paired_texels(t + pw, h, wu, wo), cv - tv);
-    }
+// Transmittance exp(-depth) of voxels u .. u + 7 of row w on slice j into tgrid (at out),
+// times the global buffer's where with_global (arguments as voxels_directional's).
+INLINE void store_transmittance(__global const Volume *v, float8 depth, __global float *out, int u, int nu, int w,
+                                float k, float4 ea, float4 eu, float4 ev, float4 lpos, __global const float *gmap,
+                                float4 gorigin, float4 geu, float4 gev, int4 gres, int with_global) {
     float8 T = exp_neg8(depth);
-    __global float *out = tgrid + isteps[4 * j + 2] + u + w * layout.x;
     if (with_global) {
         for (int m = 0; m < 8; ++m) {
-            vec3 p = vadd(vmul(vxyz(ea), fsteps[4 * j + 3]), vadd(vmul(vxyz(eu), (float)(u + m)), vmul(vxyz(ev), (float)w)));
+            vec3 p = vadd(vmul(vxyz(ea), k), vadd(vmul(vxyz(eu), (float)(u + m)), vmul(vxyz(ev), (float)w)));
             T[m] *= gmap_read(gmap, lpos, gorigin, geu, gev, gres, affine(v->i2w, p));
         }
     }
@@ -267,6 +222,56 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
     } else {
         for (int m = 0; m < nu - u; ++m) out[m] = T[m];
     }
+}
+
+// Each voxel of slice j = j0 + get_global_id(2) reads its transmittance from the four rays
+// around it, times the global buffer's value: voxel (u, v) is at texel (u / s + 1 - frac.x,
+// v / s + 1 - frac.y) of the bordered plane (plane j - j0 of `depths`, as sweep_rays wrote
+// it). Rays 1 apart: between texels u, u + 1 and v, v + 1, the upper ones' weights 1 - frac
+// (the same for every voxel). Rays 2 apart: even voxels 2c of a row between texels c, c + 1
+// (from the row's first), weight 1 - frac, and odd ones half a texel on. tgrid: the
+// volume's transmittance grid (voxel (u, v) of the slice at isteps[j].z + u + v *
+// layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
+// 8 s voxels of a row per work-item, by hand (8: 23 -> 17 ms at 256^3; 16 with rays 2
+// apart: 15-16 -> 12-13.5 ms); the depth buffer has 8 floats past its last plane for the
+// taps of a row's last group.
+INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
+                               __global float *tgrid, __global const int *isteps,
+                               __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
+                               float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
+                               float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr,
+                               int with_global, int s) {
+    __global const Volume *v = vols + vi;
+    int u = 8 * s * get_global_id(0), w = get_global_id(1), nu = layout.z;
+    int pw = plane_texels(nu, s), ph = plane_texels(layout.w, s);
+    int j = j0 + get_global_id(2);
+    float k = fsteps[4 * j + 3];
+    // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
+    // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
+    // by the global buffer's write-back at the box's exit.
+    if (!with_global && !occupied_row(v, occ, bstr, (int)k, u, s == 1 ? u : min(u + 15, nu - 1), w)) return;
+    __global const float *plane = depths + get_global_id(2) * pw * ph;
+    __global float *out = tgrid + isteps[4 * j + 2] + u + w * layout.x;
+    float wu = 1.0f - fsteps[4 * j], wv = 1.0f - fsteps[4 * j + 1];
+#define STORE(depth, du) store_transmittance(v, depth, out + (du), u + (du), nu, w, k, ea, eu, ev, lpos, gmap, \
+                                             gorigin, geu, gev, gres, with_global)
+    if (s == 1) {
+        __global const float *t = plane + w * pw + u;
+        STORE(mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv), 0);
+    } else {
+        // the odd voxels' texels: one further where half a texel on passes one (h)
+        float cv = 0.5f * w + wv, fv = cv - (int)cv;
+        int h = wu >= 0.5f;
+        float wo = h ? wu - 0.5f : wu + 0.5f;
+        __global const float *t = plane + (int)cv * pw + u / 2;
+        float8 a = vload8(0, t), b = vload8(0, t + 1), c = vload8(0, t + 2);
+        float8 a1 = vload8(0, t + pw), b1 = vload8(0, t + pw + 1), c1 = vload8(0, t + pw + 2);
+        float8 even = mix(mix(a, b, wu), mix(a1, b1, wu), fv);
+        float8 odd = h ? mix(mix(b, c, wo), mix(b1, c1, wo), fv) : mix(mix(a, b, wo), mix(a1, b1, wo), fv);
+        STORE(((float8)(even.s0, odd.s0, even.s1, odd.s1, even.s2, odd.s2, even.s3, odd.s3)), 0);
+        if (u + 8 < nu) STORE(((float8)(even.s4, odd.s4, even.s5, odd.s5, even.s6, odd.s6, even.s7, odd.s7)), 8);
+    }
+#undef STORE
 }
 
 // The same for a point light at lidx (index space): the crossing point differs per voxel.
