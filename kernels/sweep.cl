@@ -186,8 +186,13 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
                 r1[m] = mix(t[s2], t[s2 + su], fu[m]);
             }
             r = mix(vload8(0, r0), vload8(0, r1), fv);
-            int rows_in = pv >= -0.5f && pv <= nv - 0.5f;
-            r = select((float8)0.0f, r, (pu >= -0.5f) & (pu <= nu - 0.5f) & (int8)(rows_in ? -1 : 0));
+            // in the box (within half a voxel of its outermost centres) from the whole and
+            // fractional parts, not their float sum: its rounding would decide for a ray on
+            // the margin, which then carries the decision in its depth
+            int8 lu = iu + s * convert_int8(lane);
+            int8 cols_in = (lu > -1 || (lu == -1 && fu0 >= 0.5f)) & (lu < nu - 1 || (lu == nu - 1 && fu0 <= 0.5f));
+            int rows_in = (iv > -1 || (iv == -1 && fv0 >= 0.5f)) && (iv < nv - 1 || (iv == nv - 1 && fv0 <= 0.5f));
+            r = select((float8)0.0f, r, cols_in & (int8)(rows_in ? -1 : 0));
         }
         float8 ext = shadow_extinction8(v, r, curve);
         if (isteps[4 * j + 3]) e = ext;  // the first slice: half a step from the face

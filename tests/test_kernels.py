@@ -120,6 +120,20 @@ def test_light_rays_two_voxels_apart_match_reference(renderer, case, monkeypatch
     assert np.abs(every_voxel - expected).max() > 20 * KERNEL_VS_REFERENCE_ATOL * np.abs(expected).max()
 
 
+@pytest.mark.parametrize("shape", [(1, 16, 16), (2, 16, 16), (16, 1, 16)])
+@pytest.mark.parametrize("spacing", [1, 2])
+def test_thin_grids_match_reference(renderer, shape, spacing):
+    # one or two voxels across the sweep's plane, and a sun whose rays move 5/16 of a voxel
+    # a slice along it: on some slices a row of rays lies on the half-voxel margin of a face,
+    # where kernel and twin must take the same rays into the box (a ray carries that in
+    # its depth through every later slice)
+    d = np.random.default_rng(1).uniform(0, 1, shape).astype(np.float32)
+    scene = Scene(CAM, [Volume(d, [-1, -1, -1], [1, 1, 1], Material(sigma_t=3.0, albedo=0.9))],
+                  [DirectionalLight([0.1, 0.2, 1], [3, 3, 3])])
+    settings = RenderSettings(pixels_per_voxel=0, composite="rays", shadow_spacing=spacing)
+    close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))
+
+
 @pytest.mark.parametrize("composite", ["rays", "slices"])
 def test_composite_warp_matches_reference(renderer, composite):
     # composite at fewer samples than pixels, then warp
