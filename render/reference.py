@@ -171,8 +171,7 @@ def _writeback(vol, T: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray):
         oi, di = affine(w2i, o), d @ w2i[:, :3].T
         t0, t1 = box_hit(oi, di, vol.dims)
         hit = (t0 < t1) & ((lpos[3] == 0) | (t1 > 0))
-        vals = sample_grid(T, oi + di * t1[..., None])
-        maps[face][hit] = vals[hit]
+        maps[face][hit] = sample_grid(T, oi[hit] + di[hit] * t1[hit][:, None])  # (misses have t1 = inf)
 
 
 def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, spacing):
@@ -471,8 +470,9 @@ def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_ste
         a, b = box_hit(o, di, v.dims)
         a, b = np.maximum(a, 0.0), np.minimum(b, tmax)
         hit = a < b
-        n = np.where(hit, np.ceil((b - a) / (shadow_step * v.voxel_size.min())), 0).astype(np.int64)
-        dt = np.where(hit, (b - a) / np.maximum(n, 1), 0.0)
+        span = np.where(hit, b - a, 0.0)  # (misses may span infinities)
+        n = np.ceil(span / (shadow_step * v.voxel_size.min())).astype(np.int64)
+        dt = span / np.maximum(n, 1)
         for s in range(int(n.max(initial=0))):
             on = s < n
             pts = o[on] + di[on] * (a[on] + (s + 0.5) * dt[on])[:, None]

@@ -134,6 +134,51 @@ def test_thin_grids_match_reference(renderer, shape, spacing):
     close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))
 
 
+def random_scene(seed: int) -> Scene:
+    """A seeded scene of the shapes no hand-made case has: 1 to 11 voxels per axis (often 1
+    or 2), boxes of any proportions, some rotated, sparse or empty grids, curves, one or two
+    suns (some along axes) or lamps, the camera outside or (odd seeds) inside, with a second
+    box."""
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(x) for x in rng.choice([1, 2, 3, 5, 8, 11], 3))
+    d = rng.uniform(0, 1, shape) * (rng.uniform() < 0.8)
+    if rng.uniform() < 0.3:
+        d = np.where(d > 0.6, d, 0)
+    att = Attenuation(scale=rng.uniform(0.3, 1), exponent=rng.uniform(0.5, 1.5)) if rng.uniform() < 0.3 else Attenuation()
+    mat = Material(sigma_t=rng.uniform(0.5, 8), albedo=rng.uniform(0.3, 1), attenuation=att,
+                   phase={"type": "hg", "g": rng.uniform(-0.5, 0.8)})
+    rotation = rng.uniform(-40, 40, 3) if rng.uniform() < 0.3 else None
+    vols = [Volume(d.astype(np.float32), rng.uniform(-1.2, -0.3, 3), rng.uniform(0.3, 1.2, 3), mat, rotation=rotation)]
+    lights = []
+    for _ in range(rng.integers(1, 3)):
+        if rng.uniform() < 0.5:
+            direction = rng.normal(size=3)
+            direction = np.round(direction) if rng.uniform() < 0.3 and np.abs(np.round(direction)).sum() else direction
+            lights.append(DirectionalLight(direction, [3, 3, 3]))
+        else:
+            lights.append(PointLight(rng.uniform(-3, 3, 3), [20, 20, 20]))
+    if seed % 2:
+        position = rng.uniform(-0.2, 0.2, 3)
+        vols.append(Volume(smooth_density((5, 7, 6), seed=seed), [-0.5, -0.2, -0.6], [0.9, 1.1, 0.4],
+                           Material(sigma_t=2.0, albedo=0.8, emission=[0.3, 0.1, 0.0]), rotation=[10, 20, 30]))
+    else:
+        position = rng.normal(size=3)
+        position *= rng.uniform(3, 5) / np.linalg.norm(position)
+    return Scene(Camera(position, [0, 0, 0], fov_y=35, width=11, height=9), vols, lights, background=[0.05, 0.1, 0.2])
+
+
+@pytest.mark.parametrize("seed", range(16))
+def test_random_scenes_match_reference(renderer, seed):
+    scene = random_scene(seed)
+    spacing = 1 + seed % 4 // 2
+    for settings in (RenderSettings(pixels_per_voxel=0, shadow_spacing=spacing),
+                     RenderSettings(pixels_per_voxel=0, composite="rays"), RenderSettings(method="raytrace")):
+        packed = pack_scene(scene)
+        expected = (ref.zbuffer_reference(packed, settings) if settings.method == "zbuffer"
+                    else ref.raytrace_reference(packed, settings))
+        close(renderer.render(scene, settings).rgba, expected)
+
+
 @pytest.mark.parametrize("composite", ["rays", "slices"])
 def test_composite_warp_matches_reference(renderer, composite):
     # composite at fewer samples than pixels, then warp
