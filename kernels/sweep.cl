@@ -237,9 +237,9 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
 // (from the row's first), weight 1 - frac, and odd ones half a texel on. tgrid: the
 // volume's transmittance grid (voxel (u, v) of the slice at isteps[j].z + u + v *
 // layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
-// 8 s voxels of a row per work-item, by hand (8: 23 -> 17 ms at 256^3; 16 with rays 2
-// apart: 15-16 -> 12-13.5 ms); the depth buffer has 8 floats past its last plane for the
-// taps of a row's last group.
+// 16 voxels of a row per work-item, by hand (8 instead of 1: 23 -> 17 ms at 256^3; 16
+// instead of 8: 13.4 -> 12.8 ms, with rays 2 apart 15-16 -> 12-13.5 ms); the depth buffer
+// has 8 floats past its last plane for the taps of a row's last group.
 INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
                                __global float *tgrid, __global const int *isteps,
                                __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
@@ -247,22 +247,25 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
                                float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr,
                                int with_global, int s) {
     __global const Volume *v = vols + vi;
-    int u = 8 * s * get_global_id(0), w = get_global_id(1), nu = layout.z;
+    int u = 16 * get_global_id(0), w = get_global_id(1), nu = layout.z;
     int pw = plane_texels(nu, s), ph = plane_texels(layout.w, s);
     int j = j0 + get_global_id(2);
     float k = fsteps[4 * j + 3];
     // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
     // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
     // by the global buffer's write-back at the box's exit.
-    if (!with_global && !occupied_row(v, occ, bstr, (int)k, u, s == 1 ? u : min(u + 15, nu - 1), w)) return;
+    if (!with_global && !occupied_row(v, occ, bstr, (int)k, u, min(u + 15, nu - 1), w)) return;
     __global const float *plane = depths + get_global_id(2) * pw * ph;
     __global float *out = tgrid + isteps[4 * j + 2] + u + w * layout.x;
     float wu = 1.0f - fsteps[4 * j], wv = 1.0f - fsteps[4 * j + 1];
 #define STORE(depth, du) store_transmittance(v, depth, out + (du), u + (du), nu, w, k, ea, eu, ev, lpos, gmap, \
                                              gorigin, geu, gev, gres, with_global)
     if (s == 1) {
-        __global const float *t = plane + w * pw + u;
-        STORE(mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv), 0);
+        for (int du = 0; du < 16 && u + du < nu; du += 8) {
+            __global const float *t = plane + w * pw + u + du;
+            STORE(mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv),
+                  du);
+        }
     } else {
         // the odd voxels' texels: one further where half a texel on passes one (h)
         float cv = 0.5f * w + wv, fv = cv - (int)cv;

@@ -194,7 +194,7 @@ class LightSweep:
             r1 = min(height, ph - 1 - int(m[:, 1].min()) - b0 + 1)
             launch(k_rays, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
                    np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_occ, bstr, offset=(g0, r0))
-            launch(k_vox, (-(-nu // (8 * spacing)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
+            launch(k_vox, (-(-nu // 16), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
                    d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_occ, bstr)
 
     def transmittance(self, packed: PackedScene):
