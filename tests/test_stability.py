@@ -73,3 +73,16 @@ def test_point_light_inside_the_medium(renderer):
     # inverse-square singularity itself (in view, one pixel's error dominates any norm)
     zb, rt = both(renderer, inside_scene(PointLight([-0.2, 0.3, -0.6], [1, 1, 1])))
     assert rrms(zb, rt) < POINT_LIGHT_INSIDE_RRMS
+
+
+def test_voxels_thick_along_the_light_converge_as_they_are_split(renderer):
+    # every point of a voxel takes the transmittance at its centre: a slab one voxel thick
+    # along the light (optical depth 3 through it) is far off, and splitting it along the
+    # light converges to the reference (measured: 53 %, 27 %, 9.7 %, 2.6 %, 0.85 % for 1 to 16)
+    errors = []
+    for nz in (1, 2, 4, 8, 16):
+        vol = Volume(np.full((nz, 16, 16), 0.5, np.float32), [-1, -1, -1], [1, 1, 1], Material(sigma_t=3.0, albedo=0.9))
+        zb, rt = both(renderer, Scene(CAM, [vol], [DirectionalLight([0.1, 0.2, 1], [3, 3, 3])]))
+        errors.append(rrms(zb[..., :3], rt[..., :3]))
+    assert errors[0] > 0.25 and all(b < 0.6 * a for a, b in zip(errors, errors[1:])), errors
+    assert errors[-1] < ZBUFFER_VS_RAYTRACE_RRMS, errors
