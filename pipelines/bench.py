@@ -31,7 +31,7 @@ import numpy as np
 from skyfire.render.metrics import relative_rms as rrms
 
 SIZES = ((500, 424), (1600, 1200))
-TARGETS = {"zbuffer_1600_s": 0.5, "hd_over_sd": 1.5, "speedup": 100.0, "rrms": 0.02}
+TARGETS = {"large_frame_s": 0.5, "large_over_small": 1.5, "speedup": 100.0, "rrms": 0.02}  # SIZES[1], SIZES[1] / SIZES[0]
 
 
 def lattice(width: int, height: int, count: int) -> np.ndarray:
@@ -163,7 +163,7 @@ def run_cloud(args) -> dict:
     print(f"generation of {len(base.volumes[0].density.particles)} particles: {generation * 1e3:.0f} ms "
           "(once per animation; each frame then only moves them)")
     # the cloud issue's targets: 1.5 s per HD frame, flat in image size, 100x; no error bound
-    return run(args, "cloud", make, extra, {k: v for k, v in {**TARGETS, "zbuffer_1600_s": 1.5}.items() if k != "rrms"})
+    return run(args, "cloud", make, extra, {k: v for k, v in {**TARGETS, "large_frame_s": 1.5}.items() if k != "rrms"})
 
 
 def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
@@ -180,21 +180,24 @@ def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
     for (w, h), scene, zb in zip(SIZES, scenes, zbuffer):
         report["sizes"][f"{w}x{h}"] = measure(renderer, scene, zb, args)
     report["chart"] = chart(renderer, scenes[1], args, out / f"{name}_speed_accuracy.png")
-    sd, hd = report["sizes"]["500x424"], report["sizes"]["1600x1200"]
+    small, large = (f"{w}x{h}" for w, h in SIZES)
+    sd, hd = report["sizes"][small], report["sizes"][large]
 
     def render_only(row):
         return row["zbuffer"]["total"] - row["zbuffer"]["export"]
 
     checks = {
-        f"zbuffer 1600x1200 under {targets['zbuffer_1600_s']} s with export": hd["zbuffer"]["total"] < targets["zbuffer_1600_s"],
-        f"1600x1200 at most {targets['hd_over_sd']}x 500x424, with export": hd["zbuffer"]["total"] <= targets["hd_over_sd"] * sd["zbuffer"]["total"],
-        f"1600x1200 at most {targets['hd_over_sd']}x 500x424, render only": render_only(hd) <= targets["hd_over_sd"] * render_only(sd),
+        f"zbuffer {large} under {targets['large_frame_s']} s with export": hd["zbuffer"]["total"] < targets["large_frame_s"],
+        f"{large} at most {targets['large_over_small']}x {small}, with export":
+            hd["zbuffer"]["total"] <= targets["large_over_small"] * sd["zbuffer"]["total"],
+        f"{large} at most {targets['large_over_small']}x {small}, render only":
+            render_only(hd) <= targets["large_over_small"] * render_only(sd),
         f"at least {targets['speedup']:.0f}x faster than raytrace": min(sd["speedup"], hd["speedup"]) >= targets["speedup"],
     }
     if "rrms" in targets:
         checks[f"relative RMS error under {targets['rrms'] * 100:.0f} %"] = \
             max(sd["rrms_vs_converged"], hd["rrms_vs_converged"]) < targets["rrms"]
-    print(f"1600x1200 / 500x424 frame time: {hd['zbuffer']['total'] / sd['zbuffer']['total']:.2f} with export, "
+    print(f"{large} / {small} frame time: {hd['zbuffer']['total'] / sd['zbuffer']['total']:.2f} with export, "
           f"{render_only(hd) / render_only(sd):.2f} render only")
     for check, ok in checks.items():
         print(f"target: {check}: {'met' if ok else 'NOT met'}")

@@ -1,0 +1,36 @@
+"""`skyfire bench core` end to end on a small grid and small frames: it runs, reports every
+stage, ratio, error and target, and charts them (the numbers themselves are the bench's
+business, not a test's: machines are noisy)."""
+import json
+
+import numpy as np
+import pytest
+
+from skyfire.pipelines import bench
+
+
+def test_core_bench_reports_every_number(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(bench, "SIZES", ((50, 42), (160, 120)))
+    out = tmp_path / "bench"
+    assert bench.main(["core", "--size", "16", "--runs", "1", "--raytrace-runs", "1", "--reference-rays", "40",
+                       "--out", str(out)]) == 0
+    report = json.loads((out / "core.json").read_text())
+    assert set(report["sizes"]) == {"50x42", "160x120"}
+    for row in report["sizes"].values():
+        assert set(row["zbuffer"]) == {"upload", "sweep", "composite", "export", "total"}
+        assert row["zbuffer"]["total"] == pytest.approx(sum(v for k, v in row["zbuffer"].items() if k != "total"))
+        assert row["raytrace_frame_s"] > 0 and row["speedup"] > 0
+        assert 0 <= row["rrms_vs_converged"] < 1 and np.isfinite(row["shadow_spacing_2"]["rrms_vs_converged"])
+    # zbuffer: 4 pixels_per_voxel x 3 steps, and 3 other ways at 2 of them; raytrace: 2 steps
+    methods = [p["method"] for p in report["chart"]]
+    assert methods.count("zbuffer") == 18 and methods.count("raytrace") == 2
+    assert len(report["targets"]) == 5
+    printed = capsys.readouterr().out
+    for target in report["targets"]:
+        assert f"target: {target}: " in printed
+    try:
+        import matplotlib  # noqa: F401  (the bench extra)
+    except ImportError:
+        assert "matplotlib not installed" in printed
+    else:
+        assert (out / "core_speed_accuracy.png").stat().st_size > 10_000
