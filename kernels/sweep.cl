@@ -106,10 +106,10 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // `s` voxels apart (the spacing, 1 or 2: RenderSettings.shadow_spacing; code for each is
 // its own kernel). On slice j, texel (i, k) of the bordered plane pw x ph (plane_texels)
 // is the ray through in-plane point s (i - 1 + frac.x, k - 1 + frac.y), frac in texels;
-// from slice to slice a ray moves by a constant offset,
-// so the ray at texel (i, k) of slice 0 is at texel (i + C.x, k + C.y) of slice j, C the
-// whole-texel part of its moves so far, and `frac` is the same for every ray (both from
-// the host). Rays are independent: a work-item follows 8 neighbouring rays through a run of
+// from slice to slice a ray moves by a constant offset, so the ray at texel (i, k) of
+// slice 0 is at texel (i + C.x, k + C.y) of slice j, C the whole-texel part of its moves so
+// far, and `frac` is the same for every ray (both from the host). Rays are independent:
+// a work-item follows 8 neighbouring rays through a run of
 // slices (explicit float8, so PoCL needs no vectorising across work-items, and a loop and
 // branches cost nothing), instead of a launch per slice and texel (768 launches over a
 // 256^3 grid). Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
