@@ -57,10 +57,7 @@ INLINE float pow_pos(float x, float p) { return exp2_fast(p * log2_pos(x)); }
 INLINE float8 pow_pos8(float8 x, float p) { return exp2_fast8(p * log2_pos8(x)); }
 
 // (1 - exp(-x)) / x, stable for small x: the weight of a constant source over a segment
-// of optical depth x (exact integral of a homogeneous segment); tr = exp(-x).
-INLINE float segment_weight(float x, float tr) {
-    return x > 1e-3f ? (1.0f - tr) / x : 1.0f - 0.5f * x;
-}
+// of optical depth x (exact integral of a homogeneous segment), 8 lanes; tr = exp(-x).
 INLINE float8 segment_weight8(float8 x, float8 tr) {
     return select(1.0f - 0.5f * x, (1.0f - tr) / x, x > 1e-3f);
 }
@@ -262,11 +259,6 @@ INLINE float8 sample_grid8(__global const float *g, float8 px, float8 py, float8
 #define ROW8(o) mix(GATHER8(g, c.b, o), GATHER8(g, c.b, (o) + c.sx), c.fx)
     return mix(mix(ROW8(0), ROW8(c.sy), c.fy), mix(ROW8(c.sz), ROW8(c.sz + c.sy), c.fy), c.fz);
 #undef ROW8
-}
-
-INLINE float4 sample_grid4(__global const float4 *g, vec3 p, Grid d) {
-    Corners c = corners(p, d);
-    return TRILINEAR(g, c);
 }
 
 // shadow_extinction with the curve's power applied only when `curve` (atten_exponent != 1),

@@ -89,14 +89,7 @@ INLINE vec3 shade_light(__global const Volume *v, float ext, vec3 x, vec3 to_eye
     return shade_light_n(v, ext, x, to_eye, lpos, lpow, T, grad, MAX_LOBES, has_surface_terms(v));
 }
 
-// Emission plus unshadowed ambient scattering, per world unit.
 // Unshadowed ambient light scattered per unit extinction.
 INLINE vec3 ambient_scatter(__global const Volume *v, float4 ambient) {
     return v3(v->albedo[0] * ambient.x, v->albedo[1] * ambient.y, v->albedo[2] * ambient.z);
-}
-
-INLINE vec3 shade_base(__global const Volume *v, float rho, float4 ambient) {
-    vec3 a = ambient_scatter(v, ambient);
-    float s = v->sigma_t * rho;
-    return v3(rho * v->emission[0] + s * a.x, rho * v->emission[1] + s * a.y, rho * v->emission[2] + s * a.z);
 }

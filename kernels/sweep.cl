@@ -109,14 +109,13 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // from slice to slice a ray moves by a constant offset, so the ray at texel (i, k) of
 // slice 0 is at texel (i + C.x, k + C.y) of slice j, C the whole-texel part of its moves so
 // far, and `frac` is the same for every ray (both from the host). Rays are independent:
-// a work-item follows 8 neighbouring rays through a run of
-// slices (explicit float8, so PoCL needs no vectorising across work-items, and a loop and
-// branches cost nothing), instead of a launch per slice and texel (768 launches over a
-// 256^3 grid). Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
-// get_global_id(1), covers every texel a ray takes on some slice; its state (depth toward
-// the light, extinction at its last slice) waits in `state` between runs of slices (each
-// run launches only the rays on the plane during it, from a global offset; the host zeroes
-// the state first). Taps in unoccupied bricks (occ, bstr: common.h, occupied_row) are 0
+// a work-item follows 8 neighbouring rays through a run of slices (explicit float8, so
+// PoCL needs no vectorising across work-items, and a loop and branches cost nothing),
+// instead of a launch per slice and texel (768 launches over a 256^3 grid). Ray (a, b) of
+// the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 + get_global_id(1), covers every
+// texel a ray takes on some slice; its state (depth toward the light, extinction at its
+// last slice) waits in `state` between runs of slices (each run launches only the rays on
+// the plane during it, from a global offset; the host zeroes the state first). Taps in unoccupied bricks (occ, bstr: common.h, occupied_row) are 0
 // without loading them.
 // A ray outside the box has extinction 0, so it starts at depth 0 where it enters through
 // the first face or a side; the global buffer's transmittance, constant along a

@@ -174,7 +174,7 @@ class LightSweep:
         width = round_up(pw - 1 - int(moved[:, 0].min()) - a0 + 1, 8)
         height = ph - 1 - int(moved[:, 1].min()) - b0 + 1
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
-        d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a last 8-voxel group reads past
+        d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a row's last voxel group reads past
         d_state = self._buffer("ray_state", 8 * width * height)
         # each run launches only the rays on the plane during it (half the lattice over a
         # sweep); one that enters later starts from this zero state, and one that has left
