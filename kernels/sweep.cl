@@ -109,104 +109,150 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // from slice to slice a ray moves by a constant offset, so the ray at texel (i, k) of
 // slice 0 is at texel (i + C.x, k + C.y) of slice j, C the whole-texel part of its moves so
 // far, and `frac` is the same for every ray (both from the host). Rays are independent:
-// a work-item follows 8 neighbouring rays through a run of slices (explicit float8, so
-// PoCL needs no vectorising across work-items, and a loop and branches cost nothing),
-// instead of a launch per slice and texel (768 launches over a 256^3 grid). Ray (a, b) of
-// the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 + get_global_id(1), covers every
-// texel a ray takes on some slice; its state (depth toward the light, extinction at its
-// last slice) waits in `state` between runs of slices (each run launches only the rays on
-// the plane during it, from a global offset; the host zeroes the state first). Taps in unoccupied bricks (occ, bstr: common.h, occupied_row) are 0
-// without loading them.
+// a work-item follows 2 rows of 8 neighbouring rays through a run of slices (explicit
+// float8, so PoCL needs no vectorising across work-items, and a loop and branches cost
+// nothing), instead of a launch per slice and texel (768 launches over a 256^3 grid). Ray
+// (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 + 2 get_global_id(1)
+// (+ 1 for the second row), covers every texel a ray takes on some slice; its state
+// (depth toward the light, extinction at its last slice) waits in `state` between runs of
+// slices (each run launches only the rays on the plane during it, from a global offset;
+// the host zeroes the state first). Taps in unoccupied bricks are 0 without loading them:
+// occ is the occupancy grown to every brick a work-item's taps reach from a brick, in
+// slice, v, u order (render/sweep.py, _ray_occupancy; strides ostr.x, ostr.y), so a step
+// tests one byte.
 // A ray outside the box has extinction 0, so it starts at depth 0 where it enters through
 // the first face or a side; the global buffer's transmittance, constant along a
 // directional ray, multiplies in when voxels read the buffer (sweep_voxels_directional).
 // The per-slice values come from tables the host fills once per sweep (render/sweep.py,
-// column_steps): isteps[j] = (C.x, C.y, memory offset of the slice's voxel (0, 0), first
-// slice), fsteps[j] = (frac.x, frac.y, segment length, slice index). layout = (memory
-// stride of v, offset of the volume's rho, nu, nv); lattice = (a0, b0, state row length
-// (a multiple of 8), slices j0 .. lattice.w - 1 of this run). depths: the depth of every
-// texel of the run's slices, slice j at plane j - j0.
+// _columns): isteps[8 j ..] = (C.x, C.y, memory offset of the slice's voxel (0, 0), first
+// slice, whole voxels of s frac (x, y), offset of the slice's bricks in occ, 0), fsteps[8 j
+// ..] = (frac.x, frac.y, segment length, slice index, fractional part of s frac (x, y), 0,
+// 0). layout = (memory stride of v, offset of the volume's rho, nu, nv); lattice = (a0, b0,
+// state row length (a multiple of 8), slices j0 .. lattice.w - 1 of this run). depths: the
+// depth of every texel of the run's slices, slice j at plane j - j0.
 #define RAYS_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,       \
         __global float *restrict depths, __global float *restrict state, __global const int *restrict isteps, \
         __global const float *restrict fsteps, int j0, int4 layout, int4 lattice,                      \
-        __global const uchar *restrict occ, int4 bstr
+        __global const uchar *restrict occ, int4 ostr
 
 // Texels along one side of a bordered plane of n voxels with rays s apart: a ray on each
 // side of every voxel, whatever frac is.
 INLINE int plane_texels(int n, int s) { return (n - 1) / s + 3; }
 
+// Density at 8 rays of one row, lane l at in-plane point (iu + fu0 + s l, iv + fv0), near
+// the box's sides: taps clamped to the slice, 0 outside the box (within half a voxel of its
+// outermost centres), decided from the whole and fractional parts, not their float sum: its
+// rounding would decide for a ray on the margin, which then carries the decision in its depth.
+INLINE float8 ray_row_clamped(__global const float *restrict t0, int sv, int nu, int nv, int iu, int iv, float fu0,
+                              float fv0, int s) {
+    const float8 lane = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+    float8 pu = (float)iu + fu0 + s * lane, fu;
+    float pv = iv + fv0, fv;
+    int8 tu = tap8(pu, nu, &fu);
+    int tv = tap(pv, nv, &fv), su = nu > 1 ? 1 : 0, s2 = nv > 1 ? sv : 0;
+    float r0[8], r1[8];
+    for (int m = 0; m < 8; ++m) {
+        __global const float *t = t0 + tu[m] + tv * sv;
+        r0[m] = mix(t[0], t[su], fu[m]);
+        r1[m] = mix(t[s2], t[s2 + su], fu[m]);
+    }
+    float8 r = mix(vload8(0, r0), vload8(0, r1), fv);
+    int8 lu = iu + s * convert_int8(lane);
+    int8 cols_in = (lu > -1 || (lu == -1 && fu0 >= 0.5f)) & (lu < nu - 1 || (lu == nu - 1 && fu0 <= 0.5f));
+    int rows_in = (iv > -1 || (iv == -1 && fv0 >= 0.5f)) && (iv < nv - 1 || (iv == nv - 1 && fv0 <= 0.5f));
+    return select((float8)0.0f, r, cols_in & (int8)(rows_in ? -1 : 0));
+}
+
+// Ray row k's depths d into its texels i .. i + 7 of a plane pw x ph (those on it).
+INLINE void store_ray_row(__global float *restrict plane, int pw, int ph, int i, int k, float8 d) {
+    if (k < 0 || k >= ph) return;
+    __global float *out = plane + k * pw + i;
+    if (i >= 0 && i + 7 < pw) {
+        vstore8(d, 0, out);
+    } else {
+        for (int m = 0; m < 8; ++m)
+            if (i + m >= 0 && i + m < pw) out[m] = d[m];
+    }
+}
+
+// A work-item follows two rows of 8 rays (lattice rows b and b + 1): the per-slice work
+// of finding the rays' taps is shared, and with rays 1 apart so is the middle row of taps.
 INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
     __global const Volume *v = vols + vi;
     int sv = layout.x, nu = layout.z, nv = layout.w, pw = plane_texels(nu, s), ph = plane_texels(nv, s);
-    int a = lattice.x + 8 * get_global_id(0), b = lattice.y + get_global_id(1);
-    __global float *sd = state + 2 * (get_global_id(1) * lattice.z + 8 * get_global_id(0));
-    float8 d = 0.0f, e = 0.0f;
+    int a = lattice.x + 8 * get_global_id(0), b = lattice.y + 2 * get_global_id(1);
+    __global float *sd = state + 4 * (get_global_id(1) * lattice.z + 8 * get_global_id(0));
+    float8 d0 = 0.0f, e0 = 0.0f, d1 = 0.0f, e1 = 0.0f;
     if (j0 > 0) {
-        d = vload8(0, sd);
-        e = vload8(1, sd);
+        d0 = vload8(0, sd);
+        e0 = vload8(1, sd);
+        d1 = vload8(2, sd);
+        e1 = vload8(3, sd);
     }
-    const float8 lane = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+    // shadow extinction per unit of the attenuation curve's density ("add" media: none)
+    float kx = v->blend == 0.0f ? v->sigma_t * v->atten_scale : 0.0f, ax = v->atten_exponent;
     for (int j = j0; j < lattice.w; ++j) {
-        int i = a + isteps[4 * j], k = b + isteps[4 * j + 1], base = layout.y + isteps[4 * j + 2];
-        float frx = fsteps[4 * j], fry = fsteps[4 * j + 1], seg = fsteps[4 * j + 2];
-        if (k < 0 || k >= ph || i + 7 < 0 || i >= pw) {  // all 8 off the plane: in no voxel's reach
-            e = 0.0f;
+        int8 t8 = vload8(j, isteps);
+        float8 f8 = vload8(j, fsteps);
+        int i = a + t8.s0, k = b + t8.s1;
+        if (k + 1 < 0 || k >= ph || i + 7 < 0 || i >= pw) {  // all 16 off the plane: in no voxel's reach
+            e0 = e1 = 0.0f;
             continue;
         }
-        float8 r;
-        // lane 0's ray at in-plane point (iu + fu0, iv + fv0) = s (i - 1 + frx, k - 1 + fry)
-        int hu = (int)(s * frx), hv = (int)(s * fry);
-        float fu0 = s * frx - hu, fv0 = s * fry - hv;
-        int iu = s * (i - 1) + hu, iv = s * (k - 1) + hv;
-        if (!occupied_row(v, occ, bstr, (int)fsteps[4 * j + 3], clamp(iu, 0, nu - 1), clamp(iu + 7 * s, 0, nu - 1),
-                          clamp(iv, 0, nv - 1))) {
-            r = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
-        } else if (iu >= 0 && iu + 7 * s + 1 <= nu - 1 && iv >= 0 && iv <= nv - 2) {
+        // lane 0's ray of row k at in-plane point (iu + fu0, iv + fv0) = s (i - 1 + frac);
+        // row k + 1's is s voxels further along v
+        int iu = s * (i - 1) + t8.s4, iv = s * (k - 1) + t8.s5;
+        float fu0 = f8.s4, fv0 = f8.s5;
+        float8 r0, r1;
+        if (!occ[t8.s6 + (clamp(iv, 0, nv - 1) >> OCC_SHIFT) * ostr.y + (clamp(iu, 0, nu - 1) >> OCC_SHIFT)]) {
+            r0 = r1 = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
+        } else if (iu >= 0 && iu + 7 * s + 1 <= nu - 1 && iv >= 0 && iv + s <= nv - 2) {
             // all taps inside the slice, at fixed offsets: unaligned 8-wide loads (rays 2
             // apart: a 16-wide load per row holds both taps of each ray)
-            __global const float *t = rho + base + iu + iv * sv;
+            __global const float *t = rho + layout.y + t8.s2 + iu + iv * sv;
             if (s == 1) {
-                r = mix(mix(vload8(0, t), vload8(0, t + 1), fu0), mix(vload8(0, t + sv), vload8(0, t + sv + 1), fu0),
-                        fv0);
+                float8 h0 = mix(vload8(0, t), vload8(0, t + 1), fu0);
+                float8 h1 = mix(vload8(0, t + sv), vload8(0, t + sv + 1), fu0);
+                float8 h2 = mix(vload8(0, t + 2 * sv), vload8(0, t + 2 * sv + 1), fu0);
+                r0 = mix(h0, h1, fv0);
+                r1 = mix(h1, h2, fv0);
             } else {
-                float16 r0 = vload16(0, t), r1 = vload16(0, t + sv);
-                r = mix(mix(r0.even, r0.odd, fu0), mix(r1.even, r1.odd, fu0), fv0);
+                float16 q0 = vload16(0, t), q1 = vload16(0, t + sv), q2 = vload16(0, t + 2 * sv),
+                        q3 = vload16(0, t + 3 * sv);
+                r0 = mix(mix(q0.even, q0.odd, fu0), mix(q1.even, q1.odd, fu0), fv0);
+                r1 = mix(mix(q2.even, q2.odd, fu0), mix(q3.even, q3.odd, fu0), fv0);
             }
         } else {
-            // near the box's sides: taps clamped to the slice, 0 outside the box
-            float8 pu = (float)iu + fu0 + s * lane, fu;
-            float pv = iv + fv0, fv;
-            int8 tu = tap8(pu, nu, &fu);
-            int tv = tap(pv, nv, &fv), su = nu > 1 ? 1 : 0, s2 = nv > 1 ? sv : 0;
-            float r0[8], r1[8];
-            for (int m = 0; m < 8; ++m) {
-                __global const float *t = rho + base + tu[m] + tv * sv;
-                r0[m] = mix(t[0], t[su], fu[m]);
-                r1[m] = mix(t[s2], t[s2 + su], fu[m]);
-            }
-            r = mix(vload8(0, r0), vload8(0, r1), fv);
-            // in the box (within half a voxel of its outermost centres) from the whole and
-            // fractional parts, not their float sum: its rounding would decide for a ray on
-            // the margin, which then carries the decision in its depth
-            int8 lu = iu + s * convert_int8(lane);
-            int8 cols_in = (lu > -1 || (lu == -1 && fu0 >= 0.5f)) & (lu < nu - 1 || (lu == nu - 1 && fu0 <= 0.5f));
-            int rows_in = (iv > -1 || (iv == -1 && fv0 >= 0.5f)) && (iv < nv - 1 || (iv == nv - 1 && fv0 <= 0.5f));
-            r = select((float8)0.0f, r, cols_in & (int8)(rows_in ? -1 : 0));
+            r0 = ray_row_clamped(rho + layout.y + t8.s2, sv, nu, nv, iu, iv, fu0, fv0, s);
+            r1 = ray_row_clamped(rho + layout.y + t8.s2, sv, nu, nv, iu, iv + s, fu0, fv0, s);
         }
-        float8 ext = shadow_extinction8(v, r, curve);
-        if (isteps[4 * j + 3]) e = ext;  // the first slice: half a step from the face
-        d += seg * 0.5f * (e + ext);
-        e = ext;
+        if (curve) {
+            r0 = pow_pos8(fmax(r0, 1e-30f), ax);
+            r1 = pow_pos8(fmax(r1, 1e-30f), ax);
+        }
+        float8 x0 = select((float8)0.0f, kx * r0, r0 > 0.0f), x1 = select((float8)0.0f, kx * r1, r1 > 0.0f);
+        if (t8.s3) {  // the first slice: half a step from the face
+            e0 = x0;
+            e1 = x1;
+        }
+        float h = 0.5f * f8.s2;
+        d0 += h * (e0 + x0);
+        d1 += h * (e1 + x1);
+        e0 = x0;
+        e1 = x1;
         __global float *out = depths + (j - j0) * pw * ph + k * pw + i;
-        if (i >= 0 && i + 7 < pw) {
-            vstore8(d, 0, out);
+        if (i >= 0 && i + 7 < pw && k >= 0 && k + 1 < ph) {
+            vstore8(d0, 0, out);
+            vstore8(d1, 0, out + pw);
         } else {
-            for (int m = 0; m < 8; ++m)
-                if (i + m >= 0 && i + m < pw) out[m] = d[m];
+            store_ray_row(depths + (j - j0) * pw * ph, pw, ph, i, k, d0);
+            store_ray_row(depths + (j - j0) * pw * ph, pw, ph, i, k + 1, d1);
         }
     }
-    vstore8(d, 0, sd);
-    vstore8(e, 1, sd);
+    vstore8(d0, 0, sd);
+    vstore8(e0, 1, sd);
+    vstore8(d1, 2, sd);
+    vstore8(e1, 3, sd);
 }
 
 // Transmittance exp(-depth) of voxels u .. u + 7 of row w on slice j into tgrid (at out),
@@ -234,7 +280,7 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
 // it). Rays 1 apart: between texels u, u + 1 and v, v + 1, the upper ones' weights 1 - frac
 // (the same for every voxel). Rays 2 apart: even voxels 2c of a row between texels c, c + 1
 // (from the row's first), weight 1 - frac, and odd ones half a texel on. tgrid: the
-// volume's transmittance grid (voxel (u, v) of the slice at isteps[j].z + u + v *
+// volume's transmittance grid (voxel (u, v) of the slice at isteps[8 j + 2] + u + v *
 // layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
 // 16 voxels of a row per work-item, by hand (8 instead of 1: 23 -> 17 ms at 256^3; 16
 // instead of 8: 13.4 -> 12.8 ms, with rays 2 apart 15-16 -> 12-13.5 ms); the depth buffer
@@ -249,14 +295,14 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
     int u = 16 * get_global_id(0), w = get_global_id(1), nu = layout.z;
     int pw = plane_texels(nu, s), ph = plane_texels(layout.w, s);
     int j = j0 + get_global_id(2);
-    float k = fsteps[4 * j + 3];
+    float k = fsteps[8 * j + 3];
     // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
     // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
     // by the global buffer's write-back at the box's exit.
     if (!with_global && !occupied_row(v, occ, bstr, (int)k, u, min(u + 15, nu - 1), w)) return;
     __global const float *plane = depths + get_global_id(2) * pw * ph;
-    __global float *out = tgrid + isteps[4 * j + 2] + u + w * layout.x;
-    float wu = 1.0f - fsteps[4 * j], wv = 1.0f - fsteps[4 * j + 1];
+    __global float *out = tgrid + isteps[8 * j + 2] + u + w * layout.x;
+    float wu = 1.0f - fsteps[8 * j], wv = 1.0f - fsteps[8 * j + 1];
 #define STORE(depth, du) store_transmittance(v, depth, out + (du), u + (du), nu, w, k, ea, eu, ev, lpos, gmap, \
                                              gorigin, geu, gev, gres, with_global)
     if (s == 1) {
@@ -317,7 +363,7 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     if (owned) tgrid[t] = T;
 }
 
-#define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, bstr
+#define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, ostr
 __kernel void sweep_rays(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0, 1); }
 __kernel void sweep_rays_curve(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1, 1); }
 __kernel void sweep_rays_s2(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0, 2); }

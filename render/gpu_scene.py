@@ -21,6 +21,7 @@ VOLUME_DTYPE = np.dtype([
 ])
 assert VOLUME_DTYPE.itemsize == 256  # sizeof(Volume) in kernels/common.h
 OCC_BRICK = 8  # kernels/common.h
+OCC_SHIFT = 3  # log2(OCC_BRICK)
 
 
 def occupancy_dims(vol: Volume) -> np.ndarray:

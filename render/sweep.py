@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import Launcher, round_up
-from .gpu_scene import (OCC_BRICK, PackedScene, brick_strides, light_in_index_space, plane_axes, slice_order,
+from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, plane_axes, slice_order,
                         sweep_passes)
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
@@ -153,8 +153,24 @@ class LightSweep:
         gsize = tuple(int(d) for d in v.dims)
         return gsize, self.gpu.rows(gsize)
 
+    def _ray_occupancy(self, occ_v: np.ndarray, axis: int, spacing: int):
+        """The occupancy a directional sweep's rays test (sweep.cl, rays_directional): brick
+        (k, w, u) in slice, v, u order set where any of the bricks that a work-item's taps
+        from there can touch is, (u .. u + spacing, w .. w + 1): one byte per step instead
+        of a loop over bricks. occ_v : (nbz, nby, nbx) uint8. Returns its strides along
+        (slice, v) as (4,) int32 and the device copy."""
+        ub, vb = plane_axes(axis)
+        o = np.transpose(occ_v != 0, (2 - axis, 2 - vb, 2 - ub))
+        grown = o.copy()
+        for du in range(1, spacing + 1):
+            grown[:, :, :-du] |= o[:, :, du:]
+        grown[:, :-1] |= grown[:, 1:].copy()
+        d = self.gpu.to_device(grown.astype(np.uint8))
+        self._tables.append(d)  # alive until the queue has run the sweep
+        return np.array([grown.shape[1] * grown.shape[2], grown.shape[2], 0, 0], np.int32), d
+
     def _columns(self, launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos, gargs,
-                 use_global, d_occ, spacing):
+                 use_global, d_occ, occ_v, spacing):
         """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
         followed through runs of slices, then the voxels of those slices read them; the
         per-slice values go to the device once. Both skip unoccupied bricks (d_occ, the
@@ -166,8 +182,15 @@ class LightSweep:
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
         steps = column_steps(v, lidx, axis, len(ks), spacing)
         moved = np.cumsum([c for c, f, s in steps], axis=0)  # whole texels each ray has moved
-        isteps = np.array([[*m, k * layout[axis], j == 0] for j, (k, m) in enumerate(zip(ks, moved))], np.int32)
-        fsteps = np.array([[*f, s, k] for k, (c, f, s) in zip(ks, steps)], np.float32)
+        frac = np.array([f for c, f, s in steps], np.float32)
+        whole = np.floor(spacing * frac).astype(np.int32)  # lane 0's taps from s (i - 1) (float32, as ever)
+        ostr, d_ob = self._ray_occupancy(occ_v, axis, spacing)
+        isteps = np.zeros((len(ks), 8), np.int32)
+        isteps[:, :2], isteps[:, 2], isteps[0, 3] = moved, np.array(ks) * layout[axis], 1
+        isteps[:, 4:6], isteps[:, 6] = whole, (np.array(ks) >> OCC_SHIFT) * ostr[0]
+        fsteps = np.zeros((len(ks), 8), np.float32)
+        fsteps[:, :2], fsteps[:, 2], fsteps[:, 3] = frac, [s for c, f, s in steps], ks
+        fsteps[:, 4:6] = np.float32(spacing) * frac - whole
         d_is, d_fs = self.gpu.to_device(isteps), self.gpu.to_device(fsteps)
         # the lattice of rays: every ray that is on the bordered plane on some slice
         a0, b0 = -moved.max(0)
@@ -175,11 +198,12 @@ class LightSweep:
         height = ph - 1 - int(moved[:, 1].min()) - b0 + 1
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
         d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a row's last voxel group reads past
-        d_state = self._buffer("ray_state", 8 * width * height)
+        pairs = -(-height // 2)  # a work-item follows two rows of the lattice
+        d_state = self._buffer("ray_state", 16 * width * pairs)
         # each run launches only the rays on the plane during it (half the lattice over a
         # sweep); one that enters later starts from this zero state, and one that has left
         # never returns (a ray's moves are monotone), so its state is no longer read
-        cl.enqueue_fill_buffer(self.gpu.queue, d_state, np.float32(0.0), 0, 8 * width * height)
+        cl.enqueue_fill_buffer(self.gpu.queue, d_state, np.float32(0.0), 0, 16 * width * pairs)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
         k_rays = self.k_rays[v.material.attenuation.exponent != 1.0, spacing]
         k_vox = self.k_voxels[use_global, spacing]
@@ -192,8 +216,9 @@ class LightSweep:
             g1 = min(width // 8, (pw - 1 - int(m[:, 0].min()) - a0) // 8 + 1)
             r0 = max(0, -int(m[:, 1].max()) - b0)
             r1 = min(height, ph - 1 - int(m[:, 1].min()) - b0 + 1)
+            r0, r1 = r0 // 2, -(-r1 // 2)  # in pairs of rows
             launch(k_rays, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
-                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_occ, bstr, offset=(g0, r0))
+                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_ob, ostr, offset=(g0, r0))
             launch(k_vox, (-(-nu // 16), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
                    d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_occ, bstr)
 
@@ -289,7 +314,9 @@ class LightSweep:
                     ks = slice_order(lpos, v, axis, sign)
                     if lidx[3] == 0:
                         self._columns(launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                      lpos, gargs, use_global, d_occ, shadow_spacing)
+                                      lpos, gargs, use_global, d_occ,
+                                      occ[packed.occ_offsets[vi]:packed.occ_offsets[vi + 1]].reshape(
+                                          tuple(int(n) for n in packed.records[vi]["occ"][::-1])), shadow_spacing)
                     else:
                         ub, vb = plane_axes(axis)
                         nu, nv = int(v.dims[ub]), int(v.dims[vb])
