@@ -210,13 +210,23 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
         sb = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
         rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
     }
-    float8 kx = v->sigma_t * rho;
-    float8 ext = in * eye_extinction(v, 1.0f) * rho;  // linear in density
-    float8 tau = ext * ds, tr = exp_neg8(tau);
-    float8 tw = *T * in * ds * segment_weight8(tau, tr);
-    *Lr += tw * (kx * sr + rho * v->emission[0]);
-    *Lg += tw * (kx * sg + rho * v->emission[1]);
-    *Lb += tw * (kx * sb + rho * v->emission[2]);
+    float se = eye_extinction(v, 1.0f);  // linear in density
+    float8 tau = in * se * rho * ds, tr = exp_neg8(tau);
+    if (se > 0.0f) {
+        // One medium: source over extinction is (sr + emission / sigma_t) whatever the
+        // density, so the exact weight of a homogeneous segment, T (1 - tr) / extinction,
+        // needs no division per sample (one cost 3 ms of the benchmark's 30).
+        float8 tw = *T * select(tau * (1.0f - 0.5f * tau), 1.0f - tr, tau > 1e-3f);  // no cancellation near 0
+        float ie = 1.0f / se;
+        *Lr += tw * (sr + v->emission[0] * ie);
+        *Lg += tw * (sg + v->emission[1] * ie);
+        *Lb += tw * (sb + v->emission[2] * ie);
+    } else {  // no extinction along the ray ("add" media): weight ds
+        float8 tw = *T * in * ds, kx = v->sigma_t * rho;
+        *Lr += tw * (kx * sr + rho * v->emission[0]);
+        *Lg += tw * (kx * sg + rho * v->emission[1]);
+        *Lb += tw * (kx * sb + rho * v->emission[2]);
+    }
     // flushed to 0 far below anything visible: denormals deep in a cloud slow every pixel
     float8 T1 = *T * tr;
     *T = select(T1, (float8)(0.0f), T1 < 1e-20f);
