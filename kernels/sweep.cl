@@ -282,47 +282,55 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
 // (from the row's first), weight 1 - frac, and odd ones half a texel on. tgrid: the
 // volume's transmittance grid (voxel (u, v) of the slice at isteps[8 j + 2] + u + v *
 // layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
-// 16 voxels of a row per work-item, by hand (8 instead of 1: 23 -> 17 ms at 256^3; 16
-// instead of 8: 13.4 -> 12.8 ms, with rays 2 apart 15-16 -> 12-13.5 ms); the depth buffer
-// has 8 floats past its last plane for the taps of a row's last group.
+// 16 voxels of a row at once, by hand (8 instead of 1: 23 -> 17 ms at 256^3; 16 instead
+// of 8: 13.4 -> 12.8 ms, with rays 2 apart 15-16 -> 12-13.5 ms), VOXEL_GROUPS such groups
+// per work-item (the per-slice values found once: 12.5 -> 11 ms); the depth buffer has 8
+// floats past its last plane for the taps of a row's last group. occ, ostr: the grown
+// occupancy of the rays (rays_directional), one byte per group.
+#define VOXEL_GROUPS 4  // render/sweep.py
 INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
                                __global float *tgrid, __global const int *isteps,
                                __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
                                float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
-                               float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr,
+                               float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 ostr,
                                int with_global, int s) {
     __global const Volume *v = vols + vi;
-    int u = 16 * get_global_id(0), w = get_global_id(1), nu = layout.z;
+    int w = get_global_id(1), nu = layout.z;
     int pw = plane_texels(nu, s), ph = plane_texels(layout.w, s);
     int j = j0 + get_global_id(2);
     float k = fsteps[8 * j + 3];
-    // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
-    // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
-    // by the global buffer's write-back at the box's exit.
-    if (!with_global && !occupied_row(v, occ, bstr, (int)k, u, min(u + 15, nu - 1), w)) return;
     __global const float *plane = depths + get_global_id(2) * pw * ph;
-    __global float *out = tgrid + isteps[8 * j + 2] + u + w * layout.x;
+    __global float *row = tgrid + isteps[8 * j + 2] + w * layout.x;
+    __global const uchar *occ_row = occ + isteps[8 * j + 6] + (w >> OCC_SHIFT) * ostr.y;
     float wu = 1.0f - fsteps[8 * j], wv = 1.0f - fsteps[8 * j + 1];
+    // rays 2 apart: the odd voxels' texels are one further where half a texel on passes one (h)
+    float cv = 0.5f * w + wv, fv = cv - (int)cv;
+    int h = wu >= 0.5f;
+    float wo = h ? wu - 0.5f : wu + 0.5f;
+    int u1 = min(nu, 16 * VOXEL_GROUPS * ((int)get_global_id(0) + 1));
+    for (int u = 16 * VOXEL_GROUPS * get_global_id(0); u < u1; u += 16) {
+        // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
+        // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
+        // by the global buffer's write-back at the box's exit.
+        if (!with_global && !occ_row[u >> OCC_SHIFT]) continue;
+        __global float *out = row + u;
 #define STORE(depth, du) store_transmittance(v, depth, out + (du), u + (du), nu, w, k, ea, eu, ev, lpos, gmap, \
                                              gorigin, geu, gev, gres, with_global)
-    if (s == 1) {
-        for (int du = 0; du < 16 && u + du < nu; du += 8) {
-            __global const float *t = plane + w * pw + u + du;
-            STORE(mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu), wv),
-                  du);
+        if (s == 1) {
+            for (int du = 0; du < 16 && u + du < nu; du += 8) {
+                __global const float *t = plane + w * pw + u + du;
+                STORE(mix(mix(vload8(0, t), vload8(0, t + 1), wu), mix(vload8(0, t + pw), vload8(0, t + pw + 1), wu),
+                          wv), du);
+            }
+        } else {
+            __global const float *t = plane + (int)cv * pw + u / 2;
+            float8 a = vload8(0, t), b = vload8(0, t + 1), c = vload8(0, t + 2);
+            float8 a1 = vload8(0, t + pw), b1 = vload8(0, t + pw + 1), c1 = vload8(0, t + pw + 2);
+            float8 even = mix(mix(a, b, wu), mix(a1, b1, wu), fv);
+            float8 odd = h ? mix(mix(b, c, wo), mix(b1, c1, wo), fv) : mix(mix(a, b, wo), mix(a1, b1, wo), fv);
+            STORE(((float8)(even.s0, odd.s0, even.s1, odd.s1, even.s2, odd.s2, even.s3, odd.s3)), 0);
+            if (u + 8 < nu) STORE(((float8)(even.s4, odd.s4, even.s5, odd.s5, even.s6, odd.s6, even.s7, odd.s7)), 8);
         }
-    } else {
-        // the odd voxels' texels: one further where half a texel on passes one (h)
-        float cv = 0.5f * w + wv, fv = cv - (int)cv;
-        int h = wu >= 0.5f;
-        float wo = h ? wu - 0.5f : wu + 0.5f;
-        __global const float *t = plane + (int)cv * pw + u / 2;
-        float8 a = vload8(0, t), b = vload8(0, t + 1), c = vload8(0, t + 2);
-        float8 a1 = vload8(0, t + pw), b1 = vload8(0, t + pw + 1), c1 = vload8(0, t + pw + 2);
-        float8 even = mix(mix(a, b, wu), mix(a1, b1, wu), fv);
-        float8 odd = h ? mix(mix(b, c, wo), mix(b1, c1, wo), fv) : mix(mix(a, b, wo), mix(a1, b1, wo), fv);
-        STORE(((float8)(even.s0, odd.s0, even.s1, odd.s1, even.s2, odd.s2, even.s3, odd.s3)), 0);
-        if (u + 8 < nu) STORE(((float8)(even.s4, odd.s4, even.s5, odd.s5, even.s6, odd.s6, even.s7, odd.s7)), 8);
     }
 #undef STORE
 }
@@ -371,9 +379,9 @@ __kernel void sweep_rays_curve_s2(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1, 
 #define VOXELS_PARAMS __global const Volume *vols, int vi, __global const float *depths,                \
         __global float *tgrid, __global const int *isteps, __global const float *fsteps, int j0,         \
         int4 layout, float4 ea, float4 eu, float4 ev, float4 lpos, __global const float *gmap,         \
-        float4 gorigin, float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 bstr
+        float4 gorigin, float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 ostr
 #define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j0, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres, \
-        occ, bstr
+        occ, ostr
 __kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 1); }
 __kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1); }
 __kernel void sweep_voxels_directional_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 2); }

@@ -82,7 +82,7 @@ class Renderer:
         plan = composite_plan(packed, settings)
         ray_shaded = ray_shading(packed, settings, plan)
         d_shaded = self.gpu.kept("shaded", 16 * (packed.nvox + 1))  # one scratch record past the grids
-        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ, occ,
+        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, occ,
                        shade=not ray_shaded, shadow_spacing=settings.shadow_spacing)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t

@@ -9,12 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import Launcher, round_up
-from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, plane_axes, slice_order,
+from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, light_in_index_space, plane_axes, slice_order,
                         sweep_passes)
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
 SPARSE_OCCUPANCY = 0.5  # below this fraction of occupied bricks a volume is shaded brick by brick
+VOXEL_GROUPS = 4        # 16-voxel groups of a row per work-item of a directional sweep's voxel pass (kernels/sweep.cl)
 RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
 
 
@@ -170,14 +171,13 @@ class LightSweep:
         return np.array([grown.shape[1] * grown.shape[2], grown.shape[2], 0, 0], np.int32), d
 
     def _columns(self, launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos, gargs,
-                 use_global, d_occ, occ_v, spacing):
+                 use_global, occ_v, spacing):
         """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
         followed through runs of slices, then the voxels of those slices read them; the
-        per-slice values go to the device once. Both skip unoccupied bricks (d_occ, the
-        occupancy of Compositor.occupancy; common.h, occupied_row)."""
+        per-slice values go to the device once. Both skip unoccupied bricks (occ_v, this
+        volume's (nbz, nby, nbx) occupancy, grown by _ray_occupancy)."""
         import pyopencl as cl
         ub, vb = plane_axes(axis)
-        bstr = brick_strides(v, axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
         steps = column_steps(v, lidx, axis, len(ks), spacing)
@@ -219,8 +219,8 @@ class LightSweep:
             r0, r1 = r0 // 2, -(-r1 // 2)  # in pairs of rows
             launch(k_rays, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
                    np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_ob, ostr, offset=(g0, r0))
-            launch(k_vox, (-(-nu // 16), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
-                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_occ, bstr)
+            launch(k_vox, (-(-nu // (16 * VOXEL_GROUPS)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
+                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_ob, ostr)
 
     def transmittance(self, packed: PackedScene):
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
@@ -228,12 +228,12 @@ class LightSweep:
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
-    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ: np.ndarray,
+    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, occ: np.ndarray,
             shade: bool = True, shadow_spacing: int = 1):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
-        camera position (the view direction of each voxel). d_occ, occ : (total bricks,)
-        uint8 on the device and the host, the volumes' occupancy (Compositor.occupancy).
+        camera position (the view direction of each voxel). occ : (total bricks,) uint8, the
+        volumes' occupancy (Compositor.occupancy) on the host.
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
         compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
         directional light's rays (RenderSettings)."""
@@ -314,7 +314,7 @@ class LightSweep:
                     ks = slice_order(lpos, v, axis, sign)
                     if lidx[3] == 0:
                         self._columns(launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                      lpos, gargs, use_global, d_occ,
+                                      lpos, gargs, use_global,
                                       occ[packed.occ_offsets[vi]:packed.occ_offsets[vi + 1]].reshape(
                                           tuple(int(n) for n in packed.records[vi]["occ"][::-1])), shadow_spacing)
                     else:
