@@ -157,9 +157,9 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // slower) if it is written per pixel.
 #define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict grid, \
         __global const float *restrict rho, __global float *restrict acc, int n,                       \
-        __global const int *restrict itab, __global const float *restrict ftab, int j, int4 layout,    \
+        __global const int *restrict itab, __global const float *restrict ftab, int4 layout,           \
         float4 q0, float4 q1, float min_t, float4 ambient, __global const uchar *restrict occ, int4 bstr
-#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, j, layout, q0, q1, min_t, ambient, occ, bstr
+#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, layout, q0, q1, min_t, ambient, occ, bstr
 
 // Lane l's record (radiance r, g, b per unit extinction, density) bilinear in the slice at
 // float offset o from its lower taps: each tap one 16-byte load (14 % faster than gathering
@@ -232,13 +232,16 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     *T = select(T1, (float8)(0.0f), T1 < 1e-20f);
 }
 
-// Planes j to j + PLANES_PER_LAUNCH - 1 (the host pads the tables with planes outside the
-// box): the intermediate image is read and written once per 4 planes (256 planes of the
-// benchmark's 256^3 grid: 67 ms one a launch, 56 two, 54 four).
+// Planes j to j + PLANES_PER_LAUNCH - 1, j = PLANES_PER_LAUNCH get_global_id(2) (the host
+// pads the tables with planes outside the box): the intermediate image is read and written
+// once per 4 planes (256 planes of the benchmark's 256^3 grid: 67 ms one a launch, 56 two,
+// 54 four). The launch's offset, not an argument, says which planes and rows: setting an
+// argument costs the host 18 us, more than the launch.
 #define PLANES_PER_LAUNCH 4  // render/composite.py
 INLINE void composite_plane(SLICES_PARAMS, int tri, int shade) {
     __global const Volume *v = vols + vi;
     int i0 = 8 * get_global_id(0), k = get_global_id(1), w = 8 * get_global_size(0);
+    int j = PLANES_PER_LAUNCH * get_global_id(2);
     float8 fi = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f) + (float)i0;
     float fk = (float)k;
     float8 ds = sqrt(q0.x + fi * (q0.y + fi * q1.x + fk * q1.y) + fk * (q0.z + fk * q1.z));

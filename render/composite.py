@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .context import Launcher, round_up
+from .context import round_up
 from .gpu_scene import OCC_BRICK, PackedScene, brick_strides, plane_axes
 from .settings import RenderSettings
 
@@ -293,17 +293,21 @@ class Compositor:
         outside = np.tile(np.array([-1e9, 0, -1e9, 0, 0, 0, 0, 0], np.float32), (pad, 1))
         d_itab = gpu.to_device(np.concatenate([plan.itab, np.zeros((pad, 4), np.int32)]))
         d_ftab = gpu.to_device(np.concatenate([plan.ftab, outside]))
-        launch = Launcher(q)
         kernel, w8 = self.k_plane[(plan.trilinear, ray_shaded)], w // 8
-        bstr = brick_strides(packed.scene.volumes[0], plan.axis)
-        for j in range(0, len(rows), PLANES_PER_LAUNCH):
-            group = rows[j:j + PLANES_PER_LAUNCH]
-            live = group[group[:, 1] > group[:, 0]]
-            if len(live):  # the same work-group size for every launch: one compiled kernel
-                k0, k1 = int(live[:, 0].min()), int(live[:, 1].max())
-                launch(kernel, (w8, k1 - k0), gpu.rows((w8, 1)), d_records, np.int32(0), d_grid, d_rho, d_acc,
-                       np.int32(w * h), d_itab, d_ftab, np.int32(j), plan.layout, plan.q0, plan.q1,
-                       np.float32(settings.min_transmittance), packed.ambient, d_occ, bstr, offset=(0, k0))
+        kernel.set_args(d_records, np.int32(0), d_grid, d_rho, d_acc, np.int32(w * h), d_itab, d_ftab, plan.layout,
+                        plan.q0, plan.q1, np.float32(settings.min_transmittance), packed.ambient, d_occ,
+                        brick_strides(packed.scene.volumes[0], plan.axis))
+        # each launch's rows: from the first to the last that one of its planes composites
+        live = rows[:, 1] > rows[:, 0]
+        groups = -(-len(rows) // PLANES_PER_LAUNCH) * PLANES_PER_LAUNCH
+        first, last = np.full(groups, h), np.zeros(groups, int)
+        first[:len(rows)], last[:len(rows)] = np.where(live, rows[:, 0], h), np.where(live, rows[:, 1], 0)
+        k0s = first.reshape(-1, PLANES_PER_LAUNCH).min(1)
+        k1s = last.reshape(-1, PLANES_PER_LAUNCH).max(1)
+        local = gpu.rows((w8, 1, 1))  # the same for every launch: one compiled kernel
+        for g in np.flatnonzero(k1s > k0s):
+            cl.enqueue_nd_range_kernel(q, kernel, (w8, int(k1s[g] - k0s[g]), 1), local,
+                                       global_work_offset=(0, int(k0s[g]), int(g)))
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
         rgba, d_out = gpu.output("composite.out", (H, W, 4))
