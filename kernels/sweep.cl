@@ -109,11 +109,11 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // from slice to slice a ray moves by a constant offset, so the ray at texel (i, k) of
 // slice 0 is at texel (i + C.x, k + C.y) of slice j, C the whole-texel part of its moves so
 // far, and `frac` is the same for every ray (both from the host). Rays are independent:
-// a work-item follows 2 rows of 8 neighbouring rays through a run of slices (explicit
-// float8, so PoCL needs no vectorising across work-items, and a loop and branches cost
-// nothing), instead of a launch per slice and texel (768 launches over a 256^3 grid). Ray
-// (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 + 2 get_global_id(1)
-// (+ 1 for the second row), covers every texel a ray takes on some slice; its state
+// a work-item follows RAY_ROWS rows of 8 neighbouring rays through a run of slices
+// (explicit float8, so PoCL needs no vectorising across work-items, and a loop and
+// branches cost nothing), instead of a launch per slice and texel (768 launches over a
+// 256^3 grid). Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
+// RAY_ROWS get_global_id(1) + row, covers every texel a ray takes on some slice; its state
 // (depth toward the light, extinction at its last slice) waits in `state` between runs of
 // slices (each run launches only the rays on the plane during it, from a global offset;
 // the host zeroes the state first). Taps in unoccupied bricks are 0 without loading them:
@@ -175,19 +175,20 @@ INLINE void store_ray_row(__global float *restrict plane, int pw, int ph, int i,
     }
 }
 
-// A work-item follows two rows of 8 rays (lattice rows b and b + 1): the per-slice work
-// of finding the rays' taps is shared, and with rays 1 apart so is the middle row of taps.
+// RAY_ROWS rows of 8 rays per work-item (lattice rows b .. b + RAY_ROWS - 1): the per-slice
+// work of finding the rays' taps is shared, and with rays 1 apart all but the first and
+// last rows of taps serve two rows of rays (1, 2, 4, 8 rows: 31, 19, 15, 18 ms at 256^3).
+#define RAY_ROWS 4  // render/sweep.py
 INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
     __global const Volume *v = vols + vi;
     int sv = layout.x, nu = layout.z, nv = layout.w, pw = plane_texels(nu, s), ph = plane_texels(nv, s);
-    int a = lattice.x + 8 * get_global_id(0), b = lattice.y + 2 * get_global_id(1);
-    __global float *sd = state + 4 * (get_global_id(1) * lattice.z + 8 * get_global_id(0));
-    float8 d0 = 0.0f, e0 = 0.0f, d1 = 0.0f, e1 = 0.0f;
-    if (j0 > 0) {
-        d0 = vload8(0, sd);
-        e0 = vload8(1, sd);
-        d1 = vload8(2, sd);
-        e1 = vload8(3, sd);
+    int a = lattice.x + 8 * get_global_id(0), b = lattice.y + RAY_ROWS * get_global_id(1);
+    __global float *sd = state + 2 * RAY_ROWS * (get_global_id(1) * lattice.z + 8 * get_global_id(0));
+    float8 d[RAY_ROWS], e[RAY_ROWS];
+#pragma unroll
+    for (int m = 0; m < RAY_ROWS; ++m) {
+        d[m] = j0 > 0 ? vload8(2 * m, sd) : 0.0f;
+        e[m] = j0 > 0 ? vload8(2 * m + 1, sd) : 0.0f;
     }
     // shadow extinction per unit of the attenuation curve's density ("add" media: none)
     float kx = v->blend == 0.0f ? v->sigma_t * v->atten_scale : 0.0f, ax = v->atten_exponent;
@@ -195,64 +196,63 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
         int8 t8 = vload8(j, isteps);
         float8 f8 = vload8(j, fsteps);
         int i = a + t8.s0, k = b + t8.s1;
-        if (k + 1 < 0 || k >= ph || i + 7 < 0 || i >= pw) {  // all 16 off the plane: in no voxel's reach
-            e0 = e1 = 0.0f;
+        if (k + RAY_ROWS - 1 < 0 || k >= ph || i + 7 < 0 || i >= pw) {  // all off the plane: in no voxel's reach
+#pragma unroll
+            for (int m = 0; m < RAY_ROWS; ++m) e[m] = 0.0f;
             continue;
         }
         // lane 0's ray of row k at in-plane point (iu + fu0, iv + fv0) = s (i - 1 + frac);
-        // row k + 1's is s voxels further along v
+        // row k + m's is m s voxels further along v
         int iu = s * (i - 1) + t8.s4, iv = s * (k - 1) + t8.s5;
         float fu0 = f8.s4, fv0 = f8.s5;
-        float8 r0, r1;
+        float8 r[RAY_ROWS];
+        __global const float *t = rho + layout.y + t8.s2 + iu + iv * sv;
         if (!occ[t8.s6 + (clamp(iv, 0, nv - 1) >> OCC_SHIFT) * ostr.y + (clamp(iu, 0, nu - 1) >> OCC_SHIFT)]) {
-            r0 = r1 = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
-        } else if (iu >= 0 && iu + 7 * s + 1 <= nu - 1 && iv >= 0 && iv + s <= nv - 2) {
+#pragma unroll
+            for (int m = 0; m < RAY_ROWS; ++m) r[m] = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
+        } else if (iu >= 0 && iu + 7 * s + 1 <= nu - 1 && iv >= 0 && iv + (RAY_ROWS - 1) * s <= nv - 2) {
             // all taps inside the slice, at fixed offsets: unaligned 8-wide loads (rays 2
             // apart: a 16-wide load per row holds both taps of each ray)
-            __global const float *t = rho + layout.y + t8.s2 + iu + iv * sv;
             if (s == 1) {
-                float8 h0 = mix(vload8(0, t), vload8(0, t + 1), fu0);
-                float8 h1 = mix(vload8(0, t + sv), vload8(0, t + sv + 1), fu0);
-                float8 h2 = mix(vload8(0, t + 2 * sv), vload8(0, t + 2 * sv + 1), fu0);
-                r0 = mix(h0, h1, fv0);
-                r1 = mix(h1, h2, fv0);
+                float8 h = mix(vload8(0, t), vload8(0, t + 1), fu0);
+#pragma unroll
+                for (int m = 0; m < RAY_ROWS; ++m) {
+                    float8 h1 = mix(vload8(0, t + (m + 1) * sv), vload8(0, t + (m + 1) * sv + 1), fu0);
+                    r[m] = mix(h, h1, fv0);
+                    h = h1;
+                }
             } else {
-                float16 q0 = vload16(0, t), q1 = vload16(0, t + sv), q2 = vload16(0, t + 2 * sv),
-                        q3 = vload16(0, t + 3 * sv);
-                r0 = mix(mix(q0.even, q0.odd, fu0), mix(q1.even, q1.odd, fu0), fv0);
-                r1 = mix(mix(q2.even, q2.odd, fu0), mix(q3.even, q3.odd, fu0), fv0);
+#pragma unroll
+                for (int m = 0; m < RAY_ROWS; ++m) {
+                    float16 q0 = vload16(0, t + 2 * m * sv), q1 = vload16(0, t + (2 * m + 1) * sv);
+                    r[m] = mix(mix(q0.even, q0.odd, fu0), mix(q1.even, q1.odd, fu0), fv0);
+                }
             }
         } else {
-            r0 = ray_row_clamped(rho + layout.y + t8.s2, sv, nu, nv, iu, iv, fu0, fv0, s);
-            r1 = ray_row_clamped(rho + layout.y + t8.s2, sv, nu, nv, iu, iv + s, fu0, fv0, s);
+#pragma unroll
+            for (int m = 0; m < RAY_ROWS; ++m)
+                r[m] = ray_row_clamped(rho + layout.y + t8.s2, sv, nu, nv, iu, iv + m * s, fu0, fv0, s);
         }
-        if (curve) {
-            r0 = pow_pos8(fmax(r0, 1e-30f), ax);
-            r1 = pow_pos8(fmax(r1, 1e-30f), ax);
-        }
-        float8 x0 = select((float8)0.0f, kx * r0, r0 > 0.0f), x1 = select((float8)0.0f, kx * r1, r1 > 0.0f);
-        if (t8.s3) {  // the first slice: half a step from the face
-            e0 = x0;
-            e1 = x1;
-        }
-        float h = 0.5f * f8.s2;
-        d0 += h * (e0 + x0);
-        d1 += h * (e1 + x1);
-        e0 = x0;
-        e1 = x1;
-        __global float *out = depths + (j - j0) * pw * ph + k * pw + i;
-        if (i >= 0 && i + 7 < pw && k >= 0 && k + 1 < ph) {
-            vstore8(d0, 0, out);
-            vstore8(d1, 0, out + pw);
-        } else {
-            store_ray_row(depths + (j - j0) * pw * ph, pw, ph, i, k, d0);
-            store_ray_row(depths + (j - j0) * pw * ph, pw, ph, i, k + 1, d1);
+        float hs = 0.5f * f8.s2;
+        __global float *plane = depths + (j - j0) * pw * ph;
+        int whole = i >= 0 && i + 7 < pw && k >= 0 && k + RAY_ROWS - 1 < ph;
+#pragma unroll
+        for (int m = 0; m < RAY_ROWS; ++m) {
+            float8 x = r[m];
+            if (curve) x = pow_pos8(fmax(x, 1e-30f), ax);
+            x = select((float8)0.0f, kx * x, r[m] > 0.0f);
+            if (t8.s3) e[m] = x;  // the first slice: half a step from the face
+            d[m] += hs * (e[m] + x);
+            e[m] = x;
+            if (whole) vstore8(d[m], 0, plane + (k + m) * pw + i);
+            else store_ray_row(plane, pw, ph, i, k + m, d[m]);
         }
     }
-    vstore8(d0, 0, sd);
-    vstore8(e0, 1, sd);
-    vstore8(d1, 2, sd);
-    vstore8(e1, 3, sd);
+#pragma unroll
+    for (int m = 0; m < RAY_ROWS; ++m) {
+        vstore8(d[m], 2 * m, sd);
+        vstore8(e[m], 2 * m + 1, sd);
+    }
 }
 
 // Transmittance exp(-depth) of voxels u .. u + 7 of row w on slice j into tgrid (at out),

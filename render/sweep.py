@@ -15,6 +15,7 @@ from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, light_in_index_space,
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
 SPARSE_OCCUPANCY = 0.5  # below this fraction of occupied bricks a volume is shaded brick by brick
+RAY_ROWS = 4            # rows of 8 light rays per work-item of a directional sweep (kernels/sweep.cl)
 VOXEL_GROUPS = 4        # 16-voxel groups of a row per work-item of a directional sweep's voxel pass (kernels/sweep.cl)
 RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
 
@@ -157,15 +158,17 @@ class LightSweep:
     def _ray_occupancy(self, occ_v: np.ndarray, axis: int, spacing: int):
         """The occupancy a directional sweep's rays test (sweep.cl, rays_directional): brick
         (k, w, u) in slice, v, u order set where any of the bricks that a work-item's taps
-        from there can touch is, (u .. u + spacing, w .. w + 1): one byte per step instead
-        of a loop over bricks. occ_v : (nbz, nby, nbx) uint8. Returns its strides along
+        from there can touch is: one byte per step instead of a loop over bricks. occ_v : (nbz, nby, nbx) uint8. Returns its strides along
         (slice, v) as (4,) int32 and the device copy."""
         ub, vb = plane_axes(axis)
         o = np.transpose(occ_v != 0, (2 - axis, 2 - vb, 2 - ub))
         grown = o.copy()
-        for du in range(1, spacing + 1):
+        # a work-item's lower taps span 7 spacings along u and RAY_ROWS - 1 along v
+        for du in range(1, (7 * spacing + OCC_BRICK - 1) // OCC_BRICK + 1):
             grown[:, :, :-du] |= o[:, :, du:]
-        grown[:, :-1] |= grown[:, 1:].copy()
+        across = grown.copy()
+        for dv in range(1, ((RAY_ROWS - 1) * spacing + OCC_BRICK - 1) // OCC_BRICK + 1):
+            grown[:, :-dv] |= across[:, dv:]
         d = self.gpu.to_device(grown.astype(np.uint8))
         self._tables.append(d)  # alive until the queue has run the sweep
         return np.array([grown.shape[1] * grown.shape[2], grown.shape[2], 0, 0], np.int32), d
@@ -198,12 +201,12 @@ class LightSweep:
         height = ph - 1 - int(moved[:, 1].min()) - b0 + 1
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
         d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a row's last voxel group reads past
-        pairs = -(-height // 2)  # a work-item follows two rows of the lattice
-        d_state = self._buffer("ray_state", 16 * width * pairs)
+        groups = -(-height // RAY_ROWS)  # a work-item follows RAY_ROWS rows of the lattice
+        d_state = self._buffer("ray_state", 8 * RAY_ROWS * width * groups)
         # each run launches only the rays on the plane during it (half the lattice over a
         # sweep); one that enters later starts from this zero state, and one that has left
         # never returns (a ray's moves are monotone), so its state is no longer read
-        cl.enqueue_fill_buffer(self.gpu.queue, d_state, np.float32(0.0), 0, 16 * width * pairs)
+        cl.enqueue_fill_buffer(self.gpu.queue, d_state, np.float32(0.0), 0, 8 * RAY_ROWS * width * groups)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
         k_rays = self.k_rays[v.material.attenuation.exponent != 1.0, spacing]
         k_vox = self.k_voxels[use_global, spacing]
@@ -216,7 +219,7 @@ class LightSweep:
             g1 = min(width // 8, (pw - 1 - int(m[:, 0].min()) - a0) // 8 + 1)
             r0 = max(0, -int(m[:, 1].max()) - b0)
             r1 = min(height, ph - 1 - int(m[:, 1].min()) - b0 + 1)
-            r0, r1 = r0 // 2, -(-r1 // 2)  # in pairs of rows
+            r0, r1 = r0 // RAY_ROWS, -(-r1 // RAY_ROWS)  # in groups of rows
             launch(k_rays, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
                    np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_ob, ostr, offset=(g0, r0))
             launch(k_vox, (-(-nu // (16 * VOXEL_GROUPS)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
