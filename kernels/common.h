@@ -56,6 +56,13 @@ DEFINE_LOG2(log2_pos8, 8)
 INLINE float pow_pos(float x, float p) { return exp2_fast(p * log2_pos(x)); }
 INLINE float8 pow_pos8(float8 x, float p) { return exp2_fast8(p * log2_pos8(x)); }
 
+// Steps over a span of x step lengths: ceil(x) and at least 1, with x within STEP_SLACK of
+// a whole number taken as that number: a ray along a box's axis crosses it in a whole
+// number of voxels, which float32 and float64 round either way (render/reference.py,
+// step_count: the kernels and their twins take the same steps).
+#define STEP_SLACK 1e-4f
+INLINE float step_count(float x) { return fmax(ceil(x - STEP_SLACK), 1.0f); }
+
 // (1 - exp(-x)) / x, stable for small x: the weight of a constant source over a segment
 // of optical depth x (exact integral of a homogeneous segment), 8 lanes; tr = exp(-x).
 INLINE float8 segment_weight8(float8 x, float8 tr) {

@@ -62,7 +62,7 @@ INLINE float4 ray_span(__global const Volume *vols, int nvol, __global const uch
         }
     }
     if (!(t0 < t1) || !(c0 <= c1)) return (float4)(0.0f);
-    float n = ceil((t1 - t0) / (step * h));
+    float n = step_count((t1 - t0) / (step * h));
     float dt = (t1 - t0) / n;
     return (float4)(t0, dt, fmax(floor((c0 - t0) / dt - 0.5f), 0.0f), fmin(ceil((c1 - t0) / dt + 0.5f), n));
 }

@@ -33,7 +33,7 @@ INLINE float8 shadow_rays(__global const Volume *vols, int nvol, __global const 
             float2 t = box_hit(v3(ox[l], oy[l], oz[l]), v3(ex[l], ey[l], ez[l]), g);
             t.x = fmax(t.x, 0.0f);
             t.y = fmin(t.y, tmax[l]);
-            int n = live[l] && t.x < t.y ? (int)ceil((t.y - t.x) / (shadow_step * v->voxel)) : 0;
+            int n = live[l] && t.x < t.y ? (int)step_count((t.y - t.x) / (shadow_step * v->voxel)) : 0;
             t0[l] = t.x;
             dt[l] = n ? (t.y - t.x) / n : 0.0f;
             count[l] = n;

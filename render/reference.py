@@ -51,6 +51,15 @@ def inside_box(p: np.ndarray, dims: np.ndarray) -> np.ndarray:
     return np.all((p >= -0.5) & (p <= dims - 0.5), axis=-1)
 
 
+STEP_SLACK = 1e-4  # kernels/common.h
+
+
+def step_count(x: np.ndarray) -> np.ndarray:
+    """ceil(x) and at least 1, x within STEP_SLACK of a whole number taken as it (common.h,
+    step_count)."""
+    return np.maximum(np.ceil(x - STEP_SLACK), 1.0)
+
+
 def box_hit(o: np.ndarray, d: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Entry/exit t of rays o + t d against [-0.5, n - 0.5]^3 (index space)."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -321,7 +330,7 @@ def _ray_span(vols, o, d, step):
         h = np.where(hit, np.minimum(h, v.voxel_size.min()), h)
     hit = t0 < t1
     with np.errstate(invalid="ignore"):
-        n = np.where(hit, np.ceil((t1 - t0) / (step * h)), 0).astype(np.int64)
+        n = np.where(hit, step_count((t1 - t0) / (step * h)), 0).astype(np.int64)
     dt = np.where(hit, (t1 - t0) / np.maximum(n, 1), 0.0)
     return np.where(hit, t0, 0.0), dt, n
 
@@ -470,8 +479,9 @@ def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_ste
         a, b = box_hit(o, di, v.dims)
         a, b = np.maximum(a, 0.0), np.minimum(b, tmax)
         hit = a < b
-        span = np.where(hit, b - a, 0.0)  # (misses may span infinities)
-        n = np.ceil(span / (shadow_step * v.voxel_size.min())).astype(np.int64)
+        span = np.zeros(len(x))
+        span[hit] = b[hit] - a[hit]  # misses may span infinities
+        n = np.where(hit, step_count(span / (shadow_step * v.voxel_size.min())), 0).astype(np.int64)
         dt = span / np.maximum(n, 1)
         for s in range(int(n.max(initial=0))):
             on = s < n

@@ -179,6 +179,18 @@ def test_random_scenes_match_reference(renderer, seed):
         close(renderer.render(scene, settings).rgba, expected)
 
 
+def test_rays_across_a_whole_box_take_the_references_steps(renderer):
+    # a sun straight down an axis-aligned box: every shadow ray from the box below crosses
+    # it in exactly 9 voxels, a count float32 rounds either way (found by fuzzing:
+    # 9 or 10 midpoint steps, 6e-4 apart); the camera looks straight along the y axis too
+    above = Volume(smooth_density((7, 9, 8), seed=3), [-0.8, 0.1, -0.7], [0.6, 1.0, 0.7], Material(sigma_t=3.0))
+    below = Volume(smooth_density((6, 5, 7), seed=4), [-0.6, -0.9, -0.5], [0.8, 0.0, 0.4], Material(sigma_t=2.0))
+    for camera in (CAM, Camera([0.1, -4, 0.05], [0.1, 0, 0.05], up=[0, 0, 1], fov_y=35, width=23, height=19)):
+        scene = Scene(camera, [above, below], [DirectionalLight([0, -1, 0], [3, 3, 3])], background=[0.05, 0.1, 0.2])
+        settings = RenderSettings(method="raytrace")
+        close(renderer.render(scene, settings).rgba, ref.raytrace_reference(pack_scene(scene), settings))
+
+
 @pytest.mark.parametrize("composite", ["rays", "slices"])
 def test_composite_warp_matches_reference(renderer, composite):
     # composite at fewer samples than pixels, then warp
