@@ -242,12 +242,23 @@ class Compositor:
         shaded records (LightSweep.run), or if `ray_shaded` (ray_shading) the transmittance
         toward the light, d_rho then giving the density. Returns ((height, width, 4)
         float32 premultiplied RGBA, info: the way and the composite's (w, h))."""
+        return self.prepare(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)()
+
+    def prepare(self, packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None, d_records, d_occ, occ,
+                d_grid, d_rho, ray_shaded: bool):
+        """run's host-side work, done now (while the device still runs what is queued), and
+        the rest: a function of no arguments that enqueues the compositing, waits for it
+        and returns what run returns. d_grid's contents are read only then."""
         if plan is None:
-            rgba, size = self._rays(packed, settings, d_records, d_occ, d_grid)
+            composite = lambda: self._rays(packed, settings, d_records, d_occ, d_grid)
         else:
-            rgba, size = self._slices(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)
-        return rgba, {"composite": "rays" if plan is None else "slices", "composite_resolution": list(size),
-                      "shading": "ray" if ray_shaded else "voxel"}
+            composite = self._slices(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)
+
+        def finish():
+            rgba, size = composite()
+            return rgba, {"composite": "rays" if plan is None else "slices", "composite_resolution": list(size),
+                          "shading": "ray" if ray_shaded else "voxel"}
+        return finish
 
     def _rays(self, packed, settings, d_records, d_occ, d_shaded):
         gpu, q = self.gpu, self.gpu.queue
@@ -273,20 +284,16 @@ class Compositor:
         return gpu.fetch(d_out, rgba), (w, h)
 
     def _slices(self, packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded):
+        """The host-side work of compositing by slices; returns the function that enqueues it
+        and returns (rgba, (w, h))."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         w, h = plan.size
         bricks = tuple(int(x) for x in packed.records[0]["occ"][::-1])   # (nbz, nby, nbx)
         rows = plan.rows(occ[:int(packed.occ_offsets[1])].reshape(bricks))
         d_acc = gpu.kept("composite.acc", 4 * (7 if ray_shaded else 4) * w * h)
-        cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
-        cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance
         eye, texel = np.array([*plan.eye, 0], np.float32), plan.texel.astype(np.float32)
         axes = np.array([plan.axis, plan.ub, plan.vb, 0], np.int32)
-        if ray_shaded:  # the light each ray scatters, planes 4-6
-            (lpos, lpow), = packed.lights
-            self.k_ray_light(q, (w, h), gpu.rows((w, 1)), d_records, np.int32(0), d_acc, np.int32(w * h), np.int32(w),
-                             eye, texel, axes, np.float32(plan.base), lpos, lpow)
         # PLANES_PER_LAUNCH planes a launch (kernels/composite.cl, composite_plane), the
         # tables padded with planes whose samples all lie outside the box
         pad = PLANES_PER_LAUNCH - 1
@@ -304,19 +311,27 @@ class Compositor:
         first[:len(rows)], last[:len(rows)] = np.where(live, rows[:, 0], h), np.where(live, rows[:, 1], 0)
         k0s = first.reshape(-1, PLANES_PER_LAUNCH).min(1)
         k1s = last.reshape(-1, PLANES_PER_LAUNCH).max(1)
+        launches = [((w8, int(k1s[g] - k0s[g]), 1), (0, int(k0s[g]), int(g))) for g in np.flatnonzero(k1s > k0s)]
         local = gpu.rows((w8, 1, 1))  # the same for every launch: one compiled kernel
-        for g in np.flatnonzero(k1s > k0s):
-            cl.enqueue_nd_range_kernel(q, kernel, (w8, int(k1s[g] - k0s[g]), 1), local,
-                                       global_work_offset=(0, int(k0s[g]), int(g)))
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
         rgba, d_out = gpu.output("composite.out", (H, W, 4))
         gx = -(-W // 8)
         d_rgbt = gpu.kept("composite.rgbt", 16 * w * h)
-        self.k_interleave(q, (w * h,), None, d_acc, np.int32(w * h), d_rgbt)
-        self.k_warp_slices(q, (gx, H), gpu.rows((gx, 1)), d_records, np.int32(0), d_rgbt, np.int32(w), np.int32(h),
-                           c[1], c[2], c[3], eye, texel, axes, np.float32(plan.base), packed.background, d_out,
-                           np.int32(W))
-        gpu.fetch(d_out, rgba)
-        del d_itab, d_ftab  # fetch waited for the queue
-        return rgba, (w, h)
+
+        def enqueue(tables=(d_itab, d_ftab)):  # the kernel's arguments: held until it has run
+            cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
+            cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance
+            if ray_shaded:  # the light each ray scatters, planes 4-6
+                (lpos, lpow), = packed.lights
+                self.k_ray_light(q, (w, h), gpu.rows((w, 1)), d_records, np.int32(0), d_acc, np.int32(w * h),
+                                 np.int32(w), eye, texel, axes, np.float32(plan.base), lpos, lpow)
+            for gsize, offset in launches:
+                cl.enqueue_nd_range_kernel(q, kernel, gsize, local, global_work_offset=offset)
+            self.k_interleave(q, (w * h,), None, d_acc, np.int32(w * h), d_rgbt)
+            self.k_warp_slices(q, (gx, H), gpu.rows((gx, 1)), d_records, np.int32(0), d_rgbt, np.int32(w),
+                               np.int32(h), c[1], c[2], c[3], eye, texel, axes, np.float32(plan.base),
+                               packed.background, d_out, np.int32(W))
+            gpu.fetch(d_out, rgba)  # waits for the queue
+            return rgba, (w, h)
+        return enqueue

@@ -194,7 +194,7 @@ def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, spacing):
     ti, tk = np.meshgrid(np.arange(pw), np.arange(ph))   # texels of the bordered plane
     uu, vv = np.meshgrid(np.arange(nu, dtype=float), np.arange(nv, dtype=float))
     depth = ext_prev = None
-    for j, (k, (carry, frac, seg)) in enumerate(zip(ks, column_steps(v, lidx, a, len(ks), spacing))):
+    for j, (k, carry, frac, seg) in enumerate(zip(ks, *column_steps(v, lidx, a, len(ks), spacing))):
         # frac as the kernel gets it (float32): a ray exactly on the half-voxel margin of a
         # face is in the box or not by its rounding, and then carries that in its depth
         frac = frac.astype(np.float32).astype(np.float64)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -12,6 +13,11 @@ from .raytrace import RayTracer
 from .scene import Scene
 from .settings import Frame, RenderSettings
 from .sweep import LightSweep
+
+
+class Method(NamedTuple):
+    plan: Callable
+    run: Callable
 
 
 class Renderer:
@@ -25,17 +31,21 @@ class Renderer:
         self.sweep = LightSweep(self.gpu)
         self.compositor = Compositor(self.gpu)
         self.raytracer = RayTracer(self.gpu)
-        # method registry: name -> (packed scene, settings, device buffers) -> (rgba, info)
-        self.methods = {"zbuffer": self._zbuffer, "raytrace": self._raytrace}
+        # method registry: name -> its host-side planning (packed scene, settings) -> dict,
+        # done while the device builds the textures, and its run (packed scene, settings,
+        # device buffers, plan, pixels, timings) -> (rgba, info)
+        self.methods = {"zbuffer": Method(self._zbuffer_plan, self._zbuffer),
+                        "raytrace": Method(lambda packed, settings: {}, self._raytrace)}
 
     @property
     def description(self) -> str:
         return self.gpu.description
 
-    def upload(self, packed: PackedScene):
+    def upload(self, packed: PackedScene, meanwhile=None):
         """Volume records, the concatenated density grids and their occupancy on the device,
         and the occupancy on the host: (d_records, d_rho, d_occ, occ). Density providers
-        (e.g. metaball particles) build their grid on the device."""
+        (e.g. metaball particles) build their grid on the device. meanwhile: a function run
+        on the host while the device does that (its result is not returned here)."""
         import pyopencl as cl
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
@@ -50,6 +60,8 @@ class Renderer:
                 else:
                     v.density.upload(gpu, v.world_to_index(), out=d_rho, offset=int(off))
         d_occ = self.compositor.occupancy(packed, d_records, d_rho)
+        if meanwhile is not None:
+            meanwhile()
         occ = gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8)
         return d_records, d_rho, d_occ, occ
 
@@ -64,10 +76,12 @@ class Renderer:
         timings = {}
         t = time.perf_counter()
         packed = pack_scene(scene)
-        buffers = self.upload(packed)
+        method = self.methods[settings.method]
+        plan = {}  # the method's host-side planning, done while the device builds the textures
+        buffers = self.upload(packed, lambda: plan.update(method.plan(packed, settings)))
         self.gpu.queue.finish()
         timings["upload"] = time.perf_counter() - t
-        rgba, info = self.methods[settings.method](packed, settings, buffers, pixels, timings)
+        rgba, info = method.run(packed, settings, buffers, plan, pixels, timings)
         cam = scene.camera
         meta = {"method": settings.method, "settings": settings.as_dict(), "device": self.description,
                 "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),
@@ -76,23 +90,30 @@ class Renderer:
         timings["total"] = sum(timings.values())
         return Frame(rgba, timings, meta)
 
-    def _zbuffer(self, packed, settings, buffers, pixels, timings):
-        d_records, d_rho, d_occ, occ = buffers
-        t = time.perf_counter()
+    @staticmethod
+    def _zbuffer_plan(packed, settings) -> dict:
         plan = composite_plan(packed, settings)
-        ray_shaded = ray_shading(packed, settings, plan)
+        return {"slices": plan, "ray_shaded": ray_shading(packed, settings, plan)}
+
+    def _zbuffer(self, packed, settings, buffers, plan, pixels, timings):
+        d_records, d_rho, d_occ, occ = buffers
+        slices, ray_shaded = plan["slices"], plan["ray_shaded"]
+        t = time.perf_counter()
         d_shaded = self.gpu.kept("shaded", 16 * (packed.nvox + 1))  # one scratch record past the grids
         self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, occ,
                        shade=not ray_shaded, shadow_spacing=settings.shadow_spacing)
+        d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded
+        # the compositor's host-side work while the device sweeps
+        composite = self.compositor.prepare(packed, settings, slices, d_records, d_occ, occ, d_grid, d_rho,
+                                            ray_shaded)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t
         t = time.perf_counter()
-        d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded
-        rgba, info = self.compositor.run(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)
+        rgba, info = composite()
         timings["composite"] = time.perf_counter() - t
         return rgba, info
 
-    def _raytrace(self, packed, settings, buffers, pixels, timings):
+    def _raytrace(self, packed, settings, buffers, plan, pixels, timings):
         d_records, d_rho, d_occ, _ = buffers
         t = time.perf_counter()
         rgba = self.raytracer.run(packed, settings, d_records, d_occ, d_rho, pixels)

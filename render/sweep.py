@@ -96,18 +96,16 @@ def plane_texels(n: int, spacing: int) -> int:
 
 
 def column_steps(v, lidx: np.ndarray, axis: int, count: int, spacing: int = 1):
-    """(carry (2,) int, frac (2,) float, segment) for each of `count` slices of a directional
-    sweep (sweep.cl, rays_directional): the plane's texel i is the ray at spacing * (i - 1 +
-    frac) voxels, and continues texel i - carry of the previous plane."""
+    """For each of `count` slices of a directional sweep (sweep.cl, rays_directional):
+    carry (count, 2) int, frac (count, 2) float, segment (count,) world length: the plane's
+    texel i is the ray at spacing * (i - 1 + frac) voxels, and continues texel i - carry of
+    the previous plane; the first slice's segment is half a step from the face."""
     move, seg = _directional_move(v, lidx, axis)
-    move = move / spacing
-    frac = np.zeros(2)
-    steps = [(np.zeros(2, int), frac.copy(), 0.5 * seg)]  # the first slice: half a step from the face
-    for _ in range(count - 1):
-        carry = np.floor(frac + move)
-        frac = frac + move - carry
-        steps.append((carry.astype(int), frac.copy(), seg))
-    return steps
+    at = np.arange(count)[:, None] * (move / spacing)  # where each ray is, in texels
+    whole = np.floor(at)
+    segment = np.full(count, seg)
+    segment[0] = 0.5 * seg
+    return np.diff(whole, axis=0, prepend=0.0).astype(int), at - whole, segment
 
 
 class LightSweep:
@@ -183,16 +181,16 @@ class LightSweep:
         ub, vb = plane_axes(axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
-        steps = column_steps(v, lidx, axis, len(ks), spacing)
-        moved = np.cumsum([c for c, f, s in steps], axis=0)  # whole texels each ray has moved
-        frac = np.array([f for c, f, s in steps], np.float32)
+        carry, frac, segment = column_steps(v, lidx, axis, len(ks), spacing)
+        moved = np.cumsum(carry, axis=0)  # whole texels each ray has moved
+        frac = frac.astype(np.float32)
         whole = np.floor(spacing * frac).astype(np.int32)  # lane 0's taps from s (i - 1) (float32, as ever)
         ostr, d_ob = self._ray_occupancy(occ_v, axis, spacing)
         isteps = np.zeros((len(ks), 8), np.int32)
         isteps[:, :2], isteps[:, 2], isteps[0, 3] = moved, np.array(ks) * layout[axis], 1
         isteps[:, 4:6], isteps[:, 6] = whole, (np.array(ks) >> OCC_SHIFT) * ostr[0]
         fsteps = np.zeros((len(ks), 8), np.float32)
-        fsteps[:, :2], fsteps[:, 2], fsteps[:, 3] = frac, [s for c, f, s in steps], ks
+        fsteps[:, :2], fsteps[:, 2], fsteps[:, 3] = frac, segment, ks
         fsteps[:, 4:6] = np.float32(spacing) * frac - whole
         d_is, d_fs = self.gpu.to_device(isteps), self.gpu.to_device(fsteps)
         # the lattice of rays: every ray that is on the bordered plane on some slice
