@@ -182,15 +182,15 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     int nu = layout.z, nv = layout.w;
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
-    // a ray stops once its transmittance is below min_t, as in the ray compositor (returning early
-    // where all 8 have, 18 % of the benchmark's samples, made PoCL's kernel 20 % slower)
+    // a ray stops once its transmittance is below min_t, as in the ray compositor; where all 8
+    // have (18 % of the benchmark's samples) the plane is skipped: 22.7 -> 21.5 ms
     float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f && *T > min_t) *
                 (float)(pv >= -0.5f && pv <= nv - 0.5f);
     float8 fu;
     float fv;
     int8 iu = tap8(pu, nu, &fu);
     int iv = tap(pv, nv, &fv);
-    if (!occupied_row(v, occ, bstr, itab[4 * j + 2], iu.s0, iu.s7, iv)) return;  // only density 0 here
+    if (!any(*T > min_t) || !occupied_row(v, occ, bstr, itab[4 * j + 2], iu.s0, iu.s7, iv)) return;  // only density 0 here
     int c = shade ? 1 : 4;  // floats per voxel
     int8 t = c * (itab[4 * j] + iu * layout.x + iv * layout.y);
     int tu = nu > 1 ? c * layout.x : 0, tv = nv > 1 ? c * layout.y : 0, tz = c * itab[4 * j + 1];
