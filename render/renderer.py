@@ -90,9 +90,9 @@ class Renderer:
         timings["total"] = sum(timings.values())
         return Frame(rgba, timings, meta)
 
-    @staticmethod
-    def _zbuffer_plan(packed, settings) -> dict:
+    def _zbuffer_plan(self, packed, settings) -> dict:
         plan = composite_plan(packed, settings)
+        self.sweep.prepare(packed, settings.shadow_spacing)
         return {"slices": plan, "ray_shaded": ray_shading(packed, settings, plan)}
 
     def _zbuffer(self, packed, settings, buffers, plan, pixels, timings):

@@ -5,6 +5,7 @@ Allocates the buffers, orders volumes and slices, enqueues; the physics is in th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -108,6 +109,19 @@ def column_steps(v, lidx: np.ndarray, axis: int, count: int, spacing: int = 1):
     return np.diff(whole, axis=0, prepend=0.0).astype(int), at - whole, segment
 
 
+class ColumnTables(NamedTuple):
+    """A directional sweep's per-slice tables on the device (isteps, fsteps: sweep.cl,
+    rays_directional), the whole texels its rays have moved by each slice (moved, (slices,
+    2) int) and its lattice of rays (first ray a0, b0; width, a multiple of 8, and height)."""
+    d_isteps: object
+    d_fsteps: object
+    moved: np.ndarray
+    a0: int
+    b0: int
+    width: int
+    height: int
+
+
 class LightSweep:
     """Shades every voxel of every volume: for each light the sweep of section 2.1-2.3
     (transmittance into a per-voxel grid), then a shading pass over the grid that adds the
@@ -139,6 +153,7 @@ class LightSweep:
         self.k_clear = gpu.kernel("sweep.cl", "sweep_clear_bricks")
         self._tables: list = []
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
+        self._prepared, self._prepared_for = {}, None  # see prepare
 
     def _buffer(self, name: str, nbytes: int, fill: float | None = None):
         return self.gpu.kept(f"sweep.{name}", nbytes, fill)
@@ -171,13 +186,9 @@ class LightSweep:
         self._tables.append(d)  # alive until the queue has run the sweep
         return np.array([grown.shape[1] * grown.shape[2], grown.shape[2], 0, 0], np.int32), d
 
-    def _columns(self, launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos, gargs,
-                 use_global, occ_v, spacing):
-        """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
-        followed through runs of slices, then the voxels of those slices read them; the
-        per-slice values go to the device once. Both skip unoccupied bricks (occ_v, this
-        volume's (nbz, nby, nbx) occupancy, grown by _ray_occupancy)."""
-        import pyopencl as cl
+    def _column_tables(self, v, lidx, axis, ks, layout, spacing) -> ColumnTables:
+        """The per-slice tables of a directional sweep along `axis` (sweep.cl,
+        rays_directional), on the host and the device, and its lattice of rays."""
         ub, vb = plane_axes(axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
@@ -185,18 +196,53 @@ class LightSweep:
         moved = np.cumsum(carry, axis=0)  # whole texels each ray has moved
         frac = frac.astype(np.float32)
         whole = np.floor(spacing * frac).astype(np.int32)  # lane 0's taps from s (i - 1) (float32, as ever)
-        ostr, d_ob = self._ray_occupancy(occ_v, axis, spacing)
+        nb = -(-v.dims // OCC_BRICK)
         isteps = np.zeros((len(ks), 8), np.int32)
         isteps[:, :2], isteps[:, 2], isteps[0, 3] = moved, np.array(ks) * layout[axis], 1
-        isteps[:, 4:6], isteps[:, 6] = whole, (np.array(ks) >> OCC_SHIFT) * ostr[0]
+        isteps[:, 4:6], isteps[:, 6] = whole, (np.array(ks) >> OCC_SHIFT) * int(nb[ub] * nb[vb])
         fsteps = np.zeros((len(ks), 8), np.float32)
         fsteps[:, :2], fsteps[:, 2], fsteps[:, 3] = frac, segment, ks
         fsteps[:, 4:6] = np.float32(spacing) * frac - whole
-        d_is, d_fs = self.gpu.to_device(isteps), self.gpu.to_device(fsteps)
         # the lattice of rays: every ray that is on the bordered plane on some slice
         a0, b0 = -moved.max(0)
         width = round_up(pw - 1 - int(moved[:, 0].min()) - a0 + 1, 8)
         height = ph - 1 - int(moved[:, 1].min()) - b0 + 1
+        return ColumnTables(self.gpu.to_device(isteps), self.gpu.to_device(fsteps), moved, int(a0), int(b0),
+                            width, height)
+
+    def prepare(self, packed: PackedScene, shadow_spacing: int = 1):
+        """The directional sweeps' tables for the next run(packed, ...), made now, while the
+        device may be busy with something else (run calls it if nobody did)."""
+        self._prepared = {}
+        for li, (lpos, _) in enumerate(packed.lights):
+            if lpos[3] != 0:
+                continue
+            for vi, v in enumerate(packed.scene.volumes):
+                lidx = light_in_index_space(lpos, v)
+                for axis, sign in sweep_passes(lpos, v):
+                    self._prepared[li, vi, axis, sign] = self._column_tables(
+                        v, lidx, axis, slice_order(lpos, v, axis, sign), self._layout(v, axis), shadow_spacing)
+        self._prepared_for = packed, shadow_spacing
+
+    @staticmethod
+    def _layout(v, axis: int) -> tuple[int, int, int]:
+        """Memory strides along x, y, z of the grids a sweep along axis reads: with y fastest
+        along x (sweep.cl, SLICE_PARAMS)."""
+        nx, ny = int(v.dims[0]), int(v.dims[1])
+        return (ny, 1, nx * ny) if axis == 0 else (1, nx, nx * ny)
+
+    def _columns(self, launch, v, vi, tables: ColumnTables, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos,
+                 gargs, use_global, occ_v, spacing):
+        """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
+        followed through runs of slices, then the voxels of those slices read them. Both
+        skip unoccupied bricks (occ_v, this volume's (nbz, nby, nbx) occupancy, grown by
+        _ray_occupancy)."""
+        import pyopencl as cl
+        ub, vb = plane_axes(axis)
+        nu, nv = int(v.dims[ub]), int(v.dims[vb])
+        pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
+        ostr, d_ob = self._ray_occupancy(occ_v, axis, spacing)
+        d_is, d_fs, moved, a0, b0, width, height = tables
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
         d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a row's last voxel group reads past
         groups = -(-height // RAY_ROWS)  # a work-item follows RAY_ROWS rows of the lattice
@@ -209,7 +255,7 @@ class LightSweep:
         k_rays = self.k_rays[v.material.attenuation.exponent != 1.0, spacing]
         k_vox = self.k_voxels[use_global, spacing]
         e = np.eye(4, dtype=np.float32)
-        self._tables.append((d_is, d_fs))  # alive until the queue has run the sweep
+        self._tables.append(tables)  # alive until the queue has run the sweep
         for j0 in range(0, len(ks), run):
             j1 = min(len(ks), j0 + run)
             m = moved[j0:j1]
@@ -242,6 +288,10 @@ class LightSweep:
         gpu, q = self.gpu, self.gpu.queue
         launch = Launcher(q)
         self._tables.clear()
+        done = self._prepared_for
+        if done is None or done[0] is not packed or done[1] != shadow_spacing:
+            self.prepare(packed, shadow_spacing)
+        prepared, self._prepared, self._prepared_for = self._prepared, {}, None
         vols = packed.scene.volumes
         if not vols:
             self._zero_layout = None
@@ -303,18 +353,20 @@ class LightSweep:
                 # light's other pyramids must come after.
                 passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
                 for ip, (axis, sign) in enumerate(passes):
+                    layout = self._layout(v, axis)
                     if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
-                        d_r, r_off, layout = self._buffer("rho_yx", nbytes), 0, (ny, 1, nx * ny)
+                        d_r, r_off = self._buffer("rho_yx", nbytes), 0
                         d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
                         if rho_yx != vi:
                             launch(self.k_transpose, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
                                    np.int32(packed.offsets[vi]), d_r)
                             rho_yx = vi
                     else:
-                        d_r, r_off, d_tg, layout = d_rho, int(packed.offsets[vi]), d_t, (1, nx, nx * ny)
+                        d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_t
                     ks = slice_order(lpos, v, axis, sign)
                     if lidx[3] == 0:
-                        self._columns(launch, v, vi, lidx, axis, ks, layout, r_off, d_records, d_r, d_tg,
+                        tables = prepared[li, vi, axis, sign]
+                        self._columns(launch, v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
                                       lpos, gargs, use_global,
                                       occ[packed.occ_offsets[vi]:packed.occ_offsets[vi + 1]].reshape(
                                           tuple(int(n) for n in packed.records[vi]["occ"][::-1])), shadow_spacing)
