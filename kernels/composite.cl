@@ -132,8 +132,8 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // light sweep. Eye rays are fixed by their point on the base plane (the box face nearest
 // the eye, across the principal axis): the intermediate image's pixel (i, k) is the ray
 // through base point (u0 + i du, v0 + k dv). The volume is cut into planes across the
-// principal axis, front to back, 4 planes a launch; on plane j that ray is at in-plane
-// point (Au + Bu i, Av + Bv k) (the perspective scales each plane about the eye), where it
+// principal axis, front to back, PLANES_PER_LAUNCH planes a launch; on plane j that ray is
+// at in-plane point (Au + Bu i, Av + Bv k) (the perspective scales each plane about the eye), where it
 // takes the grid (bilinear in the slice; `tri`: also between two slices, for planes that
 // are not at voxel centres) and composites under what is in front, as the ray compositor (composite) does.
 // Per plane, from tables the host fills once per frame (render/composite.py,
@@ -234,10 +234,11 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
 
 // Planes j to j + PLANES_PER_LAUNCH - 1, j = PLANES_PER_LAUNCH get_global_id(2) (the host
 // pads the tables with planes outside the box): the intermediate image is read and written
-// once per 4 planes (256 planes of the benchmark's 256^3 grid: 67 ms one a launch, 56 two,
-// 54 four). The launch's offset, not an argument, says which planes and rows: setting an
+// once per 8 planes (256 planes of the benchmark's 256^3 grid: 67 ms one a launch, 56 two,
+// 54 four in an early version; now 21.4 ms four, 20.6 eight, 25 sixteen: a launch's rows
+// are its planes' union). The launch's offset, not an argument, says which planes and rows: setting an
 // argument costs the host 18 us, more than the launch.
-#define PLANES_PER_LAUNCH 4  // render/composite.py
+#define PLANES_PER_LAUNCH 8  // render/composite.py
 INLINE void composite_plane(SLICES_PARAMS, int tri, int shade) {
     __global const Volume *v = vols + vi;
     int i0 = 8 * get_global_id(0), k = get_global_id(1), w = 8 * get_global_size(0);

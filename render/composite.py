@@ -48,7 +48,7 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
 # (0.18 %) and from near a box corner (1.0 %) were as accurate as rays (0.21 %, 1.3 %).
 MAX_SLICE_OBLIQUITY = 4.0
 MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
-PLANES_PER_LAUNCH = 4    # kernels/composite.cl
+PLANES_PER_LAUNCH = 8    # kernels/composite.cl
 
 
 @dataclass
