@@ -70,14 +70,16 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
 // each the maximum of 10 taps along one axis (x, then y, then z), so PoCL vectorises them
 // (one work-item per brick with three nested loops ran scalar: 13 ms at 256^3).
 // Taps beyond the grid are clamped to its edge, which leaves a maximum unchanged.
-#define MAX10(T) fmax(fmax(fmax(fmax(T(-1), T(0)), fmax(T(1), T(2))), fmax(fmax(T(3), T(4)), fmax(T(5), T(6)))), \
-                      fmax(T(7), T(8)))
+#define MAX10(T) max(max(max(max(T(-1), T(0)), max(T(1), T(2))), max(max(T(3), T(4)), max(T(5), T(6)))), \
+                     max(T(7), T(8)))
 
-// rho (nz, ny, nx) -> mx (nz, ny, nbx); global size (nbx, ny, nz). Along x the brick's
+// rho (nz, ny, nx) -> mx (nz, ny, nbx), 1 where the row's 10 taps hold density (bytes: the
+// y and z passes read a quarter of what floats took: 7.4 -> 7.0 ms); global size (nbx, ny,
+// nz). Along x the brick's
 // 8 voxels are one vector load (10 gathers per work-item ran at 17 ms for 256^3); a brick
 // cut short by the grid's edge takes clamped taps instead.
 __kernel void occupancy_x(__global const Volume *vols, int vi, __global const float *restrict rho,
-                          __global float *restrict mx) {
+                          __global uchar *restrict mx) {
     __global const Volume *v = vols + vi;
     int bx = get_global_id(0), y = get_global_id(1), z = get_global_id(2), nbx = get_global_size(0);
     int nx = v->dims[0], row = v->offset + (z * v->dims[1] + y) * nx, x0 = OCC_BRICK * bx;
@@ -91,12 +93,12 @@ __kernel void occupancy_x(__global const Volume *vols, int vi, __global const fl
 #define TX(k) rho[row + clamp(x0 + (k), 0, nx - 1)]
         m = MAX10(TX);
     }
-    mx[(z * v->dims[1] + y) * nbx + bx] = m;
+    mx[(z * v->dims[1] + y) * nbx + bx] = m > 0.0f;
 }
 
 // mx (nz, ny, nbx) -> mxy (nz, nby, nbx); global size (nbx, nby, nz)
-__kernel void occupancy_y(__global const Volume *vols, int vi, __global const float *restrict mx,
-                          __global float *restrict mxy) {
+__kernel void occupancy_y(__global const Volume *vols, int vi, __global const uchar *restrict mx,
+                          __global uchar *restrict mxy) {
     __global const Volume *v = vols + vi;
     int bx = get_global_id(0), by = get_global_id(1), z = get_global_id(2);
     int nbx = get_global_size(0), nby = get_global_size(1), ny = v->dims[1];
@@ -105,13 +107,13 @@ __kernel void occupancy_y(__global const Volume *vols, int vi, __global const fl
 }
 
 // mxy (nz, nby, nbx) -> occ of volume vi, one byte per brick; global size (nbx, nby, nbz)
-__kernel void occupancy_z(__global const Volume *vols, int vi, __global const float *restrict mxy,
+__kernel void occupancy_z(__global const Volume *vols, int vi, __global const uchar *restrict mxy,
                           __global uchar *restrict occ) {
     __global const Volume *v = vols + vi;
     int bx = get_global_id(0), by = get_global_id(1), bz = get_global_id(2);
     int nbx = get_global_size(0), nby = get_global_size(1), nz = v->dims[2];
 #define TZ(k) mxy[(clamp(OCC_BRICK * bz + (k), 0, nz - 1) * nby + by) * nbx + bx]
-    occ[v->occ_offset + (bz * nby + by) * nbx + bx] = MAX10(TZ) > 0.0f;
+    occ[v->occ_offset + (bz * nby + by) * nbx + bx] = MAX10(TZ);
 }
 
 // Warp the (w, h) composite to (out_w, out_h) pixels: both sample the same camera, so the

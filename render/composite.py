@@ -230,7 +230,7 @@ class Compositor:
         for vi, v in enumerate(packed.scene.volumes):
             nbx, nby, nbz = (int(x) for x in packed.records[vi]["occ"])
             ny, nz = int(v.dims[1]), int(v.dims[2])
-            d_mx, d_mxy = gpu.kept("occupancy.x", 4 * nbx * ny * nz), gpu.kept("occupancy.xy", 4 * nbx * nby * nz)
+            d_mx, d_mxy = gpu.kept("occupancy.x", nbx * ny * nz), gpu.kept("occupancy.xy", nbx * nby * nz)
             self.k_occ_x(gpu.queue, (nbx, ny, nz), gpu.rows((nbx, ny, nz)), d_records, np.int32(vi), d_rho, d_mx)
             self.k_occ_y(gpu.queue, (nbx, nby, nz), gpu.rows((nbx, nby, nz)), d_records, np.int32(vi), d_mx, d_mxy)
             self.k_occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
