@@ -268,6 +268,14 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
         }
     }
     if (u + 8 <= nu) {
+#if defined(__clang__) && defined(__x86_64__)
+        // nothing reads the grid before the compositor, which finds it long gone from the
+        // caches: a streaming store saves reading each line first
+        if (((size_t)out & 31) == 0) {
+            __builtin_nontemporal_store(T, (__global float8 *)out);
+            return;
+        }
+#endif
         vstore8(T, 0, out);
     } else {
         for (int m = 0; m < nu - u; ++m) out[m] = T[m];
