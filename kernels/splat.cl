@@ -163,6 +163,14 @@ __kernel void splat_metaballs(__global float *density, int offset,
             float16 a = acc[(z - z0) * BRICK_Y + (y - y0)];
             __global float *dst = density + offset + ((size_t)z * dims.y + y) * dims.x + x0;
             if (x0 + ROW <= dims.x) {
+#if defined(__clang__) && defined(__x86_64__)
+                // the grid is larger than the caches and read only by later passes: streaming
+                // stores save reading each line first
+                if (((size_t)dst & 63) == 0) {
+                    __builtin_nontemporal_store(a, (__global float16 *)dst);
+                    continue;
+                }
+#endif
                 vstore16(a, 0, dst);
             } else {
                 float s[ROW];
