@@ -119,7 +119,9 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // the host zeroes the state first). Taps in unoccupied bricks are 0 without loading them:
 // occ is the occupancy grown to every brick a work-item's taps reach from a brick, in
 // slice, v, u order (render/sweep.py, _ray_occupancy; strides ostr.x, ostr.y), so a step
-// tests one byte.
+// tests one byte. Where that byte is 0 the rays' depths are not stored either (unless
+// ostr.z): the voxels that read them lie in bricks with no density, whose transmittance no
+// sample with density reads (a brick's flag covers one voxel beyond it).
 // A ray outside the box has extinction 0, so it starts at depth 0 where it enters through
 // the first face or a side; the global buffer's transmittance, constant along a
 // directional ray, multiplies in when voxels read the buffer (sweep_voxels_directional).
@@ -207,7 +209,8 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
         float fu0 = f8.s4, fv0 = f8.s5;
         float8 r[RAY_ROWS];
         __global const float *t = rho + layout.y + t8.s2 + iu + iv * sv;
-        if (!occ[t8.s6 + (clamp(iv, 0, nv - 1) >> OCC_SHIFT) * ostr.y + (clamp(iu, 0, nu - 1) >> OCC_SHIFT)]) {
+        int empty = !occ[t8.s6 + (clamp(iv, 0, nv - 1) >> OCC_SHIFT) * ostr.y + (clamp(iu, 0, nu - 1) >> OCC_SHIFT)];
+        if (empty) {
 #pragma unroll
             for (int m = 0; m < RAY_ROWS; ++m) r[m] = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
         } else if (iu >= 0 && iu + 7 * s + 1 <= nu - 1 && iv >= 0 && iv + (RAY_ROWS - 1) * s <= nv - 2) {
@@ -244,6 +247,7 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
             if (t8.s3) e[m] = x;  // the first slice: half a step from the face
             d[m] += hs * (e[m] + x);
             e[m] = x;
+            if (empty && !ostr.z) continue;
             if (whole) vstore8(d[m], 0, plane + (k + m) * pw + i);
             else store_ray_row(plane, pw, ph, i, k + m, d[m]);
         }

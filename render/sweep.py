@@ -242,6 +242,7 @@ class LightSweep:
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
         ostr, d_ob = self._ray_occupancy(occ_v, axis, spacing)
+        ostr[2] = use_global  # the voxel pass then reads every texel (the global buffer's write-back)
         d_is, d_fs, moved, a0, b0, width, height = tables
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
         d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a row's last voxel group reads past
