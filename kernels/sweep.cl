@@ -297,8 +297,9 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
 // 16 voxels of a row at once, by hand (8 instead of 1: 23 -> 17 ms at 256^3; 16 instead
 // of 8: 13.4 -> 12.8 ms, with rays 2 apart 15-16 -> 12-13.5 ms), VOXEL_GROUPS such groups
 // per work-item (the per-slice values found once: 12.5 -> 11 ms); the depth buffer has 8
-// floats past its last plane for the taps of a row's last group. occ, ostr: the grown
-// occupancy of the rays (rays_directional), one byte per group.
+// floats past its last plane for the taps of a row's last group. occ, ostr: whether
+// brick u or u + 1 of a row is occupied (render/sweep.py, _ray_occupancy), one byte per
+// group (with the rays' grown occupancy instead: 9.2 ms, now 8.8).
 #define VOXEL_GROUPS 4  // render/sweep.py
 INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
                                __global float *tgrid, __global const int *isteps,

@@ -169,12 +169,16 @@ class LightSweep:
         return gsize, self.gpu.rows(gsize)
 
     def _ray_occupancy(self, occ_v: np.ndarray, axis: int, spacing: int):
-        """The occupancy a directional sweep's rays test (sweep.cl, rays_directional): brick
-        (k, w, u) in slice, v, u order set where any of the bricks that a work-item's taps
-        from there can touch is: one byte per step instead of a loop over bricks. occ_v : (nbz, nby, nbx) uint8. Returns its strides along
-        (slice, v) as (4,) int32 and the device copy."""
+        """The occupancy a directional sweep tests, in slice, v, u order, on the device: for
+        its rays (sweep.cl, rays_directional) brick (k, w, u) set where any of the bricks
+        that a work-item's taps from there can touch is, one byte per step instead of a loop
+        over bricks; for its voxel pass, where brick u or u + 1 is (a group of 16 voxels).
+        occ_v : (nbz, nby, nbx) uint8. Returns the strides along (slice, v) as (4,) int32
+        and the two grids."""
         ub, vb = plane_axes(axis)
         o = np.transpose(occ_v != 0, (2 - axis, 2 - vb, 2 - ub))
+        pair = o.copy()
+        pair[:, :, :-1] |= o[:, :, 1:]
         grown = o.copy()
         # a work-item's lower taps span 7 spacings along u and RAY_ROWS - 1 along v
         for du in range(1, (7 * spacing + OCC_BRICK - 1) // OCC_BRICK + 1):
@@ -182,9 +186,9 @@ class LightSweep:
         across = grown.copy()
         for dv in range(1, ((RAY_ROWS - 1) * spacing + OCC_BRICK - 1) // OCC_BRICK + 1):
             grown[:, :-dv] |= across[:, dv:]
-        d = self.gpu.to_device(grown.astype(np.uint8))
-        self._tables.append(d)  # alive until the queue has run the sweep
-        return np.array([grown.shape[1] * grown.shape[2], grown.shape[2], 0, 0], np.int32), d
+        d_rays, d_voxels = (self.gpu.to_device(g.astype(np.uint8)) for g in (grown, pair))
+        self._tables.extend([d_rays, d_voxels])  # alive until the queue has run the sweep
+        return np.array([grown.shape[1] * grown.shape[2], grown.shape[2], 0, 0], np.int32), d_rays, d_voxels
 
     def _column_tables(self, v, lidx, axis, ks, layout, spacing) -> ColumnTables:
         """The per-slice tables of a directional sweep along `axis` (sweep.cl,
@@ -241,7 +245,7 @@ class LightSweep:
         ub, vb = plane_axes(axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
-        ostr, d_ob = self._ray_occupancy(occ_v, axis, spacing)
+        ostr, d_ob, d_ovox = self._ray_occupancy(occ_v, axis, spacing)
         ostr[2] = use_global  # the voxel pass then reads every texel (the global buffer's write-back)
         d_is, d_fs, moved, a0, b0, width, height = tables
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
@@ -268,7 +272,7 @@ class LightSweep:
             launch(k_rays, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
                    np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_ob, ostr, offset=(g0, r0))
             launch(k_vox, (-(-nu // (16 * VOXEL_GROUPS)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
-                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_ob, ostr)
+                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_ovox, ostr)
 
     def transmittance(self, packed: PackedScene):
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
