@@ -192,7 +192,8 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     float fv;
     int8 iu = tap8(pu, nu, &fu);
     int iv = tap(pv, nv, &fv);
-    if (!any(*T > min_t) || !occupied_row(v, occ, bstr, itab[4 * j + 2], iu.s0, iu.s7, iv)) return;  // only density 0 here
+    // all 8 stopped, or their taps only read density 0
+    if (!any(*T > min_t) || !occupied_row(v, occ, bstr, itab[4 * j + 2], iu.s0, iu.s7, iv)) return;
     int c = shade ? 1 : 4;  // floats per voxel
     int8 t = c * (itab[4 * j] + iu * layout.x + iv * layout.y);
     int tu = nu > 1 ? c * layout.x : 0, tv = nv > 1 ? c * layout.y : 0, tz = c * itab[4 * j + 1];
