@@ -278,13 +278,32 @@ INLINE float shadow_extinction_n(__global const Volume *v, float rho, int curve)
     return (shadows && rho > 0.0f) ? k * e : 0.0f;
 }
 
-// Extinction seen by shadow rays at 8 densities (shadow_extinction_n for kernels that
-// vectorise by hand).
-INLINE float8 shadow_extinction8(__global const Volume *v, float8 rho, int curve) {
-    float8 e = curve ? pow_pos8(fmax(rho, 1e-30f), v->atten_exponent) : rho;
-    float8 ext = select((float8)0.0f, v->sigma_t * v->atten_scale * e, rho > 0.0f);
-    return v->blend == 0.0f ? ext : (float8)0.0f;  // "add" media do not shadow
+// A volume's shadow extinction per unit of the attenuation curve's density: 0 for "add"
+// media, which do not shadow.
+INLINE float shadow_scale(__global const Volume *v) {
+    return v->blend == 0.0f ? v->sigma_t * v->atten_scale : 0.0f;
 }
+
+// Extinction seen by shadow rays at 8 densities, given shadow_scale k and the curve's
+// exponent a (kernels that vectorise by hand, and loops that read them once).
+INLINE float8 shadow_extinction8_of(float8 rho, float k, float a, int curve) {
+    float8 e = curve ? pow_pos8(fmax(rho, 1e-30f), a) : rho;
+    return select((float8)0.0f, k * e, rho > 0.0f);
+}
+
+INLINE float8 shadow_extinction8(__global const Volume *v, float8 rho, int curve) {
+    return shadow_extinction8_of(rho, shadow_scale(v), v->atten_exponent, curve);
+}
+
+// A store nothing reads soon (a grid larger than the caches, read by a later pass): where
+// clang targets x86 and p is aligned, a streaming store, which saves reading each line
+// before writing it; evaluates to whether it stored (else the caller stores as usual).
+#if defined(__clang__) && defined(__x86_64__)
+#define STREAM_STORE(type, value, p) \
+    ((((size_t)(p) & (sizeof(type) - 1)) == 0) ? (__builtin_nontemporal_store((value), (__global type *)(p)), 1) : 0)
+#else
+#define STREAM_STORE(type, value, p) 0
+#endif
 
 // Extinction seen by shadow rays: sigma_t * the paper's attenuation curve of density.
 INLINE float shadow_extinction(__global const Volume *v, float rho) {

@@ -218,7 +218,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     if (se > 0.0f) {
         // One medium: source over extinction is (sr + emission / sigma_t) whatever the
         // density, so the exact weight of a homogeneous segment, T (1 - tr) / extinction,
-        // needs no division per sample (one cost 3 ms of the benchmark's 30).
+        // needs no division per sample (one cost about 1 ms of the benchmark's 30).
         float8 tw = *T * select(tau * (1.0f - 0.5f * tau), 1.0f - tr, tau > 1e-3f);  // no cancellation near 0
         float ie = 1.0f / se;
         *Lr += tw * (sr + v->emission[0] * ie);
@@ -241,7 +241,9 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
 // 54 four in an early version; now 21.4 ms four, 20.6 eight, 25 sixteen: a launch's rows
 // are its planes' union). The launch's offset, not an argument, says which planes and rows: setting an
 // argument costs the host 18 us, more than the launch.
-#define PLANES_PER_LAUNCH 8  // render/composite.py
+#ifndef PLANES_PER_LAUNCH
+#error "PLANES_PER_LAUNCH: -D from render/composite.py"
+#endif
 INLINE void composite_plane(SLICES_PARAMS, int tri, int shade) {
     __global const Volume *v = vols + vi;
     int i0 = 8 * get_global_id(0), k = get_global_id(1), w = 8 * get_global_size(0);

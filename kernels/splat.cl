@@ -8,6 +8,7 @@
 // work-item, so each row is explicit SIMD. For each particle only the rows inside its
 // support are visited (y span from the z offset), so no work is spent on missed rows.
 // BRICK_Y, BRICK_Z : -D from splat.py (they size the private arrays).
+#include "common.h"
 // float16 on AVX2 hosts: clang warns that the vector ABI differs from AVX-512; harmless
 #pragma clang diagnostic ignored "-Wpsabi"
 
@@ -163,15 +164,8 @@ __kernel void splat_metaballs(__global float *density, int offset,
             float16 a = acc[(z - z0) * BRICK_Y + (y - y0)];
             __global float *dst = density + offset + ((size_t)z * dims.y + y) * dims.x + x0;
             if (x0 + ROW <= dims.x) {
-#if defined(__clang__) && defined(__x86_64__)
-                // the grid is larger than the caches and read only by later passes: streaming
-                // stores save reading each line first
-                if (((size_t)dst & 63) == 0) {
-                    __builtin_nontemporal_store(a, (__global float16 *)dst);
-                    continue;
-                }
-#endif
-                vstore16(a, 0, dst);
+                // the grid is larger than the caches and read only by later passes
+                if (!STREAM_STORE(float16, a, dst)) vstore16(a, 0, dst);
             } else {
                 float s[ROW];
                 vstore16(a, 0, s);

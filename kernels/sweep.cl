@@ -180,7 +180,9 @@ INLINE void store_ray_row(__global float *restrict plane, int pw, int ph, int i,
 // RAY_ROWS rows of 8 rays per work-item (lattice rows b .. b + RAY_ROWS - 1): the per-slice
 // work of finding the rays' taps is shared, and with rays 1 apart all but the first and
 // last rows of taps serve two rows of rays (1, 2, 4, 8 rows: 31, 19, 15, 18 ms at 256^3).
-#define RAY_ROWS 4  // render/sweep.py
+#ifndef RAY_ROWS
+#error "RAY_ROWS: -D from render/sweep.py"
+#endif
 INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
     __global const Volume *v = vols + vi;
     int sv = layout.x, nu = layout.z, nv = layout.w, pw = plane_texels(nu, s), ph = plane_texels(nv, s);
@@ -192,8 +194,7 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
         d[m] = j0 > 0 ? vload8(2 * m, sd) : 0.0f;
         e[m] = j0 > 0 ? vload8(2 * m + 1, sd) : 0.0f;
     }
-    // shadow extinction per unit of the attenuation curve's density ("add" media: none)
-    float kx = v->blend == 0.0f ? v->sigma_t * v->atten_scale : 0.0f, ax = v->atten_exponent;
+    float kx = shadow_scale(v), ax = v->atten_exponent;  // read once, not per slice
     for (int j = j0; j < lattice.w; ++j) {
         int8 t8 = vload8(j, isteps);
         float8 f8 = vload8(j, fsteps);
@@ -241,9 +242,7 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
         int whole = i >= 0 && i + 7 < pw && k >= 0 && k + RAY_ROWS - 1 < ph;
 #pragma unroll
         for (int m = 0; m < RAY_ROWS; ++m) {
-            float8 x = r[m];
-            if (curve) x = pow_pos8(fmax(x, 1e-30f), ax);
-            x = select((float8)0.0f, kx * x, r[m] > 0.0f);
+            float8 x = shadow_extinction8_of(r[m], kx, ax, curve);
             if (t8.s3) e[m] = x;  // the first slice: half a step from the face
             d[m] += hs * (e[m] + x);
             e[m] = x;
@@ -272,15 +271,8 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
         }
     }
     if (u + 8 <= nu) {
-#if defined(__clang__) && defined(__x86_64__)
-        // nothing reads the grid before the compositor, which finds it long gone from the
-        // caches: a streaming store saves reading each line first
-        if (((size_t)out & 31) == 0) {
-            __builtin_nontemporal_store(T, (__global float8 *)out);
-            return;
-        }
-#endif
-        vstore8(T, 0, out);
+        // nothing reads the grid before the compositor, which finds it gone from the caches
+        if (!STREAM_STORE(float8, T, out)) vstore8(T, 0, out);
     } else {
         for (int m = 0; m < nu - u; ++m) out[m] = T[m];
     }
@@ -300,7 +292,9 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
 // floats past its last plane for the taps of a row's last group. occ, ostr: whether
 // brick u or u + 1 of a row is occupied (render/sweep.py, _ray_occupancy), one byte per
 // group (with the rays' grown occupancy instead: 9.2 ms, now 8.8).
-#define VOXEL_GROUPS 4  // render/sweep.py
+#ifndef VOXEL_GROUPS
+#error "VOXEL_GROUPS: -D from render/sweep.py"
+#endif
 INLINE void voxels_directional(__global const Volume *vols, int vi, __global const float *depths,
                                __global float *tgrid, __global const int *isteps,
                                __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,

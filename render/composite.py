@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import round_up
-from .gpu_scene import OCC_BRICK, PackedScene, brick_strides, plane_axes
+from .gpu_scene import OCC_BRICK, PackedScene, brick_strides, plane_axes, volume_occupancy
 from .settings import RenderSettings
 
 
@@ -48,7 +48,7 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
 # (0.18 %) and from near a box corner (1.0 %) were as accurate as rays (0.21 %, 1.3 %).
 MAX_SLICE_OBLIQUITY = 4.0
 MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
-PLANES_PER_LAUNCH = 8    # kernels/composite.cl
+PLANES_PER_LAUNCH = 8    # planes a launch of the slice compositor (kernels/composite.cl, -D)
 
 
 @dataclass
@@ -212,15 +212,16 @@ def ray_shading(packed: PackedScene, settings: RenderSettings, plan: SlicePlan |
 class Compositor:
     def __init__(self, gpu):
         self.gpu = gpu
-        self.k_composite = gpu.kernel("composite.cl", "composite")
-        self.k_warp = gpu.kernel("composite.cl", "warp")
-        self.k_occ_x, self.k_occ_y, self.k_occ_z = (gpu.kernel("composite.cl", f"occupancy_{a}") for a in "xyz")
-        self.k_plane = {(tri, shade): gpu.kernel("composite.cl", f"composite_plane_{'trilinear' if tri else 'bilinear'}"
-                                                                  f"{'_shade' if shade else ''}")
+        kernel = lambda name: gpu.kernel("composite.cl", name, {"PLANES_PER_LAUNCH": PLANES_PER_LAUNCH})
+        self.k_composite = kernel("composite")
+        self.k_warp = kernel("warp")
+        self.k_occ_x, self.k_occ_y, self.k_occ_z = (kernel(f"occupancy_{a}") for a in "xyz")
+        self.k_plane = {(tri, shade): kernel(f"composite_plane_{'trilinear' if tri else 'bilinear'}"
+                                             f"{'_shade' if shade else ''}")
                         for tri in (False, True) for shade in (False, True)}
-        self.k_ray_light = gpu.kernel("composite.cl", "composite_ray_light")
-        self.k_warp_slices = gpu.kernel("composite.cl", "warp_slices")
-        self.k_interleave = gpu.kernel("composite.cl", "interleave_rgbt")
+        self.k_ray_light = kernel("composite_ray_light")
+        self.k_warp_slices = kernel("warp_slices")
+        self.k_interleave = kernel("interleave_rgbt")
 
     def occupancy(self, packed: PackedScene, d_records, d_rho):
         """(total bricks,) uint8 on the device: which bricks of each volume hold density
@@ -236,19 +237,15 @@ class Compositor:
             self.k_occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
         return d_occ
 
-    def run(self, packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None, d_records, d_occ, occ,
-            d_grid, d_rho, ray_shaded: bool):
-        """Composite by slices along `plan` (composite_plan) or by rays (None). d_grid: the
-        shaded records (LightSweep.run), or if `ray_shaded` (ray_shading) the transmittance
-        toward the light, d_rho then giving the density. Returns ((height, width, 4)
-        float32 premultiplied RGBA, info: the way and the composite's (w, h))."""
-        return self.prepare(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)()
-
     def prepare(self, packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None, d_records, d_occ, occ,
                 d_grid, d_rho, ray_shaded: bool):
-        """run's host-side work, done now (while the device still runs what is queued), and
-        the rest: a function of no arguments that enqueues the compositing, waits for it
-        and returns what run returns. d_grid's contents are read only then."""
+        """Composite by slices along `plan` (composite_plan) or by rays (None). d_grid: the
+        shaded records (LightSweep.run), or if `ray_shaded` (ray_shading) the transmittance
+        toward the light, d_rho then giving the density. The host-side work is done now
+        (while the device still runs what is queued); returns the rest, a function of no
+        arguments that enqueues the compositing (d_grid's contents are read only then),
+        waits for it and returns ((height, width, 4) float32 premultiplied RGBA, info: the
+        way and the composite's (w, h))."""
         if plan is None:
             composite = lambda: self._rays(packed, settings, d_records, d_occ, d_grid)
         else:
@@ -289,8 +286,7 @@ class Compositor:
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         w, h = plan.size
-        bricks = tuple(int(x) for x in packed.records[0]["occ"][::-1])   # (nbz, nby, nbx)
-        rows = plan.rows(occ[:int(packed.occ_offsets[1])].reshape(bricks))
+        rows = plan.rows(volume_occupancy(packed, occ, 0))
         d_acc = gpu.kept("composite.acc", 4 * (7 if ray_shaded else 4) * w * h)
         eye, texel = np.array([*plan.eye, 0], np.float32), plan.texel.astype(np.float32)
         axes = np.array([plan.axis, plan.ub, plan.vb, 0], np.int32)

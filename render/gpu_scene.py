@@ -29,6 +29,13 @@ def occupancy_dims(vol: Volume) -> np.ndarray:
     return -(-vol.dims // OCC_BRICK)
 
 
+def volume_occupancy(packed: "PackedScene", occ: np.ndarray, vi: int) -> np.ndarray:
+    """Volume vi's part of the concatenated occupancy occ (Compositor.occupancy, on the
+    host), as (nbz, nby, nbx)."""
+    return occ[packed.occ_offsets[vi]:packed.occ_offsets[vi + 1]].reshape(
+        tuple(int(n) for n in packed.records[vi]["occ"][::-1]))
+
+
 def brick_strides(v: Volume, axis: int) -> np.ndarray:
     """(4,) int32: the strides of v's occupancy grid (bricks (nbz, nby, nbx)) along the
     sweep or slice axis and the plane's u and v axes (common.h, occupied_row)."""

@@ -11,13 +11,14 @@ import numpy as np
 
 from .context import Launcher, round_up
 from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, light_in_index_space, plane_axes, slice_order,
-                        sweep_passes)
+                        sweep_passes, volume_occupancy)
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
 SPARSE_OCCUPANCY = 0.5  # below this fraction of occupied bricks a volume is shaded brick by brick
 RAY_ROWS = 4            # rows of 8 light rays per work-item of a directional sweep (kernels/sweep.cl)
 VOXEL_GROUPS = 4        # 16-voxel groups of a row per work-item of a directional sweep's voxel pass (kernels/sweep.cl)
+DEFINES = {"RAY_ROWS": RAY_ROWS, "VOXEL_GROUPS": VOXEL_GROUPS}  # kernels/sweep.cl's -D
 RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
 
 
@@ -130,27 +131,28 @@ class LightSweep:
 
     def __init__(self, gpu):
         self.gpu = gpu
-        self.k_init = gpu.kernel("sweep.cl", "sweep_init")
-        self.k_border = gpu.kernel("sweep.cl", "sweep_border")
-        self.k_writeback = gpu.kernel("sweep.cl", "sweep_writeback")
-        self.k_transpose = gpu.kernel("sweep.cl", "sweep_transpose")
+        kernel = lambda name: gpu.kernel("sweep.cl", name, DEFINES)
+        self.k_init = kernel("sweep_init")
+        self.k_border = kernel("sweep_border")
+        self.k_writeback = kernel("sweep_writeback")
+        self.k_transpose = kernel("sweep_transpose")
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
-        self.k_slice = {curve: gpu.kernel("sweep.cl", f"sweep_slice_point{'_curve' if curve else ''}")
+        self.k_slice = {curve: kernel(f"sweep_slice_point{'_curve' if curve else ''}")
                         for curve in (False, True)}
         # directional sweeps by light-ray spacing (RenderSettings.shadow_spacing) too
         spaced = {1: "", 2: "_s2"}
-        self.k_rays = {(curve, s): gpu.kernel("sweep.cl", f"sweep_rays{'_curve' if curve else ''}{suffix}")
+        self.k_rays = {(curve, s): kernel(f"sweep_rays{'_curve' if curve else ''}{suffix}")
                        for curve in (False, True) for s, suffix in spaced.items()}
-        self.k_voxels = {(g, s): gpu.kernel("sweep.cl", f"sweep_voxels_directional{'_global' if g else ''}{suffix}")
+        self.k_voxels = {(g, s): kernel(f"sweep_voxels_directional{'_global' if g else ''}{suffix}")
                          for g in (False, True) for s, suffix in spaced.items()}
         self.k_shade = {(first, mix, surface, bricked):
-                        gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
-                                               f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}")
+                        kernel(f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
+                               f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}")
                         for first in (False, True) for mix in (False, True) for surface in (False, True)
                         for bricked in (False, True)}
-        self.k_clear = gpu.kernel("sweep.cl", "sweep_clear_bricks")
+        self.k_clear = kernel("sweep_clear_bricks")
         self._tables: list = []
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
         self._prepared, self._prepared_for = {}, None  # see prepare
@@ -373,8 +375,7 @@ class LightSweep:
                         tables = prepared[li, vi, axis, sign]
                         self._columns(launch, v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
                                       lpos, gargs, use_global,
-                                      occ[packed.occ_offsets[vi]:packed.occ_offsets[vi + 1]].reshape(
-                                          tuple(int(n) for n in packed.records[vi]["occ"][::-1])), shadow_spacing)
+                                      volume_occupancy(packed, occ, vi), shadow_spacing)
                     else:
                         ub, vb = plane_axes(axis)
                         nu, nv = int(v.dims[ub]), int(v.dims[vb])
