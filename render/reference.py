@@ -422,7 +422,7 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
 
 def composite_reference(packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None,
                         shaded: list[np.ndarray], ray_shaded: bool = False) -> np.ndarray:
-    """(height, width, 4) premultiplied RGBA from sweep_reference's grids (Compositor.run),
+    """(height, width, 4) premultiplied RGBA from sweep_reference's grids (Compositor.prepare),
     by slices along `plan` (composite_plan) or by rays (None); `ray_shaded` as
     composite_slices_reference's."""
     if plan is not None:
