@@ -66,34 +66,61 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
 }
 
 // Occupancy of volume vi: brick (bx, by, bz) is set when any voxel a sample in it can read
-// (the brick grown by one voxel on every side) has density > 0. Three loop-free passes,
-// each the maximum of 10 taps along one axis (x, then y, then z), so PoCL vectorises them
-// (one work-item per brick with three nested loops ran scalar: 13 ms at 256^3).
+// (the brick grown by one voxel on every side) has density > 0. Three passes, each the
+// maximum of 10 taps along one axis (x, then y, then z); the y and z passes loop-free, so
+// PoCL vectorises them (one work-item per brick with three nested loops ran scalar: 13 ms
+// at 256^3).
 // Taps beyond the grid are clamped to its edge, which leaves a maximum unchanged.
 #define MAX10(T) max(max(max(max(T(-1), T(0)), max(T(1), T(2))), max(max(T(3), T(4)), max(T(5), T(6)))), \
                      max(T(7), T(8)))
 
+INLINE float max8(float8 a) {
+    float4 b = fmax(a.lo, a.hi);
+    float2 c = fmax(b.lo, b.hi);
+    return fmax(c.x, c.y);
+}
+
 // rho (nz, ny, nx) -> mx (nz, ny, nbx), 1 where the row's 10 taps hold density (bytes: the
-// y and z passes read a quarter of what floats took: 7.4 -> 7.0 ms); global size (nbx, ny,
-// nz). Along x the brick's
-// 8 voxels are one vector load (10 gathers per work-item ran at 17 ms for 256^3); a brick
-// cut short by the grid's edge takes clamped taps instead.
+// y and z passes read a quarter of what floats took: 7.4 -> 7.0 ms); global size (ny, nz).
+// A work-item walks a row a brick (one float8) at a time, each brick's outer taps from
+// its neighbours' vectors, and stores 4 bricks' bytes at once: 4.9 -> 3.5 ms at 256^3
+// alone (one work-item per brick, as the y and z passes: 13 GB/s; a plain row maximum
+// reads at 25 GB/s).
 __kernel void occupancy_x(__global const Volume *vols, int vi, __global const float *restrict rho,
                           __global uchar *restrict mx) {
     __global const Volume *v = vols + vi;
-    int bx = get_global_id(0), y = get_global_id(1), z = get_global_id(2), nbx = get_global_size(0);
-    int nx = v->dims[0], row = v->offset + (z * v->dims[1] + y) * nx, x0 = OCC_BRICK * bx;
-    float m;
-    if (x0 + OCC_BRICK <= nx) {
-        float8 a = vload8(0, rho + row + x0);
-        float4 b = fmax(a.lo, a.hi);
-        float2 c = fmax(b.lo, b.hi);
-        m = fmax(fmax(c.x, c.y), fmax(rho[row + max(x0 - 1, 0)], rho[row + min(x0 + OCC_BRICK, nx - 1)]));
-    } else {
-#define TX(k) rho[row + clamp(x0 + (k), 0, nx - 1)]
-        m = MAX10(TX);
+    int y = get_global_id(0), z = get_global_id(1), nx = v->dims[0];
+    int nbx = (nx + OCC_BRICK - 1) >> OCC_SHIFT, full = nx >> OCC_SHIFT;
+    __global const float *r = rho + v->offset + (z * v->dims[1] + y) * nx;
+    __global uchar *o = mx + (z * v->dims[1] + y) * nbx;
+    float last = r[0];  // the tap before a brick: clamped to voxel 0 before the first
+    int bx = 0;
+    if (full > 0) {
+        float8 a = vload8(0, r);
+        for (; bx + 4 < full; bx += 4) {
+            float8 n0 = vload8(bx + 1, r), n1 = vload8(bx + 2, r), n2 = vload8(bx + 3, r), n3 = vload8(bx + 4, r);
+            uchar4 m = (uchar4)(fmax(max8(a), fmax(last, n0.s0)) > 0.0f, fmax(max8(n0), fmax(a.s7, n1.s0)) > 0.0f,
+                                fmax(max8(n1), fmax(n0.s7, n2.s0)) > 0.0f, fmax(max8(n2), fmax(n1.s7, n3.s0)) > 0.0f);
+            vstore4(m, 0, o + bx);
+            last = n2.s7;
+            a = n3;
+        }
+        for (; bx + 1 < full; ++bx) {
+            float8 n = vload8(bx + 1, r);
+            o[bx] = fmax(max8(a), fmax(last, n.s0)) > 0.0f;
+            last = a.s7;
+            a = n;
+        }
+        // the row's last whole brick: its next tap is the partial brick's first, or clamped
+        o[bx] = fmax(max8(a), fmax(last, full < nbx ? r[OCC_BRICK * full] : a.s7)) > 0.0f;
+        last = a.s7;
     }
-    mx[(z * v->dims[1] + y) * nbx + bx] = m > 0.0f;
+    if (full < nbx) {  // a brick cut short by the grid's edge: its taps from `last` to the end
+        float m = last;
+        for (int x = OCC_BRICK * full; x < nx; ++x)
+            m = fmax(m, r[x]);
+        o[full] = m > 0.0f;
+    }
 }
 
 // mx (nz, ny, nbx) -> mxy (nz, nby, nbx); global size (nbx, nby, nz)

@@ -232,7 +232,7 @@ class Compositor:
             nbx, nby, nbz = (int(x) for x in packed.records[vi]["occ"])
             ny, nz = int(v.dims[1]), int(v.dims[2])
             d_mx, d_mxy = gpu.kept("occupancy.x", nbx * ny * nz), gpu.kept("occupancy.xy", nbx * nby * nz)
-            self.k_occ_x(gpu.queue, (nbx, ny, nz), gpu.rows((nbx, ny, nz)), d_records, np.int32(vi), d_rho, d_mx)
+            self.k_occ_x(gpu.queue, (ny, nz), gpu.rows((ny, nz)), d_records, np.int32(vi), d_rho, d_mx)
             self.k_occ_y(gpu.queue, (nbx, nby, nz), gpu.rows((nbx, nby, nz)), d_records, np.int32(vi), d_mx, d_mxy)
             self.k_occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
         return d_occ

@@ -286,6 +286,24 @@ def test_occupancy_matches_reference(renderer, vol):
         np.testing.assert_array_equal(occ[a:b].reshape(expected.shape), expected)
 
 
+@pytest.mark.parametrize("nx", [3, 8, 13, 37, 40, 45])
+def test_occupancy_of_single_voxels_along_rows(renderer, nx):
+    # one row of voxels per volume, density in one voxel, at every x in turn (rows of whole
+    # bricks, of a brick cut short, shorter than a brick): it must set its brick and, at a
+    # brick's edge, the neighbour that reads it
+    vols = []
+    for x in range(nx):
+        d = np.zeros((1, 1, nx), np.float32)
+        d[0, 0, x] = 0.5
+        vols.append(Volume(d, [-1, -1, -1], [1, 1, 1], Material(sigma_t=1.0)))
+    packed = pack_scene(Scene(CAM, vols, [SUN]))
+    _, _, d_occ, _ = renderer.upload(packed)
+    occ = renderer.gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8).astype(bool)
+    for v, a, b in zip(vols, packed.occ_offsets[:-1], packed.occ_offsets[1:]):
+        expected = ref.occupancy_reference(v)
+        np.testing.assert_array_equal(occ[a:b].reshape(expected.shape), expected)
+
+
 def test_auto_shading_is_per_ray_only_where_it_applies(renderer):
     settings = RenderSettings()
     assert renderer.render(Scene(CAM, [cloud()], [SUN]), settings).metadata["shading"] == "ray"
