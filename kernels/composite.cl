@@ -266,8 +266,8 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
 // pads the tables with planes outside the box): the intermediate image is read and written
 // once per 8 planes (256 planes of the benchmark's 256^3 grid: 67 ms one a launch, 56 two,
 // 54 four in an early version; now 21.4 ms four, 20.6 eight, 25 sixteen: a launch's rows
-// are its planes' union). The launch's offset, not an argument, says which planes and rows: setting an
-// argument costs the host 18 us, more than the launch.
+// are its planes' union). The launch's offset, not an argument, says which planes and
+// rows, so the arguments are set once a frame.
 #ifndef PLANES_PER_LAUNCH
 #error "PLANES_PER_LAUNCH: -D from render/composite.py"
 #endif

@@ -100,6 +100,27 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
         __global float *restrict curE, int first, int4 strides
 #define SLICE_ARGS vols, vi, rho, tgrid, prevT, prevE, curT, curE, first, strides
 
+// The occupancy a directional sweep along one axis tests, from volume vi's (occ, one byte
+// per brick; bstr: its strides along the sweep axis and the plane's u and v, brick_strides),
+// in slice, v, u order with nb = bricks along (u, v): rays[k, w, u] set where any brick (k,
+// w + dv, u + du), 0 <= du <= reach.x, 0 <= dv <= reach.y, is (every brick a light-ray
+// work-item's taps reach from brick u, w), pair[k, w, u] where brick u or u + 1 is (a
+// voxel-pass group of 16 voxels). Made on the device, so the sweep need not wait for the
+// host's copy of the occupancy; global size (nb.x, nb.y, bricks along the axis).
+__kernel void sweep_ray_occupancy(__global const Volume *vols, int vi, __global const uchar *restrict occ,
+                                  int4 bstr, int2 nb, int2 reach, __global uchar *restrict rays,
+                                  __global uchar *restrict pair) {
+    int u = get_global_id(0), w = get_global_id(1), k = get_global_id(2);
+    __global const uchar *o = occ + vols[vi].occ_offset + k * bstr.x;
+    int g = 0;
+    for (int dv = 0; dv <= reach.y && w + dv < nb.y; ++dv)
+        for (int du = 0; du <= reach.x && u + du < nb.x; ++du)
+            g |= o[(u + du) * bstr.y + (w + dv) * bstr.z];
+    int i = (k * nb.y + w) * nb.x + u;
+    rays[i] = g != 0;
+    pair[i] = (o[u * bstr.y + w * bstr.z] | (u + 1 < nb.x ? o[(u + 1) * bstr.y + w * bstr.z] : 0)) != 0;
+}
+
 // Directional light: the shadow buffer's texels are light rays ("columns") that keep
 // their place across slices, so no slice resamples the buffer (resampling every slice
 // blurs shadows by about half the square root of the slice count in voxels). Rays lie
@@ -118,7 +139,7 @@ __kernel void sweep_border(__global const Volume *vols, int vi, __global float *
 // slices (each run launches only the rays on the plane during it, from a global offset;
 // the host zeroes the state first). Taps in unoccupied bricks are 0 without loading them:
 // occ is the occupancy grown to every brick a work-item's taps reach from a brick, in
-// slice, v, u order (render/sweep.py, _ray_occupancy; strides ostr.x, ostr.y), so a step
+// slice, v, u order (sweep_ray_occupancy; strides ostr.x, ostr.y), so a step
 // tests one byte. Where that byte is 0 the rays' depths are not stored either (unless
 // ostr.z): the voxels that read them lie in bricks with no density, whose transmittance no
 // sample with density reads (a brick's flag covers one voxel beyond it).
@@ -290,7 +311,7 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
 // of 8: 13.4 -> 12.8 ms, with rays 2 apart 15-16 -> 12-13.5 ms), VOXEL_GROUPS such groups
 // per work-item (the per-slice values found once: 12.5 -> 11 ms); the depth buffer has 8
 // floats past its last plane for the taps of a row's last group. occ, ostr: whether
-// brick u or u + 1 of a row is occupied (render/sweep.py, _ray_occupancy), one byte per
+// brick u or u + 1 of a row is occupied (sweep_ray_occupancy's pair), one byte per
 // group (with the rays' grown occupancy instead: 9.2 ms, now 8.8).
 #ifndef VOXEL_GROUPS
 #error "VOXEL_GROUPS: -D from render/sweep.py"

@@ -15,7 +15,11 @@ NO_PLATFORM_HELP = (
     "OpenCL driver works too: choose it with --device or PYOPENCL_CTX."
 )
 
-BUILD_OPTIONS = ("-cl-denorms-are-zero", "-cl-mad-enable")
+# -cl-kernel-arg-info: the argument types, so that kernels are fetched typed (GPU.kernel)
+BUILD_OPTIONS = ("-cl-denorms-are-zero", "-cl-mad-enable", "-cl-kernel-arg-info")
+# OpenCL C types of by-value kernel arguments -> how PyOpenCL packs them (GPU.kernel)
+ARG_TYPES = {"int": "int32", "uint": "uint32", "float": "float32", "int2": "int2", "int4": "int4",
+             "float2": "float2", "float4": "float4"}
 
 
 def round_up(n: int, m: int) -> int:
@@ -137,10 +141,19 @@ class GPU:
         return self._programs[key]
 
     def kernel(self, filename: str, name: str, defines: dict | None = None):
+        """Kernel `name` of program `filename`, fetched once and typed: PyOpenCL sets an
+        argument of a known type in 0.2-0.4 us, an untyped one that is not a buffer in 17
+        us (its dispatch on the Python type), which for 40 launches of about 10 values a
+        frame took milliseconds of the host. A device that gives no argument types, or a
+        type not in ARG_TYPES, leaves the kernel untyped (slower to launch, the same)."""
         cl = _cl()
         key = (filename, name, tuple(sorted((defines or {}).items())))
         if key not in self._kernels:
-            self._kernels[key] = cl.Kernel(self.program(filename, defines), name)
+            k = self._kernels[key] = cl.Kernel(self.program(filename, defines), name)
+            try:
+                k.set_scalar_arg_dtypes([_arg_dtype(k, i) for i in range(k.num_args)])
+            except (cl.Error, KeyError):
+                pass
         return self._kernels[key]
 
     def rows(self, gsize: tuple) -> tuple | None:
@@ -216,23 +229,13 @@ class GPU:
         return out
 
 
-class Launcher:
-    """Enqueues kernels, setting only the arguments that differ from the kernel's previous
-    launch through this launcher (the first sets them all): PyOpenCL's call sets every
-    argument, about 10 us each on PoCL, which for a launch per slice (the light sweep, the
-    slice compositor) costs more than the slice itself. One per frame and owner, so it holds
-    no buffer past a frame."""
-
-    def __init__(self, queue):
-        self.queue = queue
-        self.last: dict = {}
-
-    def __call__(self, kernel, gsize, lsize, *args, offset=None):
-        import pyopencl as cl
-        last = self.last.get(kernel)
-        keys = [a.tobytes() if isinstance(a, (np.ndarray, np.generic)) else a for a in args]
-        for i, key in enumerate(keys):
-            if last is None or last[i] is not key and last[i] != key:
-                kernel.set_arg(i, args[i])
-        self.last[kernel] = keys
-        cl.enqueue_nd_range_kernel(self.queue, kernel, gsize, lsize, global_work_offset=offset)
+def _arg_dtype(k, i: int):
+    """None for a pointer argument of kernel k, else the dtype of by-value argument i."""
+    cl = _cl()
+    if k.get_arg_info(i, cl.kernel_arg_info.ADDRESS_QUALIFIER) != cl.kernel_arg_address_qualifier.PRIVATE:
+        return None
+    t = ARG_TYPES[k.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip()]
+    if t.endswith(("2", "4")) and not t.endswith("32"):
+        import pyopencl.cltypes as cltypes
+        return getattr(cltypes, t)
+    return np.dtype(t)

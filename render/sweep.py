@@ -9,9 +9,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .context import Launcher, round_up
-from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, light_in_index_space, plane_axes, slice_order,
-                        sweep_passes, volume_occupancy)
+from .context import round_up
+from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, occupancy_dims,
+                        plane_axes, slice_order, sweep_passes)
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
@@ -153,6 +153,7 @@ class LightSweep:
                         for first in (False, True) for mix in (False, True) for surface in (False, True)
                         for bricked in (False, True)}
         self.k_clear = kernel("sweep_clear_bricks")
+        self.k_ray_occ = kernel("sweep_ray_occupancy")
         self._tables: list = []
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
         self._prepared, self._prepared_for = {}, None  # see prepare
@@ -170,27 +171,23 @@ class LightSweep:
         gsize = tuple(int(d) for d in v.dims)
         return gsize, self.gpu.rows(gsize)
 
-    def _ray_occupancy(self, occ_v: np.ndarray, axis: int, spacing: int):
-        """The occupancy a directional sweep tests, in slice, v, u order, on the device: for
-        its rays (sweep.cl, rays_directional) brick (k, w, u) set where any of the bricks
-        that a work-item's taps from there can touch is, one byte per step instead of a loop
-        over bricks; for its voxel pass, where brick u or u + 1 is (a group of 16 voxels).
-        occ_v : (nbz, nby, nbx) uint8. Returns the strides along (slice, v) as (4,) int32
+    def _ray_occupancy(self, v, vi: int, d_records, d_occ, axis: int, spacing: int):
+        """The occupancy a directional sweep along `axis` tests, made on the device from
+        d_occ (sweep.cl, sweep_ray_occupancy): for its rays (rays_directional) brick (k, w,
+        u) set where any of the bricks that a work-item's taps from there can touch is, one
+        byte per step instead of a loop over bricks; for its voxel pass, where brick u or u
+        + 1 is (a group of 16 voxels). Returns the strides along (slice, v) as (4,) int32
         and the two grids."""
         ub, vb = plane_axes(axis)
-        o = np.transpose(occ_v != 0, (2 - axis, 2 - vb, 2 - ub))
-        pair = o.copy()
-        pair[:, :, :-1] |= o[:, :, 1:]
-        grown = o.copy()
+        nb = occupancy_dims(v)
+        n_u, n_v, n_k = int(nb[ub]), int(nb[vb]), int(nb[axis])
         # a work-item's lower taps span 7 spacings along u and RAY_ROWS - 1 along v
-        for du in range(1, (7 * spacing + OCC_BRICK - 1) // OCC_BRICK + 1):
-            grown[:, :, :-du] |= o[:, :, du:]
-        across = grown.copy()
-        for dv in range(1, ((RAY_ROWS - 1) * spacing + OCC_BRICK - 1) // OCC_BRICK + 1):
-            grown[:, :-dv] |= across[:, dv:]
-        d_rays, d_voxels = (self.gpu.to_device(g.astype(np.uint8)) for g in (grown, pair))
-        self._tables.extend([d_rays, d_voxels])  # alive until the queue has run the sweep
-        return np.array([grown.shape[1] * grown.shape[2], grown.shape[2], 0, 0], np.int32), d_rays, d_voxels
+        reach = np.array([(7 * spacing + OCC_BRICK - 1) // OCC_BRICK,
+                          ((RAY_ROWS - 1) * spacing + OCC_BRICK - 1) // OCC_BRICK], np.int32)
+        d_rays, d_pair = (self._buffer(f"ray_occupancy.{name}", n_u * n_v * n_k) for name in ("rays", "pair"))
+        self.k_ray_occ(self.gpu.queue, (n_u, n_v, n_k), self.gpu.rows((n_u, n_v, n_k)), d_records, np.int32(vi),
+                       d_occ, brick_strides(v, axis), np.array([n_u, n_v], np.int32), reach, d_rays, d_pair)
+        return np.array([n_v * n_u, n_u, 0, 0], np.int32), d_rays, d_pair
 
     def _column_tables(self, v, lidx, axis, ks, layout, spacing) -> ColumnTables:
         """The per-slice tables of a directional sweep along `axis` (sweep.cl,
@@ -237,17 +234,17 @@ class LightSweep:
         nx, ny = int(v.dims[0]), int(v.dims[1])
         return (ny, 1, nx * ny) if axis == 0 else (1, nx, nx * ny)
 
-    def _columns(self, launch, v, vi, tables: ColumnTables, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos,
-                 gargs, use_global, occ_v, spacing):
+    def _columns(self, v, vi, tables: ColumnTables, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos,
+                 gargs, use_global, d_occ, spacing):
         """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
         followed through runs of slices, then the voxels of those slices read them. Both
-        skip unoccupied bricks (occ_v, this volume's (nbz, nby, nbx) occupancy, grown by
-        _ray_occupancy)."""
+        skip unoccupied bricks (d_occ, the volumes' occupancy, grown by _ray_occupancy)."""
         import pyopencl as cl
+        q = self.gpu.queue
         ub, vb = plane_axes(axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
-        ostr, d_ob, d_ovox = self._ray_occupancy(occ_v, axis, spacing)
+        ostr, d_ob, d_ovox = self._ray_occupancy(v, vi, d_records, d_occ, axis, spacing)
         ostr[2] = use_global  # the voxel pass then reads every texel (the global buffer's write-back)
         d_is, d_fs, moved, a0, b0, width, height = tables
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
@@ -257,7 +254,7 @@ class LightSweep:
         # each run launches only the rays on the plane during it (half the lattice over a
         # sweep); one that enters later starts from this zero state, and one that has left
         # never returns (a ray's moves are monotone), so its state is no longer read
-        cl.enqueue_fill_buffer(self.gpu.queue, d_state, np.float32(0.0), 0, 8 * RAY_ROWS * width * groups)
+        cl.enqueue_fill_buffer(q, d_state, np.float32(0.0), 0, 8 * RAY_ROWS * width * groups)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
         k_rays = self.k_rays[v.material.attenuation.exponent != 1.0, spacing]
         k_vox = self.k_voxels[use_global, spacing]
@@ -271,9 +268,9 @@ class LightSweep:
             r0 = max(0, -int(m[:, 1].max()) - b0)
             r1 = min(height, ph - 1 - int(m[:, 1].min()) - b0 + 1)
             r0, r1 = r0 // RAY_ROWS, -(-r1 // RAY_ROWS)  # in groups of rows
-            launch(k_rays, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
-                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_ob, ostr, offset=(g0, r0))
-            launch(k_vox, (-(-nu // (16 * VOXEL_GROUPS)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
+            k_rays(q, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
+                   np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_ob, ostr, global_offset=(g0, r0))
+            k_vox(q, (-(-nu // (16 * VOXEL_GROUPS)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
                    d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_ovox, ostr)
 
     def transmittance(self, packed: PackedScene):
@@ -282,18 +279,19 @@ class LightSweep:
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
-    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, occ: np.ndarray,
+    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, host_occ,
             shade: bool = True, shadow_spacing: int = 1):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
-        camera position (the view direction of each voxel). occ : (total bricks,) uint8, the
-        volumes' occupancy (Compositor.occupancy) on the host.
+        camera position (the view direction of each voxel). d_occ : (total bricks,) uint8,
+        the volumes' occupancy (Compositor.occupancy); host_occ() : the same on the host,
+        asked for only by the shading pass (without it the sweep is enqueued before the
+        host's copy has arrived).
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
         compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
         directional light's rays (RenderSettings)."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
-        launch = Launcher(q)
         self._tables.clear()
         done = self._prepared_for
         if done is None or done[0] is not packed or done[1] != shadow_spacing:
@@ -303,6 +301,8 @@ class LightSweep:
         if not vols:
             self._zero_layout = None
             return
+        # only the shading pass needs the host's copy: a sweep alone is enqueued at once
+        occ = host_occ() if shade or not len(packed.lights) else None
         # Every record a sweep does not shade is one of an empty brick (density 0), and one
         # whose brick is still empty needs no clearing if the buffer and the grids' layout
         # are the same as last frame's (a still cloud, or a camera moving around one,
@@ -313,7 +313,7 @@ class LightSweep:
         self._zero_layout = None  # until this sweep is enqueued whole
         if len(packed.lights) == 0:
             for vi, v in enumerate(vols):
-                launch(self.k_init, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
+                self.k_init(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
             self._zero_layout, self._zero_bricks = records, occ == 0
             return
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
@@ -342,7 +342,7 @@ class LightSweep:
             self._tables.extend([full, empty])  # alive until the queue has run the sweep
             sparse[vi] = (full, int(flags.sum()))
             if empty is not None:
-                launch(self.k_clear, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
+                self.k_clear(q, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
                        empty, scratch)
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
@@ -365,7 +365,7 @@ class LightSweep:
                         d_r, r_off = self._buffer("rho_yx", nbytes), 0
                         d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
                         if rho_yx != vi:
-                            launch(self.k_transpose, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
+                            self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
                                    np.int32(packed.offsets[vi]), d_r)
                             rho_yx = vi
                     else:
@@ -373,9 +373,8 @@ class LightSweep:
                     ks = slice_order(lpos, v, axis, sign)
                     if lidx[3] == 0:
                         tables = prepared[li, vi, axis, sign]
-                        self._columns(launch, v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                      lpos, gargs, use_global,
-                                      volume_occupancy(packed, occ, vi), shadow_spacing)
+                        self._columns(v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
+                                      lpos, gargs, use_global, d_occ, shadow_spacing)
                     else:
                         ub, vb = plane_axes(axis)
                         nu, nv = int(v.dims[ub]), int(v.dims[vb])
@@ -385,36 +384,36 @@ class LightSweep:
                         rows = self.gpu.rows((nu, nv))
                         e = np.eye(4, dtype=np.float32)
                         # the plane before the first slice is the box face, all from the global buffer
-                        launch(self.k_border, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
+                        self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
                                np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
                         if not use_global:  # borders stay at depth 0: fill the other plane once too
-                            launch(self.k_border, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
+                            self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
                                    np.float32(0), np.int32(1), lpos, *gargs)
                         for j, k in enumerate(ks):
                             strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
                             ea = e[axis].copy()
                             ea[3] = k
-                            launch(k_slice, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
+                            k_slice(q, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
                                    np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
                             if use_global:
-                                launch(self.k_border, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
+                                self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
                                        np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
                                        lpos, *gargs)
                             pt, pe, ct, ce = ct, ce, pt, pe
                     if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
-                        launch(self.k_transpose, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
+                        self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
                 if use_global and m.occludes:
                     w, h, faces = (int(x) for x in gm.res[:3])
-                    launch(self.k_writeback, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
+                    self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
                            d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
                 if not shade:
                     continue
                 k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
                 if vi not in sparse:
-                    launch(k_shade, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                    k_shade(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
                            d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
                 elif sparse[vi][1]:
-                    launch(k_shade, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                    k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
                            sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
         if shade:
             self._zero_layout, self._zero_bricks = records, occ == 0
