@@ -304,6 +304,25 @@ def test_occupancy_of_single_voxels_along_rows(renderer, nx):
         np.testing.assert_array_equal(occ[a:b].reshape(expected.shape), expected)
 
 
+def test_kernels_without_argument_types_render_the_same(renderer, monkeypatch):
+    # a device that reports no argument types gets untyped kernels (GPU.kernel): slower to
+    # launch, the same frame
+    import skyfire.render.context as context
+    from skyfire.render import Renderer
+
+    asked = []
+
+    def unavailable(k, i):
+        asked.append(k.function_name)
+        raise KeyError("no argument info")
+    monkeypatch.setattr(context, "_arg_dtype", unavailable)
+    untyped = Renderer()
+    scene = Scene(CAM, [cloud(), glow()], [SUN, LAMP], background=[0.05, 0.1, 0.2])
+    for settings in (RenderSettings(), RenderSettings(method="raytrace")):
+        np.testing.assert_array_equal(untyped.render(scene, settings).rgba, renderer.render(scene, settings).rgba)
+    assert {"sweep_border", "composite", "raytrace"} <= set(asked)
+
+
 def test_auto_shading_is_per_ray_only_where_it_applies(renderer):
     settings = RenderSettings()
     assert renderer.render(Scene(CAM, [cloud()], [SUN]), settings).metadata["shading"] == "ray"
