@@ -74,10 +74,12 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
 #define MAX10(T) max(max(max(max(T(-1), T(0)), max(T(1), T(2))), max(max(T(3), T(4)), max(T(5), T(6)))), \
                      max(T(7), T(8)))
 
-INLINE float max8(float8 a) {
+// Whether a brick of a row holds density: its 8 voxels a and its outer taps, the voxel
+// before it and the one after it.
+INLINE uchar brick_density(float8 a, float before, float after) {
     float4 b = fmax(a.lo, a.hi);
     float2 c = fmax(b.lo, b.hi);
-    return fmax(c.x, c.y);
+    return fmax(fmax(c.x, c.y), fmax(before, after)) > 0.0f;
 }
 
 // rho (nz, ny, nx) -> mx (nz, ny, nbx), 1 where the row's 10 taps hold density (bytes: the
@@ -99,20 +101,19 @@ __kernel void occupancy_x(__global const Volume *vols, int vi, __global const fl
         float8 a = vload8(0, r);
         for (; bx + 4 < full; bx += 4) {
             float8 n0 = vload8(bx + 1, r), n1 = vload8(bx + 2, r), n2 = vload8(bx + 3, r), n3 = vload8(bx + 4, r);
-            uchar4 m = (uchar4)(fmax(max8(a), fmax(last, n0.s0)) > 0.0f, fmax(max8(n0), fmax(a.s7, n1.s0)) > 0.0f,
-                                fmax(max8(n1), fmax(n0.s7, n2.s0)) > 0.0f, fmax(max8(n2), fmax(n1.s7, n3.s0)) > 0.0f);
-            vstore4(m, 0, o + bx);
+            vstore4((uchar4)(brick_density(a, last, n0.s0), brick_density(n0, a.s7, n1.s0),
+                             brick_density(n1, n0.s7, n2.s0), brick_density(n2, n1.s7, n3.s0)), 0, o + bx);
             last = n2.s7;
             a = n3;
         }
         for (; bx + 1 < full; ++bx) {
             float8 n = vload8(bx + 1, r);
-            o[bx] = fmax(max8(a), fmax(last, n.s0)) > 0.0f;
+            o[bx] = brick_density(a, last, n.s0);
             last = a.s7;
             a = n;
         }
         // the row's last whole brick: its next tap is the partial brick's first, or clamped
-        o[bx] = fmax(max8(a), fmax(last, full < nbx ? r[OCC_BRICK * full] : a.s7)) > 0.0f;
+        o[bx] = brick_density(a, last, full < nbx ? r[OCC_BRICK * full] : a.s7);
         last = a.s7;
     }
     if (full < nbx) {  // a brick cut short by the grid's edge: its taps from `last` to the end

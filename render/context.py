@@ -17,9 +17,6 @@ NO_PLATFORM_HELP = (
 
 # -cl-kernel-arg-info: the argument types, so that kernels are fetched typed (GPU.kernel)
 BUILD_OPTIONS = ("-cl-denorms-are-zero", "-cl-mad-enable", "-cl-kernel-arg-info")
-# OpenCL C types of by-value kernel arguments -> how PyOpenCL packs them (GPU.kernel)
-ARG_TYPES = {"int": "int32", "uint": "uint32", "float": "float32", "int2": "int2", "int4": "int4",
-             "float2": "float2", "float4": "float4"}
 
 
 def round_up(n: int, m: int) -> int:
@@ -145,14 +142,15 @@ class GPU:
         argument of a known type in 0.2-0.4 us, an untyped one that is not a buffer in 17
         us (its dispatch on the Python type), which for 40 launches of about 10 values a
         frame took milliseconds of the host. A device that gives no argument types, or a
-        type not in ARG_TYPES, leaves the kernel untyped (slower to launch, the same)."""
+        type PyOpenCL's cltypes does not name, leaves the kernel untyped (slower to launch,
+        the same)."""
         cl = _cl()
         key = (filename, name, tuple(sorted((defines or {}).items())))
         if key not in self._kernels:
             k = self._kernels[key] = cl.Kernel(self.program(filename, defines), name)
             try:
                 k.set_scalar_arg_dtypes([_arg_dtype(k, i) for i in range(k.num_args)])
-            except (cl.Error, KeyError):
+            except (cl.Error, AttributeError):
                 pass
         return self._kernels[key]
 
@@ -230,12 +228,10 @@ class GPU:
 
 
 def _arg_dtype(k, i: int):
-    """None for a pointer argument of kernel k, else the dtype of by-value argument i."""
+    """None for a pointer argument of kernel k, else the dtype of by-value argument i (its
+    OpenCL C type name, e.g. int or float4, in PyOpenCL's cltypes)."""
     cl = _cl()
+    import pyopencl.cltypes as cltypes
     if k.get_arg_info(i, cl.kernel_arg_info.ADDRESS_QUALIFIER) != cl.kernel_arg_address_qualifier.PRIVATE:
         return None
-    t = ARG_TYPES[k.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip()]
-    if t.endswith(("2", "4")) and not t.endswith("32"):
-        import pyopencl.cltypes as cltypes
-        return getattr(cltypes, t)
-    return np.dtype(t)
+    return np.dtype(getattr(cltypes, k.get_arg_info(i, cl.kernel_arg_info.TYPE_NAME).strip()))

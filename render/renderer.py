@@ -100,7 +100,7 @@ class Renderer:
         slices, ray_shaded = plan["slices"], plan["ray_shaded"]
         t = time.perf_counter()
         d_shaded = self.gpu.kept("shaded", 16 * (packed.nvox + 1))  # one scratch record past the grids
-        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ, lambda: occ,
+        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ, occ,
                        shade=not ray_shaded, shadow_spacing=settings.shadow_spacing)
         d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded
         # the compositor's host-side work while the device sweeps

@@ -199,7 +199,7 @@ class LightSweep:
         moved = np.cumsum(carry, axis=0)  # whole texels each ray has moved
         frac = frac.astype(np.float32)
         whole = np.floor(spacing * frac).astype(np.int32)  # lane 0's taps from s (i - 1) (float32, as ever)
-        nb = -(-v.dims // OCC_BRICK)
+        nb = occupancy_dims(v)
         isteps = np.zeros((len(ks), 8), np.int32)
         isteps[:, :2], isteps[:, 2], isteps[0, 3] = moved, np.array(ks) * layout[axis], 1
         isteps[:, 4:6], isteps[:, 6] = whole, (np.array(ks) >> OCC_SHIFT) * int(nb[ub] * nb[vb])
@@ -271,7 +271,7 @@ class LightSweep:
             k_rays(q, (g1 - g0, r1 - r0), (1, 1), d_records, np.int32(vi), d_r, d_depths, d_state, d_is, d_fs,
                    np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_ob, ostr, global_offset=(g0, r0))
             k_vox(q, (-(-nu // (16 * VOXEL_GROUPS)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
-                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_ovox, ostr)
+                  d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_ovox, ostr)
 
     def transmittance(self, packed: PackedScene):
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
@@ -279,14 +279,12 @@ class LightSweep:
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
-    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, host_occ,
+    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ: np.ndarray,
             shade: bool = True, shadow_spacing: int = 1):
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
-        camera position (the view direction of each voxel). d_occ : (total bricks,) uint8,
-        the volumes' occupancy (Compositor.occupancy); host_occ() : the same on the host,
-        asked for only by the shading pass (without it the sweep is enqueued before the
-        host's copy has arrived).
+        camera position (the view direction of each voxel). d_occ, occ : (total bricks,)
+        uint8 on the device and the host, the volumes' occupancy (Compositor.occupancy).
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
         compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
         directional light's rays (RenderSettings)."""
@@ -301,8 +299,6 @@ class LightSweep:
         if not vols:
             self._zero_layout = None
             return
-        # only the shading pass needs the host's copy: a sweep alone is enqueued at once
-        occ = host_occ() if shade or not len(packed.lights) else None
         # Every record a sweep does not shade is one of an empty brick (density 0), and one
         # whose brick is still empty needs no clearing if the buffer and the grids' layout
         # are the same as last frame's (a still cloud, or a camera moving around one,
@@ -343,7 +339,7 @@ class LightSweep:
             sparse[vi] = (full, int(flags.sum()))
             if empty is not None:
                 self.k_clear(q, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
-                       empty, scratch)
+                             empty, scratch)
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
             d_g = gpu.empty(4 * gm.size)
@@ -366,7 +362,7 @@ class LightSweep:
                         d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
                         if rho_yx != vi:
                             self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
-                                   np.int32(packed.offsets[vi]), d_r)
+                                             np.int32(packed.offsets[vi]), d_r)
                             rho_yx = vi
                     else:
                         d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_t
@@ -385,36 +381,36 @@ class LightSweep:
                         e = np.eye(4, dtype=np.float32)
                         # the plane before the first slice is the box face, all from the global buffer
                         self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
-                               np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
+                                      np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
                         if not use_global:  # borders stay at depth 0: fill the other plane once too
                             self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
-                                   np.float32(0), np.int32(1), lpos, *gargs)
+                                          np.float32(0), np.int32(1), lpos, *gargs)
                         for j, k in enumerate(ks):
                             strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
                             ea = e[axis].copy()
                             ea[3] = k
                             k_slice(q, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
-                                   np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
+                                    np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
                             if use_global:
                                 self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
-                                       np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
-                                       lpos, *gargs)
+                                              np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
+                                              lpos, *gargs)
                             pt, pe, ct, ce = ct, ce, pt, pe
                     if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
                         self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
                 if use_global and m.occludes:
                     w, h, faces = (int(x) for x in gm.res[:3])
                     self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
-                           d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
+                                     d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
                 if not shade:
                     continue
                 k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
                 if vi not in sparse:
                     k_shade(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                           d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
+                            d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
                 elif sparse[vi][1]:
                     k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                           sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
+                            sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
         if shade:
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them

@@ -314,7 +314,7 @@ def test_kernels_without_argument_types_render_the_same(renderer, monkeypatch):
 
     def unavailable(k, i):
         asked.append(k.function_name)
-        raise KeyError("no argument info")
+        raise AttributeError("no argument info")
     monkeypatch.setattr(context, "_arg_dtype", unavailable)
     untyped = Renderer()
     scene = Scene(CAM, [cloud(), glow()], [SUN, LAMP], background=[0.05, 0.1, 0.2])
