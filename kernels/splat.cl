@@ -3,10 +3,11 @@
 // gives each brick its list's start, and a fill writes the particle into each list
 // (splat_count, splat_scan, splat_fill; atomics, so a list's order varies from run to
 // run). Then one work-item owns one brick of BRICK_Y x BRICK_Z rows of ROW voxels along
-// x, sorts its list, accumulates the rows in private float16s while looping over the
-// list, and writes each voxel once. PoCL runs loops scalar per
-// work-item, so each row is explicit SIMD. For each particle only the rows inside its
-// support are visited (y span from the z offset), so no work is spent on missed rows.
+// x, sorts its list, accumulates the rows in private memory while looping over the list,
+// and writes each voxel once. PoCL runs loops scalar per work-item, so each row is
+// explicit SIMD: a particle updates the one or two 8-voxel windows of a row its support
+// reaches along x, in the rows of its support's y-z box (the rows outside its disc add
+// zeros: cheaper than a square root per z).
 // BRICK_Y, BRICK_Z : -D from splat.py (they size the private arrays).
 #include "common.h"
 // float16 on AVX2 hosts: clang warns that the vector ABI differs from AVX-512; harmless
@@ -112,13 +113,13 @@ __kernel void splat_metaballs(__global float *density, int offset,
     int b = (bz * nbricks.y + by) * nbricks.x + bx;
     int x0 = bx * ROW, y0 = by * BRICK_Y, z0 = bz * BRICK_Z;
     int y1 = min(y0 + BRICK_Y, dims.y) - 1, z1 = min(z0 + BRICK_Z, dims.z) - 1;
-    float16 xs = LANES + (float)x0;
     float3 du = (float3)(noise_x.x, noise_y.x, noise_z.x);
-    float16 acc[ROWS], g[ROWS];
+    // rows of ROW floats (most particles span a few voxels along x: one window of 8)
+    float acc[ROWS * ROW], g[ROWS * ROW];
     bool ready[ROWS];  // noise factor of the row computed (lazily: only rows some particle reaches)
     for (int r = 0; r < ROWS; ++r) {
-        acc[r] = 0.0f;
-        g[r] = 1.0f;
+        vstore16(0.0f, r, acc);
+        vstore16(1.0f, r, g);
         ready[r] = amplitude == 0.0f;
     }
     int begin = brick_start[b], end = brick_start[b + 1];
@@ -130,20 +131,26 @@ __kernel void splat_metaballs(__global float *density, int offset,
             brick_items[m] = brick_items[m - 1];
         brick_items[m] = item;
     }
+    // the next particle's record is loaded a particle ahead: it is usually a cache miss
+    float8 next = begin < end ? records[brick_items[begin]] : 0.0f;
     for (int k = begin; k < end; ++k) {
-        float8 p = records[brick_items[k]];
+        float8 p = next;
+        if (k + 1 < end)
+            next = records[brick_items[k + 1]];
         int za = max(z0, (int)ceil(p.s2 - p.s6 / voxel.z));
         int zc = min(z1, (int)floor(p.s2 + p.s6 / voxel.z));
-        float16 dx = (xs - p.s0) * voxel.x;
-        float16 dx2 = dx * dx;
+        // windows [o, o + 8) and, for a particle wider than that, [o + 8, o + 16)
+        int xa = (int)ceil(p.s0 - p.s6 / voxel.x) - x0, xc = (int)floor(p.s0 + p.s6 / voxel.x) - x0;
+        int o = clamp(xa, 0, ROW - 8), windows = xc - o < 8 ? 1 : 2;
+        if (windows == 2)
+            o = 0;
+        float8 xs = LANES.lo + (float)(x0 + o);
+        float8 dx = (xs - p.s0) * voxel.x, dxb = (xs + 8.0f - p.s0) * voxel.x;
+        float8 dx2 = dx * dx, dx2b = dxb * dxb;
+        int ya = max(y0, (int)ceil(p.s1 - p.s6 / voxel.y));
+        int yc = min(y1, (int)floor(p.s1 + p.s6 / voxel.y));
         for (int z = za; z <= zc; ++z) {
             float dz = ((float)z - p.s2) * voxel.z;
-            float rem = p.s3 - dz * dz;  // support^2 left for y
-            if (rem <= 0.0f)
-                continue;
-            float ry = sqrt(rem) / voxel.y;
-            int ya = max(y0, (int)ceil(p.s1 - ry));
-            int yc = min(y1, (int)floor(p.s1 + ry));
             for (int y = ya; y <= yc; ++y) {
                 float dy = ((float)y - p.s1) * voxel.y;
                 int r = (z - z0) * BRICK_Y + (y - y0);
@@ -151,17 +158,23 @@ __kernel void splat_metaballs(__global float *density, int offset,
                     float3 i0 = (float3)(x0, y, z);
                     float3 u0 = (float3)(dot(noise_x.xyz, i0) + noise_x.w, dot(noise_y.xyz, i0) + noise_y.w,
                                          dot(noise_z.xyz, i0) + noise_z.w);
-                    g[r] = row_noise_factor(tile, tile_shift, u0, du, amplitude);
+                    vstore16(row_noise_factor(tile, tile_shift, u0, du, amplitude), r, g);
                     ready[r] = true;
                 }
-                float16 t = fmax(1.0f - (dx2 + (dy * dy + dz * dz)) * p.s4 * g[r], 0.0f);
-                acc[r] += p.s5 * (t * t * t);
+                float e = dy * dy + dz * dz;
+                float *ar = acc + r * ROW + o, *gr = g + r * ROW + o;
+                float8 t = fmax(1.0f - (dx2 + e) * p.s4 * vload8(0, gr), 0.0f);
+                vstore8(vload8(0, ar) + p.s5 * (t * t * t), 0, ar);
+                if (windows == 2) {
+                    t = fmax(1.0f - (dx2b + e) * p.s4 * vload8(1, gr), 0.0f);
+                    vstore8(vload8(1, ar) + p.s5 * (t * t * t), 1, ar);
+                }
             }
         }
     }
     for (int z = z0; z <= z1; ++z)
         for (int y = y0; y <= y1; ++y) {
-            float16 a = acc[(z - z0) * BRICK_Y + (y - y0)];
+            float16 a = vload16((z - z0) * BRICK_Y + (y - y0), acc);
             __global float *dst = density + offset + ((size_t)z * dims.y + y) * dims.x + x0;
             if (x0 + ROW <= dims.x) {
                 // the grid is larger than the caches and read only by later passes
