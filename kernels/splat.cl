@@ -43,16 +43,14 @@ inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0
     return 1.0f / (s * s);
 }
 
-// Particle i's brick box: boxes[8 i ..] = (first brick x, y, z, 0, bricks spanned x, y, z,
-// 0); nb = bricks along x, y, z. Calls visit(brick index) for each brick of the box.
-#define FOR_BRICKS(boxes, i, nb, visit)                                                      \
-    {                                                                                       \
-        __global const int *bx = boxes + 8 * (i);                                            \
-        for (int z = bx[2]; z < bx[2] + bx[6]; ++z)                                          \
-            for (int y = bx[1]; y < bx[1] + bx[5]; ++y)                                      \
-                for (int x = bx[0]; x < bx[0] + bx[4]; ++x)                                  \
-                    visit((z * nb.y + y) * nb.x + x);                                        \
-    }
+// A particle's brick box, box = (first brick x, y, z, 0, bricks spanned x, y, z, 0) (int8,
+// held privately: a box read from global memory would be read again after every store);
+// nb = bricks along x, y, z. Calls visit(brick index) for each brick of the box.
+#define FOR_BRICKS(box, nb, visit)                                                           \
+    for (int z = box.s2; z < box.s2 + box.s6; ++z)                                           \
+        for (int y = box.s1; y < box.s1 + box.s5; ++y)                                       \
+            for (int x = box.s0; x < box.s0 + box.s4; ++x)                                   \
+                visit((z * nb.y + y) * nb.x + x);
 
 // Particle i (particles[5 i ..] = world x, y, z, radius, weight): its record for
 // splat_metaballs (records[8 i ..] = centre in voxel index x, y, z; support^2, 1/r^2,
@@ -75,9 +73,10 @@ __kernel void splat_count(__global const float *particles, int n, float4 w2i_x, 
     int3 size = (int3)(ROW, BRICK_Y, BRICK_Z);
     int3 b0 = lo / size, ext = any(hi < lo) ? (int3)(0) : hi / size - b0 + 1;
     vstore8((float8)(c, sup * sup, 1.0f / (r * r), p[4], sup, 0.0f), i, records);
-    vstore8((int8)(b0, 0, ext, 0), i, boxes);
+    int8 box = (int8)(b0, 0, ext, 0);
+    vstore8(box, i, boxes);
 #define COUNT(b) atomic_inc(count + (b))
-    FOR_BRICKS(boxes, i, nb, COUNT)
+    FOR_BRICKS(box, nb, COUNT)
 }
 
 // start[b] = the sum of count before b (start[bricks] = all pairs), fill = start: one
@@ -95,8 +94,9 @@ __kernel void splat_scan(__global const int *count, int bricks, __global int *st
 __kernel void splat_fill(__global const int *boxes, int n, __global int *fill, __global int *items, int4 nb) {
     int i = get_global_id(0);
     if (i >= n) return;
+    int8 box = vload8(i, boxes);
 #define FILL(b) items[atomic_inc(fill + (b))] = i
-    FOR_BRICKS(boxes, i, nb, FILL)
+    FOR_BRICKS(box, nb, FILL)
 }
 
 // density: output, nx*ny*nz floats (x fastest) from float index `offset` on.
