@@ -20,6 +20,7 @@ and after it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import tempfile
@@ -31,6 +32,7 @@ import numpy as np
 from skyfire.render.metrics import relative_rms as rrms
 
 SIZES = ((500, 424), (1600, 1200))
+CUMULUS = Path(__file__).resolve().parent.parent / "configs" / "cumulus.toml"
 TARGETS = {"large_frame_s": 0.5, "large_over_small": 1.5, "speedup": 100.0, "rrms": 0.02}  # SIZES[1], SIZES[1] / SIZES[0]
 
 
@@ -81,6 +83,11 @@ def timed_frames(renderer, scenes, settings, runs: int, export_dir: Path | None 
     return [({k: float(np.median([r[k] for r in rs])) for k in rs[0]}, f) for rs, f in zip(rows, last)]
 
 
+def matched_raytrace(zbuffer):
+    """The raytrace settings at the sampling of ``zbuffer``'s (its step, shadow rays alike)."""
+    return dataclasses.replace(zbuffer, method="raytrace", shadow_step=zbuffer.step)
+
+
 def raytrace_frame(renderer, scene, settings, runs: int) -> float:
     """Seconds of a whole raytrace frame (upload and kernel), median of `runs`."""
     return float(np.median([sum(renderer.render(scene, settings).timings[k] for k in ("upload", "raytrace"))
@@ -116,7 +123,7 @@ def measure(renderer, scene, zbuffer, args) -> dict:
     ref_px = lattice(w, h, args.reference_rays)
     converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
     ref = renderer.render(scene, converged, pixels=ref_px).rgba  # (also builds the raytrace kernel)
-    matched = RenderSettings(method="raytrace", step=default.step, shadow_step=default.step)
+    matched = matched_raytrace(default)
     spaced = RenderSettings(shadow_spacing=2)
     t_rt, (t_around, t_spaced), (speedup, speedup_spaced) = paired_speedup(renderer, scene, matched,
                                                                            [default, spaced], args.raytrace_runs)
@@ -146,11 +153,10 @@ def run_core(args) -> dict:
 
 
 def run_cloud(args) -> dict:
-    """The paper's cloud row: 75,290 metaball particles (configs/cumulus.toml)."""
+    """The paper's cloud row: 75,290 metaball particles (configs/cumulus.toml, or --config)."""
     from skyfire.pipelines.config import load_config
-    config_path = Path(__file__).resolve().parent.parent / "configs" / "cumulus.toml"
     t0 = time.perf_counter()
-    base, _ = load_config(config_path).scene(1)   # places the particles, builds the noise tile
+    base, _ = load_config(args.config).scene(1)   # places the particles, builds the noise tile
     generation = time.perf_counter() - t0
 
     def make(w, h):
@@ -168,7 +174,8 @@ def run_cloud(args) -> dict:
 
 def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
     from skyfire.render import Renderer
-    renderer = Renderer(args.device)
+    # every frame builds its textures, as in an animation where the volumes change
+    renderer = Renderer(args.device, keep_textures=False)
     print(f"device: {renderer.description}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -179,6 +186,17 @@ def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
         zbuffer = timed_frames(renderer, scenes, RenderSettings(), args.runs, Path(tmp))
     for (w, h), scene, zb in zip(SIZES, scenes, zbuffer):
         report["sizes"][f"{w}x{h}"] = measure(renderer, scene, zb, args)
+    if any(v.density.key() is not None for v in scenes[0].volumes if not isinstance(v.density, np.ndarray)):
+        # a still volume under a moving camera or light: its texture is built once
+        renderer.keep_textures = True
+        matched = matched_raytrace(RenderSettings())
+        for (w, h), scene, (t, _) in zip(SIZES, scenes, timed_frames(renderer, scenes, RenderSettings(), args.runs)):
+            t_rt = raytrace_frame(renderer, scene, matched, args.raytrace_runs)  # its texture kept too
+            report["sizes"][f"{w}x{h}"]["textures_kept"] = {"zbuffer": t, "raytrace_frame_s": t_rt}
+            print(f"{w}x{h} with the textures kept (a still {name} under a moving camera or light): zbuffer "
+                  f"{t['total'] * 1e3:.0f} ms a frame (upload {t['upload'] * 1e3:.0f} ms), raytrace "
+                  f"{t_rt:.2f} s, {t_rt / t['total']:.0f}x")
+        renderer.keep_textures = False
     report["chart"] = chart(renderer, scenes[1], args, out / f"{name}_speed_accuracy.png")
     small, large = (f"{w}x{h}" for w, h in SIZES)
     sd, hd = report["sizes"][small], report["sizes"][large]
@@ -290,6 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference-rays", type=int, default=400, help="pixels of the converged reference")
     p.add_argument("--converged-step", type=float, default=0.5, help="steps of the converged raytrace")
     p.add_argument("--out", default="bench-out", help="folder for the chart and the JSON report")
+    p.add_argument("--config", default=str(CUMULUS), help="the scene of 'bench cloud' (its first frame)")
     args = p.parse_args(argv)
     BENCHES[args.name](args)
     return 0

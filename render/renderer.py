@@ -24,10 +24,19 @@ class Renderer:
     """Build once (context, programs, kernels), then ``render(scene, settings)`` per frame.
 
     device : see :func:`skyfire.render.context.choose_device` (None: PYOPENCL_CTX or the
-    default CPU device)."""
+    default CPU device).
+    keep_textures : keep on the device the grids that density providers built for the
+    previous frame and build them again only when their key or box changed (a still cloud
+    under a moving camera or light costs its splat once); the Frame's metadata
+    "textures_kept" counts the grids kept. False builds every frame (what an animated cloud
+    costs, as the benchmark measures)."""
 
-    def __init__(self, device: str | None = None):
+    def __init__(self, device: str | None = None, keep_textures: bool = True):
         self.gpu = GPU(device)
+        self.keep_textures = keep_textures
+        # what the kept density buffer holds from the last upload: (buffer, {float offset:
+        # (floats, provider key and box)}) for the grids that density providers built there
+        self._held = (None, {})
         self.sweep = LightSweep(self.gpu)
         self.compositor = Compositor(self.gpu)
         self.raytracer = RayTracer(self.gpu)
@@ -43,27 +52,41 @@ class Renderer:
 
     def upload(self, packed: PackedScene, meanwhile=None):
         """Volume records, the concatenated density grids and their occupancy on the device,
-        and the occupancy on the host: (d_records, d_rho, d_occ, occ). Density providers
-        (e.g. metaball particles) build their grid on the device. meanwhile: a function run
-        on the host while the device does that (its result is not returned here)."""
+        the occupancy on the host, and how many grids were kept from the previous upload:
+        (d_records, d_rho, d_occ, occ, kept). Density providers (e.g. metaball particles)
+        build their grid on the device, unless ``keep_textures`` and the same provider key
+        and box built it at the same place last time. meanwhile: a function run on the host
+        while the device does that (its result is not returned here)."""
         import pyopencl as cl
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
         vols = packed.scene.volumes
+        kept = 0
         if gpu.host_memory and len(vols) == 1 and isinstance(vols[0].density, np.ndarray):
             d_rho = gpu.wrap(vols[0].density)  # read where it is: a 256^3 copy costs 7 ms
         else:
             d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
-            for v, off in zip(vols, packed.offsets[:-1]):
+            buffer, held = self._held
+            holds = {}
+            for v, off, end in zip(vols, packed.offsets[:-1], packed.offsets[1:]):
+                off, size = int(off), int(end - off)
                 if isinstance(v.density, np.ndarray):
-                    cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * int(off))
-                else:
-                    v.density.upload(gpu, v.world_to_index(), out=d_rho, offset=int(off))
+                    cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * off)
+                    continue
+                w2i = v.world_to_index()
+                key = v.density.key() if self.keep_textures else None
+                if key is not None:
+                    holds[off] = (size, (key, w2i.tobytes()))
+                    if buffer is d_rho and held.get(off) == holds[off]:
+                        kept += 1
+                        continue
+                v.density.upload(gpu, w2i, out=d_rho, offset=off)
+            self._held = (d_rho, holds)
         d_occ = self.compositor.occupancy(packed, d_records, d_rho)
         if meanwhile is not None:
             meanwhile()
         occ = gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8)
-        return d_records, d_rho, d_occ, occ
+        return d_records, d_rho, d_occ, occ, kept
 
     def render(self, scene: Scene, settings: RenderSettings | None = None,
                pixels: np.ndarray | None = None) -> Frame:
@@ -81,12 +104,13 @@ class Renderer:
         buffers = self.upload(packed, lambda: plan.update(method.plan(packed, settings)))
         self.gpu.queue.finish()
         timings["upload"] = time.perf_counter() - t
+        *buffers, kept = buffers
         rgba, info = method.run(packed, settings, buffers, plan, pixels, timings)
         cam = scene.camera
         meta = {"method": settings.method, "settings": settings.as_dict(), "device": self.description,
                 "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),
                            "up": cam.up.tolist(), "fov_y": cam.fov_y, "width": cam.width,
-                           "height": cam.height}, **info}
+                           "height": cam.height}, "textures_kept": kept, **info}
         timings["total"] = sum(timings.values())
         return Frame(rgba, timings, meta)
 

@@ -129,10 +129,17 @@ class DensityProvider:
     upload(gpu, world_to_index, out, offset) -> cl.Buffer: the device build, nz*ny*nx float32
         (x fastest) written into `out` from float index `offset` on (the scene's
         concatenated grids), or into a new buffer when `out` is None.
+    key() -> hashable or None: equal for two providers exactly when they build the same grid
+        (given the same world_to_index), so that a renderer keeps the grid it built for the
+        previous frame while nothing changed (a still cloud under a moving camera or sun);
+        None, the default, builds every frame.
     world_to_index : (3, 4) float64 affine of the volume (see Volume.world_to_index).
     """
 
     shape: tuple[int, int, int]
+
+    def key(self):
+        return None
 
     def to_array(self, world_to_index: np.ndarray) -> np.ndarray:
         raise NotImplementedError

@@ -81,6 +81,11 @@ class MetaballGrid(DensityProvider):
             raise ValueError(f"noise amplitude must be in [0, 1), got {amplitude}")
         self.amplitude = float(amplitude)
 
+    def key(self) -> tuple:
+        """Every input of the grid, by value (a copy: arrays changed in place make a new key)."""
+        return (self.shape, self.particles.tobytes(), self.tile.tobytes(), self.noise_to_tile.tobytes(),
+                self.amplitude)
+
     @property
     def support(self) -> np.ndarray:
         """(N,) float64: the largest radius a particle's density reaches, r * (1 + a)."""

@@ -34,3 +34,35 @@ def test_core_bench_reports_every_number(tmp_path, monkeypatch, capsys):
         assert "matplotlib not installed" in printed
     else:
         assert (out / "core_speed_accuracy.png").stat().st_size > 10_000
+
+
+def test_cloud_bench_times_built_and_kept_textures(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(bench, "SIZES", ((50, 42), (160, 120)))
+    config = tmp_path / "cloud.toml"
+    config.write_text("""
+[camera]
+position = [0.0, 0.5, -4.0]
+look_at = [0.0, 0.5, 0.0]
+[[lights]]
+type = "directional"
+direction = [0.3, -1.0, 0.4]
+irradiance = [3.0, 3.0, 3.0]
+[[volumes]]
+type = "cloud"
+count = 300
+seed = 2
+bbox_min = [-1.0, 0.0, -1.0]
+bbox_max = [1.0, 1.0, 1.0]
+resolution = 32
+sigma_t = 4.0
+""")
+    out = tmp_path / "bench"
+    assert bench.main(["cloud", "--config", str(config), "--runs", "1", "--raytrace-runs", "1",
+                       "--reference-rays", "40", "--out", str(out)]) == 0
+    report = json.loads((out / "cloud.json").read_text())
+    assert report["generation_s"] > 0
+    for row in report["sizes"].values():
+        assert row["zbuffer"]["upload"] > 0 and row["speedup"] > 0
+        kept = row["textures_kept"]
+        assert set(kept["zbuffer"]) == {"upload", "sweep", "composite", "total"} and kept["raytrace_frame_s"] > 0
+    assert "with the textures kept" in capsys.readouterr().out

@@ -55,3 +55,33 @@ def test_identity_attenuation_is_the_physical_result(renderer):
                            RenderSettings(pixels_per_voxel=0)).rgba
     np.testing.assert_allclose(soft[..., 3], plain[..., 3], rtol=KERNEL_VS_REFERENCE_RTOL, atol=1e-6)
     assert soft[..., :3].sum() > 1.2 * plain[..., :3].sum()
+
+
+def test_a_still_cloud_keeps_its_texture_and_a_changed_one_is_built_again(renderer):
+    import dataclasses
+    scene = tiny_cloud_scene()
+    provider = scene.volumes[0].density
+    first = renderer.render(scene)
+    again = renderer.render(scene)
+    assert again.metadata["textures_kept"] == 1
+    np.testing.assert_array_equal(again.rgba, first.rgba)
+    # particles changed in place make a new key: the grid is built again (a kept one would
+    # leave the image as it was)
+    provider.particles[:, 0] += 0.1
+    moved = renderer.render(scene)
+    assert moved.metadata["textures_kept"] == 0
+    assert np.abs(moved.rgba - first.rgba).max() > 0.05
+    # the box moved, the particles not: built again; and back in the first box, again
+    vol = scene.volumes[0]
+    shifted = dataclasses.replace(scene, volumes=[dataclasses.replace(vol, bbox_min=vol.bbox_min + 0.05,
+                                                                       bbox_max=vol.bbox_max + 0.05)])
+    assert renderer.render(shifted).metadata["textures_kept"] == 0
+    back = renderer.render(scene)
+    assert back.metadata["textures_kept"] == 0
+    np.testing.assert_array_equal(back.rgba, moved.rgba)
+    renderer.keep_textures = False
+    try:
+        frames = [renderer.render(scene) for _ in range(2)]
+    finally:
+        renderer.keep_textures = True
+    assert [f.metadata["textures_kept"] for f in frames] == [0, 0]
