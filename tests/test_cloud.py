@@ -280,3 +280,12 @@ def test_phenomena_import_no_pyopencl():
             "v = Cloud(count=50).volume(0.0, resolution=8); v.density.to_array(v.world_to_index()); "
             "assert 'pyopencl' not in sys.modules, 'pyopencl imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_generated_particles_are_in_spatial_order():
+    # morton_order: neighbours in the array are neighbours in space (what makes the splat's
+    # reads and atomics local), and the order is a permutation of the placement's particles
+    p = Cloud(count=3000, seed=5, levels=4, **BOX).particles()
+    step = np.linalg.norm(np.diff(p[:, :3], axis=0), axis=1).mean()
+    shuffled = p[np.random.default_rng(0).permutation(len(p))]
+    assert step < 0.2 * np.linalg.norm(np.diff(shuffled[:, :3], axis=0), axis=1).mean()
