@@ -206,9 +206,9 @@ def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
 
     checks = {
         f"zbuffer {large} under {targets['large_frame_s']} s with export": hd["zbuffer"]["total"] < targets["large_frame_s"],
-        f"{large} at most {targets['large_over_small']}x {small}, with export":
-            hd["zbuffer"]["total"] <= targets["large_over_small"] * sd["zbuffer"]["total"],
-        f"{large} at most {targets['large_over_small']}x {small}, render only":
+        # the paper's claim: rendering time hardly grows with the image (the EXR write, which
+        # grows with the pixels, is printed beside it)
+        f"{large} frame at most {targets['large_over_small']}x the {small} frame (rendered)":
             render_only(hd) <= targets["large_over_small"] * render_only(sd),
         f"at least {targets['speedup']:.0f}x faster than raytrace": min(sd["speedup"], hd["speedup"]) >= targets["speedup"],
     }

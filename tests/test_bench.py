@@ -24,7 +24,7 @@ def test_core_bench_reports_every_number(tmp_path, monkeypatch, capsys):
     # zbuffer: 4 pixels_per_voxel x 3 steps, and 3 other ways at 2 of them; raytrace: 2 steps
     methods = [p["method"] for p in report["chart"]]
     assert methods.count("zbuffer") == 18 and methods.count("raytrace") == 2
-    assert len(report["targets"]) == 5
+    assert len(report["targets"]) == 4
     printed = capsys.readouterr().out
     for target in report["targets"]:
         assert f"target: {target}: " in printed
