@@ -172,10 +172,39 @@ def run_cloud(args) -> dict:
     return run(args, "cloud", make, extra, {k: v for k, v in {**TARGETS, "large_frame_s": 1.5}.items() if k != "rrms"})
 
 
+def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
+    """A still volume (its texture built once, Renderer keep_unchanged) in frames that
+    alternate between two suns (the sweep runs every frame) or between two camera positions
+    (only the compositing runs), against raytrace frames that keep the texture too; into
+    rows[size]["kept"] and printed."""
+    from skyfire.render import RenderSettings
+    renderer.keep_unchanged = True
+    settings = RenderSettings()
+    for scene in scenes:
+        w, h = scene.camera.width, scene.camera.height
+        sun = [dataclasses.replace(l, direction=l.direction + [0.1, 0.0, 0.0]) if hasattr(l, "direction") else l
+               for l in scene.lights]
+        cam = scene.camera
+        others = {"sun_moving": dataclasses.replace(scene, lights=sun),
+                  "camera_moving": dataclasses.replace(scene, camera=dataclasses.replace(
+                      cam, position=cam.position + 0.02 * np.linalg.norm(cam.position - cam.look_at)))}
+        row = rows[f"{w}x{h}"]["kept"] = {"raytrace_frame_s": raytrace_frame(renderer, scene, matched_raytrace(settings),
+                                                                              args.raytrace_runs)}
+        for way, other in others.items():
+            # the two scenes take turns, so every frame's sun or camera differs from the last's
+            (t, f), _ = timed_frames(renderer, [scene, other], settings, args.runs)
+            row[way] = t
+            print(f"{w}x{h}, a still {name}, the {way.replace('_', ' ')}: zbuffer {t['total'] * 1e3:.0f} ms a frame "
+                  f"(upload {t['upload'] * 1e3:.0f} ms, sweep {t['sweep'] * 1e3:.0f} ms; textures kept "
+                  f"{f.metadata['textures_kept']}, shadows kept {f.metadata['shadows_kept']}), "
+                  f"{row['raytrace_frame_s'] / t['total']:.0f}x the raytrace frame ({row['raytrace_frame_s']:.2f} s)")
+    renderer.keep_unchanged = False
+
+
 def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
     from skyfire.render import Renderer
-    # every frame builds its textures, as in an animation where the volumes change
-    renderer = Renderer(args.device, keep_textures=False)
+    # every frame computes everything, as in an animation where the volumes change
+    renderer = Renderer(args.device, keep_unchanged=False)
     print(f"device: {renderer.description}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -187,16 +216,7 @@ def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
     for (w, h), scene, zb in zip(SIZES, scenes, zbuffer):
         report["sizes"][f"{w}x{h}"] = measure(renderer, scene, zb, args)
     if any(v.density.key() is not None for v in scenes[0].volumes if not isinstance(v.density, np.ndarray)):
-        # a still volume under a moving camera or light: its texture is built once
-        renderer.keep_textures = True
-        matched = matched_raytrace(RenderSettings())
-        for (w, h), scene, (t, _) in zip(SIZES, scenes, timed_frames(renderer, scenes, RenderSettings(), args.runs)):
-            t_rt = raytrace_frame(renderer, scene, matched, args.raytrace_runs)  # its texture kept too
-            report["sizes"][f"{w}x{h}"]["textures_kept"] = {"zbuffer": t, "raytrace_frame_s": t_rt}
-            print(f"{w}x{h} with the textures kept (a still {name} under a moving camera or light): zbuffer "
-                  f"{t['total'] * 1e3:.0f} ms a frame (upload {t['upload'] * 1e3:.0f} ms), raytrace "
-                  f"{t_rt:.2f} s, {t_rt / t['total']:.0f}x")
-        renderer.keep_textures = False
+        kept_frames(renderer, scenes, args, report["sizes"], name)
     report["chart"] = chart(renderer, scenes[1], args, out / f"{name}_speed_accuracy.png")
     small, large = (f"{w}x{h}" for w, h in SIZES)
     sd, hd = report["sizes"][small], report["sizes"][large]

@@ -20,23 +20,42 @@ class Method(NamedTuple):
     run: Callable
 
 
+class Uploaded(NamedTuple):
+    """A scene on the device (Renderer.upload): its volume records, concatenated density
+    grids and occupancy (also on the host, occ), how many grids were kept from the previous
+    upload, and rho_state: an object that is the same exactly while the grids' contents
+    have not changed since an earlier upload."""
+    d_records: object
+    d_rho: object
+    d_occ: object
+    occ: np.ndarray
+    kept: int
+    rho_state: object
+
+
 class Renderer:
     """Build once (context, programs, kernels), then ``render(scene, settings)`` per frame.
 
     device : see :func:`skyfire.render.context.choose_device` (None: PYOPENCL_CTX or the
     default CPU device).
-    keep_textures : keep on the device the grids that density providers built for the
-    previous frame and build them again only when their key or box changed (a still cloud
-    under a moving camera or light costs its splat once); the Frame's metadata
-    "textures_kept" counts the grids kept. False builds every frame (what an animated cloud
-    costs, as the benchmark measures)."""
+    keep_unchanged : keep on the device what the previous frame computed from inputs that
+    have not changed, and compute only the rest: the grids density providers built (while
+    their key and box are the same), the volumes' occupancy, and the light sweep's result
+    (while the grids, volumes, lights and sweep settings are the same, and for shading per
+    voxel the camera position too). A still cloud under a moving sun costs its splat once;
+    with the sun still too, a camera move costs only the compositing. The Frame's metadata
+    says what was kept ("textures_kept": grids, "shadows_kept": the sweep). False computes
+    everything every frame (what an animated cloud costs, as the benchmark measures)."""
 
-    def __init__(self, device: str | None = None, keep_textures: bool = True):
+    def __init__(self, device: str | None = None, keep_unchanged: bool = True):
         self.gpu = GPU(device)
-        self.keep_textures = keep_textures
+        self.keep_unchanged = keep_unchanged
         # what the kept density buffer holds from the last upload: (buffer, {float offset:
         # (floats, provider key and box)}) for the grids that density providers built there
         self._held = (None, {})
+        # a new object whenever the density grids' contents may have changed
+        self._rho_state = object()
+        self._occupancy = (None, None, None)  # (rho state and records, d_occ, occ) of the last upload
         self.sweep = LightSweep(self.gpu)
         self.compositor = Compositor(self.gpu)
         self.raytracer = RayTracer(self.gpu)
@@ -50,12 +69,11 @@ class Renderer:
     def description(self) -> str:
         return self.gpu.description
 
-    def upload(self, packed: PackedScene, meanwhile=None):
-        """Volume records, the concatenated density grids and their occupancy on the device,
-        the occupancy on the host, and how many grids were kept from the previous upload:
-        (d_records, d_rho, d_occ, occ, kept). Density providers (e.g. metaball particles)
-        build their grid on the device, unless ``keep_textures`` and the same provider key
-        and box built it at the same place last time. meanwhile: a function run on the host
+    def upload(self, packed: PackedScene, meanwhile=None) -> "Uploaded":
+        """The scene on the device (:class:`Uploaded`). Density providers (e.g. metaball
+        particles) build their grid on the device, unless ``keep_unchanged`` and the same
+        provider key and box built it at the same place last time; the occupancy is kept
+        while the grids and the volume records are. meanwhile: a function run on the host
         while the device does that (its result is not returned here)."""
         import pyopencl as cl
         gpu = self.gpu
@@ -74,7 +92,7 @@ class Renderer:
                     cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * off)
                     continue
                 w2i = v.world_to_index()
-                key = v.density.key() if self.keep_textures else None
+                key = v.density.key() if self.keep_unchanged else None
                 if key is not None:
                     holds[off] = (size, (key, w2i.tobytes()))
                     if buffer is d_rho and held.get(off) == holds[off]:
@@ -82,11 +100,20 @@ class Renderer:
                         continue
                 v.density.upload(gpu, w2i, out=d_rho, offset=off)
             self._held = (d_rho, holds)
-        d_occ = self.compositor.occupancy(packed, d_records, d_rho)
-        if meanwhile is not None:
-            meanwhile()
-        occ = gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8)
-        return d_records, d_rho, d_occ, occ, kept
+        if kept < len(vols) or not self.keep_unchanged:
+            self._rho_state = object()
+        occ_state = (self._rho_state, d_rho, packed.records.tobytes())
+        if self._occupancy[0] == occ_state:
+            d_occ, occ = self._occupancy[1:]
+            if meanwhile is not None:
+                meanwhile()
+        else:
+            d_occ = self.compositor.occupancy(packed, d_records, d_rho)
+            if meanwhile is not None:
+                meanwhile()
+            occ = gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8)
+            self._occupancy = (occ_state, d_occ, occ)
+        return Uploaded(d_records, d_rho, d_occ, occ, kept, self._rho_state)
 
     def render(self, scene: Scene, settings: RenderSettings | None = None,
                pixels: np.ndarray | None = None) -> Frame:
@@ -101,16 +128,15 @@ class Renderer:
         packed = pack_scene(scene)
         method = self.methods[settings.method]
         plan = {}  # the method's host-side planning, done while the device builds the textures
-        buffers = self.upload(packed, lambda: plan.update(method.plan(packed, settings)))
+        up = self.upload(packed, lambda: plan.update(method.plan(packed, settings)))
         self.gpu.queue.finish()
         timings["upload"] = time.perf_counter() - t
-        *buffers, kept = buffers
-        rgba, info = method.run(packed, settings, buffers, plan, pixels, timings)
+        rgba, info = method.run(packed, settings, up, plan, pixels, timings)
         cam = scene.camera
         meta = {"method": settings.method, "settings": settings.as_dict(), "device": self.description,
                 "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),
                            "up": cam.up.tolist(), "fov_y": cam.fov_y, "width": cam.width,
-                           "height": cam.height}, "textures_kept": kept, **info}
+                           "height": cam.height}, "textures_kept": up.kept, **info}
         timings["total"] = sum(timings.values())
         return Frame(rgba, timings, meta)
 
@@ -119,13 +145,14 @@ class Renderer:
         self.sweep.prepare(packed, settings.shadow_spacing)
         return {"slices": plan, "ray_shaded": ray_shading(packed, settings, plan)}
 
-    def _zbuffer(self, packed, settings, buffers, plan, pixels, timings):
-        d_records, d_rho, d_occ, occ = buffers
+    def _zbuffer(self, packed, settings, up, plan, pixels, timings):
+        d_records, d_rho, d_occ, occ = up.d_records, up.d_rho, up.d_occ, up.occ
         slices, ray_shaded = plan["slices"], plan["ray_shaded"]
         t = time.perf_counter()
         d_shaded = self.gpu.kept("shaded", 16 * (packed.nvox + 1))  # one scratch record past the grids
-        self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ, occ,
-                       shade=not ray_shaded, shadow_spacing=settings.shadow_spacing)
+        shadows_kept = self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ, occ,
+                                      shade=not ray_shaded, shadow_spacing=settings.shadow_spacing,
+                                      state=up.rho_state if self.keep_unchanged else None)
         d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded
         # the compositor's host-side work while the device sweeps
         composite = self.compositor.prepare(packed, settings, slices, d_records, d_occ, occ, d_grid, d_rho,
@@ -135,11 +162,10 @@ class Renderer:
         t = time.perf_counter()
         rgba, info = composite()
         timings["composite"] = time.perf_counter() - t
-        return rgba, info
+        return rgba, {**info, "shadows_kept": shadows_kept}
 
-    def _raytrace(self, packed, settings, buffers, plan, pixels, timings):
-        d_records, d_rho, d_occ, _ = buffers
+    def _raytrace(self, packed, settings, up, plan, pixels, timings):
         t = time.perf_counter()
-        rgba = self.raytracer.run(packed, settings, d_records, d_occ, d_rho, pixels)
+        rgba = self.raytracer.run(packed, settings, up.d_records, up.d_occ, up.d_rho, pixels)
         timings["raytrace"] = time.perf_counter() - t
         return rgba, {}

@@ -157,6 +157,7 @@ class LightSweep:
         self._tables: list = []
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
         self._prepared, self._prepared_for = {}, None  # see prepare
+        self._result_of = None  # see run: the inputs of what the buffers hold
 
     def _buffer(self, name: str, nbytes: int, fill: float | None = None):
         return self.gpu.kept(f"sweep.{name}", nbytes, fill)
@@ -280,14 +281,30 @@ class LightSweep:
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ: np.ndarray,
-            shade: bool = True, shadow_spacing: int = 1):
+            shade: bool = True, shadow_spacing: int = 1, state=None) -> bool:
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
         camera position (the view direction of each voxel). d_occ, occ : (total bricks,)
         uint8 on the device and the host, the volumes' occupancy (Compositor.occupancy).
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
         compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
-        directional light's rays (RenderSettings)."""
+        directional light's rays (RenderSettings). state: None, or an object that is the
+        same exactly while d_rho's contents are (Renderer.upload): when it, the records,
+        lights and settings (and with shade, eye) are those of the last run, and the output
+        buffers the same, that run's result is still there and nothing is enqueued.
+        Returns True then, False when it swept."""
+        inputs = None if state is None else (
+            state, d_rho, packed.records.tobytes(), packed.lights.tobytes(), packed.ambient.tobytes(), shade,
+            shadow_spacing, eye.tobytes() if shade else None, d_shaded if shade else self.transmittance(packed))
+        if inputs is not None and inputs == self._result_of:
+            self._prepared, self._prepared_for = {}, None
+            return True
+        self._result_of = None  # until this sweep is enqueued whole
+        self._sweep(packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing)
+        self._result_of = inputs
+        return False
+
+    def _sweep(self, packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing):
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         self._tables.clear()

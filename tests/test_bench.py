@@ -63,6 +63,11 @@ sigma_t = 4.0
     assert report["generation_s"] > 0
     for row in report["sizes"].values():
         assert row["zbuffer"]["upload"] > 0 and row["speedup"] > 0
-        kept = row["textures_kept"]
-        assert set(kept["zbuffer"]) == {"upload", "sweep", "composite", "total"} and kept["raytrace_frame_s"] > 0
-    assert "with the textures kept" in capsys.readouterr().out
+        kept = row["kept"]
+        assert kept["raytrace_frame_s"] > 0
+        for way in ("sun_moving", "camera_moving"):
+            assert set(kept[way]) == {"upload", "sweep", "composite", "total"}
+    printed = capsys.readouterr().out
+    assert "sun moving" in printed and "camera moving" in printed
+    # the texture is kept in both, the shadows only under the still sun
+    assert "textures kept 1, shadows kept False" in printed and "textures kept 1, shadows kept True" in printed

@@ -79,9 +79,36 @@ def test_a_still_cloud_keeps_its_texture_and_a_changed_one_is_built_again(render
     back = renderer.render(scene)
     assert back.metadata["textures_kept"] == 0
     np.testing.assert_array_equal(back.rgba, moved.rgba)
-    renderer.keep_textures = False
+    renderer.keep_unchanged = False
     try:
         frames = [renderer.render(scene) for _ in range(2)]
     finally:
-        renderer.keep_textures = True
+        renderer.keep_unchanged = True
     assert [f.metadata["textures_kept"] for f in frames] == [0, 0]
+
+
+def test_the_sweep_is_kept_while_its_inputs_are_and_only_then(renderer):
+    import dataclasses
+    scene = tiny_cloud_scene()
+    cam, (sun,) = scene.camera, scene.lights
+    moved = dataclasses.replace(scene, camera=dataclasses.replace(cam, position=cam.position + [0.4, 0.1, 0.0]))
+    turned = dataclasses.replace(scene, lights=[dataclasses.replace(sun, direction=sun.direction + [0.3, 0, 0])])
+    voxel, spaced = RenderSettings(shading="voxel"), RenderSettings(shadow_spacing=2)
+    # (scene, settings, whether the sweep's last result still holds)
+    frames = [(scene, RenderSettings(), False), (moved, RenderSettings(), True),  # shading per ray: no eye
+              (turned, RenderSettings(), False), (turned, spaced, False), (turned, spaced, True),
+              (turned, voxel, False), (moved, voxel, False), (moved, voxel, True),
+              (scene, voxel, False),  # shading per voxel: the eye counts
+              (scene, RenderSettings(), False)]
+    renderer.render(scene, voxel)  # a different last result to start from
+    kept = [renderer.render(s, settings) for s, settings, _ in frames]
+    renderer.keep_unchanged = False
+    try:
+        fresh = [renderer.render(s, settings) for s, settings, _ in frames]
+    finally:
+        renderer.keep_unchanged = True
+    assert [f.metadata["shadows_kept"] for f in kept] == [k for _, _, k in frames]
+    assert all(f.metadata["textures_kept"] == 1 for f in kept[1:])
+    assert not any(f.metadata["shadows_kept"] for f in fresh)
+    for a, b in zip(kept, fresh):
+        np.testing.assert_array_equal(a.rgba, b.rgba)

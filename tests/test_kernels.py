@@ -278,7 +278,7 @@ def test_sparse_records_survive_frames_shaded_per_ray(renderer):
 def test_occupancy_matches_reference(renderer, vol):
     scene = Scene(CAM, [glow(), vol()], [SUN])
     packed = pack_scene(scene)
-    _, _, d_occ, _, _ = renderer.upload(packed)
+    d_occ = renderer.upload(packed).d_occ
     occ = renderer.gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8).astype(bool)
     for v, a, b in zip(scene.volumes, packed.occ_offsets[:-1], packed.occ_offsets[1:]):
         expected = ref.occupancy_reference(v)
@@ -297,7 +297,7 @@ def test_occupancy_of_single_voxels_along_rows(renderer, nx):
         d[0, 0, x] = 0.5
         vols.append(Volume(d, [-1, -1, -1], [1, 1, 1], Material(sigma_t=1.0)))
     packed = pack_scene(Scene(CAM, vols, [SUN]))
-    _, _, d_occ, _, _ = renderer.upload(packed)
+    d_occ = renderer.upload(packed).d_occ
     occ = renderer.gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8).astype(bool)
     for v, a, b in zip(vols, packed.occ_offsets[:-1], packed.occ_offsets[1:]):
         expected = ref.occupancy_reference(v)
