@@ -103,14 +103,12 @@ class Renderer:
         if kept < len(vols) or not self.keep_unchanged:
             self._rho_state = object()
         occ_state = (self._rho_state, d_rho, packed.records.tobytes())
-        if self._occupancy[0] == occ_state:
-            d_occ, occ = self._occupancy[1:]
-            if meanwhile is not None:
-                meanwhile()
-        else:
-            d_occ = self.compositor.occupancy(packed, d_records, d_rho)
-            if meanwhile is not None:
-                meanwhile()
+        if self._occupancy[0] != occ_state:
+            self._occupancy = (occ_state, self.compositor.occupancy(packed, d_records, d_rho), None)
+        if meanwhile is not None:
+            meanwhile()
+        _, d_occ, occ = self._occupancy
+        if occ is None:  # read back after the host's work: the device computes it meanwhile
             occ = gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8)
             self._occupancy = (occ_state, d_occ, occ)
         return Uploaded(d_records, d_rho, d_occ, occ, kept, self._rho_state)
