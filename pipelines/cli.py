@@ -63,7 +63,11 @@ def _render(args) -> int:
         metadata = frame_metadata(frame=f, time=config.time(f), scene=scene, settings=settings,
                                   device=device, seconds=seconds, timings=frame.timings, ways=ways)
         written = config.output.write(f, frame.rgba, metadata)
-        print(f"frame {f}: {', '.join(map(str, written))} ({seconds:.2f} s)", flush=True)
+        # what the renderer kept from the frame before (inputs that did not change)
+        kept = [f"{n} grid{'s' * (n > 1)} kept" for n in [frame.metadata["textures_kept"]] if n]
+        kept += ["shadows kept"] * bool(frame.metadata.get("shadows_kept"))
+        print(f"frame {f}: {', '.join(map(str, written))} ({seconds:.2f} s{''.join(', ' + k for k in kept)})",
+              flush=True)
     return 0
 
 

@@ -126,3 +126,17 @@ def test_render_end_to_end(tmp_path, capsys, monkeypatch):
     inp.close()
     assert spec.getattribute("skyfire:method") == "zbuffer"
     assert (spec.getattribute("skyfire:used:composite"), spec.getattribute("skyfire:used:shading")) == ("slices", "ray")
+
+
+def test_a_still_cloud_is_splatted_and_swept_once(tmp_path, capsys, monkeypatch):
+    data = copy.deepcopy(BASE)
+    data["volumes"] = [{"type": "cloud", "count": 200, "seed": 3, "bbox_min": [-1.0, -1.0, -1.0],
+                        "bbox_max": [1.0, 1.0, 1.0], "resolution": 24, "sigma_t": 4.0}]
+    data["animation"] = {"frames": "1-3"}
+    path = write_config(tmp_path / "cfg", data)
+    monkeypatch.chdir(tmp_path)
+    status, out, _ = run(["render", path, "--out", "out/c.####.exr"], capsys)
+    assert status == 0
+    first, *later = out.splitlines()
+    assert first.endswith(" s)") and len(later) == 2
+    assert all(line.endswith(" s, 1 grid kept, shadows kept)") for line in later)
