@@ -139,14 +139,18 @@ __kernel void splat_metaballs(__global float *density, int offset,
             next = records[brick_items[k + 1]];
         int za = max(z0, (int)ceil(p.s2 - p.s6 / voxel.z));
         int zc = min(z1, (int)floor(p.s2 + p.s6 / voxel.z));
-        // windows [o, o + 8) and, for a particle wider than that, [o + 8, o + 16)
+        // the row's voxels in the support: one window [o, o + 8), or for a wider particle
+        // the two of the row, [0, 8) and [8, 16)
         int xa = (int)ceil(p.s0 - p.s6 / voxel.x) - x0, xc = (int)floor(p.s0 + p.s6 / voxel.x) - x0;
         int o = clamp(xa, 0, ROW - 8), windows = xc - o < 8 ? 1 : 2;
         if (windows == 2)
             o = 0;
         float8 xs = LANES.lo + (float)(x0 + o);
-        float8 dx = (xs - p.s0) * voxel.x, dxb = (xs + 8.0f - p.s0) * voxel.x;
-        float8 dx2 = dx * dx, dx2b = dxb * dxb;
+        float8 dx2[2];
+        for (int w = 0; w < 2; ++w) {
+            float8 dx = (xs + 8.0f * w - p.s0) * voxel.x;
+            dx2[w] = dx * dx;
+        }
         int ya = max(y0, (int)ceil(p.s1 - p.s6 / voxel.y));
         int yc = min(y1, (int)floor(p.s1 + p.s6 / voxel.y));
         for (int z = za; z <= zc; ++z) {
@@ -163,11 +167,9 @@ __kernel void splat_metaballs(__global float *density, int offset,
                 }
                 float e = dy * dy + dz * dz;
                 float *ar = acc + r * ROW + o, *gr = g + r * ROW + o;
-                float8 t = fmax(1.0f - (dx2 + e) * p.s4 * vload8(0, gr), 0.0f);
-                vstore8(vload8(0, ar) + p.s5 * (t * t * t), 0, ar);
-                if (windows == 2) {
-                    t = fmax(1.0f - (dx2b + e) * p.s4 * vload8(1, gr), 0.0f);
-                    vstore8(vload8(1, ar) + p.s5 * (t * t * t), 1, ar);
+                for (int w = 0; w < windows; ++w) {
+                    float8 t = fmax(1.0f - (dx2[w] + e) * p.s4 * vload8(w, gr), 0.0f);
+                    vstore8(vload8(w, ar) + p.s5 * (t * t * t), w, ar);
                 }
             }
         }
