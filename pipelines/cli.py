@@ -64,8 +64,10 @@ def _render(args) -> int:
                                   device=device, seconds=seconds, timings=frame.timings, ways=ways)
         written = config.output.write(f, frame.rgba, metadata)
         # what the renderer kept from the frame before (inputs that did not change)
-        kept = [f"{n} grid{'s' * (n > 1)} kept" for n in [frame.metadata["textures_kept"]] if n]
-        kept += ["shadows kept"] * bool(frame.metadata.get("shadows_kept"))
+        grids = frame.metadata["textures_kept"]
+        kept = [f"{grids} grid{'s' * (grids > 1)} kept"] if grids else []
+        if frame.metadata.get("shadows_kept"):
+            kept.append("shadows kept")
         print(f"frame {f}: {', '.join(map(str, written))} ({seconds:.2f} s{''.join(', ' + k for k in kept)})",
               flush=True)
     return 0

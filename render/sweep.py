@@ -156,7 +156,7 @@ class LightSweep:
         self.k_ray_occ = kernel("sweep_ray_occupancy")
         self._tables: list = []
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
-        self._prepared, self._prepared_for = {}, None  # see prepare
+        self._prepared, self._prepared_for = {}, None  # see prepare: the tables and their inputs
         self._result_of = None  # see run: the inputs of what the buffers hold
 
     def _buffer(self, name: str, nbytes: int, fill: float | None = None):
@@ -216,7 +216,11 @@ class LightSweep:
 
     def prepare(self, packed: PackedScene, shadow_spacing: int = 1):
         """The directional sweeps' tables for the next run(packed, ...), made now, while the
-        device may be busy with something else (run calls it if nobody did)."""
+        device may be busy with something else (run calls it if nobody did); kept while
+        the volumes' records, the lights and the spacing they come from are the same."""
+        made_of = (packed.records.tobytes(), packed.lights.tobytes(), shadow_spacing)
+        if made_of == self._prepared_for:
+            return
         self._prepared = {}
         for li, (lpos, _) in enumerate(packed.lights):
             if lpos[3] != 0:
@@ -226,7 +230,7 @@ class LightSweep:
                 for axis, sign in sweep_passes(lpos, v):
                     self._prepared[li, vi, axis, sign] = self._column_tables(
                         v, lidx, axis, slice_order(lpos, v, axis, sign), self._layout(v, axis), shadow_spacing)
-        self._prepared_for = packed, shadow_spacing
+        self._prepared_for = made_of
 
     @staticmethod
     def _layout(v, axis: int) -> tuple[int, int, int]:
@@ -297,7 +301,6 @@ class LightSweep:
             state, d_rho, packed.records.tobytes(), packed.lights.tobytes(), packed.ambient.tobytes(), shade,
             shadow_spacing, eye.tobytes() if shade else None, d_shaded if shade else self.transmittance(packed))
         if inputs is not None and inputs == self._result_of:
-            self._prepared, self._prepared_for = {}, None
             return True
         self._result_of = None  # until this sweep is enqueued whole
         self._sweep(packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing)
@@ -308,10 +311,8 @@ class LightSweep:
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         self._tables.clear()
-        done = self._prepared_for
-        if done is None or done[0] is not packed or done[1] != shadow_spacing:
-            self.prepare(packed, shadow_spacing)
-        prepared, self._prepared, self._prepared_for = self._prepared, {}, None
+        self.prepare(packed, shadow_spacing)
+        prepared = self._prepared
         vols = packed.scene.volumes
         if not vols:
             self._zero_layout = None
