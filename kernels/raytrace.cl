@@ -3,14 +3,93 @@
 // the same eye-ray quadrature as composite.cl; only the transmittance toward the light is
 // found by ray marching instead of the light sweep.
 #include "march.h"
+#include "noise.h"
 #include "shade.h"
+
+// How a volume's density is sampled; layout matches render/raytrace.py (FIELD_DTYPE).
+typedef struct {
+    float noise[12];     // continuous voxel index -> noise tile cells, 3x4 row-major
+    float voxel[3];      // world size of a voxel along x, y, z
+    float amplitude;     // noise amplitude a
+    int bins[3];         // particle bins along x, y, z
+    int particles;       // 0: the grid, trilinear; 1: metaball particles (render/splat.py)
+    int records, start, items, tile;  // offsets into the concatenated particle arrays
+    int tile_shift, bin, pad[2];      // bin: voxels a side of a bin
+} Field;
+
+// What the shadow rays and eye samples read: the volumes, their grids, and for particle
+// volumes the binned particles (render/splat.py, ParticleField): records (float8 each),
+// bins (start, items) and noise tiles, concatenated over the volumes.
+typedef struct {
+    __global const Volume *vols;
+    int nvol;
+    __global const float *rho;
+    __global const Field *fields;
+    __global const float8 *records;
+    __global const int *start, *items;
+    __global const float *tiles;
+} Media;
+
+// The metaball density (render/splat.py) at 8 lanes' continuous voxel indices (qx, qy,
+// qz) of a particle volume; lanes not `in` get 0. Each lane's bin is looped over once for
+// all the lanes in that bin (neighbouring rays mostly share one).
+INLINE float8 particle_density8(const Media *m, __global const Field *f, float8 qx, float8 qy, float8 qz,
+                                int8 in) {
+    int nbx = f->bins[0], nby = f->bins[1], nbz = f->bins[2];
+    float vx = f->voxel[0], vy = f->voxel[1], vz = f->voxel[2], a = f->amplitude;
+    __global const float *u = f->noise;
+    float8 g = a == 0.0f ? (float8)1.0f
+                         : noise_factor8(m->tiles + f->tile, f->tile_shift, u[0] * qx + u[1] * qy + u[2] * qz + u[3],
+                                         u[4] * qx + u[5] * qy + u[6] * qz + u[7],
+                                         u[8] * qx + u[9] * qy + u[10] * qz + u[11], a);
+    float s = 1.0f / f->bin;
+    int8 bx = clamp(convert_int8(floor((qx + 0.5f) * s)), 0, nbx - 1);
+    int8 by = clamp(convert_int8(floor((qy + 0.5f) * s)), 0, nby - 1);
+    int8 bz = clamp(convert_int8(floor((qz + 0.5f) * s)), 0, nbz - 1);
+    int8 b = (bz * nby + by) * nbx + bx;
+    __global const float8 *rec = m->records + f->records;
+    __global const int *start = m->start + f->start, *items = m->items + f->items;
+    float8 sum = 0.0f;
+    int8 todo = in;
+    while (any(todo)) {
+        int lanes[8], bins[8], bin = 0;
+        vstore8(todo, 0, lanes);
+        vstore8(b, 0, bins);
+        for (int l = 7; l >= 0; --l)
+            if (lanes[l]) bin = bins[l];
+        int8 mine = todo && b == bin;
+        todo = todo && !mine;
+        for (int k = start[bin]; k < start[bin + 1]; ++k) {
+            float8 p = rec[items[k]];
+            float8 dx = (qx - p.s0) * vx, dy = (qy - p.s1) * vy, dz = (qz - p.s2) * vz;
+            float8 t = fmax(1.0f - (dx * dx + dy * dy + dz * dz) * p.s4 * g, 0.0f);
+            sum += select((float8)0.0f, p.s5 * (t * t * t), mine);
+        }
+    }
+    return sum;
+}
+
+// Volume i's density at 8 lanes' continuous voxel indices (lanes not `in` get 0)
+INLINE float8 density8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in) {
+    __global const Field *f = m->fields + i;
+    if (f->particles) return particle_density8(m, f, qx, qy, qz, in);
+    return select((float8)0.0f, sample_grid8(m->rho, qx, qy, qz, grid_of(m->vols + i)), in);
+}
+
+// The world-space density gradient of volume i at continuous voxel index p by central
+// differences half a voxel apart (render/reference.py, density_gradient): its six lookups
+// as lanes of one density8
+INLINE vec3 gradient_at(const Media *m, int i, vec3 p) {
+    const float8 h = (float8)(0.5f, -0.5f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f);
+    float8 r = density8(m, i, p.x + h, p.y + h.s23014567, p.z + h.s45670123, (int8)(-1, -1, -1, -1, -1, -1, 0, 0));
+    return world_gradient(m->vols + i, r.s0 - r.s1, r.s2 - r.s3, r.s4 - r.s5);
+}
 
 // Transmittance from the world points (x, y, z) of 8 lanes toward the light: midpoint rule
 // with steps of shadow_step times each volume's voxel size, over each box the shadow ray
 // crosses; the lanes' shadow rays are marched in step (explicit float8), a lane outside
 // its own steps masked. Lanes not `live` get 1.
-INLINE float8 shadow_rays(__global const Volume *vols, int nvol, __global const float *rho, float8 x,
-                          float8 y, float8 z, int8 live, float4 lpos, float shadow_step) {
+INLINE float8 shadow_rays(const Media *m, float8 x, float8 y, float8 z, int8 live, float4 lpos, float shadow_step) {
     float8 dx = -lpos.x, dy = -lpos.y, dz = -lpos.z, tmax = INFINITY;
     if (lpos.w != 0.0f) {
         float8 rx = lpos.x - x, ry = lpos.y - y, rz = lpos.z - z;
@@ -20,8 +99,8 @@ INLINE float8 shadow_rays(__global const Volume *vols, int nvol, __global const 
         dz = rz / tmax;
     }
     float8 tau = 0.0f;
-    for (int i = 0; i < nvol; ++i) {
-        __global const Volume *v = vols + i;
+    for (int i = 0; i < m->nvol; ++i) {
+        __global const Volume *v = m->vols + i;
         if (v->blend != 0.0f || v->sigma_t == 0.0f) continue;
         Grid g = grid_of(v);
         float8 ox, oy, oz, ex, ey, ez;
@@ -42,8 +121,9 @@ INLINE float8 shadow_rays(__global const Volume *vols, int nvol, __global const 
         float8 vt0 = vload8(0, t0), vdt = vload8(0, dt), vn = vload8(0, count), sum = 0.0f;
         for (int s = 0; s < steps; ++s) {
             float8 t = vt0 + (s + 0.5f) * vdt;
-            float8 r = sample_grid8(rho, ox + ex * t, oy + ey * t, oz + ez * t, g);
-            sum += select((float8)0.0f, shadow_extinction8(v, r, v->atten_exponent != 1.0f), (float8)s < vn);
+            int8 on = (float8)s < vn;
+            float8 r = density8(m, i, ox + ex * t, oy + ey * t, oz + ez * t, on);
+            sum += select((float8)0.0f, shadow_extinction8(v, r, v->atten_exponent != 1.0f), on);
         }
         tau += sum * vdt;
     }
@@ -55,12 +135,15 @@ INLINE float8 shadow_rays(__global const Volume *vols, int nvol, __global const 
 // per ray. The shading of a sample (shade.h) is scalar per lane: the shadow rays, one per
 // light per sample shared by the volumes that overlap there, are the cost.
 __kernel void raytrace(__global const Volume *vols, int nvol, __global const uchar *occ,
-                       __global const float *rho,
+                       __global const float *rho, __global const Field *fields,
+                       __global const float8 *records, __global const int *start,
+                       __global const int *items, __global const float *tiles,
                        __global const float4 *lights, int nlights, float4 ambient,
                        float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                        __global const float2 *pixels, int npix,
                        float step, float shadow_step, float min_t, float4 background,
                        __global float4 *out) {
+    Media m = {vols, nvol, rho, fields, records, start, items, tiles};
     int g0 = 8 * get_global_id(0);
     vec3 o = vxyz(cam0);
     float px[8], py[8];
@@ -79,12 +162,11 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
         int8 lit = 0;  // some volume here scatters: trace the shadow rays
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
-            Grid g = grid_of(v);
             float8 qx, qy, qz;
             affine8(v->w2i, q.x, q.y, q.z, &qx, &qy, &qz);
-            int8 in = q.live && inside_box8(qx, qy, qz, g);
+            int8 in = q.live && inside_box8(qx, qy, qz, grid_of(v));
             if (!any(in)) continue;
-            float8 r = select((float8)0.0f, sample_grid8(rho, qx, qy, qz, g), in);
+            float8 r = density8(&m, i, qx, qy, qz, in);
             ext += eye_extinction(v, 1.0f) * r;  // linear in density
             vec3 a = ambient_scatter(v, ambient);
             sr += r * (v->emission[0] + v->sigma_t * a.x);
@@ -93,24 +175,26 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
             lit |= in && r > 0.0f && (v->sigma_t > 0.0f);
         }
         for (int li = 0; li < nlights && any(lit); ++li) {
-            float8 Tl = shadow_rays(vols, nvol, rho, q.x, q.y, q.z, lit, lights[2 * li], shadow_step);
-            for (int l = 0; l < 8; ++l) {
-                if (!lit[l]) continue;
-                vec3 x = v3(q.x[l], q.y[l], q.z[l]), to_eye = v3(-k.dx[l], -k.dy[l], -k.dz[l]);
-                vec3 src = v3(0.0f, 0.0f, 0.0f);
-                for (int i = 0; i < nvol; ++i) {
-                    __global const Volume *v = vols + i;
-                    vec3 p = affine(v->w2i, x);
-                    if (!inside_box(p, grid_of(v))) continue;
-                    float r = sample_grid(rho, p, grid_of(v));
+            float8 Tl = shadow_rays(&m, q.x, q.y, q.z, lit, lights[2 * li], shadow_step);
+            for (int i = 0; i < nvol; ++i) {
+                __global const Volume *v = vols + i;
+                float8 qx, qy, qz;
+                affine8(v->w2i, q.x, q.y, q.z, &qx, &qy, &qz);
+                int8 in = lit && inside_box8(qx, qy, qz, grid_of(v));
+                if (!any(in)) continue;
+                float r[8];
+                vstore8(density8(&m, i, qx, qy, qz, in), 0, r);
+                for (int l = 0; l < 8; ++l) {
+                    if (!in[l]) continue;
+                    vec3 x = v3(q.x[l], q.y[l], q.z[l]), to_eye = v3(-k.dx[l], -k.dy[l], -k.dz[l]);
                     vec3 grad = v3(0.0f, 0.0f, 0.0f);
-                    if (has_surface_terms(v)) grad = density_gradient(v, rho, p);
-                    src = vadd(src, shade_light(v, v->sigma_t * r, x, to_eye, lights[2 * li], lights[2 * li + 1],
-                                                Tl[l], grad));
+                    if (has_surface_terms(v)) grad = gradient_at(&m, i, v3(qx[l], qy[l], qz[l]));
+                    vec3 src = shade_light(v, v->sigma_t * r[l], x, to_eye, lights[2 * li], lights[2 * li + 1], Tl[l],
+                                           grad);
+                    sr[l] += src.x;
+                    sg[l] += src.y;
+                    sb[l] += src.z;
                 }
-                sr[l] += src.x;
-                sg[l] += src.y;
-                sb[l] += src.z;
             }
         }
         packet_composite(&k, q.live, ext, sr, sg, sb, &T, &Lr, &Lg, &Lb);

@@ -24,18 +24,11 @@ INLINE vec3 world_gradient(__global const Volume *v, float gx, float gy, float g
               m[2] * gx + m[6] * gy + m[10] * gz);
 }
 
-// World-space density gradient at continuous index p (central differences, one voxel).
-INLINE vec3 density_gradient(__global const Volume *v, __global const float *rho, vec3 p) {
-    Grid d = grid_of(v);
-    float gx = sample_grid(rho, v3(p.x + 0.5f, p.y, p.z), d) - sample_grid(rho, v3(p.x - 0.5f, p.y, p.z), d);
-    float gy = sample_grid(rho, v3(p.x, p.y + 0.5f, p.z), d) - sample_grid(rho, v3(p.x, p.y - 0.5f, p.z), d);
-    float gz = sample_grid(rho, v3(p.x, p.y, p.z + 0.5f), d) - sample_grid(rho, v3(p.x, p.y, p.z - 0.5f), d);
-    return world_gradient(v, gx, gy, gz);
-}
-
-// density_gradient at the centre p (whole numbers) of voxel i of the volume: there each of
-// its six lookups is the mean of the voxel and a neighbour (the voxel itself past a face):
-// six loads instead of 48, few enough for PoCL to vectorise the sweep's surface kernels.
+// The world-space density gradient by central differences half a voxel apart
+// (render/reference.py, density_gradient) at the centre p (whole numbers) of voxel i of
+// the volume: there each of its six trilinear lookups is the mean of the voxel and a
+// neighbour (the voxel itself past a face): six loads instead of 48, few enough for PoCL
+// to vectorise the sweep's surface kernels.
 INLINE vec3 voxel_gradient(__global const Volume *v, __global const float *rho, int i, vec3 p) {
     int x = (int)p.x, y = (int)p.y, z = (int)p.z;
     int nx = v->dims[0], ny = v->dims[1], nz = v->dims[2], sz = nx * ny;

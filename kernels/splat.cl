@@ -9,38 +9,16 @@
 // reaches along x, in the rows of its support's y-z box (the rows outside its disc add
 // zeros: cheaper than a square root per z).
 // BRICK_Y, BRICK_Z : -D from splat.py (they size the private arrays).
-#include "common.h"
-// float16 on AVX2 hosts: clang warns that the vector ABI differs from AVX-512; harmless
-#pragma clang diagnostic ignored "-Wpsabi"
+#include "noise.h"
 
 #define ROW 16
 #define ROWS (BRICK_Y * BRICK_Z)
 #define LANES ((float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
 
-// 1 / (1 + a n)^2 for the ROW voxels of a row, n looked up at tile coordinates u0 + i du:
-// coordinates and weights as vectors, the 8 corner fetches per voxel as scalar loads
+// The noise factor (noise.h) of the ROW voxels of a row at tile coordinates u0 + i du
 inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0, float3 du,
                                 float amplitude) {
-    int mask = (1 << shift) - 1;
-    float16 ux = u0.x + LANES * du.x, uy = u0.y + LANES * du.y, uz = u0.z + LANES * du.z;
-    float16 cx = floor(ux), cy = floor(uy), cz = floor(uz);
-    float16 fx = ux - cx, fy = uy - cy, fz = uz - cz;
-    int16 x0 = convert_int16(cx) & mask;  // two's complement: & wraps negatives too
-    int16 y0 = convert_int16(cy) & mask, z0 = convert_int16(cz) & mask;
-    int16 x1 = (x0 + 1) & mask;
-    int16 y1 = ((y0 + 1) & mask) << shift, z1 = ((z0 + 1) & mask) << (2 * shift);
-    y0 <<= shift;
-    z0 <<= 2 * shift;
-    int16 r00 = z0 + y0, r01 = z0 + y1, r10 = z1 + y0, r11 = z1 + y1;
-#define G16(i) (float16)(tile[(i).s0], tile[(i).s1], tile[(i).s2], tile[(i).s3], tile[(i).s4], tile[(i).s5], \
-                         tile[(i).s6], tile[(i).s7], tile[(i).s8], tile[(i).s9], tile[(i).sa], tile[(i).sb], \
-                         tile[(i).sc], tile[(i).sd], tile[(i).se], tile[(i).sf])
-    float16 a = mix(G16(r00 + x0), G16(r00 + x1), fx);
-    float16 b = mix(G16(r01 + x0), G16(r01 + x1), fx);
-    float16 c = mix(G16(r10 + x0), G16(r10 + x1), fx);
-    float16 d = mix(G16(r11 + x0), G16(r11 + x1), fx);
-    float16 s = 1.0f + amplitude * mix(mix(a, b, fy), mix(c, d, fy), fz);
-    return 1.0f / (s * s);
+    return noise_factor16(tile, shift, u0.x + LANES * du.x, u0.y + LANES * du.y, u0.z + LANES * du.z, amplitude);
 }
 
 // A particle's brick box, box = (first brick x, y, z, 0, bricks spanned x, y, z, 0) (int8,

@@ -16,6 +16,9 @@ and after it.
 
 ``skyfire bench cloud`` does the same for the paper's cloud row (configs/cumulus.toml:
 75,290 particles), with the particle generation timed apart and the splat in "upload".
+Its reference is raytrace of the particles themselves (``raytrace_density = "exact"``:
+what the paper's ray tracer rendered, and the error of the whole method, texture build
+included); raytrace of the grid they are splatted into is timed and compared beside it.
 """
 from __future__ import annotations
 
@@ -83,9 +86,9 @@ def timed_frames(renderer, scenes, settings, runs: int, export_dir: Path | None 
     return [({k: float(np.median([r[k] for r in rs])) for k in rs[0]}, f) for rs, f in zip(rows, last)]
 
 
-def matched_raytrace(zbuffer):
+def matched_raytrace(zbuffer, raytrace_density: str = "exact"):
     """The raytrace settings at the sampling of ``zbuffer``'s (its step, shadow rays alike)."""
-    return dataclasses.replace(zbuffer, method="raytrace", shadow_step=zbuffer.step)
+    return dataclasses.replace(zbuffer, method="raytrace", shadow_step=zbuffer.step, raytrace_density=raytrace_density)
 
 
 def raytrace_frame(renderer, scene, settings, runs: int) -> float:
@@ -94,56 +97,70 @@ def raytrace_frame(renderer, scene, settings, runs: int) -> float:
                             for _ in range(runs)]))
 
 
-def paired_speedup(renderer, scene, raytrace, ways, runs: int, frames: int = 3):
-    """(median seconds of a whole raytrace frame, then per zbuffer settings in `ways`: median
-    seconds of its frames around them, median speed-up): each of `runs` raytrace frames is
-    timed between two sets of `frames` frames of each way (timed_frames: render only), and
-    divided by their median, so a ratio never pairs two phases of the machine's drifting
-    speed."""
+def paired_speedup(renderer, scene, raytraces, ways, runs: int, frames: int = 3):
+    """(per raytrace settings in `raytraces`: median seconds of a whole frame; per zbuffer
+    settings in `ways`: median seconds of its frames around them; per raytrace, per way:
+    median speed-up): each of `runs` rounds times a frame of each raytrace between two sets
+    of `frames` frames of each way (timed_frames: render only), divided by their median, so
+    a ratio never pairs two phases of the machine's drifting speed."""
     def zbuffer() -> list[float]:
         return [t["total"] for t, _ in (timed_frames(renderer, [scene], way, frames)[0] for way in ways)]
 
-    times, around, ratios = [], [], []
+    times, around = [], []
     for _ in range(runs):
         before = zbuffer()
-        times.append(raytrace_frame(renderer, scene, raytrace, 1))
+        times.append([raytrace_frame(renderer, scene, rt, 1) for rt in raytraces])
         around.append(np.median([before, zbuffer()], axis=0))
-        ratios.append(times[-1] / around[-1])
-    return float(np.median(times)), np.median(around, axis=0).tolist(), np.median(ratios, axis=0).tolist()
+    times, around = np.array(times), np.array(around)  # (runs, raytraces), (runs, ways)
+    ratios = np.median(times[:, :, None] / around[:, None, :], axis=0)
+    return np.median(times, axis=0).tolist(), np.median(around, axis=0).tolist(), ratios.tolist()
 
 
 def measure(renderer, scene, zbuffer, args) -> dict:
     """One row of the report: zbuffer stage times and frame (from timed_frames), raytrace at
     matched sampling (a whole frame), zbuffer's error against a converged raytrace (on a
-    lattice of pixels); and the same ratio and error with light rays 2 voxels apart."""
+    lattice of pixels); the same ratio and error with light rays 2 voxels apart; and for a
+    scene whose density is defined between voxel centres (particles), the raytrace of the
+    particles themselves (the row's reference) and of the grid they are splatted into
+    ("grid_reference")."""
     from skyfire.render import RenderSettings
+    from skyfire.render.raytrace import has_field
     w, h = scene.camera.width, scene.camera.height
     default = RenderSettings()
     t_zb, frame = zbuffer
     ref_px = lattice(w, h, args.reference_rays)
-    converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
-    ref = renderer.render(scene, converged, pixels=ref_px).rgba  # (also builds the raytrace kernel)
-    matched = matched_raytrace(default)
+    densities = ["exact", "grid"] if any(has_field(v) for v in scene.volumes) else ["exact"]
+    refs = [renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
+                                                  shadow_step=args.converged_step, raytrace_density=d),
+                            pixels=ref_px).rgba for d in densities]  # (also builds the raytrace kernel)
     spaced = RenderSettings(shadow_spacing=2)
-    t_rt, (t_around, t_spaced), (speedup, speedup_spaced) = paired_speedup(renderer, scene, matched,
-                                                                           [default, spaced], args.raytrace_runs)
-    spaced_err = rrms(at_pixels(renderer.render(scene, spaced).rgba, ref_px), ref)
+    t_rt, (t_around, t_spaced), ratios = paired_speedup(renderer, scene, [matched_raytrace(default, d) for d in densities],
+                                                        [default, spaced], args.raytrace_runs)
+    spaced_frame = at_pixels(renderer.render(scene, spaced).rgba, ref_px)
+    errors = [rrms(at_pixels(frame.rgba, ref_px), ref) for ref in refs]
     row = {"zbuffer": t_zb, "composite": frame.metadata["composite"], "shading": frame.metadata["shading"],
-           "composite_resolution": frame.metadata["composite_resolution"], "raytrace_frame_s": t_rt,
-           "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref), "reference_rays": len(ref_px),
-           "zbuffer_around_raytrace_s": t_around, "speedup": speedup,
-           "shadow_spacing_2": {"zbuffer_around_raytrace_s": t_spaced, "speedup": speedup_spaced,
-                                "rrms_vs_converged": spaced_err}}
+           "composite_resolution": frame.metadata["composite_resolution"], "raytrace_frame_s": t_rt[0],
+           "rrms_vs_converged": errors[0], "reference_rays": len(ref_px),
+           "zbuffer_around_raytrace_s": t_around, "speedup": ratios[0][0],
+           "shadow_spacing_2": {"zbuffer_around_raytrace_s": t_spaced, "speedup": ratios[0][1],
+                                "rrms_vs_converged": rrms(spaced_frame, refs[0])}}
+    if len(densities) == 2:
+        row["grid_reference"] = {"raytrace_frame_s": t_rt[1], "speedup": ratios[1][0], "rrms_vs_converged": errors[1],
+                                 "shadow_spacing_2": {"speedup": ratios[1][1],
+                                                      "rrms_vs_converged": rrms(spaced_frame, refs[1])}}
     stages = "  ".join(f"{k} {v * 1e3:.0f} ms" for k, v in t_zb.items())
     print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
           f"{row['composite_resolution'][1]}, shaded per {row['shading']}; upload includes building the texture)")
-    print(f"{w}x{h} raytrace at matched sampling, whole frame: {t_rt:.1f} s (median of {args.raytrace_runs}); "
-          f"zbuffer (without export) is {row['speedup']:.0f}x faster (median of the ratios to the zbuffer "
-          f"frames timed around each: {t_around * 1e3:.0f} ms)")
-    print(f"{w}x{h} zbuffer relative RMS error vs raytrace (step {args.converged_step}): "
-          f"{row['rrms_vs_converged'] * 100:.2f} % on {len(ref_px)} pixels")
-    print(f"{w}x{h} zbuffer with shadow_spacing 2 (light rays 2 voxels apart): {t_spaced * 1e3:.0f} ms, "
-          f"{speedup_spaced:.0f}x faster than the same raytrace frames, error {spaced_err * 100:.2f} %")
+    for d, t, (speedup, speedup_spaced), err, ref in zip(densities, t_rt, ratios, errors, refs):
+        what = "" if len(densities) == 1 else (" of the particles themselves" if d == "exact" else
+                                                " of the grid the particles are splatted into")
+        print(f"{w}x{h} raytrace{what} at matched sampling, whole frame: {t:.2f} s (median of {args.raytrace_runs}); "
+              f"zbuffer (without export) is {speedup:.0f}x faster (median of the ratios to the zbuffer "
+              f"frames timed around each: {t_around * 1e3:.0f} ms)")
+        print(f"{w}x{h} zbuffer relative RMS error vs raytrace{what} (step {args.converged_step}): "
+              f"{err * 100:.2f} % on {len(ref_px)} pixels")
+        print(f"{w}x{h} zbuffer with shadow_spacing 2 (light rays 2 voxels apart): {t_spaced * 1e3:.0f} ms, "
+              f"{speedup_spaced:.0f}x faster than the same raytrace frames, error {rrms(spaced_frame, ref) * 100:.2f} %")
     return row
 
 
@@ -175,8 +192,8 @@ def run_cloud(args) -> dict:
 def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
     """A still volume (its texture built once, Renderer keep_unchanged) in frames that
     alternate between two suns (the sweep runs every frame) or between two camera positions
-    (only the compositing runs), against raytrace frames that keep the texture too; into
-    rows[size]["kept"] and printed."""
+    (only the compositing runs), against raytrace frames (of the particles themselves, which
+    need no texture); into rows[size]["kept"] and printed."""
     from skyfire.render import RenderSettings
     renderer.keep_unchanged = True
     settings = RenderSettings()
@@ -190,6 +207,7 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
                       cam, position=cam.position + 0.02 * np.linalg.norm(cam.position - cam.look_at)))}
         row = rows[f"{w}x{h}"]["kept"] = {"raytrace_frame_s": raytrace_frame(renderer, scene, matched_raytrace(settings),
                                                                               args.raytrace_runs)}
+        densities = 2 if "grid_reference" in rows[f"{w}x{h}"] else 1
         for way, other in others.items():
             # the two scenes take turns, so every frame's sun or camera differs from the last's
             (t, f), _ = timed_frames(renderer, [scene, other], settings, args.runs)
@@ -197,7 +215,8 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
             print(f"{w}x{h}, a still {name}, the {way.replace('_', ' ')}: zbuffer {t['total'] * 1e3:.0f} ms a frame "
                   f"(upload {t['upload'] * 1e3:.0f} ms, sweep {t['sweep'] * 1e3:.0f} ms; textures kept "
                   f"{f.metadata['textures_kept']}, shadows kept {f.metadata['shadows_kept']}), "
-                  f"{row['raytrace_frame_s'] / t['total']:.0f}x the raytrace frame ({row['raytrace_frame_s']:.2f} s)")
+                  f"{row['raytrace_frame_s'] / t['total']:.0f}x the raytrace frame ({row['raytrace_frame_s']:.2f} s)"
+                  f"{'' if densities == 1 else ' of the particles themselves'}")
     renderer.keep_unchanged = False
 
 
@@ -237,6 +256,10 @@ def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
             max(sd["rrms_vs_converged"], hd["rrms_vs_converged"]) < targets["rrms"]
     print(f"{large} / {small} frame time: {hd['zbuffer']['total'] / sd['zbuffer']['total']:.2f} with export, "
           f"{render_only(hd) / render_only(sd):.2f} render only")
+    if "grid_reference" in sd:
+        print(f"speed-ups against raytrace of the particles themselves (the target's): {sd['speedup']:.0f}x at "
+              f"{small}, {hd['speedup']:.0f}x at {large}; against raytrace of their grid: "
+              f"{sd['grid_reference']['speedup']:.0f}x and {hd['grid_reference']['speedup']:.0f}x")
     for check, ok in checks.items():
         print(f"target: {check}: {'met' if ok else 'NOT met'}")
     report["targets"] = {k: bool(v) for k, v in checks.items()}

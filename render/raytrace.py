@@ -1,6 +1,8 @@
 """Owner of kernels/raytrace.cl: the brute-force shadow-ray reference."""
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .gpu_scene import PackedScene
@@ -9,6 +11,14 @@ from .settings import RenderSettings
 
 PACKET = 8  # rays traced together by one work-item (kernels/raytrace.cl)
 
+FIELD_DTYPE = np.dtype([  # struct Field in kernels/raytrace.cl
+    ("noise", np.float32, (12,)), ("voxel", np.float32, (3,)), ("amplitude", np.float32),
+    ("bins", np.int32, (3,)), ("particles", np.int32),
+    ("records", np.int32), ("start", np.int32), ("items", np.int32), ("tile", np.int32),
+    ("tile_shift", np.int32), ("bin", np.int32), ("pad", np.int32, (2,)),
+])
+assert FIELD_DTYPE.itemsize == 112
+
 
 def all_pixels(width: int, height: int) -> np.ndarray:
     """(height * width, 2) float32 pixel-centre coordinates, row by row from the top left."""
@@ -16,30 +26,88 @@ def all_pixels(width: int, height: int) -> np.ndarray:
     return np.stack([x.ravel() + 0.5, y.ravel() + 0.5], 1).astype(np.float32)
 
 
+def has_field(vol) -> bool:
+    """Whether the volume's density is defined between voxel centres other than by its
+    grid, trilinear (DensityProvider.has_field)."""
+    return getattr(vol.density, "has_field", False)
+
+
+def point_field(vol):
+    """The volume's density between voxel centres (DensityProvider.field), or None where
+    its grid, trilinear, is its density."""
+    return vol.density.field(vol.world_to_index()) if has_field(vol) else None
+
+
+class Fields(NamedTuple):
+    """How raytrace samples each volume: records (nvol,) FIELD_DTYPE; the particle
+    volumes' ParticleField arrays concatenated (records (N, 8) float32, start, items int32,
+    tiles float32, each at least one element); occ : the scene's concatenated occupancy
+    (uint8) with each particle volume's part taken from its bins."""
+    records: np.ndarray
+    particles: np.ndarray
+    start: np.ndarray
+    items: np.ndarray
+    tiles: np.ndarray
+    occ: np.ndarray
+
+
+def pack_fields(packed: PackedScene, occ: np.ndarray, raytrace_density: str) -> Fields:
+    """The volumes' point fields (DensityProvider.field) where raytrace_density is "exact"
+    (RenderSettings), grids for the rest. occ : (bricks,) uint8, the occupancy of the
+    volumes' grids (Compositor.occupancy)."""
+    recs = np.zeros(len(packed.scene.volumes), FIELD_DTYPE)
+    parts, starts, items, tiles = [], [], [], []
+    occ = occ.copy()
+    for i, v in enumerate(packed.scene.volumes):
+        f = point_field(v) if raytrace_density == "exact" else None
+        if f is None:
+            continue
+        r = recs[i]
+        r["noise"], r["voxel"], r["amplitude"] = f.noise.ravel(), f.voxel, f.amplitude
+        r["bins"], r["bin"], r["particles"] = f.bins, f.bin, 1
+        r["records"], r["start"], r["items"] = (sum(len(a) for a in arrs) for arrs in (parts, starts, items))
+        r["tile"], r["tile_shift"] = sum(t.size for t in tiles), f.tile.shape[0].bit_length() - 1
+        parts.append(f.records)
+        starts.append(f.start)
+        items.append(f.items)
+        tiles.append(f.tile.ravel())
+        occ[packed.occ_offsets[i]:packed.occ_offsets[i + 1]] = f.occupancy().ravel()
+
+    def cat(arrs, dtype, shape=(1,)):
+        return np.ascontiguousarray(np.concatenate(arrs) if arrs else np.zeros(shape, dtype), dtype)
+
+    return Fields(recs, cat(parts, np.float32, (1, 8)), cat(starts, np.int32), cat(items, np.int32),
+                  cat(tiles, np.float32), occ)
+
+
 class RayTracer:
     def __init__(self, gpu):
         self.gpu = gpu
         self.k_raytrace = gpu.kernel("raytrace.cl", "raytrace")
 
-    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_occ, d_rho,
+    def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_rho, occ: np.ndarray,
             pixels: np.ndarray | None = None) -> np.ndarray:
-        """pixels : (n, 2) float32 continuous pixel coordinates, or None for the whole image.
+        """occ : (bricks,) uint8 occupancy of the grids (on the host). pixels : (n, 2)
+        float32 continuous pixel coordinates, or None for the whole image.
         Returns (n, 4) float32 premultiplied RGBA, or (height, width, 4) for the image."""
         gpu, q = self.gpu, self.gpu.queue
         cam = packed.scene.camera
         whole = pixels is None
         px = all_pixels(cam.width, cam.height) if whole else np.ascontiguousarray(pixels, np.float32)
         n = len(px)
+        f = pack_fields(packed, occ, settings.raytrace_density)
+        fields = [gpu.to_device(a) for a in (f.records if len(f.records) else np.zeros(1, FIELD_DTYPE),
+                                             f.particles, f.start, f.items, f.tiles)]
+        d_occ = gpu.to_device(f.occ if len(f.occ) else np.zeros(1, np.uint8))
         d_px = gpu.to_device(px)
         out, d_out = gpu.output("raytrace.out", (n, 4))
         lights = packed.lights if len(packed.lights) else np.zeros((1, 2, 4), np.float32)
         d_lights = gpu.to_device(lights)
         c = packed.camera
         self.k_raytrace(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)),
-                        d_occ, d_rho, d_lights, np.int32(len(packed.lights)), packed.ambient,
+                        d_occ, d_rho, *fields, d_lights, np.int32(len(packed.lights)), packed.ambient,
                         c[0], c[1], c[2], c[3], d_px, np.int32(n), np.float32(settings.step),
                         np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
                         packed.background, d_out)
         gpu.fetch(d_out, out)
         return out.reshape(cam.height, cam.width, 4) if whole else out
-

@@ -10,7 +10,7 @@ import numpy as np
 
 from .composite import SlicePlan, composite_plan, composite_resolution, ray_shading
 from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
-from .raytrace import all_pixels
+from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
 from .sweep import column_steps, global_map, light_order, plane_texels
 
@@ -94,10 +94,23 @@ def light_at(light_row: np.ndarray, x: np.ndarray):
     return r / np.sqrt(d2), power[:3] / d2
 
 
-def density_gradient(vol, rho: np.ndarray, p: np.ndarray) -> np.ndarray:
+def density_gradient(vol, density, p: np.ndarray) -> np.ndarray:
+    """World-space gradient by central differences half a voxel apart; density(p) -> (...)
+    at continuous voxel indices p (..., 3)."""
     e = np.eye(3) * 0.5
-    g = np.stack([sample_grid(rho, p + e[i]) - sample_grid(rho, p - e[i]) for i in range(3)], -1)
+    g = np.stack([density(p + e[i]) - density(p - e[i]) for i in range(3)], -1)
     return g @ vol.world_to_index()[:, :3]
+
+
+def density_of(vol, raytrace_density: str):
+    """density(p) at continuous voxel indices p (..., 3) as raytrace samples it: for
+    raytrace_density "exact" a density provider's point field where it has one (metaball
+    particles), else the grid, trilinear."""
+    field = point_field(vol) if raytrace_density == "exact" else None
+    if field is not None:
+        return field.density
+    rho = vol.density_array().astype(np.float64)
+    return lambda p: sample_grid(rho, p)
 
 
 def shade_light(vol, ext, x, to_eye, light_row, T, grad):
@@ -308,7 +321,8 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
             x = affine(i2w, p)
             to_eye = eye - x
             to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
-            grad = density_gradient(v, rho, p) if (v.material.Kd > 0 or v.material.Ks > 0) else np.zeros_like(p)
+            grad = (density_gradient(v, lambda q: sample_grid(rho, q), p) if (v.material.Kd > 0 or v.material.Ks > 0)
+                    else np.zeros_like(p))
             shaded[vi][..., :3] += shade_light(v, np.ones_like(rho), x, to_eye, light_row, T_all, grad)
     return shaded
 
@@ -461,8 +475,9 @@ def zbuffer_reference(packed: PackedScene, settings: RenderSettings) -> np.ndarr
                                ray_shaded)
 
 
-def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_step: float) -> np.ndarray:
-    """Transmittance from world points x toward the light (raytrace.cl: shadow_ray)."""
+def shadow_transmittance(vols, densities, x: np.ndarray, lpos: np.ndarray, shadow_step: float) -> np.ndarray:
+    """Transmittance from world points x toward the light (raytrace.cl: shadow_rays);
+    densities: per volume, its density_of."""
     if lpos[3] == 0:
         d = np.broadcast_to(-lpos[:3], x.shape)
         tmax = np.full(len(x), np.inf)
@@ -471,7 +486,7 @@ def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_ste
         tmax = np.linalg.norm(r, axis=-1)
         d = r / tmax[:, None]
     tau = np.zeros(len(x))
-    for v, rho in zip(vols, rhos):
+    for v, density in zip(vols, densities):
         if not v.material.occludes:
             continue
         w2i = v.world_to_index()
@@ -486,7 +501,7 @@ def shadow_transmittance(vols, rhos, x: np.ndarray, lpos: np.ndarray, shadow_ste
         for s in range(int(n.max(initial=0))):
             on = s < n
             pts = o[on] + di[on] * (a[on] + (s + 0.5) * dt[on])[:, None]
-            tau[on] += shadow_extinction(v, sample_grid(rho, pts)) * dt[on]
+            tau[on] += shadow_extinction(v, density(pts)) * dt[on]
     return np.exp(-tau)
 
 
@@ -499,23 +514,26 @@ def raytrace_reference(packed: PackedScene, settings: RenderSettings,
     px = np.asarray(px, np.float64)
     o, d = cam.rays(px[:, 0], px[:, 1])
     vols = scene.volumes
-    rhos = [v.density_array().astype(np.float64) for v in vols]
+    densities = [density_of(v, settings.raytrace_density) for v in vols]
     lights = packed.lights.astype(np.float64)
 
     def sample(x, dl):
         to_eye = -dl
         src, ext = np.zeros((len(x), 3)), np.zeros(len(x))
         here = []
-        for v, rho in zip(vols, rhos):
+        for v, density in zip(vols, densities):
             p = affine(v.world_to_index(), x)
             ins = inside_box(p, v.dims)
-            r = np.where(ins, sample_grid(rho, p), 0.0)
-            ext += np.where(ins, eye_extinction(v, r), 0.0)
+            r = np.zeros(len(x))
+            r[ins] = density(p[ins])
+            ext += eye_extinction(v, r)
             src += shade_base(v, r, packed.ambient.astype(np.float64))
-            grad = density_gradient(v, rho, p) if (v.material.Kd > 0 or v.material.Ks > 0) else np.zeros_like(p)
+            grad = np.zeros_like(p)
+            if v.material.Kd > 0 or v.material.Ks > 0:
+                grad[ins] = density_gradient(v, density, p[ins])
             here.append((v, r, grad))
         for lrow in lights:  # one shadow ray per light, shared by overlapping volumes
-            Tl = shadow_transmittance(vols, rhos, x, lrow[0], settings.shadow_step)
+            Tl = shadow_transmittance(vols, densities, x, lrow[0], settings.shadow_step)
             for v, r, grad in here:
                 src += shade_light(v, v.material.sigma_t * r, x, to_eye, lrow, Tl, grad)
         return src, ext

@@ -9,7 +9,7 @@ import numpy as np
 from .composite import Compositor, composite_plan, ray_shading
 from .context import GPU
 from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
-from .raytrace import RayTracer
+from .raytrace import RayTracer, has_field
 from .scene import Scene
 from .settings import Frame, RenderSettings
 from .sweep import LightSweep
@@ -18,6 +18,7 @@ from .sweep import LightSweep
 class Method(NamedTuple):
     plan: Callable
     run: Callable
+    grids: Callable  # (packed scene, settings) -> per volume, whether the method reads its grid
 
 
 class Uploaded(NamedTuple):
@@ -60,21 +61,26 @@ class Renderer:
         self.compositor = Compositor(self.gpu)
         self.raytracer = RayTracer(self.gpu)
         # method registry: name -> its host-side planning (packed scene, settings) -> dict,
-        # done while the device builds the textures, and its run (packed scene, settings,
-        # device buffers, plan, pixels, timings) -> (rgba, info)
-        self.methods = {"zbuffer": Method(self._zbuffer_plan, self._zbuffer),
-                        "raytrace": Method(lambda packed, settings: {}, self._raytrace)}
+        # done while the device builds the textures, its run (packed scene, settings,
+        # device buffers, plan, pixels, timings) -> (rgba, info), and which grids it reads
+        every = lambda packed, settings: [True] * len(packed.scene.volumes)
+        self.methods = {"zbuffer": Method(self._zbuffer_plan, self._zbuffer, every),
+                        "raytrace": Method(lambda packed, settings: {}, self._raytrace,
+                                           lambda packed, settings: [settings.raytrace_density == "grid"
+                                                                     or not has_field(v) for v in packed.scene.volumes])}
 
     @property
     def description(self) -> str:
         return self.gpu.description
 
-    def upload(self, packed: PackedScene, meanwhile=None) -> "Uploaded":
+    def upload(self, packed: PackedScene, meanwhile=None, grids: list[bool] | None = None) -> "Uploaded":
         """The scene on the device (:class:`Uploaded`). Density providers (e.g. metaball
         particles) build their grid on the device, unless ``keep_unchanged`` and the same
         provider key and box built it at the same place last time; the occupancy is kept
         while the grids and the volume records are. meanwhile: a function run on the host
-        while the device does that (its result is not returned here)."""
+        while the device does that (its result is not returned here). grids: per volume,
+        whether its grid is read (None: all are); a provider's grid that is not is not
+        built, and its part of the buffer and of the occupancy is left undefined."""
         import pyopencl as cl
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
@@ -86,10 +92,12 @@ class Renderer:
             d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
             buffer, held = self._held
             holds = {}
-            for v, off, end in zip(vols, packed.offsets[:-1], packed.offsets[1:]):
+            for v, off, end, read in zip(vols, packed.offsets[:-1], packed.offsets[1:], grids or [True] * len(vols)):
                 off, size = int(off), int(end - off)
                 if isinstance(v.density, np.ndarray):
                     cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * off)
+                    continue
+                if not read:
                     continue
                 w2i = v.world_to_index()
                 key = v.density.key() if self.keep_unchanged else None
@@ -126,7 +134,7 @@ class Renderer:
         packed = pack_scene(scene)
         method = self.methods[settings.method]
         plan = {}  # the method's host-side planning, done while the device builds the textures
-        up = self.upload(packed, lambda: plan.update(method.plan(packed, settings)))
+        up = self.upload(packed, lambda: plan.update(method.plan(packed, settings)), method.grids(packed, settings))
         self.gpu.queue.finish()
         timings["upload"] = time.perf_counter() - t
         rgba, info = method.run(packed, settings, up, plan, pixels, timings)
@@ -164,6 +172,6 @@ class Renderer:
 
     def _raytrace(self, packed, settings, up, plan, pixels, timings):
         t = time.perf_counter()
-        rgba = self.raytracer.run(packed, settings, up.d_records, up.d_occ, up.d_rho, pixels)
+        rgba = self.raytracer.run(packed, settings, up.d_records, up.d_rho, up.occ, pixels)
         timings["raytrace"] = time.perf_counter() - t
         return rgba, {}

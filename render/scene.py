@@ -133,10 +133,15 @@ class DensityProvider:
         (given the same world_to_index), so that a renderer keeps the grid it built for the
         previous frame while nothing changed (a still cloud under a moving camera or sun);
         None, the default, builds every frame.
+    has_field : whether field(world_to_index) gives the density between voxel centres too,
+        which ``raytrace`` samples instead of the grid (metaball particles: the particles
+        themselves, :class:`skyfire.render.splat.ParticleField`); False, the default: the
+        grid, trilinear, is the density.
     world_to_index : (3, 4) float64 affine of the volume (see Volume.world_to_index).
     """
 
     shape: tuple[int, int, int]
+    has_field = False
 
     def key(self):
         return None
@@ -145,6 +150,9 @@ class DensityProvider:
         raise NotImplementedError
 
     def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0):
+        raise NotImplementedError
+
+    def field(self, world_to_index: np.ndarray):
         raise NotImplementedError
 
 

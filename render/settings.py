@@ -9,6 +9,7 @@ METHODS = ("zbuffer", "raytrace")
 COMPOSITES = ("auto", "slices", "rays")
 SHADINGS = ("auto", "voxel", "ray")
 SHADOW_SPACINGS = (1, 2)
+RAYTRACE_DENSITIES = ("exact", "grid")
 
 
 @dataclass
@@ -33,6 +34,11 @@ class RenderSettings:
         "ray" (in the slice compositor, the phase function once per eye ray: one volume
         composited by slices under one directional light, no surface terms), or "auto",
         "ray" where it applies. The same light either way, up to interpolation.
+    raytrace_density : what "raytrace" samples: "exact", each volume's own density at the
+        sample (metaball particles themselves, not the grid they are splatted into: the
+        reference for the whole method, texture build included), or "grid", the voxel grids
+        "zbuffer" renders, trilinear (the reference for the light sweep and compositing
+        alone). The same for volumes given as grids.
     """
 
     method: str = "zbuffer"
@@ -43,12 +49,16 @@ class RenderSettings:
     min_transmittance: float = 1e-4
     composite: str = "auto"
     shading: str = "auto"
+    raytrace_density: str = "exact"
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"'method' must be one of {list(METHODS)}, got {self.method!r}")
         if self.composite not in COMPOSITES:
             raise ValueError(f"'composite' must be one of {list(COMPOSITES)}, got {self.composite!r}")
+        if self.raytrace_density not in RAYTRACE_DENSITIES:
+            raise ValueError(f"'raytrace_density' must be one of {list(RAYTRACE_DENSITIES)}, "
+                             f"got {self.raytrace_density!r}")
         if self.shading not in SHADINGS:
             raise ValueError(f"'shading' must be one of {list(SHADINGS)}, got {self.shading!r}")
         for name in ("step", "shadow_step"):

@@ -26,15 +26,22 @@ particle reaches.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..phenomena.noise import sample_tile
 from .context import round_up
+from .gpu_scene import OCC_BRICK
 from .scene import DensityProvider
 
 ROW = 16          # voxels per work-item along x: one float16 (kernels/splat.cl)
 BRICK_Y = 8       # rows per brick along y and z (powers of two): one work-item per brick
 BRICK_Z = 8
+# voxels a side of the particle field's bins (ParticleField): on the 75,290-particle
+# cumulus, bins of 4 voxels made raytrace 1.6x faster than bins of 8 (lists of 37
+# particles on average instead of 89) and 1.1x faster than bins of 2
+FIELD_BIN = 4
 SPLAT_FILE = "splat.cl"
 SPLAT_KERNELS = ("splat_count", "splat_scan", "splat_fill", "splat_metaballs")
 
@@ -52,6 +59,57 @@ def _split_affine(world_to_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return w2i[:, :3], w2i[:, 3]
 
 
+@dataclass(frozen=True)
+class ParticleField:
+    """Metaball particles binned for point queries: the density of the module doc at any
+    point, not only at voxel centres (what ``raytrace`` samples: kernels/raytrace.cl).
+
+    A bin is a cube of `bin` voxels a side; a point at continuous voxel index p lies in bin
+    floor((p + 0.5) / bin) per axis (clamped to the grid), and a bin lists every particle
+    whose support reaches into it, in increasing particle order. So a bin with an empty
+    list has density 0 throughout: the occupancy bricks (OCC_BRICK, kernels/common.h) are
+    whole numbers of bins, and a brick is occupied when one of its bins is.
+
+    records : (N, 8) float32 per particle: centre in continuous voxel index x, y, z; 0; 1/r^2
+        (world units^-2); weight; 0, 0.
+    start : (nbins + 1,) int32, items : (pairs,) int32: bin b's particles are
+        items[start[b]:start[b + 1]], bins x fastest.
+    bins : (3,) int32 bins along x, y, z. voxel : (3,) float32 world size of a voxel along
+        x, y, z (the grid's axes are orthogonal).
+    tile : (n, n, n) float32 noise tile; noise : (3, 4) float32 continuous voxel index ->
+        tile cells (the constant wrapped into [0, n)); amplitude : as MetaballGrid's.
+    provider, world_to_index : where it came from (the NumPy evaluation, density()).
+    """
+    records: np.ndarray
+    start: np.ndarray
+    items: np.ndarray
+    bin: int
+    bins: np.ndarray
+    voxel: np.ndarray
+    tile: np.ndarray
+    noise: np.ndarray
+    amplitude: float
+    provider: "MetaballGrid"
+    world_to_index: np.ndarray
+
+    def occupancy(self) -> np.ndarray:
+        """(nbz, nby, nbx) bool over the occupancy bricks: those with a particle's support
+        in one of their bins."""
+        per = OCC_BRICK // self.bin
+        full = (np.diff(self.start) > 0).reshape(tuple(int(b) for b in self.bins[::-1]))
+        nb = -(-self.bins // per)
+        pad = np.zeros(tuple(int(n * per) for n in nb[::-1]), bool)
+        pad[:full.shape[0], :full.shape[1], :full.shape[2]] = full
+        return pad.reshape(nb[2], per, nb[1], per, nb[0], per).any(axis=(1, 3, 5))
+
+    def density(self, p: np.ndarray) -> np.ndarray:
+        """The density at continuous voxel index points p (..., 3) (x, y, z), float64: the
+        NumPy twin of the kernel's lookup (by MetaballGrid.density_at, not by the bins)."""
+        lin, off = _split_affine(self.world_to_index)
+        world = np.einsum("...j,kj->...k", np.asarray(p, np.float64) - off, np.linalg.inv(lin))
+        return self.provider.density_at(world)
+
+
 class MetaballGrid(DensityProvider):
     """Metaball particles to be splatted into a (nz, ny, nx) grid (see the module doc).
 
@@ -61,6 +119,8 @@ class MetaballGrid(DensityProvider):
     noise_to_tile : (3, 4) float64 affine, world point -> tile cells (x, y, z).
     amplitude : a in [0, 1), the relative radius change at n = +-1.
     """
+
+    has_field = True
 
     def __init__(self, particles, shape, tile, noise_to_tile, amplitude: float):
         p = np.asarray(particles, np.float32)
@@ -91,6 +151,25 @@ class MetaballGrid(DensityProvider):
         """(N,) float64: the largest radius a particle's density reaches, r * (1 + a)."""
         return self.particles[:, 3].astype(np.float64) * (1.0 + self.amplitude)
 
+    @staticmethod
+    def _voxel_sizes(lin: np.ndarray) -> np.ndarray:
+        """(3,) world size of a voxel along x, y, z; the index axes must be orthogonal."""
+        i2w_lin = np.linalg.inv(lin)
+        metric = i2w_lin.T @ i2w_lin  # squared world length of index steps
+        if np.abs(metric - np.diag(np.diag(metric))).max() > 1e-9 * metric.max():
+            raise ValueError("MetaballGrid needs a grid whose index axes are orthogonal in world "
+                             "space (a rotated box of voxels); got a sheared world_to_index")
+        return np.sqrt(np.diag(metric))
+
+    def _index_to_tile(self, world_to_index) -> np.ndarray:
+        """(3, 4) float32 affine, continuous voxel index -> tile cells; the constant wraps
+        (the tile is periodic), keeping float32 coordinates small inside the kernels."""
+        lin, off = _split_affine(world_to_index)
+        i2w_lin = np.linalg.inv(lin)
+        t_lin = self.noise_to_tile[:, :3] @ i2w_lin
+        t_off = np.mod(self.noise_to_tile[:, :3] @ (-i2w_lin @ off) + self.noise_to_tile[:, 3], self.tile.shape[0])
+        return np.hstack([t_lin, t_off[:, None]]).astype(np.float32)
+
     def _voxel_ranges(self, world_to_index):
         """Per particle: centre in voxel index space (N, 3) float64 and the inclusive voxel
         ranges lo, hi : (N, 3) int32 (x, y, z) holding every voxel centre within its
@@ -109,6 +188,49 @@ class MetaballGrid(DensityProvider):
         """1 / (1 + a n(x))^2 at world points (..., 3), float64 (the q multiplier)."""
         u = np.einsum("...j,kj->...k", world, self.noise_to_tile[:, :3]) + self.noise_to_tile[:, 3]
         return 1.0 / (1.0 + self.amplitude * sample_tile(self.tile, u)) ** 2
+
+    def density_at(self, world: np.ndarray) -> np.ndarray:
+        """The density (module doc) at world points (..., 3), float64, summed over every
+        particle: the definition, for tests (points times particles in work)."""
+        x = np.asarray(world, np.float64)
+        flat = x.reshape(-1, 3)
+        g = self.noise_factor(flat)
+        p = self.particles.astype(np.float64)
+        out = np.zeros(len(flat))
+        chunk = max(1, 2**21 // max(len(p), 1))  # points per block: bounded memory
+        for a in range(0, len(flat), chunk):
+            d2 = ((flat[a:a + chunk, None, :] - p[None, :, :3]) ** 2).sum(-1)
+            out[a:a + chunk] = (p[:, 4] * falloff(d2 / p[:, 3] ** 2 * g[a:a + chunk, None])).sum(-1)
+        return out.reshape(x.shape[:-1])
+
+    def field(self, world_to_index: np.ndarray) -> ParticleField:
+        """The particles binned (:class:`ParticleField`) on the host, in bins of FIELD_BIN
+        voxels."""
+        lin, off = _split_affine(world_to_index)
+        voxel = self._voxel_sizes(lin)
+        c, _, _ = self._voxel_ranges(world_to_index)
+        e = self.support[:, None] * np.linalg.norm(lin, axis=1)[None, :] + 1e-3  # float32 slack
+        nb = -(-np.array(self.shape[::-1]) // FIELD_BIN)
+        lo = np.clip(np.floor((c - e + 0.5) / FIELD_BIN), 0, nb - 1).astype(np.int64)
+        hi = np.clip(np.floor((c + e + 0.5) / FIELD_BIN), 0, nb - 1).astype(np.int64)
+        # a support wholly outside the grid (clipped to an edge brick) is dropped
+        miss = np.any((c + e < -0.5) | (c - e > np.array(self.shape[::-1]) - 0.5), axis=1)
+        ext = np.where(miss[:, None], 0, hi - lo + 1)
+        count = ext.prod(1)
+        owner = np.repeat(np.arange(len(c)), count)
+        k = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
+        ex, ey = ext[owner, 0], ext[owner, 1]
+        b = (((lo[owner, 2] + k // (ex * ey)) * nb[1] + lo[owner, 1] + (k // ex) % ey) * nb[0]
+             + lo[owner, 0] + k % ex)
+        order = np.argsort(b, kind="stable")  # stable: each list in particle order
+        start = np.concatenate([[0], np.cumsum(np.bincount(b, minlength=int(nb.prod())))]).astype(np.int32)
+        records = np.zeros((len(c), 8), np.float32)
+        records[:, :3] = c
+        records[:, 4] = 1.0 / self.particles[:, 3].astype(np.float64) ** 2
+        records[:, 5] = self.particles[:, 4]
+        return ParticleField(records, start, owner[order].astype(np.int32), FIELD_BIN, nb.astype(np.int32),
+                             voxel.astype(np.float32), self.tile, self._index_to_tile(world_to_index),
+                             self.amplitude, self, np.asarray(world_to_index, np.float64))
 
     def to_array(self, world_to_index: np.ndarray) -> np.ndarray:
         """(nz, ny, nx) float32: the density at voxel centres, in float64 then rounded.
@@ -152,18 +274,10 @@ class MetaballGrid(DensityProvider):
 
         lin, off = _split_affine(world_to_index)
         i2w_lin = np.linalg.inv(lin)
-        metric = i2w_lin.T @ i2w_lin  # squared world length of index steps
-        voxel = np.sqrt(np.diag(metric))
-        if np.abs(metric - np.diag(np.diag(metric))).max() > 1e-9 * metric.max():
-            raise ValueError("MetaballGrid needs a grid whose index axes are orthogonal in world "
-                             "space (a rotated box of voxels); got a sheared world_to_index")
+        voxel = self._voxel_sizes(lin)
         nz, ny, nx = self.shape
         n = self.tile.shape[0]
-        # index -> tile cells; the constant wraps (the tile is periodic), keeping float32
-        # coordinates small inside the kernel
-        t_lin = self.noise_to_tile[:, :3] @ i2w_lin
-        t_off = np.mod(self.noise_to_tile[:, :3] @ (-i2w_lin @ off) + self.noise_to_tile[:, 3], n)
-        rows = np.hstack([t_lin, t_off[:, None]]).astype(np.float32)
+        rows = self._index_to_tile(world_to_index)
         w2i = np.asarray(world_to_index, np.float32)
         # a sphere of radius R spans R * |row k of the linear part| voxels along index axis k
         reach = np.array([*np.linalg.norm(lin, axis=1), 0], np.float32)

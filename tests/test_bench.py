@@ -63,11 +63,15 @@ sigma_t = 4.0
     assert report["generation_s"] > 0
     for row in report["sizes"].values():
         assert row["zbuffer"]["upload"] > 0 and row["speedup"] > 0
+        # against the particles themselves and against their grid
+        grid = row["grid_reference"]
+        assert grid["raytrace_frame_s"] > 0 and 0 <= grid["rrms_vs_converged"] < row["rrms_vs_converged"] < 1
         kept = row["kept"]
         assert kept["raytrace_frame_s"] > 0
         for way in ("sun_moving", "camera_moving"):
             assert set(kept[way]) == {"upload", "sweep", "composite", "total"}
     printed = capsys.readouterr().out
     assert "sun moving" in printed and "camera moving" in printed
+    assert "raytrace of the particles themselves" in printed and "raytrace of the grid" in printed
     # the texture is kept in both, the shadows only under the still sun
     assert "textures kept 1, shadows kept False" in printed and "textures kept 1, shadows kept True" in printed

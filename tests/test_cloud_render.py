@@ -18,8 +18,11 @@ def tiny_cloud_scene(sigma_t=2.0, resolution=64, **material):
     return Scene(cam, [vol], [DirectionalLight([0.5, -1, 0.3], [3, 3, 3])])
 
 
-def zbuffer_error(renderer, scene):
-    ref = renderer.render(scene, RenderSettings(method="raytrace", step=0.25, shadow_step=0.25)).rgba
+def zbuffer_error(renderer, scene, raytrace_density):
+    """zbuffer's error against a converged raytrace of the particles themselves ("exact")
+    or of the grid they are splatted into ("grid": the sweep and compositing alone)."""
+    ref = renderer.render(scene, RenderSettings(method="raytrace", step=0.25, shadow_step=0.25,
+                                                raytrace_density=raytrace_density)).rgba
     zb = renderer.render(scene, RenderSettings(pixels_per_voxel=0)).rgba
     assert ref[..., 3].max() > 0.5  # the cloud is in view
     return rrms(zb, ref)
@@ -27,15 +30,26 @@ def zbuffer_error(renderer, scene):
 
 def test_tiny_cloud_zbuffer_matches_raytrace(renderer):
     # densest voxel: optical depth sigma_t * rho_max * h = 2 * 4.7 * 2/64 = 0.3, the regime
-    # of the core bound
-    assert zbuffer_error(renderer, tiny_cloud_scene()) < ZBUFFER_VS_RAYTRACE_RRMS
+    # of the core bound, against the grid; against the particles where the grid resolves
+    # them (its smallest particles 4 voxels in radius at 160^3: 1.1 %; 1.6 at 64^3: 5.3 %)
+    assert zbuffer_error(renderer, tiny_cloud_scene(), "grid") < ZBUFFER_VS_RAYTRACE_RRMS
+    assert zbuffer_error(renderer, tiny_cloud_scene(resolution=160), "exact") < ZBUFFER_VS_RAYTRACE_RRMS
+
+
+def test_zbuffer_converges_to_the_particles_with_resolution(renderer):
+    # the grid reconstructs the particles trilinearly, second order in the voxel size:
+    # doubling the resolution cuts the error against the particles to about a third
+    # (5.3 % -> 1.6 %)
+    coarse = zbuffer_error(renderer, tiny_cloud_scene(), "exact")
+    fine = zbuffer_error(renderer, tiny_cloud_scene(resolution=128), "exact")
+    assert fine < 0.4 * coarse, (coarse, fine)
 
 
 def test_thick_cloud_error_is_bounded_and_shrinks_with_resolution(renderer):
-    # optically thick voxels (depth ~2 at 48^3) are the method's weak spot: the error is
+    # optically thick voxels (depth ~2 at 48^3) are the sweep's weak spot: the error is
     # discretisation, so it stays bounded and doubling the resolution reduces it
-    coarse = zbuffer_error(renderer, tiny_cloud_scene(sigma_t=12.0, resolution=48))
-    fine = zbuffer_error(renderer, tiny_cloud_scene(sigma_t=12.0, resolution=96))
+    coarse = zbuffer_error(renderer, tiny_cloud_scene(sigma_t=12.0, resolution=48), "grid")
+    fine = zbuffer_error(renderer, tiny_cloud_scene(sigma_t=12.0, resolution=96), "grid")
     assert coarse < THICK_CLOUD_RRMS and fine < 0.6 * coarse, (coarse, fine)
 
 
@@ -48,7 +62,7 @@ def test_identity_attenuation_is_the_physical_result(renderer):
     scene = tiny_cloud_scene(**thick, attenuation=Attenuation(scale=1.0, exponent=1.0))
     identity = renderer.render(scene, RenderSettings(pixels_per_voxel=0)).rgba
     np.testing.assert_array_equal(identity, plain)
-    assert zbuffer_error(renderer, scene) < THICK_CLOUD_RRMS
+    assert zbuffer_error(renderer, scene, "grid") < THICK_CLOUD_RRMS
     # a softer curve lets more light in (brighter scattering) but the eye sees the same
     # extinction: alpha is unchanged
     soft = renderer.render(tiny_cloud_scene(**thick, attenuation=Attenuation(scale=0.3, exponent=0.8)),

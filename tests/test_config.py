@@ -105,7 +105,7 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     data["render"] = {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                       "pixels_per_voxel": 0.0,
                       "min_transmittance": 0.01, "composite": "rays", "shading": "voxel",
-                      "background": [0.1, 0.2, 0.3]}
+                      "raytrace_density": "grid", "background": [0.1, 0.2, 0.3]}
     data["output"] = {"path": "frames/x.##.exr", "png": True, "dtype": "float", "overwrite": True,
                       "exposure": -1.5}
     data["animation"] = {"frames": [3, 5], "fps": 12.0}
@@ -119,7 +119,7 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     scene, settings = config.scene(4)
     assert settings.as_dict() == {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                                   "pixels_per_voxel": 0.0, "min_transmittance": 0.01, "composite": "rays",
-                                  "shading": "voxel"}
+                                  "shading": "voxel", "raytrace_density": "grid"}
     np.testing.assert_array_equal(scene.background, [0.1, 0.2, 0.3])
     assert scene.camera.fov_y == 45.0 and (scene.camera.width, scene.camera.height) == (16, 12)
     np.testing.assert_array_equal(scene.camera.up, [1, 0, 0])
@@ -309,6 +309,8 @@ ERRORS = {
     "unknown light type": (_set(("lights", 0, "type"), "spot"), ["[[lights]] #1 'type'", "'spot'", "directional"]),
     "bad method": (_set(("render",), {"method": "path"}), ["[render] 'method'", "zbuffer", "'path'"]),
     "bad shading": (_set(("render",), {"shading": "pixel"}), ["[render] 'shading'", "voxel", "'pixel'"]),
+    "bad raytrace_density": (_set(("render",), {"raytrace_density": "particles"}),
+                             ["[render] 'raytrace_density'", "exact", "'particles'"]),
     "bad step": (_set(("render",), {"step": 0.0}), ["[render] 'step'"]),
     "bad shadow_spacing": (_set(("render",), {"shadow_spacing": 3}), ["[render] 'shadow_spacing'", "[1, 2]", "3"]),
     "shadow_spacing not an integer": (_set(("render",), {"shadow_spacing": 1.5}),

@@ -40,6 +40,17 @@ def sparse():
                   Material(sigma_t=30.0, albedo=0.8), name="sparse")
 
 
+def particles(**kw):
+    # metaball particles from a fifth of a voxel to a third of the box, with noise, in a
+    # rotated box of odd sizes: raytrace samples the particles themselves
+    from skyfire.render.splat import MetaballGrid
+    from .test_splat import HI, LO, SHAPE, TILE, mixed_particles, noise_affine
+    mat = dict(sigma_t=1.5, albedo=0.9, phase={"type": "hg", "g": 0.3})
+    mat.update(kw)
+    grid = MetaballGrid(mixed_particles(60, seed=3), SHAPE, TILE, noise_affine(), 0.3)
+    return Volume(grid, LO, HI, Material(**mat), rotation=[15, -25, 35], name="particles")
+
+
 SUN = DirectionalLight([0.3, -1, 0.5], [3, 3, 3])
 LAMP = PointLight([2.5, 2, -1], [20, 20, 20])
 MIX = {"type": "mix", "lobes": [{"type": "hg", "g": 0.8, "weight": 0.7},
@@ -65,6 +76,7 @@ CASES = {
     "mixed-phase": ([cloud(phase=MIX)], [SUN, LAMP]),
     "surface-curve-lobes": ([cloud(Kd=0.5, Ks=0.3, Shi=8.0, attenuation=Attenuation(scale=0.5, exponent=0.7)),
                              tilted(Kd=0.4, Ks=0.2, Shi=4.0, phase=MIX)], [LAMP, SUN]),
+    "particles-over-grid": ([particles(Kd=0.4, Ks=0.2, Shi=4.0), tilted()], [SUN, LAMP]),
 }
 
 
@@ -84,6 +96,31 @@ def test_kernel_matches_reference(renderer, case, method):
     expected = ref.zbuffer_reference(packed, settings) if method == "zbuffer" else ref.raytrace_reference(packed, settings)
     assert np.abs(expected[..., 3]).max() > 0.5  # the case really puts a volume in view
     close(f.rgba, expected)
+
+
+def test_raytrace_of_particles_samples_them_not_their_grid(renderer):
+    # a particle a third of a voxel across, between voxel centres: its grid is all zeros,
+    # so "zbuffer" and raytrace of the grid see nothing, while the exact raytrace sees it
+    # (as its twin does); with raytrace_density "grid" the particle scene renders as the
+    # grid splatted from it
+    from skyfire.render.splat import MetaballGrid
+    tile = np.zeros((2, 2, 2), np.float32)
+    lone = MetaballGrid(np.array([[0.05, 0.05, 0.05, 0.03, 400.0]], np.float32), (10, 10, 10), tile,
+                        np.zeros((3, 4)), 0.0)
+    vol = Volume(lone, [-1, -1, -1], [1, 1, 1], Material(sigma_t=4.0, albedo=0.9))
+    assert not vol.density_array().any()
+    scene = Scene(Camera([0.05, 0.05, -3], [0.05, 0.05, 0], fov_y=4, width=9, height=7), [vol], [SUN])
+    exact = RenderSettings(method="raytrace", step=0.1, shadow_step=0.1)
+    f = renderer.render(scene, exact)
+    assert f.rgba[..., 3].max() > 0.2
+    close(f.rgba, ref.raytrace_reference(pack_scene(scene), exact))
+    for settings in (RenderSettings(method="raytrace", raytrace_density="grid"), RenderSettings()):
+        assert renderer.render(scene, settings).rgba[..., 3].max() == 0.0
+
+    vols, lights = CASES["particles-over-grid"]
+    as_grid = [Volume(v.density_array(), v.bbox_min, v.bbox_max, v.material, v.rotation) for v in vols]
+    grid = RenderSettings(method="raytrace", raytrace_density="grid")
+    close(renderer.render(Scene(CAM, vols, lights), grid).rgba, renderer.render(Scene(CAM, as_grid, lights), grid).rgba)
 
 
 @pytest.mark.parametrize("case", ["oblique-sun", "grazing-sun", "sparse-grazing-sun"])

@@ -156,3 +156,46 @@ def test_cloud_volume_on_the_device(gpu):
     ref = vol.density_array()
     assert ref.max() > 1.0
     np.testing.assert_allclose(got, ref, rtol=RTOL, atol=ATOL)
+
+
+# ---------------------------------------------------------------- the particle field (raytrace)
+
+
+def test_field_is_the_splatted_density_at_voxel_centres():
+    grid = MetaballGrid(mixed_particles(), SHAPE, TILE, noise_affine(), 0.3)
+    vol = Volume(grid, LO, HI, rotation=(20, -35, 50))
+    field = grid.field(vol.world_to_index())
+    centres = np.moveaxis(np.indices(SHAPE)[::-1], 0, -1).astype(np.float64)
+    ref = grid.to_array(vol.world_to_index())
+    assert ref.max() > 2.0
+    np.testing.assert_allclose(field.density(centres), ref, rtol=RTOL, atol=ATOL)
+
+
+def test_field_bins_hold_every_particle_reaching_them_in_order():
+    # each point's bin must list every particle with density at the point (found here
+    # over all particles, in float64), in increasing order (the kernel sums the list in
+    # order); points anywhere in the box, edges included
+    grid = MetaballGrid(mixed_particles(2000), SHAPE, TILE, noise_affine(), 0.4)
+    vol = Volume(grid, LO, HI, rotation=(10, 0, -20))
+    w2i = vol.world_to_index()
+    field = grid.field(w2i)
+    p = np.random.default_rng(4).uniform(-0.5, np.array(SHAPE[::-1]) - 0.5, (3000, 3))
+    world = (p - w2i[:, 3]) @ np.linalg.inv(w2i[:, :3]).T
+    d2 = ((world[:, None, :] - grid.particles[None, :, :3]) ** 2).sum(-1)
+    reach = d2 / grid.particles[:, 3].astype(np.float64) ** 2 * grid.noise_factor(world)[:, None] < 1.0
+    b = np.clip(np.floor((p + 0.5) / field.bin).astype(int), 0, field.bins - 1)
+    flat = (b[:, 2] * field.bins[1] + b[:, 1]) * field.bins[0] + b[:, 0]
+    assert reach.sum() > 3000
+    for k in range(len(p)):
+        listed = field.items[field.start[flat[k]]:field.start[flat[k] + 1]]
+        assert np.all(np.diff(listed) > 0)
+        assert set(np.flatnonzero(reach[k])) <= set(listed.tolist())
+    # a brick is occupied exactly when one of its bins lists a particle (few particles:
+    # most bricks empty)
+    field = MetaballGrid(mixed_particles(15), SHAPE, TILE, noise_affine(), 0.4).field(w2i)
+    occ = field.occupancy()
+    assert occ.any() and not occ.all()
+    per = 8 // field.bin
+    counts = np.diff(field.start).reshape(tuple(field.bins[::-1]))
+    for (z, y, x), o in np.ndenumerate(occ):
+        assert o == (counts[z * per:(z + 1) * per, y * per:(y + 1) * per, x * per:(x + 1) * per].sum() > 0)
