@@ -5,9 +5,9 @@
 // run). Then one work-item owns one brick of BRICK_Y x BRICK_Z rows of ROW voxels along
 // x, sorts its list, accumulates the rows in private memory while looping over the list,
 // and writes each voxel once. PoCL runs loops scalar per work-item, so each row is
-// explicit SIMD: a particle updates the one or two 8-voxel windows of a row its support
-// reaches along x, in the rows of its support's y-z box (the rows outside its disc add
-// zeros: cheaper than a square root per z).
+// explicit SIMD: a particle updates the 4-voxel window its support fits in along x, or
+// else the one or two 8-voxel windows of a row it reaches, in the rows of its support's
+// y-z box (the rows outside its disc add zeros: cheaper than a square root per z).
 // BRICK_Y, BRICK_Z : -D from splat.py (they size the private arrays).
 #include "noise.h"
 
@@ -117,40 +117,56 @@ __kernel void splat_metaballs(__global float *density, int offset,
             next = records[brick_items[k + 1]];
         int za = max(z0, (int)ceil(p.s2 - p.s6 / voxel.z));
         int zc = min(z1, (int)floor(p.s2 + p.s6 / voxel.z));
-        // the row's voxels in the support: one window [o, o + 8), or for a wider particle
-        // the two of the row, [0, 8) and [8, 16)
-        int xa = (int)ceil(p.s0 - p.s6 / voxel.x) - x0, xc = (int)floor(p.s0 + p.s6 / voxel.x) - x0;
-        int o = clamp(xa, 0, ROW - 8), windows = xc - o < 8 ? 1 : 2;
-        if (windows == 2)
-            o = 0;
-        float8 xs = LANES.lo + (float)(x0 + o);
-        float8 dx2[2];
-        for (int w = 0; w < 2; ++w) {
-            float8 dx = (xs + 8.0f * w - p.s0) * voxel.x;
-            dx2[w] = dx * dx;
-        }
         int ya = max(y0, (int)ceil(p.s1 - p.s6 / voxel.y));
         int yc = min(y1, (int)floor(p.s1 + p.s6 / voxel.y));
-        for (int z = za; z <= zc; ++z) {
-            float dz = ((float)z - p.s2) * voxel.z;
-            for (int y = ya; y <= yc; ++y) {
-                float dy = ((float)y - p.s1) * voxel.y;
-                int r = (z - z0) * BRICK_Y + (y - y0);
-                if (!ready[r]) {
-                    float3 i0 = (float3)(x0, y, z);
-                    float3 u0 = (float3)(dot(noise_x.xyz, i0) + noise_x.w, dot(noise_y.xyz, i0) + noise_y.w,
-                                         dot(noise_z.xyz, i0) + noise_z.w);
-                    vstore16(row_noise_factor(tile, tile_shift, u0, du, amplitude), r, g);
-                    ready[r] = true;
-                }
-                float e = dy * dy + dz * dz;
-                float *ar = acc + r * ROW + o, *gr = g + r * ROW + o;
-                for (int w = 0; w < windows; ++w) {
-                    float8 t = fmax(1.0f - (dx2[w] + e) * p.s4 * vload8(w, gr), 0.0f);
-                    vstore8(vload8(w, ar) + p.s5 * (t * t * t), w, ar);
-                }
-            }
+        int xa = (int)ceil(p.s0 - p.s6 / voxel.x) - x0, xc = (int)floor(p.s0 + p.s6 / voxel.x) - x0;
+        // the rows of the support's y-z box: `update` with the row's acc and g at window
+        // offset o, and e = dy^2 + dz^2
+#define SUPPORT_ROWS(update)                                                                   \
+        for (int z = za; z <= zc; ++z) {                                                       \
+            float dz = ((float)z - p.s2) * voxel.z;                                            \
+            for (int y = ya; y <= yc; ++y) {                                                   \
+                float dy = ((float)y - p.s1) * voxel.y;                                        \
+                int r = (z - z0) * BRICK_Y + (y - y0);                                         \
+                if (!ready[r]) {                                                               \
+                    float3 i0 = (float3)(x0, y, z);                                            \
+                    float3 u0 = (float3)(dot(noise_x.xyz, i0) + noise_x.w, dot(noise_y.xyz, i0) + noise_y.w, \
+                                         dot(noise_z.xyz, i0) + noise_z.w);                    \
+                    vstore16(row_noise_factor(tile, tile_shift, u0, du, amplitude), r, g);     \
+                    ready[r] = true;                                                           \
+                }                                                                              \
+                float e = dy * dy + dz * dz;                                                   \
+                float *ar = acc + r * ROW + o, *gr = g + r * ROW + o;                          \
+                update;                                                                        \
+            }                                                                                  \
         }
+        if (xc - xa < 4) {
+            // the support spans at most 4 voxels along x (most particles): a window of 4,
+            // half the work of 8 lanes on a core that splits 8-wide operations in two
+            int o = clamp(xa, 0, ROW - 4);
+            float4 dx = (LANES.lo.lo + (float)(x0 + o) - p.s0) * voxel.x, dx2 = dx * dx;
+            SUPPORT_ROWS({
+                float4 t = fmax(1.0f - (dx2 + e) * p.s4 * vload4(0, gr), 0.0f);
+                vstore4(vload4(0, ar) + p.s5 * (t * t * t), 0, ar);
+            })
+        } else {
+            // the one window [o, o + 8) the support reaches, or for a wider particle the
+            // two of the row, [0, 8) and [8, 16)
+            int o = clamp(xa, 0, ROW - 8), windows = xc - o < 8 ? 1 : 2;
+            if (windows == 2)
+                o = 0;
+            float8 xs = LANES.lo + (float)(x0 + o);
+            float8 dx2[2];
+            for (int w = 0; w < 2; ++w) {
+                float8 dx = (xs + 8.0f * w - p.s0) * voxel.x;
+                dx2[w] = dx * dx;
+            }
+            SUPPORT_ROWS(for (int w = 0; w < windows; ++w) {
+                float8 t = fmax(1.0f - (dx2[w] + e) * p.s4 * vload8(w, gr), 0.0f);
+                vstore8(vload8(w, ar) + p.s5 * (t * t * t), w, ar);
+            })
+        }
+#undef SUPPORT_ROWS
     }
     for (int z = z0; z <= z1; ++z)
         for (int y = y0; y <= y1; ++y) {

@@ -19,8 +19,9 @@ nothing, the rows are clipped to the support again) and lists per brick the part
 whose box holds it (a count, a prefix sum and a fill, with atomics); one work-item owns a
 brick, sorts its list (so the sum's order, and the result, is the same every run),
 accumulates its rows of ROW voxels in private memory while looping over the list
-(visiting only the rows of each particle's support box, and in each row the 8-voxel
-windows its support reaches), and writes every voxel once.
+(visiting only the rows of each particle's support box, and in each row the window of 4
+voxels its support fits in or the 8-voxel windows it reaches), and writes every voxel
+once.
 The noise factor 1 / (1 + a n)^2 is computed once per voxel, and only in rows that some
 particle reaches.
 """
