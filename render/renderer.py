@@ -80,7 +80,8 @@ class Renderer:
         while the grids and the volume records are. meanwhile: a function run on the host
         while the device does that (its result is not returned here). grids: per volume,
         whether its grid is read (None: all are); a provider's grid that is not is not
-        built, and its part of the buffer and of the occupancy is left undefined."""
+        built (what the buffer held there is kept for a later frame), and its part of the
+        occupancy is left undefined."""
         import pyopencl as cl
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
@@ -98,6 +99,8 @@ class Renderer:
                     cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * off)
                     continue
                 if not read:
+                    if buffer is d_rho and off in held:  # still there for a later frame
+                        holds[off] = held[off]
                     continue
                 w2i = v.world_to_index()
                 key = v.density.key() if self.keep_unchanged else None

@@ -79,6 +79,11 @@ def test_a_still_cloud_keeps_its_texture_and_a_changed_one_is_built_again(render
     again = renderer.render(scene)
     assert again.metadata["textures_kept"] == 1
     np.testing.assert_array_equal(again.rgba, first.rgba)
+    # raytrace of the particles builds no grid and leaves the kept one for the next frame
+    renderer.render(scene, RenderSettings(method="raytrace"))
+    after = renderer.render(scene)
+    assert after.metadata["textures_kept"] == 1
+    np.testing.assert_array_equal(after.rgba, first.rgba)
     # particles changed in place make a new key: the grid is built again (a kept one would
     # leave the image as it was)
     provider.particles[:, 0] += 0.1
