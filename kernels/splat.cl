@@ -119,7 +119,8 @@ __kernel void splat_metaballs(__global float *density, int offset,
         int zc = min(z1, (int)floor(p.s2 + p.s6 / voxel.z));
         int ya = max(y0, (int)ceil(p.s1 - p.s6 / voxel.y));
         int yc = min(y1, (int)floor(p.s1 + p.s6 / voxel.y));
-        int xa = (int)ceil(p.s0 - p.s6 / voxel.x) - x0, xc = (int)floor(p.s0 + p.s6 / voxel.x) - x0;
+        // the support's voxels along x in this brick's row, xa .. xc
+        int xa = max((int)ceil(p.s0 - p.s6 / voxel.x) - x0, 0), xc = min((int)floor(p.s0 + p.s6 / voxel.x) - x0, ROW - 1);
         // the rows of the support's y-z box: `update` with the row's acc and g at window
         // offset o, and e = dy^2 + dz^2
 #define SUPPORT_ROWS(update)                                                                   \
@@ -143,7 +144,7 @@ __kernel void splat_metaballs(__global float *density, int offset,
         if (xc - xa < 4) {
             // the support spans at most 4 voxels along x (most particles): a window of 4,
             // half the work of 8 lanes on a core that splits 8-wide operations in two
-            int o = clamp(xa, 0, ROW - 4);
+            int o = min(xa, ROW - 4);
             float4 dx = (LANES.lo.lo + (float)(x0 + o) - p.s0) * voxel.x, dx2 = dx * dx;
             SUPPORT_ROWS({
                 float4 t = fmax(1.0f - (dx2 + e) * p.s4 * vload4(0, gr), 0.0f);
@@ -152,7 +153,7 @@ __kernel void splat_metaballs(__global float *density, int offset,
         } else {
             // the one window [o, o + 8) the support reaches, or for a wider particle the
             // two of the row, [0, 8) and [8, 16)
-            int o = clamp(xa, 0, ROW - 8), windows = xc - o < 8 ? 1 : 2;
+            int o = min(xa, ROW - 8), windows = xc - o < 8 ? 1 : 2;
             if (windows == 2)
                 o = 0;
             float8 xs = LANES.lo + (float)(x0 + o);
