@@ -31,13 +31,14 @@ inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0
                 visit((z * nb.y + y) * nb.x + x);
 
 // Particle i (particles[5 i ..] = world x, y, z, radius, weight): its record for
-// splat_metaballs (records[8 i ..] = centre in voxel index x, y, z; support^2, 1/r^2,
-// weight, support in world units; 0), its brick box (boxes, as FOR_BRICKS; empty when its
+// splat_metaballs (records[8 i ..] = centre in voxel index x, y, z; support in voxels
+// along x; 1/r^2; weight; support in voxels along y, z), its brick box (boxes, as FOR_BRICKS; empty when its
 // support misses the grid) and count[b] += 1 for every brick b of the box (count zeroed by
 // the host). w2i_*: rows of world -> voxel index; reach: voxels per world unit along
-// x, y, z; dims: nx, ny, nz; nb: bricks along x, y, z.
+// x, y, z; voxel: world size of a voxel along x, y, z; dims: nx, ny, nz; nb: bricks along
+// x, y, z.
 __kernel void splat_count(__global const float *particles, int n, float4 w2i_x, float4 w2i_y, float4 w2i_z,
-                          float4 reach, float amplitude, int4 dims, int4 nb, __global float *records,
+                          float4 reach, float4 voxel, float amplitude, int4 dims, int4 nb, __global float *records,
                           __global int *boxes, __global int *count) {
     int i = get_global_id(0);
     if (i >= n) return;
@@ -50,7 +51,7 @@ __kernel void splat_count(__global const float *particles, int n, float4 w2i_x, 
     int3 hi = min(convert_int3(floor(c + e)), dims.xyz - 1);
     int3 size = (int3)(ROW, BRICK_Y, BRICK_Z);
     int3 b0 = lo / size, ext = any(hi < lo) ? (int3)(0) : hi / size - b0 + 1;
-    vstore8((float8)(c, sup * sup, 1.0f / (r * r), p[4], sup, 0.0f), i, records);
+    vstore8((float8)(c, sup / voxel.x, 1.0f / (r * r), p[4], sup / voxel.y, sup / voxel.z), i, records);
     int8 box = (int8)(b0, 0, ext, 0);
     vstore8(box, i, boxes);
 #define COUNT(b) atomic_inc(count + (b))
@@ -78,8 +79,8 @@ __kernel void splat_fill(__global const int *boxes, int n, __global int *fill, _
 }
 
 // density: output, nx*ny*nz floats (x fastest) from float index `offset` on.
-// records: per particle (cx, cy, cz voxel index; support^2, 1/r^2, weight, support in world
-// units; -). noise_x/y/z: rows of the affine voxel index -> tile cells. voxel: world size of
+// records: per particle (splat_count): centre in voxel index; support in voxels along x;
+// 1/r^2; weight; support in voxels along y, z. noise_x/y/z: rows of the affine voxel index -> tile cells. voxel: world size of
 // a voxel along x, y, z. dims: nx, ny, nz. nbricks: bricks along x, y.
 __kernel void splat_metaballs(__global float *density, int offset,
                               __global const float8 *records,
@@ -115,12 +116,11 @@ __kernel void splat_metaballs(__global float *density, int offset,
         float8 p = next;
         if (k + 1 < end)
             next = records[brick_items[k + 1]];
-        int za = max(z0, (int)ceil(p.s2 - p.s6 / voxel.z));
-        int zc = min(z1, (int)floor(p.s2 + p.s6 / voxel.z));
-        int ya = max(y0, (int)ceil(p.s1 - p.s6 / voxel.y));
-        int yc = min(y1, (int)floor(p.s1 + p.s6 / voxel.y));
-        // the support's voxels along x in this brick's row, xa .. xc
-        int xa = max((int)ceil(p.s0 - p.s6 / voxel.x) - x0, 0), xc = min((int)floor(p.s0 + p.s6 / voxel.x) - x0, ROW - 1);
+        // the support's voxels in this brick: za .. zc, ya .. yc, and xa .. xc along its rows
+        // (ceil and floor as conversions: PoCL's builtins are a dozen instructions each)
+        int za = max(z0, convert_int_rtp(p.s2 - p.s7)), zc = min(z1, convert_int_rtn(p.s2 + p.s7));
+        int ya = max(y0, convert_int_rtp(p.s1 - p.s6)), yc = min(y1, convert_int_rtn(p.s1 + p.s6));
+        int xa = max(convert_int_rtp(p.s0 - p.s3) - x0, 0), xc = min(convert_int_rtn(p.s0 + p.s3) - x0, ROW - 1);
         // the rows of the support's y-z box: `update` with the row's acc and g at window
         // offset o, and e = dy^2 + dz^2
 #define SUPPORT_ROWS(update)                                                                   \

@@ -300,7 +300,7 @@ class MetaballGrid(DensityProvider):
         cl.enqueue_fill_buffer(q, count, np.int32(0), 0, 4 * bricks)
         if m:
             k_count(q, (round_up(m, 64),), (64,), d_particles, np.int32(m), w2i[0], w2i[1], w2i[2], reach,
-                    np.float32(self.amplitude), dims, nb4, records, boxes, count)
+                    np.array([*voxel, 0], np.float32), np.float32(self.amplitude), dims, nb4, records, boxes, count)
         k_scan(q, (1,), (1,), count, np.int32(bricks), start, fill)
         pairs = np.zeros(1, np.int32)
         cl.enqueue_copy(q, pairs, start, src_offset=4 * bricks)  # waits
