@@ -70,11 +70,11 @@ INLINE float8 particle_density8(const Media *m, __global const Field *f, float8 
 }
 
 // Volume i's density at 8 lanes' continuous voxel indices; lanes not `in` are
-// undefined (particles: 0, grids: clamped to the grid). particles: the volume's
-// fields[i].particles. PARTICLES (-D, render/raytrace.py): whether any volume has them;
-// without, the particle code is left out, which keeps the grids' kernel 8 % faster.
-INLINE float8 density8(const Media *m, int i, int particles, float8 qx, float8 qy, float8 qz, int8 in) {
-    if (PARTICLES && particles) return particle_density8(m, m->fields + i, qx, qy, qz, in);
+// undefined (particles: 0, grids: clamped to the grid). PARTICLES (-D, render/raytrace.py):
+// whether any volume has particles; without, the particle code is left out, which keeps
+// the grids' kernel 8 % faster.
+INLINE float8 density8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in) {
+    if (PARTICLES && m->fields[i].particles) return particle_density8(m, m->fields + i, qx, qy, qz, in);
     return sample_grid8(m->rho, qx, qy, qz, grid_of(m->vols + i));
 }
 
@@ -83,8 +83,7 @@ INLINE float8 density8(const Media *m, int i, int particles, float8 qx, float8 q
 // as lanes of one density8
 INLINE vec3 gradient_at(const Media *m, int i, vec3 p) {
     const float8 h = (float8)(0.5f, -0.5f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f);
-    float8 r = density8(m, i, m->fields[i].particles, p.x + h, p.y + h.s23014567, p.z + h.s45670123,
-                        (int8)(-1, -1, -1, -1, -1, -1, 0, 0));
+    float8 r = density8(m, i, p.x + h, p.y + h.s23014567, p.z + h.s45670123, (int8)(-1, -1, -1, -1, -1, -1, 0, 0));
     return world_gradient(m->vols + i, r.s0 - r.s1, r.s2 - r.s3, r.s4 - r.s5);
 }
 
@@ -122,11 +121,10 @@ INLINE float8 shadow_rays(const Media *m, float8 x, float8 y, float8 z, int8 liv
             steps = max(steps, n);
         }
         float8 vt0 = vload8(0, t0), vdt = vload8(0, dt), vn = vload8(0, count), sum = 0.0f;
-        int particles = m->fields[i].particles;
         for (int s = 0; s < steps; ++s) {
             float8 t = vt0 + (s + 0.5f) * vdt;
             int8 on = (float8)s < vn;
-            float8 r = density8(m, i, particles, ox + ex * t, oy + ey * t, oz + ez * t, on);
+            float8 r = density8(m, i, ox + ex * t, oy + ey * t, oz + ez * t, on);
             sum += select((float8)0.0f, shadow_extinction8(v, r, v->atten_exponent != 1.0f), on);
         }
         tau += sum * vdt;
@@ -170,7 +168,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
             affine8(v->w2i, q.x, q.y, q.z, &qx, &qy, &qz);
             int8 in = q.live && inside_box8(qx, qy, qz, grid_of(v));
             if (!any(in)) continue;
-            float8 r = select((float8)0.0f, density8(&m, i, fields[i].particles, qx, qy, qz, in), in);
+            float8 r = select((float8)0.0f, density8(&m, i, qx, qy, qz, in), in);
             ext += eye_extinction(v, 1.0f) * r;  // linear in density
             vec3 a = ambient_scatter(v, ambient);
             sr += r * (v->emission[0] + v->sigma_t * a.x);
@@ -187,7 +185,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                 int8 in = lit && inside_box8(qx, qy, qz, grid_of(v));
                 if (!any(in)) continue;
                 float r[8];
-                vstore8(density8(&m, i, fields[i].particles, qx, qy, qz, in), 0, r);
+                vstore8(density8(&m, i, qx, qy, qz, in), 0, r);
                 for (int l = 0; l < 8; ++l) {
                     if (!in[l]) continue;
                     vec3 x = v3(q.x[l], q.y[l], q.z[l]), to_eye = v3(-k.dx[l], -k.dy[l], -k.dz[l]);

@@ -207,7 +207,7 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
                       cam, position=cam.position + 0.02 * np.linalg.norm(cam.position - cam.look_at)))}
         row = rows[f"{w}x{h}"]["kept"] = {"raytrace_frame_s": raytrace_frame(renderer, scene, matched_raytrace(settings),
                                                                               args.raytrace_runs)}
-        densities = 2 if "grid_reference" in rows[f"{w}x{h}"] else 1
+        particles = "grid_reference" in rows[f"{w}x{h}"]
         for way, other in others.items():
             # the two scenes take turns, so every frame's sun or camera differs from the last's
             (t, f), _ = timed_frames(renderer, [scene, other], settings, args.runs)
@@ -216,7 +216,7 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
                   f"(upload {t['upload'] * 1e3:.0f} ms, sweep {t['sweep'] * 1e3:.0f} ms; textures kept "
                   f"{f.metadata['textures_kept']}, shadows kept {f.metadata['shadows_kept']}), "
                   f"{row['raytrace_frame_s'] / t['total']:.0f}x the raytrace frame ({row['raytrace_frame_s']:.2f} s)"
-                  f"{'' if densities == 1 else ' of the particles themselves'}")
+                  f"{' of the particles themselves' if particles else ''}")
     renderer.keep_unchanged = False
 
 

@@ -32,10 +32,16 @@ def has_field(vol) -> bool:
     return getattr(vol.density, "has_field", False)
 
 
-def point_field(vol):
-    """The volume's density between voxel centres (DensityProvider.field), or None where
-    its grid, trilinear, is its density."""
-    return vol.density.field(vol.world_to_index()) if has_field(vol) else None
+def traces_field(vol, raytrace_density: str) -> bool:
+    """Whether raytrace with this raytrace_density (RenderSettings) samples the volume's
+    point field rather than its grid."""
+    return raytrace_density == "exact" and has_field(vol)
+
+
+def point_field(vol, raytrace_density: str):
+    """What raytrace samples of the volume besides grids: its point field
+    (DensityProvider.field) where traces_field, else None (its grid, trilinear)."""
+    return vol.density.field(vol.world_to_index()) if traces_field(vol, raytrace_density) else None
 
 
 class Fields(NamedTuple):
@@ -59,7 +65,7 @@ def pack_fields(packed: PackedScene, occ: np.ndarray, raytrace_density: str) -> 
     parts, starts, items, tiles = [], [], [], []
     occ = occ.copy()
     for i, v in enumerate(packed.scene.volumes):
-        f = point_field(v) if raytrace_density == "exact" else None
+        f = point_field(v, raytrace_density)
         if f is None:
             continue
         r = recs[i]
@@ -106,10 +112,9 @@ class RayTracer:
         # built with the particle code only where a volume has particles (the kernel for
         # grids alone is 8 % faster without it); GPU.kernel builds each variant once
         k = gpu.kernel("raytrace.cl", "raytrace", {"PARTICLES": int(f.records["particles"].any())})
-        k(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)),
-                        d_occ, d_rho, *fields, d_lights, np.int32(len(packed.lights)), packed.ambient,
-                        c[0], c[1], c[2], c[3], d_px, np.int32(n), np.float32(settings.step),
-                        np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
-                        packed.background, d_out)
+        k(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)), d_occ, d_rho, *fields,
+          d_lights, np.int32(len(packed.lights)), packed.ambient, c[0], c[1], c[2], c[3], d_px, np.int32(n),
+          np.float32(settings.step), np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
+          packed.background, d_out)
         gpu.fetch(d_out, out)
         return out.reshape(cam.height, cam.width, 4) if whole else out

@@ -106,7 +106,7 @@ def density_of(vol, raytrace_density: str):
     """density(p) at continuous voxel indices p (..., 3) as raytrace samples it: for
     raytrace_density "exact" a density provider's point field where it has one (metaball
     particles), else the grid, trilinear."""
-    field = point_field(vol) if raytrace_density == "exact" else None
+    field = point_field(vol, raytrace_density)
     if field is not None:
         return field.density
     rho = vol.density_array().astype(np.float64)

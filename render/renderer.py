@@ -9,7 +9,7 @@ import numpy as np
 from .composite import Compositor, composite_plan, ray_shading
 from .context import GPU
 from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
-from .raytrace import RayTracer, has_field
+from .raytrace import RayTracer, traces_field
 from .scene import Scene
 from .settings import Frame, RenderSettings
 from .sweep import LightSweep
@@ -66,8 +66,8 @@ class Renderer:
         every = lambda packed, settings: [True] * len(packed.scene.volumes)
         self.methods = {"zbuffer": Method(self._zbuffer_plan, self._zbuffer, every),
                         "raytrace": Method(lambda packed, settings: {}, self._raytrace,
-                                           lambda packed, settings: [settings.raytrace_density == "grid"
-                                                                     or not has_field(v) for v in packed.scene.volumes])}
+                                           lambda packed, settings: [not traces_field(v, settings.raytrace_density)
+                                                                     for v in packed.scene.volumes])}
 
     @property
     def description(self) -> str:

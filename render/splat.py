@@ -171,15 +171,20 @@ class MetaballGrid(DensityProvider):
         t_off = np.mod(self.noise_to_tile[:, :3] @ (-i2w_lin @ off) + self.noise_to_tile[:, 3], self.tile.shape[0])
         return np.hstack([t_lin, t_off[:, None]]).astype(np.float32)
 
-    def _voxel_ranges(self, world_to_index):
-        """Per particle: centre in voxel index space (N, 3) float64 and the inclusive voxel
-        ranges lo, hi : (N, 3) int32 (x, y, z) holding every voxel centre within its
-        support, clipped to the grid (empty where hi < lo)."""
+    def _index_extents(self, world_to_index):
+        """Per particle: centre in voxel index space and the support's half extent along
+        each index axis, (N, 3) float64 each (x, y, z)."""
         lin, off = _split_affine(world_to_index)
         # einsum: numpy's matmul of (N, 3) by (3, 3) is ten times slower
         c = np.einsum("ij,kj->ik", self.particles[:, :3].astype(np.float64), lin) + off
         # a sphere of radius R spans R * |row k of the linear part| along index axis k
-        e = self.support[:, None] * np.linalg.norm(lin, axis=1)[None, :]
+        return c, self.support[:, None] * np.linalg.norm(lin, axis=1)[None, :]
+
+    def _voxel_ranges(self, world_to_index):
+        """Per particle: centre in voxel index space (N, 3) float64 and the inclusive voxel
+        ranges lo, hi : (N, 3) int32 (x, y, z) holding every voxel centre within its
+        support, clipped to the grid (empty where hi < lo)."""
+        c, e = self._index_extents(world_to_index)
         dims = np.array(self.shape[::-1])
         lo = np.maximum(np.ceil(c - e), 0).astype(np.int32)
         hi = np.minimum(np.floor(c + e), dims - 1).astype(np.int32)
@@ -207,10 +212,9 @@ class MetaballGrid(DensityProvider):
     def field(self, world_to_index: np.ndarray) -> ParticleField:
         """The particles binned (:class:`ParticleField`) on the host, in bins of FIELD_BIN
         voxels."""
-        lin, off = _split_affine(world_to_index)
-        voxel = self._voxel_sizes(lin)
-        c, _, _ = self._voxel_ranges(world_to_index)
-        e = self.support[:, None] * np.linalg.norm(lin, axis=1)[None, :] + 1e-3  # float32 slack
+        voxel = self._voxel_sizes(_split_affine(world_to_index)[0])
+        c, e = self._index_extents(world_to_index)
+        e += 1e-3  # float32 slack
         nb = -(-np.array(self.shape[::-1]) // FIELD_BIN)
         lo = np.clip(np.floor((c - e + 0.5) / FIELD_BIN), 0, nb - 1).astype(np.int64)
         hi = np.clip(np.floor((c + e + 0.5) / FIELD_BIN), 0, nb - 1).astype(np.int64)
@@ -275,7 +279,7 @@ class MetaballGrid(DensityProvider):
 
         lin, off = _split_affine(world_to_index)
         i2w_lin = np.linalg.inv(lin)
-        voxel = self._voxel_sizes(lin)
+        voxel = np.array([*self._voxel_sizes(lin), 0], np.float32)
         nz, ny, nx = self.shape
         n = self.tile.shape[0]
         rows = self._index_to_tile(world_to_index)
@@ -300,7 +304,7 @@ class MetaballGrid(DensityProvider):
         cl.enqueue_fill_buffer(q, count, np.int32(0), 0, 4 * bricks)
         if m:
             k_count(q, (round_up(m, 64),), (64,), d_particles, np.int32(m), w2i[0], w2i[1], w2i[2], reach,
-                    np.array([*voxel, 0], np.float32), np.float32(self.amplitude), dims, nb4, records, boxes, count)
+                    voxel, np.float32(self.amplitude), dims, nb4, records, boxes, count)
         k_scan(q, (1,), (1,), count, np.int32(bricks), start, fill)
         pairs = np.zeros(1, np.int32)
         cl.enqueue_copy(q, pairs, start, src_offset=4 * bricks)  # waits
@@ -308,7 +312,7 @@ class MetaballGrid(DensityProvider):
         if m:
             k_fill(q, (round_up(m, 64),), (64,), boxes, np.int32(m), fill, items, nb4)
         k_splat.set_args(out, np.int32(offset), records, start, items, d_tile, np.int32(n.bit_length() - 1),
-                         rows[0], rows[1], rows[2], np.float32(self.amplitude), np.array([*voxel, 0], np.float32),
+                         rows[0], rows[1], rows[2], np.float32(self.amplitude), voxel,
                          dims, nb4[:2].copy())
         # one work-item per brick, no local cooperation; a fixed local size means one JIT
         # for every grid size
