@@ -56,6 +56,20 @@ DEFINE_LOG2(log2_pos8, 8)
 INLINE float pow_pos(float x, float p) { return exp2_fast(p * log2_pos(x)); }
 INLINE float8 pow_pos8(float8 x, float p) { return exp2_fast8(p * log2_pos8(x)); }
 
+// floor and ceil to int for |x| < 2^31: truncation corrected by one. PoCL's floor, ceil
+// and rounding conversions are a dozen instructions each, with branches.
+#define DEFINE_ROUNDING(N)                                                                 \
+    INLINE int##N floor_int##N(float##N x) {                                               \
+        int##N i = convert_int##N(x);                                                      \
+        return select(i, i - 1, convert_float##N(i) > x);                                  \
+    }                                                                                      \
+    INLINE int##N ceil_int##N(float##N x) {                                                \
+        int##N i = convert_int##N(x);                                                      \
+        return select(i, i + 1, convert_float##N(i) < x);                                  \
+    }
+DEFINE_ROUNDING()
+DEFINE_ROUNDING(4)
+
 // Steps over a span of x step lengths: ceil(x) and at least 1, with x within STEP_SLACK of
 // a whole number taken as that number: a ray along a box's axis crosses it in a whole
 // number of voxels, which float32 and float64 round either way (render/reference.py,

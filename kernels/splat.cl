@@ -1,9 +1,9 @@
 // Metaball splat, gather form: density definition in skyfire/render/splat.py. Binning:
-// each particle's box of bricks (from the host) is counted into its bricks, a prefix sum
-// gives each brick its list's start, and a fill writes the particle into each list
-// (splat_count, splat_scan, splat_fill; atomics, so a list's order varies from run to
-// run). Then one work-item owns one brick of BRICK_Y x BRICK_Z rows of ROW voxels along
-// x, sorts its list, accumulates the rows in private memory while looping over the list,
+// each particle's box of bricks is counted into its bricks, per chunk of particles
+// (splat_count, splat_offsets), a prefix sum gives each brick its list's start
+// (splat_scan), and a fill writes the particles into the lists, each list in particle
+// order (splat_fill). Then one work-item owns one brick of BRICK_Y x BRICK_Z rows of ROW
+// voxels along x, accumulates the rows in private memory while looping over its list,
 // and writes each voxel once. PoCL runs loops scalar per work-item, so each row is
 // explicit SIMD: a particle updates the 4-voxel window its support fits in along x, or
 // else the one or two 8-voxel windows of a row it reaches, in the rows of its support's
@@ -30,52 +30,75 @@ inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0
             for (int x = box.s0; x < box.s0 + box.s4; ++x)                                   \
                 visit((z * nb.y + y) * nb.x + x);
 
-// Particle i (particles[5 i ..] = world x, y, z, radius, weight): its record for
+// The particles are cut into chunks of `chunk` consecutive particles, one work-item each,
+// and each chunk counts its pairs in its own histogram: hist[g * bricks + b] for chunk g
+// (no atomics, which cost 40 cycles each here and serialise both cores on shared counters).
+// Chunk g, particle i (particles[5 i ..] = world x, y, z, radius, weight): its record for
 // splat_metaballs (records[8 i ..] = centre in voxel index x, y, z; support in voxels
-// along x; 1/r^2; weight; support in voxels along y, z), its brick box (boxes, as FOR_BRICKS; empty when its
-// support misses the grid) and count[b] += 1 for every brick b of the box (count zeroed by
-// the host). w2i_*: rows of world -> voxel index; reach: voxels per world unit along
-// x, y, z; voxel: world size of a voxel along x, y, z; dims: nx, ny, nz; nb: bricks along
-// x, y, z.
-__kernel void splat_count(__global const float *particles, int n, float4 w2i_x, float4 w2i_y, float4 w2i_z,
-                          float4 reach, float4 voxel, float amplitude, int4 dims, int4 nb, __global float *records,
-                          __global int *boxes, __global int *count) {
-    int i = get_global_id(0);
-    if (i >= n) return;
-    __global const float *p = particles + 5 * i;
-    float3 x = (float3)(p[0], p[1], p[2]);
-    float r = p[3], sup = r * (1.0f + amplitude);
-    float3 c = (float3)(dot(w2i_x.xyz, x) + w2i_x.w, dot(w2i_y.xyz, x) + w2i_y.w, dot(w2i_z.xyz, x) + w2i_z.w);
-    float3 e = sup * reach.xyz + 1e-3f;
-    int3 lo = max(convert_int3(ceil(c - e)), (int3)(0));
-    int3 hi = min(convert_int3(floor(c + e)), dims.xyz - 1);
-    int3 size = (int3)(ROW, BRICK_Y, BRICK_Z);
-    int3 b0 = lo / size, ext = any(hi < lo) ? (int3)(0) : hi / size - b0 + 1;
-    vstore8((float8)(c, sup / voxel.x, 1.0f / (r * r), p[4], sup / voxel.y, sup / voxel.z), i, records);
-    int8 box = (int8)(b0, 0, ext, 0);
-    vstore8(box, i, boxes);
-#define COUNT(b) atomic_inc(count + (b))
-    FOR_BRICKS(box, nb, COUNT)
+// along x; 1/r^2; weight; support in voxels along y, z), its brick box (boxes, as
+// FOR_BRICKS; empty when its support misses the grid) and hist[g * bricks + b] += 1 for
+// every brick b of the box (hist zeroed by the host). w2i_*: rows of world -> voxel index;
+// reach: voxels per world unit along x, y, z; voxel: world size of a voxel along x, y, z;
+// dims: nx, ny, nz; nb: bricks along x, y, z.
+__kernel void splat_count(__global const float *particles, int n, int chunk, float4 w2i_x, float4 w2i_y,
+                          float4 w2i_z, float4 reach, float4 voxel, float amplitude, int4 dims, int4 nb,
+                          __global float *records, __global int *boxes, __global int *hist) {
+    int g = get_global_id(0), bricks = nb.x * nb.y * nb.z;
+    __global int *h = hist + (size_t)g * bricks;
+    for (int i = g * chunk; i < min(n, (g + 1) * chunk); ++i) {
+        __global const float *p = particles + 5 * i;
+        float3 x = (float3)(p[0], p[1], p[2]);
+        float r = p[3], sup = r * (1.0f + amplitude);
+        float3 c = (float3)(dot(w2i_x.xyz, x) + w2i_x.w, dot(w2i_y.xyz, x) + w2i_y.w, dot(w2i_z.xyz, x) + w2i_z.w);
+        float3 e = sup * reach.xyz + 1e-3f;
+        int3 lo = max(ceil_int4((float4)(c - e, 0.0f)).xyz, (int3)(0));
+        int3 hi = min(floor_int4((float4)(c + e, 0.0f)).xyz, dims.xyz - 1);
+        int3 size = (int3)(ROW, BRICK_Y, BRICK_Z);
+        int3 b0 = lo / size, ext = any(hi < lo) ? (int3)(0) : hi / size - b0 + 1;
+        vstore8((float8)(c, sup / voxel.x, 1.0f / (r * r), p[4], sup / voxel.y, sup / voxel.z), i, records);
+        int8 box = (int8)(b0, 0, ext, 0);
+        vstore8(box, i, boxes);
+#define COUNT(b) ++h[b]
+        FOR_BRICKS(box, nb, COUNT)
+    }
 }
 
-// start[b] = the sum of count before b (start[bricks] = all pairs), fill = start: one
-// work-item (a few thousand bricks)
-__kernel void splat_scan(__global const int *count, int bricks, __global int *start, __global int *fill) {
+// Per brick b: count[b] = its pairs over all chunks, and hist[g * bricks + b] becomes the
+// pairs of b in the chunks before g (where chunk g's part of b's list begins)
+__kernel void splat_offsets(__global int *hist, int chunks, int bricks, __global int *count) {
+    int b = get_global_id(0);
+    if (b >= bricks) return;
+    int s = 0;
+    for (int g = 0; g < chunks; ++g) {
+        int c = hist[(size_t)g * bricks + b];
+        hist[(size_t)g * bricks + b] = s;
+        s += c;
+    }
+    count[b] = s;
+}
+
+// start[b] = the sum of count before b (start[bricks] = all pairs): one work-item (a few
+// thousand bricks)
+__kernel void splat_scan(__global const int *count, int bricks, __global int *start) {
     int s = 0;
     for (int b = 0; b < bricks; ++b) {
-        start[b] = fill[b] = s;
+        start[b] = s;
         s += count[b];
     }
     start[bricks] = s;
 }
 
-// items[start[b] ..] = the particles of brick b, in no particular order
-__kernel void splat_fill(__global const int *boxes, int n, __global int *fill, __global int *items, int4 nb) {
-    int i = get_global_id(0);
-    if (i >= n) return;
-    int8 box = vload8(i, boxes);
-#define FILL(b) items[atomic_inc(fill + (b))] = i
-    FOR_BRICKS(box, nb, FILL)
+// items[start[b] ..] = the particles of brick b in increasing order: chunk g writes its
+// particles, in order, after those of the chunks before it
+__kernel void splat_fill(__global const int *boxes, int n, int chunk, __global int *hist,
+                         __global const int *start, __global int *items, int4 nb) {
+    int g = get_global_id(0);
+    __global int *h = hist + (size_t)g * nb.x * nb.y * nb.z;
+    for (int i = g * chunk; i < min(n, (g + 1) * chunk); ++i) {
+        int8 box = vload8(i, boxes);
+#define FILL(b) items[start[b] + h[b]++] = i
+        FOR_BRICKS(box, nb, FILL)
+    }
 }
 
 // density: output, nx*ny*nz floats (x fastest) from float index `offset` on.
@@ -84,7 +107,7 @@ __kernel void splat_fill(__global const int *boxes, int n, __global int *fill, _
 // a voxel along x, y, z. dims: nx, ny, nz. nbricks: bricks along x, y.
 __kernel void splat_metaballs(__global float *density, int offset,
                               __global const float8 *records,
-                              __global const int *brick_start, __global int *brick_items,
+                              __global const int *brick_start, __global const int *brick_items,
                               __global const float *tile, int tile_shift,
                               float4 noise_x, float4 noise_y, float4 noise_z, float amplitude,
                               float4 voxel, int4 dims, int2 nbricks) {
@@ -98,18 +121,13 @@ __kernel void splat_metaballs(__global float *density, int offset,
     bool ready[ROWS];  // noise factor of the row computed (lazily: only rows some particle reaches)
     for (int r = 0; r < ROWS; ++r) {
         vstore16(0.0f, r, acc);
-        vstore16(1.0f, r, g);
         ready[r] = amplitude == 0.0f;
     }
+    if (amplitude == 0.0f)  // else each row's g is computed before it is read
+        for (int r = 0; r < ROWS; ++r)
+            vstore16(1.0f, r, g);
+    // the list is in particle order: every run adds the same floats in the same order
     int begin = brick_start[b], end = brick_start[b + 1];
-    // particle order, so every run adds the same floats in the same order (insertion sort:
-    // lists are tens of particles)
-    for (int k = begin + 1; k < end; ++k) {
-        int item = brick_items[k], m = k;
-        for (; m > begin && brick_items[m - 1] > item; --m)
-            brick_items[m] = brick_items[m - 1];
-        brick_items[m] = item;
-    }
     // the next particle's record is loaded a particle ahead: it is usually a cache miss
     float8 next = begin < end ? records[brick_items[begin]] : 0.0f;
     for (int k = begin; k < end; ++k) {
@@ -117,10 +135,10 @@ __kernel void splat_metaballs(__global float *density, int offset,
         if (k + 1 < end)
             next = records[brick_items[k + 1]];
         // the support's voxels in this brick: za .. zc, ya .. yc, and xa .. xc along its rows
-        // (ceil and floor as conversions: PoCL's builtins are a dozen instructions each)
-        int za = max(z0, convert_int_rtp(p.s2 - p.s7)), zc = min(z1, convert_int_rtn(p.s2 + p.s7));
-        int ya = max(y0, convert_int_rtp(p.s1 - p.s6)), yc = min(y1, convert_int_rtn(p.s1 + p.s6));
-        int xa = max(convert_int_rtp(p.s0 - p.s3) - x0, 0), xc = min(convert_int_rtn(p.s0 + p.s3) - x0, ROW - 1);
+        float4 centre = (float4)(p.s0, p.s1, p.s2, 0.0f), reach = (float4)(p.s3, p.s6, p.s7, 0.0f);
+        int4 lo = max(ceil_int4(centre - reach), (int4)(x0, y0, z0, 0));
+        int4 hi = min(floor_int4(centre + reach), (int4)(x0 + ROW - 1, y1, z1, 0));
+        int za = lo.z, zc = hi.z, ya = lo.y, yc = hi.y, xa = lo.x - x0, xc = hi.x - x0;
         // the rows of the support's y-z box: `update` with the row's acc and g at window
         // offset o, and e = dy^2 + dz^2
 #define SUPPORT_ROWS(update)                                                                   \

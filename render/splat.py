@@ -16,12 +16,12 @@ The kernel (kernels/splat.cl) gathers: the grid is cut into bricks of ROW x BRIC
 BRICK_Z voxels; per particle, the device finds the box of bricks its support reaches
 (widened by a thousandth of a voxel against float32 rounding: a brick too many costs
 nothing, the rows are clipped to the support again) and lists per brick the particles
-whose box holds it (a count, a prefix sum and a fill, with atomics); one work-item owns a
-brick, sorts its list (so the sum's order, and the result, is the same every run),
-accumulates its rows of ROW voxels in private memory while looping over the list
-(visiting only the rows of each particle's support box, and in each row the window of 4
-voxels its support fits in or the 8-voxel windows it reaches), and writes every voxel
-once.
+whose box holds it, in particle order (a count per chunk of particles, a prefix sum and a
+fill; no atomics, and the same lists every run); one work-item owns a brick, accumulates
+its rows of ROW voxels in private memory while looping over its list (visiting only the
+rows of each particle's support box, and in each row the window of 4 voxels its support
+fits in or the 8-voxel windows it reaches), and writes every voxel once: the same floats
+added in the same order every run.
 The noise factor 1 / (1 + a n)^2 is computed once per voxel, and only in rows that some
 particle reaches.
 """
@@ -44,7 +44,10 @@ BRICK_Z = 8
 # particles on average instead of 89) and 1.1x faster than bins of 2
 FIELD_BIN = 4
 SPLAT_FILE = "splat.cl"
-SPLAT_KERNELS = ("splat_count", "splat_scan", "splat_fill", "splat_metaballs")
+SPLAT_KERNELS = ("splat_count", "splat_offsets", "splat_scan", "splat_fill", "splat_metaballs")
+# chunks of particles binned apart per compute unit: enough for PoCL to balance its
+# threads, few enough that the per-brick sum over chunks stays small
+CHUNKS_PER_UNIT = 8
 
 
 def falloff(q):
@@ -293,24 +296,27 @@ class MetaballGrid(DensityProvider):
         if out is None:
             out = gpu.empty(4 * nz * ny * nx)
         defines = {"BRICK_Y": BRICK_Y, "BRICK_Z": BRICK_Z}
-        k_count, k_scan, k_fill, k_splat = (gpu.kernel(SPLAT_FILE, name, defines) for name in SPLAT_KERNELS)
-        count, fill = gpu.kept("splat.count", 4 * bricks), gpu.kept("splat.fill", 4 * bricks)
+        k_count, k_offsets, k_scan, k_fill, k_splat = (gpu.kernel(SPLAT_FILE, name, defines) for name in SPLAT_KERNELS)
+        chunks = CHUNKS_PER_UNIT * gpu.device.max_compute_units
+        chunk = np.int32(-(-m // chunks))
+        hist, count = gpu.kept("splat.hist", 4 * chunks * bricks), gpu.kept("splat.count", 4 * bricks)
         start = gpu.kept("splat.start", 4 * (bricks + 1))
         records, boxes = gpu.kept("splat.records", 32 * max(m, 1)), gpu.kept("splat.boxes", 32 * max(m, 1))
         # the input buffers must stay referenced until enqueued: set_args does not keep them
-        d_particles = gpu.to_device(self.particles if m else np.zeros((1, 5), np.float32))
-        d_tile = gpu.to_device(self.tile)
+        d_particles = gpu.wrap(self.particles if m else np.zeros((1, 5), np.float32))
+        d_tile = gpu.wrap(self.tile)
         q = gpu.queue
-        cl.enqueue_fill_buffer(q, count, np.int32(0), 0, 4 * bricks)
+        cl.enqueue_fill_buffer(q, hist, np.int32(0), 0, 4 * chunks * bricks)
         if m:
-            k_count(q, (round_up(m, 64),), (64,), d_particles, np.int32(m), w2i[0], w2i[1], w2i[2], reach,
-                    voxel, np.float32(self.amplitude), dims, nb4, records, boxes, count)
-        k_scan(q, (1,), (1,), count, np.int32(bricks), start, fill)
+            k_count(q, (chunks,), (1,), d_particles, np.int32(m), chunk, w2i[0], w2i[1], w2i[2], reach, voxel,
+                    np.float32(self.amplitude), dims, nb4, records, boxes, hist)
+        k_offsets(q, (round_up(bricks, 64),), (64,), hist, np.int32(chunks), np.int32(bricks), count)
+        k_scan(q, (1,), (1,), count, np.int32(bricks), start)
         pairs = np.zeros(1, np.int32)
         cl.enqueue_copy(q, pairs, start, src_offset=4 * bricks)  # waits
         items = gpu.kept("splat.items", 4 * max(int(pairs[0]), 1))
         if m:
-            k_fill(q, (round_up(m, 64),), (64,), boxes, np.int32(m), fill, items, nb4)
+            k_fill(q, (chunks,), (1,), boxes, np.int32(m), chunk, hist, start, items, nb4)
         k_splat.set_args(out, np.int32(offset), records, start, items, d_tile, np.int32(n.bit_length() - 1),
                          rows[0], rows[1], rows[2], np.float32(self.amplitude), voxel,
                          dims, nb4[:2].copy())

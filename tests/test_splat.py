@@ -110,10 +110,10 @@ def test_deterministic(gpu):
 
 
 def test_brick_lists_hold_every_reaching_particle_in_order(gpu):
-    # the device bins with atomics (any order) and each brick sorts its list before adding:
-    # the lists must be sorted (the same sum every run) and hold every particle whose
-    # support reaches the brick's voxels (found here in float64)
-    # enough particles for many work-groups on every core: their atomics interleave
+    # the device bins per chunk of particles and writes each brick's list in particle
+    # order: the lists must be sorted (the same sum every run) and hold every particle
+    # whose support reaches the brick's voxels (found here in float64)
+    # enough particles for every chunk to hold some
     grid = MetaballGrid(mixed_particles(4000), SHAPE, TILE, noise_affine(), 0.4)
     vol = Volume(grid, LO, HI)
     splat(gpu, grid, vol)
