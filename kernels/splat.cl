@@ -12,6 +12,9 @@
 #include "noise.h"
 
 #define ROW 16
+#if ROW != 2 * OCC_BRICK || BRICK_Y != OCC_BRICK || BRICK_Z != OCC_BRICK
+#error "a splat brick must be two occupancy bricks along x"
+#endif
 #define ROWS (BRICK_Y * BRICK_Z)
 #define LANES ((float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
 
@@ -103,14 +106,18 @@ __kernel void splat_fill(__global const int *boxes, int n, int chunk, __global i
 
 // density: output, nx*ny*nz floats (x fastest) from float index `offset` on.
 // records: per particle (splat_count): centre in voxel index; support in voxels along x;
-// 1/r^2; weight; support in voxels along y, z. noise_x/y/z: rows of the affine voxel index -> tile cells. voxel: world size of
-// a voxel along x, y, z. dims: nx, ny, nz. nbricks: bricks along x, y.
+// 1/r^2; weight; support in voxels along y, z. noise_x/y/z: rows of the affine voxel
+// index -> tile cells. voxel: world size of a voxel along x, y, z. dims: nx, ny, nz.
+// nbricks: bricks along x, y. occ: the grid's occupancy from byte occ_offset on,
+// (nocc.z, nocc.y, nocc.x) bricks of OCC_BRICK voxels, zeroed by the host; only bytes set
+// to 1 are written (nocc = 0: none).
 __kernel void splat_metaballs(__global float *density, int offset,
                               __global const float8 *records,
                               __global const int *brick_start, __global const int *brick_items,
                               __global const float *tile, int tile_shift,
                               float4 noise_x, float4 noise_y, float4 noise_z, float amplitude,
-                              float4 voxel, int4 dims, int2 nbricks) {
+                              float4 voxel, int4 dims, int2 nbricks,
+                              __global uchar *occ, int occ_offset, int4 nocc) {
     int bx = get_global_id(0), by = get_global_id(1), bz = get_global_id(2);
     int b = (bz * nbricks.y + by) * nbricks.x + bx;
     int x0 = bx * ROW, y0 = by * BRICK_Y, z0 = bz * BRICK_Z;
@@ -187,7 +194,15 @@ __kernel void splat_metaballs(__global float *density, int offset,
         }
 #undef SUPPORT_ROWS
     }
-    for (int z = z0; z <= z1; ++z)
+    // the occupancy (kernels/composite.cl's rule) as the rows are written: each voxel with
+    // density marks every occupancy brick whose box grown by one voxel holds it. This
+    // brick's voxels reach occupancy bricks 2 bx - 1 .. 2 bx + 2 along x (lanes of a
+    // float4 of maxima: voxel 0; voxels 0 .. 8; 7 .. 15; 15), by - 1 .. by + 1 along y
+    // (the maxima of the first row, of all, of the last) and bz - 1 .. bz + 1 along z
+    // (likewise over the planes: reach[k][j]).
+    float4 reach[3][3] = {{0.0f}};
+    for (int z = z0; z <= z1; ++z) {
+        float4 rows[3] = {0.0f};
         for (int y = y0; y <= y1; ++y) {
             float16 a = vload16((z - z0) * BRICK_Y + (y - y0), acc);
             __global float *dst = density + offset + ((size_t)z * dims.y + y) * dims.x + x0;
@@ -199,6 +214,34 @@ __kernel void splat_metaballs(__global float *density, int offset,
                 vstore16(a, 0, s);
                 for (int i = 0; i < dims.x - x0; ++i)
                     dst[i] = s[i];
+                a = select(a, 0.0f, LANES >= (float)(dims.x - x0));  // lanes past the grid's end
+            }
+            if (begin == end)  // an empty brick marks nothing
+                continue;
+            float4 l = fmax(a.lo.lo, a.lo.hi), r = fmax(a.hi.lo, a.hi.hi);
+            l.xy = fmax(l.xy, l.zw);
+            r.xy = fmax(r.xy, r.zw);
+            float4 m = (float4)(a.s0, fmax(fmax(l.x, l.y), a.s8), fmax(fmax(r.x, r.y), a.s7), a.sf);
+            rows[0] = y == y0 ? m : rows[0];
+            rows[1] = fmax(rows[1], m);
+            rows[2] = y == y0 + OCC_BRICK - 1 ? m : rows[2];
+        }
+        for (int j = 0; j < 3; ++j) {
+            reach[0][j] = z == z0 ? rows[j] : reach[0][j];
+            reach[1][j] = fmax(reach[1][j], rows[j]);
+            reach[2][j] = z == z0 + OCC_BRICK - 1 ? rows[j] : reach[2][j];
+        }
+    }
+    if (begin == end)
+        return;
+    for (int k = 0; k < 3; ++k)
+        for (int j = 0; j < 3; ++j) {
+            float m[4];
+            vstore4(reach[k][j], 0, m);
+            for (int i = 0; i < 4; ++i) {
+                int3 t = (int3)(2 * bx - 1 + i, by - 1 + j, bz - 1 + k);
+                if (m[i] > 0.0f && all(t >= 0) && all(t < nocc.xyz))
+                    occ[occ_offset + (t.z * nocc.y + t.y) * nocc.x + t.x] = 1;
             }
         }
 }

@@ -223,12 +223,17 @@ class Compositor:
         self.k_warp_slices = kernel("warp_slices")
         self.k_interleave = kernel("interleave_rgbt")
 
-    def occupancy(self, packed: PackedScene, d_records, d_rho):
+    def occupancy(self, packed: PackedScene, d_records, d_rho, d_occ=None, written=()):
         """(total bricks,) uint8 on the device: which bricks of each volume hold density
-        (empty-space skipping for compositing and the raytrace reference)."""
+        (empty-space skipping for compositing and the raytrace reference). Into d_occ if
+        given (a new buffer if not), where the volumes in `written` already are (their
+        density providers wrote them)."""
         gpu = self.gpu
-        d_occ = gpu.empty(max(1, int(packed.occ_offsets[-1])))
+        if d_occ is None:
+            d_occ = gpu.empty(max(1, int(packed.occ_offsets[-1])))
         for vi, v in enumerate(packed.scene.volumes):
+            if vi in written:
+                continue
             nbx, nby, nbz = (int(x) for x in packed.records[vi]["occ"])
             ny, nz = int(v.dims[1]), int(v.dims[2])
             d_mx, d_mxy = gpu.kept("occupancy.x", nbx * ny * nz), gpu.kept("occupancy.xy", nbx * nby * nz)

@@ -87,13 +87,18 @@ class Renderer:
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
         vols = packed.scene.volumes
         kept = 0
+        # providers that build their grid's occupancy with it write it here; the compositor's
+        # passes fill in the rest (used when the occupancy is recomputed, which every build is)
+        d_occ = gpu.empty(max(1, int(packed.occ_offsets[-1])))
+        written = set()
         if gpu.host_memory and len(vols) == 1 and isinstance(vols[0].density, np.ndarray):
             d_rho = gpu.wrap(vols[0].density)  # read where it is: a 256^3 copy costs 7 ms
         else:
             d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
             buffer, held = self._held
             holds = {}
-            for v, off, end, read in zip(vols, packed.offsets[:-1], packed.offsets[1:], grids or [True] * len(vols)):
+            for vi, (v, off, end, read) in enumerate(zip(vols, packed.offsets[:-1], packed.offsets[1:],
+                                                         grids or [True] * len(vols))):
                 off, size = int(off), int(end - off)
                 if isinstance(v.density, np.ndarray):
                     cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * off)
@@ -109,13 +114,17 @@ class Renderer:
                     if buffer is d_rho and held.get(off) == holds[off]:
                         kept += 1
                         continue
-                v.density.upload(gpu, w2i, out=d_rho, offset=off)
+                writes = v.density.writes_occupancy
+                v.density.upload(gpu, w2i, out=d_rho, offset=off,
+                                 occupancy=(d_occ, int(packed.occ_offsets[vi])) if writes else None)
+                if writes:
+                    written.add(vi)
             self._held = (d_rho, holds)
         if kept < len(vols) or not self.keep_unchanged:
             self._rho_state = object()
         occ_state = (self._rho_state, d_rho, packed.records.tobytes())
         if self._occupancy[0] != occ_state:
-            self._occupancy = (occ_state, self.compositor.occupancy(packed, d_records, d_rho), None)
+            self._occupancy = (occ_state, self.compositor.occupancy(packed, d_records, d_rho, d_occ, written), None)
         if meanwhile is not None:
             meanwhile()
         _, d_occ, occ = self._occupancy

@@ -125,6 +125,7 @@ class MetaballGrid(DensityProvider):
     """
 
     has_field = True
+    writes_occupancy = True
 
     def __init__(self, particles, shape, tile, noise_to_tile, amplitude: float):
         p = np.asarray(particles, np.float32)
@@ -273,11 +274,13 @@ class MetaballGrid(DensityProvider):
             out[z0:z1, y0:y1, x0:x1] += w * falloff(d2 / (r * r) * g[z0:z1, y0:y1, x0:x1])
         return out.astype(np.float32)
 
-    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0):
+    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0, occupancy=None):
         """Splat on the device. Returns a cl.Buffer of nz*ny*nx float32 (x fastest): ``out``
         if given (written from float index ``offset`` on, e.g. a scene's concatenated
-        grids), else a new buffer. Enqueued, but for one wait on the binning's pair count
-        (the size of the brick lists)."""
+        grids), else a new buffer. occupancy : None, or (buffer, byte offset) where the
+        grid's occupancy goes, (nbz, nby, nbx) uint8 over bricks of OCC_BRICK voxels
+        (DensityProvider.writes_occupancy). Enqueued, but for one wait on the binning's
+        pair count (the size of the brick lists)."""
         import pyopencl as cl
 
         lin, off = _split_affine(world_to_index)
@@ -317,9 +320,14 @@ class MetaballGrid(DensityProvider):
         items = gpu.kept("splat.items", 4 * max(int(pairs[0]), 1))
         if m:
             k_fill(q, (chunks,), (1,), boxes, np.int32(m), chunk, hist, start, items, nb4)
+        if occupancy is None:
+            d_occ, occ_offset, nocc = gpu.kept("splat.no_occupancy", 4), 0, np.zeros(4, np.int32)
+        else:
+            (d_occ, occ_offset), nocc = occupancy, np.array([*-(-dims[:3] // OCC_BRICK), 0], np.int32)
+            cl.enqueue_fill_buffer(q, d_occ, np.uint8(0), occ_offset, int(nocc[:3].prod()))
         k_splat.set_args(out, np.int32(offset), records, start, items, d_tile, np.int32(n.bit_length() - 1),
                          rows[0], rows[1], rows[2], np.float32(self.amplitude), voxel,
-                         dims, nb4[:2].copy())
+                         dims, nb4[:2].copy(), d_occ, np.int32(occ_offset), nocc)
         # one work-item per brick, no local cooperation; a fixed local size means one JIT
         # for every grid size
         cl.enqueue_nd_range_kernel(q, k_splat, tuple(int(b) for b in nb), (1, 1, 1))

@@ -4,6 +4,8 @@ import pytest
 
 from skyfire.phenomena import Cloud
 from skyfire.phenomena.noise import fbm_tile
+from skyfire.render.gpu_scene import OCC_BRICK
+from skyfire.render.reference import occupancy_reference
 from skyfire.render.scene import Volume
 from skyfire.render.splat import BRICK_Y, BRICK_Z, ROW, MetaballGrid, falloff
 
@@ -137,6 +139,51 @@ def test_brick_lists_hold_every_reaching_particle_in_order(gpu):
         extra += len(listed) - len(expected[b])
     # boxes are widened by 1e-3 voxel against float32 rounding: a brick too many is rare
     assert extra <= 0.01 * start[-1]
+
+
+def splat_with_occupancy(gpu, grid, vol, offset=3):
+    """(density, occupancy (nbz, nby, nbx) bool) of one upload writing both, its occupancy
+    at a byte offset into a buffer whose other bytes it must leave alone."""
+    import pyopencl as cl
+
+    nb = -(-np.array(grid.shape) // OCC_BRICK)
+    host = np.full(offset + int(nb.prod()) + 5, 0xAB, np.uint8)
+    d_occ = gpu.empty(host.nbytes)
+    cl.enqueue_copy(gpu.queue, d_occ, host)
+    rho = gpu.to_host(grid.upload(gpu, vol.world_to_index(), occupancy=(d_occ, offset)), grid.shape)
+    back = gpu.to_host(d_occ, host.shape, np.uint8)
+    assert np.all(back[:offset] == 0xAB) and np.all(back[offset + nb.prod():] == 0xAB)
+    occ = back[offset:offset + nb.prod()]
+    assert set(np.unique(occ)) <= {0, 1}
+    return rho, occ.reshape(nb).astype(bool)
+
+
+@pytest.mark.parametrize("amplitude, rotation", [(0.4, None), (0.3, (20, -35, 50))])
+def test_occupancy_written_by_the_splat_is_that_of_its_grid(gpu, amplitude, rotation):
+    # the compositor's rule (occupancy_reference) applied to the very floats the splat wrote
+    grid = MetaballGrid(mixed_particles(40, seed=5), SHAPE, TILE, noise_affine(), amplitude)
+    vol = Volume(grid, LO, HI, rotation=rotation)
+    rho, occ = splat_with_occupancy(gpu, grid, vol)
+    expected = occupancy_reference(Volume(rho, LO, HI))
+    assert expected.any() and not expected.all()
+    np.testing.assert_array_equal(occ, expected)
+
+
+def test_occupancy_of_single_voxels_at_brick_edges(gpu):
+    # a particle smaller than a voxel at a voxel centre fills that voxel alone: at a brick's
+    # first or last voxel along each axis it must set the neighbour that reads it too, and
+    # in the bricks the grid's end cuts short (x 32..36 of 37, y 40 of 41, z 24..28 of 29)
+    vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
+    i2w = vol.index_to_world()
+    radius = 0.3 * vol.voxel_size.min()
+    for x in (0, 7, 8, 15, 16, 31, 32, 36):
+        for y in (0, 8, 15, 40):
+            for z in (0, 7, 24, 28):
+                centre = i2w[:, :3] @ [x, y, z] + i2w[:, 3]
+                grid = MetaballGrid(np.array([[*centre, radius, 1.0]], np.float32), SHAPE, TILE, noise_affine(), 0.0)
+                rho, occ = splat_with_occupancy(gpu, grid, vol)
+                assert np.flatnonzero(rho).tolist() == [(z * SHAPE[1] + y) * SHAPE[2] + x]
+                np.testing.assert_array_equal(occ, occupancy_reference(Volume(rho, LO, HI)), err_msg=f"{x, y, z}")
 
 
 def test_sheared_grid_is_rejected(gpu):
