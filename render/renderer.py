@@ -21,17 +21,31 @@ class Method(NamedTuple):
     grids: Callable  # (packed scene, settings) -> per volume, whether the method reads its grid
 
 
-class Uploaded(NamedTuple):
-    """A scene on the device (Renderer.upload): its volume records, concatenated density
-    grids and occupancy (also on the host, occ), how many grids were kept from the previous
-    upload, and rho_state: an object that is the same exactly while the grids' contents
-    have not changed since an earlier upload."""
-    d_records: object
-    d_rho: object
-    d_occ: object
-    occ: np.ndarray
-    kept: int
-    rho_state: object
+class Uploaded:
+    """A scene on the device (Renderer.upload), still being built there: its volume records,
+    concatenated density grids and occupancy (d_records, d_rho, d_occ), how many grids were
+    kept from the previous upload, and rho_state: an object that is the same exactly while
+    the grids' contents have not changed since an earlier upload. ready() waits for the
+    device to have built them; occ() is the occupancy on the host (waiting first)."""
+
+    def __init__(self, d_records, d_rho, d_occ, occ: np.ndarray, done, kept: int, rho_state, timings: dict,
+                 start: float):
+        self.d_records, self.d_rho, self.d_occ, self._occ = d_records, d_rho, d_occ, occ  # done: events
+        self._done, self.kept, self.rho_state = done, kept, rho_state
+        self._timings, self._start = timings, start
+
+    def ready(self) -> None:
+        """Wait for the upload's device work; the first call sets timings["upload"] (seconds
+        from the frame's start)."""
+        if self._done is not None:
+            self._done[-1].wait()  # the marker after everything the upload enqueued
+            self._done = None
+            self._timings["upload"] = time.perf_counter() - self._start
+
+    def occ(self) -> np.ndarray:
+        """(total bricks,) uint8: the volumes' occupancy (Compositor.occupancy)."""
+        self.ready()
+        return self._occ
 
 
 class Renderer:
@@ -73,16 +87,19 @@ class Renderer:
     def description(self) -> str:
         return self.gpu.description
 
-    def upload(self, packed: PackedScene, meanwhile=None, grids: list[bool] | None = None) -> "Uploaded":
-        """The scene on the device (:class:`Uploaded`). Density providers (e.g. metaball
-        particles) build their grid on the device, unless ``keep_unchanged`` and the same
-        provider key and box built it at the same place last time; the occupancy is kept
-        while the grids and the volume records are. meanwhile: a function run on the host
-        while the device does that (its result is not returned here). grids: per volume,
-        whether its grid is read (None: all are); a provider's grid that is not is not
-        built (what the buffer held there is kept for a later frame), and its part of the
-        occupancy is left undefined."""
+    def upload(self, packed: PackedScene, meanwhile=None, grids: list[bool] | None = None,
+               timings: dict | None = None, start: float | None = None) -> "Uploaded":
+        """The scene on the device (:class:`Uploaded`), enqueued: density providers (e.g.
+        metaball particles) build their grid on the device, unless ``keep_unchanged`` and
+        the same provider key and box built it at the same place last time; the occupancy
+        is kept while the grids and the volume records are. meanwhile: a function run on
+        the host while the device does that (its result is not returned here). grids: per
+        volume, whether its grid is read (None: all are); a provider's grid that is not is
+        not built (what the buffer held there is kept for a later frame), and its part of
+        the occupancy is left undefined. timings, start: where Uploaded.ready() puts the
+        upload's seconds since `start` (perf_counter; default now)."""
         import pyopencl as cl
+        start = time.perf_counter() if start is None else start
         gpu = self.gpu
         d_records = gpu.to_device(packed.records if len(packed.records) else np.zeros(1, VOLUME_DTYPE))
         vols = packed.scene.volumes
@@ -123,15 +140,20 @@ class Renderer:
         if kept < len(vols) or not self.keep_unchanged:
             self._rho_state = object()
         occ_state = (self._rho_state, d_rho, packed.records.tobytes())
+        reading = None
         if self._occupancy[0] != occ_state:
-            self._occupancy = (occ_state, self.compositor.occupancy(packed, d_records, d_rho, d_occ, written), None)
+            d_occ = self.compositor.occupancy(packed, d_records, d_rho, d_occ, written)
+            occ = np.empty(int(packed.occ_offsets[-1]), np.uint8)
+            # there once the textures are; its event must live until then (PyOpenCL waits
+            # for a transfer when the event of one into host memory is dropped)
+            reading = cl.enqueue_copy(gpu.queue, occ, d_occ, is_blocking=False)
+            self._occupancy = (occ_state, d_occ, occ)
+        _, d_occ, occ = self._occupancy
+        done = (reading, cl.enqueue_marker(gpu.queue))
         if meanwhile is not None:
             meanwhile()
-        _, d_occ, occ = self._occupancy
-        if occ is None:  # read back after the host's work: the device computes it meanwhile
-            occ = gpu.to_host(d_occ, (int(packed.occ_offsets[-1]),), np.uint8)
-            self._occupancy = (occ_state, d_occ, occ)
-        return Uploaded(d_records, d_rho, d_occ, occ, kept, self._rho_state)
+        return Uploaded(d_records, d_rho, d_occ, occ, done, kept, self._rho_state,
+                        {} if timings is None else timings, start)
 
     def render(self, scene: Scene, settings: RenderSettings | None = None,
                pixels: np.ndarray | None = None) -> Frame:
@@ -146,10 +168,11 @@ class Renderer:
         packed = pack_scene(scene)
         method = self.methods[settings.method]
         plan = {}  # the method's host-side planning, done while the device builds the textures
-        up = self.upload(packed, lambda: plan.update(method.plan(packed, settings)), method.grids(packed, settings))
-        self.gpu.queue.finish()
-        timings["upload"] = time.perf_counter() - t
+        up = self.upload(packed, lambda: plan.update(method.plan(packed, settings)), method.grids(packed, settings),
+                         timings, t)
+        # the method calls up.ready() (the upload's time) once it has enqueued what it can
         rgba, info = method.run(packed, settings, up, plan, pixels, timings)
+        up.ready()
         cam = scene.camera
         meta = {"method": settings.method, "settings": settings.as_dict(), "device": self.description,
                 "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),
@@ -164,16 +187,19 @@ class Renderer:
         return {"slices": plan, "ray_shaded": ray_shading(packed, settings, plan)}
 
     def _zbuffer(self, packed, settings, up, plan, pixels, timings):
-        d_records, d_rho, d_occ, occ = up.d_records, up.d_rho, up.d_occ, up.occ
+        d_records, d_rho, d_occ = up.d_records, up.d_rho, up.d_occ
         slices, ray_shaded = plan["slices"], plan["ray_shaded"]
-        t = time.perf_counter()
         d_shaded = self.gpu.kept("shaded", 16 * (packed.nvox + 1))  # one scratch record past the grids
-        shadows_kept = self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ, occ,
-                                      shade=not ray_shaded, shadow_spacing=settings.shadow_spacing,
+        # the sweep's host-side work while the device builds the textures (it waits for the
+        # occupancy only when it shades per voxel)
+        shadows_kept = self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ,
+                                      up.occ, shade=not ray_shaded, shadow_spacing=settings.shadow_spacing,
                                       state=up.rho_state if self.keep_unchanged else None)
+        up.ready()
+        t = time.perf_counter()
         d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded
         # the compositor's host-side work while the device sweeps
-        composite = self.compositor.prepare(packed, settings, slices, d_records, d_occ, occ, d_grid, d_rho,
+        composite = self.compositor.prepare(packed, settings, slices, d_records, d_occ, up.occ(), d_grid, d_rho,
                                             ray_shaded)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t
@@ -183,7 +209,8 @@ class Renderer:
         return rgba, {**info, "shadows_kept": shadows_kept}
 
     def _raytrace(self, packed, settings, up, plan, pixels, timings):
+        up.ready()
         t = time.perf_counter()
-        rgba = self.raytracer.run(packed, settings, up.d_records, up.d_rho, up.occ, pixels)
+        rgba = self.raytracer.run(packed, settings, up.d_records, up.d_rho, up.occ(), pixels)
         timings["raytrace"] = time.perf_counter() - t
         return rgba, {}

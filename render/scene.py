@@ -159,6 +159,15 @@ class DensityProvider:
         raise NotImplementedError
 
 
+# the box's corners in units of its size, x slowest (Volume.corners)
+_UNIT_CORNERS = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], np.float64)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (np.cross costs ten times this on small arrays)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 @dataclass
 class Volume:
     """A 3D texture: a density grid placed in a world box, with its material.
@@ -226,20 +235,23 @@ class Volume:
 
     def index_to_world(self) -> np.ndarray:
         """(3, 4) affine: continuous voxel index (x, y, z; centre of voxel i at i) -> world."""
-        lin = self.rotation @ np.diag(self.voxel_size)
-        origin = self.rotation @ (self.bbox_min + 0.5 * self.voxel_size - self.center) + self.center
-        return np.hstack([lin, origin[:, None]])
+        voxel, center = self.voxel_size, self.center
+        m = np.empty((3, 4))
+        m[:, :3] = self.rotation * voxel  # rotation @ diag(voxel)
+        m[:, 3] = self.rotation @ (self.bbox_min + 0.5 * voxel - center) + center
+        return m
 
     def world_to_index(self) -> np.ndarray:
         """(3, 4) affine: world -> continuous voxel index."""
         m = self.index_to_world()
-        inv = np.linalg.inv(m[:, :3])
-        return np.hstack([inv, (-inv @ m[:, 3])[:, None]])
+        out = np.empty((3, 4))
+        out[:, :3] = np.linalg.inv(m[:, :3])
+        out[:, 3] = -out[:, :3] @ m[:, 3]
+        return out
 
     def corners(self) -> np.ndarray:
         """(8, 3) world corners of the (rotated) box."""
-        c = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T
-        corners = self.bbox_min + c * (self.bbox_max - self.bbox_min)
+        corners = self.bbox_min + _UNIT_CORNERS * (self.bbox_max - self.bbox_min)
         return (corners - self.center) @ self.rotation.T + self.center
 
     def world_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -338,9 +350,9 @@ class Camera:
     def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(right, true_up, forward), orthonormal, right-handed image: +x right, +y up."""
         f = self.forward
-        r = np.cross(f, self.up)
-        r /= np.linalg.norm(r)
-        return r, np.cross(r, f), f
+        r = _cross(f, self.up)
+        r /= np.sqrt(r @ r)
+        return r, _cross(r, f), f
 
     def raster(self) -> np.ndarray:
         """(4, 4) float32 rows: origin, and the directions (unnormalised) of pixel (0,0)'s

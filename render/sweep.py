@@ -284,12 +284,13 @@ class LightSweep:
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
-    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ: np.ndarray,
+    def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ,
             shade: bool = True, shadow_spacing: int = 1, state=None) -> bool:
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
-        camera position (the view direction of each voxel). d_occ, occ : (total bricks,)
-        uint8 on the device and the host, the volumes' occupancy (Compositor.occupancy).
+        camera position (the view direction of each voxel). d_occ : (total bricks,) uint8 on
+        the device, the volumes' occupancy (Compositor.occupancy); occ() : the same on the
+        host, called only where the host needs it (shading), as it may wait for the device.
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
         compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
         directional light's rays (RenderSettings). state: None, or an object that is the
@@ -328,8 +329,9 @@ class LightSweep:
         if len(packed.lights) == 0:
             for vi, v in enumerate(vols):
                 self.k_init(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
-            self._zero_layout, self._zero_bricks = records, occ == 0
+            self._zero_layout, self._zero_bricks = records, occ() == 0
             return
+        occ = occ() if shade else None
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
         use_global = len(vols) > 1 and bool(occluders)
