@@ -35,6 +35,7 @@ import numpy as np
 from skyfire.render.metrics import relative_rms as rrms
 
 SIZES = ((500, 424), (1600, 1200))
+RESOLUTION_FACTORS = (0.75, 0.875, 1.0, 1.125)  # of the config's cloud resolution (resolution_sweep)
 CUMULUS = Path(__file__).resolve().parent.parent / "configs" / "cumulus.toml"
 TARGETS = {"large_frame_s": 0.5, "large_over_small": 1.5, "speedup": 100.0, "rrms": 0.02}  # SIZES[1], SIZES[1] / SIZES[0]
 
@@ -186,7 +187,49 @@ def run_cloud(args) -> dict:
     print(f"generation of {len(base.volumes[0].density.particles)} particles: {generation * 1e3:.0f} ms "
           "(once per animation; each frame then only moves them)")
     # the cloud issue's targets: 1.5 s per HD frame, flat in image size, 100x; no error bound
-    return run(args, "cloud", make, extra, {k: v for k, v in {**TARGETS, "large_frame_s": 1.5}.items() if k != "rrms"})
+    return run(args, "cloud", make, extra, {k: v for k, v in {**TARGETS, "large_frame_s": 1.5}.items() if k != "rrms"},
+               resolution_sweep)
+
+
+def resolution_sweep(renderer, args) -> dict:
+    """The cloud grid's resolution, the knob between the texture build's cost and its
+    error, at SIZES[0] (where the texture build is most of a frame): per resolution
+    (RESOLUTION_FACTORS of the config's), the zbuffer frame, raytrace of the particles at
+    matched sampling (its steps are that grid's voxels) and their ratio, and zbuffer's
+    error against one converged raytrace of the particles (at the config's resolution:
+    the particles are the same at every resolution)."""
+    from skyfire.pipelines.config import load_config
+    from skyfire.render import Camera, RenderSettings, Scene
+    config = load_config(args.config)
+    table = next(t for t in config.data["volumes"] if t.get("type") == "cloud")
+    base = np.asarray(table.get("resolution", 128))
+    w, h = SIZES[0]
+    ref_px = lattice(w, h, args.reference_rays)
+
+    def scene_at(factor):
+        table["resolution"] = np.maximum(np.rint(base * factor), 1).astype(int).tolist()
+        s, _ = config.scene(1)
+        cam = s.camera
+        return Scene(Camera(cam.position, cam.look_at, cam.up, cam.fov_y, w, h), s.volumes, s.lights, s.background)
+
+    ref = renderer.render(scene_at(1.0), RenderSettings(method="raytrace", step=args.converged_step,
+                                                         shadow_step=args.converged_step), pixels=ref_px).rgba
+    rows = []
+    for factor in RESOLUTION_FACTORS:
+        scene = scene_at(factor)
+        (t, frame), = timed_frames(renderer, [scene], RenderSettings(), args.runs)
+        (t_rt,), (t_around,), ((speedup,),) = paired_speedup(renderer, scene, [matched_raytrace(RenderSettings())],
+                                                             [RenderSettings()], args.raytrace_runs)
+        rows.append({"resolution": table["resolution"], "grid": list(scene.volumes[0].density.shape[::-1]),
+                     "zbuffer": t, "zbuffer_around_raytrace_s": t_around, "raytrace_frame_s": t_rt,
+                     "speedup": speedup, "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref)})
+        r = rows[-1]
+        print(f"{w}x{h}, cloud resolution {r['resolution']} (grid {'x'.join(map(str, r['grid']))}): zbuffer "
+              f"{t_around * 1e3:.0f} ms (upload {t['upload'] * 1e3:.0f} ms), raytrace of the particles "
+              f"{t_rt:.2f} s, {speedup:.0f}x; error {r['rrms_vs_converged'] * 100:.2f} % "
+              f"(against raytrace step {args.converged_step} at resolution {base.tolist()})")
+    table["resolution"] = base.tolist()
+    return {"resolution": rows}
 
 
 def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
@@ -220,7 +263,10 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
     renderer.keep_unchanged = False
 
 
-def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
+def run(args, name: str, make_scene, extra: dict, targets: dict, more=None) -> dict:
+    """The bench `name` on make_scene(w, h) at SIZES: stage times, ratios and errors per
+    size, kept textures for a provider's volume, the chart, the targets; more(renderer,
+    args) -> dict: further measurements for the report, made before the chart."""
     from skyfire.render import Renderer
     # every frame computes everything, as in an animation where the volumes change
     renderer = Renderer(args.device, keep_unchanged=False)
@@ -236,6 +282,8 @@ def run(args, name: str, make_scene, extra: dict, targets: dict) -> dict:
         report["sizes"][f"{w}x{h}"] = measure(renderer, scene, zb, args)
     if any(v.density.key() is not None for v in scenes[0].volumes if not isinstance(v.density, np.ndarray)):
         kept_frames(renderer, scenes, args, report["sizes"], name)
+    if more is not None:
+        report.update(more(renderer, args))
     report["chart"] = chart(renderer, scenes[1], args, out / f"{name}_speed_accuracy.png")
     small, large = (f"{w}x{h}" for w, h in SIZES)
     sd, hd = report["sizes"][small], report["sizes"][large]

@@ -154,7 +154,9 @@ def cloud(table: dict, frame: int, time: float, config_dir: Path, box: Box):
     splatted on the device into a grid of ``resolution`` voxels (one number: along the
     longest box axis). The box drifts with ``wind``. ``mesh`` and ``file`` paths are
     relative to the config's folder."""
-    c = _cloud(_freeze(table), str(config_dir), tuple(box.bbox_min), tuple(box.bbox_max))
+    # the particles do not depend on the grid: one Cloud for every resolution
+    c = _cloud(_freeze({k: v for k, v in table.items() if k != "resolution"}), str(config_dir),
+               tuple(box.bbox_min), tuple(box.bbox_max))
     resolution = table.get("resolution", DEFAULT_RESOLUTION)
     shift = c.wind * time
     return c.density(time, resolution), Box(c.bbox_min + shift, c.bbox_max + shift)
@@ -167,7 +169,7 @@ def _freeze(table: dict) -> tuple:
 @functools.lru_cache(maxsize=8)
 def _cloud(frozen: tuple, config_dir: str, bbox_min: tuple, bbox_max: tuple) -> Cloud:
     # One Cloud per table for all frames: placement and noise tile are made once.
-    kwargs = {k: (list(v) if isinstance(v, tuple) else v) for k, v in frozen if k != "resolution"}
+    kwargs = {k: (list(v) if isinstance(v, tuple) else v) for k, v in frozen}
     for key in ("mesh", "file"):
         if key in kwargs:
             path = Path(config_dir) / kwargs[key]

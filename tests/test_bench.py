@@ -70,8 +70,15 @@ sigma_t = 4.0
         assert kept["raytrace_frame_s"] > 0
         for way in ("sun_moving", "camera_moving"):
             assert set(kept[way]) == {"upload", "sweep", "composite", "total"}
+    # the grid's resolution at RESOLUTION_FACTORS of the config's 32, each timed and compared
+    rows = report["resolution"]
+    assert [r["resolution"] for r in rows] == [round(32 * f) for f in bench.RESOLUTION_FACTORS]
+    for r in rows:
+        assert max(r["grid"]) == r["resolution"] and r["speedup"] > 0 and r["raytrace_frame_s"] > 0
+        assert 0 <= r["rrms_vs_converged"] < 1
     printed = capsys.readouterr().out
     assert "sun moving" in printed and "camera moving" in printed
+    assert "cloud resolution 28 (grid 28x14x28)" in printed
     assert "raytrace of the particles themselves" in printed and "raytrace of the grid" in printed
     # the texture is kept in both, the shadows only under the still sun
     assert "textures kept 1, shadows kept False" in printed and "textures kept 1, shadows kept True" in printed
