@@ -33,6 +33,14 @@ inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0
             for (int x = box.s0; x < box.s0 + box.s4; ++x)                                   \
                 visit((z * nb.y + y) * nb.x + x);
 
+// The noise tile padded by one cell along each axis (kernels/noise.h; render/splat.py,
+// padded_tile), one work-item per padded cell: global size (2^shift + 1) along x, y, z
+__kernel void splat_pad_tile(__global const float *tile, int shift, __global float *padded) {
+    int x = get_global_id(0), y = get_global_id(1), z = get_global_id(2), side = get_global_size(0);
+    int mask = (1 << shift) - 1;
+    padded[(z * side + y) * side + x] = tile[((z & mask) << (2 * shift)) + ((y & mask) << shift) + (x & mask)];
+}
+
 // The particles are cut into chunks of `chunk` consecutive particles, one work-item each,
 // and each chunk counts its pairs in its own histogram: hist[g * bricks + b] for chunk g
 // (no atomics, which cost 40 cycles each here and serialise both cores on shared counters).

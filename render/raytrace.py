@@ -7,6 +7,7 @@ import numpy as np
 
 from .gpu_scene import PackedScene
 from .settings import RenderSettings
+from .splat import padded_tile
 
 
 PACKET = 8  # rays traced together by one work-item (kernels/raytrace.cl)
@@ -76,7 +77,7 @@ def pack_fields(packed: PackedScene, occ: np.ndarray, raytrace_density: str) -> 
         parts.append(f.records)
         starts.append(f.start)
         items.append(f.items)
-        tiles.append(f.tile.ravel())
+        tiles.append(padded_tile(f.tile).ravel())
         occ[packed.occ_offsets[i]:packed.occ_offsets[i + 1]] = f.occupancy().ravel()
 
     def cat(arrs, dtype, shape=(1,)):

@@ -44,7 +44,7 @@ BRICK_Z = 8
 # particles on average instead of 89) and 1.1x faster than bins of 2
 FIELD_BIN = 4
 SPLAT_FILE = "splat.cl"
-SPLAT_KERNELS = ("splat_count", "splat_offsets", "splat_scan", "splat_fill", "splat_metaballs")
+SPLAT_KERNELS = ("splat_pad_tile", "splat_count", "splat_offsets", "splat_scan", "splat_fill", "splat_metaballs")
 # chunks of particles binned apart per compute unit: enough for PoCL to balance its
 # threads, few enough that the per-brick sum over chunks stays small
 CHUNKS_PER_UNIT = 8
@@ -54,6 +54,13 @@ def falloff(q):
     """F(q) = (1 - q)^3 for q < 1, else 0, with q = (distance / radius)^2: 1 at the centre,
     0 with zero slope at the radius."""
     return np.maximum(1.0 - np.asarray(q, np.float64), 0.0) ** 3
+
+
+def padded_tile(tile: np.ndarray) -> np.ndarray:
+    """(n + 1, n + 1, n + 1) float32: the periodic (n, n, n) tile with its first layer
+    repeated after its last along each axis, the layout the kernels read (kernels/noise.h:
+    a lookup's 8 corners at fixed offsets from the first, with no wrap)."""
+    return np.pad(np.asarray(tile, np.float32), 1, mode="wrap")[1:, 1:, 1:]
 
 
 def _split_affine(world_to_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -299,7 +306,8 @@ class MetaballGrid(DensityProvider):
         if out is None:
             out = gpu.empty(4 * nz * ny * nx)
         defines = {"BRICK_Y": BRICK_Y, "BRICK_Z": BRICK_Z}
-        k_count, k_offsets, k_scan, k_fill, k_splat = (gpu.kernel(SPLAT_FILE, name, defines) for name in SPLAT_KERNELS)
+        k_pad, k_count, k_offsets, k_scan, k_fill, k_splat = (gpu.kernel(SPLAT_FILE, name, defines)
+                                                              for name in SPLAT_KERNELS)
         chunks = CHUNKS_PER_UNIT * gpu.device.max_compute_units
         chunk = np.int32(-(-m // chunks))
         hist, count = gpu.kept("splat.hist", 4 * chunks * bricks), gpu.kept("splat.count", 4 * bricks)
@@ -309,6 +317,10 @@ class MetaballGrid(DensityProvider):
         d_particles = gpu.wrap(self.particles if m else np.zeros((1, 5), np.float32))
         d_tile = gpu.wrap(self.tile)
         q = gpu.queue
+        # the tile as the kernels read it, padded on the device (0.1 ms; NumPy's pad, 1 ms)
+        shift, side = np.int32(n.bit_length() - 1), n + 1
+        d_padded = gpu.kept("splat.tile", 4 * side ** 3)
+        k_pad(q, (side,) * 3, gpu.rows((side,) * 3), d_tile, shift, d_padded)
         cl.enqueue_fill_buffer(q, hist, np.int32(0), 0, 4 * chunks * bricks)
         if m:
             k_count(q, (chunks,), (1,), d_particles, np.int32(m), chunk, w2i[0], w2i[1], w2i[2], reach, voxel,
@@ -325,7 +337,7 @@ class MetaballGrid(DensityProvider):
         else:
             (d_occ, occ_offset), nocc = occupancy, np.array([*-(-dims[:3] // OCC_BRICK), 0], np.int32)
             cl.enqueue_fill_buffer(q, d_occ, np.uint8(0), occ_offset, int(nocc[:3].prod()))
-        k_splat.set_args(out, np.int32(offset), records, start, items, d_tile, np.int32(n.bit_length() - 1),
+        k_splat.set_args(out, np.int32(offset), records, start, items, d_padded, shift,
                          rows[0], rows[1], rows[2], np.float32(self.amplitude), voxel,
                          dims, nb4[:2].copy(), d_occ, np.int32(occ_offset), nocc)
         # one work-item per brick, no local cooperation; a fixed local size means one JIT

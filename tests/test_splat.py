@@ -7,7 +7,7 @@ from skyfire.phenomena.noise import fbm_tile
 from skyfire.render.gpu_scene import OCC_BRICK
 from skyfire.render.reference import occupancy_reference
 from skyfire.render.scene import Volume
-from skyfire.render.splat import BRICK_Y, BRICK_Z, ROW, MetaballGrid, falloff
+from skyfire.render.splat import BRICK_Y, BRICK_Z, ROW, MetaballGrid, falloff, padded_tile
 
 from .tolerances import KERNEL_VS_REFERENCE_ATOL as ATOL, KERNEL_VS_REFERENCE_RTOL as RTOL
 
@@ -184,6 +184,17 @@ def test_occupancy_of_single_voxels_at_brick_edges(gpu):
                 rho, occ = splat_with_occupancy(gpu, grid, vol)
                 assert np.flatnonzero(rho).tolist() == [(z * SHAPE[1] + y) * SHAPE[2] + x]
                 np.testing.assert_array_equal(occ, occupancy_reference(Volume(rho, LO, HI)), err_msg=f"{x, y, z}")
+
+
+def test_padded_tile_repeats_the_first_layers():
+    # the kernels' layout of the noise tile (kernels/noise.h): cell (i, j, k) of the padded
+    # tile is cell (i mod n, j mod n, k mod n) of the tile
+    t = TILE
+    n = t.shape[0]
+    p = padded_tile(t)
+    assert p.shape == (n + 1,) * 3
+    i = np.arange(n + 1) % n
+    np.testing.assert_array_equal(p, t[np.ix_(i, i, i)])
 
 
 def test_sheared_grid_is_rejected(gpu):
