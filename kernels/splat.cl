@@ -12,9 +12,11 @@
 #include "noise.h"
 
 #define ROW 16
-#if ROW != 2 * OCC_BRICK || BRICK_Y != OCC_BRICK || BRICK_Z != OCC_BRICK
-#error "a splat brick must be two occupancy bricks along x"
+#if ROW != 2 * OCC_BRICK || BRICK_Y % OCC_BRICK || BRICK_Z % OCC_BRICK
+#error "a splat brick must be two occupancy bricks along x and whole ones along y and z"
 #endif
+#define OCC_Y (BRICK_Y / OCC_BRICK)  // occupancy bricks in a splat brick along y, z
+#define OCC_Z (BRICK_Z / OCC_BRICK)
 #define ROWS (BRICK_Y * BRICK_Z)
 #define LANES ((float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
 
@@ -203,14 +205,21 @@ __kernel void splat_metaballs(__global float *density, int offset,
 #undef SUPPORT_ROWS
     }
     // the occupancy (kernels/composite.cl's rule) as the rows are written: each voxel with
-    // density marks every occupancy brick whose box grown by one voxel holds it. This
-    // brick's voxels reach occupancy bricks 2 bx - 1 .. 2 bx + 2 along x (lanes of a
-    // float4 of maxima: voxel 0; voxels 0 .. 8; 7 .. 15; 15), by - 1 .. by + 1 along y
-    // (the maxima of the first row, of all, of the last) and bz - 1 .. bz + 1 along z
-    // (likewise over the planes: reach[k][j]).
-    float4 reach[3][3] = {{0.0f}};
+    // density marks every occupancy brick whose box grown by one voxel holds it. Along an
+    // axis, voxel v of this brick lies in occupancy brick v / OCC_BRICK (from this brick's
+    // first, b0) and in the brick before or after too at a brick's first or last voxel:
+    // this brick reaches occupancy bricks b0 - 1 .. b0 + B / OCC_BRICK (target t + 1 of
+    // the maxima below). Along x (one row: 2 bricks) the lanes of a float4 of maxima hold
+    // voxel 0; voxels 0 .. 8; 7 .. 15; 15; the rows' maxima per y target make a plane's
+    // (rows[]), the planes' per z target the brick's (reach[][]).
+    float4 reach[OCC_Z + 2][OCC_Y + 2];
+    for (int k = 0; k < OCC_Z + 2; ++k)
+        for (int j = 0; j < OCC_Y + 2; ++j)
+            reach[k][j] = 0.0f;
     for (int z = z0; z <= z1; ++z) {
-        float4 rows[3] = {0.0f};
+        float4 rows[OCC_Y + 2];
+        for (int j = 0; j < OCC_Y + 2; ++j)
+            rows[j] = 0.0f;
         for (int y = y0; y <= y1; ++y) {
             float16 a = vload16((z - z0) * BRICK_Y + (y - y0), acc);
             __global float *dst = density + offset + ((size_t)z * dims.y + y) * dims.x + x0;
@@ -230,24 +239,30 @@ __kernel void splat_metaballs(__global float *density, int offset,
             l.xy = fmax(l.xy, l.zw);
             r.xy = fmax(r.xy, r.zw);
             float4 m = (float4)(a.s0, fmax(fmax(l.x, l.y), a.s8), fmax(fmax(r.x, r.y), a.s7), a.sf);
-            rows[0] = y == y0 ? m : rows[0];
-            rows[1] = fmax(rows[1], m);
-            rows[2] = y == y0 + OCC_BRICK - 1 ? m : rows[2];
+            int v = y - y0, t = v / OCC_BRICK + 1;
+            rows[t] = fmax(rows[t], m);
+            if (v % OCC_BRICK == 0)
+                rows[t - 1] = fmax(rows[t - 1], m);
+            if (v % OCC_BRICK == OCC_BRICK - 1)
+                rows[t + 1] = fmax(rows[t + 1], m);
         }
-        for (int j = 0; j < 3; ++j) {
-            reach[0][j] = z == z0 ? rows[j] : reach[0][j];
-            reach[1][j] = fmax(reach[1][j], rows[j]);
-            reach[2][j] = z == z0 + OCC_BRICK - 1 ? rows[j] : reach[2][j];
+        int v = z - z0, t = v / OCC_BRICK + 1;
+        for (int j = 0; j < OCC_Y + 2; ++j) {
+            reach[t][j] = fmax(reach[t][j], rows[j]);
+            if (v % OCC_BRICK == 0)
+                reach[t - 1][j] = fmax(reach[t - 1][j], rows[j]);
+            if (v % OCC_BRICK == OCC_BRICK - 1)
+                reach[t + 1][j] = fmax(reach[t + 1][j], rows[j]);
         }
     }
     if (begin == end)
         return;
-    for (int k = 0; k < 3; ++k)
-        for (int j = 0; j < 3; ++j) {
+    for (int k = 0; k < OCC_Z + 2; ++k)
+        for (int j = 0; j < OCC_Y + 2; ++j) {
             float m[4];
             vstore4(reach[k][j], 0, m);
             for (int i = 0; i < 4; ++i) {
-                int3 t = (int3)(2 * bx - 1 + i, by - 1 + j, bz - 1 + k);
+                int3 t = (int3)(2 * bx - 1 + i, OCC_Y * by - 1 + j, OCC_Z * bz - 1 + k);
                 if (m[i] > 0.0f && all(t >= 0) && all(t < nocc.xyz))
                     occ[occ_offset + (t.z * nocc.y + t.y) * nocc.x + t.x] = 1;
             }

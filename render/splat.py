@@ -37,8 +37,12 @@ from .gpu_scene import OCC_BRICK
 from .scene import DensityProvider
 
 ROW = 16          # voxels per work-item along x: one float16 (kernels/splat.cl)
-BRICK_Y = 8       # rows per brick along y and z (powers of two): one work-item per brick
-BRICK_Z = 8
+# rows per brick along y and z (multiples of OCC_BRICK), one work-item per brick: on the
+# cumulus, bricks of 32 x 16 rows splat in 16.8 ms and bin in 1.75 ms, 8 x 8 in 18.3 and
+# 2.2 (a small particle's support crosses fewer bricks); 16 x 16 took 17.4, 8 x 32 17.1,
+# 32 x 32 17.8, 64 x 16 18.7 ms
+BRICK_Y = 32
+BRICK_Z = 16
 # voxels a side of the particle field's bins (ParticleField): on the 75,290-particle
 # cumulus, bins of 4 voxels made raytrace 1.6x faster than bins of 8 (lists of 37
 # particles on average instead of 89) and 1.1x faster than bins of 2

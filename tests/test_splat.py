@@ -172,13 +172,15 @@ def test_occupancy_written_by_the_splat_is_that_of_its_grid(gpu, amplitude, rota
 def test_occupancy_of_single_voxels_at_brick_edges(gpu):
     # a particle smaller than a voxel at a voxel centre fills that voxel alone: at a brick's
     # first or last voxel along each axis it must set the neighbour that reads it too, and
-    # in the bricks the grid's end cuts short (x 32..36 of 37, y 40 of 41, z 24..28 of 29)
+    # in the bricks the grid's end cuts short (x 32..36 of 37, y 40 of 41, z 24..28 of 29),
+    # at the edges of the splat's bricks and of the occupancy bricks inside them
     vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
     i2w = vol.index_to_world()
     radius = 0.3 * vol.voxel_size.min()
+    assert ROW == 16 and BRICK_Y == 32 and BRICK_Z == 16  # the edges below
     for x in (0, 7, 8, 15, 16, 31, 32, 36):
-        for y in (0, 8, 15, 40):
-            for z in (0, 7, 24, 28):
+        for y in (0, 8, 15, 31, 32, 40):
+            for z in (0, 7, 15, 16, 24, 28):
                 centre = i2w[:, :3] @ [x, y, z] + i2w[:, 3]
                 grid = MetaballGrid(np.array([[*centre, radius, 1.0]], np.float32), SHAPE, TILE, noise_affine(), 0.0)
                 rho, occ = splat_with_occupancy(gpu, grid, vol)
