@@ -120,19 +120,29 @@ __kernel void splat_fill(__global const int *boxes, int n, int chunk, __global i
 // index -> tile cells. voxel: world size of a voxel along x, y, z. dims: nx, ny, nz.
 // nbricks: bricks along x, y. occ: the grid's occupancy from byte occ_offset on,
 // (nocc.z, nocc.y, nocc.x) bricks of OCC_BRICK voxels, zeroed by the host; only bytes set
-// to 1 are written (nocc = 0: none).
+// to 1 are written (nocc = 0: none). zeros: a byte per brick, set where the brick has no
+// particles (so all its voxels are 0); where zeros_known, it says so of `density` as it
+// is before the launch (the last splat into it), and such a brick is not written again.
 __kernel void splat_metaballs(__global float *density, int offset,
                               __global const float8 *records,
                               __global const int *brick_start, __global const int *brick_items,
                               __global const float *tile, int tile_shift,
                               float4 noise_x, float4 noise_y, float4 noise_z, float amplitude,
                               float4 voxel, int4 dims, int2 nbricks,
-                              __global uchar *occ, int occ_offset, int4 nocc) {
+                              __global uchar *occ, int occ_offset, int4 nocc,
+                              __global uchar *zeros, int zeros_known) {
     int bx = get_global_id(0), by = get_global_id(1), bz = get_global_id(2);
     int b = (bz * nbricks.y + by) * nbricks.x + bx;
     int x0 = bx * ROW, y0 = by * BRICK_Y, z0 = bz * BRICK_Z;
     int y1 = min(y0 + BRICK_Y, dims.y) - 1, z1 = min(z0 + BRICK_Z, dims.z) - 1;
     float3 du = (float3)(noise_x.x, noise_y.x, noise_z.x);
+    // the list is in particle order: every run adds the same floats in the same order
+    int begin = brick_start[b], end = brick_start[b + 1];
+    // a brick with no particles is all zeros: nothing to write where it already is
+    bool empty = begin == end;
+    if (empty && zeros_known && zeros[b])
+        return;
+    zeros[b] = empty;
     // rows of ROW floats (most particles span a few voxels along x: one window of 8)
     float acc[ROWS * ROW], g[ROWS * ROW];
     bool ready[ROWS];  // noise factor of the row computed (lazily: only rows some particle reaches)
@@ -143,8 +153,6 @@ __kernel void splat_metaballs(__global float *density, int offset,
     if (amplitude == 0.0f)  // else each row's g is computed before it is read
         for (int r = 0; r < ROWS; ++r)
             vstore16(1.0f, r, g);
-    // the list is in particle order: every run adds the same floats in the same order
-    int begin = brick_start[b], end = brick_start[b + 1];
     // the next particle's record is loaded a particle ahead: it is usually a cache miss
     float8 next = begin < end ? records[brick_items[begin]] : 0.0f;
     for (int k = begin; k < end; ++k) {

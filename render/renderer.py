@@ -71,6 +71,9 @@ class Renderer:
         # a new object whenever the density grids' contents may have changed
         self._rho_state = object()
         self._occupancy = (None, None, None)  # (rho state and records, d_occ, occ) of the last upload
+        # float offset in the kept density buffer -> ((buffer, layout, offset, provider type),
+        # the state that provider keeps of its place there: DensityProvider.upload)
+        self._places = {}
         self.sweep = LightSweep(self.gpu)
         self.compositor = Compositor(self.gpu)
         self.raytracer = RayTracer(self.gpu)
@@ -114,6 +117,11 @@ class Renderer:
             d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
             buffer, held = self._held
             holds = {}
+            # which volume's grid goes where: while it is the same, nothing but a volume's own
+            # provider writes its place
+            layout = tuple((int(o), isinstance(v.density, np.ndarray)) for v, o in zip(vols, packed.offsets))
+            if self._places and next(iter(self._places.values()))[0][:2] != (d_rho, layout):
+                self._places = {}
             for vi, (v, off, end, read) in enumerate(zip(vols, packed.offsets[:-1], packed.offsets[1:],
                                                          grids or [True] * len(vols))):
                 off, size = int(off), int(end - off)
@@ -132,8 +140,13 @@ class Renderer:
                         kept += 1
                         continue
                 writes = v.density.writes_occupancy
+                # the provider's own state of its place in d_rho, while the layout is the same
+                place = (d_rho, layout, off, type(v.density))
+                if self._places.get(off, (None,))[0] != place:
+                    self._places[off] = (place, {})
                 v.density.upload(gpu, w2i, out=d_rho, offset=off,
-                                 occupancy=(d_occ, int(packed.occ_offsets[vi])) if writes else None)
+                                 occupancy=(d_occ, int(packed.occ_offsets[vi])) if writes else None,
+                                 state=self._places[off][1])
                 if writes:
                     written.add(vi)
             self._held = (d_rho, holds)

@@ -126,11 +126,14 @@ class DensityProvider:
 
     shape : (nz, ny, nx) of the grid it builds.
     to_array(world_to_index) -> (nz, ny, nx) float32: the NumPy reference build.
-    upload(gpu, world_to_index, out, offset, occupancy) -> cl.Buffer: the device build,
-        nz*ny*nx float32 (x fastest) written into `out` from float index `offset` on (the
-        scene's concatenated grids), or into a new buffer when `out` is None; and where
+    upload(gpu, world_to_index, out, offset, occupancy, state) -> cl.Buffer: the device
+        build, nz*ny*nx float32 (x fastest) written into `out` from float index `offset` on
+        (the scene's concatenated grids), or into a new buffer when `out` is None; where
         writes_occupancy and occupancy = (buffer, byte offset), the grid's occupancy there
-        (Compositor.occupancy's bytes, written by the build instead of a pass over the grid).
+        (Compositor.occupancy's bytes, written by the build instead of a pass over the
+        grid); state: None, or a dict the caller keeps for this place of `out` (buffer,
+        offset, size) and this kind of provider, new whenever anything else may have
+        written there: what the provider may keep to know of what it left there.
     key() -> hashable or None: equal for two providers exactly when they build the same grid
         (given the same world_to_index), so that a renderer keeps the grid it built for the
         previous frame while nothing changed (a still cloud under a moving camera or sun);
@@ -152,7 +155,7 @@ class DensityProvider:
     def to_array(self, world_to_index: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0, occupancy=None):
+    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0, occupancy=None, state=None):
         raise NotImplementedError
 
     def field(self, world_to_index: np.ndarray):

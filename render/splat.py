@@ -285,13 +285,16 @@ class MetaballGrid(DensityProvider):
             out[z0:z1, y0:y1, x0:x1] += w * falloff(d2 / (r * r) * g[z0:z1, y0:y1, x0:x1])
         return out.astype(np.float32)
 
-    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0, occupancy=None):
+    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0, occupancy=None, state=None):
         """Splat on the device. Returns a cl.Buffer of nz*ny*nx float32 (x fastest): ``out``
         if given (written from float index ``offset`` on, e.g. a scene's concatenated
         grids), else a new buffer. occupancy : None, or (buffer, byte offset) where the
         grid's occupancy goes, (nbz, nby, nbx) uint8 over bricks of OCC_BRICK voxels
-        (DensityProvider.writes_occupancy). Enqueued, but for one wait on the binning's
-        pair count (the size of the brick lists)."""
+        (DensityProvider.writes_occupancy). state : None, or the dict of this place of
+        ``out`` (DensityProvider.upload): it keeps which bricks the last splat there left
+        without particles, all zeros, and those still without any are not written again.
+        Enqueued, but for one wait on the binning's pair count (the size of the brick
+        lists)."""
         import pyopencl as cl
 
         lin, off = _split_affine(world_to_index)
@@ -341,9 +344,17 @@ class MetaballGrid(DensityProvider):
         else:
             (d_occ, occ_offset), nocc = occupancy, np.array([*-(-dims[:3] // OCC_BRICK), 0], np.int32)
             cl.enqueue_fill_buffer(q, d_occ, np.uint8(0), occ_offset, int(nocc[:3].prod()))
+        if state is None:
+            d_zeros, known = gpu.kept("splat.zeros", bricks), False
+        else:
+            if state.get("zero_bricks", (None,))[0] != self.shape:
+                state["zero_bricks"] = (None, gpu.empty(bricks))  # nothing known yet
+            known, d_zeros = state["zero_bricks"]
+            known = known == self.shape
+            state["zero_bricks"] = (self.shape, d_zeros)  # true once this splat has run
         k_splat.set_args(out, np.int32(offset), records, start, items, d_padded, shift,
                          rows[0], rows[1], rows[2], np.float32(self.amplitude), voxel,
-                         dims, nb4[:2].copy(), d_occ, np.int32(occ_offset), nocc)
+                         dims, nb4[:2].copy(), d_occ, np.int32(occ_offset), nocc, d_zeros, np.int32(bool(known)))
         # one work-item per brick, no local cooperation; a fixed local size means one JIT
         # for every grid size
         cl.enqueue_nd_range_kernel(q, k_splat, tuple(int(b) for b in nb), (1, 1, 1))

@@ -188,6 +188,39 @@ def test_occupancy_of_single_voxels_at_brick_edges(gpu):
                 np.testing.assert_array_equal(occ, occupancy_reference(Volume(rho, LO, HI)), err_msg=f"{x, y, z}")
 
 
+def test_bricks_left_empty_are_not_rewritten_but_stay_zero(gpu):
+    # the splat keeps which bricks it left without particles in its place's state, and does
+    # not write them again while they stay so: a splat of a few particles after one of many
+    # at the same place must still read 0 in every brick the first one filled
+    vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
+    many = MetaballGrid(mixed_particles(300), SHAPE, TILE, noise_affine(), 0.3)
+    few = MetaballGrid(mixed_particles(300)[:4], SHAPE, TILE, noise_affine(), 0.3)
+    out, state = gpu.empty(4 * int(np.prod(SHAPE))), {}
+    fresh = {g: splat(gpu, g, vol) for g in (many, few)}
+    for g in (few, many, few, few, many):
+        got = gpu.to_host(g.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+        np.testing.assert_array_equal(got, fresh[g])
+    assert (fresh[few] == 0).mean() > 0.5 and (fresh[many] > 0).mean() > 0.3
+
+
+def test_renderer_keeps_a_providers_place_only_while_the_layout_holds():
+    # a grid volume placed where the cloud's grid was, then the cloud back: every frame
+    # as a fresh renderer renders it
+    from skyfire.render import Camera, DirectionalLight, Material, Renderer, RenderSettings, Scene
+    cam = Camera([0, 0, -4], [0, 0, 0], fov_y=40, width=40, height=30)
+    sun = [DirectionalLight([0.3, -1, 0.5], [3, 3, 3])]
+    cloud = Volume(MetaballGrid(mixed_particles(300), SHAPE, TILE, noise_affine(), 0.3), LO, HI,
+                   Material(sigma_t=2.0))
+    small = Volume(MetaballGrid(mixed_particles(300)[:3], SHAPE, TILE, noise_affine(), 0.3), LO, HI,
+                   Material(sigma_t=2.0))
+    block = Volume(np.full(SHAPE, 0.2, np.float32), LO, HI, Material(sigma_t=2.0))
+    scenes = [Scene(cam, vols, sun) for vols in ([cloud], [block], [small], [small, cloud], [cloud], [small])]
+    renderer = Renderer(keep_unchanged=False)
+    for scene in scenes:
+        np.testing.assert_array_equal(renderer.render(scene, RenderSettings()).rgba,
+                                      Renderer(keep_unchanged=False).render(scene, RenderSettings()).rgba)
+
+
 def test_padded_tile_repeats_the_first_layers():
     # the kernels' layout of the noise tile (kernels/noise.h): cell (i, j, k) of the padded
     # tile is cell (i mod n, j mod n, k mod n) of the tile
