@@ -149,6 +149,7 @@ class Cloud:
                                  f"(placement {self.placement!r}, {key} {getattr(self, key)!r})")
         # validates octaves and size now, not at the first frame
         self._tile = fbm_tile([self.seed, 1], self.noise_size, self.noise_octaves)
+        self._tile.flags.writeable = False  # one tile for every frame: renderers may keep what they made of it
         self._base = None
 
     @classmethod

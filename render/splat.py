@@ -322,12 +322,21 @@ class MetaballGrid(DensityProvider):
         records, boxes = gpu.kept("splat.records", 32 * max(m, 1)), gpu.kept("splat.boxes", 32 * max(m, 1))
         # the input buffers must stay referenced until enqueued: set_args does not keep them
         d_particles = gpu.wrap(self.particles if m else np.zeros((1, 5), np.float32))
-        d_tile = gpu.wrap(self.tile)
         q = gpu.queue
-        # the tile as the kernels read it, padded on the device (0.1 ms; NumPy's pad, 1 ms)
+        # the tile as the kernels read it, padded on the device (0.25 ms; NumPy's pad, 1 ms);
+        # kept in the place's state for a tile that cannot change (read-only, its own
+        # memory: a Cloud's, the same array every frame)
         shift, side = np.int32(n.bit_length() - 1), n + 1
-        d_padded = gpu.kept("splat.tile", 4 * side ** 3)
-        k_pad(q, (side,) * 3, gpu.rows((side,) * 3), d_tile, shift, d_padded)
+        fixed = not self.tile.flags.writeable and self.tile.base is None
+        held = (state or {}).get("tile")
+        if fixed and held is not None and held[0] is self.tile:
+            d_padded = held[1]
+        else:
+            d_padded = gpu.empty(4 * side ** 3) if fixed and state is not None else gpu.kept("splat.tile", 4 * side ** 3)
+            d_tile = gpu.wrap(self.tile)
+            k_pad(q, (side,) * 3, gpu.rows((side,) * 3), d_tile, shift, d_padded)
+            if fixed and state is not None:
+                state["tile"] = (self.tile, d_padded)
         cl.enqueue_fill_buffer(q, hist, np.int32(0), 0, 4 * chunks * bricks)
         if m:
             k_count(q, (chunks,), (1,), d_particles, np.int32(m), chunk, w2i[0], w2i[1], w2i[2], reach, voxel,

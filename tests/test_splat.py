@@ -203,6 +203,30 @@ def test_bricks_left_empty_are_not_rewritten_but_stay_zero(gpu):
     assert (fresh[few] == 0).mean() > 0.5 and (fresh[many] > 0).mean() > 0.3
 
 
+def test_padded_tile_kept_only_for_a_tile_that_cannot_change(gpu):
+    # a read-only tile is padded once per place; a writable one, changed in place between
+    # two splats at the same place, is padded again (the second splat sees the change)
+    vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
+    p = mixed_particles(300)
+    out = gpu.empty(4 * int(np.prod(SHAPE)))
+    fixed = TILE.copy()
+    fixed.flags.writeable = False
+    state = {}
+    grid = MetaballGrid(p, SHAPE, fixed, noise_affine(), 0.4)
+    first = gpu.to_host(grid.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+    assert state["tile"][0] is fixed
+    again = gpu.to_host(grid.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+    np.testing.assert_array_equal(again, first)
+    writable, state = TILE.copy(), {}
+    grid = MetaballGrid(p, SHAPE, writable, noise_affine(), 0.4)
+    before = gpu.to_host(grid.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+    assert "tile" not in state
+    writable *= -1.0
+    after = gpu.to_host(grid.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+    np.testing.assert_array_equal(after, splat(gpu, MetaballGrid(p, SHAPE, -TILE, noise_affine(), 0.4), vol))
+    assert np.abs(after - before).max() > 0.1
+
+
 def test_renderer_keeps_a_providers_place_only_while_the_layout_holds():
     # a grid volume placed where the cloud's grid was, then the cloud back: every frame
     # as a fresh renderer renders it
