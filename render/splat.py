@@ -235,20 +235,24 @@ class MetaballGrid(DensityProvider):
         hi = np.clip(np.floor((c + e + 0.5) / FIELD_BIN), 0, nb - 1).astype(np.int64)
         # a support wholly outside the grid (clipped to an edge brick) is dropped
         miss = np.any((c + e < -0.5) | (c - e > np.array(self.shape[::-1]) - 0.5), axis=1)
-        ext = np.where(miss[:, None], 0, hi - lo + 1)
+        ext = np.where(miss[:, None], 0, hi - lo + 1).astype(np.int32)
         count = ext.prod(1)
-        owner = np.repeat(np.arange(len(c)), count)
-        k = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
-        ex, ey = ext[owner, 0], ext[owner, 1]
-        b = (((lo[owner, 2] + k // (ex * ey)) * nb[1] + lo[owner, 1] + (k // ex) % ey) * nb[0]
-             + lo[owner, 0] + k % ex)
+        # the pairs (particle, bin) in particle order; int32 (its divisions are the cost)
+        owner = np.repeat(np.arange(len(c), dtype=np.int32), count)
+        k = np.arange(len(owner), dtype=np.int32) - np.repeat((np.cumsum(count) - count).astype(np.int32), count)
+        first = ((lo[:, 2] * nb[1] + lo[:, 1]) * nb[0] + lo[:, 0]).astype(np.int32)
+        ex, exy = ext[:, 0][owner], (ext[:, 0] * ext[:, 1])[owner]
+        dz = k // exy
+        k -= dz * exy
+        dy = k // ex
+        b = first[owner] + (dz * int(nb[1]) + dy) * int(nb[0]) + (k - dy * ex)
         order = np.argsort(b, kind="stable")  # stable: each list in particle order
         start = np.concatenate([[0], np.cumsum(np.bincount(b, minlength=int(nb.prod())))]).astype(np.int32)
         records = np.zeros((len(c), 8), np.float32)
         records[:, :3] = c
         records[:, 4] = 1.0 / self.particles[:, 3].astype(np.float64) ** 2
         records[:, 5] = self.particles[:, 4]
-        return ParticleField(records, start, owner[order].astype(np.int32), FIELD_BIN, nb.astype(np.int32),
+        return ParticleField(records, start, owner[order], FIELD_BIN, nb.astype(np.int32),
                              voxel.astype(np.float32), self.tile, self._index_to_tile(world_to_index),
                              self.amplitude, self, np.asarray(world_to_index, np.float64))
 
