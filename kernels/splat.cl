@@ -241,7 +241,7 @@ __kernel void splat_metaballs(__global float *density, int offset,
                     dst[i] = s[i];
                 a = select(a, 0.0f, LANES >= (float)(dims.x - x0));  // lanes past the grid's end
             }
-            if (begin == end)  // an empty brick marks nothing
+            if (empty)  // an empty brick marks nothing
                 continue;
             float4 l = fmax(a.lo.lo, a.lo.hi), r = fmax(a.hi.lo, a.hi.hi);
             l.xy = fmax(l.xy, l.zw);
@@ -263,7 +263,7 @@ __kernel void splat_metaballs(__global float *density, int offset,
                 reach[t + 1][j] = fmax(reach[t + 1][j], rows[j]);
         }
     }
-    if (begin == end)
+    if (empty)
         return;
     for (int k = 0; k < OCC_Z + 2; ++k)
         for (int j = 0; j < OCC_Y + 2; ++j) {

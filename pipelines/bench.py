@@ -228,7 +228,6 @@ def resolution_sweep(renderer, args) -> dict:
               f"{t_around * 1e3:.0f} ms (upload {t['upload'] * 1e3:.0f} ms), raytrace of the particles "
               f"{t_rt:.2f} s, {speedup:.0f}x; error {r['rrms_vs_converged'] * 100:.2f} % "
               f"(against raytrace step {args.converged_step} at resolution {base.tolist()})")
-    table["resolution"] = base.tolist()
     return {"resolution": rows}
 
 

@@ -71,9 +71,9 @@ class Renderer:
         # a new object whenever the density grids' contents may have changed
         self._rho_state = object()
         self._occupancy = (None, None, None)  # (rho state and records, d_occ, occ) of the last upload
-        # float offset in the kept density buffer -> ((buffer, layout, offset, provider type),
-        # the state that provider keeps of its place there: DensityProvider.upload)
-        self._places = {}
+        # (kept density buffer, scene layout, {float offset: (provider type, the state that
+        # provider keeps of its place there: DensityProvider.upload)}), new with the layout
+        self._places = (None, None, {})
         self.sweep = LightSweep(self.gpu)
         self.compositor = Compositor(self.gpu)
         self.raytracer = RayTracer(self.gpu)
@@ -120,8 +120,9 @@ class Renderer:
             # which volume's grid goes where: while it is the same, nothing but a volume's own
             # provider writes its place
             layout = tuple((int(o), isinstance(v.density, np.ndarray)) for v, o in zip(vols, packed.offsets))
-            if self._places and next(iter(self._places.values()))[0][:2] != (d_rho, layout):
-                self._places = {}
+            if self._places[:2] != (d_rho, layout):
+                self._places = (d_rho, layout, {})
+            places = self._places[2]
             for vi, (v, off, end, read) in enumerate(zip(vols, packed.offsets[:-1], packed.offsets[1:],
                                                          grids or [True] * len(vols))):
                 off, size = int(off), int(end - off)
@@ -141,12 +142,11 @@ class Renderer:
                         continue
                 writes = v.density.writes_occupancy
                 # the provider's own state of its place in d_rho, while the layout is the same
-                place = (d_rho, layout, off, type(v.density))
-                if self._places.get(off, (None,))[0] != place:
-                    self._places[off] = (place, {})
+                if places.get(off, (None,))[0] is not type(v.density):
+                    places[off] = (type(v.density), {})
                 v.density.upload(gpu, w2i, out=d_rho, offset=off,
                                  occupancy=(d_occ, int(packed.occ_offsets[vi])) if writes else None,
-                                 state=self._places[off][1])
+                                 state=places[off][1])
                 if writes:
                     written.add(vi)
             self._held = (d_rho, holds)

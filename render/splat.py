@@ -302,7 +302,6 @@ class MetaballGrid(DensityProvider):
         import pyopencl as cl
 
         lin, off = _split_affine(world_to_index)
-        i2w_lin = np.linalg.inv(lin)
         voxel = np.array([*self._voxel_sizes(lin), 0], np.float32)
         nz, ny, nx = self.shape
         n = self.tile.shape[0]
@@ -332,14 +331,15 @@ class MetaballGrid(DensityProvider):
         # memory: a Cloud's, the same array every frame)
         shift, side = np.int32(n.bit_length() - 1), n + 1
         fixed = not self.tile.flags.writeable and self.tile.base is None
-        held = (state or {}).get("tile")
-        if fixed and held is not None and held[0] is self.tile:
+        keep = fixed and state is not None
+        held = state.get("tile") if keep else None
+        if held is not None and held[0] is self.tile:
             d_padded = held[1]
         else:
-            d_padded = gpu.empty(4 * side ** 3) if fixed and state is not None else gpu.kept("splat.tile", 4 * side ** 3)
+            d_padded = gpu.empty(4 * side ** 3) if keep else gpu.kept("splat.tile", 4 * side ** 3)
             d_tile = gpu.wrap(self.tile)
             k_pad(q, (side,) * 3, gpu.rows((side,) * 3), d_tile, shift, d_padded)
-            if fixed and state is not None:
+            if keep:
                 state["tile"] = (self.tile, d_padded)
         cl.enqueue_fill_buffer(q, hist, np.int32(0), 0, 4 * chunks * bricks)
         if m:
@@ -357,17 +357,15 @@ class MetaballGrid(DensityProvider):
         else:
             (d_occ, occ_offset), nocc = occupancy, np.array([*-(-dims[:3] // OCC_BRICK), 0], np.int32)
             cl.enqueue_fill_buffer(q, d_occ, np.uint8(0), occ_offset, int(nocc[:3].prod()))
-        if state is None:
-            d_zeros, known = gpu.kept("splat.zeros", bricks), False
-        else:
-            if state.get("zero_bricks", (None,))[0] != self.shape:
-                state["zero_bricks"] = (None, gpu.empty(bricks))  # nothing known yet
-            known, d_zeros = state["zero_bricks"]
-            known = known == self.shape
+        # which bricks the last splat at this place (a grid of this shape) left empty
+        held = None if state is None else state.get("zero_bricks")
+        known = held is not None and held[0] == self.shape
+        d_zeros = held[1] if known else gpu.empty(bricks) if state is not None else gpu.kept("splat.zeros", bricks)
+        if state is not None:
             state["zero_bricks"] = (self.shape, d_zeros)  # true once this splat has run
         k_splat.set_args(out, np.int32(offset), records, start, items, d_padded, shift,
                          rows[0], rows[1], rows[2], np.float32(self.amplitude), voxel,
-                         dims, nb4[:2].copy(), d_occ, np.int32(occ_offset), nocc, d_zeros, np.int32(bool(known)))
+                         dims, nb4[:2].copy(), d_occ, np.int32(occ_offset), nocc, d_zeros, np.int32(known))
         # one work-item per brick, no local cooperation; a fixed local size means one JIT
         # for every grid size
         cl.enqueue_nd_range_kernel(q, k_splat, tuple(int(b) for b in nb), (1, 1, 1))
