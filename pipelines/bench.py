@@ -347,16 +347,24 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
     return points
 
 
+def pyplot():
+    """matplotlib.pyplot drawing to files. colour-science puts stand-ins for matplotlib into
+    sys.modules when it is missing, so a successful import alone proves nothing: the module
+    must be the real one."""
+    import types
+
+    import matplotlib
+    if not isinstance(matplotlib, types.ModuleType):
+        raise ModuleNotFoundError("matplotlib is not installed", name="matplotlib")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
 def plot(points: list[dict], png: Path, size: str, converged_step: float) -> None:
     """The chart of chart()'s points: seconds (log) against error, a marker per way; zbuffer
     points at steps other than 1 are left unlabelled (the step barely moves the error)."""
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("matplotlib not installed (pip install skyfire[bench]): no chart drawn")
-        return
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
     def way(p):
         return p.get("composite"), p.get("shading"), p.get("shadow_spacing")

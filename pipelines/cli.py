@@ -90,12 +90,13 @@ def _info(args) -> int:
 def _bench(args) -> int:
     try:
         bench = importlib.import_module("skyfire.pipelines.bench")
+        return bench.main(args.args)
     except ModuleNotFoundError as e:
         if e.name == "skyfire.pipelines.bench":
             return _fail("`skyfire bench` is not available: this installation has no "
                          "skyfire.pipelines.bench module (pipelines/bench.py)")
-        return _fail(f"`skyfire bench` needs the module {e.name!r}: pip install 'skyfire[bench]'")
-    return bench.main(args.args)
+        package = (e.name or "?").partition(".")[0]
+        return _fail(f"`skyfire bench` needs the package {package!r}, a dependency of skyfire: pip install {package}")
 
 
 def _fail(message, status: int = 2) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from importlib import resources
 
 import numpy as np
@@ -134,7 +135,12 @@ class GPU:
             src = (resources.files("skyfire.kernels") / filename).read_text()
             opts = list(BUILD_OPTIONS) + [f"-I{kernel_dir()}"]
             opts += [f"-D{k}={v}" for k, v in sorted((defines or {}).items())]
-            self._programs[key] = cl.Program(self.ctx, src).build(options=opts)
+            with warnings.catch_warnings():
+                # a build log with notes only (clang's, some drivers') is not the user's
+                # business; errors still raise, and PYOPENCL_COMPILER_OUTPUT=1 shows the log
+                if not os.environ.get("PYOPENCL_COMPILER_OUTPUT"):
+                    warnings.simplefilter("ignore", cl.CompilerWarning)
+                self._programs[key] = cl.Program(self.ctx, src).build(options=opts)
         return self._programs[key]
 
     def kernel(self, filename: str, name: str, defines: dict | None = None):

@@ -2,6 +2,7 @@
 stage, ratio, error and target, and charts them (the numbers themselves are the bench's
 business, not a test's: machines are noisy)."""
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -28,12 +29,23 @@ def test_core_bench_reports_every_number(tmp_path, monkeypatch, capsys):
     printed = capsys.readouterr().out
     for target in report["targets"]:
         assert f"target: {target}: " in printed
-    try:
-        import matplotlib  # noqa: F401  (the bench extra)
-    except ImportError:
-        assert "matplotlib not installed" in printed
-    else:
-        assert (out / "core_speed_accuracy.png").stat().st_size > 10_000
+    assert (out / "core_speed_accuracy.png").stat().st_size > 10_000
+
+
+def test_chart_needs_the_real_matplotlib(monkeypatch, capsys):
+    """colour-science leaves stand-ins for a missing matplotlib in sys.modules: the bench
+    must see through them and name the package to install."""
+    from unittest import mock
+
+    from skyfire.pipelines.cli import main
+    monkeypatch.setitem(sys.modules, "matplotlib", mock.MagicMock())
+    with pytest.raises(ModuleNotFoundError) as e:
+        bench.pyplot()
+    assert e.value.name == "matplotlib"
+    monkeypatch.setattr(bench, "BENCHES", {"core": lambda args: bench.pyplot()})
+    assert main(["bench", "core"]) == 2
+    err = capsys.readouterr().err
+    assert "'matplotlib'" in err and "pip install matplotlib" in err
 
 
 def test_cloud_bench_times_built_and_kept_textures(tmp_path, monkeypatch, capsys):
