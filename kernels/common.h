@@ -96,7 +96,7 @@ typedef struct {
     int offset;         // index of voxel (0,0,0) in the concatenated grids
     float albedo[3];    // single-scattering albedo
     float sigma_t;      // extinction per world unit at density 1
-    float emission[3];  // emitted radiance per world unit at density 1
+    float emit_k0[3];   // emission E(x) * (k0 + k1 density): render/emission.py
     float Kd;
     float Ks, Shi;
     float atten_scale, atten_exponent;  // shadow attenuation curve
@@ -105,6 +105,13 @@ typedef struct {
     float lobe_w[4];    // normalised weights, 0 for unused lobes
     int occ[3];         // occupancy bricks along x, y, z
     int occ_offset;     // index of brick (0,0,0) in the concatenated occupancy grids
+    float emit_k1[3];
+    int emit_source;    // what E(x) is: EMIT_* (medium.h)
+    int temperature;    // float index of the temperature channel in the channel buffer, -1: none
+    int emission;       // the same for the emission channel (3 grids, r, g, b), -1: none
+    int table, table_count;  // the colour table: float4 samples table .. table + count - 1
+    float table_t0, table_inv_dt;  // sample i at table_t0 + i / table_inv_dt kelvin
+    int pad[6];
 } Volume;
 
 // The distance between adjacent channels of a record (1), as a value that is not a
@@ -282,33 +289,6 @@ INLINE float8 sample_grid8(__global const float *g, float8 px, float8 py, float8
 #undef ROW8
 }
 
-// shadow_extinction with the curve's power applied only when `curve` (atten_exponent != 1),
-// a constant in the light sweep's kernels: a vectorised branch costs both of its paths.
-// Fields are read before the selects: a load under a condition keeps PoCL from vectorising.
-INLINE float shadow_extinction_n(__global const Volume *v, float rho, int curve) {
-    float k = v->sigma_t * v->atten_scale, a = v->atten_exponent;
-    int shadows = v->blend == 0.0f;  // "add" media do not shadow
-    float e = curve ? pow_pos(fmax(rho, 1e-30f), a) : rho;
-    return (shadows && rho > 0.0f) ? k * e : 0.0f;
-}
-
-// A volume's shadow extinction per unit of the attenuation curve's density: 0 for "add"
-// media, which do not shadow.
-INLINE float shadow_scale(__global const Volume *v) {
-    return v->blend == 0.0f ? v->sigma_t * v->atten_scale : 0.0f;
-}
-
-// Extinction seen by shadow rays at 8 densities, given shadow_scale k and the curve's
-// exponent a (kernels that vectorise by hand, and loops that read them once).
-INLINE float8 shadow_extinction8_of(float8 rho, float k, float a, int curve) {
-    float8 e = curve ? pow_pos8(fmax(rho, 1e-30f), a) : rho;
-    return select((float8)0.0f, k * e, rho > 0.0f);
-}
-
-INLINE float8 shadow_extinction8(__global const Volume *v, float8 rho, int curve) {
-    return shadow_extinction8_of(rho, shadow_scale(v), v->atten_exponent, curve);
-}
-
 // A store nothing reads soon (a grid larger than the caches, read by a later pass): where
 // clang targets x86 and p is aligned, a streaming store, which saves reading each line
 // before writing it; evaluates to whether it stored (else the caller stores as usual).
@@ -318,13 +298,3 @@ INLINE float8 shadow_extinction8(__global const Volume *v, float8 rho, int curve
 #else
 #define STREAM_STORE(type, value, p) 0
 #endif
-
-// Extinction seen by shadow rays: sigma_t * the paper's attenuation curve of density.
-INLINE float shadow_extinction(__global const Volume *v, float rho) {
-    return shadow_extinction_n(v, rho, v->atten_exponent != 1.0f);
-}
-
-// Extinction seen by eye rays.
-INLINE float eye_extinction(__global const Volume *v, float rho) {
-    return v->blend != 0.0f ? 0.0f : v->sigma_t * rho;
-}

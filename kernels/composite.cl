@@ -21,7 +21,8 @@
 // below min_t, then takes the background behind; lanes outside their span or stopped
 // only mask their samples.
 __kernel void composite(__global const Volume *vols, int nvol, __global const uchar *occ,
-                        __global const float *shaded,
+                        __global const float *shaded, __global const float *grids,
+                        __global const float4 *tables,
                         float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                         int w, int h, int out_w, int out_h, float step, float min_t,
                         float4 background, __global float4 *image) {
@@ -53,9 +54,16 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
             float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
             float8 rho = select((float8)0.0f, (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w), in);
             float8 kx = v->sigma_t * rho;
-            ar += kx * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x) + rho * v->emission[0];
-            ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y) + rho * v->emission[1];
-            ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z) + rho * v->emission[2];
+            ar += kx * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
+            ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
+            ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+            if (emits(v)) {
+                float8 jr, jg, jb;
+                medium_emission8(v, tables, emission_channels8(v, grids, c, rho), &jr, &jg, &jb);
+                ar += select((float8)0.0f, jr, in);
+                ag += select((float8)0.0f, jg, in);
+                ab += select((float8)0.0f, jb, in);
+            }
             ae += eye_extinction(v, 1.0f) * rho;  // linear in density
         }
         packet_composite(&k, q.live, ae, ar, ag, ab, &T, &Lr, &Lg, &Lb);
@@ -188,8 +196,9 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 #define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict grid, \
         __global const float *restrict rho, __global float *restrict acc, int n,                       \
         __global const int *restrict itab, __global const float *restrict ftab, int4 layout,           \
-        float4 q0, float4 q1, float min_t, float4 ambient, __global const uchar *restrict occ, int4 bstr
-#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, layout, q0, q1, min_t, ambient, occ, bstr
+        float4 q0, float4 q1, float min_t, float4 ambient, __global const uchar *restrict occ, int4 bstr,    \
+        __global const float4 *restrict tables
+#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, layout, q0, q1, min_t, ambient, occ, bstr, tables
 
 // Lane l's record (radiance r, g, b per unit extinction, density) bilinear in the slice at
 // float offset o from its lower taps: each tap one 16-byte load (14 % faster than gathering
@@ -203,12 +212,14 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 #define PLANE8(m) (tri ? mix(TAPS8(m, 0), TAPS8(m, tz), fz) : TAPS8(m, 0))
 
 // Plane j's samples of the 8 rays of row k, columns fi, composited under (L, T); with
-// `shade`, C = the light per ray (irradiance times albedo times phase, r, g, b).
+// `shade`, C = the light per ray (irradiance times albedo times phase, r, g, b); with
+// `emit`, the medium's emission from its channels in rho_grid (the channel buffer).
 INLINE void plane_sample(__global const Volume *v, __global const float *restrict grid,
                          __global const float *restrict rho_grid, __global const int *restrict itab,
                          __global const float *restrict ftab, int j, int4 layout, float8 fi, int k, float8 ds,
-                         float min_t, int tri, int shade, float4 ambient, __global const uchar *restrict occ,
-                         int4 bstr, float8 Cr, float8 Cg, float8 Cb, float8 *T, float8 *Lr, float8 *Lg, float8 *Lb) {
+                         float min_t, int tri, int shade, int emit, float4 ambient, __global const uchar *restrict occ,
+                         int4 bstr, __global const float4 *restrict tables, float8 Cr, float8 Cg, float8 Cb,
+                         float8 *T, float8 *Lr, float8 *Lg, float8 *Lb) {
     int nu = layout.z, nv = layout.w;
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
@@ -241,22 +252,48 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
         sb = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
         rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
     }
+    float8 jr = 0.0f, jg = 0.0f, jb = 0.0f;  // emitted radiance per world unit
+    if (emit) {
+        // the channels at the density's taps (one float per voxel, from float index 0: the
+        // slice compositor's one volume)
+        int8 t1 = itab[4 * j] + iu * layout.x + iv * layout.y;
+        int tu1 = nu > 1 ? layout.x : 0, tv1 = nv > 1 ? layout.y : 0, tz1 = itab[4 * j + 1];
+#define CHANNEL8(o) (tri ? mix(TAPS1(o), TAPS1((o) + tz1), fz) : TAPS1(o))
+#define TAPS1(o) mix(mix(GATHER8(rho_grid, t1, o), GATHER8(rho_grid, t1, (o) + tu1), fu), \
+                     mix(GATHER8(rho_grid, t1, (o) + tv1), GATHER8(rho_grid, t1, (o) + tv1 + tu1), fu), fv)
+        Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
+        int nvox = v->dims[0] * v->dims[1] * v->dims[2];
+        if (v->emit_source == EMIT_TABLE) ch.temperature = CHANNEL8(v->temperature - v->offset);
+        if (v->emit_source == EMIT_CHANNEL) {
+            ch.r = CHANNEL8(v->emission - v->offset);
+            ch.g = CHANNEL8(v->emission - v->offset + nvox);
+            ch.b = CHANNEL8(v->emission - v->offset + 2 * nvox);
+        }
+#undef TAPS1
+#undef CHANNEL8
+        medium_emission8(v, tables, ch, &jr, &jg, &jb);
+    }
     float se = eye_extinction(v, 1.0f);  // linear in density
     float8 tau = in * se * rho * ds, tr = exp_neg8(tau);
     if (se > 0.0f) {
-        // One medium: source over extinction is (sr + emission / sigma_t) whatever the
-        // density, so the exact weight of a homogeneous segment, T (1 - tr) / extinction,
-        // needs no division per sample (one cost about 1 ms of the benchmark's 30).
+        // Scattering is the record's radiance per unit extinction, so the exact weight of a
+        // homogeneous segment, T (1 - tr) / extinction, needs no division per sample (one
+        // cost about 1 ms of the benchmark's 30); emission per unit length has its own.
         float8 tw = *T * select(tau * (1.0f - 0.5f * tau), 1.0f - tr, tau > 1e-3f);  // no cancellation near 0
-        float ie = 1.0f / se;
-        *Lr += tw * (sr + v->emission[0] * ie);
-        *Lg += tw * (sg + v->emission[1] * ie);
-        *Lb += tw * (sb + v->emission[2] * ie);
+        *Lr += tw * sr;
+        *Lg += tw * sg;
+        *Lb += tw * sb;
+        if (emit) {
+            float8 te = *T * in * ds * segment_weight8(tau, tr);
+            *Lr += te * jr;
+            *Lg += te * jg;
+            *Lb += te * jb;
+        }
     } else {  // no extinction along the ray ("add" media): weight ds
         float8 tw = *T * in * ds, kx = v->sigma_t * rho;
-        *Lr += tw * (kx * sr + rho * v->emission[0]);
-        *Lg += tw * (kx * sg + rho * v->emission[1]);
-        *Lb += tw * (kx * sb + rho * v->emission[2]);
+        *Lr += tw * (kx * sr + jr);
+        *Lg += tw * (kx * sg + jg);
+        *Lb += tw * (kx * sb + jb);
     }
     // flushed to 0 far below anything visible: denormals deep in a cloud slow every pixel
     float8 T1 = *T * tr;
@@ -272,7 +309,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
 #ifndef PLANES_PER_LAUNCH
 #error "PLANES_PER_LAUNCH: -D from render/composite.py"
 #endif
-INLINE void composite_plane(SLICES_PARAMS, int tri, int shade) {
+INLINE void composite_plane(SLICES_PARAMS, int tri, int shade, int emit) {
     __global const Volume *v = vols + vi;
     int i0 = 8 * get_global_id(0), k = get_global_id(1), w = 8 * get_global_size(0);
     int j = PLANES_PER_LAUNCH * get_global_id(2);
@@ -289,18 +326,25 @@ INLINE void composite_plane(SLICES_PARAMS, int tri, int shade) {
     }
 #pragma unroll
     for (int q = 0; q < PLANES_PER_LAUNCH; ++q)
-        plane_sample(v, grid, rho, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, shade, ambient, occ, bstr,
-                     Cr, Cg, Cb, &T, &Lr, &Lg, &Lb);
+        plane_sample(v, grid, rho, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, shade, emit, ambient, occ,
+                     bstr, tables, Cr, Cg, Cb, &T, &Lr, &Lg, &Lb);
     vstore8(Lr, 0, acc + p);
     vstore8(Lg, 0, acc + p + n);
     vstore8(Lb, 0, acc + p + 2 * n);
     vstore8(T, 0, acc + p + 3 * n);
 }
 
-__kernel void composite_plane_bilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 0, 0); }
-__kernel void composite_plane_trilinear(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 1, 0); }
-__kernel void composite_plane_bilinear_shade(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 0, 1); }
-__kernel void composite_plane_trilinear_shade(SLICES_PARAMS) { composite_plane(SLICES_ARGS, 1, 1); }
+// by sampling (bilinear in a slice or trilinear), shading (the light per ray) and emission
+#define PLANE_KERNEL(name, tri, shade, emit) \
+    __kernel void name(SLICES_PARAMS) { composite_plane(SLICES_ARGS, tri, shade, emit); }
+PLANE_KERNEL(composite_plane_bilinear, 0, 0, 0)
+PLANE_KERNEL(composite_plane_trilinear, 1, 0, 0)
+PLANE_KERNEL(composite_plane_bilinear_shade, 0, 1, 0)
+PLANE_KERNEL(composite_plane_trilinear_shade, 1, 1, 0)
+PLANE_KERNEL(composite_plane_bilinear_emit, 0, 0, 1)
+PLANE_KERNEL(composite_plane_trilinear_emit, 1, 0, 1)
+PLANE_KERNEL(composite_plane_bilinear_shade_emit, 0, 1, 1)
+PLANE_KERNEL(composite_plane_trilinear_shade_emit, 1, 1, 1)
 
 // The eye ray of intermediate pixel (i, k) (as composite_plane and warp_slices: from the
 // eye through base point (u0 + i du, v0 + k dv), in index space eye = (e_u, e_v, e_a),

@@ -171,9 +171,16 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
             float8 r = select((float8)0.0f, density8(&m, i, qx, qy, qz, in), in);
             ext += eye_extinction(v, 1.0f) * r;  // linear in density
             vec3 a = ambient_scatter(v, ambient);
-            sr += r * (v->emission[0] + v->sigma_t * a.x);
-            sg += r * (v->emission[1] + v->sigma_t * a.y);
-            sb += r * (v->emission[2] + v->sigma_t * a.z);
+            sr += r * (v->sigma_t * a.x);
+            sg += r * (v->sigma_t * a.y);
+            sb += r * (v->sigma_t * a.z);
+            if (emits(v)) {
+                float8 jr, jg, jb;
+                medium_emission8(v, m.tables, channels8(&m, i, qx, qy, qz, in, r), &jr, &jg, &jb);
+                sr += select((float8)0.0f, jr, in);
+                sg += select((float8)0.0f, jg, in);
+                sb += select((float8)0.0f, jb, in);
+            }
             lit |= in && r > 0.0f && (v->sigma_t > 0.0f);
         }
         for (int li = 0; li < nlights && any(lit); ++li) {

@@ -3,6 +3,7 @@
 // and the shadow-ray reference (raytrace), so the two differ only in how T is found.
 // Scalar code throughout (vec3), so the sweep vectorises across voxels.
 #include "common.h"
+#include "medium.h"
 #include "phase.h"
 
 // Light record: pos.w = 0: directional, pos.xyz = direction of travel (unit);

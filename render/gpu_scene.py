@@ -7,19 +7,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import BLENDS, DirectionalLight, PointLight, Scene, Volume
+from .scene import BLENDS, CHANNELS, DirectionalLight, PointLight, Scene, Volume
 
 f3 = (np.float32, (3,))
 VOLUME_DTYPE = np.dtype([
     ("w2i", np.float32, (12,)), ("i2w", np.float32, (12,)),
     ("wmin", f3), ("voxel", np.float32), ("wmax", f3), ("blend", np.float32),
     ("dims", np.int32, (3,)), ("offset", np.int32),
-    ("albedo", f3), ("sigma_t", np.float32), ("emission", f3), ("Kd", np.float32),
+    ("albedo", f3), ("sigma_t", np.float32), ("emit_k0", f3), ("Kd", np.float32),
     ("Ks", np.float32), ("Shi", np.float32), ("atten_scale", np.float32), ("atten_exponent", np.float32),
     ("lobe_type", np.float32, (4,)), ("lobe_g", np.float32, (4,)), ("lobe_w", np.float32, (4,)),
     ("occ", np.int32, (3,)), ("occ_offset", np.int32),
+    ("emit_k1", f3), ("emit_source", np.int32),
+    ("temperature", np.int32), ("emission", np.int32), ("table", np.int32), ("table_count", np.int32),
+    ("table_t0", np.float32), ("table_inv_dt", np.float32), ("pad", np.int32, (6,)),
 ])
-assert VOLUME_DTYPE.itemsize == 256  # sizeof(Volume) in kernels/common.h
+assert VOLUME_DTYPE.itemsize == 320  # sizeof(Volume) in kernels/common.h
 OCC_BRICK = 8  # kernels/common.h
 OCC_SHIFT = 3  # log2(OCC_BRICK)
 
@@ -45,9 +48,12 @@ def brick_strides(v: Volume, axis: int) -> np.ndarray:
     return np.array([s[axis], s[ub], s[vb], 0], np.int32)
 
 
-def pack_volume(vol: Volume, offset: int, occ_offset: int) -> np.ndarray:
-    """One VOLUME_DTYPE record; offset: index of voxel (0,0,0) in the concatenated grids,
-    occ_offset: index of brick (0,0,0) in the concatenated occupancy grids."""
+def pack_volume(vol: Volume, offset: int, occ_offset: int, places: dict, emission, table: int) -> np.ndarray:
+    """One VOLUME_DTYPE record; offset: index of voxel (0,0,0) among the scene's voxels (and
+    of its density in the channel buffer), occ_offset: index of brick (0,0,0) in the
+    concatenated occupancy grids, places: float offsets of its other channels in the
+    channel buffer, emission: its material's emission packed (render/emission.py, Packed),
+    table: index of that colour table's first sample in the scene's tables."""
     m = vol.material
     rec = np.zeros((), VOLUME_DTYPE)
     rec["w2i"] = vol.world_to_index().ravel()
@@ -57,10 +63,15 @@ def pack_volume(vol: Volume, offset: int, occ_offset: int) -> np.ndarray:
     rec["blend"] = BLENDS[m.blend]
     rec["dims"], rec["offset"] = vol.dims, offset
     rec["albedo"], rec["sigma_t"] = m.albedo, m.sigma_t
-    rec["emission"], rec["Kd"], rec["Ks"], rec["Shi"] = m.emission, m.Kd, m.Ks, m.Shi
+    rec["Kd"], rec["Ks"], rec["Shi"] = m.Kd, m.Ks, m.Shi
     rec["atten_scale"], rec["atten_exponent"] = m.attenuation.scale, m.attenuation.exponent
     rec["lobe_type"], rec["lobe_g"], rec["lobe_w"] = m.phase.packed()
     rec["occ"], rec["occ_offset"] = occupancy_dims(vol), occ_offset
+    e = emission
+    rec["emit_k0"], rec["emit_k1"], rec["emit_source"] = e.k0, e.k1, e.source
+    rec["temperature"], rec["emission"] = places.get("temperature", -1), places.get("emission", -1)
+    rec["table"], rec["table_count"] = (table, len(e.table)) if e.table is not None else (0, 0)
+    rec["table_t0"], rec["table_inv_dt"] = e.t0, 1.0 / e.dt
     return rec
 
 
@@ -76,15 +87,21 @@ def pack_light(light) -> np.ndarray:
 
 @dataclass
 class PackedScene:
-    """records : (nvol,) VOLUME_DTYPE. offsets : (nvol + 1,) voxel offsets (total last);
-    occ_offsets : the same for occupancy bricks.
+    """records : (nvol,) VOLUME_DTYPE. offsets : (nvol + 1,) voxel offsets (total last),
+    which are also the density channels' float offsets in the channel buffer; places :
+    per volume, {channel: float offset} of its other channels there (after every density);
+    nfloats : the channel buffer's size in floats. occ_offsets : as offsets, for occupancy
+    bricks. tables : (n, 4) float32 the materials' colour tables (rgb, 0), concatenated.
     lights : (nlights, 2, 4) float32 (see pack_light). ambient, background : (4,) float32.
     camera : (4, 4) float32 (Camera.raster)."""
 
     scene: Scene
     records: np.ndarray
     offsets: np.ndarray
+    places: list
+    nfloats: int
     occ_offsets: np.ndarray
+    tables: np.ndarray
     lights: np.ndarray
     ambient: np.ndarray
     background: np.ndarray
@@ -98,17 +115,32 @@ class PackedScene:
 def pack_scene(scene: Scene) -> PackedScene:
     sizes = [int(np.prod(v.shape)) for v in scene.volumes]
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    if offsets[-1] >= 2**31:
-        raise ValueError(f"scene has {offsets[-1]} voxels; at most 2**31 - 1 fit one device buffer")
+    # the other channels after every volume's density: voxel offsets stay density offsets
+    places, end = [], int(offsets[-1])
+    for v, n in zip(scene.volumes, sizes):
+        own = {}
+        for name in v.channel_names:
+            if name != "density":
+                own[name] = end
+                end += n * CHANNELS[name]
+        places.append(own)
+    if end >= 2**31:
+        raise ValueError(f"scene has {end} channel values; at most 2**31 - 1 fit one device buffer")
     bricks = [int(np.prod(occupancy_dims(v))) for v in scene.volumes]
     occ_offsets = np.concatenate([[0], np.cumsum(bricks)]).astype(np.int64)
-    records = np.array([pack_volume(v, int(o), int(b)) for v, o, b in
-                        zip(scene.volumes, offsets[:-1], occ_offsets[:-1])], VOLUME_DTYPE).reshape(-1)
+    tables, records, first = [], [], 0
+    for v, o, b, own in zip(scene.volumes, offsets[:-1], occ_offsets[:-1], places):
+        e = v.material.emission.pack(v.material.sigma_t, v.material.albedo)
+        records.append(pack_volume(v, int(o), int(b), own, e, first))
+        if e.table is not None:
+            tables.append(np.pad(e.table, ((0, 0), (0, 1))))
+            first += len(e.table)
+    records = np.array(records, VOLUME_DTYPE).reshape(-1)
     lights = np.array([pack_light(l) for l in scene.direct_lights], np.float32).reshape(-1, 2, 4)
-    return PackedScene(scene, records, offsets, occ_offsets, lights,
-                       np.array([*scene.ambient, 0.0], np.float32),
-                       np.array([*scene.background, 0.0], np.float32),
-                       scene.camera.raster())
+    return PackedScene(scene, records, offsets, places, end, occ_offsets,
+                       np.concatenate(tables).astype(np.float32) if tables else np.zeros((1, 4), np.float32),
+                       lights, np.array([*scene.ambient, 0.0], np.float32),
+                       np.array([*scene.background, 0.0], np.float32), scene.camera.raster())
 
 
 def light_in_index_space(light_row: np.ndarray, vol: Volume) -> np.ndarray:

@@ -1,10 +1,11 @@
 """Scene model: volumes (voxel grids in world boxes), materials, lights, camera.
 
 Names here are the config keys (``pipelines/config.py``) and the keyword arguments of the
-Python API. Optical constants live in :class:`Material`, apart from the density provider
+Python API. Optical constants live in :class:`Material` (with its phase function and its
+emission, render/emission.py), apart from the grid of channels they scale
 (:class:`Volume`), as in pbrt-v4 and Mitsuba 3.
 
-Grid convention (as Mitsuba 3's grid volumes): an array ``density : (nz, ny, nx) float32``
+Grid convention (as Mitsuba 3's grid volumes): a channel ``density : (nz, ny, nx) float32``
 holds values at cell centres, centre ``(i, j, k)`` (x, y, z index) at
 ``bbox_min + (i + 0.5, j + 0.5, k + 0.5) * voxel_size``; values are trilinear between
 centres, clamped to the outermost centres within half a voxel of a face, zero outside.
@@ -15,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .emission import Emission, NoEmission, emission_from_spec
 from .phase import Phase
 
 BLENDS = {"over": 0, "add": 1}
@@ -62,7 +64,9 @@ class Material:
     sigma_t : extinction per world unit at density 1 (extinction = sigma_t * density).
     albedo : RGB single-scattering albedo in [0, 1]; sigma_s = albedo * sigma_t.
     phase : :class:`Phase` (or a config table) for light scattered by the medium.
-    emission : RGB emitted radiance per world unit at density 1 (source = emission * density).
+    emission : what the medium emits per world unit (render/emission.py): an RGB radiance
+        per world unit at density 1 (source = emission * density), or an Emission
+        (blackbody from the temperature channel, the emission channel, ...) or its table.
     Kd, Ks, Shi : the paper's diffuse / specular (Phong exponent Shi) terms for voxels with
         normals from the density gradient, per unit extinction, weighted by albedo; 0 = off.
     blend : "over" (a scattering, absorbing medium, eq. 11) or "add" (self-luminous and
@@ -73,7 +77,7 @@ class Material:
     sigma_t: float = 1.0
     albedo: np.ndarray = field(default_factory=lambda: np.ones(3))
     phase: Phase = field(default_factory=Phase)
-    emission: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    emission: Emission = field(default_factory=NoEmission)
     Kd: float = 0.0
     Ks: float = 0.0
     Shi: float = 10.0
@@ -86,7 +90,7 @@ class Material:
         self.albedo = _rgb(self.albedo, "albedo")
         if np.any(self.albedo > 1):
             raise ValueError(f"'albedo' must be in [0, 1], got {self.albedo.tolist()}")
-        self.emission = _rgb(self.emission, "emission")
+        self.emission = emission_from_spec(self.emission)
         self.phase = Phase.from_spec(self.phase)
         if isinstance(self.attenuation, dict):
             self.attenuation = Attenuation(**self.attenuation)
@@ -121,45 +125,84 @@ def rotation_matrix(rotation) -> np.ndarray:
     return rz @ ry @ rx
 
 
-class DensityProvider:
-    """What a :class:`Volume` needs from a density that is not a plain array.
+# channel name -> components per voxel: what a volume may hold (phenomena/data.py names)
+CHANNELS = {"density": 1, "temperature": 1, "emission": 3}
 
+
+class ChannelProvider:
+    """What a :class:`Volume` needs from channels that are not plain arrays (metaball
+    particles splatted on the device, a bolt's capsules): the provider builds its grid's
+    channels itself.
+
+    channels : the names (CHANNELS) it builds.
     shape : (nz, ny, nx) of the grid it builds.
-    to_array(world_to_index) -> (nz, ny, nx) float32: the NumPy reference build.
-    upload(gpu, world_to_index, out, offset, occupancy, state) -> cl.Buffer: the device
-        build, nz*ny*nx float32 (x fastest) written into `out` from float index `offset` on
-        (the scene's concatenated grids), or into a new buffer when `out` is None; where
+    bbox_min, bbox_max : (3,) float64 world box of that grid, or None (the Volume's own).
+    to_arrays(world_to_index) -> {name: (nz, ny, nx[, 3]) float32}: the NumPy reference build.
+    upload(gpu, world_to_index, out, offsets, occupancy, state): the device build into the
+        float buffer `out`, channel c's nz*ny*nx floats (x fastest; the 3 components of
+        "emission" one such grid after another) from float index offsets[c] on; where
         writes_occupancy and occupancy = (buffer, byte offset), the grid's occupancy there
-        (Compositor.occupancy's bytes, written by the build instead of a pass over the
-        grid); state: None, or a dict the caller keeps for this place of `out` (buffer,
-        offset, size) and this kind of provider, new whenever anything else may have
-        written there: what the provider may keep to know of what it left there.
-    key() -> hashable or None: equal for two providers exactly when they build the same grid
-        (given the same world_to_index), so that a renderer keeps the grid it built for the
-        previous frame while nothing changed (a still cloud under a moving camera or sun);
-        None, the default, builds every frame.
-    has_field : whether field(world_to_index) gives the density between voxel centres too,
+        (Compositor.occupancy's bytes, written by the build instead of a pass over the grid);
+        state: None, or a dict the caller keeps for this place of `out` (buffer, offsets)
+        and this kind of provider, new whenever anything else may have written there: what
+        the provider may keep to know of what it left there.
+    key() -> hashable or None: equal for two providers exactly when they build the same
+        channels (given the same world_to_index), so that a renderer keeps what it built for
+        the previous frame while nothing changed (a still cloud under a moving camera or
+        sun); None, the default, builds every frame.
+    has_field : whether field(world_to_index) gives the channels between voxel centres too,
         which ``raytrace`` samples instead of the grid (metaball particles: the particles
-        themselves, :class:`skyfire.render.splat.ParticleField`); False, the default: the
-        grid, trilinear, is the density.
+        themselves, :class:`skyfire.render.particle_field.ParticleField`); False, the
+        default: the grid, trilinear, is the channel.
     world_to_index : (3, 4) float64 affine of the volume (see Volume.world_to_index).
     """
 
+    channels: tuple = ("density",)
     shape: tuple[int, int, int]
+    bbox_min = None
+    bbox_max = None
     has_field = False
     writes_occupancy = False
 
     def key(self):
         return None
 
-    def to_array(self, world_to_index: np.ndarray) -> np.ndarray:
+    def to_arrays(self, world_to_index: np.ndarray) -> dict:
         raise NotImplementedError
 
-    def upload(self, gpu, world_to_index: np.ndarray, out=None, offset: int = 0, occupancy=None, state=None):
+    def upload(self, gpu, world_to_index: np.ndarray, out, offsets: dict, occupancy=None, state=None):
         raise NotImplementedError
 
     def field(self, world_to_index: np.ndarray):
         raise NotImplementedError
+
+
+# plain-data kind (phenomena/data.py) -> the ChannelProvider class that builds it
+PROVIDERS: dict = {}
+
+
+def provider(kind: str):
+    """Register a ChannelProvider class as the builder of plain data of ``kind``; the class
+    is made from the data: ``cls(data)``."""
+    def register(cls):
+        PROVIDERS[kind] = cls
+        return cls
+    return register
+
+
+def _check_channel(name: str, grid, where: str) -> np.ndarray:
+    if name not in CHANNELS:
+        raise ValueError(f"{where}: unknown channel {name!r} (known: {', '.join(CHANNELS)})")
+    g = np.ascontiguousarray(grid, np.float32)
+    want = 3 if CHANNELS[name] == 1 else 4
+    if g.ndim != want or min(g.shape) < 1 or (want == 4 and g.shape[3] != 3):
+        shape = "(nz, ny, nx)" if want == 3 else "(nz, ny, nx, 3)"
+        raise ValueError(f"{where}: {name} must be a {shape} array, got shape {g.shape}")
+    if not np.all(np.isfinite(g)):
+        raise ValueError(f"{where}: {name} contains NaN or infinity")
+    if g.size and g.min() < 0:
+        raise ValueError(f"{where}: {name} must be >= 0 (min {float(g.min())})")
+    return g
 
 
 # the box's corners in units of its size, x slowest (Volume.corners)
@@ -173,38 +216,55 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Volume:
-    """A 3D texture: a density grid placed in a world box, with its material.
+    """A 3D texture: named channels on a grid placed in a world box, with its material.
 
-    density : (nz, ny, nx) float32, >= 0, dimensionless (scales the material's constants);
-        or a density provider (see :class:`DensityProvider`) that builds the grid itself,
-        for example metaball particles splatted on the device.
-    bbox_min, bbox_max : world corners of the box before rotation.
+    channels : a (nz, ny, nx) float32 array (the density), a dict {name: array} of
+        CHANNELS ("density" >= 0, dimensionless, scales the material's constants;
+        "temperature" in kelvin; "emission" (nz, ny, nx, 3) RGB radiance per world unit),
+        a :class:`ChannelProvider` that builds them itself (metaball particles splatted on
+        the device), or plain data of a kind in PROVIDERS (skyfire.phenomena.data), which
+        brings its own box.
+    bbox_min, bbox_max : world corners of the box before rotation (None: the provider's).
     rotation : optional rotation of the box about its centre (see :func:`rotation_matrix`).
     """
 
-    density: np.ndarray
-    bbox_min: np.ndarray
-    bbox_max: np.ndarray
+    channels: object
+    bbox_min: np.ndarray | None = None
+    bbox_max: np.ndarray | None = None
     material: Material = field(default_factory=Material)
     rotation: np.ndarray | None = None
     name: str = "volume"
 
     def __post_init__(self):
-        if not isinstance(self.density, np.ndarray) and hasattr(self.density, "upload"):
-            self._validate_box()
-            return
-        d = np.asarray(self.density)
-        if d.ndim != 3 or min(d.shape) < 1:
-            raise ValueError(f"{self.name}: density must be a 3D array (nz, ny, nx), got shape {d.shape}")
-        d = np.ascontiguousarray(d, np.float32)
-        if not np.all(np.isfinite(d)):
-            raise ValueError(f"{self.name}: density contains NaN or infinity")
-        if d.size and d.min() < 0:
-            raise ValueError(f"{self.name}: density must be >= 0 (min {float(d.min())})")
-        self.density = d
+        kind = getattr(self.channels, "kind", None)
+        if kind is not None and not isinstance(self.channels, ChannelProvider):
+            if kind not in PROVIDERS:
+                raise ValueError(f"{self.name}: no provider builds {kind!r} data (known: {sorted(PROVIDERS)})")
+            self.channels = PROVIDERS[kind](self.channels)
+        if isinstance(self.channels, ChannelProvider):
+            if self.bbox_min is None and self.bbox_max is None and self.channels.bbox_min is not None:
+                self.bbox_min, self.bbox_max = self.channels.bbox_min, self.channels.bbox_max
+            names = tuple(self.channels.channels)
+        else:
+            grids = self.channels if isinstance(self.channels, dict) else {"density": self.channels}
+            if not grids:
+                raise ValueError(f"{self.name}: a volume needs at least one channel")
+            grids = {k: _check_channel(k, g, self.name) for k, g in grids.items()}
+            shapes = {g.shape[:3] for g in grids.values()}
+            if len(shapes) != 1:
+                raise ValueError(f"{self.name}: channels of different shapes: "
+                                 f"{ {k: g.shape[:3] for k, g in grids.items()} }")
+            self.channels = grids
+            names = tuple(grids)
+        missing = [c for c in self.material.emission.channels if c not in names]
+        if missing:
+            raise ValueError(f"{self.name}: emission type {self.material.emission.type!r} reads the "
+                             f"{missing[0]} channel, which the volume does not have (it has {', '.join(names)})")
         self._validate_box()
 
     def _validate_box(self):
+        if self.bbox_min is None or self.bbox_max is None:
+            raise ValueError(f"{self.name}: 'bbox_min' and 'bbox_max' are needed")
         self.bbox_min = _vec3(self.bbox_min, "bbox_min")
         self.bbox_max = _vec3(self.bbox_max, "bbox_max")
         if np.any(self.bbox_max <= self.bbox_min):
@@ -213,19 +273,34 @@ class Volume:
         self.rotation = rotation_matrix(self.rotation)
 
     @property
+    def provider(self) -> ChannelProvider | None:
+        """The ChannelProvider that builds the channels, or None for arrays."""
+        return self.channels if isinstance(self.channels, ChannelProvider) else None
+
+    @property
+    def channel_names(self) -> tuple:
+        return tuple(self.channels.channels) if self.provider else tuple(self.channels)
+
+    @property
     def shape(self) -> tuple[int, int, int]:
-        return tuple(self.density.shape)
+        if self.provider:
+            return tuple(self.provider.shape)
+        return next(iter(self.channels.values())).shape[:3]
+
+    def arrays(self) -> dict:
+        """{name: array} on the host (built by the provider's NumPy path if needed)."""
+        if self.provider:
+            return self.provider.to_arrays(self.world_to_index())
+        return self.channels
 
     def density_array(self) -> np.ndarray:
-        """(nz, ny, nx) float32 on the host (built by the provider's NumPy path if needed)."""
-        if isinstance(self.density, np.ndarray):
-            return self.density
-        return self.density.to_array(self.world_to_index())
+        """(nz, ny, nx) float32 density on the host, zeros for a volume without one."""
+        return self.arrays().get("density", np.zeros(self.shape, np.float32))
 
     @property
     def dims(self) -> np.ndarray:
         """(nx, ny, nz) int."""
-        return np.array(self.density.shape[::-1])
+        return np.array(self.shape[::-1])
 
     @property
     def voxel_size(self) -> np.ndarray:

@@ -1,0 +1,108 @@
+#pragma once
+// The medium at a point, for every kernel: extinction seen by eye rays and by shadow rays
+// (the paper's attenuation curve), and the radiance it emits from its channels. Scattering
+// is the record's albedo and phase (shade.h, phase.h). The NumPy twin is render/medium.py;
+// emission types are render/emission.py's: j(x) = E(x) (k0 + k1 density).
+#include "common.h"
+
+// E(x), by the record's emit_source (render/emission.py SOURCES)
+#define EMIT_NONE 0
+#define EMIT_CONSTANT 1
+#define EMIT_TABLE 2
+#define EMIT_CHANNEL 3
+
+// shadow_extinction with the curve's power applied only when `curve` (atten_exponent != 1),
+// a constant in the light sweep's kernels: a vectorised branch costs both of its paths.
+// Fields are read before the selects: a load under a condition keeps PoCL from vectorising.
+INLINE float shadow_extinction_n(__global const Volume *v, float rho, int curve) {
+    float k = v->sigma_t * v->atten_scale, a = v->atten_exponent;
+    int shadows = v->blend == 0.0f;  // "add" media do not shadow
+    float e = curve ? pow_pos(fmax(rho, 1e-30f), a) : rho;
+    return (shadows && rho > 0.0f) ? k * e : 0.0f;
+}
+
+// A volume's shadow extinction per unit of the attenuation curve's density: 0 for "add"
+// media, which do not shadow.
+INLINE float shadow_scale(__global const Volume *v) {
+    return v->blend == 0.0f ? v->sigma_t * v->atten_scale : 0.0f;
+}
+
+// Extinction seen by shadow rays at 8 densities, given shadow_scale k and the curve's
+// exponent a (kernels that vectorise by hand, and loops that read them once).
+INLINE float8 shadow_extinction8_of(float8 rho, float k, float a, int curve) {
+    float8 e = curve ? pow_pos8(fmax(rho, 1e-30f), a) : rho;
+    return select((float8)0.0f, k * e, rho > 0.0f);
+}
+
+INLINE float8 shadow_extinction8(__global const Volume *v, float8 rho, int curve) {
+    return shadow_extinction8_of(rho, shadow_scale(v), v->atten_exponent, curve);
+}
+
+// Extinction seen by shadow rays: sigma_t * the paper's attenuation curve of density.
+INLINE float shadow_extinction(__global const Volume *v, float rho) {
+    return shadow_extinction_n(v, rho, v->atten_exponent != 1.0f);
+}
+
+// Extinction seen by eye rays per unit density ("add" media do not absorb).
+INLINE float eye_extinction(__global const Volume *v, float rho) {
+    return v->blend != 0.0f ? 0.0f : v->sigma_t * rho;
+}
+
+INLINE int emits(__global const Volume *v) { return v->emit_source != EMIT_NONE; }
+
+// The channels emission reads at 8 lanes, sampled where the density was: corners c of the
+// density grid (whose float index is v->offset) moved to each channel's place.
+typedef struct { float8 rho, temperature, r, g, b; } Channels8;
+
+INLINE float8 tri8_at(__global const float *g, Corners8 c, int off) {
+#define ROW8(o) mix(GATHER8(g, c.b, (o) + off), GATHER8(g, c.b, (o) + off + c.sx), c.fx)
+    return mix(mix(ROW8(0), ROW8(c.sy), c.fy), mix(ROW8(c.sz), ROW8(c.sz + c.sy), c.fy), c.fz);
+#undef ROW8
+}
+
+// rho: the density at the lanes (already sampled by the caller); the others 0 where absent
+INLINE Channels8 emission_channels8(__global const Volume *v, __global const float *grids, Corners8 c, float8 rho) {
+    Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
+    int n = v->dims[0] * v->dims[1] * v->dims[2], at = -v->offset;
+    if (v->emit_source == EMIT_TABLE) ch.temperature = tri8_at(grids, c, at + v->temperature);
+    if (v->emit_source == EMIT_CHANNEL) {
+        ch.r = tri8_at(grids, c, at + v->emission);
+        ch.g = tri8_at(grids, c, at + v->emission + n);
+        ch.b = tri8_at(grids, c, at + v->emission + 2 * n);
+    }
+    return ch;
+}
+
+// Emitted radiance per world unit (r, g, b) at 8 lanes from their channels: E (k0 + k1 rho),
+// E from the colour table (linear in temperature, nothing below its first sample), the
+// emission channel or 1.
+INLINE void medium_emission8(__global const Volume *v, __global const float4 *tables, Channels8 ch, float8 *jr,
+                             float8 *jg, float8 *jb) {
+    float8 er = 1.0f, eg = 1.0f, eb = 1.0f;
+    int src = v->emit_source;
+    if (src == EMIT_TABLE) {
+        int n = v->table_count;
+        float8 x = (ch.temperature - v->table_t0) * v->table_inv_dt, f;
+        int8 i = tap8(x, n, &f);
+        float e0[8], e1[8], e2[8];
+        __global const float4 *t = tables + v->table;
+        for (int l = 0; l < 8; ++l) {
+            float4 a = t[i[l]], b = t[i[l] + 1];  // n >= 2 (render/emission.py, TABLE_SIZE)
+            float4 m = x[l] < 0.0f ? (float4)(0.0f) : mix(a, b, f[l]);
+            e0[l] = m.x;
+            e1[l] = m.y;
+            e2[l] = m.z;
+        }
+        er = vload8(0, e0);
+        eg = vload8(0, e1);
+        eb = vload8(0, e2);
+    } else if (src == EMIT_CHANNEL) {
+        er = ch.r;
+        eg = ch.g;
+        eb = ch.b;
+    }
+    float on = src == EMIT_NONE ? 0.0f : 1.0f;
+    *jr = on * er * (v->emit_k0[0] + v->emit_k1[0] * ch.rho);
+    *jg = on * eg * (v->emit_k0[1] + v->emit_k1[1] * ch.rho);
+    *jb = on * eb * (v->emit_k0[2] + v->emit_k1[2] * ch.rho);
+}
