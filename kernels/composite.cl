@@ -82,26 +82,29 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
 #define MAX10(T) max(max(max(max(T(-1), T(0)), max(T(1), T(2))), max(max(T(3), T(4)), max(T(5), T(6)))), \
                      max(T(7), T(8)))
 
-// Whether a brick of a row holds density: its 8 voxels a and its outer taps, the voxel
-// before it and the one after it.
-INLINE uchar brick_density(float8 a, float before, float after) {
+// Whether a brick of a row holds a value above `above`: its 8 voxels a and its outer taps,
+// the voxel before it and the one after it.
+INLINE uchar brick_density(float8 a, float before, float after, float above) {
     float4 b = fmax(a.lo, a.hi);
     float2 c = fmax(b.lo, b.hi);
-    return fmax(fmax(c.x, c.y), fmax(before, after)) > 0.0f;
+    return fmax(fmax(c.x, c.y), fmax(before, after)) > above;
 }
 
-// rho (nz, ny, nx) -> mx (nz, ny, nbx), 1 where the row's 10 taps hold density (bytes: the
+// One channel of volume vi (the grid at float `at` of the channel buffer, nz, ny, nx)
+// -> mx (nz, ny, nbx), 1 where the row's 10 taps hold a value above `above` (the channel's
+// threshold: render/composite.py, occupancy); with `add`, or-ed into what mx holds (the
+// volume's other channels) (bytes: the
 // y and z passes read a quarter of what floats took: 7.4 -> 7.0 ms); global size (ny, nz).
 // A work-item walks a row a brick (one float8) at a time, each brick's outer taps from
 // its neighbours' vectors, and stores 4 bricks' bytes at once: 4.9 -> 3.5 ms at 256^3
 // alone (one work-item per brick, as the y and z passes: 13 GB/s; a plain row maximum
 // reads at 25 GB/s).
-__kernel void occupancy_x(__global const Volume *vols, int vi, __global const float *restrict rho,
-                          __global uchar *restrict mx) {
+__kernel void occupancy_x(__global const Volume *vols, int vi, __global const float *restrict rho, int at,
+                          float above, int add, __global uchar *restrict mx) {
     __global const Volume *v = vols + vi;
     int y = get_global_id(0), z = get_global_id(1), nx = v->dims[0];
     int nbx = (nx + OCC_BRICK - 1) >> OCC_SHIFT, full = nx >> OCC_SHIFT;
-    __global const float *r = rho + v->offset + (z * v->dims[1] + y) * nx;
+    __global const float *r = rho + at + (z * v->dims[1] + y) * nx;
     __global uchar *o = mx + (z * v->dims[1] + y) * nbx;
     float last = r[0];  // the tap before a brick: clamped to voxel 0 before the first
     int bx = 0;
@@ -109,26 +112,27 @@ __kernel void occupancy_x(__global const Volume *vols, int vi, __global const fl
         float8 a = vload8(0, r);
         for (; bx + 4 < full; bx += 4) {
             float8 n0 = vload8(bx + 1, r), n1 = vload8(bx + 2, r), n2 = vload8(bx + 3, r), n3 = vload8(bx + 4, r);
-            vstore4((uchar4)(brick_density(a, last, n0.s0), brick_density(n0, a.s7, n1.s0),
-                             brick_density(n1, n0.s7, n2.s0), brick_density(n2, n1.s7, n3.s0)), 0, o + bx);
+            uchar4 m = (uchar4)(brick_density(a, last, n0.s0, above), brick_density(n0, a.s7, n1.s0, above),
+                                brick_density(n1, n0.s7, n2.s0, above), brick_density(n2, n1.s7, n3.s0, above));
+            vstore4(add ? m | vload4(0, o + bx) : m, 0, o + bx);
             last = n2.s7;
             a = n3;
         }
         for (; bx + 1 < full; ++bx) {
             float8 n = vload8(bx + 1, r);
-            o[bx] = brick_density(a, last, n.s0);
+            o[bx] = brick_density(a, last, n.s0, above) | (add ? o[bx] : 0);
             last = a.s7;
             a = n;
         }
         // the row's last whole brick: its next tap is the partial brick's first, or clamped
-        o[bx] = brick_density(a, last, full < nbx ? r[OCC_BRICK * full] : a.s7);
+        o[bx] = brick_density(a, last, full < nbx ? r[OCC_BRICK * full] : a.s7, above) | (add ? o[bx] : 0);
         last = a.s7;
     }
     if (full < nbx) {  // a brick cut short by the grid's edge: its taps from `last` to the end
         float m = last;
         for (int x = OCC_BRICK * full; x < nx; ++x)
             m = fmax(m, r[x]);
-        o[full] = m > 0.0f;
+        o[full] = (m > above) | (add ? o[full] : 0);
     }
 }
 

@@ -28,13 +28,16 @@ typedef struct {
     __global const float8 *records;
     __global const int *start, *items;
     __global const float *tiles;
+    __global const float4 *tables;
 } Media;
 
-// The metaball density (render/splat.py) at 8 lanes' continuous voxel indices (qx, qy,
-// qz) of a particle volume; lanes not `in` get 0. Each lane's bin is looped over once for
-// all the lanes in that bin (neighbouring rays mostly share one).
-INLINE float8 particle_density8(const Media *m, __global const Field *f, float8 qx, float8 qy, float8 qz,
-                                int8 in) {
+// Sums over the metaballs (render/metaballs.py) at 8 lanes' continuous voxel indices (qx,
+// qy, qz) of a particle volume, lanes not `in` 0: of weight * F, the density, or with
+// `temperature` of kelvin * F, and *cover the sum of F (the temperature is their ratio).
+// Each lane's bin is looped over once for all the lanes in that bin (neighbouring rays
+// mostly share one).
+INLINE float8 particle_sum8(const Media *m, __global const Field *f, float8 qx, float8 qy, float8 qz, int8 in,
+                            int temperature, float8 *cover) {
     int nbx = f->bins[0], nby = f->bins[1], nbz = f->bins[2];
     float vx = f->voxel[0], vy = f->voxel[1], vz = f->voxel[2], a = f->amplitude;
     __global const float *u = f->noise;
@@ -49,7 +52,7 @@ INLINE float8 particle_density8(const Media *m, __global const Field *f, float8 
     int8 b = (bz * nby + by) * nbx + bx;
     __global const float8 *rec = m->records + f->records;
     __global const int *start = m->start + f->start, *items = m->items + f->items;
-    float8 sum = 0.0f;
+    float8 sum = 0.0f, cov = 0.0f;
     int8 todo = in;
     while (any(todo)) {
         int lanes[8], bins[8], bin = 0;
@@ -62,10 +65,12 @@ INLINE float8 particle_density8(const Media *m, __global const Field *f, float8 
         for (int k = start[bin]; k < start[bin + 1]; ++k) {
             float8 p = rec[items[k]];
             float8 dx = (qx - p.s0) * vx, dy = (qy - p.s1) * vy, dz = (qz - p.s2) * vz;
-            float8 t = fmax(1.0f - (dx * dx + dy * dy + dz * dz) * p.s4 * g, 0.0f);
-            sum += select((float8)0.0f, p.s5 * (t * t * t), mine);
+            float8 t = fmax(1.0f - (dx * dx + dy * dy + dz * dz) * p.s4 * g, 0.0f), f3 = t * t * t;
+            sum += select((float8)0.0f, (temperature ? p.s3 : p.s5) * f3, mine);
+            if (temperature) cov += select((float8)0.0f, f3, mine);
         }
     }
+    if (temperature) *cover = cov;
     return sum;
 }
 
@@ -74,8 +79,25 @@ INLINE float8 particle_density8(const Media *m, __global const Field *f, float8 
 // whether any volume has particles; without, the particle code is left out, which keeps
 // the grids' kernel 8 % faster.
 INLINE float8 density8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in) {
-    if (PARTICLES && m->fields[i].particles) return particle_density8(m, m->fields + i, qx, qy, qz, in);
+    if (PARTICLES && m->fields[i].particles) return particle_sum8(m, m->fields + i, qx, qy, qz, in, 0, 0);
     return sample_grid8(m->rho, qx, qy, qz, grid_of(m->vols + i));
+}
+
+// The channels emission reads (medium.h) of volume i at 8 lanes, rho its density there:
+// the particles' temperature (their falloff-weighted mean, fading where they cover less
+// than once: render/metaballs.py) or the grids, trilinear.
+INLINE Channels8 channels8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in, float8 rho) {
+    __global const Volume *v = m->vols + i;
+    if (PARTICLES && m->fields[i].particles) {
+        Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
+        if (v->emit_source == EMIT_TABLE) {
+            float8 cover;
+            float8 heat = particle_sum8(m, m->fields + i, qx, qy, qz, in, 1, &cover);
+            ch.temperature = heat / fmax(cover, 1.0f);
+        }
+        return ch;
+    }
+    return emission_channels8(v, m->rho, corners8(qx, qy, qz, grid_of(v)), rho);
 }
 
 // The world-space density gradient of volume i at continuous voxel index p by central
@@ -140,12 +162,12 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                        __global const float *rho, __global const Field *fields,
                        __global const float8 *records, __global const int *start,
                        __global const int *items, __global const float *tiles,
-                       __global const float4 *lights, int nlights, float4 ambient,
+                       __global const float4 *tables, __global const float4 *lights, int nlights, float4 ambient,
                        float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                        __global const float2 *pixels, int npix,
                        float step, float shadow_step, float min_t, float4 background,
                        __global float4 *out) {
-    Media m = {vols, nvol, rho, fields, records, start, items, tiles};
+    Media m = {vols, nvol, rho, fields, records, start, items, tiles, tables};
     int g0 = 8 * get_global_id(0);
     vec3 o = vxyz(cam0);
     float px[8], py[8];

@@ -123,7 +123,24 @@ __kernel void splat_fill(__global const int *boxes, int n, int chunk, __global i
 // to 1 are written (nocc = 0: none). zeros: a byte per brick, set where the brick has no
 // particles (so all its voxels are 0); where zeros_known, it says so of `density` as it
 // is before the launch (the last splat into it), and such a brick is not written again.
-__kernel void splat_metaballs(__global float *density, int offset,
+// A row of ROW voxels into the grid at dst, of which `left` lie inside it.
+INLINE void store_row(__global float *dst, float16 a, int left) {
+    if (left >= ROW) {
+        // the grid is larger than the caches and read only by later passes
+        if (!STREAM_STORE(float16, a, dst)) vstore16(a, 0, dst);
+    } else {
+        float s[ROW];
+        vstore16(a, 0, s);
+        for (int i = 0; i < left; ++i)
+            dst[i] = s[i];
+    }
+}
+
+// TEMPERATURE (-D, render/splat.py): the particles carry kelvin too (temps[i]), and the
+// grid's temperature channel (from float index temp_offset on) is their falloff-weighted
+// mean, sum T F / max(sum F, 1): a particle's own temperature where it covers a voxel
+// alone, fading toward 0 K where particles cover less than once (render/metaballs.py).
+__kernel void splat_metaballs(__global float *density, int offset, int temp_offset, __global const float *temps,
                               __global const float8 *records,
                               __global const int *brick_start, __global const int *brick_items,
                               __global const float *tile, int tile_shift,
@@ -145,9 +162,16 @@ __kernel void splat_metaballs(__global float *density, int offset,
     zeros[b] = empty;
     // rows of ROW floats (most particles span a few voxels along x: one window of 8)
     float acc[ROWS * ROW], g[ROWS * ROW];
+#if TEMPERATURE
+    float heat[ROWS * ROW], cover[ROWS * ROW];
+#endif
     bool ready[ROWS];  // noise factor of the row computed (lazily: only rows some particle reaches)
     for (int r = 0; r < ROWS; ++r) {
         vstore16(0.0f, r, acc);
+#if TEMPERATURE
+        vstore16(0.0f, r, heat);
+        vstore16(0.0f, r, cover);
+#endif
         ready[r] = amplitude == 0.0f;
     }
     if (amplitude == 0.0f)  // else each row's g is computed before it is read
@@ -157,6 +181,9 @@ __kernel void splat_metaballs(__global float *density, int offset,
     float8 next = begin < end ? records[brick_items[begin]] : 0.0f;
     for (int k = begin; k < end; ++k) {
         float8 p = next;
+#if TEMPERATURE
+        float kelvin = temps[brick_items[k]];
+#endif
         if (k + 1 < end)
             next = records[brick_items[k + 1]];
         // the support's voxels in this brick: za .. zc, ya .. yc, and xa .. xc along its rows
@@ -181,17 +208,27 @@ __kernel void splat_metaballs(__global float *density, int offset,
                 }                                                                              \
                 float e = dy * dy + dz * dz;                                                   \
                 float *ar = acc + r * ROW + o, *gr = g + r * ROW + o;                          \
+                HEAT_ROWS                                                                      \
                 update;                                                                        \
             }                                                                                  \
         }
+#if TEMPERATURE
+#define HEAT_ROWS float *hr = heat + r * ROW + o, *cr = cover + r * ROW + o;
+        // with the density (weight w) at window w of n lanes, falloff f: the heat and cover
+#define ADD_HEAT(n, f, w) vstore##n(vload##n(w, hr) + kelvin * (f), w, hr); vstore##n(vload##n(w, cr) + (f), w, cr);
+#else
+#define HEAT_ROWS
+#define ADD_HEAT(n, f, w)
+#endif
         if (xc - xa < 4) {
             // the support spans at most 4 voxels along x (most particles): a window of 4,
             // half the work of 8 lanes on a core that splits 8-wide operations in two
             int o = min(xa, ROW - 4);
             float4 dx = (LANES.lo.lo + (float)(x0 + o) - p.s0) * voxel.x, dx2 = dx * dx;
             SUPPORT_ROWS({
-                float4 t = fmax(1.0f - (dx2 + e) * p.s4 * vload4(0, gr), 0.0f);
-                vstore4(vload4(0, ar) + p.s5 * (t * t * t), 0, ar);
+                float4 t = fmax(1.0f - (dx2 + e) * p.s4 * vload4(0, gr), 0.0f), f = t * t * t;
+                vstore4(vload4(0, ar) + p.s5 * f, 0, ar);
+                ADD_HEAT(4, f, 0)
             })
         } else {
             // the one window [o, o + 8) the support reaches, or for a wider particle the
@@ -206,11 +243,14 @@ __kernel void splat_metaballs(__global float *density, int offset,
                 dx2[w] = dx * dx;
             }
             SUPPORT_ROWS(for (int w = 0; w < windows; ++w) {
-                float8 t = fmax(1.0f - (dx2[w] + e) * p.s4 * vload8(w, gr), 0.0f);
-                vstore8(vload8(w, ar) + p.s5 * (t * t * t), w, ar);
+                float8 t = fmax(1.0f - (dx2[w] + e) * p.s4 * vload8(w, gr), 0.0f), f = t * t * t;
+                vstore8(vload8(w, ar) + p.s5 * f, w, ar);
+                ADD_HEAT(8, f, w)
             })
         }
 #undef SUPPORT_ROWS
+#undef HEAT_ROWS
+#undef ADD_HEAT
     }
     // the occupancy (kernels/composite.cl's rule) as the rows are written: each voxel with
     // density marks every occupancy brick whose box grown by one voxel holds it. Along an
@@ -229,18 +269,17 @@ __kernel void splat_metaballs(__global float *density, int offset,
         for (int j = 0; j < OCC_Y + 2; ++j)
             rows[j] = 0.0f;
         for (int y = y0; y <= y1; ++y) {
-            float16 a = vload16((z - z0) * BRICK_Y + (y - y0), acc);
-            __global float *dst = density + offset + ((size_t)z * dims.y + y) * dims.x + x0;
-            if (x0 + ROW <= dims.x) {
-                // the grid is larger than the caches and read only by later passes
-                if (!STREAM_STORE(float16, a, dst)) vstore16(a, 0, dst);
-            } else {
-                float s[ROW];
-                vstore16(a, 0, s);
-                for (int i = 0; i < dims.x - x0; ++i)
-                    dst[i] = s[i];
+            int row = (z - z0) * BRICK_Y + (y - y0);
+            size_t at = ((size_t)z * dims.y + y) * dims.x + x0;
+            float16 a = vload16(row, acc);
+            store_row(density + offset + at, a, dims.x - x0);
+#if TEMPERATURE
+            float16 c = vload16(row, cover);
+            store_row(density + temp_offset + at, vload16(row, heat) / fmax(c, 1.0f), dims.x - x0);
+            a = fmax(a, c);  // a voxel with particles marks its bricks, cold or without soot
+#endif
+            if (x0 + ROW > dims.x)
                 a = select(a, 0.0f, LANES >= (float)(dims.x - x0));  // lanes past the grid's end
-            }
             if (empty)  // an empty brick marks nothing
                 continue;
             float4 l = fmax(a.lo.lo, a.lo.hi), r = fmax(a.hi.lo, a.hi.hi);

@@ -209,6 +209,22 @@ def ray_shading(packed: PackedScene, settings: RenderSettings, plan: SlicePlan |
     return fits and settings.shading != "voxel"
 
 
+def occupancy_channels(packed: PackedScene, vi: int) -> list[tuple[int, float]]:
+    """The grids that decide volume vi's occupancy: (float offset in the channel buffer,
+    threshold) for its density (above 0) and for each channel its emission reads, above the
+    value at and below which it emits nothing (render/emission.py, Emission.thresholds); the
+    emission channel's three components each. At least one: a volume without a density
+    channel has zeros there."""
+    v = packed.scene.volumes[vi]
+    places = {"density": int(packed.offsets[vi]), **packed.places[vi]}
+    n = int(np.prod(v.shape))
+    out = [(places["density"], 0.0)]
+    for name, above in v.material.emission.thresholds().items():
+        if name != "density":
+            out += [(places[name] + c * n, above) for c in range(3 if name == "emission" else 1)]
+    return out
+
+
 class Compositor:
     def __init__(self, gpu):
         self.gpu = gpu
@@ -216,18 +232,19 @@ class Compositor:
         self.k_composite = kernel("composite")
         self.k_warp = kernel("warp")
         self.k_occ_x, self.k_occ_y, self.k_occ_z = (kernel(f"occupancy_{a}") for a in "xyz")
-        self.k_plane = {(tri, shade): kernel(f"composite_plane_{'trilinear' if tri else 'bilinear'}"
-                                             f"{'_shade' if shade else ''}")
-                        for tri in (False, True) for shade in (False, True)}
+        self.k_plane = {(tri, shade, emit): kernel(f"composite_plane_{'trilinear' if tri else 'bilinear'}"
+                                                   f"{'_shade' if shade else ''}{'_emit' if emit else ''}")
+                        for tri in (False, True) for shade in (False, True) for emit in (False, True)}
         self.k_ray_light = kernel("composite_ray_light")
         self.k_warp_slices = kernel("warp_slices")
         self.k_interleave = kernel("interleave_rgbt")
 
     def occupancy(self, packed: PackedScene, d_records, d_rho, d_occ=None, written=()):
-        """(total bricks,) uint8 on the device: which bricks of each volume hold density
-        (empty-space skipping for compositing and the raytrace reference). Into d_occ if
-        given (a new buffer if not), where the volumes in `written` already are (their
-        density providers wrote them)."""
+        """(total bricks,) uint8 on the device: which bricks of each volume hold anything
+        the medium absorbs, scatters or emits (empty-space skipping for compositing and the
+        raytrace reference): occupancy_channels' channels above their thresholds. Into
+        d_occ if given (a new buffer if not), where the volumes in `written` already are
+        (their channel providers wrote them)."""
         gpu = self.gpu
         if d_occ is None:
             d_occ = gpu.empty(max(1, int(packed.occ_offsets[-1])))
@@ -237,7 +254,9 @@ class Compositor:
             nbx, nby, nbz = (int(x) for x in packed.records[vi]["occ"])
             ny, nz = int(v.dims[1]), int(v.dims[2])
             d_mx, d_mxy = gpu.kept("occupancy.x", nbx * ny * nz), gpu.kept("occupancy.xy", nbx * nby * nz)
-            self.k_occ_x(gpu.queue, (ny, nz), gpu.rows((ny, nz)), d_records, np.int32(vi), d_rho, d_mx)
+            for i, (at, above) in enumerate(occupancy_channels(packed, vi)):
+                self.k_occ_x(gpu.queue, (ny, nz), gpu.rows((ny, nz)), d_records, np.int32(vi), d_rho, np.int32(at),
+                             np.float32(above), np.int32(i > 0), d_mx)
             self.k_occ_y(gpu.queue, (nbx, nby, nz), gpu.rows((nbx, nby, nz)), d_records, np.int32(vi), d_mx, d_mxy)
             self.k_occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
         return d_occ
@@ -252,7 +271,7 @@ class Compositor:
         waits for it and returns ((height, width, 4) float32 premultiplied RGBA, info: the
         way and the composite's (w, h))."""
         if plan is None:
-            composite = lambda: self._rays(packed, settings, d_records, d_occ, d_grid)
+            composite = lambda: self._rays(packed, settings, d_records, d_occ, d_grid, d_rho)
         else:
             composite = self._slices(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)
 
@@ -262,7 +281,7 @@ class Compositor:
                           "shading": "ray" if ray_shaded else "voxel"}
         return finish
 
-    def _rays(self, packed, settings, d_records, d_occ, d_shaded):
+    def _rays(self, packed, settings, d_records, d_occ, d_shaded, d_rho):
         gpu, q = self.gpu, self.gpu.queue
         cam = packed.scene.camera
         W, H = cam.width, cam.height
@@ -273,8 +292,9 @@ class Compositor:
         else:
             d_small = gpu.kept("composite.small", 16 * w * h)
         c = packed.camera
+        d_tables = gpu.to_device(packed.tables)
         self.k_composite(q, (-(-w // 8), h), None, d_records,
-                         np.int32(len(packed.records)), d_occ, d_shaded, c[0], c[1], c[2], c[3],
+                         np.int32(len(packed.records)), d_occ, d_shaded, d_rho, d_tables, c[0], c[1], c[2], c[3],
                          np.int32(w), np.int32(h), np.int32(W), np.int32(H),
                          np.float32(settings.step), np.float32(settings.min_transmittance),
                          packed.background, d_small)
@@ -301,10 +321,12 @@ class Compositor:
         outside = np.tile(np.array([-1e9, 0, -1e9, 0, 0, 0, 0, 0], np.float32), (pad, 1))
         d_itab = gpu.to_device(np.concatenate([plan.itab, np.zeros((pad, 4), np.int32)]))
         d_ftab = gpu.to_device(np.concatenate([plan.ftab, outside]))
-        kernel, w8 = self.k_plane[(plan.trilinear, ray_shaded)], w // 8
+        vol = packed.scene.volumes[0]
+        kernel, w8 = self.k_plane[(plan.trilinear, ray_shaded, vol.material.emission.emits)], w // 8
+        d_tables = gpu.to_device(packed.tables)
         kernel.set_args(d_records, np.int32(0), d_grid, d_rho, d_acc, np.int32(w * h), d_itab, d_ftab, plan.layout,
                         plan.q0, plan.q1, np.float32(settings.min_transmittance), packed.ambient, d_occ,
-                        brick_strides(packed.scene.volumes[0], plan.axis))
+                        brick_strides(vol, plan.axis), d_tables)
         # each launch's rows: from the first to the last that one of its planes composites
         live = rows[:, 1] > rows[:, 0]
         groups = -(-len(rows) // PLANES_PER_LAUNCH) * PLANES_PER_LAUNCH
@@ -320,7 +342,7 @@ class Compositor:
         gx = -(-W // 8)
         d_rgbt = gpu.kept("composite.rgbt", 16 * w * h)
 
-        def enqueue(tables=(d_itab, d_ftab)):  # the kernel's arguments: held until it has run
+        def enqueue(tables=(d_itab, d_ftab, d_tables)):  # the kernel's arguments: held until it has run
             cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
             cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance
             if ray_shaded:  # the light each ray scatters, planes 4-6

@@ -178,7 +178,7 @@ class BlackbodyEmission(Emission):
             ft = np.asarray(self.fuel.temperature, np.float64)
             fm = np.asarray(self.fuel.multiplier, np.float64)
             rgb = rgb * np.stack([np.interp(t, ft, fm[:, c]) for c in range(3)], -1)
-        rgb[t < self.ignition] = 0.0
+        rgb[t <= self.ignition] = 0.0  # so the first sample is 0: nothing below t_min glows
         return rgb.astype(np.float32), float(t[0]), float(t[1] - t[0])
 
     def pack(self, sigma_t, albedo) -> Packed:
@@ -190,7 +190,11 @@ class BlackbodyEmission(Emission):
         return Packed(SOURCES["table"], k0, k1, table, t0, dt)
 
     def thresholds(self) -> dict:
-        return {"temperature": self.ignition}
+        # the table is linear between samples: at and below its last zero sample before the
+        # first that glows, nothing emits
+        table, t0, dt = self.table
+        lit = np.flatnonzero(table.any(axis=1))
+        return {"temperature": t0 + dt * (max(int(lit[0]) - 1, 0) if len(lit) else len(table))}
 
 
 EMISSIONS = {e.type: e for e in (NoEmission, ConstantEmission, BlackbodyEmission, ChannelEmission)}

@@ -29,8 +29,8 @@ def all_pixels(width: int, height: int) -> np.ndarray:
 
 def has_field(vol) -> bool:
     """Whether the volume's density is defined between voxel centres other than by its
-    grid, trilinear (DensityProvider.has_field)."""
-    return getattr(vol.density, "has_field", False)
+    grid, trilinear (ChannelProvider.has_field)."""
+    return vol.provider is not None and vol.provider.has_field
 
 
 def traces_field(vol, raytrace_density: str) -> bool:
@@ -41,8 +41,8 @@ def traces_field(vol, raytrace_density: str) -> bool:
 
 def point_field(vol, raytrace_density: str):
     """What raytrace samples of the volume besides grids: its point field
-    (DensityProvider.field) where traces_field, else None (its grid, trilinear)."""
-    return vol.density.field(vol.world_to_index()) if traces_field(vol, raytrace_density) else None
+    (ChannelProvider.field) where traces_field, else None (its grid, trilinear)."""
+    return vol.provider.field(vol.world_to_index()) if traces_field(vol, raytrace_density) else None
 
 
 class Fields(NamedTuple):
@@ -59,7 +59,7 @@ class Fields(NamedTuple):
 
 
 def pack_fields(packed: PackedScene, occ: np.ndarray, raytrace_density: str) -> Fields:
-    """The volumes' point fields (DensityProvider.field) where raytrace_density is "exact"
+    """The volumes' point fields (ChannelProvider.field) where raytrace_density is "exact"
     (RenderSettings), grids for the rest. occ : (bricks,) uint8, the occupancy of the
     volumes' grids (Compositor.occupancy)."""
     recs = np.zeros(len(packed.scene.volumes), FIELD_DTYPE)
@@ -108,13 +108,13 @@ class RayTracer:
         d_px = gpu.to_device(px)
         out, d_out = gpu.output("raytrace.out", (n, 4))
         lights = packed.lights if len(packed.lights) else np.zeros((1, 2, 4), np.float32)
-        d_lights = gpu.to_device(lights)
+        d_lights, d_tables = gpu.to_device(lights), gpu.to_device(packed.tables)
         c = packed.camera
         # built with the particle code only where a volume has particles (the kernel for
         # grids alone is 8 % faster without it); GPU.kernel builds each variant once
         k = gpu.kernel("raytrace.cl", "raytrace", {"PARTICLES": int(f.records["particles"].any())})
         k(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)), d_occ, d_rho, *fields,
-          d_lights, np.int32(len(packed.lights)), packed.ambient, c[0], c[1], c[2], c[3], d_px, np.int32(n),
+          d_tables, d_lights, np.int32(len(packed.lights)), packed.ambient, c[0], c[1], c[2], c[3], d_px, np.int32(n),
           np.float32(settings.step), np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
           packed.background, d_out)
         gpu.fetch(d_out, out)

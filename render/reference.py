@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import medium
 from .composite import SlicePlan, composite_plan, composite_resolution, ray_shading
 from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
+from .medium import eye_extinction, shadow_extinction
 from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
 from .sweep import column_steps, global_map, light_order, plane_texels
@@ -69,19 +71,10 @@ def box_hit(o: np.ndarray, d: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray,
     return np.minimum(ta, tb).max(-1), np.maximum(ta, tb).min(-1)
 
 
-def shadow_extinction(vol, rho: np.ndarray) -> np.ndarray:
-    if not vol.material.occludes:
-        return np.zeros_like(rho)
-    return vol.material.sigma_t * vol.material.attenuation(rho)
-
-
-def eye_extinction(vol, rho: np.ndarray) -> np.ndarray:
-    return np.zeros_like(rho) if vol.material.blend == "add" else vol.material.sigma_t * rho
-
-
 def shade_base(vol, rho: np.ndarray, ambient: np.ndarray) -> np.ndarray:
+    """Ambient light scattered per world unit (the paper's Kd Ia term, unshadowed)."""
     m = vol.material
-    return rho[..., None] * (m.emission + m.sigma_t * m.albedo * ambient[:3])
+    return rho[..., None] * (m.sigma_t * m.albedo * ambient[:3])
 
 
 def light_at(light_row: np.ndarray, x: np.ndarray):
@@ -104,13 +97,33 @@ def density_gradient(vol, density, p: np.ndarray) -> np.ndarray:
 
 def density_of(vol, raytrace_density: str):
     """density(p) at continuous voxel indices p (..., 3) as raytrace samples it: for
-    raytrace_density "exact" a density provider's point field where it has one (metaball
+    raytrace_density "exact" a channel provider's point field where it has one (metaball
     particles), else the grid, trilinear."""
     field = point_field(vol, raytrace_density)
     if field is not None:
         return field.density
     rho = vol.density_array().astype(np.float64)
     return lambda p: sample_grid(rho, p)
+
+
+def channels_of(vol, raytrace_density: str):
+    """channels(p) -> {name: values (...) or (..., 3)} at continuous voxel indices p (..., 3),
+    as raytrace samples them for the medium's emission (render/medium.py): the point field
+    where density_of takes it, else the grids, trilinear; "density" always there."""
+    field = point_field(vol, raytrace_density)
+    if field is not None:
+        return field.channels
+    grids = {k: np.asarray(a, np.float64) for k, a in vol.arrays().items()}
+    grids.setdefault("density", np.zeros(vol.shape))
+    return lambda p: {k: sample_grid(g, p) for k, g in grids.items()}
+
+
+def emitted(vol, channels, p: np.ndarray) -> np.ndarray:
+    """(..., 3) radiance emitted per world unit at continuous voxel indices p, channels as
+    channels_of's (none sampled for a medium that does not emit)."""
+    if not vol.material.emission.emits:
+        return np.zeros(p.shape[:-1] + (3,))
+    return medium.emission(vol, channels(p))
 
 
 def shade_light(vol, ext, x, to_eye, light_row, T, grad):
@@ -401,6 +414,7 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
     ds = np.linalg.norm(world, axis=-1) * hstep / abs(plan.base - ea)
     L, T = np.zeros((h, w, 3)), np.ones((h, w))
     m = vol.material
+    channels = channels_of(vol, "grid")
     if ray_shaded:
         (lpos, lpow), = packed.lights.astype(np.float64)
         to_eye = -world / np.linalg.norm(world, axis=-1, keepdims=True)
@@ -415,7 +429,8 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
         g = sample_grid(grid, p)
         rho = np.where(ins, g[..., -1], 0.0)
         scattered = ambient + light * g[..., :1] if ray_shaded else g[..., :3]
-        src = rho[..., None] * (m.sigma_t * scattered + m.emission)
+        src = rho[..., None] * m.sigma_t * scattered
+        src[ins] += emitted(vol, channels, p[ins])
         tau = eye_extinction(vol, rho) * ds
         L += (T * ds * segment_weight(tau))[..., None] * src
         T = T * np.exp(-tau)
@@ -448,14 +463,16 @@ def composite_reference(packed: PackedScene, settings: RenderSettings, plan: Sli
     px = all_pixels(w, h).astype(np.float64) * [W / w, H / h]
     o, d = cam.rays(px[:, 0], px[:, 1])
 
+    channels = [channels_of(v, "grid") for v in scene.volumes]
+
     def sample(x, _d):
         acc = np.zeros((len(x), 4))
-        for v, s in zip(scene.volumes, shaded):
+        for v, s, ch in zip(scene.volumes, shaded, channels):
             p = affine(v.world_to_index(), x)
             ins = inside_box(p, v.dims)
             g = sample_grid(s, p[ins])
             rho = g[:, 3:]
-            acc[ins, :3] += rho * (v.material.sigma_t * g[:, :3] + v.material.emission)
+            acc[ins, :3] += rho * v.material.sigma_t * g[:, :3] + emitted(v, ch, p[ins])
             acc[ins, 3] += eye_extinction(v, rho[:, 0])
         return acc[:, :3], acc[:, 3]
 
@@ -515,19 +532,21 @@ def raytrace_reference(packed: PackedScene, settings: RenderSettings,
     o, d = cam.rays(px[:, 0], px[:, 1])
     vols = scene.volumes
     densities = [density_of(v, settings.raytrace_density) for v in vols]
+    channels = [channels_of(v, settings.raytrace_density) for v in vols]
     lights = packed.lights.astype(np.float64)
 
     def sample(x, dl):
         to_eye = -dl
         src, ext = np.zeros((len(x), 3)), np.zeros(len(x))
         here = []
-        for v, density in zip(vols, densities):
+        for v, density, ch in zip(vols, densities, channels):
             p = affine(v.world_to_index(), x)
             ins = inside_box(p, v.dims)
             r = np.zeros(len(x))
             r[ins] = density(p[ins])
             ext += eye_extinction(v, r)
             src += shade_base(v, r, packed.ambient.astype(np.float64))
+            src[ins] += emitted(v, ch, p[ins])
             grad = np.zeros_like(p)
             if v.material.Kd > 0 or v.material.Ks > 0:
                 grad[ins] = density_gradient(v, density, p[ins])

@@ -111,42 +111,51 @@ class Renderer:
         # passes fill in the rest (used when the occupancy is recomputed, which every build is)
         d_occ = gpu.empty(max(1, int(packed.occ_offsets[-1])))
         written = set()
-        if gpu.host_memory and len(vols) == 1 and isinstance(vols[0].density, np.ndarray):
-            d_rho = gpu.wrap(vols[0].density)  # read where it is: a 256^3 copy costs 7 ms
+        if gpu.host_memory and len(vols) == 1 and vols[0].provider is None and vols[0].channel_names == ("density",):
+            d_rho = gpu.wrap(vols[0].channels["density"])  # read where it is: a 256^3 copy costs 7 ms
         else:
-            d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
+            d_rho = gpu.kept("rho", 4 * max(packed.nfloats, 1))
             buffer, held = self._held
             holds = {}
-            # which volume's grid goes where: while it is the same, nothing but a volume's own
-            # provider writes its place
-            layout = tuple((int(o), isinstance(v.density, np.ndarray)) for v, o in zip(vols, packed.offsets))
+            # which volume's channels go where: while it is the same, nothing but a volume's
+            # own provider writes its places
+            layout = tuple((int(o), tuple(sorted(places.items())), v.provider is None, v.channel_names)
+                           for v, o, places in zip(vols, packed.offsets, packed.places))
             if self._places[:2] != (d_rho, layout):
                 self._places = (d_rho, layout, {})
             places = self._places[2]
             for vi, (v, off, end, read) in enumerate(zip(vols, packed.offsets[:-1], packed.offsets[1:],
                                                          grids or [True] * len(vols))):
                 off, size = int(off), int(end - off)
-                if isinstance(v.density, np.ndarray):
-                    cl.enqueue_copy(gpu.queue, d_rho, v.density, dst_offset=4 * off)
+                at = {"density": off, **packed.places[vi]}
+                if "density" not in v.channel_names and not places.get(("zeros", off)):
+                    # no density: zeros where the kernels read it (once while the layout stands)
+                    cl.enqueue_fill_buffer(gpu.queue, d_rho, np.float32(0.0), 4 * off, 4 * size)
+                    places["zeros", off] = True
+                if v.provider is None:
+                    for name, grid in v.channels.items():
+                        # the emission channel's components one grid after another
+                        planar = np.ascontiguousarray(np.moveaxis(grid, -1, 0)) if grid.ndim == 4 else grid
+                        cl.enqueue_copy(gpu.queue, d_rho, planar, dst_offset=4 * at[name])
                     continue
                 if not read:
                     if buffer is d_rho and off in held:  # still there for a later frame
                         holds[off] = held[off]
                     continue
                 w2i = v.world_to_index()
-                key = v.density.key() if self.keep_unchanged else None
+                key = v.provider.key() if self.keep_unchanged else None
                 if key is not None:
                     holds[off] = (size, (key, w2i.tobytes()))
                     if buffer is d_rho and held.get(off) == holds[off]:
                         kept += 1
                         continue
-                writes = v.density.writes_occupancy
-                # the provider's own state of its place in d_rho, while the layout is the same
-                if places.get(off, (None,))[0] is not type(v.density):
-                    places[off] = (type(v.density), {})
-                v.density.upload(gpu, w2i, out=d_rho, offset=off,
-                                 occupancy=(d_occ, int(packed.occ_offsets[vi])) if writes else None,
-                                 state=places[off][1])
+                writes = v.provider.writes_occupancy
+                # the provider's own state of its places in d_rho, while the layout is the same
+                if places.get(off, (None,))[0] is not type(v.provider):
+                    places[off] = (type(v.provider), {})
+                v.provider.upload(gpu, w2i, out=d_rho, offsets=at,
+                                  occupancy=(d_occ, int(packed.occ_offsets[vi])) if writes else None,
+                                  state=places[off][1])
                 if writes:
                     written.add(vi)
             self._held = (d_rho, holds)
