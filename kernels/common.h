@@ -141,7 +141,7 @@ INLINE int occupied_row(__global const Volume *v, __global const uchar *occ, int
 }
 
 // Points and directions are structs of three floats, not float3: PoCL vectorises a kernel
-// across work-items only when its body is scalar code (measured 7x on normalize()).
+// across work-items only when its body is scalar code (docs/pocl-notes.md, section 1).
 typedef struct { float x, y, z; } vec3;
 
 INLINE vec3 v3(float x, float y, float z) { vec3 r = {x, y, z}; return r; }

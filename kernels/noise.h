@@ -5,7 +5,7 @@
 // `tile` is the tile padded by one cell along each axis ((2^shift + 1)^3 floats, its last
 // layers copies of its first: render/splat.py, padded_tile), so that a lane's 8 corners
 // lie at fixed offsets from its first (one index per lane to move out of the vectors
-// instead of eight: the noise of a row 1.36x as fast, the same values).
+// instead of eight).
 #include "common.h"
 // float16 on AVX2 hosts: clang warns that the vector ABI differs from AVX-512; harmless
 #pragma clang diagnostic ignored "-Wpsabi"

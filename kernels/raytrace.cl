@@ -71,8 +71,8 @@ INLINE float8 particle_density8(const Media *m, __global const Field *f, float8 
 
 // Volume i's density at 8 lanes' continuous voxel indices; lanes not `in` are
 // undefined (particles: 0, grids: clamped to the grid). PARTICLES (-D, render/raytrace.py):
-// whether any volume has particles; without, the particle code is left out, which keeps
-// the grids' kernel 8 % faster.
+// whether any volume has particles; without, the particle code is left out: a branch the
+// grids never take still slowed them (docs/pocl-notes.md, section 3).
 INLINE float8 density8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in) {
     if (PARTICLES && m->fields[i].particles) return particle_density8(m, m->fields + i, qx, qy, qz, in);
     return sample_grid8(m->rho, qx, qy, qz, grid_of(m->vols + i));

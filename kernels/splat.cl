@@ -45,7 +45,7 @@ __kernel void splat_pad_tile(__global const float *tile, int shift, __global flo
 
 // The particles are cut into chunks of `chunk` consecutive particles, one work-item each,
 // and each chunk counts its pairs in its own histogram: hist[g * bricks + b] for chunk g
-// (no atomics, which cost 40 cycles each here and serialise both cores on shared counters).
+// (no atomics: on PoCL they are slow and serialise the cores on shared counters).
 // Chunk g, particle i (particles[5 i ..] = world x, y, z, radius, weight): its record for
 // splat_metaballs (records[8 i ..] = centre in voxel index x, y, z; support in voxels
 // along x; 1/r^2; weight; support in voxels along y, z), its brick box (boxes, as

@@ -292,8 +292,8 @@ def morton_order(centres: np.ndarray) -> np.ndarray:
     """(n,) int64 indices that put (n, 3) centres in Z order (Morton code of their cell in a
     2**MORTON_BITS lattice over their bounds, ties by index): particles near each other in
     space are near each other in the array, so the splat reads a brick's particles from a
-    few cache lines and its binning's atomics meet less (cumulus: splat and binning 37 ->
-    30 ms a frame). The order is not otherwise meaningful: overlapping particles add."""
+    few cache lines (docs/pocl-notes.md, section 1). The order is not otherwise meaningful:
+    overlapping particles add."""
     lo, hi = centres.min(axis=0), centres.max(axis=0)
     cells = (centres - lo) / np.maximum(hi - lo, 1e-300) * (2 ** MORTON_BITS - 1)
     q = np.rint(cells).astype(np.int64)

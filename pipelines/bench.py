@@ -8,11 +8,11 @@ against error over the settings that trade one for the other (PNG and JSON in --
 
 The reference at matched sampling traces whole frames (its rays run 8 neighbours to a
 work-item and share caches with the next, so the per-ray cost of a sparse subset of rays
-overstated a frame by 1.2x to 1.6x). The converged reference traces a regular lattice of
-pixels, where errors are measured and ``zbuffer``'s image is read at the same centres.
-This machine's speed drifts by 10-20 % over minutes, so the two sizes' zbuffer frames take
-turns, and each raytrace frame's speed-up is taken against zbuffer frames timed just before
-and after it.
+overstates a frame). The converged reference traces a regular lattice of pixels, where
+errors are measured and ``zbuffer``'s image is read at the same centres. The machine's
+speed drifts over minutes (docs/pocl-notes.md, section 5), so the two sizes' zbuffer frames
+take turns, and each raytrace frame's speed-up is taken against zbuffer frames timed just
+before and after it.
 
 ``skyfire bench cloud`` does the same for the paper's cloud row (configs/cumulus.toml:
 75,290 particles), with the particle generation timed apart and the splat in "upload".
@@ -69,7 +69,7 @@ def core_scene(n: int, width: int, height: int):
 def timed_frames(renderer, scenes, settings, runs: int, export_dir: Path | None = None):
     """For each scene, the median stage times over `runs` frames (after one warm-up) and its
     last frame. The scenes take turns frame by frame, so that every size sees the machine
-    alike (its speed drifts 10-20 % over minutes)."""
+    alike (its speed drifts over minutes)."""
     from skyfire.pipelines.export import write_exr
     for scene in scenes:
         renderer.render(scene, settings)

@@ -180,8 +180,9 @@ def _pool():
 
 def _to_half(rgba: np.ndarray) -> np.ndarray:
     """(H, W, 4) float32 -> float16 (round to nearest even, as OpenEXR's half), in bands of
-    rows on every core: NumPy's cast releases the GIL, and it is a third of a 1600x1200
-    frame's EXR write when done in one thread (OpenImageIO's own cast is slower still)."""
+    rows on every core: NumPy's cast releases the GIL, and in one thread it is a large part
+    of the EXR write (OpenImageIO's own cast is slower still; docs/pocl-notes.md,
+    section 4)."""
     out = np.empty(rgba.shape, np.float16)
     list(_pool().map(np.copyto, np.array_split(out, _WORKERS), np.array_split(rgba, _WORKERS)))
     return out
@@ -227,8 +228,8 @@ def _srgb_codes() -> tuple[np.ndarray, np.ndarray]:
 def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """The PNG preview of (H, W, 4) linear RGBA: (H, W, 3) uint8 sRGB (see the module
     docstring for the view transform). Computed through _srgb_codes: the same codes as
-    rounding colour-science's encoding (ties aside), about 5x faster at 1600x1200; in bands
-    of rows on every core (NumPy releases the GIL)."""
+    rounding colour-science's encoding (ties aside), and faster; in bands of rows on every
+    core (NumPy releases the GIL)."""
     code, following = _srgb_codes()
     rgba = _check_rgba(rgba)
     out = np.empty(rgba.shape[:2] + (3,), np.uint8)
@@ -247,8 +248,9 @@ def write_png(path, rgba: np.ndarray, *, exposure: float = 0.0, overwrite: bool 
     """Write the 8-bit sRGB preview of (H, W, 4) linear RGBA (alpha dropped) as a PNG."""
     pixels = srgb_preview(rgba, exposure)
     spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, "uint8")
-    # a preview: zlib level 1 with every row filtered "up" (libpng's PNG_FILTER_UP) is 3x
-    # faster than level 3 with libpng's per-row choice of filter, for 5 % larger files
+    # a preview: zlib level 1 with every row filtered "up" (libpng's PNG_FILTER_UP) writes
+    # much faster than level 3 with libpng's per-row choice of filter, for slightly larger
+    # files (docs/pocl-notes.md, section 4)
     spec.attribute("png:compressionLevel", 1)
     spec.attribute("png:filter", 32)
     return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, pixels), overwrite)

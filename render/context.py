@@ -68,7 +68,8 @@ def list_devices() -> list[dict]:
 
 
 def _default_device():
-    """A CPU device, preferring the newest PoCL (Debian's 3.1 beats pip's 3.0 by ~1.4x)."""
+    """A CPU device, preferring the newest PoCL (Debian's 3.1, built for the host CPU, is
+    faster than pip's generic 3.0: docs/benchmarks.md)."""
     cl = _cl()
     best, best_key = None, None
     for p in _platforms():
@@ -139,11 +140,10 @@ class GPU:
 
     def kernel(self, filename: str, name: str, defines: dict | None = None):
         """Kernel `name` of program `filename`, fetched once and typed: PyOpenCL sets an
-        argument of a known type in 0.2-0.4 us, an untyped one that is not a buffer in 17
-        us (its dispatch on the Python type), which for 40 launches of about 10 values a
-        frame took milliseconds of the host. A device that gives no argument types, or a
-        type PyOpenCL's cltypes does not name, leaves the kernel untyped (slower to launch,
-        the same)."""
+        argument of a known type far faster than an untyped one that is not a buffer (its
+        dispatch on the Python type; docs/pocl-notes.md, section 1). A device that gives no
+        argument types, or a type PyOpenCL's cltypes does not name, leaves the kernel
+        untyped (slower to launch, the same)."""
         cl = _cl()
         key = (filename, name, tuple(sorted((defines or {}).items())))
         if key not in self._kernels:
@@ -185,7 +185,7 @@ class GPU:
 
     def kept(self, name: str, nbytes: int, fill: float | None = None):
         """A device buffer of at least nbytes kept under `name` across frames: a fresh one
-        costs the OS's zeroing of its pages at first touch (about 10 ms per 64 MB on PoCL).
+        costs the OS's zeroing of its pages at first touch (docs/pocl-notes.md, section 6).
         fill: float32 value a fresh buffer starts with (for kernels that leave parts of it
         as they were)."""
         buf = self._kept.get(name)
@@ -204,7 +204,7 @@ class GPU:
     def output(self, name: str, shape, dtype=np.float32):
         """(array, buffer) for a result kernels write and the host keeps: a fresh host
         array and a buffer over it. On a host_memory device the buffer is the array's own
-        memory (a 1600x1200 image's copy back cost 8 ms); elsewhere a buffer kept under
+        memory (no copy back); elsewhere a buffer kept under
         `name`. Read the array after fetch(buffer, array)."""
         out = np.empty(shape, dtype)
         if self.host_memory:

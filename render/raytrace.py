@@ -111,7 +111,7 @@ class RayTracer:
         d_lights = gpu.to_device(lights)
         c = packed.camera
         # built with the particle code only where a volume has particles (the kernel for
-        # grids alone is 8 % faster without it); GPU.kernel builds each variant once
+        # grids alone is faster without it); GPU.kernel builds each variant once
         k = gpu.kernel("raytrace.cl", "raytrace", {"PARTICLES": int(f.records["particles"].any())})
         k(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)), d_occ, d_rho, *fields,
           d_lights, np.int32(len(packed.lights)), packed.ambient, c[0], c[1], c[2], c[3], d_px, np.int32(n),

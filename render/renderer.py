@@ -112,7 +112,7 @@ class Renderer:
         d_occ = gpu.empty(max(1, int(packed.occ_offsets[-1])))
         written = set()
         if gpu.host_memory and len(vols) == 1 and isinstance(vols[0].density, np.ndarray):
-            d_rho = gpu.wrap(vols[0].density)  # read where it is: a 256^3 copy costs 7 ms
+            d_rho = gpu.wrap(vols[0].density)  # read where it is, not copied
         else:
             d_rho = gpu.kept("rho", 4 * max(packed.nvox, 1))
             buffer, held = self._held

@@ -20,8 +20,8 @@ class RenderSettings:
     shadow_step : shadow-ray step of "raytrace", as a fraction of the voxel size.
     shadow_spacing : voxels between neighbouring light rays of a directional light's sweep
         in "zbuffer", across the light: 1 (a ray per voxel) or 2 (a quarter of the rays, the
-        shadow bilinear between them: the sweep about 1.5x as fast, and shadow detail finer
-        than 2 voxels blurred; point lights always sweep every voxel).
+        shadow bilinear between them: a faster sweep, and shadow detail finer than 2 voxels
+        blurred; point lights always sweep every voxel).
     pixels_per_voxel : "zbuffer" composites at the volumes' own resolution: this many image
         samples per voxel footprint at the nearest box, then warps (bilinear) to the output;
         never more samples than output pixels. 0 composites at the output resolution.

@@ -37,15 +37,12 @@ from .gpu_scene import OCC_BRICK
 from .scene import DensityProvider
 
 ROW = 16          # voxels per work-item along x: one float16 (kernels/splat.cl)
-# rows per brick along y and z (multiples of OCC_BRICK), one work-item per brick: on the
-# cumulus, bricks of 32 x 16 rows splat in 16.8 ms and bin in 1.75 ms, 8 x 8 in 18.3 and
-# 2.2 (a small particle's support crosses fewer bricks); 16 x 16 took 17.4, 8 x 32 17.1,
-# 32 x 32 17.8, 64 x 16 18.7 ms
+# rows per brick along y and z (multiples of OCC_BRICK), one work-item per brick: the
+# fastest shape on the cumulus (docs/pocl-notes.md, section 1)
 BRICK_Y = 32
 BRICK_Z = 16
-# voxels a side of the particle field's bins (ParticleField): on the 75,290-particle
-# cumulus, bins of 4 voxels made raytrace 1.6x faster than bins of 8 (lists of 37
-# particles on average instead of 89) and 1.1x faster than bins of 2
+# voxels a side of the particle field's bins (ParticleField): the fastest raytrace of the
+# cumulus (docs/pocl-notes.md, section 3)
 FIELD_BIN = 4
 SPLAT_FILE = "splat.cl"
 SPLAT_KERNELS = ("splat_pad_tile", "splat_count", "splat_offsets", "splat_scan", "splat_fill", "splat_metaballs")
@@ -326,7 +323,7 @@ class MetaballGrid(DensityProvider):
         # the input buffers must stay referenced until enqueued: set_args does not keep them
         d_particles = gpu.wrap(self.particles if m else np.zeros((1, 5), np.float32))
         q = gpu.queue
-        # the tile as the kernels read it, padded on the device (0.25 ms; NumPy's pad, 1 ms);
+        # the tile as the kernels read it, padded on the device (faster than NumPy's pad);
         # kept in the place's state for a tile that cannot change (read-only, its own
         # memory: a Cloud's, the same array every frame)
         shift, side = np.int32(n.bit_length() - 1), n + 1
