@@ -226,7 +226,8 @@ __kernel void splat_metaballs(__global float *density, int offset, int temp_offs
             int o = min(xa, ROW - 4);
             float4 dx = (LANES.lo.lo + (float)(x0 + o) - p.s0) * voxel.x, dx2 = dx * dx;
             SUPPORT_ROWS({
-                float4 t = fmax(1.0f - (dx2 + e) * p.s4 * vload4(0, gr), 0.0f), f = t * t * t;
+                float4 t = fmax(1.0f - (dx2 + e) * p.s4 * vload4(0, gr), 0.0f);
+                float4 f = t * t * t;
                 vstore4(vload4(0, ar) + p.s5 * f, 0, ar);
                 ADD_HEAT(4, f, 0)
             })
@@ -243,7 +244,8 @@ __kernel void splat_metaballs(__global float *density, int offset, int temp_offs
                 dx2[w] = dx * dx;
             }
             SUPPORT_ROWS(for (int w = 0; w < windows; ++w) {
-                float8 t = fmax(1.0f - (dx2[w] + e) * p.s4 * vload8(w, gr), 0.0f), f = t * t * t;
+                float8 t = fmax(1.0f - (dx2[w] + e) * p.s4 * vload8(w, gr), 0.0f);
+                float8 f = t * t * t;
                 vstore8(vload8(w, ar) + p.s5 * f, w, ar);
                 ADD_HEAT(8, f, w)
             })

@@ -2,7 +2,7 @@
 
 A cloud is a set of particles, (N, 5) float32 columns x, y, z, radius, weight (world
 units; weight = peak density), each a soft sphere whose radius is perturbed by 3D noise.
-The density they make (``skyfire.render.splat``)::
+The density they make (``skyfire.render.metaballs``)::
 
     rho(x) = sum_i w_i * F(|x - c_i|^2 / (r_i * (1 + a * n(x)))^2),  F(q) = (1 - q)^3 on q < 1
 
@@ -50,7 +50,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..render.scene import Material, Volume, _vec3
+from .data import Metaballs
 from .noise import fbm_tile
 
 DEFAULT_COUNT = 75290  # the paper's figure 6 cloud
@@ -59,6 +59,13 @@ MESH_VOXELS = 96  # cells along the longest axis of the mesh's depth map
 
 # name -> function(cloud, rng) -> (N, 5) float64 particles at time 0
 PLACEMENTS: dict[str, Callable[["Cloud", np.random.Generator], np.ndarray]] = {}
+
+
+def _vec3(value, name: str) -> np.ndarray:
+    v = np.asarray(value, np.float64).reshape(-1)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"'{name}' must be 3 finite numbers, got {value!r}")
+    return v
 
 
 def placement(name: str):
@@ -240,26 +247,18 @@ class Cloud:
         dims = (np.maximum(np.rint(r[0] * ext / ext.max()), 1) if r.size == 1 else r).astype(int)
         return int(dims[2]), int(dims[1]), int(dims[0])
 
-    def density(self, time: float = 0.0, resolution=DEFAULT_RESOLUTION):
-        """The density provider at ``time``: a :class:`skyfire.render.splat.MetaballGrid`
-        of :meth:`grid_shape` (resolution) voxels, for a box of this cloud's size (the
-        particles are in world units: a box that stays at bbox_min/bbox_max sees the cloud
-        drift through it with the wind)."""
-        # imported here: render.splat imports phenomena.noise, a cycle at import time
-        from ..render.splat import MetaballGrid
-
-        return MetaballGrid(self.particles(time), self.grid_shape(resolution), self._tile,
-                            self.noise_to_tile(time), self.noise_amplitude)
-
-    def volume(self, time: float = 0.0, resolution=DEFAULT_RESOLUTION, name: str = "cloud",
-               **material) -> Volume:
-        """The cloud at ``time`` as a :class:`Volume` whose box drifts with the wind
-        (bbox + wind * time), so the cloud stays in its grid; the density is built on the
-        device by the renderer (:meth:`density`). material : keyword arguments of
-        :class:`skyfire.render.scene.Material` (sigma_t, albedo, phase, attenuation, ...)."""
+    def metaballs(self, time: float = 0.0, resolution=DEFAULT_RESOLUTION) -> Metaballs:
+        """The cloud at ``time`` as plain data for the renderer
+        (:class:`skyfire.phenomena.data.Metaballs`): its particles (channel "density": each
+        one's peak density), the noise, and a grid of :meth:`grid_shape` (resolution)
+        voxels over the cloud's box, which drifts with the wind (bbox + wind * time) so the
+        cloud stays in its grid. ``skyfire.render.Volume(cloud.metaballs(t), material=...)``
+        renders it."""
+        p = self.particles(time)
         shift = self.wind * time
-        return Volume(self.density(time, resolution), self.bbox_min + shift, self.bbox_max + shift,
-                      Material(**material), name=name)
+        return Metaballs(p[:, :3], p[:, 3], {"density": p[:, 4]}, self._tile, self.noise_to_tile(time),
+                         self.noise_amplitude, self.grid_shape(resolution), self.bbox_min + shift,
+                         self.bbox_max + shift)
 
 
 def _split(total: int, weights) -> np.ndarray:

@@ -184,7 +184,7 @@ def run_cloud(args) -> dict:
                      base.lights, base.background)
 
     extra = {"generation_s": generation}
-    print(f"generation of {len(base.volumes[0].density.particles)} particles: {generation * 1e3:.0f} ms "
+    print(f"generation of {len(base.volumes[0].provider.particles)} particles: {generation * 1e3:.0f} ms "
           "(once per animation; each frame then only moves them)")
     # the cloud issue's targets: 1.5 s per HD frame, flat in image size, 100x; no error bound
     return run(args, "cloud", make, extra, {k: v for k, v in {**TARGETS, "large_frame_s": 1.5}.items() if k != "rrms"},
@@ -220,7 +220,7 @@ def resolution_sweep(renderer, args) -> dict:
         (t, frame), = timed_frames(renderer, [scene], RenderSettings(), args.runs)
         (t_rt,), (t_around,), ((speedup,),) = paired_speedup(renderer, scene, [matched_raytrace(RenderSettings())],
                                                              [RenderSettings()], args.raytrace_runs)
-        rows.append({"resolution": table["resolution"], "grid": list(scene.volumes[0].density.shape[::-1]),
+        rows.append({"resolution": table["resolution"], "grid": list(scene.volumes[0].shape[::-1]),
                      "zbuffer": t, "zbuffer_around_raytrace_s": t_around, "raytrace_frame_s": t_rt,
                      "speedup": speedup, "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref)})
         r = rows[-1]
@@ -279,7 +279,7 @@ def run(args, name: str, make_scene, extra: dict, targets: dict, more=None) -> d
         zbuffer = timed_frames(renderer, scenes, RenderSettings(), args.runs, Path(tmp))
     for (w, h), scene, zb in zip(SIZES, scenes, zbuffer):
         report["sizes"][f"{w}x{h}"] = measure(renderer, scene, zb, args)
-    if any(v.density.key() is not None for v in scenes[0].volumes if not isinstance(v.density, np.ndarray)):
+    if any(v.provider.key() is not None for v in scenes[0].volumes if v.provider):
         kept_frames(renderer, scenes, args, report["sizes"], name)
     if more is not None:
         report.update(more(renderer, args))

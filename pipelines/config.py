@@ -63,6 +63,8 @@ KINDS = {
                    lambda v: (isinstance(v, int) and not isinstance(v, bool))
                    or (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int) and not isinstance(x, bool) for x in v))),
     "phase": ("a phase type name or a table {type = ..., ...}", lambda v: isinstance(v, (str, dict))),
+    "emission": ("a finite number, 3 finite numbers [r, g, b] or a table {type = ..., ...}",
+                 lambda v: _number(v) or _vec3(v) or isinstance(v, dict)),
     "frames": ('"A-B", "A" or [A, B]', lambda v: isinstance(v, (str, list))),
 }
 # Kinds of keys whose dataclass annotation does not tell (arrays, nested tables, paths);
@@ -71,7 +73,7 @@ KINDS = {
 KEY_KINDS = {
     "position": "vec3", "look_at": "vec3", "up": "vec3", "direction": "vec3",
     "bbox_min": "vec3", "bbox_max": "vec3", "rotation": "vec3",
-    "albedo": "rgb", "emission": "rgb", "irradiance": "rgb", "intensity": "rgb",
+    "albedo": "rgb", "emission": "emission", "irradiance": "rgb", "intensity": "rgb",
     "radiance": "rgb", "background": "rgb",
     "phase": "phase", "attenuation": "table", "path": "string",
 }
@@ -92,9 +94,9 @@ def _required(cls, skip=()) -> set[str]:
 
 
 _RENDER_KEYS = {**_keys(RenderSettings), "background": "rgb"}
-# Volume fields that a [[volumes]] table sets directly (density comes from the type's builder).
-_GEOMETRY_KEYS = _keys(Volume, skip=("density", "material"))
-_GEOMETRY_REQUIRED = _required(Volume, skip=("density", "material"))
+# Volume fields that a [[volumes]] table sets directly (channels come from the type's builder).
+_GEOMETRY_KEYS = _keys(Volume, skip=("channels", "material"))
+_GEOMETRY_REQUIRED = {"bbox_min", "bbox_max"}
 _TOP_TABLES = {"camera": "table", "render": "table", "output": "table", "animation": "table",
                "lights": "array", "volumes": "array"}
 
@@ -282,10 +284,10 @@ class Config:
         geometry = {k: v for k, v in table.items() if k in _GEOMETRY_KEYS}
         box = Box(np.asarray(geometry["bbox_min"], np.float64), np.asarray(geometry["bbox_max"], np.float64))
         built = where.build(vtype.build, own, frame, time, self.base_dir, box)
-        density, box = built if isinstance(built, tuple) else (built, box)
+        channels, box = built if isinstance(built, tuple) else (built, box)
         geometry["bbox_min"], geometry["bbox_max"] = box
         geometry.setdefault("name", f"{vtype.name}{i}")
-        return where.build(Volume, density=density, material=self._material(where, table), **geometry)
+        return where.build(Volume, channels=channels, material=self._material(where, table), **geometry)
 
 
 def load_config(path: str | os.PathLike) -> Config:

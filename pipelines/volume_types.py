@@ -5,13 +5,14 @@ A new type is one builder function and one decorator::
     @volume_type("pulse", keys={"peak": "number"}, required=("peak",))
     def pulse(table, frame, time, config_dir, box):
         ...
-        return density  # (nz, ny, nx) float32 array >= 0, or a render.scene.DensityProvider
+        return channels  # {name: (nz, ny, nx) float32 array}, a render ChannelProvider, or phenomena data
 
 The builder gets ``table``, holding only its own keys (already checked: no unknown key,
 required ones present, each value of its kind), the frame number, the frame's time in
 seconds, ``(frame - first) / fps``, the config file's folder (for relative paths) and the
-table's :class:`Box`. It returns the density, or ``(density, Box)`` when the volume's box
-moves with time (a cloud drifting with the wind). It is called once per frame and must
+table's :class:`Box`. It returns the volume's channels (what render.Volume takes: a dict of
+arrays, a ChannelProvider or plain data of skyfire.phenomena.data), or ``(channels, Box)``
+when the volume's box moves with time (a cloud drifting with the wind). It is called once per frame and must
 depend on nothing else. The config layer handles the keys
 every volume shares: ``bbox_min``, ``bbox_max``, ``rotation``, ``name`` and the Material
 fields, so a type's keys may not reuse those names.
@@ -50,8 +51,8 @@ class Box(NamedTuple):
 
 @dataclass(frozen=True)
 class VolumeType:
-    """name : the ``type`` value. build : ``(table, frame, time, config_dir, box) -> density``
-    (or ``(density, box)``).
+    """name : the ``type`` value. build : ``(table, frame, time, config_dir, box) -> channels``
+    (or ``(channels, box)``).
     keys : type-specific key -> kind. required : keys that must be present."""
 
     name: str
@@ -82,61 +83,87 @@ def volume_type(name: str, *, keys: dict[str, str], required=()):
     return register
 
 
-@volume_type("grid", keys={"file": "string", "key": "string"}, required=("file",))
-def grid(table: dict, frame: int, time: float, config_dir: Path, box: Box) -> np.ndarray:
-    """A static density grid read from ``file``: a .npy array, or one array of a .npz
-    archive named by ``key`` (optional when the archive holds one array). The array is
-    (nz, ny, nx), x fastest (render/scene.py's grid convention), of any real dtype, >= 0;
-    returned as float32. ``frame``, ``time`` and ``box`` are unused: the grid does not animate."""
-    path = Path(config_dir) / table["file"]
-    key = table.get("key")
+@volume_type("grid", keys={"file": "string", "key": "string", "temperature": "string"})
+def grid(table: dict, frame: int, time: float, config_dir: Path, box: Box) -> dict:
+    """Static channels read from files (simulation output): ``file``, the density, a .npy
+    array or one array of a .npz archive named by ``key`` (optional when the archive holds
+    one array); ``temperature`` (kelvin), a .npy/.npz file of its own, or the name of an
+    array in ``file``'s .npz archive. At least one of the two. Arrays are (nz, ny, nx), x
+    fastest (render/scene.py's grid convention), of any real dtype, >= 0; returned as
+    float32. ``frame``, ``time`` and ``box`` are unused: the grids do not animate."""
+    if "file" not in table and "temperature" not in table:
+        raise ValueError("'file' missing: a grid volume needs a 'file' (its density), a 'temperature', or both")
+    channels = {}
+    if "key" in table and "file" not in table:
+        raise ValueError("'key' names an array of 'file', which is missing")
+    if "file" in table:
+        channels["density"] = _grid_file(config_dir, "file", table["file"], "key", table.get("key"))
+    if "temperature" in table:
+        name = table["temperature"]
+        if Path(name).suffix.lower() in (".npy", ".npz"):
+            channels["temperature"] = _grid_file(config_dir, "temperature", name, "key", None)
+        elif Path(table.get("file", "")).suffix.lower() == ".npz":
+            channels["temperature"] = _grid_file(config_dir, "file", table["file"], "temperature", name)
+        else:
+            raise ValueError(f"'temperature' must be a .npy or .npz file, or the name of an array in a .npz "
+                             f"'file', got {name!r}")
+    shapes = {k: a.shape for k, a in channels.items()}
+    if len(set(shapes.values())) != 1:
+        raise ValueError(f"'temperature' must have the density's shape: {shapes}")
+    return channels
+
+
+def _grid_file(config_dir: Path, what: str, name: str, key_name: str, key: str | None) -> np.ndarray:
+    """The array of a channel from file `name` (the value of key `what`; see grid), the one
+    named `key` (the value of key `key_name`) in a .npz archive."""
+    path = Path(config_dir) / name
     if path.suffix.lower() not in (".npy", ".npz"):
-        raise ValueError(f"'file' must be a .npy or .npz file, got {table['file']!r}")
+        raise ValueError(f"'{what}' must be a .npy or .npz file, got {name!r}")
     if key is not None and path.suffix.lower() != ".npz":
         raise ValueError(f"'key' applies to .npz files only, and {path.name} is not one")
     try:
         stat = path.stat()
     except FileNotFoundError:
-        raise ValueError(f"'file' no such file: {path}") from None
+        raise ValueError(f"'{what}' no such file: {path}") from None
     # every frame of an animation (and the up-front check of all frames) asks for the same
     # file: read and check it once while it is unchanged on disk; each frame gets its own copy
-    return _load_grid(str(path), key, stat.st_mtime_ns, stat.st_size).copy()
+    return _load_grid(what, key_name, str(path), key, stat.st_mtime_ns, stat.st_size).copy()
 
 
 @functools.lru_cache(maxsize=4)
-def _load_grid(filename: str, key: str | None, mtime_ns: int, size: int) -> np.ndarray:
+def _load_grid(what: str, key_name: str, filename: str, key: str | None, mtime_ns: int, size: int) -> np.ndarray:
     path = Path(filename)
     try:
         loaded = np.load(path, allow_pickle=False)
     except FileNotFoundError:
-        raise ValueError(f"'file' no such file: {path}") from None
+        raise ValueError(f"'{what}' no such file: {path}") from None
     except (OSError, ValueError) as e:
-        raise ValueError(f"'file' cannot read {path}: {e}") from None
+        raise ValueError(f"'{what}' cannot read {path}: {e}") from None
     source = path.name
     if isinstance(loaded, np.lib.npyio.NpzFile):
         with loaded:
             names = loaded.files
             if key is None and len(names) != 1:
-                raise ValueError(f"'key' is needed: {path.name} holds {len(names)} arrays {names}")
+                raise ValueError(f"'{key_name}' is needed: {path.name} holds {len(names)} arrays {names}")
             key = names[0] if key is None else key
             if key not in names:
-                raise ValueError(f"'key' {key!r} is not in {path.name}, which holds {names}")
-            density = loaded[key]
+                raise ValueError(f"'{key_name}' {key!r} is not in {path.name}, which holds {names}")
+            grid = loaded[key]
         source = f"{path.name}[{key!r}]"
     else:
-        density = loaded
+        grid = loaded
     # Volume checks these as well, but only its message can name the file.
-    if density.ndim != 3 or density.size == 0:
-        raise ValueError(f"'file' {source}: must hold a 3D array (nz, ny, nx), got shape {density.shape}")
-    if not (np.issubdtype(density.dtype, np.integer) or np.issubdtype(density.dtype, np.floating)):
-        raise ValueError(f"'file' {source}: must hold real numbers, got dtype {density.dtype}")
-    density = density.astype(np.float32, copy=False)
-    if not np.all(np.isfinite(density)):
-        raise ValueError(f"'file' {source}: density contains NaN or infinity")
-    if density.min() < 0:
-        raise ValueError(f"'file' {source}: density must be >= 0, min {float(density.min())}")
-    density.setflags(write=False)  # the cached original: frames get copies
-    return density
+    if grid.ndim != 3 or grid.size == 0:
+        raise ValueError(f"'{what}' {source}: must hold a 3D array (nz, ny, nx), got shape {grid.shape}")
+    if not (np.issubdtype(grid.dtype, np.integer) or np.issubdtype(grid.dtype, np.floating)):
+        raise ValueError(f"'{what}' {source}: must hold real numbers, got dtype {grid.dtype}")
+    grid = grid.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(grid)):
+        raise ValueError(f"'{what}' {source}: contains NaN or infinity")
+    if grid.min() < 0:
+        raise ValueError(f"'{what}' {source}: must be >= 0, min {float(grid.min())}")
+    grid.setflags(write=False)  # the cached original: frames get copies
+    return grid
 
 
 # Cloud keys whose dataclass annotation does not give their kind; "bbox_min"/"bbox_max"
@@ -157,9 +184,8 @@ def cloud(table: dict, frame: int, time: float, config_dir: Path, box: Box):
     # the particles do not depend on the grid: one Cloud for every resolution
     c = _cloud(_freeze({k: v for k, v in table.items() if k != "resolution"}), str(config_dir),
                tuple(box.bbox_min), tuple(box.bbox_max))
-    resolution = table.get("resolution", DEFAULT_RESOLUTION)
-    shift = c.wind * time
-    return c.density(time, resolution), Box(c.bbox_min + shift, c.bbox_max + shift)
+    data = c.metaballs(time, table.get("resolution", DEFAULT_RESOLUTION))
+    return data, Box(data.bbox_min, data.bbox_max)
 
 
 def _freeze(table: dict) -> tuple:

@@ -3,8 +3,10 @@
 Nothing here imports pyopencl at import time: the scene model is plain NumPy, and the
 OpenCL context is made when a :class:`Renderer` is."""
 from .phase import Lobe, Phase
-from .scene import (AmbientLight, Attenuation, Camera, DensityProvider, DirectionalLight,
-                    Material, PointLight, Scene, Volume, LIGHTS)
+from . import metaballs  # noqa: F401  (registers the "metaballs" channel provider)
+from .emission import EMISSIONS, BlackbodyEmission, ChannelEmission, ConstantEmission, Emission, NoEmission
+from .scene import (AmbientLight, Attenuation, Camera, ChannelProvider, DirectionalLight,
+                    Material, PointLight, Scene, Volume, CHANNELS, LIGHTS, PROVIDERS)
 from .settings import Frame, RenderSettings, METHODS
 
 
@@ -16,6 +18,7 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["AmbientLight", "Attenuation", "Camera", "DensityProvider", "DirectionalLight", "Frame",
-           "LIGHTS", "Lobe", "Material", "METHODS", "Phase", "PointLight", "RenderSettings",
+__all__ = ["AmbientLight", "Attenuation", "BlackbodyEmission", "Camera", "CHANNELS", "ChannelEmission",
+           "ChannelProvider", "ConstantEmission", "DirectionalLight", "Emission", "EMISSIONS", "Frame", "LIGHTS",
+           "Lobe", "Material", "METHODS", "NoEmission", "Phase", "PointLight", "PROVIDERS", "RenderSettings",
            "Renderer", "Scene", "Volume"]

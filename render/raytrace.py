@@ -7,7 +7,7 @@ import numpy as np
 
 from .gpu_scene import PackedScene
 from .settings import RenderSettings
-from .splat import padded_tile
+from .metaballs import padded_tile
 
 
 PACKET = 8  # rays traced together by one work-item (kernels/raytrace.cl)

@@ -8,7 +8,7 @@ import trimesh
 
 from skyfire.phenomena import PLACEMENTS, Cloud
 from skyfire.phenomena.noise import fbm_tile, sample_tile
-from skyfire.render.splat import falloff
+from skyfire.render.metaballs import falloff
 
 BOX = dict(bbox_min=(-1.0, 0.0, -1.5), bbox_max=(2.0, 1.5, 1.5))
 
@@ -239,9 +239,9 @@ def test_wind_moves_growth_scales_noise_evolves():
     x = np.array([0.2, 0.4, 0.1])
     moved = x + cloud.wind * 2.5
     assert np.allclose(m[:, :3] @ (moved + [0, 0.4 * 2.5, 0]) + m[:, 3], m0[:, :3] @ x + m0[:, 3])
-    vol = cloud.volume(2.5, resolution=16, sigma_t=3.0)
-    assert np.allclose(vol.bbox_min, cloud.bbox_min + cloud.wind * 2.5)
-    assert vol.material.sigma_t == 3.0
+    balls = cloud.metaballs(2.5, resolution=16)
+    assert np.allclose(balls.bbox_min, cloud.bbox_min + cloud.wind * 2.5)
+    assert np.allclose(balls.bbox_max, cloud.bbox_max + cloud.wind * 2.5)
 
 
 def test_still_cloud_is_the_same_at_every_time():
@@ -275,9 +275,13 @@ def test_registry_and_keys():
     assert {"placement", "count", "seed", "bbox_min", "wind", "noise_speed", "growth"} <= set(Cloud.keys())
 
 
-def test_phenomena_import_no_pyopencl():
+def test_phenomena_import_nothing_of_the_renderer():
+    # data flows one way: phenomena make plain data, the renderer (render/) turns it into
+    # channels; a cloud's grid built on the host needs no OpenCL
     code = ("import sys; from skyfire.phenomena import Cloud; "
-            "v = Cloud(count=50).volume(0.0, resolution=8); v.density.to_array(v.world_to_index()); "
+            "b = Cloud(count=50).metaballs(0.0, resolution=8); "
+            "assert not [m for m in sys.modules if m.startswith('skyfire.render')], 'render imported'; "
+            "from skyfire.render import Volume; v = Volume(b); v.arrays(); "
             "assert 'pyopencl' not in sys.modules, 'pyopencl imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
 

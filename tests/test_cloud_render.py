@@ -4,7 +4,7 @@ import numpy as np
 
 from skyfire.phenomena import Cloud
 from skyfire.render.metrics import relative_rms as rrms
-from skyfire.render import Attenuation, Camera, DirectionalLight, RenderSettings, Scene
+from skyfire.render import Attenuation, Camera, DirectionalLight, Material, RenderSettings, Scene, Volume
 
 from .tolerances import KERNEL_VS_REFERENCE_RTOL, THICK_CLOUD_RRMS, ZBUFFER_VS_RAYTRACE_RRMS
 
@@ -12,8 +12,8 @@ from .tolerances import KERNEL_VS_REFERENCE_RTOL, THICK_CLOUD_RRMS, ZBUFFER_VS_R
 
 def tiny_cloud_scene(sigma_t=2.0, resolution=64, **material):
     cloud = Cloud(count=400, seed=5, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), levels=3)
-    vol = cloud.volume(resolution=resolution, sigma_t=sigma_t, albedo=0.9, phase={"type": "hg", "g": 0.4},
-                       **material)
+    vol = Volume(cloud.metaballs(resolution=resolution),
+                 material=Material(sigma_t=sigma_t, albedo=0.9, phase={"type": "hg", "g": 0.4}, **material))
     cam = Camera([0.3, 0.8, -3.5], [0, 0.45, 0], fov_y=40, width=48, height=36)
     return Scene(cam, [vol], [DirectionalLight([0.5, -1, 0.3], [3, 3, 3])])
 
@@ -74,7 +74,7 @@ def test_identity_attenuation_is_the_physical_result(renderer):
 def test_a_still_cloud_keeps_its_texture_and_a_changed_one_is_built_again(renderer):
     import dataclasses
     scene = tiny_cloud_scene()
-    provider = scene.volumes[0].density
+    provider = scene.volumes[0].provider
     first = renderer.render(scene)
     again = renderer.render(scene)
     assert again.metadata["textures_kept"] == 1

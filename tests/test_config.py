@@ -87,8 +87,8 @@ def test_example_config(monkeypatch, tmp_path):
     np.testing.assert_array_equal(light.direction, [0, -1, 0])
     np.testing.assert_array_equal(light.irradiance, [3, 3, 3])
     (vol,) = scene.volumes
-    assert vol.density.shape == (64, 64, 64) and vol.density.dtype == np.float32
-    assert vol.density.min() >= 0 and vol.density.max() > 0
+    assert vol.channels["density"].shape == (64, 64, 64) and vol.channels["density"].dtype == np.float32
+    assert vol.channels["density"].min() >= 0 and vol.channels["density"].max() > 0
     np.testing.assert_array_equal(vol.bbox_min, [-1, -1, -1])
     np.testing.assert_array_equal(vol.bbox_max, [1, 1, 1])
     assert vol.material.sigma_t == 8.0
@@ -133,12 +133,12 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     assert vol.name == "blob"
     np.testing.assert_allclose(vol.rotation, [[0, 0, 1], [0, 1, 0], [-1, 0, 0]], atol=1e-12)
     np.testing.assert_array_equal(m.albedo, [0.5, 0.5, 0.5])
-    np.testing.assert_array_equal(m.emission, [1.0, 0.5, 0.0])
+    np.testing.assert_array_equal(m.emission.radiance, [1.0, 0.5, 0.0])
     assert (m.Kd, m.Ks, m.Shi, m.blend) == (0.2, 0.3, 20.0, "add")
     assert (m.attenuation.scale, m.attenuation.exponent) == (2.0, 0.5)
     assert [(l.type, l.g) for l in m.phase.lobes] == [("hg", 0.8), ("rayleigh", 0.0)]
     np.testing.assert_allclose(m.phase.weights, [0.75, 0.25])
-    np.testing.assert_array_equal(vol.density, blob())
+    np.testing.assert_array_equal(vol.channels["density"], blob())
     out = config.output
     assert out.path == tmp_path / "frames" / "x.##.exr"
     assert (out.png, out.dtype, out.overwrite, out.exposure) == (True, "float", True, -1.5)
@@ -170,7 +170,7 @@ def test_relative_paths_resolve_against_the_config_folder(tmp_path, monkeypatch)
     elsewhere.mkdir()
     monkeypatch.chdir(elsewhere)
     config = load_config(Path("..") / "scenes" / "scene.toml")  # a relative config path too
-    np.testing.assert_array_equal(config.scene(1)[0].volumes[0].density, 2 * blob())
+    np.testing.assert_array_equal(config.scene(1)[0].volumes[0].channels["density"], 2 * blob())
     assert config.output.frame_path(1).resolve() == folder / "renders" / "f.0001.exr"
 
 
@@ -179,7 +179,7 @@ def test_absolute_input_path(tmp_path):
     data = copy.deepcopy(BASE)
     data["volumes"][0]["file"] = str(tmp_path / "abs.npy")
     config = load_config(write_config(tmp_path / "cfg", data))
-    np.testing.assert_array_equal(config.scene(1)[0].volumes[0].density, 3 * blob())
+    np.testing.assert_array_equal(config.scene(1)[0].volumes[0].channels["density"], 3 * blob())
 
 
 def test_npz_key(tmp_path):
@@ -190,8 +190,8 @@ def test_npz_key(tmp_path):
     data["volumes"][0]["key"] = "b"
     data["volumes"].append({**BASE["volumes"][0], "file": "one.npz"})
     scene, _ = load_config(write_config(tmp_path, data)).scene(1)
-    np.testing.assert_array_equal(scene.volumes[0].density, 4 * blob())
-    np.testing.assert_array_equal(scene.volumes[1].density, 5 * blob())
+    np.testing.assert_array_equal(scene.volumes[0].channels["density"], 4 * blob())
+    np.testing.assert_array_equal(scene.volumes[1].channels["density"], 5 * blob())
 
 
 def test_out_override_resolves_against_the_working_directory(tmp_path, monkeypatch):
@@ -420,7 +420,7 @@ def test_registering_a_volume_type(tmp_path, temporary_types):
     # The builder sees only its own keys, the frame, its time in seconds, the config folder
     # and the box.
     assert calls == [({"peak": 2.0, "n": 3}, 11, 0.5, tmp_path, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)))]
-    np.testing.assert_array_equal(scene.volumes[0].density, np.full((3, 3, 3), 3.0, np.float32))
+    np.testing.assert_array_equal(scene.volumes[0].channels["density"], np.full((3, 3, 3), 3.0, np.float32))
     assert scene.volumes[0].material.sigma_t == 4.0 and scene.volumes[0].name == "test_pulse1"
     # check() builds every frame, so a failure at the last frame shows before any render.
     msg = config_error(path)
@@ -456,9 +456,9 @@ def test_scene_is_a_pure_function_of_the_frame(tmp_path):
     config = load_config(write_config(tmp_path))
     a, b = config.scene(1)[0], config.scene(1)[0]
     assert a is not b and a.camera is not b.camera
-    np.testing.assert_array_equal(a.volumes[0].density, b.volumes[0].density)
-    a.volumes[0].density[...] = 0  # one frame's scene cannot change the next
-    assert config.scene(1)[0].volumes[0].density.max() == 1.0
+    np.testing.assert_array_equal(a.volumes[0].channels["density"], b.volumes[0].channels["density"])
+    a.volumes[0].channels["density"][...] = 0  # one frame's scene cannot change the next
+    assert config.scene(1)[0].volumes[0].channels["density"].max() == 1.0
 
 
 def test_config_pickles(tmp_path):
@@ -466,7 +466,7 @@ def test_config_pickles(tmp_path):
     config = load_config(write_config(tmp_path, {**BASE, "animation": {"frames": "1-3"}}))
     copy_ = pickle.loads(pickle.dumps(config))
     assert copy_ == config
-    np.testing.assert_array_equal(copy_.scene(3)[0].volumes[0].density, config.scene(3)[0].volumes[0].density)
+    np.testing.assert_array_equal(copy_.scene(3)[0].volumes[0].channels["density"], config.scene(3)[0].volumes[0].channels["density"])
 
 
 CONFIGS = sorted((Path(__file__).parent.parent / "configs").glob("*.toml"))

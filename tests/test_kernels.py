@@ -43,11 +43,10 @@ def sparse():
 def particles(**kw):
     # metaball particles from a fifth of a voxel to a third of the box, with noise, in a
     # rotated box of odd sizes: raytrace samples the particles themselves
-    from skyfire.render.splat import MetaballGrid
-    from .test_splat import HI, LO, SHAPE, TILE, mixed_particles, noise_affine
+    from .test_splat import HI, LO, balls, mixed_particles
     mat = dict(sigma_t=1.5, albedo=0.9, phase={"type": "hg", "g": 0.3})
     mat.update(kw)
-    grid = MetaballGrid(mixed_particles(60, seed=3), SHAPE, TILE, noise_affine(), 0.3)
+    grid = balls(mixed_particles(60, seed=3), 0.3)
     return Volume(grid, LO, HI, Material(**mat), rotation=[15, -25, 35], name="particles")
 
 
@@ -103,10 +102,9 @@ def test_raytrace_of_particles_samples_them_not_their_grid(renderer):
     # so "zbuffer" and raytrace of the grid see nothing, while the exact raytrace sees it
     # (as its twin does); with raytrace_density "grid" the particle scene renders as the
     # grid splatted from it
-    from skyfire.render.splat import MetaballGrid
+    from .test_splat import balls
     tile = np.zeros((2, 2, 2), np.float32)
-    lone = MetaballGrid(np.array([[0.05, 0.05, 0.05, 0.03, 400.0]], np.float32), (10, 10, 10), tile,
-                        np.zeros((3, 4)), 0.0)
+    lone = balls([[0.05, 0.05, 0.05, 0.03, 400.0]], 0.0, tile=tile, shape=(10, 10, 10), noise=np.zeros((3, 4)))
     vol = Volume(lone, [-1, -1, -1], [1, 1, 1], Material(sigma_t=4.0, albedo=0.9))
     assert not vol.density_array().any()
     scene = Scene(Camera([0.05, 0.05, -3], [0.05, 0.05, 0], fov_y=4, width=9, height=7), [vol], [SUN])
@@ -288,7 +286,7 @@ def test_sparse_records_follow_the_density_from_frame_to_frame(renderer):
     # a sparse volume's empty bricks are not shaded, and cleared only when they were not
     # already empty in the same layout last frame: moving the density must leave no trace
     first = sparse()
-    moved = Volume(np.roll(first.density, (9, -7), axis=(2, 1)), first.bbox_min, first.bbox_max,
+    moved = Volume(np.roll(first.channels["density"], (9, -7), axis=(2, 1)), first.bbox_min, first.bbox_max,
                    first.material)
     settings = RenderSettings()
     for vol in (first, moved, first):
@@ -301,11 +299,11 @@ def test_sparse_records_survive_frames_shaded_per_ray(renderer):
     # clear what the last one left: the bricks the old density filled and the new leaves
     # empty (its right half, in the same rows of the planes as density that stays)
     first = sparse()
-    d = first.density.copy()
+    d = first.channels["density"].copy()
     d[:, :, d.shape[2] // 2:] = 0
     moved = Volume(d, first.bbox_min, first.bbox_max, first.material)
     for vol, shading in ((first, "voxel"), (moved, "ray"), (moved, "voxel")):
-        assert vol is first or np.abs(vol.density - first.density).max() > 0.1
+        assert vol is first or np.abs(vol.channels["density"] - first.channels["density"]).max() > 0.1
         scene = Scene(CAM, [vol], [SUN], background=[0.05, 0.1, 0.2])
         settings = RenderSettings(shading=shading)
         close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))

@@ -6,8 +6,10 @@ from skyfire.phenomena import Cloud
 from skyfire.phenomena.noise import fbm_tile
 from skyfire.render.gpu_scene import OCC_BRICK
 from skyfire.render.reference import occupancy_reference
+from skyfire.phenomena.data import Metaballs
+from skyfire.render.metaballs import MetaballSplat, falloff, padded_tile
 from skyfire.render.scene import Volume
-from skyfire.render.splat import BRICK_Y, BRICK_Z, ROW, MetaballGrid, falloff, padded_tile
+from skyfire.render.splat import BRICK_Y, BRICK_Z, ROW
 
 from .tolerances import KERNEL_VS_REFERENCE_ATOL as ATOL, KERNEL_VS_REFERENCE_RTOL as RTOL
 
@@ -39,8 +41,20 @@ def mixed_particles(n=300, seed=1):
     return p
 
 
-def splat(gpu, grid, vol):
-    return gpu.to_host(grid.upload(gpu, vol.world_to_index()), grid.shape)
+def balls(particles, amplitude=0.3, tile=TILE, shape=SHAPE, temperature=None, noise=None) -> MetaballSplat:
+    """Metaballs of (N, 5) particles x, y, z, radius, weight (and kelvin) in the box LO, HI."""
+    p = np.asarray(particles, np.float32).reshape(-1, 5)
+    channels = {"density": p[:, 4]} if temperature is None else {"density": p[:, 4], "temperature": temperature}
+    return MetaballSplat(Metaballs(p[:, :3], p[:, 3], channels, tile, noise_affine() if noise is None else noise,
+                                   amplitude, shape, LO, HI))
+
+
+def splat(gpu, grid, vol, channel="density"):
+    """One channel of a fresh splat of `grid` on the device."""
+    n = int(np.prod(grid.shape))
+    out = gpu.empty(4 * n * len(grid.channels))
+    grid.upload(gpu, vol.world_to_index(), out, {c: i * n for i, c in enumerate(grid.channels)})
+    return gpu.to_host(out, (len(grid.channels),) + grid.shape)[grid.channels.index(channel)]
 
 
 @pytest.mark.parametrize("amplitude, rotation", [(0.4, None), (0.0, None), (0.3, (20, -35, 50))])
@@ -49,9 +63,9 @@ def test_kernel_matches_reference(gpu, amplitude, rotation):
     voxel = ((HI - LO) / SHAPE[::-1]).min()
     outside = np.any((p[:, :3] < LO) | (p[:, :3] > HI), axis=1)
     assert outside.sum() > 20 and (p[:, 3] < voxel).sum() > 20  # the cases the kernel must handle
-    grid = MetaballGrid(p, SHAPE, TILE, noise_affine(), amplitude)
+    grid = balls(p, amplitude)
     vol = Volume(grid, LO, HI, rotation=rotation)
-    ref = grid.to_array(vol.world_to_index())
+    ref = grid.to_arrays(vol.world_to_index())["density"]
     got = splat(gpu, grid, vol)
     assert ref.max() > 2.0 and (ref > 0).mean() > 0.3
     np.testing.assert_allclose(got, ref, rtol=RTOL, atol=ATOL)
@@ -61,8 +75,8 @@ def test_overlapping_particles_add(gpu):
     a = np.array([[0.0, 0.0, 0.0, 0.5, 1.0]], np.float32)
     b = np.array([[0.3, 0.1, -0.1, 0.4, 0.7]], np.float32)
     vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
-    one = [splat(gpu, MetaballGrid(x, SHAPE, TILE, noise_affine(), 0.3), vol) for x in (a, b)]
-    both = splat(gpu, MetaballGrid(np.vstack([a, b]), SHAPE, TILE, noise_affine(), 0.3), vol)
+    one = [splat(gpu, balls(x, 0.3), vol) for x in (a, b)]
+    both = splat(gpu, balls(np.vstack([a, b]), 0.3), vol)
     assert ((one[0] > 0) & (one[1] > 0)).sum() > 100  # they overlap
     np.testing.assert_allclose(both, one[0] + one[1], rtol=RTOL, atol=ATOL)
 
@@ -72,7 +86,7 @@ def test_single_particle_profile(gpu):
     vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
     i2w = vol.index_to_world()
     centre = i2w[:, :3] @ [18, 20, 14] + i2w[:, 3]
-    grid = MetaballGrid(np.array([[*centre, 0.45, 1.5]], np.float32), SHAPE, TILE, noise_affine(), 0.0)
+    grid = balls(np.array([[*centre, 0.45, 1.5]], np.float32), 0.0)
     got = splat(gpu, grid, vol)
     k, j, i = np.meshgrid(*[np.arange(n) for n in SHAPE], indexing="ij")
     world = np.stack([i, j, k], -1) @ i2w[:, :3].T + i2w[:, 3]
@@ -84,13 +98,13 @@ def test_single_particle_profile(gpu):
 def test_upload_into_a_shared_buffer_at_an_offset(gpu):
     import pyopencl as cl
 
-    grid = MetaballGrid(mixed_particles(50), SHAPE, TILE, noise_affine(), 0.2)
+    grid = balls(mixed_particles(50), 0.2)
     vol = Volume(grid, LO, HI)
     n, offset = int(np.prod(SHAPE)), 1000
     host = np.full(offset + n + 300, -1.0, np.float32)
     buf = gpu.empty(host.nbytes)
     cl.enqueue_copy(gpu.queue, buf, host)
-    assert grid.upload(gpu, vol.world_to_index(), out=buf, offset=offset) is buf
+    grid.upload(gpu, vol.world_to_index(), buf, {"density": offset})
     back = gpu.to_host(buf, host.shape)
     assert np.all(back[:offset] == -1.0) and np.all(back[offset + n:] == -1.0)
     np.testing.assert_array_equal(back[offset:offset + n].reshape(SHAPE), splat(gpu, grid, vol))
@@ -100,13 +114,13 @@ def test_no_particles_in_the_grid_gives_zeros(gpu):
     vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
     far = np.array([[5.0, 5.0, 5.0, 0.5, 1.0]], np.float32)
     for p in (far, np.zeros((0, 5), np.float32)):
-        grid = MetaballGrid(p, SHAPE, TILE, noise_affine(), 0.3)
+        grid = balls(p, 0.3)
         assert np.all(splat(gpu, grid, vol) == 0.0)
-        assert np.all(grid.to_array(vol.world_to_index()) == 0.0)
+        assert np.all(grid.to_arrays(vol.world_to_index())["density"] == 0.0)
 
 
 def test_deterministic(gpu):
-    grid = MetaballGrid(mixed_particles(), SHAPE, TILE, noise_affine(), 0.4)
+    grid = balls(mixed_particles(), 0.4)
     vol = Volume(grid, LO, HI)
     np.testing.assert_array_equal(splat(gpu, grid, vol), splat(gpu, grid, vol))
 
@@ -116,14 +130,14 @@ def test_brick_lists_hold_every_reaching_particle_in_order(gpu):
     # order: the lists must be sorted (the same sum every run) and hold every particle
     # whose support reaches the brick's voxels (found here in float64)
     # enough particles for every chunk to hold some
-    grid = MetaballGrid(mixed_particles(4000), SHAPE, TILE, noise_affine(), 0.4)
+    grid = balls(mixed_particles(4000), 0.4)
     vol = Volume(grid, LO, HI)
     splat(gpu, grid, vol)
     nb = -(-np.array(SHAPE[::-1]) // [ROW, BRICK_Y, BRICK_Z])
     count = int(nb.prod())
     start = gpu.to_host(gpu.kept("splat.start", 0), (count + 1,), np.int32)
     items = gpu.to_host(gpu.kept("splat.items", 0), (start[-1],), np.int32)
-    _, lo, hi = grid._voxel_ranges(vol.world_to_index())
+    lo, hi = grid.voxel_ranges(vol.world_to_index())
     expected = [set() for _ in range(count)]
     for i in np.flatnonzero(np.all(hi >= lo, axis=1)):
         (x0, y0, z0), (x1, y1, z1) = lo[i] // [ROW, BRICK_Y, BRICK_Z], hi[i] // [ROW, BRICK_Y, BRICK_Z]
@@ -150,7 +164,9 @@ def splat_with_occupancy(gpu, grid, vol, offset=3):
     host = np.full(offset + int(nb.prod()) + 5, 0xAB, np.uint8)
     d_occ = gpu.empty(host.nbytes)
     cl.enqueue_copy(gpu.queue, d_occ, host)
-    rho = gpu.to_host(grid.upload(gpu, vol.world_to_index(), occupancy=(d_occ, offset)), grid.shape)
+    out = gpu.empty(4 * int(np.prod(grid.shape)))
+    grid.upload(gpu, vol.world_to_index(), out, {"density": 0}, occupancy=(d_occ, offset))
+    rho = gpu.to_host(out, grid.shape)
     back = gpu.to_host(d_occ, host.shape, np.uint8)
     assert np.all(back[:offset] == 0xAB) and np.all(back[offset + nb.prod():] == 0xAB)
     occ = back[offset:offset + nb.prod()]
@@ -161,7 +177,7 @@ def splat_with_occupancy(gpu, grid, vol, offset=3):
 @pytest.mark.parametrize("amplitude, rotation", [(0.4, None), (0.3, (20, -35, 50))])
 def test_occupancy_written_by_the_splat_is_that_of_its_grid(gpu, amplitude, rotation):
     # the compositor's rule (occupancy_reference) applied to the very floats the splat wrote
-    grid = MetaballGrid(mixed_particles(40, seed=5), SHAPE, TILE, noise_affine(), amplitude)
+    grid = balls(mixed_particles(40, seed=5), amplitude)
     vol = Volume(grid, LO, HI, rotation=rotation)
     rho, occ = splat_with_occupancy(gpu, grid, vol)
     expected = occupancy_reference(Volume(rho, LO, HI))
@@ -182,7 +198,7 @@ def test_occupancy_of_single_voxels_at_brick_edges(gpu):
         for y in (0, 8, 15, 31, 32, 40):
             for z in (0, 7, 15, 16, 24, 28):
                 centre = i2w[:, :3] @ [x, y, z] + i2w[:, 3]
-                grid = MetaballGrid(np.array([[*centre, radius, 1.0]], np.float32), SHAPE, TILE, noise_affine(), 0.0)
+                grid = balls(np.array([[*centre, radius, 1.0]], np.float32), 0.0)
                 rho, occ = splat_with_occupancy(gpu, grid, vol)
                 assert np.flatnonzero(rho).tolist() == [(z * SHAPE[1] + y) * SHAPE[2] + x]
                 np.testing.assert_array_equal(occ, occupancy_reference(Volume(rho, LO, HI)), err_msg=f"{x, y, z}")
@@ -193,12 +209,13 @@ def test_bricks_left_empty_are_not_rewritten_but_stay_zero(gpu):
     # not write them again while they stay so: a splat of a few particles after one of many
     # at the same place must still read 0 in every brick the first one filled
     vol = Volume(np.zeros(SHAPE, np.float32), LO, HI)
-    many = MetaballGrid(mixed_particles(300), SHAPE, TILE, noise_affine(), 0.3)
-    few = MetaballGrid(mixed_particles(300)[:4], SHAPE, TILE, noise_affine(), 0.3)
+    many = balls(mixed_particles(300), 0.3)
+    few = balls(mixed_particles(300)[:4], 0.3)
     out, state = gpu.empty(4 * int(np.prod(SHAPE))), {}
     fresh = {g: splat(gpu, g, vol) for g in (many, few)}
     for g in (few, many, few, few, many):
-        got = gpu.to_host(g.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+        g.upload(gpu, vol.world_to_index(), out, {"density": 0}, state=state)
+        got = gpu.to_host(out, SHAPE)
         np.testing.assert_array_equal(got, fresh[g])
     assert (fresh[few] == 0).mean() > 0.5 and (fresh[many] > 0).mean() > 0.3
 
@@ -212,18 +229,22 @@ def test_padded_tile_kept_only_for_a_tile_that_cannot_change(gpu):
     fixed = TILE.copy()
     fixed.flags.writeable = False
     state = {}
-    grid = MetaballGrid(p, SHAPE, fixed, noise_affine(), 0.4)
-    first = gpu.to_host(grid.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+    grid = balls(p, 0.4, tile=fixed)
+    grid.upload(gpu, vol.world_to_index(), out, {"density": 0}, state=state)
+    first = gpu.to_host(out, SHAPE)
     assert state["tile"][0] is fixed
-    again = gpu.to_host(grid.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+    grid.upload(gpu, vol.world_to_index(), out, {"density": 0}, state=state)
+    again = gpu.to_host(out, SHAPE)
     np.testing.assert_array_equal(again, first)
     writable, state = TILE.copy(), {}
-    grid = MetaballGrid(p, SHAPE, writable, noise_affine(), 0.4)
-    before = gpu.to_host(grid.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
+    grid = balls(p, 0.4, tile=writable)
+    grid.upload(gpu, vol.world_to_index(), out, {"density": 0}, state=state)
+    before = gpu.to_host(out, SHAPE)
     assert "tile" not in state
     writable *= -1.0
-    after = gpu.to_host(grid.upload(gpu, vol.world_to_index(), out=out, state=state), SHAPE)
-    np.testing.assert_array_equal(after, splat(gpu, MetaballGrid(p, SHAPE, -TILE, noise_affine(), 0.4), vol))
+    grid.upload(gpu, vol.world_to_index(), out, {"density": 0}, state=state)
+    after = gpu.to_host(out, SHAPE)
+    np.testing.assert_array_equal(after, splat(gpu, balls(p, 0.4, tile=-TILE), vol))
     assert np.abs(after - before).max() > 0.1
 
 
@@ -233,9 +254,9 @@ def test_renderer_keeps_a_providers_place_only_while_the_layout_holds():
     from skyfire.render import Camera, DirectionalLight, Material, Renderer, RenderSettings, Scene
     cam = Camera([0, 0, -4], [0, 0, 0], fov_y=40, width=40, height=30)
     sun = [DirectionalLight([0.3, -1, 0.5], [3, 3, 3])]
-    cloud = Volume(MetaballGrid(mixed_particles(300), SHAPE, TILE, noise_affine(), 0.3), LO, HI,
+    cloud = Volume(balls(mixed_particles(300), 0.3), LO, HI,
                    Material(sigma_t=2.0))
-    small = Volume(MetaballGrid(mixed_particles(300)[:3], SHAPE, TILE, noise_affine(), 0.3), LO, HI,
+    small = Volume(balls(mixed_particles(300)[:3], 0.3), LO, HI,
                    Material(sigma_t=2.0))
     block = Volume(np.full(SHAPE, 0.2, np.float32), LO, HI, Material(sigma_t=2.0))
     scenes = [Scene(cam, vols, sun) for vols in ([cloud], [block], [small], [small, cloud], [cloud], [small])]
@@ -257,10 +278,10 @@ def test_padded_tile_repeats_the_first_layers():
 
 
 def test_sheared_grid_is_rejected(gpu):
-    grid = MetaballGrid(mixed_particles(5), SHAPE, TILE, noise_affine(), 0.0)
+    grid = balls(mixed_particles(5), 0.0)
     w2i = np.hstack([np.array([[10.0, 3.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, 10.0]]), np.zeros((3, 1))])
     with pytest.raises(ValueError, match="sheared"):
-        grid.upload(gpu, w2i)
+        grid.upload(gpu, w2i, gpu.empty(4 * int(np.prod(SHAPE))), {"density": 0})
 
 
 def test_cloud_volume_on_the_device(gpu):
@@ -268,8 +289,8 @@ def test_cloud_volume_on_the_device(gpu):
     build equals the reference."""
     cloud = Cloud(count=1500, seed=3, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), wind=(0.4, 0, 0),
                   noise_speed=0.3, noise_frequency=7.3)
-    vol = cloud.volume(time=3.0, resolution=(33, 19, 27))
-    got = splat(gpu, vol.density, vol)
+    vol = Volume(cloud.metaballs(time=3.0, resolution=(33, 19, 27)))
+    got = splat(gpu, vol.provider, vol)
     ref = vol.density_array()
     assert ref.max() > 1.0
     np.testing.assert_allclose(got, ref, rtol=RTOL, atol=ATOL)
@@ -279,11 +300,11 @@ def test_cloud_volume_on_the_device(gpu):
 
 
 def test_field_is_the_splatted_density_at_voxel_centres():
-    grid = MetaballGrid(mixed_particles(), SHAPE, TILE, noise_affine(), 0.3)
+    grid = balls(mixed_particles(), 0.3)
     vol = Volume(grid, LO, HI, rotation=(20, -35, 50))
     field = grid.field(vol.world_to_index())
     centres = np.moveaxis(np.indices(SHAPE)[::-1], 0, -1).astype(np.float64)
-    ref = grid.to_array(vol.world_to_index())
+    ref = grid.to_arrays(vol.world_to_index())["density"]
     assert ref.max() > 2.0
     np.testing.assert_allclose(field.density(centres), ref, rtol=RTOL, atol=ATOL)
 
@@ -292,7 +313,7 @@ def test_field_bins_hold_every_particle_reaching_them_in_order():
     # each point's bin must list every particle with density at the point (found here
     # over all particles, in float64), in increasing order (the kernel sums the list in
     # order); points anywhere in the box, edges included
-    grid = MetaballGrid(mixed_particles(2000), SHAPE, TILE, noise_affine(), 0.4)
+    grid = balls(mixed_particles(2000), 0.4)
     vol = Volume(grid, LO, HI, rotation=(10, 0, -20))
     w2i = vol.world_to_index()
     field = grid.field(w2i)
@@ -309,7 +330,7 @@ def test_field_bins_hold_every_particle_reaching_them_in_order():
         assert set(np.flatnonzero(reach[k])) <= set(listed.tolist())
     # a brick is occupied exactly when one of its bins lists a particle (few particles:
     # most bricks empty)
-    field = MetaballGrid(mixed_particles(15), SHAPE, TILE, noise_affine(), 0.4).field(w2i)
+    field = balls(mixed_particles(15), 0.4).field(w2i)
     occ = field.occupancy()
     assert occ.any() and not occ.all()
     per = 8 // field.bin
