@@ -2,5 +2,7 @@
 
 Nothing here imports pyopencl."""
 from .cloud import PLACEMENTS, Cloud
+from .explosion import Explosion
+from .fuels import FUELS, Fuel, fuel
 
-__all__ = ["Cloud", "PLACEMENTS"]
+__all__ = ["Cloud", "Explosion", "FUELS", "Fuel", "PLACEMENTS", "fuel"]

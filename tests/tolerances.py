@@ -72,3 +72,25 @@ DEEP_INTERIOR_RRMS = 0.03
 # slice test views, 1e-5 to 2e-4 from the side and 1.5e-3 looking up into the forward peak
 # of g = 0.8 (where the phase changes fastest with direction). Bound: 3e-3.
 SHADING_PER_RAY_VS_VOXEL_RRMS = 3e-3
+
+# A float64 value rounded to float32 (round to nearest) is within half an ulp: 2**-24
+# relative; the blackbody table's rows against colour-science's conversion of the same
+# temperatures differ by that plus float64 summation-order noise (1e-14 relative even
+# where the XYZ -> RGB matrix cancels most of a component): 2**-23 covers both.
+FLOAT32_ROUNDING_RTOL = 2.0 ** -23
+
+# Linear interpolation of the physical blackbody table (2048 rows, 2.93 K apart) between
+# rows: the error is h^2 / 8 times the curvature, about (c2 h / (lambda T^2))^2 / 8
+# relative for Wien's exp(-c2 / (lambda T)): measured 5.0e-4 at 1000 K, 9.7e-5 at 1500 K
+# (red, the fastest-changing channel). Bound above 1000 K: 6e-4.
+BLACKBODY_INTERPOLATION_RTOL = 6e-4
+
+# Central differences of a smooth field with step h err by h^2 / 6 times its third
+# derivative: for the turbulence's fastest mode (k = 2 pi / 0.15 fireball radii) and
+# h = 1e-4 that is 1e-8 * k^3 / 6 * its amplitude (~0.15): 1.5e-5 absolute, against
+# gradients of order 5. Divergence relative to the mean gradient: bound 1e-5.
+DIVERGENCE_FD_RTOL = 1e-5
+
+# Jacobian determinant of a volume-preserving map by central differences (h = 1e-6,
+# float64): rounding 1e-16 / 1e-6 per entry, summed over the determinant's terms.
+VOLUME_PRESERVING_ATOL = 1e-8
