@@ -2,5 +2,6 @@
 
 Nothing here imports pyopencl."""
 from .cloud import PLACEMENTS, Cloud
+from .lightning import Lightning
 
-__all__ = ["Cloud", "PLACEMENTS"]
+__all__ = ["Cloud", "Lightning", "PLACEMENTS"]

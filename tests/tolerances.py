@@ -72,3 +72,9 @@ DEEP_INTERIOR_RRMS = 0.03
 # slice test views, 1e-5 to 2e-4 from the side and 1.5e-3 looking up into the forward peak
 # of g = 0.8 (where the phase changes fastest with direction). Bound: 3e-3.
 SHADING_PER_RAY_VS_VOXEL_RRMS = 3e-3
+
+# Point lights against the segments they stand for: both sum emission * length, the
+# segments from their float32 emission (about 6e-8 relative rounding each) and the lights
+# in float64 before that rounding; over a few hundred terms of one sign that stays
+# below 1e-7 relative, so 1e-6 leaves room without hiding a lost segment (1/300).
+SEGMENT_POWER_RTOL = 1e-6
