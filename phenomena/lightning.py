@@ -48,10 +48,11 @@ midpoint's, petering out.
 Light: ``intensity`` (W/(sr m)) is the radiant intensity per unit length of the main
 channel at the return stroke's peak, its luminance: the emission is intensity * colour
 with ``colour`` scaled to Rec. 709 luminance 1 (colour sets the hue only). A line of
-length L and intensity per length I emits 4 pi I L watts (the renderer's scene units,
-where the sun's irradiance is ~10: the default 1 W/(sr m) lights a cloud half a world unit
-away about as the sun does; a real return stroke emits ~1e5 W/(sr m) in the visible,
-Krider et al. 1968's ~1e6 W/m over 4 pi). Each generation of branches has
+length L and intensity per length I emits 4 pi I L watts. Units are the renderer's scene
+units, where configs/cumulus.toml's sun has irradiance 9: a long straight channel gives
+irradiance 2 I / d at distance d, so the default 1 W/(sr m) gives 4 half a world unit away.
+(A real return stroke radiates a peak optical power of order 1e10 W, Krider, Dawson and
+Uman 1968, over a few km of channel: of order 1e5 W/(sr m).) Each generation of branches has
 ``intensity_ratio`` times its parent's intensity and ``radius_ratio`` times its radius.
 
 Default colour: a return stroke's channel is a ~28,000 K plasma (Orville 1968: 20,000 -
@@ -70,21 +71,32 @@ Strike over time (t in seconds; a frame is a pure function of the parameters and
 - Stepped leader, from ``start_time``: the tree grows from the start at ``leader_speed``
   world units of channel per second, along every branch at once; a segment appears
   whole when the front has passed its end (the leader grows in steps), glowing at
-  ``leader_brightness`` of its return-stroke intensity.
+  ``leader_brightness`` of its return-stroke intensity (a stepped leader is fainter than
+  a dart leader, whose peak light is ~0.1 of its return stroke's: Idone and Orville 1985).
 - Return stroke, when the front reaches the end of the main channel (t_c = start_time +
   main channel length / leader_speed): every segment flashes at full intensity, decaying
   as (1 - u / return_stroke_time)^3 (u the time since the stroke, 0 from u =
-  return_stroke_time on).
+  return_stroke_time on): a return stroke peaks within microseconds, then the hot
+  channel cools.
 - Re-strokes (``restrokes``, spaced ``restroke_interval`` seconds, each spacing scaled by
   a seeded factor in [1 - restroke_jitter, 1 + restroke_jitter]): subsequent strokes
   follow the main channel only (as dart leaders retrace it; branches stay dark), at
-  ``restroke_brightness`` of the first, the same pulse; the channel shows the brightest
-  pulse at each moment, so it flickers.
+  ``restroke_brightness`` of the first, the same pulse; overlapping flashes add. Between
+  flashes shorter than their spacing the channel goes dark: it flickers.
 - The last stroke fades over ``fade_time`` instead, then the bolt is dark.
 Real timings: a stepped leader moves ~2e5 m/s (a 3 km channel in 15 ms, under a frame at 24
-fps), strokes come 3-5 per flash about 60 ms apart (Rakov and Uman 2003). The default
-timing is real but for the leader, slowed to ~6 world units per second so its growth
+fps), strokes come 3-5 per flash about 60 ms apart, a subsequent stroke's peak current
+about half the first's (Rakov and Uman 2003, "Lightning: physics and effects"). The default
+timing is real but for the leader, slowed to 6 world units per second so its growth
 spans a few frames; set leader_speed = 2e5 / (metres per world unit) for real time.
+
+Flashes are shorter than a frame (40 ms against 42 ms at 24 fps): sampled at instants, a
+frame would catch each at a random phase or miss it. ``shutter`` (a keyword of
+:meth:`Lightning.segments` and :meth:`Lightning.point_lights`, the camera's exposure in
+seconds) averages the light over [t, t + shutter] in closed form instead, as film does:
+with frames at k / fps and shutter = 1 / fps, the frames together hold exactly the light
+of the whole strike. A frame then shows a flash's energy, not its peak: the slowly fading
+last stroke can make a brighter frame than the brief first one, as in video of lightning.
 
 The tree is built once per Lightning (on first use); segments(t) only changes
 brightness, so the renderer's layout stays the same for every frame of a strike.
@@ -113,11 +125,12 @@ class Lightning:
 
     start : (3,) world point the bolt leaves from (a cloud's base).
     target : (3,) world point it goes to. target_kind : "ground", "cloud" or "air".
-    seed : seeds the shape and the re-strokes' spacing.
+    seed : seeds the shape and the re-strokes' spacing (the default, 2, is a bolt of 283
+        segments, the paper's 287; seeds 0-19 average 286).
     segment_length : world length of one segment (a leader step), about; > 0.
-    jaggedness : midpoint displacement over chord length, in [0, 0.3]; 0 is straight (the
-        channel's length grows as segments^(log2 q), q = E[sqrt(1 + 4 j^2 X)]: 0.3 makes a
-        tangle of over 1000 segments where 0.09 makes 115).
+    jaggedness : midpoint displacement over chord length, in [0, 0.3]; 0 is straight. The
+        channel's length grows as segments^(log2 q), q = E[sqrt(1 + 4 j^2 X)]: at the
+        default size 0.3 makes a main channel of ~1,200 segments, a tangle; 0.09 makes 115.
     branch_probability : chance that a branch forks at each vertex of a channel, [0, 1].
     branch_angle : mean angle in degrees between a branch and its parent's way ahead,
         [0, 90]; each fork's angle is uniform in [0.5, 1.5] times it.
@@ -165,7 +178,7 @@ class Lightning:
     restrokes: int = 3
     restroke_interval: float = 0.06
     restroke_jitter: float = 0.5
-    restroke_brightness: float = 0.6
+    restroke_brightness: float = 0.5
     fade_time: float = 0.25
     margin: float = 0.1
 
@@ -306,45 +319,76 @@ class Lightning:
                                                     self.restrokes)
         return self.connect_time + np.concatenate([[0.0], np.cumsum(gaps)])
 
-    def brightness(self, time: float) -> np.ndarray:
-        """(N,) float64: each segment's intensity at ``time`` over its return-stroke peak
-        (module doc: leader glow, strokes, fade)."""
-        t = self.tree()
-        time = float(time)
-        if time < self.connect_time:
-            grown = t["arrival"] <= self.leader_speed * (time - self.start_time)
-            return np.where(grown, self.leader_brightness, 0.0)
+    def _strokes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stroke times (K,), amplitudes (K,) and flash durations (K,)."""
         times = self.stroke_times()
         amplitude = np.full(len(times), self.restroke_brightness)
         amplitude[0] = 1.0
         duration = np.full(len(times), self.return_stroke_time)
         duration[-1] = self.fade_time
-        pulses = amplitude * _pulse(time - times, duration)
-        return np.where(t["generation"] == 0, pulses.max(), pulses[0])
+        return times, amplitude, duration
 
-    def emission(self, time: float) -> np.ndarray:
-        """(N, 3) float64 W/(sr m): each segment's RGB radiant intensity per unit length."""
+    def _glow(self, time: float) -> np.ndarray:
+        """(N,) each segment's intensity at the instant ``time`` over its return-stroke peak."""
         t = self.tree()
-        level = self.intensity * self.intensity_ratio ** t["generation"] * self.brightness(time)
+        if time < self.connect_time:
+            grown = t["arrival"] <= self.leader_speed * (time - self.start_time)
+            return np.where(grown, self.leader_brightness, 0.0)
+        times, amplitude, duration = self._strokes()
+        x = np.clip((time - times) / duration, 0.0, 1.0)
+        flash = amplitude * np.where(time >= times, (1.0 - x) ** 3, 0.0)
+        return np.where(t["generation"] == 0, flash.sum(), flash[0])
+
+    def _exposure(self, time: float) -> np.ndarray:
+        """(N,) the integral of :meth:`_glow` from -infinity to ``time`` (seconds): the
+        leader's glow from each segment's growth to the stroke, plus the integral of each
+        flash, duration / 4 * (1 - (1 - u / duration)^4)."""
+        t = self.tree()
+        grow = self.start_time + t["arrival"] / self.leader_speed
+        leader = self.leader_brightness * np.clip(time - grow, 0.0, self.connect_time - grow)
+        times, amplitude, duration = self._strokes()
+        x = np.clip((time - times) / duration, 0.0, 1.0)
+        flash = amplitude * duration / 4.0 * (1.0 - (1.0 - x) ** 4)
+        return leader + np.where(t["generation"] == 0, flash.sum(), flash[0])
+
+    def brightness(self, time: float, shutter: float = 0.0) -> np.ndarray:
+        """(N,) float64: each segment's intensity over its return-stroke peak (module doc),
+        at the instant ``time`` or, for ``shutter`` > 0 (seconds), averaged over the
+        exposure [time, time + shutter] as a camera sees it (exactly: the glow's integral
+        is closed-form), so a flash shorter than a frame is neither missed nor caught at a
+        random phase."""
+        time = float(time)
+        shutter = _number(shutter, "shutter", 0, np.inf, False)
+        if shutter == 0.0:
+            return self._glow(time)
+        return (self._exposure(time + shutter) - self._exposure(time)) / shutter
+
+    def emission(self, time: float, shutter: float = 0.0) -> np.ndarray:
+        """(N, 3) float64 W/(sr m): each segment's RGB radiant intensity per unit length at
+        ``time`` (averaged over ``shutter`` seconds, see :meth:`brightness`)."""
+        t = self.tree()
+        level = self.intensity * self.intensity_ratio ** t["generation"] * self.brightness(time, shutter)
         return level[:, None] * self.colour
 
-    def segments(self, time: float = 0.0) -> Segments:
+    def segments(self, time: float = 0.0, shutter: float = 0.0) -> Segments:
         """The bolt at ``time`` seconds as :class:`Segments` (emission 0 where not grown or
-        dark). Its box holds every segment's capsule (radius) plus ``margin``, the same box
-        at every time."""
+        dark; averaged over the exposure [time, time + shutter] for a shutter > 0, seconds).
+        Its box holds every segment's capsule (radius) plus ``margin``, the same box at
+        every time."""
         t = self.tree()
         radius = self.radius * self.radius_ratio ** t["generation"]
         pad = (radius + self.margin)[:, None]
         lo = np.minimum(t["start"], t["end"]) - pad
         hi = np.maximum(t["start"], t["end"]) + pad
-        return Segments(start=t["start"], end=t["end"], radius=radius, emission=self.emission(time),
+        return Segments(start=t["start"], end=t["end"], radius=radius, emission=self.emission(time, shutter),
                         parent=t["parent"], generation=t["generation"], bbox_min=lo.min(axis=0),
                         bbox_max=hi.max(axis=0))
 
     # -- light for the cloud ------------------------------------------------------------
-    def point_lights(self, time: float, count: int) -> tuple[np.ndarray, np.ndarray]:
-        """The channel's light at ``time`` as ``count`` point lights (fewer if the bolt has
-        fewer segments), for lighting a cloud.
+    def point_lights(self, time: float, count: int, shutter: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """The channel's light at ``time`` (averaged over ``shutter`` seconds, as
+        :meth:`segments`) as ``count`` point lights (fewer if the bolt has fewer segments),
+        for lighting a cloud.
 
         Segments are clustered once per count by k-means on their midpoints weighted by
         their power at the return stroke (so more lights where more light is); at each
@@ -366,7 +410,7 @@ class Lightning:
             self._clusters[k] = _weighted_kmeans(mid, peak + 1e-12 * peak.max(), k,
                                                  np.random.default_rng([self.seed, 2, k]))
         labels, centres = self._clusters[k]
-        power = self.emission(time) * t["length"][:, None]  # (N, 3) W/sr
+        power = self.emission(time, shutter) * t["length"][:, None]  # (N, 3) W/sr
         intensity = np.stack([np.bincount(labels, power[:, c], k) for c in range(3)], axis=1)
         weight = power @ LUMINANCE
         total = np.bincount(labels, weight, k)
@@ -464,13 +508,6 @@ def _displaced(rng: np.random.Generator, p0: np.ndarray, p1: np.ndarray, n: int,
         offset = np.einsum("kj,kjc->kc", rng.normal(size=(len(m), 2)), _perpendicular(chord))
         pts[m] = pts[a] + f[:, None] * chord + sigma[:, None] * offset
         a, b = np.concatenate([a, m]), np.concatenate([m, b])
-
-
-def _pulse(u: np.ndarray, duration: np.ndarray) -> np.ndarray:
-    """(1 - u / duration)^3 on 0 <= u < duration, else 0: a flash that starts at its peak
-    (a return stroke rises in microseconds) and fades smoothly to exactly dark."""
-    x = np.asarray(u, np.float64) / duration
-    return np.where((x >= 0.0) & (x < 1.0), (1.0 - np.clip(x, 0.0, 1.0)) ** 3, 0.0)
 
 
 def _weighted_kmeans(x: np.ndarray, w: np.ndarray, k: int, rng: np.random.Generator):

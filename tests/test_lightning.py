@@ -10,7 +10,7 @@ from skyfire.phenomena import Lightning
 from skyfire.phenomena.data import Segments
 from skyfire.phenomena.lightning import LUMINANCE
 
-from .tolerances import SEGMENT_POWER_RTOL
+from .tolerances import SEGMENT_POWER_RTOL, SHUTTER_MIDPOINT_SAMPLES
 
 PAPER_SEGMENTS = 287  # the paper's lightning row (section 4)
 KINDS = [dict(), dict(target_kind="cloud", start=(-1.0, 1.2, 0.0), target=(1.0, 1.0, 0.3)),
@@ -81,9 +81,13 @@ def test_main_channel_reaches_the_target_and_stays_above_ground(seed):
         s = bolt.segments(0.0)
         last = np.flatnonzero(s.generation == 0)[-1]
         assert np.linalg.norm(s.end[last] - bolt.target) < bolt.segment_length
-    bolt = Lightning(seed=seed, start=(0.0, 1.0, 0.0), target=(0.9, 0.0, 0.0))  # slanted: dips likely
+    # nearly level: displacements across the chord point up and down, so both the main
+    # channel and its branches would dip below the ground without the clamp
+    bolt = Lightning(seed=seed, start=(0.0, 0.3, 0.0), target=(2.0, 0.0, 0.0), generations=1)
     s = bolt.segments(0.0)
-    assert min(s.start[:, 1].min(), s.end[:, 1].min()) >= np.float32(bolt.target[1])
+    for gen in (s.generation == 0, s.generation > 0):
+        assert s.end[gen][:, 1].min() >= np.float32(bolt.target[1])
+    assert np.sum(s.end[:, 1] == np.float32(bolt.target[1])) > 1  # it does touch (not only at the end)
 
 
 def test_open_air_ends_near_but_not_on_its_target():
@@ -168,6 +172,7 @@ def test_return_stroke_is_the_brightest_moment_and_restrokes_flicker_then_dark()
     for prev, t in zip(strokes[:-1], strokes[1:]):
         flash = total_power(bolt, t)
         assert flash < power[peak]
+        assert np.all(bolt.segments(t).emission[0] < bolt.segments(bolt.connect_time).emission[0])
         # each re-stroke is a new flash: brighter than just before it and than the dip before
         between = power[(times > prev) & (times < t)]
         assert flash > 1.5 * total_power(bolt, t - 1e-6) and flash > 1.5 * between.min()
@@ -177,6 +182,39 @@ def test_return_stroke_is_the_brightest_moment_and_restrokes_flicker_then_dark()
     dark = times > strokes[-1] + bolt.fade_time
     assert np.all(power[dark] == 0) and np.all(power[times < bolt.start_time] == 0)
     assert total_power(bolt, strokes[-1] + 0.5 * bolt.fade_time) > 0  # the last one fades slowly
+
+
+@pytest.mark.parametrize("window", [(0.05, 0.1), (0.2, 0.03), (0.28, 0.11), (0.0, 0.8)],
+                         ids=["leader", "stroke", "restrokes", "whole"])
+def test_shutter_averages_the_instantaneous_light(window):
+    # the closed form against the mean of instantaneous samples (midpoint rule): each step
+    # of the glow (a segment grown, a flash begun) errs by at most its height / samples
+    bolt = Lightning(seed=4)
+    t0, shutter = window
+    n = SHUTTER_MIDPOINT_SAMPLES
+    samples = np.mean([bolt.brightness(t) for t in t0 + (np.arange(n) + 0.5) * shutter / n], axis=0)
+    assert np.allclose(bolt.brightness(t0, shutter), samples, rtol=0, atol=3.0 / n)
+    assert bolt.brightness(t0, shutter).max() > 10.0 / n  # not all dark
+
+
+def test_frames_with_a_full_shutter_hold_all_the_strikes_light():
+    # frames at k / 24 exposed 1 / 24 s each: their light sums to the strike's, whatever
+    # the phase of the flashes against the frames
+    bolt = Lightning(seed=4, start_time=0.013)
+    times, a, fade = bolt.stroke_times(), bolt.restroke_brightness, bolt.fade_time
+    durations = [bolt.return_stroke_time] * bolt.restrokes + [fade]
+    amplitudes = [1.0] + [a] * bolt.restrokes
+    s0 = bolt.segments(0.0)
+    main = s0.generation == 0
+    grow = bolt.start_time + bolt.tree()["arrival"] / bolt.leader_speed
+    expected = bolt.leader_brightness * (bolt.connect_time - grow)  # seconds at the leader's glow
+    expected += np.where(main, sum(x * d / 4 for x, d in zip(amplitudes, durations)), durations[0] / 4)
+    frames = np.arange(-2, int((times[-1] + fade) * 24) + 3) / 24
+    light = sum(bolt.brightness(t, 1 / 24) for t in frames) / 24
+    assert np.allclose(light, expected, rtol=1e-9, atol=0)
+    # the frame that holds the return stroke flashes: much brighter than the one before
+    k = int(np.searchsorted(frames, bolt.connect_time, side="right")) - 1
+    assert bolt.brightness(frames[k], 1 / 24)[0] > 3 * bolt.brightness(frames[k - 1], 1 / 24)[0]
 
 
 def test_a_frame_is_a_pure_function_of_time():
@@ -201,11 +239,12 @@ def test_intensity_is_the_main_channels_luminance_and_colour_only_tints():
 def test_point_lights_conserve_the_channels_power_and_flash_with_it():
     bolt = Lightning(seed=6)
     strokes = bolt.stroke_times()
-    for t in (0.5 * bolt.connect_time, bolt.connect_time, strokes[1] + 0.005, strokes[-1] + 0.1):
-        s = bolt.segments(t)
+    for t, shutter in ((0.5 * bolt.connect_time, 0), (bolt.connect_time, 0), (strokes[1] + 0.005, 0),
+                       (strokes[-1] + 0.1, 0), (bolt.connect_time - 0.01, 1 / 48)):
+        s = bolt.segments(t, shutter)
         line = np.sum(s.emission.astype(np.float64) * np.linalg.norm(s.end - s.start, axis=1)[:, None], axis=0)
         for count in (1, 7, 24):
-            pos, intensity = bolt.point_lights(t, count)
+            pos, intensity = bolt.point_lights(t, count, shutter)
             assert pos.shape == (count, 3) and intensity.shape == (count, 3)
             assert pos.dtype == np.float64 and intensity.dtype == np.float64
             # 4 pi J summed over the lights = 4 pi I L summed over the segments, per colour
@@ -242,10 +281,13 @@ def test_point_lights_spread_along_the_channel():
     ("intensity", -1.0), ("intensity_ratio", 1.2), ("colour", (0, 0, 0)), ("colour", (1, -1, 1)),
     ("leader_speed", 0.0), ("leader_brightness", 2.0), ("start_time", np.inf), ("return_stroke_time", 0),
     ("restrokes", 2.5), ("restroke_interval", -0.1), ("restroke_jitter", 1.0), ("restroke_brightness", 1.5),
-    ("fade_time", 0.0), ("margin", -0.1), ("radius", "thick"), ("generations", True)])
+    ("fade_time", 0.0), ("margin", -0.1), ("radius", "thick"), ("generations", True), ("shutter", -0.01)])
 def test_bad_parameters_are_refused_naming_the_key(key, value):
     with pytest.raises(ValueError, match=f"lightning '{key}'"):
-        Lightning(**{key: value})
+        if key == "shutter":  # the camera's, passed per frame
+            Lightning().segments(0.2, shutter=value)
+        else:
+            Lightning(**{key: value})
 
 
 def test_bad_point_light_count_is_refused():

@@ -78,3 +78,9 @@ SHADING_PER_RAY_VS_VOXEL_RRMS = 3e-3
 # in float64 before that rounding; over a few hundred terms of one sign that stays
 # below 1e-7 relative, so 1e-6 leaves room without hiding a lost segment (1/300).
 SEGMENT_POWER_RTOL = 1e-6
+
+# Midpoint samples for the mean of a lightning segment's instantaneous glow over a shutter
+# interval, the reference for its closed-form average: the glow is smooth but for steps
+# (a segment grown, a flash begun) of height <= 1 (a stroke's; leader steps are lower), and
+# a step errs the midpoint mean by at most its height / samples; tests allow 3 steps.
+SHUTTER_MIDPOINT_SAMPLES = 4000
