@@ -94,3 +94,15 @@ DIVERGENCE_FD_RTOL = 1e-5
 # Jacobian determinant of a volume-preserving map by central differences (h = 1e-6,
 # float64): rounding 1e-16 / 1e-6 per entry, summed over the determinant's terms.
 VOLUME_PRESERVING_ATOL = 1e-8
+
+# Point lights against the segments they stand for: both sum emission * length, the
+# segments from their float32 emission (about 6e-8 relative rounding each) and the lights
+# in float64 before that rounding; over a few hundred terms of one sign that stays
+# below 1e-7 relative, so 1e-6 leaves room without hiding a lost segment (1/300).
+SEGMENT_POWER_RTOL = 1e-6
+
+# Midpoint samples for the mean of a lightning segment's instantaneous glow over a shutter
+# interval, the reference for its closed-form average: the glow is smooth but for steps
+# (a segment grown, a flash begun) of height <= 1 (a stroke's; leader steps are lower), and
+# a step errs the midpoint mean by at most its height / samples; tests allow 3 steps.
+SHUTTER_MIDPOINT_SAMPLES = 4000
