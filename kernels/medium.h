@@ -87,7 +87,7 @@ INLINE void medium_emission8(__global const Volume *v, __global const float4 *ta
         float e0[8], e1[8], e2[8];
         __global const float4 *t = tables + v->table;
         for (int l = 0; l < 8; ++l) {
-            float4 a = t[i[l]], b = t[i[l] + 1];  // n >= 2 (render/emission.py, TABLE_SIZE)
+            float4 a = t[i[l]], b = t[i[l] + 1];  // n >= 2 (render/blackbody.py, SAMPLES)
             float4 m = x[l] < 0.0f ? (float4)(0.0f) : mix(a, b, f[l]);
             e0[l] = m.x;
             e1[l] = m.y;

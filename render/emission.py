@@ -32,7 +32,6 @@ import numpy as np
 
 # E(x) in kernels/medium.h, by code
 SOURCES = {"none": 0, "constant": 1, "table": 2, "channel": 3}
-TABLE_SIZE = 256  # samples of a colour table, uniform in temperature
 
 
 def _rgb(value, name: str) -> np.ndarray:
@@ -134,9 +133,9 @@ class BlackbodyEmission(Emission):
     colour_space : the scene-linear working space of the table (render/blackbody.py).
     t_min, t_max : kelvin range of the table; below t_min nothing emits, above t_max the
         colour and radiance of t_max.
-    fuel : None, or plain data with ``temperature`` (n,) kelvin, ascending, ``multiplier``
-        (n, 3) colour multiplier at those temperatures (linear between, clamped) and
-        ``ignition`` (kelvin, below which nothing emits): phenomena/fuels.py.
+    fuel : None, or a fuel (phenomena/fuels.py, Fuel): its ``sampled(t_min, t_max, n)``
+        gives the colour multiplier at the table's temperatures, 0 where it does not glow
+        (below its ignition).
     """
 
     mode: str = "physical"
@@ -164,22 +163,17 @@ class BlackbodyEmission(Emission):
     def channels(self) -> tuple:
         return ("temperature", "density") if self.mode == "physical" else ("temperature",)
 
-    @property
-    def ignition(self) -> float:
-        return max(self.t_min, float(getattr(self.fuel, "ignition", 0.0)))
-
     @functools.cached_property
     def table(self) -> tuple[np.ndarray, float, float]:
-        """((TABLE_SIZE, 3) float32 emitted colour at each sample, t0, dt kelvin), made once."""
-        from .blackbody import blackbody_table
-        t = np.linspace(self.t_min, self.t_max, TABLE_SIZE)
-        rgb = blackbody_table(t, self.colour_space, self.mode)
+        """((n, 3) float32 emitted colour at each sample, t0, dt kelvin), made once: the
+        black body's (render/blackbody.py) times the fuel's multiplier, 0 at and below the
+        last temperature that does not glow (so interpolation emits nothing below it)."""
+        from .blackbody import SAMPLES, blackbody_table
+        rgb = blackbody_table(self.mode, self.colour_space, self.t_min, self.t_max, SAMPLES).values.copy()
         if self.fuel is not None:
-            ft = np.asarray(self.fuel.temperature, np.float64)
-            fm = np.asarray(self.fuel.multiplier, np.float64)
-            rgb = rgb * np.stack([np.interp(t, ft, fm[:, c]) for c in range(3)], -1)
-        rgb[t <= self.ignition] = 0.0  # so the first sample is 0: nothing below t_min glows
-        return rgb.astype(np.float32), float(t[0]), float(t[1] - t[0])
+            rgb *= self.fuel.sampled(self.t_min, self.t_max, SAMPLES).multiplier
+        rgb[0] = 0.0  # nothing below t_min glows
+        return rgb, float(self.t_min), (self.t_max - self.t_min) / (SAMPLES - 1)
 
     def pack(self, sigma_t, albedo) -> Packed:
         table, t0, dt = self.table

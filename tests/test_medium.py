@@ -3,7 +3,8 @@ every kernel against its twin on odd sizes, and closed forms."""
 import numpy as np
 import pytest
 
-from skyfire.render import (ChannelEmission, Camera, DirectionalLight, Material, RenderSettings, Scene, Volume)
+from skyfire.render import (BlackbodyEmission, ChannelEmission, Camera, DirectionalLight, Material, RenderSettings,
+                            Scene, Volume)
 from skyfire.render import reference as ref
 from skyfire.render.gpu_scene import pack_scene
 
@@ -92,3 +93,109 @@ def test_emission_types_and_errors():
     with pytest.raises(ValueError, match="different shapes"):
         Volume({"density": smooth_density(SHAPE), "emission": np.zeros((3, 3, 3, 3), np.float32)},
                [-1, -1, -1], [1, 1, 1])
+
+
+# ---------------------------------------------------------------- fire: temperature through a colour table
+
+
+def fire(mode="physical", **kw) -> Volume:
+    """Soot and a hot core of 700-2400 K, hydrocarbon fuel (glows from 800 K), rotated."""
+    from skyfire.phenomena import fuel
+    soot = smooth_density(SHAPE, seed=11)
+    temperature = 700.0 + 1700.0 * smooth_density(SHAPE, seed=12) / smooth_density(SHAPE, seed=12).max()
+    # physical: intensity about 1 / Y(2000 K) brings the hottest gas near radiance 1
+    intensity = 1.5e-3 if mode == "physical" else 0.8
+    mat = dict(sigma_t=2.5, albedo=0.3, phase={"type": "hg", "g": 0.2},
+               emission=BlackbodyEmission(mode=mode, intensity=intensity, fuel=fuel("hydrocarbon")))
+    mat.update(kw)
+    return Volume({"density": soot, "temperature": temperature.astype(np.float32)}, [-1, -0.9, -1.1],
+                  [0.9, 1.0, 1.2], Material(**mat), rotation=[-10, 25, 5], name="fire")
+
+
+FIRES = {"physical": lambda: [fire()], "chromaticity": lambda: [fire("chromaticity")],
+         "fire in a glow": lambda: [fire(), glowing()]}
+
+
+@pytest.mark.parametrize("case", FIRES)
+@pytest.mark.parametrize("way", WAYS)
+def test_fire_kernels_match_twins(renderer, case, way):
+    vols = FIRES[case]()
+    if way == "slices" and len(vols) > 1:
+        pytest.skip("the slice compositor takes one volume")
+    scene = Scene(CAM, vols, [SUN], background=[0.05, 0.1, 0.2])
+    settings = WAYS[way]
+    twin = ref.raytrace_reference if settings.method == "raytrace" else ref.zbuffer_reference
+    expected = twin(pack_scene(scene), settings)
+    assert expected[..., 0].max() > 0.3  # the fire glows
+    close(renderer.render(scene, settings).rgba, expected)
+
+
+def hot_block(temperature, density=1.0, size=2.0, mode="physical", intensity=1e-3, at=0.0) -> Volume:
+    shape = (4, 5, 6)
+    return Volume({"density": np.full(shape, density, np.float32), "temperature": np.full(shape, temperature, np.float32)},
+                  [-1, -1, at - size / 2], [1, 1, at + size / 2],
+                  Material(sigma_t=1.3, albedo=0.4, emission=BlackbodyEmission(mode=mode, intensity=intensity)))
+
+
+def colour_of(temperature, mode="physical") -> np.ndarray:
+    from skyfire.render.blackbody import blackbody_table
+    return blackbody_table(mode).sample(temperature)
+
+
+CENTRE = Camera([0, 0, -6], [0, 0, 0], fov_y=2, width=3, height=3)
+
+
+def test_hot_soot_block_closed_form(renderer):
+    # Kirchhoff: j = sigma_t (1 - albedo) density B(T) intensity, so a homogeneous block of
+    # length d shows (1 - albedo) B(T) intensity (1 - exp(-sigma_t d)), and no light
+    vol = hot_block(1800.0)
+    expected = 0.6 * colour_of(1800.0) * 1e-3 * (1 - np.exp(-1.3 * 2.0))
+    for settings in WAYS.values():
+        np.testing.assert_allclose(renderer.render(Scene(CENTRE, [vol], []), settings).rgba[1, 1, :3], expected,
+                                   rtol=2e-3)
+
+
+def test_hot_block_behind_a_soot_slab_closed_form(renderer):
+    # what emits behind soot is dimmed by the soot in front: exp(-sigma_t d) of the slab
+    hot = hot_block(2000.0, at=1.0)
+    slab = Volume(np.full((3, 3, 3), 0.8, np.float32), [-1, -1, -1.0], [1, 1, -0.5],
+                  Material(sigma_t=2.0, albedo=0.0))
+    alone = 0.6 * colour_of(2000.0) * 1e-3 * (1 - np.exp(-1.3 * 2.0))
+    for settings in (WAYS["rays"], WAYS["raytrace"]):
+        got = renderer.render(Scene(CENTRE, [hot, slab], []), settings).rgba[1, 1, :3]
+        np.testing.assert_allclose(got, alone * np.exp(-2.0 * 0.8 * 0.5), rtol=2e-3)
+
+
+def test_chromaticity_emits_without_soot_and_nothing_below_ignition(renderer):
+    from skyfire.phenomena import fuel
+    # no soot at all: the hot gas still glows, at intensity * colour(T) per unit length
+    # (its occupancy comes from the temperature channel)
+    vol = hot_block(1500.0, density=0.0, mode="chromaticity", intensity=0.3)
+    expected = 0.3 * colour_of(1500.0, "chromaticity") * 2.0
+    for settings in WAYS.values():
+        np.testing.assert_allclose(renderer.render(Scene(CENTRE, [vol], []), settings).rgba[1, 1, :3], expected,
+                                   rtol=2e-3)
+    # the hydrocarbon fuel ignites at 800 K: 780 K is black, 820 K glows
+    for temperature, glows in ((780.0, False), (820.0, True)):
+        cold = hot_block(temperature, density=0.0, mode="chromaticity")
+        cold.material.emission = BlackbodyEmission(mode="chromaticity", intensity=1.0, fuel=fuel("hydrocarbon"))
+        rgb = renderer.render(Scene(CENTRE, [cold], []), WAYS["raytrace"]).rgba[1, 1, :3]
+        assert (rgb.max() > 1e-3) == glows
+
+
+def test_fireball_particles_match_twins(renderer):
+    # metaballs carrying kelvin: raytrace samples the particles' temperature itself
+    # (kernels/raytrace.cl, particle_sum8), zbuffer the splatted channels
+    from .test_splat import balls, mixed_particles
+    p = mixed_particles(60, seed=3)
+    p[:, 4] *= 0.5
+    kelvin = np.random.default_rng(5).uniform(900.0, 2400.0, len(p)).astype(np.float32)
+    vol = Volume(balls(p, 0.3, temperature=kelvin),
+                 material=Material(sigma_t=2.0, albedo=0.3, emission=BlackbodyEmission(intensity=1e-2)))
+    scene = Scene(CAM, [vol], [SUN], background=[0.05, 0.1, 0.2])
+    for settings in (RenderSettings(method="raytrace"), RenderSettings(method="raytrace", raytrace_density="grid"),
+                     WAYS["rays"]):
+        twin = ref.raytrace_reference if settings.method == "raytrace" else ref.zbuffer_reference
+        expected = twin(pack_scene(scene), settings)
+        assert expected[..., 0].max() > 0.2
+        close(renderer.render(scene, settings).rgba, expected)

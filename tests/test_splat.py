@@ -337,3 +337,21 @@ def test_field_bins_hold_every_particle_reaching_them_in_order():
     counts = np.diff(field.start).reshape(tuple(field.bins[::-1]))
     for (z, y, x), o in np.ndenumerate(occ):
         assert o == (counts[z * per:(z + 1) * per, y * per:(y + 1) * per, x * per:(x + 1) * per].sum() > 0)
+
+
+def test_temperature_channel_matches_reference(gpu):
+    # particles carrying kelvin: the temperature channel is their falloff-weighted mean,
+    # fading where they cover less than once; the density is the same as without it
+    p = mixed_particles()
+    kelvin = np.random.default_rng(8).uniform(500.0, 2500.0, len(p)).astype(np.float32)
+    hot = balls(p, 0.3, temperature=kelvin)
+    vol = Volume(hot, LO, HI, rotation=(10, 20, -30))
+    ref = hot.to_arrays(vol.world_to_index())
+    assert ref["temperature"].max() > 1500 and ref["temperature"].max() <= kelvin.max()
+    assert 0 < (ref["temperature"] > 0).mean() < 1
+    np.testing.assert_allclose(splat(gpu, hot, vol, "temperature"), ref["temperature"], rtol=RTOL, atol=ATOL * 2500)
+    np.testing.assert_allclose(splat(gpu, hot, vol), splat(gpu, balls(p, 0.3), vol), rtol=RTOL, atol=ATOL)
+    # a lone particle: its own temperature at its centre, none past its radius
+    lone = balls([[0.05, 0.1, 0.0, 0.5, 1.0]], 0.0, temperature=[1800.0])
+    t = lone.sums_at(np.array([[0.05, 0.1, 0.0], [0.05, 0.1, 0.6]]))["temperature"]
+    np.testing.assert_allclose(t, [1800.0, 0.0])
