@@ -1,14 +1,23 @@
-"""Frame export: the ``[output]`` settings, OpenEXR frames and sRGB PNG previews.
+"""Frame export: the ``[output]`` settings, OpenEXR frames, sRGB PNG previews and movies.
 
 EXR: the frame's premultiplied linear RGBA (channels R, G, B, A) as written by the renderer,
-half (default) or float, ZIP-compressed, through OpenImageIO, with ``skyfire:*`` header
-attributes (see :func:`frame_metadata`).
+half (default) or float, ZIP-compressed, through OpenImageIO, with the AOV layers asked for
+(``emission.R/G/B``, ``scatter.R/G/B``, ``transmittance.Y``, ``depth.Z``: the names
+compositors split layers by; depth always float) and header attributes: ``skyfire:*`` (see
+:func:`frame_metadata`) and OpenEXR's standard ``chromaticities`` (Rec. 709 primaries, D65
+white: the renderer's linear RGB), ``worldToCamera`` and ``worldToNDC`` (see
+:func:`world_to_camera`, :func:`world_to_ndc`), from which a compositor rebuilds the camera.
+
+A half EXR holds magnitudes up to 65504; a frame with larger values (a bright point light,
+a lightning channel) is written as float, or clamped to 65504 (``half_overflow``), never
+as infinity, and :meth:`OutputSettings.write` says which.
 
 PNG preview view transform: the frame's RGB (radiance, already composited over the scene
 background) is multiplied by ``2 ** exposure``, clamped to [0, 1], encoded with the sRGB
 OETF (IEC 61966-2-1, piecewise: ``12.92 x`` below 0.0031308, else
 ``1.055 x ** (1/2.4) - 0.055``) and quantised to 8 bits (rounded); alpha is dropped. It is
-a preview, not a display rendering: there is no tone curve, values above 1 clip.
+a preview, not a display rendering: there is no tone curve, values above 1 clip. The movie
+(MP4, H.264 through imageio-ffmpeg) shows the same pixels.
 
 Every file is written to a temporary name in its folder and moved into place with
 ``os.replace``, so a frame on disk is always complete; an existing file is never replaced
@@ -18,12 +27,13 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import glob
 import os
 import re
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import OpenImageIO as oiio
@@ -34,21 +44,52 @@ EXR_DTYPES = ("half", "float")
 # OpenEXR's lossless codecs; "zip" is what compositors default to, "none" the fastest to write
 EXR_COMPRESSIONS = ("none", "rle", "zips", "zip", "piz", "pxr24")
 DEFAULT_PATTERN = "out/frame.####.exr"
-_FRAME_RUN = re.compile(r"#+")
+# the frame number in a pattern: a run of '#' (its length the padding), printf's %d or
+# %04d, Houdini's $F or $F4
+FRAME_TOKEN = re.compile(r"#+|%(?:0(\d+))?d|\$F(\d)?")
+# AOV name -> its channels in the EXR (``name.channel``), in the Frame's aovs order
+AOV_CHANNELS = {"emission": ("R", "G", "B"), "scatter": ("R", "G", "B"), "transmittance": ("Y",),
+                "depth": ("Z",)}
+HALF_MAX = 65504.0  # the largest finite half
+HALF_OVERFLOWS = ("float", "clamp")
+# OpenEXR chromaticities of the renderer's linear RGB: Rec. 709 / sRGB primaries, D65 white
+# (red x, y, green x, y, blue x, y, white x, y)
+REC709_CHROMATICITIES = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
+
+
+class MissingAOVError(ValueError):
+    """An AOV was asked for that the rendered frame does not have."""
+
+
+def frame_padding(pattern) -> int | None:
+    """The zero-padding of the one frame token in ``pattern``; ValueError unless there is
+    exactly one."""
+    tokens = list(FRAME_TOKEN.finditer(str(pattern)))
+    if len(tokens) != 1:
+        raise ValueError(f"'path' needs exactly one run of '#' (or %04d, or $F4) for the frame number, "
+                         f"found {len(tokens)} in '{pattern}'")
+    m = tokens[0]
+    return len(m.group()) if m.group().startswith("#") else int(m.group(1) or m.group(2) or 0)
 
 
 @dataclass(frozen=True)
 class OutputSettings:
     """The ``[output]`` table.
 
-    path : output pattern with one run of '#', replaced by the zero-padded frame number
-        (``out/frame.####.exr`` -> ``out/frame.0007.exr``); must end in .exr.
+    path : output pattern with one frame number token: a run of '#' (its length is the
+        zero-padding: ``out/frame.####.exr`` -> ``out/frame.0007.exr``), ``%04d`` or
+        ``$F4`` (``%d`` and ``$F`` unpadded); must end in .exr.
     png : also write an sRGB PNG preview beside each EXR (same name, .png).
     dtype : EXR pixel type, "half" or "float".
-    overwrite : replace existing outputs (otherwise an existing output is an error).
-    exposure : PNG preview exposure in stops (the EXR is never scaled).
+    overwrite : replace existing outputs (otherwise only a stale frame of the same config
+        is replaced, and any other existing output is an error).
+    exposure : PNG preview and movie exposure in stops (the EXR is never scaled).
     compression : EXR codec, one of EXR_COMPRESSIONS (all lossless; "pxr24" rounds float to
         24 bits).
+    aovs : AOV layers written into each EXR beside the beauty, names of AOV_CHANNELS.
+    movie : also write an MP4 of the sequence's previews (:meth:`movie_path`) at the end.
+    half_overflow : what a half EXR does with a frame holding magnitudes above 65504:
+        "float" writes that frame as float, "clamp" clamps to +-65504.
     """
 
     path: Path = Path(DEFAULT_PATTERN)
@@ -57,11 +98,14 @@ class OutputSettings:
     overwrite: bool = False
     exposure: float = 0.0
     compression: str = "zip"
+    aovs: tuple = ()
+    movie: bool = False
+    half_overflow: str = "float"
 
     def __post_init__(self):
         object.__setattr__(self, "path", Path(self.path))
-        if len(_FRAME_RUN.findall(str(self.path))) != 1:
-            raise ValueError(f"'path' needs exactly one run of '#' for the frame number, got '{self.path}'")
+        object.__setattr__(self, "aovs", tuple(self.aovs))
+        frame_padding(self.path)
         if self.path.suffix.lower() != ".exr":
             raise ValueError(f"'path' must end in .exr, got '{self.path}'")
         if self.dtype not in EXR_DTYPES:
@@ -70,23 +114,90 @@ class OutputSettings:
             raise ValueError(f"'compression' must be one of {list(EXR_COMPRESSIONS)}, got {self.compression!r}")
         if not np.isfinite(self.exposure):
             raise ValueError(f"'exposure' must be a finite number of stops, got {self.exposure}")
+        unknown = [a for a in self.aovs if a not in AOV_CHANNELS]
+        if unknown or len(set(self.aovs)) != len(self.aovs):
+            raise ValueError(f"'aovs' must be distinct names of {list(AOV_CHANNELS)}, got {list(self.aovs)}")
+        if self.half_overflow not in HALF_OVERFLOWS:
+            raise ValueError(f"'half_overflow' must be one of {list(HALF_OVERFLOWS)}, got {self.half_overflow!r}")
 
     def frame_path(self, frame: int) -> Path:
         """The EXR path of ``frame``."""
-        return Path(_FRAME_RUN.sub(lambda m: f"{frame:0{len(m.group())}d}", str(self.path)))
+        pad = frame_padding(self.path)
+        return Path(FRAME_TOKEN.sub(f"{frame:0{pad}d}", str(self.path)))
 
     def paths(self, frame: int) -> list[Path]:
         """Every file ``frame`` writes: the EXR, then the PNG preview if enabled."""
         exr = self.frame_path(frame)
         return [exr, exr.with_suffix(".png")] if self.png else [exr]
 
-    def write(self, frame: int, rgba: np.ndarray, metadata: dict | None = None) -> list[Path]:
-        """Write ``frame``'s EXR (with ``metadata``) and PNG preview; returns their paths."""
+    def movie_path(self) -> Path:
+        """The sequence's MP4: the pattern without its frame number (and the separator
+        before it), ``out/frame.####.exr`` -> ``out/frame.mp4``."""
+        name = re.sub(r"[._-]?(?:" + FRAME_TOKEN.pattern + ")", "", self.path.stem) or "movie"
+        return self.path.with_name(name + ".mp4")
+
+    def write(self, frame: int, rgba: np.ndarray, metadata: dict | None = None, aovs: dict | None = None,
+              overwrite: bool | None = None) -> "Written":
+        """Write ``frame``'s EXR (with ``metadata`` and the AOV layers of ``self.aovs``
+        from ``aovs``, a Frame's) and PNG preview. overwrite : None, ``self.overwrite``."""
+        layers = aov_layers(aovs or {}, self.aovs, rgba.shape[:2])
+        dtype, overflow = self.dtype, None
+        if dtype == "half" and exceeds_half(rgba, *(v for k, v in layers.items() if k != "depth")):
+            overflow = self.half_overflow
+            if overflow == "float":
+                dtype = "float"
+            else:
+                rgba = np.clip(rgba, -HALF_MAX, HALF_MAX)
+                layers = {k: v if k == "depth" else np.clip(v, -HALF_MAX, HALF_MAX) for k, v in layers.items()}
+        overwrite = self.overwrite if overwrite is None else overwrite
         exr, *png = self.paths(frame)
-        written = [write_exr(exr, rgba, dtype=self.dtype, metadata=metadata, overwrite=self.overwrite,
-                             compression=self.compression)]
-        written += [write_png(p, rgba, exposure=self.exposure, overwrite=self.overwrite) for p in png]
-        return written
+        paths = [write_exr(exr, rgba, dtype=dtype, metadata=metadata, overwrite=overwrite,
+                           compression=self.compression, aovs=layers)]
+        paths += [write_png(p, rgba, exposure=self.exposure, overwrite=overwrite) for p in png]
+        return Written(paths, overflow)
+
+
+class Written(NamedTuple):
+    """What :meth:`OutputSettings.write` wrote: paths, and overflow: None, or how values
+    beyond half's range were kept ("float" or "clamp")."""
+
+    paths: list
+    overflow: str | None
+
+
+def aov_layers(aovs: dict, names, shape) -> dict[str, np.ndarray]:
+    """{name: (H, W, channels) float32} of ``names`` from a Frame's ``aovs``, checked
+    against the frame's (H, W) ``shape``; MissingAOVError names any the frame lacks."""
+    missing = [n for n in names if n not in aovs]
+    if missing:
+        raise MissingAOVError(f"[output] aovs asks for {missing}, which this frame does not have "
+                              f"(it has {sorted(aovs) or 'none'})")
+    layers = {}
+    for name in names:
+        a = np.ascontiguousarray(aovs[name], np.float32)
+        want = (*shape, len(AOV_CHANNELS[name]))
+        if a.shape != want:
+            raise ValueError(f"AOV {name!r} must be {want}, got shape {a.shape}")
+        layers[name] = a
+    return layers
+
+
+def exceeds_half(*arrays) -> bool:
+    """Whether any finite value of ``arrays`` is beyond half's largest, 65504."""
+    return any(bool(np.any((np.abs(a) > HALF_MAX) & np.isfinite(a))) for a in arrays)
+
+
+def check_writable(paths) -> None:
+    """Make the folders of ``paths`` and write a probe file in each, so that an output
+    folder that cannot be written is reported before any frame renders (OSError)."""
+    for folder in sorted({Path(p).parent for p in paths}):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            probe = folder / f".skyfire-probe-{uuid.uuid4().hex}"
+            probe.touch()
+            probe.unlink()
+        except OSError as e:
+            raise OSError(f"output folder {folder} cannot be written: {e.strerror or e}") from None
 
 
 def check_outputs(paths, overwrite: bool = False) -> None:
@@ -101,22 +212,82 @@ def check_outputs(paths, overwrite: bool = False) -> None:
                               "outputs exist); use --overwrite or [output] overwrite = true")
 
 
+def read_header(path) -> dict | None:
+    """The header attributes of a complete, readable EXR (its last scanline read too, so
+    a cut-short file does not pass), or None."""
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        oiio.geterror()  # clear OpenImageIO's error for the next caller
+        return None
+    try:
+        spec = inp.spec()
+        last = inp.read_scanline(spec.y + spec.height - 1, 0, "float")
+        if last is None:
+            return None
+        return {a.name: a.value for a in spec.extra_attribs}
+    finally:
+        inp.close()
+
+
+def remove_temporaries(path) -> list[Path]:
+    """Remove what an interrupted write of ``path`` may have left (its temporary files,
+    named by _write_atomic) and return them: a killed process cannot clean up after itself."""
+    path = Path(path)
+    pattern = re.compile(rf"\.{re.escape(path.stem)}\.[0-9a-f]{{32}}\.tmp{re.escape(path.suffix)}")
+    found = [p for p in path.parent.glob(f".{glob.escape(path.stem)}.*.tmp{path.suffix}")
+             if pattern.fullmatch(p.name)] if path.parent.is_dir() else []
+    for p in found:
+        p.unlink(missing_ok=True)
+    return found
+
+
+def world_to_camera(camera) -> np.ndarray:
+    """(4, 4) float64 OpenEXR ``worldToCamera``: row vectors (``[x y z 1] @ M``, Imath's
+    convention) into the left-handed camera space of RenderMan and OpenEXR: origin at the
+    camera, +x right and +y up in the image, +z the view direction."""
+    right, up, forward = camera.basis()
+    rot = np.stack([right, up, forward], 1)  # world -> camera, as columns
+    m = np.eye(4)
+    m[:3, :3] = rot
+    m[3, :3] = -camera.position @ rot
+    return m
+
+
+def world_to_ndc(camera) -> np.ndarray:
+    """(4, 4) float64 OpenEXR ``worldToNDC``: a world point times it, divided by w, has x,
+    y in NDC, (0, 0) the image's top-left corner and (1, 1) its bottom-right (z is
+    discarded)."""
+    th = np.tan(np.radians(camera.fov_y) / 2)
+    tw = th * camera.width / camera.height
+    # camera (x, y, z, 1) -> (x / (2 tw) + z / 2, -y / (2 th) + z / 2, 1, z)
+    projection = np.array([[0.5 / tw, 0, 0, 0], [0, -0.5 / th, 0, 0], [0.5, 0.5, 0, 1], [0, 0, 1, 0]])
+    return world_to_camera(camera) @ projection
+
+
 def frame_metadata(*, frame: int, time: float, scene, settings, device: str, seconds: float,
-                   timings: dict | None = None, ways: dict | None = None) -> dict:
+                   timings: dict | None = None, ways: dict | None = None, fps: float | None = None,
+                   config_hash: str | None = None, config: str | None = None) -> dict:
     """EXR header attributes of a rendered frame: ``skyfire:version``, ``skyfire:frame``,
-    ``skyfire:time`` (s), every render setting as ``skyfire:<field>`` (``skyfire:method``,
-    ``skyfire:step``, ...), the camera as ``skyfire:camera:<field>``, ``skyfire:device``,
-    ``skyfire:render_seconds`` (wall time of the render), ``skyfire:timing:<stage>`` (s) and
-    what "auto" settings chose as ``skyfire:used:<setting>`` (``ways``, e.g. composite
-    "slices", shading "ray": the Frame's metadata)."""
+    ``skyfire:time`` (s), ``skyfire:fps``, ``skyfire:config_hash`` (what resume compares)
+    and ``skyfire:config`` (the config file), every render setting as ``skyfire:<field>``
+    (``skyfire:method``, ``skyfire:step``, ...), the camera as ``skyfire:camera:<field>``,
+    ``skyfire:device``, ``skyfire:render_seconds`` (wall time of the render),
+    ``skyfire:timing:<stage>`` (s) and what "auto" settings chose as
+    ``skyfire:used:<setting>`` (``ways``, e.g. composite "slices", shading "ray": the
+    Frame's metadata); and OpenEXR's standard ``chromaticities``, ``worldToCamera`` and
+    ``worldToNDC``."""
     md = {"Software": f"skyfire {__version__}", "skyfire:version": __version__,
           "skyfire:frame": frame, "skyfire:time": time}
+    md.update({k: v for k, v in (("skyfire:fps", fps), ("skyfire:config_hash", config_hash),
+                                 ("skyfire:config", config)) if v is not None})
     md.update({f"skyfire:{k}": v for k, v in settings.as_dict().items()})
     md.update({f"skyfire:camera:{f.name}": getattr(scene.camera, f.name)
                for f in dataclasses.fields(scene.camera)})
     md.update({"skyfire:device": device, "skyfire:render_seconds": seconds})
     md.update({f"skyfire:timing:{k}": v for k, v in (timings or {}).items()})
     md.update({f"skyfire:used:{k}": v for k, v in (ways or {}).items()})
+    md.update({"chromaticities": REC709_CHROMATICITIES, "worldtocamera": world_to_camera(scene.camera),
+               "worldToNDC": world_to_ndc(scene.camera)})
     return md
 
 
@@ -136,8 +307,10 @@ def _set_attribute(spec: "oiio.ImageSpec", name: str, value) -> None:
     elif isinstance(value, str):
         spec.attribute(name, value)
     else:
-        v = np.asarray(value, np.float64).ravel()
-        spec.attribute(name, oiio.TypeDesc(f"float[{v.size}]"), tuple(float(x) for x in v))
+        v = np.asarray(value, np.float64)
+        # a 4x4 array is a matrix (OpenEXR's m44f, row-major as Imath stores it)
+        kind = "matrix" if v.shape == (4, 4) else f"float[{v.size}]"
+        spec.attribute(name, oiio.TypeDesc(kind), tuple(float(x) for x in v.ravel()))
 
 
 def _write_atomic(path: Path, write: Callable[[str], None], overwrite: bool) -> Path:
@@ -188,20 +361,30 @@ def _to_half(rgba: np.ndarray) -> np.ndarray:
 
 
 def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | None = None,
-              overwrite: bool = False, compression: str = "zip") -> Path:
+              overwrite: bool = False, compression: str = "zip", aovs: dict | None = None) -> Path:
     """Write premultiplied linear RGBA, (H, W, 4) float32, as an OpenEXR file of ``dtype``
-    ("half" or "float") pixels; ``metadata`` values (int, float, str or number arrays)
-    become header attributes. Returns the path."""
+    ("half" or "float") pixels; ``metadata`` values (int, float, str, number arrays, 4x4
+    matrices) become header attributes; ``aovs`` ({name: (H, W, channels)}, names of
+    AOV_CHANNELS) become the layers ``name.channel`` (depth always float). Returns the path."""
     if dtype not in EXR_DTYPES:
         raise ValueError(f"'dtype' must be one of {list(EXR_DTYPES)}, got {dtype!r}")
     rgba = _check_rgba(rgba)
-    spec = oiio.ImageSpec(rgba.shape[1], rgba.shape[0], 4, dtype)
     if compression not in EXR_COMPRESSIONS:
         raise ValueError(f"'compression' must be one of {list(EXR_COMPRESSIONS)}, got {compression!r}")
+    layers = aov_layers(aovs or {}, list(aovs or {}), rgba.shape[:2])
+    names = ["R", "G", "B", "A"] + [f"{n}.{c}" for n in layers for c in AOV_CHANNELS[n]]
+    spec = oiio.ImageSpec(rgba.shape[1], rgba.shape[0], len(names), dtype)
+    spec.channelnames = tuple(names)
+    spec.alpha_channel = 3
     spec.attribute("compression", compression)
     for name, value in (metadata or {}).items():
         _set_attribute(spec, name, value)
-    pixels = _to_half(rgba) if dtype == "half" else rgba
+    if not layers:
+        pixels = _to_half(rgba) if dtype == "half" else rgba
+    else:
+        # depth keeps float: distances in half would be off by up to 1/2048 of themselves
+        spec.channelformats = tuple(oiio.TypeDesc("float" if n.startswith("depth.") else dtype) for n in names)
+        pixels = np.concatenate([rgba, *layers.values()], axis=2)
     return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, pixels), overwrite)
 
 
@@ -252,3 +435,33 @@ def write_png(path, rgba: np.ndarray, *, exposure: float = 0.0, overwrite: bool 
     spec.attribute("png:compressionLevel", 1)
     spec.attribute("png:filter", 32)
     return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, pixels), overwrite)
+
+
+def write_movie(path, images, fps: float, *, overwrite: bool = False) -> Path:
+    """Write ``images`` (an iterable of (H, W, 3) uint8 sRGB frames, all one size) as an
+    H.264 MP4 at ``fps`` through imageio-ffmpeg (which ships its ffmpeg binary). Odd sizes
+    are padded by one repeated row or column (H.264's 4:2:0 needs even ones)."""
+    try:
+        import imageio_ffmpeg
+    except ModuleNotFoundError:
+        raise ModuleNotFoundError("a movie needs the package imageio-ffmpeg: pip install 'skyfire[movie]'",
+                                  name="imageio_ffmpeg") from None
+
+    def write(tmp: str) -> None:
+        writer = None
+        try:
+            for image in images:
+                h, w = image.shape[:2]
+                image = np.pad(image, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+                if writer is None:
+                    writer = imageio_ffmpeg.write_frames(tmp, image.shape[1::-1], fps=fps, macro_block_size=2,
+                                                         ffmpeg_log_level="error", quality=8)
+                    writer.send(None)
+                writer.send(np.ascontiguousarray(image))
+        finally:
+            if writer is not None:
+                writer.close()
+        if writer is None:
+            raise ValueError("a movie needs at least one frame")
+
+    return _write_atomic(Path(path), write, overwrite)

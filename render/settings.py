@@ -79,8 +79,16 @@ class RenderSettings:
 @dataclass
 class Frame:
     """rgba : (height, width, 4) float32, linear, premultiplied; alpha = 1 - transmittance
-    along the eye ray. timings : seconds per stage. metadata : what went into the frame."""
+    along the eye ray. timings : seconds per stage. metadata : what went into the frame.
+    aovs : the beauty's layers, float32, any of
+        "emission" (H, W, 3): emitted light reaching the eye (self-luminous media),
+        "scatter" (H, W, 3): light scattered toward the eye (lights and ambient),
+        "transmittance" (H, W, 1): along the eye ray through every volume,
+        "depth" (H, W, 1): world distance along the eye ray to where its opacity first
+        passes 0.5, +inf where it never does;
+        with rgba[..., :3] = scatter + emission + background * transmittance."""
 
     rgba: np.ndarray
     timings: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
+    aovs: dict = field(default_factory=dict)

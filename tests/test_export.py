@@ -177,8 +177,8 @@ def test_output_settings(tmp_path):
     assert out.frame_path(7) == tmp_path / "r" / "cloud.0007.exr"
     assert out.paths(7) == [tmp_path / "r" / "cloud.0007.exr", tmp_path / "r" / "cloud.0007.png"]
     rgba = premultiplied_rgba(seed=9)
-    written = out.write(7, rgba, {"skyfire:frame": 7})
-    assert written == out.paths(7)
+    written, overflow = out.write(7, rgba, {"skyfire:frame": 7})
+    assert written == out.paths(7) and overflow is None
     back, spec = read(written[0])
     np.testing.assert_array_equal(back, rgba)
     assert spec.getattribute("skyfire:frame") == 7
@@ -190,3 +190,150 @@ def test_output_settings(tmp_path):
         with pytest.raises(ValueError, match="'path'"):
             OutputSettings(path=bad)
     assert sorted(os.listdir(tmp_path / "r")) == ["cloud.0007.exr", "cloud.0007.png"]
+
+
+# -- patterns, AOV layers, standard header attributes, half overflow, movie ----------------
+
+@pytest.mark.parametrize("pattern, name", [("f.####.exr", "f.0007.exr"), ("f.%04d.exr", "f.0007.exr"),
+                                           ("f.$F4.exr", "f.0007.exr"), ("f.%d.exr", "f.7.exr"),
+                                           ("f_$F.exr", "f_7.exr"), ("f.##.exr", "f.07.exr")])
+def test_frame_patterns(tmp_path, pattern, name):
+    out = OutputSettings(path=tmp_path / pattern)
+    assert out.frame_path(7) == tmp_path / name
+    assert out.frame_path(12345).name == name.replace("0007", "12345").replace("07", "12345").replace("7", "12345")
+    assert out.movie_path() == tmp_path / (pattern.split(".")[0].split("_")[0] + ".mp4")
+
+
+@pytest.mark.parametrize("pattern", ["f.exr", "f.####.%04d.exr", "f.$F4.$F.exr"])
+def test_frame_pattern_needs_one_token(pattern):
+    with pytest.raises(ValueError, match="exactly one run of '#'"):
+        OutputSettings(path=pattern)
+
+
+def frame_with_aovs(h=5, w=7, background=(0.2, 0.3, 0.5), seed=0):
+    """rgba and aovs that satisfy the Frame's identity rgb = scatter + emission +
+    background * transmittance (depth +inf where the opacity never passes 0.5)."""
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(0, 1, (h, w, 1)).astype(np.float32)
+    aovs = {"emission": rng.uniform(0, 2, (h, w, 3)).astype(np.float32),
+            "scatter": rng.uniform(0, 1, (h, w, 3)).astype(np.float32), "transmittance": t,
+            "depth": np.where(t < 0.5, rng.uniform(1, 1000, (h, w, 1)), np.inf).astype(np.float32)}
+    rgb = aovs["scatter"] + aovs["emission"] + np.asarray(background, np.float32) * t
+    return np.concatenate([rgb, 1 - t], -1), aovs
+
+
+def test_aov_layers_are_named_as_compositors_expect(tmp_path):
+    rgba, aovs = frame_with_aovs()
+    out = OutputSettings(path=tmp_path / "f.####.exr", aovs=["emission", "scatter", "transmittance", "depth"])
+    (path,), overflow = out.write(3, rgba, aovs=aovs)
+    pixels, spec = read(path)
+    names = list(spec.channelnames)
+    assert names[:4] == ["R", "G", "B", "A"] and sorted(names[4:]) == sorted(
+        ["emission.R", "emission.G", "emission.B", "scatter.R", "scatter.G", "scatter.B", "transmittance.Y",
+         "depth.Z"])
+    layer = {n: pixels[..., i] for i, n in enumerate(names)}
+    assert spec.channelformat(names.index("depth.Z")) == oiio.TypeDesc("float")
+    assert spec.channelformat(names.index("emission.R")) == oiio.TypeDesc("half")
+    np.testing.assert_array_equal(layer["depth.Z"], aovs["depth"][..., 0])  # float, +inf kept
+    for name, channels in (("emission", "RGB"), ("scatter", "RGB"), ("transmittance", "Y")):
+        for i, c in enumerate(channels):
+            np.testing.assert_allclose(layer[f"{name}.{c}"], aovs[name][..., i], rtol=HALF_FLOAT_RTOL,
+                                       atol=HALF_FLOAT_ATOL)
+    # the beauty read back equals its layers' sum within the half rounding of each
+    beauty = np.stack([layer[c] for c in "RGB"], -1)
+    parts = sum(np.stack([layer[f"{n}.{c}"] for c in "RGB"], -1) for n in ("scatter", "emission"))
+    np.testing.assert_allclose(beauty, parts + np.array([0.2, 0.3, 0.5]) * layer["transmittance.Y"][..., None],
+                               rtol=4 * HALF_FLOAT_RTOL, atol=4 * HALF_FLOAT_ATOL)
+    only = OutputSettings(path=tmp_path / "g.####.exr", aovs=["depth"])
+    assert list(read(only.write(3, rgba, aovs=aovs).paths[0])[1].channelnames) == ["R", "G", "B", "A", "depth.Z"]
+
+
+def test_a_missing_aov_is_an_error_not_zeros(tmp_path):
+    rgba, aovs = frame_with_aovs()
+    out = OutputSettings(path=tmp_path / "f.####.exr", aovs=["emission", "depth"])
+    with pytest.raises(export.MissingAOVError, match=r"\['depth'\].*has \['emission'\]"):
+        out.write(1, rgba, aovs={"emission": aovs["emission"]})
+    with pytest.raises(ValueError, match="'aovs'"):
+        OutputSettings(aovs=["normals"])
+    assert not list(tmp_path.iterdir())
+
+
+def test_standard_header_attributes_rebuild_the_camera(tmp_path):
+    camera = Camera(position=[1, 2, -4], look_at=[0.2, 0.1, 0.3], up=[0.1, 1, 0], fov_y=35.0, width=9, height=5)
+    md = frame_metadata(frame=1, time=0.0, scene=Scene(camera), settings=RenderSettings(), device="d", seconds=0.1,
+                        fps=24.0, config_hash="abc", config="/x/shot.toml")
+    path = write_exr(tmp_path / "f.exr", premultiplied_rgba(5, 9), metadata=md)
+    _, spec = read(path)
+    assert spec.getattribute("skyfire:fps") == 24.0 and spec.getattribute("skyfire:config_hash") == "abc"
+    raw = path.read_bytes()[:4000]  # the EXR header: attribute name, then its type name
+    assert b"chromaticities\0chromaticities\0" in raw
+    assert b"worldToCamera\0m44f\0" in raw and b"worldToNDC\0m44f\0" in raw
+    assert spec.getattribute("chromaticities") == pytest.approx(export.REC709_CHROMATICITIES)
+    w2c = np.array(spec.getattribute("worldToCamera")).reshape(4, 4)
+    w2ndc = np.array(spec.getattribute("worldToNDC")).reshape(4, 4)
+    # points along the rays through pixel centres, at several distances: in camera space
+    # they lie at +z along the view, and in NDC at the pixel centres over the image size
+    px, py = np.meshgrid(np.arange(9) + 0.5, np.arange(5) + 0.5)
+    origin, dirs = camera.rays(px, py)
+    for distance in (0.5, 3.0, 40.0):
+        world = np.concatenate([origin + distance * dirs, np.ones(px.shape + (1,))], -1)
+        cam = world @ w2c
+        np.testing.assert_allclose(np.linalg.norm(cam[..., :3], axis=-1), distance, rtol=1e-5)
+        assert np.all(cam[..., 2] > 0)
+        np.testing.assert_allclose(cam[2, 4, :3] / distance, [0, 0, 1], atol=1e-6)  # the centre ray is +z
+        ndc = world @ w2ndc
+        np.testing.assert_allclose(ndc[..., 0] / ndc[..., 3], px / 9, atol=1e-5)
+        np.testing.assert_allclose(ndc[..., 1] / ndc[..., 3], py / 5, atol=1e-5)
+    # +x is the image's right, +y its up
+    right = np.append(camera.position + camera.basis()[0], 1) @ w2c
+    up = np.append(camera.position + camera.basis()[1], 1) @ w2c
+    np.testing.assert_allclose(right[:3], [1, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(up[:3], [0, 1, 0], atol=1e-6)
+
+
+@pytest.mark.parametrize("way", ["float", "clamp"])
+def test_values_beyond_half_are_kept(tmp_path, way):
+    rgba, aovs = frame_with_aovs()
+    rgba[1, 2, 0] = 1e6
+    aovs["emission"][2, 3, 1] = 7e4
+    out = OutputSettings(path=tmp_path / "f.####.exr", aovs=["emission", "depth"], half_overflow=way)
+    (path,), overflow = out.write(1, rgba, aovs=aovs)
+    assert overflow == way
+    pixels, spec = read(path)
+    layer = {n: pixels[..., i] for i, n in enumerate(spec.channelnames)}
+    assert all(np.all(np.isfinite(v)) for n, v in layer.items() if n != "depth.Z")
+    assert spec.channelformat(0) == oiio.TypeDesc(way if way == "float" else "half")
+    if way == "float":
+        assert layer["R"][1, 2] == 1e6 and layer["emission.G"][2, 3] == np.float32(7e4)
+    else:
+        assert layer["R"][1, 2] == 65504 and layer["emission.G"][2, 3] == 65504
+    # a frame within half's range stays half, silently
+    small, aovs = frame_with_aovs(seed=1)
+    assert out.write(2, small, aovs=aovs).overflow is None
+    assert read(out.frame_path(2))[1].channelformat(0) == oiio.TypeDesc("half")
+    # an infinite depth is no overflow
+    assert not export.exceeds_half(np.full((2, 2), np.inf))
+
+
+def test_unwritable_output_folder_is_reported(tmp_path):
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(OSError, match=r"output folder .*file.*cannot be written"):
+        export.check_writable([tmp_path / "file" / "f.0001.exr"])
+    export.check_writable([tmp_path / "new" / "f.0001.exr"])
+    assert list((tmp_path / "new").iterdir()) == []  # made, the probe gone
+
+
+def test_movie(tmp_path):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    frames = [np.full((9, 13, 3), 40 * i, np.uint8) for i in range(5)]  # odd sizes are padded
+    path = export.write_movie(tmp_path / "m.mp4", iter(frames), fps=12.0)
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = next(reader)
+    assert meta["size"] == (14, 10) and meta["fps"] == 12.0
+    back = [np.frombuffer(f, np.uint8).reshape(10, 14, 3) for f in reader]
+    assert len(back) == 5
+    for i, f in enumerate(back):
+        assert abs(float(f[:9, :13].mean()) - 40 * i) < 3
+    with pytest.raises(FileExistsError):
+        export.write_movie(path, iter(frames), fps=12.0)
+    assert [p.name for p in tmp_path.iterdir()] == ["m.mp4"]
