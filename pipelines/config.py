@@ -13,15 +13,27 @@ field = keyword argument):
 - ``[[volumes]]``: ``type`` (a key of :data:`~skyfire.pipelines.volume_types.VOLUME_TYPES`),
   the type's own keys, ``bbox_min``, ``bbox_max``, ``rotation`` (Euler degrees), ``name``,
   and the :class:`~skyfire.render.Material` fields (``phase`` and ``attenuation`` as tables).
+- ``include = "shared.toml"`` (or a list): configs read first, this file's keys overriding
+  theirs: a table's keys one by one, an array of tables ([[lights]], [[volumes]]) whole.
 
-Relative paths resolve against the config file's folder. Every error is one
-:class:`ConfigError` naming the file, the table and the key, e.g.
+Every number (or list of numbers) of ``[camera]``, ``[render]``, ``[[lights]]`` and
+``[[volumes]]`` may be keyframed (:mod:`skyfire.pipelines.keyframes`); each frame's values
+are resolved in one place (:meth:`Config.frame_data`) before any table reaches its
+dataclass or volume builder.
+
+Input files (``file``, ``mesh``) resolve against the folder of the config file that names
+them; ``[output] path`` against the folder of the config given (the shot's). Loading checks
+everything, every frame included, and reports every problem at once: one
+:class:`ConfigError` whose lines each name the file, the table and the key, e.g.
 ``scene.toml: [[volumes]] #1 'sigma_t': must be a finite number >= 0, got -1.0``.
 """
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
+import hashlib
+import json
 import math
 import os
 import re
@@ -33,16 +45,26 @@ import numpy as np
 
 from skyfire.render import LIGHTS, Attenuation, Camera, Material, Phase, RenderSettings, Scene, Volume
 
+from . import keyframes
 from .export import DEFAULT_PATTERN, OutputSettings
 from .volume_types import VOLUME_TYPES, Box
 
 
 class ConfigError(ValueError):
-    """A config that cannot be rendered; the message names the file, table and key."""
+    """A config that cannot be rendered. problems : one line per problem, each naming the
+    file, table and key; the message is those lines."""
+
+    def __init__(self, problems):
+        self.problems = [problems] if isinstance(problems, str) else list(problems)
+        super().__init__("\n".join(self.problems))
 
 
 def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def _vec3(v) -> bool:
@@ -52,19 +74,23 @@ def _vec3(v) -> bool:
 # kind -> (what the error message says a value must be, test)
 KINDS = {
     "number": ("a finite number", _number),
-    "integer": ("an integer", lambda v: isinstance(v, int) and not isinstance(v, bool)),
+    "integer": ("an integer", _integer),
     "string": ("a string", lambda v: isinstance(v, str)),
+    "file": ("a file path (a string)", lambda v: isinstance(v, str)),
     "bool": ("true or false", lambda v: isinstance(v, bool)),
     "vec3": ("3 finite numbers [x, y, z]", _vec3),
     "rgb": ("a finite number or 3 finite numbers [r, g, b]", lambda v: _number(v) or _vec3(v)),
     "table": ("a table", lambda v: isinstance(v, dict)),
     "number_or_vec3": ("a finite number or 3 finite numbers", lambda v: _number(v) or _vec3(v)),
     "count_or_3": ("a positive integer or 3 of them [nx, ny, nz]",
-                   lambda v: (isinstance(v, int) and not isinstance(v, bool))
-                   or (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int) and not isinstance(x, bool) for x in v))),
+                   lambda v: _integer(v) or (isinstance(v, list) and len(v) == 3 and all(map(_integer, v)))),
     "phase": ("a phase type name or a table {type = ..., ...}", lambda v: isinstance(v, (str, dict))),
     "frames": ('"A-B", "A" or [A, B]', lambda v: isinstance(v, (str, list))),
+    "names": ("an array of strings", lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v)),
 }
+# kinds whose values may be keyframed, and those of them that animate by "hold" only
+ANIMATABLE_KINDS = {"number", "integer", "vec3", "rgb", "number_or_vec3", "count_or_3", None}
+INTEGER_KINDS = {"integer", "count_or_3"}
 # Kinds of keys whose dataclass annotation does not tell (arrays, nested tables, paths);
 # other keys take theirs from the annotation (_ANNOTATION_KINDS); a key with neither is
 # left to its dataclass to check.
@@ -73,11 +99,15 @@ KEY_KINDS = {
     "bbox_min": "vec3", "bbox_max": "vec3", "rotation": "vec3",
     "albedo": "rgb", "emission": "rgb", "irradiance": "rgb", "intensity": "rgb",
     "radiance": "rgb", "background": "rgb",
-    "phase": "phase", "attenuation": "table", "path": "string",
+    "phase": "phase", "attenuation": "table", "path": "string", "aovs": "names",
 }
 _ANNOTATION_KINDS = {"float": "number", "int": "integer", "str": "string", "bool": "bool"}
 ANIMATION_KEYS = {"frames": "frames", "fps": "number"}
 DEFAULT_FPS = 24.0
+# tables whose values hold for the whole sequence (never keyframed)
+STATIC_TABLES = ("animation", "output")
+# [output] keys that do not change a frame's pixels or files (left out of the config hash)
+_UNHASHED_OUTPUT = ("path", "overwrite", "movie")
 
 
 def _keys(cls, skip=()) -> dict[str, str | None]:
@@ -102,78 +132,181 @@ _TOP_TABLES = {"camera": "table", "render": "table", "output": "table", "animati
 # 'fov_y' must ...") is reported under that key.
 _KEYED_MESSAGE = re.compile(r"(?:\w+ )?'([\w.]+)' (.*)", re.S)
 
+# Memory a frame needs, roughly, to refuse sizes that cannot fit before any work: per
+# output pixel (device image, host copy, half copy, preview, AOV layers) and per voxel of
+# a volume's grid (density, shaded light, transmittance).
+BYTES_PER_PIXEL = 160
+BYTES_PER_VOXEL = 24
+
+
+@functools.lru_cache(maxsize=1)
+def memory_bytes() -> int:
+    """This machine's physical memory."""
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def _size(n: float) -> str:
+    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}"
+        n /= 1024
+
+
+class _Problems:
+    """Every problem of a config: message -> the frames it happened at (None: not a
+    frame's)."""
+
+    def __init__(self):
+        self.found: dict[str, list] = {}
+
+    def add(self, message: str, frame: int | None = None) -> None:
+        self.found.setdefault(message, []).append(frame)
+
+    def lines(self, frames=()) -> list[str]:
+        """The messages, each a frame problem of some of ``frames`` followed by which."""
+        out = []
+        for message, at in self.found.items():
+            at = sorted({f for f in at if f is not None})
+            if at and len(frames) > 1 and len(at) < len(frames):
+                message += f" (at frame{'s' * (len(at) > 1)} {frame_ranges(at)})"
+            out.append(message)
+        return out
+
+    def raise_if_any(self, frames=()) -> None:
+        if self.found:
+            raise ConfigError(self.lines(frames))
+
+
+def frame_ranges(frames: list[int]) -> str:
+    """[1, 2, 3, 7] -> "1-3, 7"."""
+    runs = []
+    for f in frames:
+        if runs and f == runs[-1][1] + 1:
+            runs[-1][1] = f
+        else:
+            runs.append([f, f])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
 
 class _Where:
-    """A table of one config file, to check its keys and report errors there."""
+    """A table of a config, to check its keys and report problems there.
 
-    def __init__(self, file: Path, table: str = ""):
-        self.file, self.table = file, table
+    file : the config file that defines the table; key_files : {key: file} for keys that
+    another file (an include) defines; frame : the frame being built (None: the document).
+    """
 
-    def error(self, key: str | None, message: str) -> ConfigError:
+    def __init__(self, problems: _Problems, file: Path, table: str = "", key_files: dict | None = None,
+                 frame: int | None = None, animatable: bool = False):
+        self.problems, self.file, self.table = problems, file, table
+        self.key_files, self.frame, self.animatable = key_files or {}, frame, animatable
+        self.ok = True
+
+    def report(self, key: str | None, message: str) -> None:
+        file = self.key_files.get(key.split(".")[0] if key else None, self.file)
         place = " ".join(p for p in (self.table, f"'{key}'" if key else "") if p)
-        return ConfigError(f"{self.file}: {place}: {message}" if place else f"{self.file}: {message}")
+        self.problems.add(f"{file}: {place}: {message}" if place else f"{file}: {message}", self.frame)
+        self.ok = False
 
     def build(self, make, *args, report_as: str | None = None, **kwargs):
-        """``make(*args, **kwargs)`` with its ValueError reported here, under the key
-        ``report_as``, else the key the message starts with."""
+        """``make(*args, **kwargs)``, or None with its ValueError (or MemoryError) reported
+        here, under the key ``report_as``, else the key the message starts with."""
         try:
             return make(*args, **kwargs)
+        except MemoryError as e:
+            self.report(report_as, f"does not fit in memory ({e or 'MemoryError'})")
         except ValueError as e:
             key, message = report_as, str(e)
             if key is None and (m := _KEYED_MESSAGE.fullmatch(message)):
                 key, message = m.groups()
-            raise self.error(key, message) from None
+            self.report(key, message)
+        return None
 
-    def check(self, table: dict, keys: dict, required=(), prefix: str = "") -> None:
-        """No unknown key, every required key present, each value of its kind."""
+    def check(self, table: dict, keys: dict, required=(), prefix: str = "", folder: Path | None = None) -> bool:
+        """No unknown key, every required key present, each value of its kind (a file
+        kind's file exists, relative to ``folder``); whether all held."""
+        ok = True
         for k, v in table.items():
             if k not in keys:
-                raise self.unknown(prefix + k, keys)
-            if keys[k] is not None:
-                self.check_kind(prefix + k, v, keys[k])
+                self.unknown(prefix + k, keys)
+                ok = False
+            elif keys[k] is not None or keyframes.is_keyframed(v):
+                ok &= self.check_kind(prefix + k, v, keys[k], folder)
         missing = sorted(set(required) - set(table))
-        if missing:
-            raise self.error(prefix + missing[0], "missing (required)")
+        for k in missing:
+            self.report(prefix + k, "missing (required)")
+        return ok and not missing
 
-    def unknown(self, key: str, known) -> ConfigError:
+    def unknown(self, key: str, known) -> None:
         close = difflib.get_close_matches(key.rpartition(".")[2], known, n=1, cutoff=0.7)
         hint = f"did you mean '{close[0]}'?" if close else f"known: {', '.join(sorted(known))}"
-        return self.error(key, f"unknown key ({hint})")
+        self.report(key, f"unknown key ({hint})")
 
-    def check_kind(self, key: str, value, kind: str) -> None:
-        what, test = KINDS[kind]
-        if not test(value):
-            raise self.error(key, f"must be {what}, got {value!r}")
+    def check_kind(self, key: str, value, kind: str | None, folder: Path | None = None) -> bool:
+        """Whether ``value`` is of ``kind`` (or keyframes of it, where animatable),
+        reported if not; a "file" must exist in ``folder``."""
+        problem = _kind_problem(value, kind, folder, self.animatable and self.table)
+        if problem:
+            self.report(key, problem)
+        return not problem
 
-    def check_phase(self, key: str, value) -> None:
+    def check_phase(self, key: str, value) -> bool:
         """Value types in a phase spec (render.phase.Phase.from_spec names unknown keys):
         'type' a string, 'lobes' an array of tables, any other key a number."""
-        self.check_kind(key, value, "phase")
+        if not self.check_kind(key, value, "phase"):
+            return False
+        ok = True
         for k, v in (value.items() if isinstance(value, dict) else ()):
             sub = f"{key}.{k}"
             if k == "lobes":
                 if not (isinstance(v, list) and all(isinstance(lobe, dict) for lobe in v)):
-                    raise self.error(sub, f"must be an array of tables, got {v!r}")
+                    self.report(sub, f"must be an array of tables, got {v!r}")
+                    ok = False
+                    continue
                 for j, lobe in enumerate(v, 1):
-                    self.check_phase(f"{sub}[{j}]", lobe)
+                    ok &= self.check_phase(f"{sub}[{j}]", lobe)
             else:
-                self.check_kind(sub, v, "string" if k == "type" else "number")
+                ok &= self.check_kind(sub, v, "string" if k == "type" else "number")
+        return ok
 
 
-_FRAMES = re.compile(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?")
+def _kind_problem(value, kind: str | None, folder: Path | None, animatable: str | bool) -> str | None:
+    """What is wrong with ``value`` as a ``kind`` (None: nothing); animatable: the table's
+    label where keyframes may stand for the value, else False."""
+    what, test = KINDS[kind] if kind else ("a finite number or a list of them", None)
+    if keyframes.is_keyframed(value):
+        if not animatable:
+            return "cannot be keyframed (the table holds for the whole sequence)"
+        if kind not in ANIMATABLE_KINDS:
+            return f"must be {what}; only numbers are keyframed"
+        if kind in INTEGER_KINDS and value.get("interp", keyframes.DEFAULT_INTERP) != "hold":
+            return 'must be an integer at every frame: keyframe it with interp = "hold"'
+        problem = keyframes.check(value, test and (lambda v: None if test(v) else f"must be {what}, got {v!r}"))
+        return problem and f"keyframes: {problem}"
+    if not test(value):
+        return f"must be {what}, got {value!r}"
+    if kind == "file" and not (Path(folder or ".") / value).is_file():
+        return f"no such file: {Path(folder or '.') / value}"
+    return None
+
+
+_FRAMES = re.compile(r"\s*(\d+)\s*(?:-\s*(\d+)\s*(?:x\s*(\d+)\s*)?)?")
 
 
 def parse_frames(spec) -> range:
-    """``"A-B"``, ``"A"`` or ``[A, B]`` (inclusive integers, 0 <= A <= B) -> range(A, B + 1)."""
+    """``"A-B"``, ``"A-BxN"`` (every Nth), ``"A"`` or ``[A, B]`` (inclusive integers,
+    0 <= A <= B) -> range(A, B + 1, N)."""
+    step = 1
     if isinstance(spec, str) and (m := _FRAMES.fullmatch(spec)):
-        first, last = int(m[1]), int(m[2] or m[1])
-    elif isinstance(spec, list) and len(spec) == 2 and all(KINDS["integer"][1](x) for x in spec):
+        first, last, step = int(m[1]), int(m[2] or m[1]), int(m[3] or 1)
+    elif isinstance(spec, list) and len(spec) == 2 and all(map(_integer, spec)):
         first, last = spec
     else:
-        raise ValueError(f'must be "A-B", "A" or [A, B] with whole frame numbers, got {spec!r}')
+        raise ValueError(f'must be "A-B", "A-BxN", "A" or [A, B] with whole frame numbers, got {spec!r}')
     if not 0 <= first <= last:
         raise ValueError(f"must run from a frame >= 0 to a frame no earlier, got {spec!r}")
-    return range(first, last + 1)
+    if step < 1:
+        raise ValueError(f"must step by at least 1 frame, got {spec!r}")
+    return range(first, last + 1, step)
 
 
 def _span(frames: range) -> str:
@@ -184,10 +317,12 @@ def _span(frames: range) -> str:
 class Config:
     """A checked config: everything to build any of its frames, and where they go.
 
-    path : the config file as given. base_dir : its folder, absolute (relative paths in
-    ``data`` resolve against it). data : the parsed TOML, every key checked. frames : the
-    frame numbers. fps : frames per second. output : where and how frames are written
-    (``output.path`` absolute).
+    path : the config file as given. base_dir : its folder, absolute ([output] path
+    resolves against it). data : the parsed TOML, includes merged, every key checked.
+    frames : the frame numbers. fps : frames per second. output : where and how frames are
+    written (``output.path`` absolute). origins : {table or (table, key): the file that
+    defined it}, for tables an include defined. files : ((input file, sha256), ...) of
+    every input file the config names, for :meth:`hash`.
     """
 
     path: Path
@@ -196,44 +331,58 @@ class Config:
     frames: range
     fps: float
     output: OutputSettings
-
-    def __post_init__(self):
-        # Build the frame-independent parts once, so their errors come at load time.
-        self.settings()
-        self._camera()
-        self._lights()
-        for i, table in enumerate(self.data.get("volumes", []), 1):
-            self._material(_Where(self.path, f"[[volumes]] #{i}"), table)
+    origins: dict = dataclasses.field(default_factory=dict)
+    files: tuple = ()
 
     def time(self, frame: int) -> float:
         """Seconds from the first frame to ``frame``."""
         return (frame - self.frames.start) / self.fps
 
-    def settings(self) -> RenderSettings:
-        render = {k: v for k, v in self.data.get("render", {}).items() if k != "background"}
-        return _Where(self.path, "[render]").build(RenderSettings, **render)
+    def hash(self) -> str:
+        """sha256 (hex) of everything that makes the frames: the tables (includes merged,
+        overrides applied; of [output] all but path, overwrite and movie) and the contents
+        of the input files. A frame on disk with this hash is the frame this config makes."""
+        data = {**self.data, "output": {k: v for k, v in self.data.get("output", {}).items()
+                                        if k not in _UNHASHED_OUTPUT}}
+        text = json.dumps([data, self.files], sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def frame_data(self, frame: int, skip=frozenset()) -> dict:
+        """The tables at ``frame``: every keyframed value replaced by its value there
+        (but in the tables of ``skip``, names or (array, index from 1), left as they are)."""
+        def at_frame(name, value):
+            if name in STATIC_TABLES or name in skip:
+                return value
+            if isinstance(value, list):
+                return [t if (name, i) in skip else keyframes.resolve(t, frame) for i, t in enumerate(value, 1)]
+            return keyframes.resolve(value, frame)
+
+        return {k: at_frame(k, v) for k, v in self.data.items()}
 
     def scene(self, frame: int) -> tuple[Scene, RenderSettings]:
         """The scene and settings of ``frame``: a pure function of the config and frame."""
-        if frame not in self.frames:
+        if frame not in range(self.frames.start, self.frames[-1] + 1):
             raise ConfigError(f"{self.path}: frame {frame} is outside the config's frames {_span(self.frames)}")
-        time = self.time(frame)
-        volumes = [self._volume(i, table, frame, time) for i, table in enumerate(self.data.get("volumes", []), 1)]
-        background = {k: v for k, v in self.data.get("render", {}).items() if k == "background"}
-        scene = _Where(self.path, "[render]").build(Scene, self._camera(), volumes, self._lights(), **background)
-        return scene, self.settings()
+        problems = _Problems()
+        built = self._build(frame, problems)
+        problems.raise_if_any()
+        return built
 
     def check(self, frames) -> None:
         """Build every one of ``frames`` (then drop it), so a bad input of any frame is
-        reported before rendering starts."""
+        reported before rendering starts; ConfigError with every problem found."""
+        problems = _Problems()
         for frame in frames:
-            self.scene(frame)
+            self._build(frame, problems)
+        problems.raise_if_any(frames)
 
     def select_frames(self, spec: str | None) -> range:
         """The frames of a ``--frames`` spec (all when None); they must be the config's."""
         if spec is None:
             return self.frames
-        frames = _Where(self.path, "--frames").build(parse_frames, spec)
+        problems = _Problems()
+        frames = _Where(problems, self.path, "--frames").build(parse_frames, spec)
+        problems.raise_if_any()
         if frames.start < self.frames.start or frames[-1] > self.frames[-1]:
             kind = "a still" if "animation" not in self.data else "[animation] frames"
             raise ConfigError(f"{self.path}: --frames {spec}: outside the config's frames "
@@ -257,102 +406,263 @@ class Config:
             output = dataclasses.replace(output, overwrite=overwrite)
         return dataclasses.replace(self, data=data, output=output)
 
-    def _camera(self) -> Camera:
-        return _Where(self.path, "[camera]").build(Camera, **self.data["camera"])
+    def _where(self, problems, name: str, label: str, frame: int | None) -> _Where:
+        """A _Where for table ``name``, naming the file that defined it."""
+        return _Where(problems, self.origins.get(name, self.path), label, origins_of(self.origins, name), frame,
+                      animatable=name not in STATIC_TABLES)
 
-    def _lights(self) -> list:
+    def _build(self, frame: int, found: _Problems, skip=frozenset()):
+        """(Scene, RenderSettings) of ``frame``, or None with every problem reported into
+        ``found``; tables in ``skip`` (those the document check found wrong) are not built."""
+        problems = _Problems()
+        built = self._assemble(frame, problems, skip)
+        for message, frames in problems.found.items():
+            found.found.setdefault(message, []).extend(frames)
+        return None if problems.found else built
+
+    def _assemble(self, frame: int, problems: _Problems, skip):
+        data = self.frame_data(frame, skip)
+        render = self._where(problems, "render", "[render]", frame)
+        settings = camera = None
+        if "render" not in skip:
+            settings = render.build(RenderSettings, **{k: v for k, v in data.get("render", {}).items()
+                                                       if k != "background"})
+        if "camera" not in skip:
+            camera = self._where(problems, "camera", "[camera]", frame).build(Camera, **data["camera"])
         lights = []
-        for i, table in enumerate(self.data.get("lights", []), 1):
-            kwargs = {k: v for k, v in table.items() if k != "type"}
-            lights.append(_Where(self.path, f"[[lights]] #{i}").build(LIGHTS[table["type"]], **kwargs))
-        return lights
+        for i, table in enumerate(data.get("lights", []), 1):
+            if ("lights", i) not in skip:
+                where = self._where(problems, "lights", f"[[lights]] #{i}", frame)
+                lights.append(where.build(LIGHTS[table["type"]], **{k: v for k, v in table.items() if k != "type"}))
+        volumes = [self._volume(problems, i, table, frame) for i, table in enumerate(data.get("volumes", []), 1)
+                   if ("volumes", i) not in skip]
+        if not (skip or problems.found or camera is None):
+            background = {k: v for k, v in data.get("render", {}).items() if k == "background"}
+            scene = render.build(Scene, camera, volumes, lights, **background)
+            if scene is not None and self._fits(problems, scene, data, frame):
+                return scene, settings
+        return None
 
-    def _material(self, where: _Where, table: dict) -> Material:
+    def _fits(self, problems: _Problems, scene: Scene, data: dict, frame: int) -> bool:
+        """Whether the frame's image and grids fit this machine's memory (reported if not)."""
+        limit, cam = memory_bytes(), scene.camera
+        pixels = cam.width * cam.height * BYTES_PER_PIXEL
+        needs = [(self._where(problems, "camera", "[camera]", frame),
+                  "width" if cam.width >= cam.height else "height", f"a {cam.width}x{cam.height} frame", pixels)]
+        for i, (v, table) in enumerate(zip(scene.volumes, data.get("volumes", [])), 1):
+            nz, ny, nx = v.shape
+            needs.append((self._where(problems, "volumes", f"[[volumes]] #{i}", frame),
+                          "resolution" if "resolution" in table else None, f"a {nx}x{ny}x{nz} grid",
+                          nx * ny * nz * BYTES_PER_VOXEL))
+        total = sum(n[3] for n in needs)
+        for where, key, what, need in needs:
+            if need > limit or (total > limit and need == max(n[3] for n in needs)):
+                where.report(key, f"{what} needs about {_size(need)} of memory"
+                             f"{'' if need > limit else f' (the frame {_size(total)} in all)'}, "
+                             f"more than this machine's {_size(limit)}")
+                return False
+        return True
+
+    def _material(self, where: _Where, table: dict) -> Material | None:
         kwargs = {f.name: table[f.name] for f in dataclasses.fields(Material) if f.name in table}
         if "phase" in kwargs:
             kwargs["phase"] = where.build(Phase.from_spec, kwargs["phase"], report_as="phase")
         if "attenuation" in kwargs:
             kwargs["attenuation"] = where.build(Attenuation, **kwargs["attenuation"])
+        if not where.ok:
+            return None
         return where.build(Material, **kwargs)
 
-    def _volume(self, i: int, table: dict, frame: int, time: float) -> Volume:
-        where = _Where(self.path, f"[[volumes]] #{i}")
+    def _volume(self, problems: _Problems, i: int, table: dict, frame: int) -> Volume | None:
+        where = self._where(problems, "volumes", f"[[volumes]] #{i}", frame)
         vtype = VOLUME_TYPES[table["type"]]
         own = {k: v for k, v in table.items() if k in vtype.keys}
         geometry = {k: v for k, v in table.items() if k in _GEOMETRY_KEYS}
+        material = self._material(where, table)
+        if material is None:
+            return None
         box = Box(np.asarray(geometry["bbox_min"], np.float64), np.asarray(geometry["bbox_max"], np.float64))
-        built = where.build(vtype.build, own, frame, time, self.base_dir, box)
+        folder = Path(self.origins.get("volumes", self.path)).absolute().parent
+        built = where.build(vtype.build, own, frame, self.time(frame), folder, box)
+        if built is None:
+            return None
         density, box = built if isinstance(built, tuple) else (built, box)
         geometry["bbox_min"], geometry["bbox_max"] = box
         geometry.setdefault("name", f"{vtype.name}{i}")
-        return where.build(Volume, density=density, material=self._material(where, table), **geometry)
+        return where.build(Volume, density=density, material=material, **geometry)
 
 
 def load_config(path: str | os.PathLike) -> Config:
-    """Read and check a TOML scene config; raises :class:`ConfigError` on any problem
-    that does not need a frame's inputs (those :meth:`Config.check` finds)."""
+    """Read a TOML scene config (and its includes) and check all of it, every frame
+    included; raises one :class:`ConfigError` naming every problem found."""
     path = Path(path)
+    problems = _Problems()
+    data, origins = _read(path, problems, ())
+    skip = _check_document(path, data, origins, problems)
+    base_dir = path.absolute().parent
+
+    frames, fps = range(1, 2), DEFAULT_FPS
+    spec = data.get("animation")
+    if isinstance(spec, dict) and "animation" not in skip:
+        animation = _Where(problems, origins.get("animation", path), "[animation]")
+        frames = animation.build(parse_frames, spec["frames"], report_as="frames") or frames
+        fps = spec.get("fps", DEFAULT_FPS)
+        if not fps > 0:
+            animation.report("fps", f"must be > 0, got {fps}")
+            fps = DEFAULT_FPS
+
+    table = data.get("output", {}) if "output" not in skip else {}
+    where = _Where(problems, origins.get("output", path), "[output]", origins_of(origins, "output"))
+    output = where.build(OutputSettings, **{**table, "path": base_dir / table.get("path", DEFAULT_PATTERN)})
+    if output is not None and output.movie and not _has_module("imageio_ffmpeg"):
+        where.report("movie", "a movie needs the package imageio-ffmpeg: pip install 'skyfire[movie]'")
+
+    files = tuple((str(p), _digest(str(p), p.stat().st_mtime_ns, p.stat().st_size))
+                  for p in _input_files(path, data, origins, skip))
+    config = Config(path, base_dir, data, frames, float(fps), output or OutputSettings(), origins, files)
+    for frame in frames:
+        config._build(frame, problems, skip)
+    problems.raise_if_any(frames)
+    return config
+
+
+def origins_of(origins: dict, table: str) -> dict:
+    """{key: file} of the keys of ``table`` that some file defined."""
+    return {k: f for (t, k), f in ((k, f) for k, f in origins.items() if isinstance(k, tuple)) if t == table}
+
+
+def _has_module(name: str) -> bool:
+    import importlib.util
+    return importlib.util.find_spec(name) is not None
+
+
+@functools.lru_cache(maxsize=16)
+def _digest(filename: str, mtime_ns: int, size: int) -> str:
+    """sha256 of a file's contents (read again when it changed on disk)."""
+    h = hashlib.sha256()
+    with open(filename, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _input_files(path: Path, data: dict, origins: dict, skip) -> list[Path]:
+    """The input files of the [[volumes]] tables (their keys of kind "file")."""
+    folder = Path(origins.get("volumes", path)).absolute().parent
+    return [folder / table[k] for i, table in enumerate(data.get("volumes", []), 1) if ("volumes", i) not in skip
+            for k, kind in VOLUME_TYPES[table["type"]].keys.items() if kind == "file" and k in table]
+
+
+def _read(path: Path, problems: _Problems, including: tuple) -> tuple[dict, dict]:
+    """(data, origins) of ``path`` with its includes merged (origins: see Config)."""
     try:
         with path.open("rb") as f:
             data = tomllib.load(f)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
+        where = f" (included by {including[-1]})" if including else ""
+        raise ConfigError(f"{path}: no such config file{where}") from None
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: invalid TOML: {e}") from None
-    _check_document(path, data)
-    base_dir = path.absolute().parent
+    includes = data.pop("include", [])
+    includes = [includes] if isinstance(includes, str) else includes
+    if not (isinstance(includes, list) and all(isinstance(i, str) for i in includes)):
+        _Where(problems, path).report("include", f"must be a file name or an array of them, got {includes!r}")
+        includes = []
+    merged, origins = {}, {}
+    for name in includes:
+        included = path.parent / name
+        if included.absolute() in {p.absolute() for p in (*including, path)}:
+            raise ConfigError(f"{path}: 'include' {name!r}: includes itself (through {included})")
+        _merge(merged, origins, *_read(included, problems, (*including, path)))
+    own = {name: path for name in data}
+    own.update({(name, k): path for name, v in data.items() if isinstance(v, dict) for k in v})
+    _merge(merged, origins, data, own)
+    return merged, origins
 
-    animation = _Where(path, "[animation]")
-    spec = data.get("animation", {})
-    frames = animation.build(parse_frames, spec["frames"], report_as="frames") if spec else range(1, 2)
-    fps = spec.get("fps", DEFAULT_FPS)
-    if not fps > 0:
-        raise animation.error("fps", f"must be > 0, got {fps}")
 
-    table = data.get("output", {})
-    output = _Where(path, "[output]").build(
-        OutputSettings, **{**table, "path": base_dir / table.get("path", DEFAULT_PATTERN)})
-    return Config(path, base_dir, data, frames, float(fps), output)
-
-
-def _check_document(path: Path, data: dict) -> None:
-    """Keys and value kinds of every table (values themselves: the dataclasses)."""
-    top = _Where(path)
+def _merge(merged: dict, origins: dict, data: dict, data_origins: dict) -> None:
+    """Merge ``data`` over ``merged``, tables key by key, anything else replaced; origins
+    follow."""
     for name, value in data.items():
+        if not (isinstance(value, dict) and isinstance(merged.get(name), dict)):
+            for k in [k for k in origins if isinstance(k, tuple) and k[0] == name]:
+                del origins[k]
+            merged[name] = value
+        else:
+            merged[name] = {**merged[name], **value}
+    origins.update(data_origins)
+
+
+def _check_document(path: Path, data: dict, origins: dict, problems: _Problems) -> set:
+    """Keys and value kinds of every table (values themselves: the dataclasses); returns
+    the tables ("camera", ("volumes", 2), ...) found wrong, which are not built."""
+    skip = set()
+    top = _Where(problems, path)
+    for name, value in data.items():
+        file = origins.get(name, path)
         if name not in _TOP_TABLES:
-            raise top.unknown(name, _TOP_TABLES)
-        if _TOP_TABLES[name] == "array" and not (isinstance(value, list) and all(isinstance(t, dict) for t in value)):
-            raise top.error(name, f"must be an array of tables, written [[{name}]]")
-        if _TOP_TABLES[name] == "table" and not isinstance(value, dict):
-            raise top.error(name, f"must be a table, written [{name}]")
-    if "camera" not in data:
-        raise _Where(path, "[camera]").error(None, "missing table (required)")
-    _Where(path, "[camera]").check(data["camera"], _keys(Camera), _required(Camera))
-    _Where(path, "[render]").check(data.get("render", {}), _RENDER_KEYS)
-    _Where(path, "[output]").check(data.get("output", {}), _keys(OutputSettings))
-    if "animation" in data:
-        _Where(path, "[animation]").check(data["animation"], ANIMATION_KEYS, {"frames"})
+            _Where(problems, file).unknown(name, _TOP_TABLES)
+            skip.add(name)
+        elif _TOP_TABLES[name] == "array" and not (isinstance(value, list) and all(isinstance(t, dict) for t in value)):
+            _Where(problems, file).report(name, f"must be an array of tables, written [[{name}]]")
+            skip.add(name)
+            data[name] = []
+        elif _TOP_TABLES[name] == "table" and not isinstance(value, dict):
+            _Where(problems, file).report(name, f"must be a table, written [{name}]")
+            skip.add(name)
+            data[name] = {}
+
+    def where(name, label):
+        return _Where(problems, origins.get(name, path), label, origins_of(origins, name),
+                      animatable=name not in STATIC_TABLES)
+
+    if "camera" not in data or "camera" in skip:
+        if "camera" not in skip:
+            top.report(None, "[camera]: missing table (required)")
+        skip.add("camera")
+        data.setdefault("camera", {})
+    elif not where("camera", "[camera]").check(data["camera"], _keys(Camera), _required(Camera)):
+        skip.add("camera")
+    if not where("render", "[render]").check(data.get("render", {}), _RENDER_KEYS):
+        skip.add("render")
+    if not where("output", "[output]").check(data.get("output", {}), _keys(OutputSettings)):
+        skip.add("output")
+    if "animation" in data and not where("animation", "[animation]").check(data["animation"], ANIMATION_KEYS,
+                                                                           {"frames"}):
+        skip.add("animation")
     for i, table in enumerate(data.get("lights", []), 1):
-        where = _Where(path, f"[[lights]] #{i}")
-        cls = LIGHTS[_check_type(where, table, LIGHTS, "light")]
-        where.check(table, {"type": "string", **_keys(cls)}, _required(cls))
+        w = where("lights", f"[[lights]] #{i}")
+        kind = _check_type(w, table, LIGHTS, "light")
+        if kind is None or not w.check(table, {"type": "string", **_keys(LIGHTS[kind])}, _required(LIGHTS[kind])):
+            skip.add(("lights", i))
+    folder = Path(origins.get("volumes", path)).parent
     for i, table in enumerate(data.get("volumes", []), 1):
-        where = _Where(path, f"[[volumes]] #{i}")
-        vtype = VOLUME_TYPES[_check_type(where, table, VOLUME_TYPES, "volume")]
+        w = where("volumes", f"[[volumes]] #{i}")
+        kind = _check_type(w, table, VOLUME_TYPES, "volume")
+        if kind is None:
+            skip.add(("volumes", i))
+            continue
+        vtype = VOLUME_TYPES[kind]
         keys = {"type": "string", **vtype.keys, **_GEOMETRY_KEYS, **_keys(Material)}
-        where.check(table, keys, vtype.required | _GEOMETRY_REQUIRED)
+        ok = w.check(table, keys, vtype.required | _GEOMETRY_REQUIRED, folder=folder)
         if "phase" in table:
-            where.check_phase("phase", table["phase"])
-        if "attenuation" in table:
-            where.check(table["attenuation"], _keys(Attenuation), prefix="attenuation.")
+            ok &= w.check_phase("phase", table["phase"])
+        if isinstance(table.get("attenuation"), dict):
+            ok &= w.check(table["attenuation"], _keys(Attenuation), prefix="attenuation.")
+        if not ok:
+            skip.add(("volumes", i))
+    return skip
 
 
-def _check_type(where: _Where, table: dict, registry: dict, what: str) -> str:
+def _check_type(where: _Where, table: dict, registry: dict, what: str) -> str | None:
     if "type" not in table:
-        raise where.error("type", f"missing (required; one of {', '.join(sorted(registry))})")
-    where.check_kind("type", table["type"], "string")
-    if table["type"] not in registry:
-        raise where.error("type", f"unknown {what} type {table['type']!r} (known: {', '.join(sorted(registry))})")
-    return table["type"]
+        where.report("type", f"missing (required; one of {', '.join(sorted(registry))})")
+    elif not where.check_kind("type", table["type"], "string"):
+        pass
+    elif table["type"] not in registry:
+        where.report("type", f"unknown {what} type {table['type']!r} (known: {', '.join(sorted(registry))})")
+    else:
+        return table["type"]
+    return None

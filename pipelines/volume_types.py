@@ -82,7 +82,7 @@ def volume_type(name: str, *, keys: dict[str, str], required=()):
     return register
 
 
-@volume_type("grid", keys={"file": "string", "key": "string"}, required=("file",))
+@volume_type("grid", keys={"file": "file", "key": "string"}, required=("file",))
 def grid(table: dict, frame: int, time: float, config_dir: Path, box: Box) -> np.ndarray:
     """A static density grid read from ``file``: a .npy array, or one array of a .npz
     archive named by ``key`` (optional when the archive holds one array). The array is
@@ -141,8 +141,8 @@ def _load_grid(filename: str, key: str | None, mtime_ns: int, size: int) -> np.n
 
 # Cloud keys whose dataclass annotation does not give their kind; "bbox_min"/"bbox_max"
 # are the volume's box (shared keys), handed to the builder as `box`.
-_CLOUD_KINDS = {"placement": "string", "count": "integer", "seed": "integer", "mesh": "string",
-                "file": "string", "radius": "number", "levels": "integer", "radius_ratio": "number",
+_CLOUD_KINDS = {"placement": "string", "count": "integer", "seed": "integer", "mesh": "file",
+                "file": "file", "radius": "number", "levels": "integer", "radius_ratio": "number",
                 "weight": "number", "noise_octaves": "integer", "noise_size": "integer",
                 "noise_frequency": "number", "noise_amplitude": "number", "wind": "vec3",
                 "noise_speed": "number_or_vec3", "growth": "number"}

@@ -415,17 +415,17 @@ def test_registering_a_volume_type(tmp_path, temporary_types):
     data["volumes"] = [{"type": "test_pulse", "peak": 2.0, "n": 3, "bbox_min": [0.0, 0.0, 0.0],
                         "bbox_max": [1.0, 1.0, 1.0], "sigma_t": 4.0}]
     path = write_config(tmp_path, data)
-    config = load_config(path)
-    scene, _ = config.scene(11)
-    # The builder sees only its own keys, the frame, its time in seconds, the config folder
-    # and the box.
-    assert calls == [({"peak": 2.0, "n": 3}, 11, 0.5, tmp_path, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)))]
-    np.testing.assert_array_equal(scene.volumes[0].density, np.full((3, 3, 3), 3.0, np.float32))
-    assert scene.volumes[0].material.sigma_t == 4.0 and scene.volumes[0].name == "test_pulse1"
-    # check() builds every frame, so a failure at the last frame shows before any render.
+    # Loading builds every frame, so a failure at the last frame shows before any render.
     msg = config_error(path)
     assert "scene.toml: [[volumes]] #1 'peak': cannot pulse at frame 13" in msg
-    assert [c[1] for c in calls[1:]] == [10, 11, 12, 13]
+    assert [c[1] for c in calls] == [10, 11, 12, 13]
+    # The builder sees only its own keys, the frame, its time in seconds, the config folder
+    # and the box.
+    assert calls[1] == ({"peak": 2.0, "n": 3}, 11, 0.5, tmp_path, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)))
+    data["animation"]["frames"] = "10-12"
+    scene, _ = load_config(write_config(tmp_path, data)).scene(11)
+    np.testing.assert_array_equal(scene.volumes[0].density, np.full((3, 3, 3), 3.0, np.float32))
+    assert scene.volumes[0].material.sigma_t == 4.0 and scene.volumes[0].name == "test_pulse1"
     # Its keys are checked like every other.
     data["volumes"][0]["n"] = 2.5
     assert "[[volumes]] #1 'n': must be an integer" in config_error(write_config(tmp_path, data))
