@@ -1,75 +1,117 @@
-"""The ``skyfire`` command line.
+"""The ``skyfire`` command line (also ``python -m skyfire``).
 
-    skyfire render CONFIG.toml [--out PATH] [--frames A-B] [--method M] [--device D] [--overwrite]
+    skyfire render CONFIG.toml [--frames 1-48|12|1-48x2] [--out PATTERN] [--method M] [--device D]
+                               [--overwrite] [--workers N | --scheduler ADDRESS] [--quiet]
+    skyfire preview CONFIG.toml [--frame 12 | --every N] [--movie] [--size PIXELS] [--out FILE]
+    skyfire validate CONFIG.toml
     skyfire info
-    skyfire bench core [ARGS...]
+    skyfire bench core|cloud|batch [ARGS...]
 
 Exit status: 0 done, 2 a usage, config or device error (printed as ``skyfire: error: ...``,
-without a traceback), 1 an output that could not be written.
+one line per problem, without a traceback), 1 an output that could not be written or a
+frame that failed.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
-import time
 
 from skyfire.render import METHODS
 from skyfire.render.context import DeviceError, choose_device, list_devices
 
 from .config import ConfigError, load_config
-from .export import check_outputs, frame_metadata
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="skyfire", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
-    render = sub.add_parser("render", help="render the frames of a TOML scene config")
+    render = sub.add_parser("render", help="render the frames of a TOML scene config",
+                            description="Render a config's frames to EXR (and PNG, movie). A rerun skips the "
+                                        "frames that are complete and renders the missing and out-of-date ones.")
     render.add_argument("config", help="scene config (TOML)")
-    render.add_argument("--out", help="output pattern with a run of '#' for the frame number, "
+    render.add_argument("--out", help="output pattern with a frame number: a run of '#', %%04d or $F4, "
                                       "relative to the working directory (overrides [output] path)")
-    render.add_argument("--frames", help='frames to render, "A-B" or "A" (default: all of the config\'s)')
+    render.add_argument("--frames", help='frames to render: "A-B", "A" or "A-BxN" (every Nth) '
+                                         "(default: all of the config's)")
     render.add_argument("--method", choices=METHODS, help="overrides [render] method")
     render.add_argument("--device", help='OpenCL device: "P:D", "cpu", "gpu" or a name substring '
                                          "(default: PYOPENCL_CTX, else the CPU device; see `skyfire info`)")
     render.add_argument("--overwrite", action="store_true", default=None,
-                        help="replace existing output files")
+                        help="render every frame, replacing existing output files")
+    where = render.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N", help="render on a local Dask cluster of N processes")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="render on an existing Dask cluster "
+                                                              "(tcp://host:8786); workers write the files")
+    render.add_argument("--retries", type=int, default=2, help="Dask retries of a failed frame (default 2)")
+    render.add_argument("--quiet", action="store_true", help="no progress bar or per-frame lines")
+
+    preview = sub.add_parser("preview", help="a quick low-resolution PNG, contact sheet or movie",
+                             description="Render at preview size: one frame's PNG, a contact sheet of every "
+                                         "Nth frame, or a movie. Written beside the frames as "
+                                         "<name>.preview.png or .preview.mp4 (replaced each time).")
+    preview.add_argument("config", help="scene config (TOML)")
+    which = preview.add_mutually_exclusive_group()
+    which.add_argument("--frame", type=int, help="the frame to preview (default: the first)")
+    which.add_argument("--every", type=int, metavar="N", help="a contact sheet (or movie) of every Nth frame")
+    preview.add_argument("--movie", action="store_true", help="an MP4 of the frames (every one, or every Nth)")
+    preview.add_argument("--size", type=int, default=320, help="pixels along the longer side (default 320)")
+    preview.add_argument("--out", help="the preview file (default beside the frames)")
+    preview.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    preview.add_argument("--device", help="OpenCL device (see `skyfire render --help`)")
+
+    validate = sub.add_parser("validate", help="check a config (every key, file and frame) and render nothing")
+    validate.add_argument("config", help="scene config (TOML)")
 
     sub.add_parser("info", help="list OpenCL devices and the default one")
 
-    bench = sub.add_parser("bench", help="benchmarks: `skyfire bench core ...`")
+    bench = sub.add_parser("bench", help="benchmarks: `skyfire bench core|cloud|batch ...`")
     bench.add_argument("args", nargs=argparse.REMAINDER, help="passed to skyfire.pipelines.bench.main")
     return parser
 
 
 def _render(args) -> int:
-    config = load_config(args.config).with_overrides(method=args.method, out=args.out,
-                                                     overwrite=args.overwrite)
-    frames = config.select_frames(args.frames)
-    # Every frame's inputs and outputs are checked before the first render.
-    config.check(frames)
-    check_outputs([p for f in frames for p in config.output.paths(f)], config.output.overwrite)
+    from .sequence import render_sequence
+    if args.workers is not None and args.workers < 1:
+        return _fail(f"--workers must be at least 1, got {args.workers}")
+    summary = render_sequence(load_config(args.config), args.frames, args.out, method=args.method,
+                              overwrite=args.overwrite, workers=args.workers, scheduler=args.scheduler,
+                              device=args.device, retries=args.retries, progress="quiet" if args.quiet else "auto")
+    if not args.quiet:
+        print("\n".join(summary.lines()), flush=True)
+    elif summary.overflow:
+        print(summary.overflow_note(), file=sys.stderr)
+    return 1 if summary.failed else 0
 
-    from skyfire.render import Renderer  # pulls in pyopencl
-    renderer = Renderer(args.device)
-    device = renderer.gpu.description
-    for f in frames:
-        scene, settings = config.scene(f)
-        start = time.perf_counter()
-        frame = renderer.render(scene, settings)
-        seconds = time.perf_counter() - start
-        ways = {k: frame.metadata[k] for k in ("composite", "shading") if k in frame.metadata}
-        metadata = frame_metadata(frame=f, time=config.time(f), scene=scene, settings=settings,
-                                  device=device, seconds=seconds, timings=frame.timings, ways=ways)
-        written = config.output.write(f, frame.rgba, metadata)
-        # what the renderer kept from the frame before (inputs that did not change)
-        grids = frame.metadata["textures_kept"]
-        kept = [f"{grids} grid{'s' * (grids > 1)} kept"] if grids else []
-        if frame.metadata.get("shadows_kept"):
-            kept.append("shadows kept")
-        print(f"frame {f}: {', '.join(map(str, written))} ({seconds:.2f} s{''.join(', ' + k for k in kept)})",
-              flush=True)
+
+def _preview(args) -> int:
+    from .preview import preview
+    from .sequence import _renderer
+    config = load_config(args.config)
+    if args.every is not None:
+        if args.every < 1:
+            return _fail(f"--every must be at least 1, got {args.every}")
+        frames = range(config.frames.start, config.frames[-1] + 1, args.every)
+    elif args.movie:
+        frames = config.frames
+    else:
+        frames = config.select_frames(None if args.frame is None else str(args.frame))[:1]
+    if args.size < 1:
+        return _fail(f"--size must be at least 1, got {args.size}")
+    path = preview(config, frames, out=args.out, movie=args.movie, long_side=args.size,
+                   overwrite=args.overwrite, renderer=_renderer(args.device))
+    print(f"{path} ({len(frames)} frame{'s' * (len(frames) > 1)})")
+    return 0
+
+
+def _validate(args) -> int:
+    config = load_config(args.config)
+    data = config.data
+    print(f"{args.config}: ok ({len(config.frames)} frame{'s' * (len(config.frames) > 1)} "
+          f"{config.frames.start}-{config.frames[-1]}, {len(data.get('lights', []))} lights, "
+          f"{len(data.get('volumes', []))} volumes; writes {config.output.path})")
     return 0
 
 
@@ -99,22 +141,34 @@ def _bench(args) -> int:
 
 
 def _fail(message, status: int = 2) -> int:
-    print(f"skyfire: error: {message}", file=sys.stderr)
+    for line in str(message).splitlines() or [""]:
+        print(f"skyfire: error: {line}", file=sys.stderr)
     return status
 
 
-_COMMANDS = {"render": _render, "info": _info, "bench": _bench}
+_COMMANDS = {"render": _render, "preview": _preview, "validate": _validate, "info": _info, "bench": _bench}
+
+
+def _terminate(signum, frame):
+    # SIGTERM (a farm manager's or a user's kill) unwinds like Ctrl-C: a file being
+    # written is removed instead of left behind under its temporary name
+    raise SystemExit(128 + signum)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line on ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     args = _parser().parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return _COMMANDS[args.command](args)
     except (ConfigError, DeviceError, FileExistsError) as e:
         return _fail(e)
+    except ModuleNotFoundError as e:
+        return _fail(e)
     except OSError as e:
         return _fail(e, 1)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -101,7 +101,9 @@ def test_render_end_to_end(tmp_path, capsys, monkeypatch):
     status, out, _ = run(["render", path, "--out", "out/e.####.exr", "--method", "raytrace"], capsys)
     assert status == 0
     lines = out.splitlines()
-    assert len(lines) == 2 and all(" s)" in line for line in lines)
+    assert len(lines) == 4 and all(" s)" in line for line in lines[:2])
+    assert lines[2].startswith("2 frames: 2 rendered, 0 skipped (complete), 0 failed")
+    assert lines[3].startswith("time per frame by stage: scene ")
     for frame, line in zip((1, 2), lines):
         exr = tmp_path / "out" / f"e.{frame:04d}.exr"
         assert line.startswith(f"frame {frame}: {exr}")
@@ -117,8 +119,10 @@ def test_render_end_to_end(tmp_path, capsys, monkeypatch):
         assert exr.with_suffix(".png").exists()
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == \
         ["e.0001.exr", "e.0001.png", "e.0002.exr", "e.0002.png"]
-    # A second run refuses to overwrite; --overwrite renders again.
-    assert run(["render", path, "--out", "out/e.####.exr"], capsys)[0] == 2
+    # A second run skips the complete frames; --overwrite renders again.
+    status, out, _ = run(["render", path, "--out", "out/e.####.exr", "--method", "raytrace"], capsys)
+    assert status == 0 and out.splitlines()[0] == "2 of 2 frames complete (skipped)"
+    assert "2 frames: 0 rendered, 2 skipped (complete), 0 failed" in out
     assert run(["render", path, "--out", "out/e.####.exr", "--overwrite", "--frames", "2"], capsys)[0] == 0
     # [render] method zbuffer this time: the header says how "auto" composited and shaded
     inp = oiio.ImageInput.open(str(tmp_path / "out" / "e.0002.exr"))
@@ -137,6 +141,6 @@ def test_a_still_cloud_is_splatted_and_swept_once(tmp_path, capsys, monkeypatch)
     monkeypatch.chdir(tmp_path)
     status, out, _ = run(["render", path, "--out", "out/c.####.exr"], capsys)
     assert status == 0
-    first, *later = out.splitlines()
+    first, *later = out.splitlines()[:3]
     assert first.endswith(" s)") and len(later) == 2
     assert all(line.endswith(" s, 1 grid kept, shadows kept)") for line in later)
