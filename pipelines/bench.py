@@ -37,6 +37,7 @@ from skyfire.render.metrics import relative_rms as rrms
 SIZES = ((500, 424), (1600, 1200))
 RESOLUTION_FACTORS = (0.75, 0.875, 1.0, 1.125)  # of the config's cloud resolution (resolution_sweep)
 CUMULUS = Path(__file__).resolve().parent.parent / "configs" / "cumulus.toml"
+CUMULUS_WIND = CUMULUS.with_name("cumulus_wind.toml")  # 48 frames, every one splatted anew (bench batch)
 TARGETS = {"large_frame_s": 0.5, "large_over_small": 1.5, "speedup": 100.0, "rrms": 0.02}  # SIZES[1], SIZES[1] / SIZES[0]
 
 
@@ -385,7 +386,68 @@ def plot(points: list[dict], png: Path, size: str, converged_step: float) -> Non
     fig.savefig(png, dpi=120)
 
 
-BENCHES = {"core": run_core, "cloud": run_cloud}
+def run_batch(args) -> dict:
+    """Batch overhead: a sequence rendered as `skyfire render` does it (scene per frame,
+    render, EXR and PNG export, header, resume checks) against its warm frames (the same
+    scenes, built beforehand, rendered by the same warm renderer), and the same sequence
+    on a local Dask cluster of --workers processes (cluster start, a renderer per worker).
+    The ways take turns, --runs rounds of each (the machine's speed drifts)."""
+    from skyfire.pipelines.config import load_config
+    from skyfire.pipelines.sequence import dask_client, render_sequence
+    from skyfire.render import Renderer
+    config = load_config(args.config)
+    frames = config.frames[:args.frames]
+    renderer = Renderer(args.device)
+    print(f"device: {renderer.description}; {len(frames)} frames of {args.config}")
+    scenes = [config.scene(f) for f in frames]
+    rows = {"warm": [], "warm_export": [], "batch": [], f"workers_{args.workers}": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        # once through everything (programs built, buffers sized, the preview's tables made)
+        render_sequence(config, frames[:2], Path(tmp) / "warmup" / "f.####.exr", renderer=renderer, progress="quiet")
+        for r in range(args.runs):
+            t = time.perf_counter()
+            timings = [renderer.render(scene, settings).timings for scene, settings in scenes]
+            rows["warm"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            for f, (scene, settings) in zip(frames, scenes):
+                config.output.write(f, renderer.render(scene, settings).rgba, overwrite=True)
+            rows["warm_export"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            summary = render_sequence(config, frames, Path(tmp) / f"serial{r}" / "f.####.exr", renderer=renderer,
+                                      progress="quiet")
+            rows["batch"].append(time.perf_counter() - t)
+            if args.workers:
+                t = time.perf_counter()
+                render_sequence(config, frames, Path(tmp) / f"dask{r}" / "f.####.exr", workers=args.workers,
+                                device=args.device, progress="quiet")
+                rows[f"workers_{args.workers}"].append(time.perf_counter() - t)
+            print(f"round {r + 1}: warm frames {rows['warm'][-1]:.2f} s, with their export (one after the other) "
+                  f"{rows['warm_export'][-1]:.2f} s, batch {rows['batch'][-1]:.2f} s"
+                  + (f", --workers {args.workers} {rows[f'workers_{args.workers}'][-1]:.2f} s" if args.workers else ""))
+    n = len(frames)
+    warm, warm_export, batch = (np.median(rows[k]) for k in ("warm", "warm_export", "batch"))
+    per = ", ".join(f"{k} {v / n * 1e3:.1f} ms" for k, v in summary.stages.items())
+    stages = ", ".join(f"{k} {np.median([t[k] for t in timings]) * 1e3:.1f} ms" for k in timings[0] if k != "total")
+    print(f"warm frame {warm / n * 1e3:.1f} ms (stages, median of the last round: {stages}; "
+          f"{warm_export / n * 1e3:.1f} ms with its export after it); batch "
+          f"frame {batch / n * 1e3:.1f} ms (stages, export overlapping the next frame: {per})")
+    print(f"batch / warm frames: {batch / warm:.3f} (target <= 1.1: {'met' if batch <= 1.1 * warm else 'NOT met'}); "
+          f"batch / warm frames with export: {batch / warm_export:.3f}")
+    report = {"frames": n, "runs": {k: v for k, v in rows.items() if v}, "batch_over_warm": batch / warm,
+              "batch_over_warm_export": batch / warm_export,
+              "stages_per_frame_s": {k: v / n for k, v in summary.stages.items()}}
+    if args.workers:
+        dask = np.median(rows[f"workers_{args.workers}"])
+        print(f"--workers {args.workers}: {dask:.2f} s for the {n} frames, {dask / batch:.2f}x the batch in one "
+              "process (cluster start and a renderer per worker included)")
+        report["workers_over_batch"] = dask / batch
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "batch.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+BENCHES = {"core": run_core, "cloud": run_cloud, "batch": run_batch}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -398,7 +460,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference-rays", type=int, default=400, help="pixels of the converged reference")
     p.add_argument("--converged-step", type=float, default=0.5, help="steps of the converged raytrace")
     p.add_argument("--out", default="bench-out", help="folder for the chart and the JSON report")
-    p.add_argument("--config", default=str(CUMULUS), help="the scene of 'bench cloud' (its first frame)")
+    p.add_argument("--config", default=None, help="the scene of 'bench cloud' (its first frame; default "
+                                                   "configs/cumulus.toml) or of 'bench batch' (default "
+                                                   "configs/cumulus_wind.toml)")
+    p.add_argument("--frames", type=int, default=48, help="'bench batch': frames of the sequence")
+    p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
     args = p.parse_args(argv)
+    args.config = args.config or str(CUMULUS_WIND if args.name == "batch" else CUMULUS)
     BENCHES[args.name](args)
     return 0

@@ -107,7 +107,7 @@ DEFAULT_FPS = 24.0
 # tables whose values hold for the whole sequence (never keyframed)
 STATIC_TABLES = ("animation", "output")
 # [output] keys that do not change a frame's pixels or files (left out of the config hash)
-_UNHASHED_OUTPUT = ("path", "overwrite", "movie")
+UNHASHED_OUTPUT = ("path", "overwrite", "movie")
 
 
 def _keys(cls, skip=()) -> dict[str, str | None]:
@@ -343,7 +343,7 @@ class Config:
         overrides applied; of [output] all but path, overwrite and movie) and the contents
         of the input files. A frame on disk with this hash is the frame this config makes."""
         data = {**self.data, "output": {k: v for k, v in self.data.get("output", {}).items()
-                                        if k not in _UNHASHED_OUTPUT}}
+                                        if k not in UNHASHED_OUTPUT}}
         text = json.dumps([data, self.files], sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -559,8 +559,7 @@ def _read(path: Path, problems: _Problems, including: tuple) -> tuple[dict, dict
         with path.open("rb") as f:
             data = tomllib.load(f)
     except FileNotFoundError:
-        where = f" (included by {including[-1]})" if including else ""
-        raise ConfigError(f"{path}: no such config file{where}") from None
+        raise ConfigError(f"{path}: no such config file") from None
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     except tomllib.TOMLDecodeError as e:
@@ -575,6 +574,8 @@ def _read(path: Path, problems: _Problems, including: tuple) -> tuple[dict, dict
         included = path.parent / name
         if included.absolute() in {p.absolute() for p in (*including, path)}:
             raise ConfigError(f"{path}: 'include' {name!r}: includes itself (through {included})")
+        if not included.is_file():
+            raise ConfigError(f"{path}: 'include': no such config file: {included}")
         _merge(merged, origins, *_read(included, problems, (*including, path)))
     own = {name: path for name in data}
     own.update({(name, k): path for name, v in data.items() if isinstance(v, dict) for k in v})

@@ -141,17 +141,20 @@ class OutputSettings:
         """Write ``frame``'s EXR (with ``metadata`` and the AOV layers of ``self.aovs``
         from ``aovs``, a Frame's) and PNG preview. overwrite : None, ``self.overwrite``."""
         layers = aov_layers(aovs or {}, self.aovs, rgba.shape[:2])
-        dtype, overflow = self.dtype, None
-        if dtype == "half" and exceeds_half(rgba, *(v for k, v in layers.items() if k != "depth")):
-            overflow = self.half_overflow
-            if overflow == "float":
-                dtype = "float"
-            else:
-                rgba = np.clip(rgba, -HALF_MAX, HALF_MAX)
-                layers = {k: v if k == "depth" else np.clip(v, -HALF_MAX, HALF_MAX) for k, v in layers.items()}
+        beauty, dtype, overflow = _check_rgba(rgba), self.dtype, None
+        if dtype == "half":
+            # the beauty is converted once, and looked at again only where the half is infinite
+            beauty = _to_half(beauty)
+            if (np.isinf(beauty).any() and exceeds_half(rgba)) or exceeds_half(
+                    *(v for k, v in layers.items() if k != "depth")):
+                overflow = self.half_overflow
+                beauty = rgba if overflow == "float" else np.clip(rgba, -HALF_MAX, HALF_MAX)
+                dtype = "float" if overflow == "float" else "half"
+                if overflow == "clamp":
+                    layers = {k: v if k == "depth" else np.clip(v, -HALF_MAX, HALF_MAX) for k, v in layers.items()}
         overwrite = self.overwrite if overwrite is None else overwrite
         exr, *png = self.paths(frame)
-        paths = [write_exr(exr, rgba, dtype=dtype, metadata=metadata, overwrite=overwrite,
+        paths = [write_exr(exr, beauty, dtype=dtype, metadata=metadata, overwrite=overwrite,
                            compression=self.compression, aovs=layers)]
         paths += [write_png(p, rgba, exposure=self.exposure, overwrite=overwrite) for p in png]
         return Written(paths, overflow)
@@ -292,7 +295,8 @@ def frame_metadata(*, frame: int, time: float, scene, settings, device: str, sec
 
 
 def _check_rgba(rgba) -> np.ndarray:
-    a = np.ascontiguousarray(rgba, np.float32)
+    """(H, W, 4) float32 (float16 stays: a half frame converted already)."""
+    a = np.ascontiguousarray(rgba, np.float16 if np.asarray(rgba).dtype == np.float16 else np.float32)
     if a.ndim != 3 or a.shape[2] != 4 or min(a.shape) < 1:
         raise ValueError(f"rgba must be (height, width, 4), got shape {a.shape}")
     return a
@@ -362,7 +366,7 @@ def _to_half(rgba: np.ndarray) -> np.ndarray:
 
 def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | None = None,
               overwrite: bool = False, compression: str = "zip", aovs: dict | None = None) -> Path:
-    """Write premultiplied linear RGBA, (H, W, 4) float32, as an OpenEXR file of ``dtype``
+    """Write premultiplied linear RGBA, (H, W, 4) float32 (or float16 for a half file), as an OpenEXR file of ``dtype``
     ("half" or "float") pixels; ``metadata`` values (int, float, str, number arrays, 4x4
     matrices) become header attributes; ``aovs`` ({name: (H, W, channels)}, names of
     AOV_CHANNELS) become the layers ``name.channel`` (depth always float). Returns the path."""
@@ -380,7 +384,7 @@ def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | N
     for name, value in (metadata or {}).items():
         _set_attribute(spec, name, value)
     if not layers:
-        pixels = _to_half(rgba) if dtype == "half" else rgba
+        pixels = rgba if rgba.dtype == np.float16 or dtype == "float" else _to_half(rgba)
     else:
         # depth keeps float: distances in half would be off by up to 1/2048 of themselves
         spec.channelformats = tuple(oiio.TypeDesc("float" if n.startswith("depth.") else dtype) for n in names)

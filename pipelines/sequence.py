@@ -23,6 +23,7 @@ import hashlib
 import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -273,24 +274,36 @@ def render_frame(shot: Shot, frame: int, replace: bool, device=None, renderer=No
     """Render ``frame`` of ``shot`` and write its files (replacing existing ones if
     ``replace``): the unit of work, in this process or on a Dask worker."""
     renderer = renderer or _renderer(device)
+    return write_frame(shot, frame, replace, *_render(shot, frame, renderer, built), renderer.description)
+
+
+def _render(shot: Shot, frame: int, renderer, built=None) -> tuple:
+    """(scene, settings, Frame, seconds per stage) of ``frame``."""
     t = time.perf_counter()
     scene, settings = built or shot.scene(frame)
     t_scene = time.perf_counter() - t
     t = time.perf_counter()
     rendered = renderer.render(scene, settings)
-    seconds = time.perf_counter() - t
+    stages = {"scene": t_scene, **{k: v for k, v in rendered.timings.items() if k != "total"},
+              "render_seconds": time.perf_counter() - t}
+    return scene, settings, rendered, stages
+
+
+def write_frame(shot: Shot, frame: int, replace: bool, scene, settings, rendered, stages: dict,
+                device: str) -> FrameResult:
+    """Write a rendered ``frame``'s files, header included; its FrameResult."""
     t = time.perf_counter()
+    stages = dict(stages)
     md = rendered.metadata
-    metadata = frame_metadata(frame=frame, time=shot.time(frame), scene=scene, settings=settings,
-                              device=renderer.description, seconds=seconds, timings=rendered.timings,
+    metadata = frame_metadata(frame=frame, time=shot.time(frame), scene=scene, settings=settings, device=device,
+                              seconds=stages.pop("render_seconds"), timings=rendered.timings,
                               ways={k: md[k] for k in ("composite", "shading") if k in md}, fps=shot.fps,
                               config_hash=shot.frame_hash(frame, (scene, settings)), config=shot.name)
     for p in shot.output.paths(frame):
         remove_temporaries(p)
     paths, overflow = shot.output.write(frame, rendered.rgba, metadata, aovs=rendered.aovs,
                                         overwrite=replace or shot.output.overwrite)
-    stages = {"scene": t_scene, **{k: v for k, v in rendered.timings.items() if k != "total"},
-              "export": time.perf_counter() - t}
+    stages["export"] = time.perf_counter() - t
     grids = md.get("textures_kept", 0)
     kept = [f"{grids} grid{'s' * (grids > 1)} kept"] if grids else []
     if md.get("shadows_kept"):
@@ -405,16 +418,38 @@ def _previews(shot: Shot):
 
 
 def _here(shot: Shot, todo: Plan, device, renderer, show: Progress) -> dict:
+    """Render the frames in this process; each frame's files are written by a second
+    thread while the next frame renders (the renderer hands out a new image each frame)."""
+    renderer = renderer or _renderer(device)
     results = {}
-    for frame, replace in todo.todo.items():
+
+    def failed(frame: int, e: Exception) -> None:
+        if isinstance(e, (ConfigError, FileExistsError)):
+            raise e
+        results[frame] = f"{type(e).__name__}: {e}"  # reported with the others; the run goes on
+        show.failed(frame, results[frame])
+
+    def finish(frame: int, writing) -> None:
         try:
-            results[frame] = render_frame(shot, frame, replace, device, renderer, todo.built.get(frame))
+            results[frame] = writing.result()
             show.done(results[frame])
-        except (ConfigError, FileExistsError):
-            raise
-        except Exception as e:  # reported with the others; the run goes on
-            results[frame] = f"{type(e).__name__}: {e}"
-            show.failed(frame, results[frame])
+        except Exception as e:
+            failed(frame, e)
+
+    with ThreadPoolExecutor(1) as writer:
+        pending = None
+        for frame, replace in todo.todo.items():
+            try:
+                made = _render(shot, frame, renderer, todo.built.get(frame))
+            except Exception as e:
+                made = None
+                failed(frame, e)
+            if pending is not None:
+                finish(*pending)
+            pending = None if made is None else (
+                frame, writer.submit(write_frame, shot, frame, replace, *made, renderer.description))
+        if pending is not None:
+            finish(*pending)
     return results
 
 

@@ -2,6 +2,7 @@
 stale and overwrite, the Python API on a function of time, Dask, previews and movies."""
 import copy
 import io
+import json
 import os
 import signal
 import subprocess
@@ -87,6 +88,11 @@ def test_skip_stale_foreign_and_overwrite(tmp_path, renderer):
     assert (out / "shot.0001.exr").read_bytes() == b"someone else's"
     forced = render_sequence(path, renderer=renderer, progress="quiet", overwrite=True)
     assert forced.rendered == [1, 2, 3]
+    # nor is a frame of another config writing to the same files, even out of date
+    other = path.with_name("other.toml")
+    other.write_text(path.read_text().replace("fov_y = 40.0", "fov_y = 41.0"))
+    with pytest.raises(FileExistsError, match="not a frame of .*other.toml"):
+        render_sequence(other, renderer=renderer, progress="quiet")
     # a PNG asked for later: the frames without one are rendered again
     path.write_text(path.read_text().replace('dtype = "float"', 'dtype = "float"\npng = true'))
     assert render_sequence(path, renderer=renderer, progress="quiet").rendered == [1, 2, 3]
@@ -134,14 +140,14 @@ def test_sigterm_removes_the_frame_being_written(tmp_path):
 
 def test_a_sequence_of_a_function_of_time(tmp_path, renderer):
     """The per-phenomenon API animated: a function returns each frame's scene."""
-    calls = []
+    calls, sigma_t = [], [8.0]
 
     def scene_at(time):
         calls.append(time)
         if time == 0.5:
             raise RuntimeError("no scene at half a second")
         cam = Camera([np.sin(time), 0.0, -4.0], [0, 0, 0], width=16, height=12)
-        return Scene(cam, [Volume(blob(), [-1, -1, -1], [1, 1, 1], Material(sigma_t=8.0))],
+        return Scene(cam, [Volume(blob(), [-1, -1, -1], [1, 1, 1], Material(sigma_t=sigma_t[0]))],
                      [DirectionalLight([0, -1, 0], 3.0)])
 
     summary = render_sequence(scene_at, "1-4", tmp_path / "f.$F4.exr", fps=4.0, renderer=renderer, progress="quiet")
@@ -153,6 +159,11 @@ def test_a_sequence_of_a_function_of_time(tmp_path, renderer):
     again = render_sequence(scene_at, range(1, 3), tmp_path / "f.$F4.exr", fps=4.0, renderer=renderer,
                             progress="quiet")
     assert again.skipped == [1, 2] and again.rendered == []
+    # a changed scene: out of date, rendered again, each scene made once
+    sigma_t[0], calls[:] = 4.0, []
+    changed = render_sequence(scene_at, range(1, 3), tmp_path / "f.$F4.exr", fps=4.0, renderer=renderer,
+                              progress="quiet")
+    assert changed.stale == changed.rendered == [1, 2] and calls == [0.0, 0.25]
 
 
 def test_dask_local_cluster_renders_frames_equal_to_serial(tmp_path, renderer):
@@ -254,3 +265,15 @@ def test_rendered_aovs_add_up_to_the_beauty(tmp_path, renderer):
     np.testing.assert_allclose(frame.rgba[..., :3], rgb, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(frame.rgba[..., 3:], 1 - aovs["transmittance"], atol=1e-6)
     assert np.all(np.isfinite(aovs["depth"][frame.rgba[..., 3] > 0.5]))
+
+
+def test_batch_bench_runs(tmp_path, capsys):
+    from skyfire.pipelines import bench
+    path = shot(tmp_path, frames="1-3")
+    out = tmp_path / "bench"
+    assert bench.main(["batch", "--config", str(path), "--frames", "3", "--workers", "0", "--runs", "1",
+                       "--out", str(out)]) == 0
+    report = json.loads((out / "batch.json").read_text())
+    assert report["frames"] == 3 and report["batch_over_warm"] > 0 and report["batch_over_warm_export"] > 0
+    assert set(report["stages_per_frame_s"]) >= {"scene", "upload", "composite", "export"}
+    assert "batch / warm frames: " in capsys.readouterr().out

@@ -99,7 +99,7 @@ def test_include_shares_tables_and_later_keys_override(tmp_path):
     shot.write_text('include = "shot.toml"\n')
     assert "includes itself" in config_error(shot)
     shot.write_text('include = "nothere.toml"\n')
-    assert "nothere.toml: no such config file (included by" in config_error(shot)
+    assert config_error(shot) == f"{shot}: 'include': no such config file: {tmp_path / 'nothere.toml'}"
 
 
 # -- random mutations of the example configs (what a new user types) -----------------------
@@ -108,6 +108,8 @@ def _example(path: Path) -> dict:
     """An example config, its clouds shrunk so that placing them takes milliseconds (the
     mutations are of the keys, not of the cloud's size), its relative paths made absolute."""
     data = tomllib.loads(path.read_text())
+    if "include" in data:
+        data["include"] = str(path.parent / data["include"])
     for table in data.get("volumes", []):
         if table.get("type") == "cloud":
             table.update(count=min(table.get("count", 400), 400), resolution=24, noise_size=16, noise_octaves=3)
@@ -184,7 +186,9 @@ def test_random_mutations_validate_or_fail_cleanly(tmp_path, case):
     try:
         config = load_config(path)
     except ConfigError as e:
-        assert e.problems and all(p.startswith(f"{path}: ") and "\n" not in p for p in e.problems), e.problems
+        # one line each, naming the config (or the one it includes) that holds the problem
+        assert e.problems and all(p.partition(": ")[0].endswith(".toml") and "\n" not in p
+                                  for p in e.problems), e.problems
         assert "Traceback" not in str(e)
         return
     # a config that validates builds every frame
