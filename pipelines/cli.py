@@ -22,6 +22,7 @@ from skyfire.render import METHODS
 from skyfire.render.context import DeviceError, choose_device, list_devices
 
 from .config import ConfigError, load_config
+from .export import MissingAOVError
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -161,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return _COMMANDS[args.command](args)
-    except (ConfigError, DeviceError, FileExistsError) as e:
+    except (ConfigError, DeviceError, FileExistsError, MissingAOVError) as e:
         return _fail(e)
     except ModuleNotFoundError as e:
         return _fail(e)

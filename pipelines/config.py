@@ -344,7 +344,8 @@ class Config:
         of the input files. A frame on disk with this hash is the frame this config makes."""
         data = {**self.data, "output": {k: v for k, v in self.data.get("output", {}).items()
                                         if k not in UNHASHED_OUTPUT}}
-        text = json.dumps([data, self.files], sort_keys=True, default=str)
+        # the files by contents, not by where they are: a moved project keeps its hash
+        text = json.dumps([data, sorted(digest for _, digest in self.files)], sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
     def frame_data(self, frame: int, skip=frozenset()) -> dict:

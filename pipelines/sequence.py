@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 from .config import UNHASHED_OUTPUT, Config, ConfigError, frame_ranges, load_config, parse_frames
-from .export import (OutputSettings, check_writable, frame_metadata, read_header, remove_temporaries,
+from .export import (MissingAOVError, OutputSettings, check_writable, frame_metadata, read_header, remove_temporaries,
                      srgb_preview, write_movie)
 
 PROGRESS = ("auto", "bar", "lines", "quiet")
@@ -424,8 +424,8 @@ def _here(shot: Shot, todo: Plan, device, renderer, show: Progress) -> dict:
     results = {}
 
     def failed(frame: int, e: Exception) -> None:
-        if isinstance(e, (ConfigError, FileExistsError)):
-            raise e
+        if isinstance(e, (ConfigError, FileExistsError, MissingAOVError)):
+            raise e  # every frame would fail alike
         results[frame] = f"{type(e).__name__}: {e}"  # reported with the others; the run goes on
         show.failed(frame, results[frame])
 

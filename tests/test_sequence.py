@@ -18,7 +18,7 @@ from skyfire.pipelines.cli import main
 from skyfire.pipelines.config import load_config
 from skyfire.pipelines.export import MissingAOVError, read_header
 from skyfire.pipelines.sequence import Progress, FrameResult
-from skyfire.render import Camera, DirectionalLight, Material, RenderSettings, Scene, Volume
+from skyfire.render import Camera, DirectionalLight, Frame, Material, Scene, Volume
 
 from .test_config import BASE, blob, write_config
 
@@ -247,6 +247,16 @@ def test_python_m_skyfire_and_help():
     for args in ([], ["render"], ["preview"], ["validate"]):
         done = subprocess.run([sys.executable, "-m", "skyfire", *args, "--help"], capture_output=True, text=True)
         assert done.returncode == 0 and "usage: skyfire" in done.stdout
+
+
+def test_an_aov_the_renderer_does_not_make_stops_the_render(tmp_path, capsys, monkeypatch, renderer):
+    from skyfire.pipelines import sequence
+    monkeypatch.setitem(sequence._RENDERERS, None, renderer)
+    monkeypatch.setattr(renderer, "render", lambda *a, **k: Frame(np.zeros((12, 16, 4), np.float32)))
+    status = main(["render", str(shot(tmp_path, aovs=["depth"]))])
+    err = capsys.readouterr().err
+    assert status == 2 and "aovs asks for ['depth'], which this frame does not have" in err
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
 
 
 @pytest.mark.xfail(raises=MissingAOVError, strict=True,
