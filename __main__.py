@@ -3,4 +3,5 @@ import sys
 
 from skyfire.pipelines.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a Dask worker process imports the main module again
+    sys.exit(main())

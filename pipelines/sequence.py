@@ -470,8 +470,8 @@ def dask_client(workers: int | None, scheduler: str | None):
 
 
 def _on_dask(shot: Shot, todo: Plan, workers, scheduler, device, retries: int, show: Progress) -> dict:
-    from distributed import as_completed
     client = dask_client(workers, scheduler)
+    from distributed import as_completed
     try:
         addresses = sorted(client.scheduler_info()["workers"])
         frames = list(todo.todo)

@@ -287,3 +287,15 @@ def test_batch_bench_runs(tmp_path, capsys):
     assert report["frames"] == 3 and report["batch_over_warm"] > 0 and report["batch_over_warm_export"] > 0
     assert set(report["stages_per_frame_s"]) >= {"scene", "upload", "composite", "export"}
     assert "batch / warm frames: " in capsys.readouterr().out
+
+
+def test_optional_packages_missing_are_named(tmp_path, capsys, monkeypatch):
+    from skyfire.pipelines import config as config_module
+    monkeypatch.setattr(config_module, "_has_module", lambda name: name != "imageio_ffmpeg")
+    assert main(["validate", str(shot(tmp_path, movie=True))]) == 2
+    assert "[output] 'movie': a movie needs the package imageio-ffmpeg: pip install 'skyfire[movie]'" in \
+        capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import fails as if not installed
+    assert main(["render", str(shot(tmp_path)), "--workers", "2"]) == 2
+    assert "--workers and --scheduler need the package dask[distributed]: pip install 'skyfire[dask]'" in \
+        capsys.readouterr().err

@@ -154,7 +154,7 @@ def mutated(draw):
         path = draw(st.sampled_from(paths)) if paths else ("camera",)
         if draw(st.booleans()) and isinstance(_get(data, path[:-1]), dict):
             path = path[:-1] + (draw(st.sampled_from(["colour", "fov", "sigma", "keys", "type", "frames"])),)
-        value = draw(VALUES)
+        value = copy.deepcopy(draw(VALUES))  # sampled tables are shared: a later mutation must not change them
         parent = _get(data, path[:-1])
         if value is None:
             if isinstance(parent, dict):
