@@ -192,14 +192,22 @@ def _flaky_scene(marker: str, always_fails: float):
     return scene_at
 
 
-def test_dask_retries_a_failed_frame_and_reports_one_that_keeps_failing(tmp_path):
+def test_dask_retries_a_failed_frame_and_reports_one_that_keeps_failing(tmp_path, monkeypatch):
     from distributed import LocalCluster
+    import skyfire.render.renderer
+    from skyfire.pipelines import sequence
+    # the worker runs in this process (processes=False): count the renderers it builds
+    built, init = [], skyfire.render.renderer.Renderer.__init__
+    monkeypatch.setattr(sequence, "_RENDERERS", {})
+    monkeypatch.setattr(skyfire.render.renderer.Renderer, "__init__",
+                        lambda self, *a, **k: built.append(1) or init(self, *a, **k))
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         summary = render_sequence(_flaky_scene(str(tmp_path / "failed-once"), 1.0), "1-3", tmp_path / "f.####.exr",
                                   fps=1.0, scheduler=cluster.scheduler_address, retries=1, progress="quiet")
     assert summary.rendered == [1, 3]  # frame 1 failed once, its retry rendered it
     assert list(summary.failed) == [2] and "this frame never renders" in summary.failed[2]
     assert "after 1 retries" in summary.failed[2]
+    assert len(built) == 1  # one context and its kernels for every frame (and retry) the worker ran
 
 
 def test_movie_of_the_sequence_and_previews(tmp_path, renderer, capsys, monkeypatch):
