@@ -83,30 +83,22 @@ def volume_type(name: str, *, keys: dict[str, str], required=()):
     return register
 
 
-@volume_type("grid", keys={"file": "string", "key": "string", "temperature": "string"})
+@volume_type("grid", keys={"file": "file", "key": "string", "temperature": "file", "temperature_key": "string"})
 def grid(table: dict, frame: int, time: float, config_dir: Path, box: Box) -> dict:
     """Static channels read from files (simulation output): ``file``, the density, a .npy
     array or one array of a .npz archive named by ``key`` (optional when the archive holds
-    one array); ``temperature`` (kelvin), a .npy/.npz file of its own, or the name of an
-    array in ``file``'s .npz archive. At least one of the two. Arrays are (nz, ny, nx), x
-    fastest (render/scene.py's grid convention), of any real dtype, >= 0; returned as
-    float32. ``frame``, ``time`` and ``box`` are unused: the grids do not animate."""
+    one array); ``temperature`` (kelvin), the same with ``temperature_key`` (the archive may
+    be ``file``'s). At least one of the two. Arrays are (nz, ny, nx), x fastest
+    (render/scene.py's grid convention), of any real dtype, >= 0; returned as float32.
+    ``frame``, ``time`` and ``box`` are unused: the grids do not animate."""
     if "file" not in table and "temperature" not in table:
         raise ValueError("'file' missing: a grid volume needs a 'file' (its density), a 'temperature', or both")
     channels = {}
-    if "key" in table and "file" not in table:
-        raise ValueError("'key' names an array of 'file', which is missing")
-    if "file" in table:
-        channels["density"] = _grid_file(config_dir, "file", table["file"], "key", table.get("key"))
-    if "temperature" in table:
-        name = table["temperature"]
-        if Path(name).suffix.lower() in (".npy", ".npz"):
-            channels["temperature"] = _grid_file(config_dir, "temperature", name, "key", None)
-        elif Path(table.get("file", "")).suffix.lower() == ".npz":
-            channels["temperature"] = _grid_file(config_dir, "file", table["file"], "temperature", name)
-        else:
-            raise ValueError(f"'temperature' must be a .npy or .npz file, or the name of an array in a .npz "
-                             f"'file', got {name!r}")
+    for name, path_key, array_key in (("density", "file", "key"), ("temperature", "temperature", "temperature_key")):
+        if array_key in table and path_key not in table:
+            raise ValueError(f"'{array_key}' names an array of '{path_key}', which is missing")
+        if path_key in table:
+            channels[name] = _grid_file(config_dir, path_key, table[path_key], array_key, table.get(array_key))
     shapes = {k: a.shape for k, a in channels.items()}
     if len(set(shapes.values())) != 1:
         raise ValueError(f"'temperature' must have the density's shape: {shapes}")
@@ -120,7 +112,7 @@ def _grid_file(config_dir: Path, what: str, name: str, key_name: str, key: str |
     if path.suffix.lower() not in (".npy", ".npz"):
         raise ValueError(f"'{what}' must be a .npy or .npz file, got {name!r}")
     if key is not None and path.suffix.lower() != ".npz":
-        raise ValueError(f"'key' applies to .npz files only, and {path.name} is not one")
+        raise ValueError(f"'{key_name}' applies to .npz files only, and {path.name} is not one")
     try:
         stat = path.stat()
     except FileNotFoundError:
@@ -168,8 +160,8 @@ def _load_grid(what: str, key_name: str, filename: str, key: str | None, mtime_n
 
 # Cloud keys whose dataclass annotation does not give their kind; "bbox_min"/"bbox_max"
 # are the volume's box (shared keys), handed to the builder as `box`.
-_CLOUD_KINDS = {"placement": "string", "count": "integer", "seed": "integer", "mesh": "string",
-                "file": "string", "radius": "number", "levels": "integer", "radius_ratio": "number",
+_CLOUD_KINDS = {"placement": "string", "count": "integer", "seed": "integer", "mesh": "file",
+                "file": "file", "radius": "number", "levels": "integer", "radius_ratio": "number",
                 "weight": "number", "noise_octaves": "integer", "noise_size": "integer",
                 "noise_frequency": "number", "noise_amplitude": "number", "wind": "vec3",
                 "noise_speed": "number_or_vec3", "growth": "number"}

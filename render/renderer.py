@@ -72,7 +72,7 @@ class Renderer:
         self._rho_state = object()
         self._occupancy = (None, None, None)  # (rho state and records, d_occ, occ) of the last upload
         # (kept density buffer, scene layout, {float offset: (provider type, the state that
-        # provider keeps of its place there: DensityProvider.upload)}), new with the layout
+        # provider keeps of its place there: ChannelProvider.upload)}), new with the layout
         self._places = (None, None, {})
         self.sweep = LightSweep(self.gpu)
         self.compositor = Compositor(self.gpu)
