@@ -25,7 +25,7 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
                         __global const float4 *tables,
                         float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                         int w, int h, int out_w, int out_h, float step, float min_t,
-                        float4 background, __global float4 *image) {
+                        float4 background, __global float4 *image, __global float4 *aov) {
     int x0 = 8 * get_global_id(0), y = get_global_id(1);
     vec3 o = vxyz(cam0);
     float px[8], py[8];
@@ -34,12 +34,13 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
         py[l] = (y + 0.5f) * ((float)out_h / h);
     }
     Packet k = packet(vols, nvol, occ, o, cam1, cam2, cam3, px, py, min(w - x0, 8), step);
-    float8 T = 1.0f, Lr = 0.0f, Lg = 0.0f, Lb = 0.0f;
+    Gathered got = nothing_gathered();
     for (int s = k.first; s < k.last; ++s) {
-        PacketSample q = packet_sample(&k, o, s, T, min_t);
+        PacketSample q = packet_sample(&k, o, s, got.T, min_t);
         if (q.go < 0) break;
         if (q.go == 0) continue;
-        float8 ar = 0.0f, ag = 0.0f, ab = 0.0f, ae = 0.0f;  // source rgb, extinction
+        // scattered and emitted rgb, extinction
+        float8 ar = 0.0f, ag = 0.0f, ab = 0.0f, jr = 0.0f, jg = 0.0f, jb = 0.0f, ae = 0.0f;
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
             float8 qx, qy, qz;
@@ -58,19 +59,17 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
             ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
             ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
             if (emits(v)) {
-                float8 jr, jg, jb;
-                medium_emission8(v, tables, emission_channels8(v, grids, c, rho), &jr, &jg, &jb);
-                ar += select((float8)0.0f, jr, in);
-                ag += select((float8)0.0f, jg, in);
-                ab += select((float8)0.0f, jb, in);
+                float8 er, eg, eb;
+                medium_emission8(v, tables, emission_channels8(v, grids, c, rho), &er, &eg, &eb);
+                jr += select((float8)0.0f, er, in);
+                jg += select((float8)0.0f, eg, in);
+                jb += select((float8)0.0f, eb, in);
             }
             ae += eye_extinction(v, 1.0f) * rho;  // linear in density
         }
-        packet_composite(&k, q.live, ae, ar, ag, ab, &T, &Lr, &Lg, &Lb);
+        packet_composite(&k, q.live, s, ae, ar, ag, ab, jr, jg, jb, &got);
     }
-    for (int l = 0; l < 8 && x0 + l < w; ++l)
-        image[y * w + x0 + l] = (float4)(Lr[l] + T[l] * background.x, Lg[l] + T[l] * background.y,
-                                         Lb[l] + T[l] * background.z, 1.0f - T[l]);
+    store_gathered(image, aov, y * w + x0, min(w - x0, 8), &got, background);
 }
 
 // Occupancy of volume vi: brick (bx, by, bz) is set when any voxel a sample in it can read
@@ -157,8 +156,11 @@ __kernel void occupancy_z(__global const Volume *vols, int vi, __global const uc
 }
 
 // Warp the (w, h) composite to (out_w, out_h) pixels: both sample the same camera, so the
-// map is a scale; bilinear between the composite's sample centres.
-__kernel void warp(__global const float4 *src, int w, int h, __global float4 *dst, int out_w, int out_h) {
+// map is a scale; bilinear between the composite's sample centres. With AOVS also its AOV
+// records (aov_src, two float4 a pixel: kernels/march.h, store_gathered) into aov, the
+// depth from the nearest sample (depth is not blended across a silhouette).
+__kernel void warp(__global const float4 *src, int w, int h, __global float4 *dst, int out_w, int out_h,
+                   __global const float4 *aov_src, __global float4 *aov) {
     int x = get_global_id(0), y = get_global_id(1);
     if (x >= out_w || y >= out_h) return;
     float2 uv = ((float2)(x, y) + 0.5f) * (float2)((float)w / out_w, (float)h / out_h) - 0.5f;
@@ -166,8 +168,19 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
     float2 fl = fmin(floor(uv), fmax((float2)(w - 2, h - 2), (float2)(0.0f)));
     float2 f = uv - fl;
     int i = (int)fl.y * w + (int)fl.x;
-    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
-    dst[y * out_w + x] = mix(mix(src[i], src[i + sx], f.x), mix(src[i + sy], src[i + sy + sx], f.x), f.y);
+    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0, o = y * out_w + x;
+#define BILINEAR(m, i) mix(mix(m[i], m[(i) + sx], f.x), mix(m[(i) + sy], m[(i) + sy + sx], f.x), f.y)
+    dst[o] = BILINEAR(src, i);
+    if (AOVS) {
+        // records 2 i and 2 i + 1: a pixel's neighbours are 2 sx, 2 sy records on
+        sx *= 2;
+        sy *= 2;
+        aov[2 * o] = BILINEAR(aov_src, 2 * i);
+        float4 e = BILINEAR(aov_src, 2 * i + 1);
+        e.w = aov_src[2 * i + 1 + (f.x > 0.5f ? sx : 0) + (f.y > 0.5f ? sy : 0)].w;
+        aov[2 * o + 1] = e;
+    }
+#undef BILINEAR
 }
 
 // Shear-warp compositing of one volume (Lacroute and Levoy 1994), object order like the
@@ -180,7 +193,8 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // are not at voxel centres) and composites under what is in front, as the ray compositor (composite) does.
 // Per plane, from tables the host fills once per frame (render/composite.py,
 // slice_plan): itab[4j..] = (voxel index of slice k_lo's (0, 0), step to slice k_lo + 1,
-// k_lo, 0); ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, 0, 0, 0). layout = (in-plane
+// k_lo, 0); ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, distance from the eye per unit of the
+// segment ds, 0, 0). layout = (in-plane
 // voxel strides su, sv, sizes nu, nv). The ray's segment between planes has squared length
 // (world units, the same on every plane) q0.x + q0.y i + q0.z k + q1.x i^2 + q1.y i k +
 // q1.z k^2. acc: planes of n pixels, the intermediate image's radiance r, g, b and
@@ -223,7 +237,8 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
                          __global const float *restrict ftab, int j, int4 layout, float8 fi, int k, float8 ds,
                          float min_t, int tri, int shade, int emit, float4 ambient, __global const uchar *restrict occ,
                          int4 bstr, __global const float4 *restrict tables, float8 Cr, float8 Cg, float8 Cb,
-                         float8 *T, float8 *Lr, float8 *Lg, float8 *Lb) {
+                         float8 *T, float8 *Lr, float8 *Lg, float8 *Lb, float8 *Er, float8 *Eg, float8 *Eb,
+                         float8 *depth) {
     int nu = layout.z, nv = layout.w;
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
@@ -289,18 +304,28 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
         *Lb += tw * sb;
         if (emit) {
             float8 te = *T * in * ds * segment_weight8(tau, tr);
-            *Lr += te * jr;
-            *Lg += te * jg;
-            *Lb += te * jb;
+            *Er += te * jr;
+            *Eg += te * jg;
+            *Eb += te * jb;
         }
     } else {  // no extinction along the ray ("add" media): weight ds
         float8 tw = *T * in * ds, kx = v->sigma_t * rho;
-        *Lr += tw * (kx * sr + jr);
-        *Lg += tw * (kx * sg + jg);
-        *Lb += tw * (kx * sb + jb);
+        *Lr += tw * kx * sr;
+        *Lg += tw * kx * sg;
+        *Lb += tw * kx * sb;
+        *Er += tw * jr;
+        *Eg += tw * jg;
+        *Eb += tw * jb;
     }
     // flushed to 0 far below anything visible: denormals deep in a cloud slow every pixel
     float8 T1 = *T * tr;
+    if (AOVS) {
+        // the plane's segment starts half a step before it (ftab: its distance from the
+        // eye per unit of ds); T falls as exp(-tau) along it and passes 0.5 ln(2 T) / tau in
+        int8 passes = *T > 0.5f && T1 <= 0.5f;
+        if (any(passes))
+            *depth = select(*depth, ds * (ftab[8 * j + 5] - 0.5f + log2_pos8(2.0f * *T) / (LOG2E * tau)), passes);
+    }
     *T = select(T1, (float8)(0.0f), T1 < 1e-20f);
 }
 
@@ -328,10 +353,28 @@ INLINE void composite_plane(SLICES_PARAMS, int tri, int shade, int emit) {
         Cg = vload8(0, acc + p + 5 * n);
         Cb = vload8(0, acc + p + 6 * n);
     }
+    // emitted light: its own planes with AOVS (acc planes 7-9, the depth 10), else with the scattered
+    float8 Er = 0.0f, Eg = 0.0f, Eb = 0.0f, depth = INFINITY;
+    if (AOVS) {
+        Er = vload8(0, acc + p + 7 * n);
+        Eg = vload8(0, acc + p + 8 * n);
+        Eb = vload8(0, acc + p + 9 * n);
+        depth = vload8(0, acc + p + 10 * n);
+    }
 #pragma unroll
     for (int q = 0; q < PLANES_PER_LAUNCH; ++q)
         plane_sample(v, grid, rho, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, shade, emit, ambient, occ,
-                     bstr, tables, Cr, Cg, Cb, &T, &Lr, &Lg, &Lb);
+                     bstr, tables, Cr, Cg, Cb, &T, &Lr, &Lg, &Lb, &Er, &Eg, &Eb, &depth);
+    if (AOVS) {
+        vstore8(Er, 0, acc + p + 7 * n);
+        vstore8(Eg, 0, acc + p + 8 * n);
+        vstore8(Eb, 0, acc + p + 9 * n);
+        vstore8(depth, 0, acc + p + 10 * n);
+    } else if (emit) {
+        Lr += Er;
+        Lg += Eg;
+        Lb += Eb;
+    }
     vstore8(Lr, 0, acc + p);
     vstore8(Lg, 0, acc + p + n);
     vstore8(Lb, 0, acc + p + 2 * n);
@@ -371,9 +414,12 @@ __kernel void composite_ray_light(__global const Volume *vols, int vi, __global 
 
 // The intermediate image's planes r, g, b, transmittance (n pixels each, in acc) as one
 // float4 per pixel, so that each of the warp's taps is one 16-byte load (global size n).
+// With AOVS also the emitted light and depth (acc planes 7-10) as a second float4 per pixel,
+// after the n of rgbt.
 __kernel void interleave_rgbt(__global const float *acc, int n, __global float4 *rgbt) {
     int i = get_global_id(0);
     rgbt[i] = (float4)(acc[i], acc[i + n], acc[i + 2 * n], acc[i + 3 * n]);
+    if (AOVS) rgbt[n + i] = (float4)(acc[i + 7 * n], acc[i + 8 * n], acc[i + 9 * n], acc[i + 10 * n]);
 }
 
 // The warp of the shear-warp factorisation: output pixel (x, y)'s ray meets the base plane
@@ -387,14 +433,27 @@ __kernel void interleave_rgbt(__global const float *acc, int n, __global float4 
 #define WARP_LANE(l)                                                                                      \
     mix(mix(rgbt[i.s##l], rgbt[i.s##l + sx], fu.s##l), mix(rgbt[i.s##l + sy], rgbt[i.s##l + sy + sx], fu.s##l), \
         fv.s##l)
+// With AOVS, rgbt's second half (interleave_rgbt) is warped too, its depth from the nearest
+// intermediate pixel (depth is not blended across a silhouette), into aov (render/settings.py,
+// aov_layers), and the beauty gets the emitted light.
 #define WARP_STORE(l)                                                                                     \
     if (x0 + l < out_w) {                                                                                 \
-        float4 p = hit.s##l ? WARP_LANE(l) : (float4)(0.0f, 0.0f, 0.0f, 1.0f);                            \
-        vstore4((float4)(p.xyz + p.w * background.xyz, 1.0f - p.w), y * out_w + x0 + l, dst);            \
+        int o = y * out_w + x0 + l;                                                                       \
+        float4 p = hit.s##l ? WARP_LANE(l) : (float4)(0.0f, 0.0f, 0.0f, 1.0f), e = 0.0f;                  \
+        if (AOVS) {                                                                                       \
+            __global const float4 *ed = rgbt + w * h;                                                    \
+            e = hit.s##l ? mix(mix(ed[i.s##l], ed[i.s##l + sx], fu.s##l),                                  \
+                                mix(ed[i.s##l + sy], ed[i.s##l + sy + sx], fu.s##l), fv.s##l)              \
+                         : (float4)(0.0f, 0.0f, 0.0f, INFINITY);                                          \
+            if (hit.s##l) e.w = ed[i.s##l + (fu.s##l > 0.5f ? sx : 0) + (fv.s##l > 0.5f ? sy : 0)].w;    \
+            aov[2 * o] = p;                                                                               \
+            aov[2 * o + 1] = e;                                                                           \
+        }                                                                                                 \
+        vstore4((float4)(p.xyz + e.xyz + p.w * background.xyz, 1.0f - p.w), o, dst);                      \
     }
 __kernel void warp_slices(__global const Volume *vols, int vi, __global const float4 *rgbt, int w, int h,
                           float4 cam1, float4 cam2, float4 cam3, float4 eye, float4 texel, int4 axes,
-                          float base, float4 background, __global float *dst, int out_w) {
+                          float base, float4 background, __global float *dst, int out_w, __global float4 *aov) {
     __global const Volume *v = vols + vi;
     int x0 = 8 * get_global_id(0), y = get_global_id(1);
     float8 px = (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f) + (float)x0;

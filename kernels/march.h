@@ -110,15 +110,57 @@ INLINE PacketSample packet_sample(const Packet *k, vec3 o, int s, float8 T, floa
     return p;
 }
 
-// One sample of the packet's rays composited under (L, T): extinction ext and source
-// (sr, sg, sb) per world unit over a segment of k->dt, with the exact weight of a
-// homogeneous segment; only `live` lanes change.
-INLINE void packet_composite(const Packet *k, int8 live, float8 ext, float8 sr, float8 sg, float8 sb, float8 *T,
-                             float8 *Lr, float8 *Lg, float8 *Lb) {
+// What a packet's rays gather front to back: the light scattered (L) and emitted (E)
+// toward the eye, their transmittance T, and (with AOVS) the distance along each ray
+// where its opacity first passes 0.5, INFINITY where it never does.
+typedef struct { float8 Lr, Lg, Lb, Er, Eg, Eb, T, depth; } Gathered;
+
+INLINE Gathered nothing_gathered(void) {
+    Gathered g = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 1.0f, INFINITY};
+    return g;
+}
+
+// AOVS (-D, render/composite.py, render/raytrace.py): whether the kernel keeps emission,
+// scattering and depth apart for the frame's AOV layers
+#ifndef AOVS
+#error "AOVS: -D from the kernel's owner"
+#endif
+
+// Sample s of the packet's rays composited under what they gathered: extinction ext,
+// scattered (sr, sg, sb) and emitted (er, eg, eb) radiance per world unit over a segment
+// of k->dt, with the exact weight of a homogeneous segment; only `live` lanes change.
+INLINE void packet_composite(const Packet *k, int8 live, int s, float8 ext, float8 sr, float8 sg, float8 sb,
+                             float8 er, float8 eg, float8 eb, Gathered *g) {
     float8 tau = ext * k->dt, tr = exp_neg8(tau);
-    float8 tw = select((float8)0.0f, *T * k->dt * segment_weight8(tau, tr), live);
-    *Lr += tw * sr;
-    *Lg += tw * sg;
-    *Lb += tw * sb;
-    *T = select(*T, *T * tr, live);
+    float8 tw = select((float8)0.0f, g->T * k->dt * segment_weight8(tau, tr), live);
+    g->Lr += tw * sr;
+    g->Lg += tw * sg;
+    g->Lb += tw * sb;
+    g->Er += tw * er;
+    g->Eg += tw * eg;
+    g->Eb += tw * eb;
+    float8 T = select(g->T, g->T * tr, live);
+    if (AOVS) {
+        // T falls as exp(-ext t) across the segment: it passes 0.5 ln(2 T) / ext into it
+        int8 passes = g->T > 0.5f && T <= 0.5f;
+        if (any(passes))
+            g->depth = select(g->depth, k->t0 + (float)s * k->dt + log2_pos8(2.0f * g->T) / (LOG2E * ext), passes);
+    }
+    g->T = T;
+}
+
+// The packet's results for its first `lanes` rays, into out[at + l] (premultiplied RGBA
+// over the background: L + E + T background, 1 - T) and with AOVS into aov[2 (at + l)
+// ..] (L, T and E, depth: render/composite.py, aov_layers).
+INLINE void store_gathered(__global float4 *out, __global float4 *aov, int at, int lanes, const Gathered *g,
+                           float4 background) {
+    for (int l = 0; l < lanes; ++l) {
+        float T = g->T[l];
+        out[at + l] = (float4)(g->Lr[l] + g->Er[l] + T * background.x, g->Lg[l] + g->Eg[l] + T * background.y,
+                               g->Lb[l] + g->Eb[l] + T * background.z, 1.0f - T);
+        if (AOVS) {
+            aov[2 * (at + l)] = (float4)(g->Lr[l], g->Lg[l], g->Lb[l], T);
+            aov[2 * (at + l) + 1] = (float4)(g->Er[l], g->Eg[l], g->Eb[l], g->depth[l]);
+        }
+    }
 }

@@ -166,7 +166,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                        float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                        __global const float2 *pixels, int npix,
                        float step, float shadow_step, float min_t, float4 background,
-                       __global float4 *out) {
+                       __global float4 *out, __global float4 *aov) {
     Media m = {vols, nvol, rho, fields, records, start, items, tiles, tables};
     int g0 = 8 * get_global_id(0);
     vec3 o = vxyz(cam0);
@@ -177,12 +177,12 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
         py[l] = p.y;
     }
     Packet k = packet(vols, nvol, occ, o, cam1, cam2, cam3, px, py, min(npix - g0, 8), step);
-    float8 T = 1.0f, Lr = 0.0f, Lg = 0.0f, Lb = 0.0f;
+    Gathered got = nothing_gathered();
     for (int s = k.first; s < k.last; ++s) {
-        PacketSample q = packet_sample(&k, o, s, T, min_t);
+        PacketSample q = packet_sample(&k, o, s, got.T, min_t);
         if (q.go < 0) break;
         if (q.go == 0) continue;
-        float8 ext = 0.0f, sr = 0.0f, sg = 0.0f, sb = 0.0f;
+        float8 ext = 0.0f, sr = 0.0f, sg = 0.0f, sb = 0.0f, er = 0.0f, eg = 0.0f, eb = 0.0f;
         int8 lit = 0;  // some volume here scatters: trace the shadow rays
         for (int i = 0; i < nvol; ++i) {
             __global const Volume *v = vols + i;
@@ -199,9 +199,9 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
             if (emits(v)) {
                 float8 jr, jg, jb;
                 medium_emission8(v, m.tables, channels8(&m, i, qx, qy, qz, in, r), &jr, &jg, &jb);
-                sr += select((float8)0.0f, jr, in);
-                sg += select((float8)0.0f, jg, in);
-                sb += select((float8)0.0f, jb, in);
+                er += select((float8)0.0f, jr, in);
+                eg += select((float8)0.0f, jg, in);
+                eb += select((float8)0.0f, jb, in);
             }
             lit |= in && r > 0.0f && (v->sigma_t > 0.0f);
         }
@@ -228,9 +228,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                 }
             }
         }
-        packet_composite(&k, q.live, ext, sr, sg, sb, &T, &Lr, &Lg, &Lb);
+        packet_composite(&k, q.live, s, ext, sr, sg, sb, er, eg, eb, &got);
     }
-    for (int l = 0; l < 8 && g0 + l < npix; ++l)
-        out[g0 + l] = (float4)(Lr[l] + T[l] * background.x, Lg[l] + T[l] * background.y,
-                               Lb[l] + T[l] * background.z, 1.0f - T[l]);
+    store_gathered(out, aov, g0, min(npix - g0, 8), &got, background);
 }

@@ -283,7 +283,7 @@ def _render(shot: Shot, frame: int, renderer, built=None) -> tuple:
     scene, settings = built or shot.scene(frame)
     t_scene = time.perf_counter() - t
     t = time.perf_counter()
-    rendered = renderer.render(scene, settings)
+    rendered = renderer.render(scene, settings, aovs=bool(shot.output.aovs))
     stages = {"scene": t_scene, **{k: v for k, v in rendered.timings.items() if k != "total"},
               "render_seconds": time.perf_counter() - t}
     return scene, settings, rendered, stages

@@ -17,7 +17,7 @@ import numpy as np
 
 from .context import round_up
 from .gpu_scene import OCC_BRICK, PackedScene, brick_strides, plane_axes, volume_occupancy
-from .settings import RenderSettings
+from .settings import RenderSettings, aov_layers
 
 
 def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple[int, int]:
@@ -171,6 +171,7 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     itab[:, 2] = k_lo
     i2w = vol.index_to_world()[:, :3].astype(np.float64)
     per = hstep / abs(base - e[axis])        # ray length per unit of (b - e), plane to plane
+    ftab[:, 5] = scale / per                 # a plane's distance from the eye along a ray per unit of ds
     ea, eu, ev = np.eye(3)[axis], np.eye(3)[ub], np.eye(3)[vb]
     g0 = i2w @ ((u0 - e[ub]) * eu + (v0 - e[vb]) * ev + (base - e[axis]) * ea) * per
     gu, gv = i2w @ (du * eu) * per, i2w @ (dv * ev) * per
@@ -225,19 +226,33 @@ def occupancy_channels(packed: PackedScene, vi: int) -> list[tuple[int, float]]:
     return out
 
 
+class Kernels:
+    """The kernels of composite.cl built with or without AOVS (kernels/march.h: emission,
+    scattering and depth kept apart for the frame's AOV layers)."""
+
+    def __init__(self, gpu, aovs: bool):
+        kernel = lambda name: gpu.kernel("composite.cl", name, {"PLANES_PER_LAUNCH": PLANES_PER_LAUNCH,
+                                                                "AOVS": int(aovs)})
+        self.composite = kernel("composite")
+        self.warp = kernel("warp")
+        self.occ_x, self.occ_y, self.occ_z = (kernel(f"occupancy_{a}") for a in "xyz")
+        self.plane = {(tri, shade, emit): kernel(f"composite_plane_{'trilinear' if tri else 'bilinear'}"
+                                                 f"{'_shade' if shade else ''}{'_emit' if emit else ''}")
+                      for tri in (False, True) for shade in (False, True) for emit in (False, True)}
+        self.ray_light = kernel("composite_ray_light")
+        self.warp_slices = kernel("warp_slices")
+        self.interleave = kernel("interleave_rgbt")
+
+
 class Compositor:
     def __init__(self, gpu):
         self.gpu = gpu
-        kernel = lambda name: gpu.kernel("composite.cl", name, {"PLANES_PER_LAUNCH": PLANES_PER_LAUNCH})
-        self.k_composite = kernel("composite")
-        self.k_warp = kernel("warp")
-        self.k_occ_x, self.k_occ_y, self.k_occ_z = (kernel(f"occupancy_{a}") for a in "xyz")
-        self.k_plane = {(tri, shade, emit): kernel(f"composite_plane_{'trilinear' if tri else 'bilinear'}"
-                                                   f"{'_shade' if shade else ''}{'_emit' if emit else ''}")
-                        for tri in (False, True) for shade in (False, True) for emit in (False, True)}
-        self.k_ray_light = kernel("composite_ray_light")
-        self.k_warp_slices = kernel("warp_slices")
-        self.k_interleave = kernel("interleave_rgbt")
+        self._kernels = {False: Kernels(gpu, False)}  # with AOVS: built when first asked for
+
+    def kernels(self, aovs: bool) -> Kernels:
+        if aovs not in self._kernels:
+            self._kernels[aovs] = Kernels(self.gpu, aovs)
+        return self._kernels[aovs]
 
     def occupancy(self, packed: PackedScene, d_records, d_rho, d_occ=None, written=()):
         """(total bricks,) uint8 on the device: which bricks of each volume hold anything
@@ -254,34 +269,43 @@ class Compositor:
             nbx, nby, nbz = (int(x) for x in packed.records[vi]["occ"])
             ny, nz = int(v.dims[1]), int(v.dims[2])
             d_mx, d_mxy = gpu.kept("occupancy.x", nbx * ny * nz), gpu.kept("occupancy.xy", nbx * nby * nz)
+            k = self.kernels(False)
             for i, (at, above) in enumerate(occupancy_channels(packed, vi)):
-                self.k_occ_x(gpu.queue, (ny, nz), gpu.rows((ny, nz)), d_records, np.int32(vi), d_rho, np.int32(at),
+                k.occ_x(gpu.queue, (ny, nz), gpu.rows((ny, nz)), d_records, np.int32(vi), d_rho, np.int32(at),
                              np.float32(above), np.int32(i > 0), d_mx)
-            self.k_occ_y(gpu.queue, (nbx, nby, nz), gpu.rows((nbx, nby, nz)), d_records, np.int32(vi), d_mx, d_mxy)
-            self.k_occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
+            k.occ_y(gpu.queue, (nbx, nby, nz), gpu.rows((nbx, nby, nz)), d_records, np.int32(vi), d_mx, d_mxy)
+            k.occ_z(gpu.queue, (nbx, nby, nbz), gpu.rows((nbx, nby, nbz)), d_records, np.int32(vi), d_mxy, d_occ)
         return d_occ
 
     def prepare(self, packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None, d_records, d_occ, occ,
-                d_grid, d_rho, ray_shaded: bool):
+                d_grid, d_rho, ray_shaded: bool, aovs: bool = False):
         """Composite by slices along `plan` (composite_plan) or by rays (None). d_grid: the
         shaded records (LightSweep.run), or if `ray_shaded` (ray_shading) the transmittance
         toward the light, d_rho then giving the density. The host-side work is done now
         (while the device still runs what is queued); returns the rest, a function of no
         arguments that enqueues the compositing (d_grid's contents are read only then),
         waits for it and returns ((height, width, 4) float32 premultiplied RGBA, info: the
-        way and the composite's (w, h))."""
+        way and the composite's (w, h), with `aovs` the Frame's AOV layers, else None)."""
+        k = self.kernels(aovs)
         if plan is None:
-            composite = lambda: self._rays(packed, settings, d_records, d_occ, d_grid, d_rho)
+            composite = lambda: self._rays(k, packed, settings, d_records, d_occ, d_grid, d_rho, aovs)
         else:
-            composite = self._slices(packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded)
+            composite = self._slices(k, packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded,
+                                     aovs)
 
         def finish():
-            rgba, size = composite()
+            rgba, size, layers = composite()
             return rgba, {"composite": "rays" if plan is None else "slices", "composite_resolution": list(size),
-                          "shading": "ray" if ray_shaded else "voxel"}
+                          "shading": "ray" if ray_shaded else "voxel"}, layers
         return finish
 
-    def _rays(self, packed, settings, d_records, d_occ, d_shaded, d_rho):
+    def _aov_output(self, aovs: bool, shape: tuple):
+        """(host array, buffer) of the AOV records of `shape` pixels, or (None, a placeholder)."""
+        if aovs:
+            return self.gpu.output("composite.aov", (*shape, 8))
+        return None, self.gpu.kept("composite.no_aov", 32)
+
+    def _rays(self, k, packed, settings, d_records, d_occ, d_shaded, d_rho, aovs):
         gpu, q = self.gpu, self.gpu.queue
         cam = packed.scene.camera
         W, H = cam.width, cam.height
@@ -289,30 +313,37 @@ class Compositor:
         direct = (w, h) == (W, H)
         if direct:
             rgba, d_small = gpu.output("composite.out", (H, W, 4))
+            aov, d_aov_small = self._aov_output(aovs, (H, W))
         else:
             d_small = gpu.kept("composite.small", 16 * w * h)
+            d_aov_small = gpu.kept("composite.aov_small", 32 * w * h if aovs else 32)
         c = packed.camera
         d_tables = gpu.to_device(packed.tables)
-        self.k_composite(q, (-(-w // 8), h), None, d_records,
-                         np.int32(len(packed.records)), d_occ, d_shaded, d_rho, d_tables, c[0], c[1], c[2], c[3],
-                         np.int32(w), np.int32(h), np.int32(W), np.int32(H),
-                         np.float32(settings.step), np.float32(settings.min_transmittance),
-                         packed.background, d_small)
-        if direct:
-            return gpu.fetch(d_small, rgba), (w, h)
-        rgba, d_out = gpu.output("composite.out", (H, W, 4))
-        self.k_warp(q, (round_up(W, 16), round_up(H, 4)), (16, 4), d_small, np.int32(w),
-                    np.int32(h), d_out, np.int32(W), np.int32(H))
-        return gpu.fetch(d_out, rgba), (w, h)
+        k.composite(q, (-(-w // 8), h), None, d_records,
+                    np.int32(len(packed.records)), d_occ, d_shaded, d_rho, d_tables, c[0], c[1], c[2], c[3],
+                    np.int32(w), np.int32(h), np.int32(W), np.int32(H),
+                    np.float32(settings.step), np.float32(settings.min_transmittance),
+                    packed.background, d_small, d_aov_small)
+        if not direct:
+            rgba, d_out = gpu.output("composite.out", (H, W, 4))
+            aov, d_aov = self._aov_output(aovs, (H, W))
+            k.warp(q, (round_up(W, 16), round_up(H, 4)), (16, 4), d_small, np.int32(w),
+                   np.int32(h), d_out, np.int32(W), np.int32(H), d_aov_small, d_aov)
+            d_small, d_aov_small = d_out, d_aov
+        gpu.fetch(d_small, rgba)
+        return rgba, (w, h), aov_layers(gpu.fetch(d_aov_small, aov), (H, W)) if aovs else None
 
-    def _slices(self, packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded):
+    def _slices(self, k, packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded, aovs):
         """The host-side work of compositing by slices; returns the function that enqueues it
-        and returns (rgba, (w, h))."""
+        and returns (rgba, (w, h), AOV layers or None)."""
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         w, h = plan.size
         rows = plan.rows(volume_occupancy(packed, occ, 0))
-        d_acc = gpu.kept("composite.acc", 4 * (7 if ray_shaded else 4) * w * h)
+        # planes of the intermediate image: radiance 0-2, transmittance 3, the light per ray
+        # 4-6, with AOVS the emitted light 7-9 and depth 10 (kernels/composite.cl)
+        planes = 11 if aovs else 7 if ray_shaded else 4
+        d_acc = gpu.kept("composite.acc", 4 * planes * w * h)
         eye, texel = np.array([*plan.eye, 0], np.float32), plan.texel.astype(np.float32)
         axes = np.array([plan.axis, plan.ub, plan.vb, 0], np.int32)
         # PLANES_PER_LAUNCH planes a launch (kernels/composite.cl, composite_plane), the
@@ -322,7 +353,7 @@ class Compositor:
         d_itab = gpu.to_device(np.concatenate([plan.itab, np.zeros((pad, 4), np.int32)]))
         d_ftab = gpu.to_device(np.concatenate([plan.ftab, outside]))
         vol = packed.scene.volumes[0]
-        kernel, w8 = self.k_plane[(plan.trilinear, ray_shaded, vol.material.emission.emits)], w // 8
+        kernel, w8 = k.plane[(plan.trilinear, ray_shaded, vol.material.emission.emits)], w // 8
         d_tables = gpu.to_device(packed.tables)
         kernel.set_args(d_records, np.int32(0), d_grid, d_rho, d_acc, np.int32(w * h), d_itab, d_ftab, plan.layout,
                         plan.q0, plan.q1, np.float32(settings.min_transmittance), packed.ambient, d_occ,
@@ -339,22 +370,27 @@ class Compositor:
         cam, c = packed.scene.camera, packed.camera
         W, H = cam.width, cam.height
         rgba, d_out = gpu.output("composite.out", (H, W, 4))
+        aov, d_aov = self._aov_output(aovs, (H, W))
         gx = -(-W // 8)
-        d_rgbt = gpu.kept("composite.rgbt", 16 * w * h)
+        d_rgbt = gpu.kept("composite.rgbt", 16 * w * h * (2 if aovs else 1))
 
         def enqueue(tables=(d_itab, d_ftab, d_tables)):  # the kernel's arguments: held until it has run
-            cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * w * h)   # radiance
-            cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * w * h, 4 * w * h)  # transmittance
+            n = w * h
+            cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * n)   # radiance
+            cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * n, 4 * n)  # transmittance
+            if aovs:
+                cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 28 * n, 12 * n)  # emitted
+                cl.enqueue_fill_buffer(q, d_acc, np.float32(np.inf), 40 * n, 4 * n)  # depth
             if ray_shaded:  # the light each ray scatters, planes 4-6
                 (lpos, lpow), = packed.lights
-                self.k_ray_light(q, (w, h), gpu.rows((w, 1)), d_records, np.int32(0), d_acc, np.int32(w * h),
-                                 np.int32(w), eye, texel, axes, np.float32(plan.base), lpos, lpow)
+                k.ray_light(q, (w, h), gpu.rows((w, 1)), d_records, np.int32(0), d_acc, np.int32(n),
+                            np.int32(w), eye, texel, axes, np.float32(plan.base), lpos, lpow)
             for gsize, offset in launches:
                 cl.enqueue_nd_range_kernel(q, kernel, gsize, local, global_work_offset=offset)
-            self.k_interleave(q, (w * h,), None, d_acc, np.int32(w * h), d_rgbt)
-            self.k_warp_slices(q, (gx, H), gpu.rows((gx, 1)), d_records, np.int32(0), d_rgbt, np.int32(w),
-                               np.int32(h), c[1], c[2], c[3], eye, texel, axes, np.float32(plan.base),
-                               packed.background, d_out, np.int32(W))
+            k.interleave(q, (n,), None, d_acc, np.int32(n), d_rgbt)
+            k.warp_slices(q, (gx, H), gpu.rows((gx, 1)), d_records, np.int32(0), d_rgbt, np.int32(w),
+                          np.int32(h), c[1], c[2], c[3], eye, texel, axes, np.float32(plan.base),
+                          packed.background, d_out, np.int32(W), d_aov)
             gpu.fetch(d_out, rgba)  # waits for the queue
-            return rgba, (w, h)
+            return rgba, (w, h), aov_layers(gpu.fetch(d_aov, aov), (H, W)) if aovs else None
         return enqueue

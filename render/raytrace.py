@@ -6,7 +6,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .gpu_scene import PackedScene
-from .settings import RenderSettings
+from .settings import RenderSettings, aov_layers
 from .metaballs import padded_tile
 
 
@@ -92,10 +92,12 @@ class RayTracer:
         self.gpu = gpu
 
     def run(self, packed: PackedScene, settings: RenderSettings, d_records, d_rho, occ: np.ndarray,
-            pixels: np.ndarray | None = None) -> np.ndarray:
+            pixels: np.ndarray | None = None, aovs: bool = False):
         """occ : (bricks,) uint8 occupancy of the grids (on the host). pixels : (n, 2)
-        float32 continuous pixel coordinates, or None for the whole image.
-        Returns (n, 4) float32 premultiplied RGBA, or (height, width, 4) for the image."""
+        float32 continuous pixel coordinates, or None for the whole image. aovs : also
+        keep the AOV layers (render/settings.py, aov_layers).
+        Returns ((n, 4) float32 premultiplied RGBA, or (height, width, 4) for the image;
+        the layers as Frame.aovs, or None)."""
         gpu, q = self.gpu, self.gpu.queue
         cam = packed.scene.camera
         whole = pixels is None
@@ -112,10 +114,13 @@ class RayTracer:
         c = packed.camera
         # built with the particle code only where a volume has particles (the kernel for
         # grids alone is faster without it); GPU.kernel builds each variant once
-        k = gpu.kernel("raytrace.cl", "raytrace", {"PARTICLES": int(f.records["particles"].any())})
+        k = gpu.kernel("raytrace.cl", "raytrace", {"PARTICLES": int(f.records["particles"].any()), "AOVS": int(aovs)})
+        aov, d_aov = gpu.output("raytrace.aov", (n, 8)) if aovs else (None, gpu.kept("raytrace.no_aov", 4))
         k(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)), d_occ, d_rho, *fields,
           d_tables, d_lights, np.int32(len(packed.lights)), packed.ambient, c[0], c[1], c[2], c[3], d_px, np.int32(n),
           np.float32(settings.step), np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
-          packed.background, d_out)
+          packed.background, d_out, d_aov)
         gpu.fetch(d_out, out)
-        return out.reshape(cam.height, cam.width, 4) if whole else out
+        shape = (cam.height, cam.width) if whole else (n,)
+        layers = aov_layers(gpu.fetch(d_aov, aov), shape) if aovs else None
+        return out.reshape(*shape, 4), layers

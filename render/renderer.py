@@ -79,7 +79,8 @@ class Renderer:
         self.raytracer = RayTracer(self.gpu)
         # method registry: name -> its host-side planning (packed scene, settings) -> dict,
         # done while the device builds the textures, its run (packed scene, settings,
-        # device buffers, plan, pixels, timings) -> (rgba, info), and which grids it reads
+        # device buffers, plan, pixels, timings, aovs) -> (rgba, info, AOV layers or None),
+        # and which grids it reads
         every = lambda packed, settings: [True] * len(packed.scene.volumes)
         self.methods = {"zbuffer": Method(self._zbuffer_plan, self._zbuffer, every),
                         "raytrace": Method(lambda packed, settings: {}, self._raytrace,
@@ -178,10 +179,11 @@ class Renderer:
                         {} if timings is None else timings, start)
 
     def render(self, scene: Scene, settings: RenderSettings | None = None,
-               pixels: np.ndarray | None = None) -> Frame:
+               pixels: np.ndarray | None = None, aovs: bool = False) -> Frame:
         """Render one frame. pixels : optional (n, 2) float32 continuous pixel coordinates
         for "raytrace" only (the reference on a subset of rays); the Frame's rgba is then
-        (n, 4)."""
+        (n, 4). aovs : also the Frame's AOV layers (scatter, emission, transmittance,
+        depth: render/settings.py, Frame)."""
         settings = settings or RenderSettings()
         if pixels is not None and settings.method != "raytrace":
             raise ValueError("a pixel subset is only for method 'raytrace'")
@@ -193,7 +195,7 @@ class Renderer:
         up = self.upload(packed, lambda: plan.update(method.plan(packed, settings)), method.grids(packed, settings),
                          timings, t)
         # the method calls up.ready() (the upload's time) once it has enqueued what it can
-        rgba, info = method.run(packed, settings, up, plan, pixels, timings)
+        rgba, info, layers = method.run(packed, settings, up, plan, pixels, timings, aovs)
         up.ready()
         cam = scene.camera
         meta = {"method": settings.method, "settings": settings.as_dict(), "device": self.description,
@@ -201,14 +203,14 @@ class Renderer:
                            "up": cam.up.tolist(), "fov_y": cam.fov_y, "width": cam.width,
                            "height": cam.height}, "textures_kept": up.kept, **info}
         timings["total"] = sum(timings.values())
-        return Frame(rgba, timings, meta)
+        return Frame(rgba, timings, meta, layers or {})
 
     def _zbuffer_plan(self, packed, settings) -> dict:
         plan = composite_plan(packed, settings)
         self.sweep.prepare(packed, settings.shadow_spacing)
         return {"slices": plan, "ray_shaded": ray_shading(packed, settings, plan)}
 
-    def _zbuffer(self, packed, settings, up, plan, pixels, timings):
+    def _zbuffer(self, packed, settings, up, plan, pixels, timings, aovs):
         d_records, d_rho, d_occ = up.d_records, up.d_rho, up.d_occ
         slices, ray_shaded = plan["slices"], plan["ray_shaded"]
         d_shaded = self.gpu.kept("shaded", 16 * (packed.nvox + 1))  # one scratch record past the grids
@@ -222,17 +224,17 @@ class Renderer:
         d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded
         # the compositor's host-side work while the device sweeps
         composite = self.compositor.prepare(packed, settings, slices, d_records, d_occ, up.occ(), d_grid, d_rho,
-                                            ray_shaded)
+                                            ray_shaded, aovs)
         self.gpu.queue.finish()
         timings["sweep"] = time.perf_counter() - t
         t = time.perf_counter()
-        rgba, info = composite()
+        rgba, info, layers = composite()
         timings["composite"] = time.perf_counter() - t
-        return rgba, {**info, "shadows_kept": shadows_kept}
+        return rgba, {**info, "shadows_kept": shadows_kept}, layers
 
-    def _raytrace(self, packed, settings, up, plan, pixels, timings):
+    def _raytrace(self, packed, settings, up, plan, pixels, timings, aovs):
         up.ready()
         t = time.perf_counter()
-        rgba = self.raytracer.run(packed, settings, up.d_records, up.d_rho, up.occ(), pixels)
+        rgba, layers = self.raytracer.run(packed, settings, up.d_records, up.d_rho, up.occ(), pixels, aovs)
         timings["raytrace"] = time.perf_counter() - t
-        return rgba, {}
+        return rgba, {}, layers

@@ -92,3 +92,14 @@ class Frame:
     timings: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
     aovs: dict = field(default_factory=dict)
+
+
+AOVS = ("scatter", "emission", "transmittance", "depth")  # Frame.aovs's layers
+
+
+def aov_layers(aov: np.ndarray, shape: tuple) -> dict:
+    """Frame.aovs from a kernel's AOV records, aov : (n, 8) float32 per pixel (scatter
+    r, g, b, transmittance, emission r, g, b, depth: kernels/march.h, store_gathered), as
+    arrays of `shape` (height, width) plus their channels."""
+    a = aov.reshape(*shape, 8)
+    return {"scatter": a[..., 0:3], "transmittance": a[..., 3:4], "emission": a[..., 4:7], "depth": a[..., 7:8]}

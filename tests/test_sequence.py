@@ -267,22 +267,23 @@ def test_an_aov_the_renderer_does_not_make_stops_the_render(tmp_path, capsys, mo
     assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
 
 
-@pytest.mark.xfail(raises=MissingAOVError, strict=True,
-                   reason="the compositors keep emission and scattering in one accumulator: Frame.aovs is empty")
 def test_rendered_aovs_add_up_to_the_beauty(tmp_path, renderer):
     """The renderer's layers: beauty = scatter + emission + background * transmittance,
-    alpha = 1 - transmittance, depth finite where the opacity passes 0.5."""
+    alpha = 1 - transmittance, depth finite where the opacity passes 0.5; and the shot
+    writes them into its EXR as compositors name them."""
     path = shot(tmp_path, frames="1", render={"background": [0.2, 0.3, 0.5]},
                 aovs=["emission", "scatter", "transmittance", "depth"])
     scene, settings = load_config(path).scene(1)
-    frame = renderer.render(scene, settings)
+    frame = renderer.render(scene, settings, aovs=True)
     aovs = frame.aovs
-    if not {"emission", "scatter", "transmittance", "depth"} <= set(aovs):
-        raise MissingAOVError(f"the frame has {sorted(aovs)}")
     rgb = aovs["scatter"] + aovs["emission"] + scene.background.astype(np.float32) * aovs["transmittance"]
     np.testing.assert_allclose(frame.rgba[..., :3], rgb, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(frame.rgba[..., 3:], 1 - aovs["transmittance"], atol=1e-6)
     assert np.all(np.isfinite(aovs["depth"][frame.rgba[..., 3] > 0.5]))
+    assert main(["render", str(path), "--quiet"]) == 0
+    exr = next((tmp_path / "out").glob("*.exr"))
+    names = oiio.ImageInput.open(str(exr)).spec().channelnames
+    assert {"emission.R", "scatter.B", "transmittance.Y", "depth.Z"} <= set(names)
 
 
 def test_batch_bench_runs(tmp_path, capsys):
