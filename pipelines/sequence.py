@@ -277,6 +277,15 @@ def render_frame(shot: Shot, frame: int, replace: bool, device=None, renderer=No
     return write_frame(shot, frame, replace, *_render(shot, frame, renderer, built), renderer.description)
 
 
+def render_frame_on_worker(*args) -> FrameResult:
+    """render_frame on a Dask worker: an error goes back to the scheduler as a RuntimeError
+    naming it (OpenCL's errors carry objects that cannot be pickled)."""
+    try:
+        return render_frame(*args)
+    except Exception as e:
+        raise RuntimeError(f"{type(e).__name__}: {e}") from None
+
+
 def _render(shot: Shot, frame: int, renderer, built=None) -> tuple:
     """(scene, settings, Frame, seconds per stage) of ``frame``."""
     t = time.perf_counter()
@@ -481,7 +490,7 @@ def _on_dask(shot: Shot, todo: Plan, workers, scheduler, device, retries: int, s
         # frames), each worker's in frame order (earlier frames have higher priority)
         for address, run in zip(addresses, np.array_split(np.array(frames, int), len(addresses))):
             for frame in run.tolist():
-                future = client.submit(render_frame, shot_data, frame, todo.todo[frame], device, None,
+                future = client.submit(render_frame_on_worker, shot_data, frame, todo.todo[frame], device, None,
                                        workers=[address], allow_other_workers=True, retries=retries, pure=False,
                                        priority=len(frames) - frames.index(frame), key=f"skyfire-frame-{frame}-"
                                        f"{os.urandom(4).hex()}")

@@ -42,12 +42,15 @@ WAYS = {"rays": RenderSettings(composite="rays", pixels_per_voxel=0),
         "raytrace": RenderSettings(method="raytrace")}
 
 
-@pytest.mark.parametrize("case", CASES)
-@pytest.mark.parametrize("way", WAYS)
+def pairs(cases: dict) -> list:
+    """(case, way) of every compositor that takes the case (slices: one volume)."""
+    return [(case, way) for case in cases for way in WAYS
+            if way != "slices" or len(cases[case]() if callable(cases[case]) else cases[case]) == 1]
+
+
+@pytest.mark.parametrize("case, way", pairs(CASES))
 def test_kernels_match_twins(renderer, case, way):
     vols = CASES[case]
-    if way == "slices" and len(vols) > 1:
-        pytest.skip("the slice compositor takes one volume")
     scene = Scene(CAM, vols, [SUN], background=[0.05, 0.1, 0.2])
     settings = WAYS[way]
     twin = ref.raytrace_reference if settings.method == "raytrace" else ref.zbuffer_reference
@@ -116,12 +119,9 @@ FIRES = {"physical": lambda: [fire()], "chromaticity": lambda: [fire("chromatici
          "fire in a glow": lambda: [fire(), glowing()]}
 
 
-@pytest.mark.parametrize("case", FIRES)
-@pytest.mark.parametrize("way", WAYS)
+@pytest.mark.parametrize("case, way", pairs(FIRES))
 def test_fire_kernels_match_twins(renderer, case, way):
     vols = FIRES[case]()
-    if way == "slices" and len(vols) > 1:
-        pytest.skip("the slice compositor takes one volume")
     scene = Scene(CAM, vols, [SUN], background=[0.05, 0.1, 0.2])
     settings = WAYS[way]
     twin = ref.raytrace_reference if settings.method == "raytrace" else ref.zbuffer_reference
