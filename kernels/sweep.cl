@@ -547,11 +547,30 @@ __kernel void sweep_clear_bricks(__global const Volume *restrict vols, int vi, _
     write_record(shaded, g, v3(0.0f, 0.0f, 0.0f), 0.0f);
 }
 
+// Transmittance where the ray o + t d (volume v's index space) leaves v's box at t1 (t0:
+// where it enters), from the grid `own` (v's, voxel (0, 0, 0) at 0): its value where the
+// ray leaves the box of the outermost voxel centres, times that of the half-voxel margin
+// beyond at the extinction there (the density is constant across the margin, and the grid
+// holds nothing past the centres: clamped there alone, it drops up to half a voxel of depth).
+INLINE float exit_transmittance(__global const Volume *v, __global const float *own, __global const float *rho,
+                                vec3 o, vec3 d, float t0, float t1) {
+    Grid g = grid_of(v), centres = g;
+    g.off = 0;
+    centres.nx -= 1;  // [0, n - 1] is the box [-0.5, (n - 1) - 0.5] shifted by half a voxel
+    centres.ny -= 1;
+    centres.nz -= 1;
+    float s = fmax(t0, fmin(box_hit(vsub(o, v3(0.5f, 0.5f, 0.5f)), d, centres).y, t1));
+    float T = sample_grid(own, vmad(o, d, s), g);
+    float ext = shadow_extinction(v, sample_grid(rho, vmad(o, d, t1), grid_of(v)));
+    return T * exp_neg(ext * (t1 - s) * vlen(lin3(v->i2w, d)));
+}
+
 // After a box's sweep (section 2.3, step 1-3): every global-buffer texel whose ray crosses
-// the box takes the transmittance where the ray leaves it (tgrid sampled at the exit).
+// the box takes the transmittance where the ray leaves it (from tgrid), or with `multiply`
+// (a member of a group, tgrid its own transmittance) is multiplied by it.
 __kernel void sweep_writeback(__global const Volume *vols, int vi, __global const float *tgrid,
-                              __global float *gmap, float4 lpos, float4 gorigin, float4 geu,
-                              float4 gev, int4 gres) {
+                              __global const float *rho, __global float *gmap, float4 lpos, float4 gorigin,
+                              float4 geu, float4 gev, int4 gres, int multiply) {
     __global const Volume *v = vols + vi;
     int i = get_global_id(0), j = get_global_id(1), face = get_global_id(2);
     if (i >= gres.x || j >= gres.y) return;
@@ -568,7 +587,47 @@ __kernel void sweep_writeback(__global const Volume *vols, int vi, __global cons
     vec3 oi = affine(v->w2i, o), di = lin3(v->w2i, d);
     float2 t = box_hit(oi, di, grid_of(v));
     if (t.x >= t.y || (lpos.w != 0.0f && t.y <= 0.0f)) return;
-    Grid own = grid_of(v);
-    own.off = 0;  // tgrid holds this volume only
-    gmap[(face * gres.y + j) * gres.x + i] = sample_grid(tgrid, vmad(oi, di, t.y), own);
+    int k = (face * gres.y + j) * gres.x + i;
+    float T = exit_transmittance(v, tgrid, rho, oi, di, lpos.w != 0.0f ? fmax(t.x, 0.0f) : t.x, t.y);
+    gmap[k] = multiply ? gmap[k] * T : T;
+}
+
+// Boxes that share volume cannot be swept one after another (render/sweep.py,
+// sweep_groups): each member of such a group is swept with its own extinction only, then
+// every voxel takes each other member's transmittance at the point of its light ray
+// clamped to that member's span along the ray: 1 before it, the voxel's own point inside
+// it, its exit beyond it. Optical depths add along a ray, so this is exact up to the
+// lookup's interpolation, whatever the boxes' resolutions, rotations and order.
+// Member c's transmittance (its own grid `own`, voxel (0, 0, 0) at 0; rho: the scene's
+// densities) on the light ray through world point x.
+INLINE float partner_transmittance(__global const Volume *c, __global const float *own, __global const float *rho,
+                                   float4 lpos, vec3 x) {
+    Grid g = grid_of(c);
+    g.off = 0;
+    int point = lpos.w != 0.0f;
+    // the ray o + t d in c's index space: x at t = tx; a point light's starts at t = 0 (the light)
+    vec3 xi = affine(c->w2i, x), li = affine(c->w2i, vxyz(lpos));
+    vec3 o = vsel(point, li, xi), d = vsel(point, vsub(xi, li), lin3(c->w2i, vxyz(lpos)));
+    float tx = point ? 1.0f : 0.0f, t0 = point ? 0.0f : -INFINITY;
+    float2 t = box_hit(o, d, g);
+    int crossed = fmax(t.x, t0) < fmin(t.y, tx);  // the ray meets c before x
+    int beyond = crossed && t.y < tx;  // x past c: c's exit
+    // both lookups made, then one chosen (branch-free), at finite points where not needed
+    float inside = sample_grid(own, xi, g);
+    float past = exit_transmittance(c, own, rho, o, d, beyond ? fmax(t.x, t0) : 0.0f, beyond ? t.y : 0.0f);
+    return crossed ? (beyond ? past : inside) : 1.0f;
+}
+
+// Member vi's transmittance: src (its own, or what the launch for an earlier partner left)
+// times the global buffer's (gres.w = 0: none) and member ci's (ci < 0: none), into dst;
+// one launch per partner over the member's grid (global size = its dims).
+__kernel void sweep_partner(__global const Volume *vols, int vi, int ci, __global const float *src,
+                            __global const float *own, __global const float *rho, __global float *dst, float4 lpos,
+                            __global const float *gmap, float4 gorigin, float4 geu, float4 gev, int4 gres) {
+    __global const Volume *v = vols + vi;
+    vec3 p;
+    int i = grid_voxel(v, &p);
+    vec3 x = affine(v->i2w, p);
+    float Tc = partner_transmittance(vols + max(ci, 0), own, rho, lpos, x);
+    dst[i] = src[i] * gmap_read(gmap, lpos, gorigin, geu, gev, gres, x) * (ci < 0 ? 1.0f : Tc);
 }

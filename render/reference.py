@@ -12,7 +12,7 @@ from .composite import SlicePlan, composite_plan, composite_resolution, ray_shad
 from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
-from .sweep import column_steps, global_map, light_order, plane_texels
+from .sweep import GlobalMap, column_steps, global_map, plane_texels, sweep_groups
 
 # ---------------------------------------------------------------- sampling and shading
 
@@ -174,7 +174,17 @@ def gmap_read(gmap: np.ndarray, gm, lpos: np.ndarray, q: np.ndarray) -> np.ndarr
     return out
 
 
-def _writeback(vol, T: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray):
+def _exit_transmittance(vol, T: np.ndarray, rho: np.ndarray, o, d, t0, t1) -> np.ndarray:
+    """Transmittance where rays o + t d (index space, (m, 3)) leave the box at t1 (m,), from
+    the grid T: at their last point in the box of voxel centres, times the half-voxel
+    margin's beyond it (sweep.cl: exit_transmittance)."""
+    _, c1 = box_hit(o - 0.5, d, vol.dims - 1)
+    s = np.maximum(t0, np.minimum(np.nan_to_num(c1, nan=np.inf), t1))
+    ext = shadow_extinction(vol, sample_grid(rho, o + d * t1[:, None]))
+    return sample_grid(T, o + d * s[:, None]) * np.exp(-ext * (t1 - s) * np.linalg.norm(d @ vol.index_to_world()[:, :3].T, axis=-1))
+
+
+def _writeback(vol, T: np.ndarray, rho: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray, multiply: bool = False):
     w, h, faces = (int(x) for x in gm.res[:3])
     j, i = np.mgrid[0:h, 0:w]
     maps = gmap.reshape(faces, h, w)
@@ -193,7 +203,9 @@ def _writeback(vol, T: np.ndarray, gmap: np.ndarray, gm, lpos: np.ndarray):
         oi, di = affine(w2i, o), d @ w2i[:, :3].T
         t0, t1 = box_hit(oi, di, vol.dims)
         hit = (t0 < t1) & ((lpos[3] == 0) | (t1 > 0))
-        maps[face][hit] = sample_grid(T, oi[hit] + di[hit] * t1[hit][:, None])  # (misses have t1 = inf)
+        start = t0[hit] if lpos[3] == 0 else np.maximum(t0[hit], 0.0)
+        exit_T = _exit_transmittance(vol, T, rho, oi[hit], di[hit], start, t1[hit])  # (misses have t1 = inf)
+        maps[face][hit] = maps[face][hit] * exit_T if multiply else exit_T
 
 
 def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, spacing):
@@ -296,35 +308,83 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
         shaded.append(s)
     occluders = [i for i, v in enumerate(vols) if v.material.occludes]
     use_global = len(vols) > 1 and bool(occluders)
+    z = np.zeros(4)
+    no_global = GlobalMap(z, z, z, np.array([1, 1, 1, 0]))
     for lpos, lpow in packed.lights.astype(np.float64):
         light_row = np.stack([lpos, lpow])
         gm = global_map(packed, lpos.astype(np.float32), occluders if use_global else [])
         gmap = np.ones(gm.size)
-        order = light_order(packed, lpos.astype(np.float32)) if use_global else range(len(vols))
-        for vi in order:
-            v, rho = vols[vi], rhos[vi]
-            T_all = np.zeros(rho.shape)
+
+        def transmittance(vi, gmap, gm):
+            v = vols[vi]
+            T_all = np.zeros(rhos[vi].shape)
             lidx = light_in_index_space(lpos.astype(np.float32), v).astype(np.float64)
-            i2w = v.index_to_world()
             for a, sgn in sweep_passes(lpos.astype(np.float32), v):
                 if lidx[3] == 0:
-                    _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, shadow_spacing)
+                    _columns_pass(v, rhos[vi], a, sgn, lidx, gmap, gm, lpos, T_all, shadow_spacing)
                 else:
-                    _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all)
-            if use_global and v.material.occludes:
-                _writeback(v, T_all, gmap, gm, lpos)
+                    _point_pass(v, rhos[vi], a, sgn, lidx, gmap, gm, lpos, T_all)
+            return T_all
+
+        lit = []  # (volume, its transmittance toward the light)
+        for group in (sweep_groups(packed, lpos.astype(np.float32)) if use_global else [[i] for i in range(len(vols))]):
+            if len(group) == 1:
+                vi, = group
+                lit.append((vi, transmittance(vi, gmap, gm)))
+                if use_global and vols[vi].material.occludes:
+                    _writeback(vols[vi], lit[-1][1], rhos[vi], gmap, gm, lpos)
+                continue
+            # interpenetrating boxes (sweep.cl: sweep_partner): each swept alone, then each
+            # voxel times the others' transmittance on its light ray and the global buffer's
+            own = {vi: transmittance(vi, np.ones(1), no_global) for vi in group}
+            for vi in group:
+                x = affine(vols[vi].index_to_world(), _voxel_points(rhos[vi].shape))
+                T = own[vi] * gmap_read(gmap, gm, lpos, x)
+                for ci in group:
+                    if ci != vi and vols[ci].material.occludes:
+                        T = T * _partner_transmittance(vols[ci], own[ci], rhos[ci], lpos, x)
+                lit.append((vi, T))
+            for vi in group:
+                if vols[vi].material.occludes:
+                    _writeback(vols[vi], own[vi], rhos[vi], gmap, gm, lpos, multiply=True)
+        for vi, T_all in lit:
+            v, rho = vols[vi], rhos[vi]
             if not shade:
                 shaded[vi] = np.stack([T_all, rho], -1)
                 continue
             # the shading pass over the grid (sweep.cl: shade_grid)
-            p = np.moveaxis(np.indices(rho.shape)[::-1], 0, -1).astype(float)  # (x, y, z) per voxel
-            x = affine(i2w, p)
+            p = _voxel_points(rho.shape)
+            x = affine(v.index_to_world(), p)
             to_eye = eye - x
             to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
             grad = (density_gradient(v, lambda q: sample_grid(rho, q), p) if (v.material.Kd > 0 or v.material.Ks > 0)
                     else np.zeros_like(p))
             shaded[vi][..., :3] += shade_light(v, np.ones_like(rho), x, to_eye, light_row, T_all, grad)
     return shaded
+
+
+def _voxel_points(shape) -> np.ndarray:
+    """(nz, ny, nx, 3) continuous index points (x, y, z) of a grid's voxel centres."""
+    return np.moveaxis(np.indices(shape)[::-1], 0, -1).astype(float)
+
+
+def _partner_transmittance(c, own: np.ndarray, rho: np.ndarray, lpos: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Volume c's own transmittance on the light rays through world points x (..., 3): 1
+    where the ray meets c only beyond x, at x inside c, at c's exit past it (sweep.cl:
+    partner_transmittance)."""
+    w2i = c.world_to_index()
+    xi = affine(w2i, x).reshape(-1, 3)
+    if lpos[3] == 0:
+        o, d, tx, t_start = xi, np.broadcast_to(lpos[:3] @ w2i[:, :3].T, xi.shape), 0.0, -np.inf
+    else:
+        o = np.broadcast_to(affine(w2i, lpos[:3]), xi.shape)
+        d, tx, t_start = xi - o, 1.0, 0.0
+    t0, t1 = box_hit(o, d, c.dims)
+    crossed = np.maximum(t0, t_start) < np.minimum(t1, tx)
+    beyond = crossed & (t1 < tx)
+    T = np.where(crossed, sample_grid(own, xi), 1.0)
+    T[beyond] = _exit_transmittance(c, own, rho, o[beyond], d[beyond], np.maximum(t0[beyond], t_start), t1[beyond])
+    return T.reshape(x.shape[:-1])
 
 
 # ---------------------------------------------------------------- eye rays

@@ -72,14 +72,78 @@ def global_map(packed: PackedScene, light_row: np.ndarray, occluders: list[int])
     return GlobalMap(z, z, z, np.array([res, res, 6, 1], np.int32))
 
 
-def light_order(packed: PackedScene, light_row: np.ndarray) -> list[int]:
-    """Volumes sorted along the light, nearest first (section 2.3, step 0-3)."""
+def _apart(a, b) -> tuple[np.ndarray, float, float] | None:
+    """A unit axis n along which boxes a and b (Volumes, rotated or not) lie apart, a below:
+    (n, the top of a's corners along n, the bottom of b's); None where they share volume
+    (the separating axis theorem: the 15 axes of two boxes). Boxes that only touch are apart."""
+    ca, cb = a.corners(), b.corners()
+    ra, rb = a.rotation.T, b.rotation.T  # rows: each box's edge directions
+    tol = 1e-6 * max(np.ptp(ca, 0).max(), np.ptp(cb, 0).max())
+    for n in (*ra, *rb, *(np.cross(x, y) for x in ra for y in rb)):
+        length = np.linalg.norm(n)
+        if length < 1e-6:
+            continue  # parallel edges: no axis
+        n = n / length
+        pa, pb = ca @ n, cb @ n
+        if pa.max() <= pb.min() + tol:
+            return n, pa.max(), pb.min()
+        if pb.max() <= pa.min() + tol:
+            return -n, -pa.min(), -pb.max()
+    return None
+
+
+def _first_along_light(a, b, light_row: np.ndarray) -> int | None:
+    """Which of boxes a, b (0 or 1) every light ray that crosses both meets first; None where
+    no ray can cross both; -1 where they share volume."""
+    apart = _apart(a, b)
+    if apart is None:
+        return -1
+    n, top_a, bottom_b = apart
+    at = float(light_row[:3].astype(np.float64) @ n)
+    if light_row[3] != 0:  # rays leave the point: the side of the separating slab it is on comes first
+        return 0 if at < top_a else (1 if at > bottom_b else None)
+    return None if abs(at) < 1e-9 else (0 if at > 0 else 1)
+
+
+def sweep_groups(packed: PackedScene, light_row: np.ndarray) -> list[list[int]]:
+    """The volumes in light order (section 2.3, step 0-3), in groups swept together: boxes
+    that cannot be put in one order along the light, because they share volume (the light
+    crosses them in turns) or shadow each other in a cycle, form one group; every other box
+    is a group of its own. Of two boxes apart, the one on the light's side of a plane
+    between them comes first on every light ray that crosses both; boxes free to go in
+    either order go by their centres along the light (distance to a point light), nearest
+    first. Boxes that shadow nothing constrain only against those that do."""
     vols = packed.scene.volumes
-    if light_row[3] == 0:
-        key = [float(v.center @ light_row[:3]) for v in vols]
-    else:
-        key = [v.distance(light_row[:3]) for v in vols]
-    return sorted(range(len(vols)), key=lambda i: key[i])
+    n = len(vols)
+    point = light_row[3] != 0
+    light = light_row[:3].astype(np.float64)
+    key = [v.distance(light) if point else float(v.center @ light) for v in vols]
+    before = np.eye(n, dtype=bool)  # before[i, j]: box i is swept no later than box j
+    for i in range(n):
+        for j in range(i + 1, n):
+            if vols[i].material.occludes or vols[j].material.occludes:
+                first = _first_along_light(vols[i], vols[j], light_row)
+                if first == -1:
+                    before[i, j] = before[j, i] = True
+                elif first is not None:
+                    before[(i, j) if first == 0 else (j, i)] = True
+    while True:  # closed under "no later than": a cycle makes its boxes one group
+        closed = before | (before.astype(np.int32) @ before.astype(np.int32) > 0)
+        if (closed == before).all():
+            break
+        before = closed
+    together = before & before.T
+    groups = []
+    for i in range(n):
+        if not any(i in g for g in groups):
+            groups.append([j for j in range(n) if together[i, j]])
+    ordered = []
+    while groups:  # of the groups nothing left must precede, the nearest first
+        free = [g for g in groups if not any(before[h[0], g[0]] for h in groups if h is not g)]
+        g = min(free, key=lambda g: min(key[i] for i in g))
+        ordered.append(g)
+        groups.remove(g)
+    return ordered
 
 
 def _directional_move(v, lidx: np.ndarray, axis: int) -> tuple[np.ndarray, float]:
@@ -135,6 +199,7 @@ class LightSweep:
         self.k_init = kernel("sweep_init")
         self.k_border = kernel("sweep_border")
         self.k_writeback = kernel("sweep_writeback")
+        self.k_partner = kernel("sweep_partner")
         self.k_transpose = kernel("sweep_transpose")
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
@@ -240,17 +305,18 @@ class LightSweep:
         return (ny, 1, nx * ny) if axis == 0 else (1, nx, nx * ny)
 
     def _columns(self, v, vi, tables: ColumnTables, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos,
-                 gargs, use_global, d_occ, spacing):
+                 gargs, every_voxel, d_occ, spacing):
         """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
         followed through runs of slices, then the voxels of those slices read them. Both
-        skip unoccupied bricks (d_occ, the volumes' occupancy, grown by _ray_occupancy)."""
+        skip unoccupied bricks (d_occ, the volumes' occupancy, grown by _ray_occupancy),
+        unless every_voxel: then every voxel is written, times the global buffer gargs holds."""
         import pyopencl as cl
         q = self.gpu.queue
         ub, vb = plane_axes(axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
         ostr, d_ob, d_ovox = self._ray_occupancy(v, vi, d_records, d_occ, axis, spacing)
-        ostr[2] = use_global  # the voxel pass then reads every texel (the global buffer's write-back)
+        ostr[2] = every_voxel  # the voxel pass then reads every texel (for the global buffer's write-back)
         d_is, d_fs, moved, a0, b0, width, height = tables
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
         d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a row's last voxel group reads past
@@ -262,7 +328,7 @@ class LightSweep:
         cl.enqueue_fill_buffer(q, d_state, np.float32(0.0), 0, 8 * RAY_ROWS * width * groups)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
         k_rays = self.k_rays[v.material.attenuation.exponent != 1.0, spacing]
-        k_vox = self.k_voxels[use_global, spacing]
+        k_vox = self.k_voxels[every_voxel, spacing]
         e = np.eye(4, dtype=np.float32)
         self._tables.append(tables)  # alive until the queue has run the sweep
         for j0 in range(0, len(ks), run):
@@ -340,7 +406,6 @@ class LightSweep:
         planes = [self._buffer(f"plane{i}", 4 * plane) for i in range(4)]
         nbytes = 4 * max(int(np.prod(v.shape)) for v in vols)  # a grid of the largest volume
         d_t = self.transmittance(packed)
-        rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
         scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
         # A sparse volume is shaded on its occupied bricks only and its other records are
@@ -360,77 +425,115 @@ class LightSweep:
             if empty is not None:
                 self.k_clear(q, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
                              empty, scratch)
+        rho_yx = [None]  # the volume whose rho the y-fastest copy holds
+
+        def sweep_volume(li, vi, lpos, gargs, d_out, from_global, every_voxel):
+            """Volume vi's transmittance toward light li into d_out (its voxel (0, 0, 0) at
+            0): times the global buffer gargs holds where from_global (a point light's borders
+            read it, a directional light's voxels multiply it in), every voxel written where
+            every_voxel (else only those a sample with density can read)."""
+            v = vols[vi]
+            nx, ny, nz = (int(d) for d in v.dims)
+            lidx = light_in_index_space(lpos, v)
+            k_slice = self.k_slice[v.material.attenuation.exponent != 1.0]
+            # Sweeps along x run on copies with y fastest (sweep.cl, SLICE_PARAMS), and
+            # run first: copying their transmittance back writes the whole grid, so a point
+            # light's other pyramids must come after.
+            passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
+            for ip, (axis, sign) in enumerate(passes):
+                layout = self._layout(v, axis)
+                if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
+                    d_r, r_off = self._buffer("rho_yx", nbytes), 0
+                    d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
+                    if rho_yx[0] != vi:
+                        self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
+                                         np.int32(packed.offsets[vi]), d_r)
+                        rho_yx[0] = vi
+                else:
+                    d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_out
+                ks = slice_order(lpos, v, axis, sign)
+                if lidx[3] == 0:
+                    tables = prepared[li, vi, axis, sign]
+                    self._columns(v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
+                                  lpos, gargs, every_voxel, d_occ, shadow_spacing)
+                else:
+                    ub, vb = plane_axes(axis)
+                    nu, nv = int(v.dims[ub]), int(v.dims[vb])
+                    ties = int(ub < axis) | (int(vb < axis) << 1)
+                    (pt, pe), (ct, ce) = planes[:2], planes[2:]
+                    full = (round_up((nu + 2) * (nv + 2), 64),)
+                    rows = self.gpu.rows((nu, nv))
+                    e = np.eye(4, dtype=np.float32)
+                    # the plane before the first slice is the box face, all from the global buffer
+                    self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
+                                  np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
+                    if not from_global:  # borders stay at depth 0: fill the other plane once too
+                        self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
+                                      np.float32(0), np.int32(1), lpos, *no_global)
+                    for j, k in enumerate(ks):
+                        strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
+                        ea = e[axis].copy()
+                        ea[3] = k
+                        k_slice(q, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
+                                np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
+                        if from_global:
+                            self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
+                                          np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
+                                          lpos, *gargs)
+                        pt, pe, ct, ce = ct, ce, pt, pe
+                if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
+                    self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_out)
+
+        def write_back(vi, d_own, gm, d_g, lpos, multiply):
+            w, h, faces = (int(x) for x in gm.res[:3])
+            self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1), d_records, np.int32(vi),
+                             d_own, d_rho, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res, np.int32(multiply))
+
+        def shade_volume(li, vi, lpos, lpow):
+            m = vols[vi].material
+            k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
+            if vi not in sparse:
+                k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                        d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
+            elif sparse[vi][1]:
+                k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                        sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
+
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
             d_g = gpu.empty(4 * gm.size)
             cl.enqueue_fill_buffer(q, d_g, np.float32(1.0), 0, 4 * gm.size)
             gargs = (d_g, gm.origin, gm.eu, gm.ev, gm.res)
-            for vi in (light_order(packed, lpos) if use_global else range(len(vols))):
-                v = vols[vi]
-                m = v.material
-                nx, ny, nz = (int(d) for d in v.dims)
-                lidx = light_in_index_space(lpos, v)
-                k_slice = self.k_slice[m.attenuation.exponent != 1.0]
-                # Sweeps along x run on copies with y fastest (sweep.cl, SLICE_PARAMS), and
-                # run first: copying their transmittance back writes the whole grid, so a point
-                # light's other pyramids must come after.
-                passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
-                for ip, (axis, sign) in enumerate(passes):
-                    layout = self._layout(v, axis)
-                    if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
-                        d_r, r_off = self._buffer("rho_yx", nbytes), 0
-                        d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
-                        if rho_yx != vi:
-                            self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
-                                             np.int32(packed.offsets[vi]), d_r)
-                            rho_yx = vi
-                    else:
-                        d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_t
-                    ks = slice_order(lpos, v, axis, sign)
-                    if lidx[3] == 0:
-                        tables = prepared[li, vi, axis, sign]
-                        self._columns(v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                      lpos, gargs, use_global, d_occ, shadow_spacing)
-                    else:
-                        ub, vb = plane_axes(axis)
-                        nu, nv = int(v.dims[ub]), int(v.dims[vb])
-                        ties = int(ub < axis) | (int(vb < axis) << 1)
-                        (pt, pe), (ct, ce) = planes[:2], planes[2:]
-                        full = (round_up((nu + 2) * (nv + 2), 64),)
-                        rows = self.gpu.rows((nu, nv))
-                        e = np.eye(4, dtype=np.float32)
-                        # the plane before the first slice is the box face, all from the global buffer
-                        self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
-                                      np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
-                        if not use_global:  # borders stay at depth 0: fill the other plane once too
-                            self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
-                                          np.float32(0), np.int32(1), lpos, *gargs)
-                        for j, k in enumerate(ks):
-                            strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
-                            ea = e[axis].copy()
-                            ea[3] = k
-                            k_slice(q, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
-                                    np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
-                            if use_global:
-                                self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
-                                              np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
-                                              lpos, *gargs)
-                            pt, pe, ct, ce = ct, ce, pt, pe
-                    if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
-                        self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
-                if use_global and m.occludes:
-                    w, h, faces = (int(x) for x in gm.res[:3])
-                    self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
-                                     d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
-                if not shade:
+            z = np.zeros(4, np.float32)
+            no_global = (d_g, z, z, z, np.array([1, 1, 1, 0], np.int32))  # a buffer of transmittance 1
+            for group in (sweep_groups(packed, lpos) if use_global else [[vi] for vi in range(len(vols))]):
+                if len(group) == 1:
+                    vi, = group
+                    sweep_volume(li, vi, lpos, gargs, d_t, use_global, use_global)
+                    if use_global and vols[vi].material.occludes:
+                        write_back(vi, d_t, gm, d_g, lpos, False)
+                    if shade:
+                        shade_volume(li, vi, lpos, lpow)
                     continue
-                k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
-                if vi not in sparse:
-                    k_shade(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                            d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
-                elif sparse[vi][1]:
-                    k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                            sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
+                # Boxes that share volume (render/sweep.py, sweep_groups): each swept with its
+                # own extinction only, then each voxel takes the others' transmittance where
+                # its light ray leaves them (sweep.cl, sweep_partner) and the global buffer's;
+                # the buffer takes the group's after all of it is lit (optical depths add).
+                owns = [self._buffer(f"own{k}", 4 * int(np.prod(vols[vi].shape))) for k, vi in enumerate(group)]
+                for vi, d_own in zip(group, owns):
+                    sweep_volume(li, vi, lpos, no_global, d_own, False, True)
+                for vi, d_own in zip(group, owns):
+                    partners = [(ci, d_c) for ci, d_c in zip(group, owns) if ci != vi and vols[ci].material.occludes]
+                    src, with_map = d_own, gargs
+                    for ci, d_c in partners or [(-1, d_own)]:
+                        self.k_partner(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), np.int32(ci), src,
+                                       d_c, d_rho, d_t, lpos, *with_map)
+                        src, with_map = d_t, no_global
+                    if shade:
+                        shade_volume(li, vi, lpos, lpow)
+                for vi, d_own in zip(group, owns):
+                    if vols[vi].material.occludes:
+                        write_back(vi, d_own, gm, d_g, lpos, True)
         if shade:
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them

@@ -33,6 +33,14 @@ def tilted(**kw):
                   Material(**mat), rotation=[10, 20, 30], name="tilted")
 
 
+def wedge(**kw):
+    # a third box through the cloud's and the tilted one's, rotated otherwise
+    mat = dict(sigma_t=5.0, albedo=0.8, phase={"type": "hg", "g": -0.2}, attenuation=Attenuation(0.8, 1.3))
+    mat.update(kw)
+    return Volume(smooth_density((7, 9, 11), seed=9), [-0.6, -0.8, -0.3], [0.7, 0.3, 0.6], Material(**mat),
+                  rotation=[-20, 10, 40], name="wedge")
+
+
 def sparse():
     # density only in a few bricks: empty-space skipping must change nothing
     d = smooth_density((29, 41, 37), seed=7)
@@ -66,6 +74,13 @@ CASES = {
     "several-lights": ([cloud()], [SUN, PointLight([-2, 1.5, -2], [15, 5, 5]),
                                    DirectionalLight([-1, -0.2, 0.1], [1, 0.5, 0.2]), AmbientLight([0.1, 0.1, 0.2])]),
     "overlap-over-add": ([cloud(), tilted(), glow()], [SUN, LAMP]),
+    # three boxes sharing volume, each taking two others' shadows (sweep.cl, sweep_partner)
+    "three-overlapping-curves": ([cloud(attenuation=Attenuation(scale=0.5, exponent=0.7)), tilted(), wedge()],
+                                 [LAMP, SUN]),
+    # boxes apart, in light order by the plane between them, not by their centres
+    "apart-out-of-centre-order": ([Volume(smooth_density((5, 7, 33), seed=2) + 0.3, [-2, 1.15, -0.5], [5, 1.5, 0.5],
+                                          Material(sigma_t=4.0), name="slab"), cloud()],
+                                  [DirectionalLight([1, -1, 0.1], [3, 3, 3])]),
     "sparse-skipping": ([sparse(), glow()], [SUN]),
     # swept along x (on the copy with y fastest), empty bricks skipped there too
     "sparse-grazing-sun": ([sparse()], [DirectionalLight([1, -0.05, 0.02], [2, 2, 2])]),

@@ -72,3 +72,10 @@ DEEP_INTERIOR_RRMS = 0.03
 # slice test views, 1e-5 to 2e-4 from the side and 1.5e-3 looking up into the forward peak
 # of g = 0.8 (where the phase changes fastest with direction). Bound: 3e-3.
 SHADING_PER_RAY_VS_VOXEL_RRMS = 3e-3
+
+# zbuffer at its default settings against a converged raytrace, on the small scenes of
+# tests/test_accuracy_scenes.py (several boxes, lights and materials, both compositors): the
+# accuracy budget users are promised (relative RMS over the image's radiance, background
+# black so that no exact pixel dilutes it). The reference's steps are half a voxel; a
+# quarter of a voxel changed it by at most 0.31 % on these scenes (most by under 0.05 %).
+DEFAULT_SETTINGS_RRMS = 0.02
