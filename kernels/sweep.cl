@@ -32,6 +32,30 @@ INLINE float bilinear(__global const float *m, int w, int h, float u, float v) {
     return mix(mix(m[i], m[i + sx], fu), mix(m[i + sy], m[i + sy + sx], fu), fv);
 }
 
+// Catmull-Rom weights of the taps at -1, 0, 1, 2 for the fraction f between taps 0 and 1.
+INLINE void cubic_weights(float f, float *w0, float *w1, float *w2, float *w3) {
+    *w0 = ((-0.5f * f + 1.0f) * f - 0.5f) * f;
+    *w1 = (1.5f * f - 2.5f) * f * f + 1.0f;
+    *w2 = ((-1.5f * f + 2.0f) * f + 0.5f) * f;
+    *w3 = (0.5f * f - 0.5f) * f * f;
+}
+
+// Bicubic (Catmull-Rom) lookup in an (h, w) map between texels (iu, iv) and (iu + 1, iv + 1)
+// at fractions (fu, fv) (as tap() gives them), taps past the edges clamped to it, the
+// result clamped to the four nearest texels' range (no overshoot where the map jumps).
+INLINE float bicubic(__global const float *m, int w, int h, int iu, int iv, float fu, float fv) {
+    float a0, a1, a2, a3, b0, b1, b2, b3;
+    cubic_weights(fu, &a0, &a1, &a2, &a3);
+    cubic_weights(fv, &b0, &b1, &b2, &b3);
+    int c0 = max(iu - 1, 0), c1 = iu, c2 = min(iu + 1, w - 1), c3 = min(iu + 2, w - 1);
+    int r0 = max(iv - 1, 0) * w, r1 = iv * w, r2 = min(iv + 1, h - 1) * w, r3 = min(iv + 2, h - 1) * w;
+#define CUBIC_ROW(r) (a0 * m[(r) + c0] + a1 * m[(r) + c1] + a2 * m[(r) + c2] + a3 * m[(r) + c3])
+    float c = b0 * CUBIC_ROW(r0) + b1 * CUBIC_ROW(r1) + b2 * CUBIC_ROW(r2) + b3 * CUBIC_ROW(r3);
+#undef CUBIC_ROW
+    float p = m[r1 + c1], q = m[r1 + c2], s = m[r2 + c1], t = m[r2 + c2];
+    return clamp(c, fmin(fmin(p, q), fmin(s, t)), fmax(fmax(p, q), fmax(s, t)));
+}
+
 // Global shadow buffer of one light (section 2.3): transmittance of everything swept so
 // far. Directional: one map in the plane perpendicular to the light, texel (i, j) centred
 // at origin + (i + 0.5) eu / |eu|^2 + (j + 0.5) ev / |ev|^2 (eu, ev: axes / texel size);
@@ -379,13 +403,19 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     vec3 d = vsub(p, L);
     float da = fabs(vdot(d, vxyz(ea)));
     float back = first ? 0.5f : 1.0f;
-    int at_light = da <= back;
+    // a pyramid that starts inside the box starts at the light: its first slice's rays reach
+    // it (the plane before would lie inside the box, and nothing was swept there)
+    float la = vdot(L, vxyz(ea)), na = ea.x * v->dims[0] + ea.y * v->dims[1] + ea.z * v->dims[2];
+    int at_light = da <= back || (first && la >= -0.5f && la <= na - 0.5f);
     vec3 q = vsel(at_light, L, vmad(L, d, (da - back) / da));
     float seg = vlen(lin3(v->i2w, vsub(p, q)));
     float fu, fv;
     int iu = tap(vdot(q, vxyz(eu)) + 1.0f, nu + 2, &fu), iv = tap(vdot(q, vxyz(ev)) + 1.0f, nv + 2, &fv);
     int i = iv * pw + iu;
-    float dprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
+    // depth bicubic: resampled on every slice, bilinear blurs the shadow (a diffusion of
+    // about f (1 - f) texels^2 a slice), first order in the voxel size; the extinction, not
+    // carried from slice to slice, bilinear
+    float dprev = bicubic(prevT, pw, nv + 2, iu, iv, fu, fv);
     float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
     eprev = (first || at_light) ? ext : eprev;
     dprev = at_light ? 0.0f : dprev;
@@ -396,7 +426,7 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     curE[pi] = ext;
     float du = fabs(vdot(d, vxyz(eu))), dv = fabs(vdot(d, vxyz(ev)));
     int owned = ((strides.w & 1) ? da > du : da >= du) && ((strides.w & 2) ? da > dv : da >= dv);
-    if (owned) tgrid[t] = T;
+    tgrid[t] = owned ? T : tgrid[t];  // a store under a condition keeps PoCL from vectorising
 }
 
 #define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, ostr

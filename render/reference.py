@@ -43,6 +43,26 @@ def bilinear(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return sample_grid(m[None], np.concatenate([uv, np.zeros(uv.shape[:-1] + (1,))], -1))
 
 
+def bicubic(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """m : (h, w); uv : (..., 2) continuous texel coordinates clamped to centres: Catmull-Rom,
+    taps past the edges clamped to it, the result clamped to the four nearest texels'
+    range (sweep.cl: bicubic)."""
+    h, w = m.shape
+    p = np.clip(uv, 0.0, [w - 1.0, h - 1.0])
+    i = np.minimum(np.floor(p), np.maximum([w - 2.0, h - 2.0], 0.0)).astype(np.int64)
+    f = p - i
+
+    def weights(t):
+        return [((-0.5 * t + 1) * t - 0.5) * t, (1.5 * t - 2.5) * t * t + 1, ((-1.5 * t + 2) * t + 0.5) * t,
+                (0.5 * t - 0.5) * t * t]
+    wu, wv = weights(f[..., 0]), weights(f[..., 1])
+    cols = [np.clip(i[..., 0] + k, 0, w - 1) for k in (-1, 0, 1, 2)]
+    rows = [np.clip(i[..., 1] + k, 0, h - 1) for k in (-1, 0, 1, 2)]
+    value = sum(wv[a] * sum(wu[b] * m[rows[a], cols[b]] for b in range(4)) for a in range(4))
+    near = np.stack([m[rows[a], cols[b]] for a in (1, 2) for b in (1, 2)])
+    return np.clip(value, near.min(0), near.max(0))
+
+
 def affine(m: np.ndarray, p: np.ndarray) -> np.ndarray:
     return p @ m[:, :3].T + m[:, 3]
 
@@ -270,13 +290,13 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
         back = 0.5 if first else 1.0
         d = p - lidx[:3]
         da = np.abs(d[..., a])
-        at_light = da <= back
+        at_light = (da <= back) | (first and -0.5 <= lidx[a] <= v.dims[a] - 0.5)  # a pyramid from inside the box
         with np.errstate(divide="ignore", invalid="ignore"):
             q = np.where(at_light[..., None], lidx[:3], lidx[:3] + d * ((da - back) / da)[..., None])
         seg = np.linalg.norm((p - q) @ i2w[:, :3].T, axis=-1)
-        b = bilinear(prev, _in_plane(a, q) + 1.0)
-        dprev = np.where(at_light, 0.0, b[..., 0])
-        eprev = np.where(at_light | first, ext, b[..., 1])
+        at = _in_plane(a, q) + 1.0
+        dprev = np.where(at_light, 0.0, bicubic(prev[..., 0], at))
+        eprev = np.where(at_light | first, ext, bilinear(prev[..., 1], at))
         depth = dprev + seg * 0.5 * (eprev + ext)
         T = np.exp(-depth)
         prev = np.stack([np.where(ring, border(k), 0.0), np.zeros(pu.shape)], -1)

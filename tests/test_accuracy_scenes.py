@@ -7,13 +7,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from skyfire.render import Attenuation, Camera, DirectionalLight, Material, PointLight, RenderSettings, Scene, Volume
+from skyfire.render import (AmbientLight, Attenuation, Camera, DirectionalLight, Material, PointLight, RenderSettings,
+                            Scene, Volume)
 from skyfire.render.gpu_scene import pack_scene
 from skyfire.render.metrics import relative_rms as rrms
 from skyfire.render.sweep import sweep_groups
 
 from .conftest import smooth_density
-from .tolerances import DEFAULT_SETTINGS_RRMS
+from .tolerances import DEFAULT_SETTINGS_RRMS, THIN_MEDIUM_RAYTRACE_RTOL
 
 CAM = Camera([0.4, 0.5, -4], [0, 0, 0], fov_y=34, width=48, height=40)
 SUN = DirectionalLight([0.5, -1, 0.3], [3, 3, 3])
@@ -119,3 +120,64 @@ def test_sweep_groups():
     assert groups([above, a], np.array([0, 5, 0, 1], np.float32)) == [[0], [1]]
     # a box that does not shadow joins one it overlaps (it needs that one's shadow inside it)
     assert groups([a, glow, above], down) == [[2], [0, 1]]
+
+
+# Lights and materials on one cloud (composited by slices, as the defaults choose for one
+# volume seen from outside; shaded per voxel where more than one sun or surface terms need it)
+LIGHTING = {
+    # irradiance intensity / d^2 from 2 to 8 across the cloud, the near side optically deep
+    "point-light-outside-dense": lambda: Scene(CAM, [cloud(sigma_t=20.0)], [LAMP]),
+    "sun-and-two-coloured-lamps": lambda: Scene(CAM, [cloud()], [
+        DirectionalLight([0.3, -1, 0.5], [2.0, 1.8, 1.5]), PointLight([1.5, 1.2, -1.8], [14, 5, 2]),
+        PointLight([-1.8, -0.5, -1.4], [2, 5, 14])]),
+    "ambient-and-sun": lambda: Scene(CAM, [cloud()], [SUN, AmbientLight([0.3, 0.35, 0.5])]),
+    "surface-terms": lambda: Scene(CAM, [cloud(Kd=0.6, Ks=0.4, Shi=8.0)], [SUN]),
+    # the curve on the sweep's shadows and on raytrace's shadow rays alike
+    "attenuation-curve": lambda: Scene(CAM, [cloud(sigma_t=12.0, attenuation=Attenuation(scale=0.6, exponent=0.7))],
+                                       [SUN]),
+}
+
+
+@pytest.mark.parametrize("case", LIGHTING)
+def test_lights_and_materials(renderer, case):
+    scene = LIGHTING[case]()
+    frame = renderer.render(scene)
+    assert frame.metadata["composite"] == "slices"
+    assert error(renderer, scene) < DEFAULT_SETTINGS_RRMS
+
+
+def test_ray_compositor_on_a_scene_slices_could_do(renderer):
+    scene = Scene(CAM, [cloud()], [SUN, AmbientLight([0.3, 0.35, 0.5])])
+    assert renderer.render(scene).metadata["composite"] == "slices"
+    assert renderer.render(scene, RenderSettings(composite="rays")).metadata["composite"] == "rays"
+    assert error(renderer, scene, composite="rays") < DEFAULT_SETTINGS_RRMS
+
+
+def test_point_light_irradiance_falls_as_the_inverse_square_on_a_thin_medium(renderer):
+    # a homogeneous slab so thin (optical depth under 1e-3 along any path) that radiance is
+    # single scattering without attenuation: along a ray whose closest approach to the lamp
+    # is b, at parameter tc, L = albedo sigma_t p I / b [atan((t1 - tc) / b) - atan((t0 - tc) / b)]
+    # over its span [t0, t1] in the slab (isotropic phase p = 1 / 4 pi)
+    sigma_t, albedo, intensity = 1e-3, 0.8, np.array([20.0, 10.0, 5.0])
+    lamp = np.array([0.3, 0.2, -0.35])
+    slab = Volume(np.ones((16, 32, 32), np.float32), [-1, -1, 0], [1, 1, 0.5],
+                  Material(sigma_t=sigma_t, albedo=albedo, phase={"type": "isotropic"}))
+    cam = Camera([0, 0, -3], [0, 0, 0], fov_y=30, width=24, height=24)
+    scene = Scene(cam, [slab], [PointLight(lamp, intensity)])
+    y, x = np.mgrid[0:24, 0:24] + 0.5
+    o, d = cam.rays(x.ravel(), y.ravel())
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        near, far = (np.array(slab.bbox_min) - o) / d, (np.array(slab.bbox_max) - o) / d
+    t0 = np.minimum(near, far).max(1)
+    t1 = np.maximum(near, far).min(1)
+    tc = ((lamp - o) * d).sum(1)
+    b = np.linalg.norm(o + d * tc[:, None] - lamp, axis=1)
+    span = np.where(t1 > t0, (np.arctan((t1 - tc) / b) - np.arctan((t0 - tc) / b)) / b, 0.0)
+    expected = (albedo * sigma_t / (4 * np.pi) * span[:, None] * intensity).reshape(24, 24, 3)
+    nearest = np.linalg.norm(o + d * np.clip(tc, t0, t1)[:, None] - lamp, axis=1)
+    assert (t1 > t0).all() and nearest.min() > 0.34  # every pixel's ray crosses the slab, 0.35 from the lamp
+    # the closed form's neglected attenuation: under the largest optical depth, 1e-3
+    traced = renderer.render(scene, CONVERGED).rgba[..., :3]
+    np.testing.assert_allclose(traced, expected, rtol=THIN_MEDIUM_RAYTRACE_RTOL)
+    assert rrms(renderer.render(scene).rgba, expected) < DEFAULT_SETTINGS_RRMS

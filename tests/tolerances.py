@@ -79,3 +79,10 @@ SHADING_PER_RAY_VS_VOXEL_RRMS = 3e-3
 # black so that no exact pixel dilutes it). The reference's steps are half a voxel; a
 # quarter of a voxel changed it by at most 0.31 % on these scenes (most by under 0.05 %).
 DEFAULT_SETTINGS_RRMS = 0.02
+
+# raytrace against the closed form of single scattering from a point light in a thin
+# homogeneous slab (the closed form neglects attenuation: optical depth at most 1e-3 along
+# any path there): the midpoint rule over irradiance ~ 1 / d^2 errs by about
+# (h^2 / 24) (6 / b^2) relative, 1e-3 for half-voxel steps (h = 0.016) at the closest
+# approach b = 0.35; with the neglected attenuation, 3e-3.
+THIN_MEDIUM_RAYTRACE_RTOL = 3e-3
