@@ -118,7 +118,10 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     The principal axis is the one, of those the eye lies outside of, most aligned with
     every ray to the box. Planes are `step` voxels apart along it (evened out over the
     box), at voxel centres when step is 1. Intermediate pixels are `pixels_per_voxel` per
-    voxel on the base plane, never smaller than an output pixel there.
+    voxel on the base plane whatever the output's size (clamped to the output's pixels, an
+    intermediate image where the grid is finer than them lost the detail between its
+    samples: docs/accuracy.md); the warp reads it at each output pixel's centre, a point
+    sample as raytrace's.
     """
     scene = packed.scene
     if len(scene.volumes) != 1 or settings.pixels_per_voxel == 0:
@@ -142,8 +145,7 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     base = -0.5 if sign > 0 else n[axis] - 0.5
     proj = e + r * ((base - e[axis]) / r[:, axis])[:, None]   # the corners on the base plane
     vox = vol.voxel_size.astype(np.float64)
-    pixel = 2 * np.tan(np.radians(cam.fov_y) / 2) / cam.height * vol.distance(cam.position)
-    size_w = max(vox.min() / settings.pixels_per_voxel, pixel)  # world size of an intermediate pixel
+    size_w = vox.min() / settings.pixels_per_voxel  # world size of an intermediate pixel
     du, dv = size_w / vox[ub], size_w / vox[vb]
     lo_u, hi_u, lo_v, hi_v = proj[:, ub].min(), proj[:, ub].max(), proj[:, vb].min(), proj[:, vb].max()
     w = round_up(int(np.ceil((hi_u - lo_u) / du)) + 3, 8)  # an empty pixel beyond each side
