@@ -23,8 +23,10 @@ class RenderSettings:
         shadow bilinear between them: the sweep about 1.5x as fast, and shadow detail finer
         than 2 voxels blurred; point lights always sweep every voxel).
     pixels_per_voxel : "zbuffer" composites at the volumes' own resolution: this many image
-        samples per voxel footprint at the nearest box, then warps (bilinear) to the output;
-        never more samples than output pixels. 0 composites at the output resolution.
+        samples per voxel footprint at the nearest box, then warps (bilinear, read at each
+        pixel's centre) to the output; by rays never more samples than output pixels (then
+        the pixel centres themselves), by slices as many whatever the output's size. 0
+        composites at the output resolution.
     min_transmittance : eye rays stop once their transmittance falls below this.
     composite : how "zbuffer" composites toward the camera (render/composite.py): "slices"
         (shear-warp, plane by plane: one volume seen from outside), "rays" (an eye ray per
