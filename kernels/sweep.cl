@@ -345,7 +345,7 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
                                __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
                                float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
                                float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 ostr,
-                               int with_global, int s) {
+                               int every, int with_global, int s) {
     __global const Volume *v = vols + vi;
     int w = get_global_id(1), nu = layout.z;
     int pw = plane_texels(nu, s), ph = plane_texels(layout.w, s);
@@ -363,8 +363,9 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
     for (int u = 16 * VOXEL_GROUPS * get_global_id(0); u < u1; u += 16) {
         // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
         // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
-        // by the global buffer's write-back at the box's exit.
-        if (!with_global && !occ_row[u >> OCC_SHIFT]) continue;
+        // by the global buffer's write-back at the box's exit and by the other members of a
+        // group (`every`).
+        if (!every && !occ_row[u >> OCC_SHIFT]) continue;
         __global float *out = row + u;
 #define STORE(depth, du) store_transmittance(v, depth, out + (du), u + (du), nu, w, k, ea, eu, ev, lpos, gmap, \
                                              gorigin, geu, gev, gres, with_global)
@@ -440,10 +441,13 @@ __kernel void sweep_rays_curve_s2(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1, 
         float4 gorigin, float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 ostr
 #define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j0, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres, \
         occ, ostr
-__kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 1); }
-__kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1); }
-__kernel void sweep_voxels_directional_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 2); }
-__kernel void sweep_voxels_directional_global_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 2); }
+// variants: every voxel or only occupied bricks' (every), times the global buffer or not
+__kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 0, 1); }
+__kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1, 1); }
+__kernel void sweep_voxels_directional_every(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 0, 1); }
+__kernel void sweep_voxels_directional_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 0, 2); }
+__kernel void sweep_voxels_directional_global_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1, 2); }
+__kernel void sweep_voxels_directional_every_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 0, 2); }
 __kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
     slice_point(SLICE_ARGS, ea, eu, ev, lidx, 0);
 }
@@ -577,49 +581,89 @@ __kernel void sweep_clear_bricks(__global const Volume *restrict vols, int vi, _
     write_record(shaded, g, v3(0.0f, 0.0f, 0.0f), 0.0f);
 }
 
-// Transmittance where the ray o + t d (volume v's index space) leaves v's box at t1 (t0:
-// where it enters), from the grid `own` (v's, voxel (0, 0, 0) at 0): its value where the
+// box_hit for 8 rays o + t d (index space): entry t0 and exit t1 (t0 > t1: missed).
+INLINE void box_span8(float8 ox, float8 oy, float8 oz, float8 dx, float8 dy, float8 dz, Grid g, float8 *t0,
+                      float8 *t1) {
+    float8 ax = (-0.5f - ox) / dx, bx = (g.nx - 0.5f - ox) / dx;
+    float8 ay = (-0.5f - oy) / dy, by = (g.ny - 0.5f - oy) / dy;
+    float8 az = (-0.5f - oz) / dz, bz = (g.nz - 0.5f - oz) / dz;
+    *t0 = fmax(fmax(fmin(ax, bx), fmin(ay, by)), fmin(az, bz));
+    *t1 = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmax(az, bz));
+}
+
+// Transmittance where 8 rays o + t d (volume v's index space) leave v's box at t1 (t0:
+// where they enter), from the grid `own` (v's, voxel (0, 0, 0) at 0): its value where a
 // ray leaves the box of the outermost voxel centres, times that of the half-voxel margin
 // beyond at the extinction there (the density is constant across the margin, and the grid
-// holds nothing past the centres: clamped there alone, it drops up to half a voxel of depth).
-INLINE float exit_transmittance(__global const Volume *v, __global const float *own, __global const float *rho,
-                                vec3 o, vec3 d, float t0, float t1) {
+// holds nothing past the centres: clamped there alone, it drops up to half a voxel of
+// depth). t0, t1 finite. 8 lanes by hand: gathers keep PoCL from vectorising across
+// work-items.
+INLINE float8 exit_transmittance8(__global const Volume *v, __global const float *own, __global const float *rho,
+                                  float8 ox, float8 oy, float8 oz, float8 dx, float8 dy, float8 dz, float8 t0,
+                                  float8 t1) {
     Grid g = grid_of(v), centres = g;
     g.off = 0;
     centres.nx -= 1;  // [0, n - 1] is the box [-0.5, (n - 1) - 0.5] shifted by half a voxel
     centres.ny -= 1;
     centres.nz -= 1;
-    float s = fmax(t0, fmin(box_hit(vsub(o, v3(0.5f, 0.5f, 0.5f)), d, centres).y, t1));
-    float T = sample_grid(own, vmad(o, d, s), g);
-    float ext = shadow_extinction(v, sample_grid(rho, vmad(o, d, t1), grid_of(v)));
-    return T * exp_neg(ext * (t1 - s) * vlen(lin3(v->i2w, d)));
+    float8 c0, c1;
+    box_span8(ox - 0.5f, oy - 0.5f, oz - 0.5f, dx, dy, dz, centres, &c0, &c1);
+    float8 s = fmax(t0, fmin(c1, t1));
+    float8 T = sample_grid8(own, ox + dx * s, oy + dy * s, oz + dz * s, g);
+    float8 r = sample_grid8(rho, ox + dx * t1, oy + dy * t1, oz + dz * t1, grid_of(v));
+    float8 wx, wy, wz;
+    lin8(v->i2w, dx, dy, dz, &wx, &wy, &wz);
+    float8 ext = shadow_extinction8(v, r, v->atten_exponent != 1.0f);
+    return T * exp_neg8(ext * (t1 - s) * sqrt(wx * wx + wy * wy + wz * wz));
 }
 
 // After a box's sweep (section 2.3, step 1-3): every global-buffer texel whose ray crosses
 // the box takes the transmittance where the ray leaves it (from tgrid), or with `multiply`
-// (a member of a group, tgrid its own transmittance) is multiplied by it.
+// (a member of a group, tgrid its own transmittance) is multiplied by it. 8 texels of a
+// row per work-item (global size (texels / 8 rounded up, rows, faces)).
 __kernel void sweep_writeback(__global const Volume *vols, int vi, __global const float *tgrid,
                               __global const float *rho, __global float *gmap, float4 lpos, float4 gorigin,
                               float4 geu, float4 gev, int4 gres, int multiply) {
     __global const Volume *v = vols + vi;
-    int i = get_global_id(0), j = get_global_id(1), face = get_global_id(2);
-    if (i >= gres.x || j >= gres.y) return;
-    vec3 o, d;
-    if (lpos.w == 0.0f) {
-        o = vadd(vxyz(gorigin), vadd(vmul(vxyz(geu), (i + 0.5f) / dot(geu.xyz, geu.xyz)),
-                                     vmul(vxyz(gev), (j + 0.5f) / dot(gev.xyz, gev.xyz))));
-        d = vxyz(lpos);
-    } else {
-        float s = (face & 1) ? -1.0f : 1.0f;
-        d = vnorm(compose(face / 2, s, (i + 0.5f) * (2.0f / gres.x) - 1.0f, (j + 0.5f) * (2.0f / gres.x) - 1.0f));
-        o = vxyz(lpos);
+    int i0 = 8 * get_global_id(0), j = get_global_id(1), face = get_global_id(2);
+    int point = lpos.w != 0.0f;
+    float8 fi = (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f) + (float)i0;
+    float fj = j + 0.5f;
+    float8 ox, oy, oz, dx, dy, dz;
+    if (!point) {
+        float su = 1.0f / dot(geu.xyz, geu.xyz), sv = fj / dot(gev.xyz, gev.xyz);
+        ox = gorigin.x + geu.x * su * fi + gev.x * sv;
+        oy = gorigin.y + geu.y * su * fi + gev.y * sv;
+        oz = gorigin.z + geu.z * su * fi + gev.z * sv;
+        dx = lpos.x;
+        dy = lpos.y;
+        dz = lpos.z;
+    } else {  // cube face 2 a + (w < 0), texel (i, j) at (u, v) in [-1, 1]^2 on the plane w = +-1
+        int a = face / 2;
+        float w = (face & 1) ? -1.0f : 1.0f, fv = fj * (2.0f / gres.x) - 1.0f;
+        float8 fu = fi * (2.0f / gres.x) - 1.0f;
+        dx = a == 0 ? (float8)w : fu;
+        dy = a == 0 ? fu : (a == 1 ? (float8)w : (float8)fv);
+        dz = a == 2 ? (float8)w : (float8)fv;
+        float8 inv = rsqrt(dx * dx + dy * dy + dz * dz);
+        dx *= inv;
+        dy *= inv;
+        dz *= inv;
+        ox = lpos.x;
+        oy = lpos.y;
+        oz = lpos.z;
     }
-    vec3 oi = affine(v->w2i, o), di = lin3(v->w2i, d);
-    float2 t = box_hit(oi, di, grid_of(v));
-    if (t.x >= t.y || (lpos.w != 0.0f && t.y <= 0.0f)) return;
-    int k = (face * gres.y + j) * gres.x + i;
-    float T = exit_transmittance(v, tgrid, rho, oi, di, lpos.w != 0.0f ? fmax(t.x, 0.0f) : t.x, t.y);
-    gmap[k] = multiply ? gmap[k] * T : T;
+    float8 oix, oiy, oiz, dix, diy, diz, t0, t1;
+    affine8(v->w2i, ox, oy, oz, &oix, &oiy, &oiz);
+    lin8(v->w2i, dx, dy, dz, &dix, &diy, &diz);
+    box_span8(oix, oiy, oiz, dix, diy, diz, grid_of(v), &t0, &t1);
+    int8 hit = t0 < t1 && (point ? t1 > 0.0f : (int8)(-1));
+    t0 = select(0.0f, point ? fmax(t0, 0.0f) : t0, hit);  // finite where missed
+    t1 = select(0.0f, t1, hit);
+    float8 T = exit_transmittance8(v, tgrid, rho, oix, oiy, oiz, dix, diy, diz, t0, t1);
+    __global float *row = gmap + (face * gres.y + j) * gres.x;
+    for (int l = 0; l < 8 && i0 + l < gres.x; ++l)
+        if (hit[l]) row[i0 + l] = multiply ? row[i0 + l] * T[l] : T[l];
 }
 
 // Boxes that share volume cannot be swept one after another (render/sweep.py,
@@ -628,36 +672,54 @@ __kernel void sweep_writeback(__global const Volume *vols, int vi, __global cons
 // clamped to that member's span along the ray: 1 before it, the voxel's own point inside
 // it, its exit beyond it. Optical depths add along a ray, so this is exact up to the
 // lookup's interpolation, whatever the boxes' resolutions, rotations and order.
-// Member c's transmittance (its own grid `own`, voxel (0, 0, 0) at 0; rho: the scene's
-// densities) on the light ray through world point x.
-INLINE float partner_transmittance(__global const Volume *c, __global const float *own, __global const float *rho,
-                                   float4 lpos, vec3 x) {
+// Member vi's transmittance grid tgrid times member ci's (its own grid `own`, voxel (0, 0,
+// 0) at 0) on each voxel's light ray, in place, over the listed bricks of vi (those with
+// density that ci can shadow: render/sweep.py): bricks[get_global_id(1) / 8] = (bz nby + by)
+// nbx + bx, its row (y, z) = (get_global_id(0), get_global_id(1) % 8) in it, the row's 8
+// voxels one work-item's (by hand: gathers keep PoCL from vectorising across work-items).
+__kernel void sweep_partner(__global const Volume *vols, int vi, int ci, __global const float *own,
+                            __global const float *rho, __global float *tgrid, float4 lpos,
+                            __global const int *restrict bricks) {
+    __global const Volume *v = vols + vi, *c = vols + ci;
+    int b = bricks[get_global_id(1) / OCC_BRICK], nbx = v->occ[0], nby = v->occ[1];
+    int nx = v->dims[0], x0 = (b % nbx) * OCC_BRICK;
+    int y = ((b / nbx) % nby) * OCC_BRICK + get_global_id(0), z = (b / (nbx * nby)) * OCC_BRICK + get_global_id(1) % OCC_BRICK;
+    if (y >= v->dims[1] || z >= v->dims[2]) return;  // a brick cut short by the grid's edge
     Grid g = grid_of(c);
     g.off = 0;
+    float8 px = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f) + (float)x0, wx, wy, wz, xx, xy, xz;
+    affine8(v->i2w, px, (float8)y, (float8)z, &wx, &wy, &wz);
+    affine8(c->w2i, wx, wy, wz, &xx, &xy, &xz);  // in c's index space
     int point = lpos.w != 0.0f;
-    // the ray o + t d in c's index space: x at t = tx; a point light's starts at t = 0 (the light)
-    vec3 xi = affine(c->w2i, x), li = affine(c->w2i, vxyz(lpos));
-    vec3 o = vsel(point, li, xi), d = vsel(point, vsub(xi, li), lin3(c->w2i, vxyz(lpos)));
-    float tx = point ? 1.0f : 0.0f, t0 = point ? 0.0f : -INFINITY;
-    float2 t = box_hit(o, d, g);
-    int crossed = fmax(t.x, t0) < fmin(t.y, tx);  // the ray meets c before x
-    int beyond = crossed && t.y < tx;  // x past c: c's exit
-    // both lookups made, then one chosen (branch-free), at finite points where not needed
-    float inside = sample_grid(own, xi, g);
-    float past = exit_transmittance(c, own, rho, o, d, beyond ? fmax(t.x, t0) : 0.0f, beyond ? t.y : 0.0f);
-    return crossed ? (beyond ? past : inside) : 1.0f;
+    // the ray o + t d: x at t = tx; a point light's starts at t = 0 (the light)
+    vec3 li = affine(c->w2i, vxyz(lpos)), dl = lin3(c->w2i, vxyz(lpos));
+    float8 ox = point ? (float8)li.x : xx, oy = point ? (float8)li.y : xy, oz = point ? (float8)li.z : xz;
+    float8 dx = point ? xx - li.x : (float8)dl.x, dy = point ? xy - li.y : (float8)dl.y,
+           dz = point ? xz - li.z : (float8)dl.z;
+    float tx = point ? 1.0f : 0.0f, t_start = point ? 0.0f : -INFINITY;
+    float8 enter, leave;
+    box_span8(ox, oy, oz, dx, dy, dz, g, &enter, &leave);
+    int8 crossed = fmax(enter, t_start) < fmin(leave, tx);  // the ray meets c before x
+    int8 beyond = crossed && leave < tx;                   // x past c: c's exit
+    float8 inside = sample_grid8(own, xx, xy, xz, g);
+    float8 past = exit_transmittance8(c, own, rho, ox, oy, oz, dx, dy, dz, select(0.0f, fmax(enter, t_start), beyond),
+                                      select(0.0f, leave, beyond));
+    float8 T = select(1.0f, select(inside, past, beyond), crossed);
+    __global float *row = tgrid + (z * v->dims[1] + y) * nx + x0;
+    if (x0 + 8 <= nx) {
+        vstore8(vload8(0, row) * T, 0, row);
+    } else {
+        for (int l = 0; l < nx - x0; ++l) row[l] *= T[l];
+    }
 }
 
-// Member vi's transmittance: src (its own, or what the launch for an earlier partner left)
-// times the global buffer's (gres.w = 0: none) and member ci's (ci < 0: none), into dst;
-// one launch per partner over the member's grid (global size = its dims).
-__kernel void sweep_partner(__global const Volume *vols, int vi, int ci, __global const float *src,
-                            __global const float *own, __global const float *rho, __global float *dst, float4 lpos,
-                            __global const float *gmap, float4 gorigin, float4 geu, float4 gev, int4 gres) {
+// dst = src times the global buffer's transmittance at every voxel of volume vi (a group
+// member's own transmittance and the shadow of the boxes swept before its group).
+__kernel void sweep_global_shadow(__global const Volume *vols, int vi, __global const float *src,
+                                  __global float *dst, float4 lpos, __global const float *gmap, float4 gorigin,
+                                  float4 geu, float4 gev, int4 gres) {
     __global const Volume *v = vols + vi;
     vec3 p;
     int i = grid_voxel(v, &p);
-    vec3 x = affine(v->i2w, p);
-    float Tc = partner_transmittance(vols + max(ci, 0), own, rho, lpos, x);
-    dst[i] = src[i] * gmap_read(gmap, lpos, gorigin, geu, gev, gres, x) * (ci < 0 ? 1.0f : Tc);
+    dst[i] = src[i] * gmap_read(gmap, lpos, gorigin, geu, gev, gres, affine(v->i2w, p));
 }

@@ -66,6 +66,21 @@ def core_scene(n: int, width: int, height: int):
                  [DirectionalLight([0.5, -1, 0.4], [3, 3, 3])], background=[0.3, 0.4, 0.6])
 
 
+def overlap_scene(n: int, width: int, height: int, apart: bool = False):
+    """core_scene with a second, denser volume of half its resolution, rotated, inside the
+    first's box (interpenetrating: the two are swept as a group, render/sweep.py,
+    sweep_groups) or, with `apart`, moved beside it (each swept on its own, the shadow
+    carried between them by the global buffer)."""
+    from skyfire.phenomena.fields import fractal_blob
+    from skyfire.render import Material, Volume
+    scene = core_scene(n, width, height)
+    shift = np.array([2.2, 0.0, 0.0]) if apart else np.zeros(3)
+    inner = Volume(fractal_blob((n // 2,) * 3, seed=2), np.array([-0.55, -0.4, -0.5]) + shift,
+                   np.array([0.45, 0.5, 0.5]) + shift, Material(sigma_t=40.0, albedo=0.9, phase={"type": "hg", "g": 0.3}),
+                   rotation=[20, 30, 10], name="inner")
+    return dataclasses.replace(scene, volumes=[*scene.volumes, inner])
+
+
 def timed_frames(renderer, scenes, settings, runs: int, export_dir: Path | None = None):
     """For each scene, the median stage times over `runs` frames (after one warm-up) and its
     last frame. The scenes take turns frame by frame, so that every size sees the machine
@@ -166,8 +181,35 @@ def measure(renderer, scene, zbuffer, args) -> dict:
 
 
 def run_core(args) -> dict:
-    """The core renderer on a cloud-like grid (targets of the core issue)."""
-    return run(args, "core", lambda w, h: core_scene(args.size, w, h), {}, TARGETS)
+    """The core renderer on a cloud-like grid (targets of the core issue), and two
+    interpenetrating volumes (overlaps)."""
+    return run(args, "core", lambda w, h: core_scene(args.size, w, h), {}, TARGETS, overlaps)
+
+
+def overlaps(renderer, args) -> dict:
+    """What interpenetrating volumes cost where it is paid, at SIZES[0]: overlap_scene's
+    zbuffer frame (its stages) beside the same boxes apart, frame by frame in turns;
+    raytrace of the overlapping pair at matched sampling and the ratio; zbuffer's error
+    against a converged raytrace (on a lattice of pixels)."""
+    from skyfire.render import RenderSettings
+    w, h = SIZES[0]
+    scene, apart = (overlap_scene(args.size, w, h, a) for a in (False, True))
+    (t, frame), (t_apart, _) = timed_frames(renderer, [scene, apart], RenderSettings(), args.runs)
+    (t_rt,), (t_around,), ((speedup,),) = paired_speedup(renderer, scene, [matched_raytrace(RenderSettings())],
+                                                         [RenderSettings()], args.raytrace_runs)
+    ref_px = lattice(w, h, args.reference_rays)
+    ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
+                                                shadow_step=args.converged_step), pixels=ref_px).rgba
+    error = rrms(at_pixels(frame.rgba, ref_px), ref)
+    sizes = " and ".join("x".join(map(str, v.density.shape[::-1])) for v in scene.volumes)
+    print(f"{w}x{h}, two interpenetrating volumes ({sizes}, the second rotated inside the first): zbuffer "
+          f"{t_around * 1e3:.0f} ms (sweep {t['sweep'] * 1e3:.0f} ms, composite {t['composite'] * 1e3:.0f} ms by "
+          f"{frame.metadata['composite']}; the same boxes apart: sweep {t_apart['sweep'] * 1e3:.0f} ms), raytrace "
+          f"{t_rt:.2f} s, {speedup:.0f}x; error {error * 100:.2f} % against raytrace step {args.converged_step} "
+          f"on {len(ref_px)} pixels")
+    return {"overlap": {"zbuffer": t, "zbuffer_apart": t_apart, "composite": frame.metadata["composite"],
+                        "zbuffer_around_raytrace_s": t_around, "raytrace_frame_s": t_rt, "speedup": speedup,
+                        "rrms_vs_converged": error, "reference_rays": len(ref_px)}}
 
 
 def run_cloud(args) -> dict:

@@ -11,7 +11,7 @@ import numpy as np
 
 from .context import round_up
 from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, occupancy_dims,
-                        plane_axes, slice_order, sweep_passes)
+                        plane_axes, slice_order, sweep_passes, volume_occupancy)
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
@@ -146,6 +146,37 @@ def sweep_groups(packed: PackedScene, light_row: np.ndarray) -> list[list[int]]:
     return ordered
 
 
+def shadow_bricks(b, c, light_row: np.ndarray, occupied: np.ndarray) -> np.ndarray:
+    """(k,) int32: the bricks of volume b ((bz nby + by) nbx + bx, of its (nbz, nby, nbx)
+    bool occupancy `occupied`) that are occupied and may hold voxels whose light rays cross
+    volume c: those overlapping the box, in b's index space, around c's corners and their
+    images carried past b along the light (away from a point light)."""
+    corners = c.corners()
+    span = np.linalg.norm(b.center - c.center) + np.linalg.norm(b.bbox_max - b.bbox_min) + \
+        np.linalg.norm(c.bbox_max - c.bbox_min)
+    lo, hi = np.zeros(3), b.dims - 1.0
+    light = light_row[:3].astype(np.float64)
+    w2i = c.world_to_index()
+    if light_row[3] == 0:
+        far = corners + span * light
+    elif np.any(np.abs(w2i[:, :3] @ light + w2i[:, 3] - (c.dims - 1) / 2) > c.dims / 2):
+        out = corners - light
+        far = light + out * (1 + span / np.linalg.norm(out, axis=1).min())
+    else:
+        far = None  # the light inside c: any ray may leave through it
+    if far is not None:
+        w2i = b.world_to_index()
+        p = np.concatenate([corners, far]) @ w2i[:, :3].T + w2i[:, 3]
+        # a voxel more: lookups reach one beyond
+        lo, hi = np.maximum(np.floor(p.min(0)) - 1, lo), np.minimum(np.ceil(p.max(0)) + 1, hi)
+        if np.any(hi < lo):
+            return np.zeros(0, np.int32)
+    (x0, y0, z0), (x1, y1, z1) = (np.asarray(e, int) // OCC_BRICK for e in (lo, hi))
+    near = np.zeros_like(occupied)
+    near[z0:z1 + 1, y0:y1 + 1, x0:x1 + 1] = True
+    return np.flatnonzero(occupied & near).astype(np.int32)
+
+
 def _directional_move(v, lidx: np.ndarray, axis: int) -> tuple[np.ndarray, float]:
     """How a directional light's rays move from one slice to the next along `axis`: the
     in-plane offset (u, v) in voxels, and the world length of the step."""
@@ -200,6 +231,7 @@ class LightSweep:
         self.k_border = kernel("sweep_border")
         self.k_writeback = kernel("sweep_writeback")
         self.k_partner = kernel("sweep_partner")
+        self.k_global_shadow = kernel("sweep_global_shadow")
         self.k_transpose = kernel("sweep_transpose")
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
@@ -210,8 +242,11 @@ class LightSweep:
         spaced = {1: "", 2: "_s2"}
         self.k_rays = {(curve, s): kernel(f"sweep_rays{'_curve' if curve else ''}{suffix}")
                        for curve in (False, True) for s, suffix in spaced.items()}
-        self.k_voxels = {(g, s): kernel(f"sweep_voxels_directional{'_global' if g else ''}{suffix}")
-                         for g in (False, True) for s, suffix in spaced.items()}
+        # (every voxel, times the global buffer): voxel passes of a box alone, of one after
+        # others (the global buffer's write-back reads every voxel), of a group's member
+        ways = {(False, False): "", (True, True): "_global", (True, False): "_every"}
+        self.k_voxels = {(*way, s): kernel(f"sweep_voxels_directional{name}{suffix}")
+                         for way, name in ways.items() for s, suffix in spaced.items()}
         self.k_shade = {(first, mix, surface, bricked):
                         kernel(f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
                                f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}")
@@ -305,11 +340,12 @@ class LightSweep:
         return (ny, 1, nx * ny) if axis == 0 else (1, nx, nx * ny)
 
     def _columns(self, v, vi, tables: ColumnTables, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos,
-                 gargs, every_voxel, d_occ, spacing):
+                 gargs, every_voxel, with_global, d_occ, spacing):
         """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
         followed through runs of slices, then the voxels of those slices read them. Both
         skip unoccupied bricks (d_occ, the volumes' occupancy, grown by _ray_occupancy),
-        unless every_voxel: then every voxel is written, times the global buffer gargs holds."""
+        unless every_voxel: then every voxel is written; with_global: times the global
+        buffer gargs holds."""
         import pyopencl as cl
         q = self.gpu.queue
         ub, vb = plane_axes(axis)
@@ -328,7 +364,7 @@ class LightSweep:
         cl.enqueue_fill_buffer(q, d_state, np.float32(0.0), 0, 8 * RAY_ROWS * width * groups)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
         k_rays = self.k_rays[v.material.attenuation.exponent != 1.0, spacing]
-        k_vox = self.k_voxels[every_voxel, spacing]
+        k_vox = self.k_voxels[every_voxel, with_global, spacing]
         e = np.eye(4, dtype=np.float32)
         self._tables.append(tables)  # alive until the queue has run the sweep
         for j0 in range(0, len(ks), run):
@@ -455,7 +491,7 @@ class LightSweep:
                 if lidx[3] == 0:
                     tables = prepared[li, vi, axis, sign]
                     self._columns(v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                  lpos, gargs, every_voxel, d_occ, shadow_spacing)
+                                  lpos, gargs, every_voxel, from_global, d_occ, shadow_spacing)
                 else:
                     ub, vb = plane_axes(axis)
                     nu, nv = int(v.dims[ub]), int(v.dims[vb])
@@ -486,7 +522,7 @@ class LightSweep:
 
         def write_back(vi, d_own, gm, d_g, lpos, multiply):
             w, h, faces = (int(x) for x in gm.res[:3])
-            self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1), d_records, np.int32(vi),
+            self.k_writeback(q, (-(-w // 8), h, faces), None, d_records, np.int32(vi),
                              d_own, d_rho, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res, np.int32(multiply))
 
         def shade_volume(li, vi, lpos, lpow):
@@ -506,12 +542,14 @@ class LightSweep:
             gargs = (d_g, gm.origin, gm.eu, gm.ev, gm.res)
             z = np.zeros(4, np.float32)
             no_global = (d_g, z, z, z, np.array([1, 1, 1, 0], np.int32))  # a buffer of transmittance 1
+            shadowed = False  # whether a box has written the global buffer yet
             for group in (sweep_groups(packed, lpos) if use_global else [[vi] for vi in range(len(vols))]):
                 if len(group) == 1:
                     vi, = group
                     sweep_volume(li, vi, lpos, gargs, d_t, use_global, use_global)
                     if use_global and vols[vi].material.occludes:
                         write_back(vi, d_t, gm, d_g, lpos, False)
+                        shadowed = True
                     if shade:
                         shade_volume(li, vi, lpos, lpow)
                     continue
@@ -523,17 +561,29 @@ class LightSweep:
                 for vi, d_own in zip(group, owns):
                     sweep_volume(li, vi, lpos, no_global, d_own, False, True)
                 for vi, d_own in zip(group, owns):
-                    partners = [(ci, d_c) for ci, d_c in zip(group, owns) if ci != vi and vols[ci].material.occludes]
-                    src, with_map = d_own, gargs
-                    for ci, d_c in partners or [(-1, d_own)]:
-                        self.k_partner(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), np.int32(ci), src,
-                                       d_c, d_rho, d_t, lpos, *with_map)
-                        src, with_map = d_t, no_global
+                    v = vols[vi]
+                    if shadowed:  # by boxes swept before the group
+                        self.k_global_shadow(q, *self._grid_launch(v), d_records, np.int32(vi), d_own, d_t, lpos,
+                                             *gargs)
+                    else:
+                        cl.enqueue_copy(q, d_t, d_own, byte_count=4 * int(np.prod(v.shape)))
+                    for ci, d_c in zip(group, owns):
+                        if ci == vi or not vols[ci].material.occludes:
+                            continue
+                        # the bricks with density (the only voxels whose transmittance is read)
+                        # that ci can shadow
+                        bricks = shadow_bricks(v, vols[ci], lpos, volume_occupancy(packed, occ, vi))
+                        if len(bricks):
+                            d_bricks = gpu.to_device(bricks)
+                            self._tables.append(d_bricks)  # alive until the queue has run the sweep
+                            self.k_partner(q, (OCC_BRICK, OCC_BRICK * len(bricks)), (OCC_BRICK, OCC_BRICK), d_records,
+                                           np.int32(vi), np.int32(ci), d_c, d_rho, d_t, lpos, d_bricks)
                     if shade:
                         shade_volume(li, vi, lpos, lpow)
                 for vi, d_own in zip(group, owns):
                     if vols[vi].material.occludes:
                         write_back(vi, d_own, gm, d_g, lpos, True)
+                        shadowed = True
         if shade:
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them

@@ -25,6 +25,10 @@ def test_core_bench_reports_every_number(tmp_path, monkeypatch, capsys):
     methods = [p["method"] for p in report["chart"]]
     assert methods.count("zbuffer") == 18 and methods.count("raytrace") == 2
     assert len(report["targets"]) == 4
+    # two interpenetrating volumes, and the same apart
+    overlap = report["overlap"]
+    assert overlap["zbuffer"]["sweep"] > 0 and overlap["zbuffer_apart"]["sweep"] > 0
+    assert overlap["raytrace_frame_s"] > 0 and overlap["speedup"] > 0 and 0 <= overlap["rrms_vs_converged"] < 1
     printed = capsys.readouterr().out
     for target in report["targets"]:
         assert f"target: {target}: " in printed

@@ -77,6 +77,9 @@ CASES = {
     # three boxes sharing volume, each taking two others' shadows (sweep.cl, sweep_partner)
     "three-overlapping-curves": ([cloud(attenuation=Attenuation(scale=0.5, exponent=0.7)), tilted(), wedge()],
                                  [LAMP, SUN]),
+    # a sparse box in a group: its partner passes cover only its occupied bricks; a lamp
+    # inside one member of a group (every voxel of the other may be shadowed by it)
+    "sparse-overlapping-lamp-inside": ([sparse(), tilted()], [PointLight([0.5, 0.1, 0.2], [3, 3, 3]), SUN]),
     # boxes apart, in light order by the plane between them, not by their centres
     "apart-out-of-centre-order": ([Volume(smooth_density((5, 7, 33), seed=2) + 0.3, [-2, 1.15, -0.5], [5, 1.5, 0.5],
                                           Material(sigma_t=4.0), name="slab"), cloud()],
