@@ -68,8 +68,7 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
 // Occupancy of volume vi: brick (bx, by, bz) is set when any voxel a sample in it can read
 // (the brick grown by one voxel on every side) has density > 0. Three passes, each the
 // maximum of 10 taps along one axis (x, then y, then z); the y and z passes loop-free, so
-// PoCL vectorises them (one work-item per brick with three nested loops ran scalar: 13 ms
-// at 256^3).
+// PoCL vectorises them (one work-item per brick with three nested loops ran scalar).
 // Taps beyond the grid are clamped to its edge, which leaves a maximum unchanged.
 #define MAX10(T) max(max(max(max(T(-1), T(0)), max(T(1), T(2))), max(max(T(3), T(4)), max(T(5), T(6)))), \
                      max(T(7), T(8)))
@@ -83,11 +82,10 @@ INLINE uchar brick_density(float8 a, float before, float after) {
 }
 
 // rho (nz, ny, nx) -> mx (nz, ny, nbx), 1 where the row's 10 taps hold density (bytes: the
-// y and z passes read a quarter of what floats took: 7.4 -> 7.0 ms); global size (ny, nz).
-// A work-item walks a row a brick (one float8) at a time, each brick's outer taps from
-// its neighbours' vectors, and stores 4 bricks' bytes at once: 4.9 -> 3.5 ms at 256^3
-// alone (one work-item per brick, as the y and z passes: 13 GB/s; a plain row maximum
-// reads at 25 GB/s).
+// y and z passes read a quarter of what floats would); global size (ny, nz). A work-item
+// walks a row a brick (one float8) at a time, each brick's outer taps from its neighbours'
+// vectors, and stores 4 bricks' bytes at once (one work-item per brick read at half the
+// memory's speed: docs/pocl-notes.md).
 __kernel void occupancy_x(__global const Volume *vols, int vi, __global const float *restrict rho,
                           __global uchar *restrict mx) {
     __global const Volume *v = vols + vi;
@@ -183,8 +181,8 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // times phase is found once per ray and each sample scatters ambient + that times T.
 //
 // Each work-item takes 8 neighbouring pixels of a row as float8: the taps are at positions
-// that vary per pixel, and with 16 gathers LLVM's cost model leaves the kernel scalar (3x
-// slower) if it is written per pixel.
+// that vary per pixel, and with 16 gathers LLVM's cost model leaves the kernel scalar if it
+// is written per pixel.
 #define SLICES_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict grid, \
         __global const float *restrict rho, __global float *restrict acc, int n,                       \
         __global const int *restrict itab, __global const float *restrict ftab, int4 layout,           \
@@ -192,8 +190,8 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 #define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, layout, q0, q1, min_t, ambient, occ, bstr
 
 // Lane l's record (radiance r, g, b per unit extinction, density) bilinear in the slice at
-// float offset o from its lower taps: each tap one 16-byte load (14 % faster than gathering
-// the 4 channels of 8 lanes one float at a time); `tri`: also between two slices.
+// float offset o from its lower taps: each tap one 16-byte load (faster than gathering the
+// 4 channels of 8 lanes one float at a time); `tri`: also between two slices.
 #define LANE_REC(l, o) mix(mix(vload4(0, grid + t.s##l + (o)), vload4(0, grid + t.s##l + (o) + tu), fu.s##l), \
                            mix(vload4(0, grid + t.s##l + (o) + tv), vload4(0, grid + t.s##l + (o) + tv + tu), fu.s##l), fv)
 #define LANE_PLANE(l) (tri ? mix(LANE_REC(l, 0), LANE_REC(l, tz), fz) : LANE_REC(l, 0))
@@ -213,7 +211,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     float8 pu = ftab[8 * j] + ftab[8 * j + 1] * fi;
     float pv = ftab[8 * j + 2] + ftab[8 * j + 3] * k, fz = ftab[8 * j + 4];
     // a ray stops once its transmittance is below min_t, as in the ray compositor; where all 8
-    // have (18 % of the benchmark's samples) the plane is skipped: 22.7 -> 21.5 ms
+    // have, the plane is skipped
     float8 in = select((float8)(0.0f), (float8)(1.0f), pu >= -0.5f && pu <= nu - 0.5f && *T > min_t) *
                 (float)(pv >= -0.5f && pv <= nv - 0.5f);
     float8 fu;
@@ -246,7 +244,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     if (se > 0.0f) {
         // One medium: source over extinction is (sr + emission / sigma_t) whatever the
         // density, so the exact weight of a homogeneous segment, T (1 - tr) / extinction,
-        // needs no division per sample (one cost about 1 ms of the benchmark's 30).
+        // needs no division per sample.
         float8 tw = *T * select(tau * (1.0f - 0.5f * tau), 1.0f - tr, tau > 1e-3f);  // no cancellation near 0
         float ie = 1.0f / se;
         *Lr += tw * (sr + v->emission[0] * ie);
@@ -265,9 +263,8 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
 
 // Planes j to j + PLANES_PER_LAUNCH - 1, j = PLANES_PER_LAUNCH get_global_id(2) (the host
 // pads the tables with planes outside the box): the intermediate image is read and written
-// once per 8 planes (256 planes of the benchmark's 256^3 grid: 67 ms one a launch, 56 two,
-// 54 four in an early version; now 21.4 ms four, 20.6 eight, 25 sixteen: a launch's rows
-// are its planes' union). The launch's offset, not an argument, says which planes and
+// once per PLANES_PER_LAUNCH planes (more planes a launch cover the union of more planes'
+// rows: docs/pocl-notes.md). The launch's offset, not an argument, says which planes and
 // rows, so the arguments are set once a frame.
 #ifndef PLANES_PER_LAUNCH
 #error "PLANES_PER_LAUNCH: -D from render/composite.py"

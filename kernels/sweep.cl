@@ -32,27 +32,28 @@ INLINE float bilinear(__global const float *m, int w, int h, float u, float v) {
     return mix(mix(m[i], m[i + sx], fu), mix(m[i + sy], m[i + sy + sx], fu), fv);
 }
 
-// Catmull-Rom weights of the taps at -1, 0, 1, 2 for the fraction f between taps 0 and 1.
-INLINE void cubic_weights(float f, float *w0, float *w1, float *w2, float *w3) {
+// Catmull-Rom weights of the taps at -1, 0, 1, 2 for the fractions f between taps 0 and 1.
+INLINE void cubic_weights8(float8 f, float8 *w0, float8 *w1, float8 *w2, float8 *w3) {
     *w0 = ((-0.5f * f + 1.0f) * f - 0.5f) * f;
     *w1 = (1.5f * f - 2.5f) * f * f + 1.0f;
     *w2 = ((-1.5f * f + 2.0f) * f + 0.5f) * f;
     *w3 = (0.5f * f - 0.5f) * f * f;
 }
 
-// Bicubic (Catmull-Rom) lookup in an (h, w) map between texels (iu, iv) and (iu + 1, iv + 1)
-// at fractions (fu, fv) (as tap() gives them), taps past the edges clamped to it, the
-// result clamped to the four nearest texels' range (no overshoot where the map jumps).
-INLINE float bicubic(__global const float *m, int w, int h, int iu, int iv, float fu, float fv) {
-    float a0, a1, a2, a3, b0, b1, b2, b3;
-    cubic_weights(fu, &a0, &a1, &a2, &a3);
-    cubic_weights(fv, &b0, &b1, &b2, &b3);
-    int c0 = max(iu - 1, 0), c1 = iu, c2 = min(iu + 1, w - 1), c3 = min(iu + 2, w - 1);
+// Bicubic (Catmull-Rom) lookups in an (h, w) map at 8 points of one row of texels: between
+// texels (iu, iv) and (iu + 1, iv + 1) at fractions (fu, fv) (as tap8 and tap give them),
+// taps past the edges clamped to it, each result clamped to its four nearest texels' range
+// (no overshoot where the map jumps).
+INLINE float8 bicubic8(__global const float *m, int w, int h, int8 iu, int iv, float8 fu, float fv) {
+    float8 a0, a1, a2, a3, b0, b1, b2, b3;
+    cubic_weights8(fu, &a0, &a1, &a2, &a3);
+    cubic_weights8((float8)fv, &b0, &b1, &b2, &b3);
+    int8 c0 = max(iu - 1, 0), c1 = iu, c2 = min(iu + 1, w - 1), c3 = min(iu + 2, w - 1);
     int r0 = max(iv - 1, 0) * w, r1 = iv * w, r2 = min(iv + 1, h - 1) * w, r3 = min(iv + 2, h - 1) * w;
-#define CUBIC_ROW(r) (a0 * m[(r) + c0] + a1 * m[(r) + c1] + a2 * m[(r) + c2] + a3 * m[(r) + c3])
-    float c = b0 * CUBIC_ROW(r0) + b1 * CUBIC_ROW(r1) + b2 * CUBIC_ROW(r2) + b3 * CUBIC_ROW(r3);
+#define CUBIC_ROW(r) (a0 * GATHER8(m, c0, r) + a1 * GATHER8(m, c1, r) + a2 * GATHER8(m, c2, r) + a3 * GATHER8(m, c3, r))
+    float8 c = b0 * CUBIC_ROW(r0) + b1 * CUBIC_ROW(r1) + b2 * CUBIC_ROW(r2) + b3 * CUBIC_ROW(r3);
 #undef CUBIC_ROW
-    float p = m[r1 + c1], q = m[r1 + c2], s = m[r2 + c1], t = m[r2 + c2];
+    float8 p = GATHER8(m, c1, r1), q = GATHER8(m, c2, r1), s = GATHER8(m, c1, r2), t = GATHER8(m, c2, r2);
     return clamp(c, fmin(fmin(p, q), fmin(s, t)), fmax(fmax(p, q), fmax(s, t)));
 }
 
@@ -156,8 +157,7 @@ __kernel void sweep_ray_occupancy(__global const Volume *vols, int vi, __global 
 // far, and `frac` is the same for every ray (both from the host). Rays are independent:
 // a work-item follows RAY_ROWS rows of 8 neighbouring rays through a run of slices
 // (explicit float8, so PoCL needs no vectorising across work-items, and a loop and
-// branches cost nothing), instead of a launch per slice and texel (768 launches over a
-// 256^3 grid). Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
+// branches cost nothing), instead of a launch per slice and texel. Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
 // RAY_ROWS get_global_id(1) + row, covers every texel a ray takes on some slice; its state
 // (depth toward the light, extinction at its last slice) waits in `state` between runs of
 // slices (each run launches only the rays on the plane during it, from a global offset;
@@ -224,7 +224,7 @@ INLINE void store_ray_row(__global float *restrict plane, int pw, int ph, int i,
 
 // RAY_ROWS rows of 8 rays per work-item (lattice rows b .. b + RAY_ROWS - 1): the per-slice
 // work of finding the rays' taps is shared, and with rays 1 apart all but the first and
-// last rows of taps serve two rows of rays (1, 2, 4, 8 rows: 31, 19, 15, 18 ms at 256^3).
+// last rows of taps serve two rows of rays (more rows spill registers: docs/pocl-notes.md).
 #ifndef RAY_ROWS
 #error "RAY_ROWS: -D from render/sweep.py"
 #endif
@@ -258,7 +258,7 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
         int empty = !occ[t8.s6 + (clamp(iv, 0, nv - 1) >> OCC_SHIFT) * ostr.y + (clamp(iu, 0, nu - 1) >> OCC_SHIFT)];
         if (empty) {
 #pragma unroll
-            for (int m = 0; m < RAY_ROWS; ++m) r[m] = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
+            for (int m = 0; m < RAY_ROWS; ++m) r[m] = 0.0f;  // empty space, not loaded
         } else if (iu >= 0 && iu + 7 * s + 1 <= nu - 1 && iv >= 0 && iv + (RAY_ROWS - 1) * s <= nv - 2) {
             // all taps inside the slice, at fixed offsets: unaligned 8-wide loads (rays 2
             // apart: a 16-wide load per row holds both taps of each ray)
@@ -331,12 +331,10 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
 // (from the row's first), weight 1 - frac, and odd ones half a texel on. tgrid: the
 // volume's transmittance grid (voxel (u, v) of the slice at isteps[8 j + 2] + u + v *
 // layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
-// 16 voxels of a row at once, by hand (8 instead of 1: 23 -> 17 ms at 256^3; 16 instead
-// of 8: 13.4 -> 12.8 ms, with rays 2 apart 15-16 -> 12-13.5 ms), VOXEL_GROUPS such groups
-// per work-item (the per-slice values found once: 12.5 -> 11 ms); the depth buffer has 8
-// floats past its last plane for the taps of a row's last group. occ, ostr: whether
-// brick u or u + 1 of a row is occupied (sweep_ray_occupancy's pair), one byte per
-// group (with the rays' grown occupancy instead: 9.2 ms, now 8.8).
+// 16 voxels of a row at once, by hand, VOXEL_GROUPS such groups per work-item (the
+// per-slice values found once; docs/pocl-notes.md); the depth buffer has 8 floats past its
+// last plane for the taps of a row's last group. occ, ostr: whether brick u or u + 1 of a
+// row is occupied (sweep_ray_occupancy's pair), one byte per group.
 #ifndef VOXEL_GROUPS
 #error "VOXEL_GROUPS: -D from render/sweep.py"
 #endif
@@ -393,41 +391,70 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
 // whose dominant axis from the light is the sweep axis (ties to the lower axis: strides.w
 // bit 0 / bit 1 set when the u / v axis is lower than the sweep axis). ea, eu, ev: the
 // index-space unit vectors of the sweep axis (ea.w = this slice's index) and of u and v.
+// 8 voxels of a row (u = 8 get_global_id(0) + lane, v = get_global_id(1)) per work-item,
+// by hand: the gathers of the lookups in the previous slice keep PoCL from vectorising
+// across work-items. Along a row the light's distance along the axis and the crossing's
+// v are the same; its u is not.
 INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx, int curve) {
     __global const Volume *v = vols + vi;
-    int u = get_global_id(0), w = get_global_id(1);
-    int nu = get_global_size(0), nv = get_global_size(1), pw = nu + 2;
-    int t = strides.y + u + w * strides.x;
-    float ext = shadow_extinction_n(v, rho[strides.z + t], curve);
-    vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
+    int nu = (int)(eu.x * v->dims[0] + eu.y * v->dims[1] + eu.z * v->dims[2]);
+    int nv = (int)(ev.x * v->dims[0] + ev.y * v->dims[1] + ev.z * v->dims[2]);
+    int u0 = 8 * get_global_id(0), w = get_global_id(1), pw = nu + 2, lanes = min(nu - u0, 8);
+    int t = strides.y + u0 + w * strides.x;
+    const float8 lane = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+    float8 r;
+    if (lanes == 8) {
+        r = vload8(0, rho + strides.z + t);
+    } else {
+        for (int l = 0; l < 8; ++l) r[l] = rho[strides.z + t + min(l, lanes - 1)];
+    }
+    float8 ext = shadow_extinction8_of(r, shadow_scale(v), v->atten_exponent, curve);
     vec3 L = vxyz(lidx);
-    vec3 d = vsub(p, L);
-    float da = fabs(vdot(d, vxyz(ea)));
+    float la = vdot(L, vxyz(ea)), lu = vdot(L, vxyz(eu)), lv = vdot(L, vxyz(ev));
+    float da = fabs(ea.w - la);
     float back = first ? 0.5f : 1.0f;
     // a pyramid that starts inside the box starts at the light: its first slice's rays reach
     // it (the plane before would lie inside the box, and nothing was swept there)
-    float la = vdot(L, vxyz(ea)), na = ea.x * v->dims[0] + ea.y * v->dims[1] + ea.z * v->dims[2];
+    float na = ea.x * v->dims[0] + ea.y * v->dims[1] + ea.z * v->dims[2];
     int at_light = da <= back || (first && la >= -0.5f && la <= na - 0.5f);
-    vec3 q = vsel(at_light, L, vmad(L, d, (da - back) / da));
-    float seg = vlen(lin3(v->i2w, vsub(p, q)));
-    float fu, fv;
-    int iu = tap(vdot(q, vxyz(eu)) + 1.0f, nu + 2, &fu), iv = tap(vdot(q, vxyz(ev)) + 1.0f, nv + 2, &fv);
-    int i = iv * pw + iu;
+    // the ray toward the light crosses the previous plane at q = L + s (p - L)
+    float s = at_light ? 0.0f : (da - back) / da;
+    float8 du = lane + (float)(u0 - lu);
+    float dv = w - lv;
+    vec3 A = lin3(v->i2w, vxyz(ea)), U = lin3(v->i2w, vxyz(eu)), V = lin3(v->i2w, vxyz(ev));
+    float8 gx = A.x * (ea.w - la) + U.x * du + V.x * dv, gy = A.y * (ea.w - la) + U.y * du + V.y * dv,
+           gz = A.z * (ea.w - la) + U.z * du + V.z * dv;
+    float8 seg = (1.0f - s) * sqrt(gx * gx + gy * gy + gz * gz);  // world length of p - q
+    float8 fu;
+    float fv;
+    int8 iu = tap8(lu + s * du + 1.0f, pw, &fu);
+    int iv = tap(lv + s * dv + 1.0f, nv + 2, &fv);
     // depth bicubic: resampled on every slice, bilinear blurs the shadow (a diffusion of
     // about f (1 - f) texels^2 a slice), first order in the voxel size; the extinction, not
     // carried from slice to slice, bilinear
-    float dprev = bicubic(prevT, pw, nv + 2, iu, iv, fu, fv);
-    float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
-    eprev = (first || at_light) ? ext : eprev;
-    dprev = at_light ? 0.0f : dprev;
-    float depth = dprev + seg * 0.5f * (eprev + ext);
-    float T = exp_neg(depth);
-    int pi = (w + 1) * pw + u + 1;
-    curT[pi] = depth;
-    curE[pi] = ext;
-    float du = fabs(vdot(d, vxyz(eu))), dv = fabs(vdot(d, vxyz(ev)));
-    int owned = ((strides.w & 1) ? da > du : da >= du) && ((strides.w & 2) ? da > dv : da >= dv);
-    tgrid[t] = owned ? T : tgrid[t];  // a store under a condition keeps PoCL from vectorising
+    float8 dprev = bicubic8(prevT, pw, nv + 2, iu, iv, fu, fv);
+    int i = iv * pw;
+    float8 eprev = mix(mix(GATHER8(prevE, iu, i), GATHER8(prevE, iu, i + 1), fu),
+                       mix(GATHER8(prevE, iu, i + pw), GATHER8(prevE, iu, i + pw + 1), fu), fv);
+    if (first || at_light) eprev = ext;
+    if (at_light) dprev = 0.0f;
+    float8 depth = dprev + seg * 0.5f * (eprev + ext);
+    float8 T = exp_neg8(depth);
+    float8 adu = fabs(du);
+    float adv = fabs(dv);
+    int8 owned = ((strides.w & 1) ? da > adu : da >= adu) && (int8)(((strides.w & 2) ? da > adv : da >= adv) ? -1 : 0);
+    int pi = (w + 1) * pw + u0 + 1;
+    if (lanes == 8) {
+        vstore8(depth, 0, curT + pi);
+        vstore8(ext, 0, curE + pi);
+        vstore8(select(vload8(0, tgrid + t), T, owned), 0, tgrid + t);
+    } else {
+        for (int l = 0; l < lanes; ++l) {
+            curT[pi + l] = depth[l];
+            curE[pi + l] = ext[l];
+            if (owned[l]) tgrid[t + l] = T[l];
+        }
+    }
 }
 
 #define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, ostr

@@ -44,8 +44,8 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
 
 # The slice compositor's planes may sit at most this far apart along a ray, in voxels along
 # the principal axis per unit of ray (1 / cos of the angle to it): beyond, "auto" marches
-# rays. Measured on a smooth 48^3 cloud against a converged raytrace, slices at 45 degrees
-# (0.18 %) and from near a box corner (1.0 %) were as accurate as rays (0.21 %, 1.3 %).
+# rays. Up to it, slices were as accurate as rays against a converged raytrace
+# (docs/pocl-notes.md).
 MAX_SLICE_OBLIQUITY = 4.0
 MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
 PLANES_PER_LAUNCH = 8    # planes a launch of the slice compositor (kernels/composite.cl, -D)
@@ -197,8 +197,8 @@ def composite_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan |
 
 def ray_shading(packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None) -> bool:
     """Whether settings.shading lights the samples in the slice compositor ("ray"): then
-    the light sweep leaves its transmittance grid and skips the shading pass (the 256^3
-    benchmark grid's sweep 90 -> 45 ms), and the compositor applies the light's
+    the light sweep leaves its transmittance grid and skips the shading pass (half the
+    benchmark grid's sweep: docs/pocl-notes.md), and the compositor applies the light's
     irradiance, albedo and phase once per eye ray. That needs the phase constant along a
     ray: one directional light (the slice plan already means one volume), no surface terms
     (their normals vary per sample)."""

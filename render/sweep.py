@@ -445,9 +445,8 @@ class LightSweep:
         eye4 = np.array([*eye, 1.0], np.float32)
         scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
         # A sparse volume is shaded on its occupied bricks only and its other records are
-        # cleared: shading 4 phase lobes cost 35 ms over the cumulus's grid, 9 ms over its
-        # 20 % occupied bricks. A brick-shaped launch costs more per voxel than rows, so a
-        # dense volume is shaded whole.
+        # cleared (docs/pocl-notes.md). A brick-shaped launch costs more per voxel than rows,
+        # so a dense volume is shaded whole.
         sparse = {}  # volume -> (its occupied bricks' list on the device, their count)
         for vi, (a, b) in enumerate(zip(packed.occ_offsets[:-1], packed.occ_offsets[1:]) if shade else []):
             flags = occ[a:b] != 0
@@ -498,7 +497,7 @@ class LightSweep:
                     ties = int(ub < axis) | (int(vb < axis) << 1)
                     (pt, pe), (ct, ce) = planes[:2], planes[2:]
                     full = (round_up((nu + 2) * (nv + 2), 64),)
-                    rows = self.gpu.rows((nu, nv))
+                    rows = (-(-nu // 8), nv)  # 8 voxels of a row a work-item (sweep.cl, slice_point)
                     e = np.eye(4, dtype=np.float32)
                     # the plane before the first slice is the box face, all from the global buffer
                     self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
@@ -510,7 +509,7 @@ class LightSweep:
                         strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
                         ea = e[axis].copy()
                         ea[3] = k
-                        k_slice(q, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
+                        k_slice(q, rows, self.gpu.rows(rows), d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
                                 np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
                         if from_global:
                             self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
