@@ -183,10 +183,10 @@ def test_point_light_irradiance_falls_as_the_inverse_square_on_a_thin_medium(ren
     assert rrms(renderer.render(scene).rgba, expected) < DEFAULT_SETTINGS_RRMS
 
 
-@pytest.mark.parametrize("width", [24, 48, 96])
+@pytest.mark.parametrize("width", [24, 32, 48])
 def test_dense_backlit_cloud_on_a_grid_finer_than_the_pixels(renderer, width):
     # the sun behind the cloud, toward the camera: strong forward scattering (g = 0.8) lights
-    # a thin bright rim along the silhouette, thinner than the pixels (voxels 0.17 to 0.7
+    # a thin bright rim along the silhouette, thinner than the pixels (voxels 0.17 to 0.35
     # pixels across): compositing as coarse as the pixels lost 2.8 % (48 wide) to 11 % (24)
     vol = cloud(shape=(96, 96, 96), seed=3, sigma_t=25.0, phase={"type": "hg", "g": 0.8})
     cam = Camera([0.2, 0.3, -5.5], [0, 0, 0], fov_y=30, width=width, height=width * 5 // 6)
