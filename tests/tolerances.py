@@ -53,9 +53,10 @@ THICK_CLOUD_RRMS = 0.045
 
 # zbuffer with a point light inside the medium: irradiance ~ 1/d^2 varies by orders of
 # magnitude across the voxels next to the light, and the pyramid sweeps run at slopes up
-# to 1 there; measured 3.4 % on the stability scene (light inside a 28^3 grid, behind the
-# camera). Bound: 5 %.
-POINT_LIGHT_INSIDE_RRMS = 0.05
+# to 1 there; measured 0.59 % on the stability scene (light inside a 28^3 grid, behind the
+# camera) since each pyramid starts at the light and carries its depth bicubically (3.0 %
+# before, 3.4 % earlier). Bound: 2 %.
+POINT_LIGHT_INSIDE_RRMS = 0.02
 
 
 # zbuffer seen from inside a medium: every pixel looks through the deep interior, where
