@@ -46,7 +46,7 @@ def bilinear(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def bicubic(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """m : (h, w); uv : (..., 2) continuous texel coordinates clamped to centres: Catmull-Rom,
     taps past the edges clamped to it, the result clamped to the four nearest texels'
-    range (sweep.cl: bicubic)."""
+    range (sweep.cl: bicubic8)."""
     h, w = m.shape
     p = np.clip(uv, 0.0, [w - 1.0, h - 1.0])
     i = np.minimum(np.floor(p), np.maximum([w - 2.0, h - 2.0], 0.0)).astype(np.int64)
@@ -197,7 +197,7 @@ def gmap_read(gmap: np.ndarray, gm, lpos: np.ndarray, q: np.ndarray) -> np.ndarr
 def _exit_transmittance(vol, T: np.ndarray, rho: np.ndarray, o, d, t0, t1) -> np.ndarray:
     """Transmittance where rays o + t d (index space, (m, 3)) leave the box at t1 (m,), from
     the grid T: at their last point in the box of voxel centres, times the half-voxel
-    margin's beyond it (sweep.cl: exit_transmittance)."""
+    margin's beyond it (sweep.cl: exit_transmittance8)."""
     _, c1 = box_hit(o - 0.5, d, vol.dims - 1)
     s = np.maximum(t0, np.minimum(np.nan_to_num(c1, nan=np.inf), t1))
     ext = shadow_extinction(vol, sample_grid(rho, o + d * t1[:, None]))
@@ -391,7 +391,7 @@ def _voxel_points(shape) -> np.ndarray:
 def _partner_transmittance(c, own: np.ndarray, rho: np.ndarray, lpos: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Volume c's own transmittance on the light rays through world points x (..., 3): 1
     where the ray meets c only beyond x, at x inside c, at c's exit past it (sweep.cl:
-    partner_transmittance)."""
+    sweep_partner)."""
     w2i = c.world_to_index()
     xi = affine(w2i, x).reshape(-1, 3)
     if lpos[3] == 0:

@@ -433,10 +433,10 @@ class LightSweep:
                 self.k_init(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
             self._zero_layout, self._zero_bricks = records, occ() == 0
             return
-        occ = occ() if shade else None
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
         use_global = len(vols) > 1 and bool(occluders)
+        occ = occ() if shade or use_global else None  # (groups' partner passes read it too)
         plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for v in vols for a in range(3)
                     for b, c in [plane_axes(a)])
         planes = [self._buffer(f"plane{i}", 4 * plane) for i in range(4)]
@@ -552,7 +552,7 @@ class LightSweep:
                     if shade:
                         shade_volume(li, vi, lpos, lpow)
                     continue
-                # Boxes that share volume (render/sweep.py, sweep_groups): each swept with its
+                # Boxes that share volume (sweep_groups): each swept with its
                 # own extinction only, then each voxel takes the others' transmittance where
                 # its light ray leaves them (sweep.cl, sweep_partner) and the global buffer's;
                 # the buffer takes the group's after all of it is lit (optical depths add).
