@@ -32,6 +32,31 @@ INLINE float bilinear(__global const float *m, int w, int h, float u, float v) {
     return mix(mix(m[i], m[i + sx], fu), mix(m[i + sy], m[i + sy + sx], fu), fv);
 }
 
+// Catmull-Rom weights of the taps at -1, 0, 1, 2 for the fractions f between taps 0 and 1.
+INLINE void cubic_weights8(float8 f, float8 *w0, float8 *w1, float8 *w2, float8 *w3) {
+    *w0 = ((-0.5f * f + 1.0f) * f - 0.5f) * f;
+    *w1 = (1.5f * f - 2.5f) * f * f + 1.0f;
+    *w2 = ((-1.5f * f + 2.0f) * f + 0.5f) * f;
+    *w3 = (0.5f * f - 0.5f) * f * f;
+}
+
+// Bicubic (Catmull-Rom) lookups in an (h, w) map at 8 points of one row of texels: between
+// texels (iu, iv) and (iu + 1, iv + 1) at fractions (fu, fv) (as tap8 and tap give them),
+// taps past the edges clamped to it, each result clamped to its four nearest texels' range
+// (no overshoot where the map jumps).
+INLINE float8 bicubic8(__global const float *m, int w, int h, int8 iu, int iv, float8 fu, float fv) {
+    float8 a0, a1, a2, a3, b0, b1, b2, b3;
+    cubic_weights8(fu, &a0, &a1, &a2, &a3);
+    cubic_weights8((float8)fv, &b0, &b1, &b2, &b3);
+    int8 c0 = max(iu - 1, 0), c1 = iu, c2 = min(iu + 1, w - 1), c3 = min(iu + 2, w - 1);
+    int r0 = max(iv - 1, 0) * w, r1 = iv * w, r2 = min(iv + 1, h - 1) * w, r3 = min(iv + 2, h - 1) * w;
+#define CUBIC_ROW(r) (a0 * GATHER8(m, c0, r) + a1 * GATHER8(m, c1, r) + a2 * GATHER8(m, c2, r) + a3 * GATHER8(m, c3, r))
+    float8 c = b0 * CUBIC_ROW(r0) + b1 * CUBIC_ROW(r1) + b2 * CUBIC_ROW(r2) + b3 * CUBIC_ROW(r3);
+#undef CUBIC_ROW
+    float8 p = GATHER8(m, c1, r1), q = GATHER8(m, c2, r1), s = GATHER8(m, c1, r2), t = GATHER8(m, c2, r2);
+    return clamp(c, fmin(fmin(p, q), fmin(s, t)), fmax(fmax(p, q), fmax(s, t)));
+}
+
 // Global shadow buffer of one light (section 2.3): transmittance of everything swept so
 // far. Directional: one map in the plane perpendicular to the light, texel (i, j) centred
 // at origin + (i + 0.5) eu / |eu|^2 + (j + 0.5) ev / |ev|^2 (eu, ev: axes / texel size);
@@ -132,8 +157,7 @@ __kernel void sweep_ray_occupancy(__global const Volume *vols, int vi, __global 
 // far, and `frac` is the same for every ray (both from the host). Rays are independent:
 // a work-item follows RAY_ROWS rows of 8 neighbouring rays through a run of slices
 // (explicit float8, so PoCL needs no vectorising across work-items, and a loop and
-// branches cost nothing), instead of a launch per slice and texel (768 launches over a
-// 256^3 grid). Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
+// branches cost nothing), instead of a launch per slice and texel. Ray (a, b) of the lattice, a = a0 + 8 get_global_id(0) + lane, b = b0 +
 // RAY_ROWS get_global_id(1) + row, covers every texel a ray takes on some slice; its state
 // (depth toward the light, extinction at its last slice) waits in `state` between runs of
 // slices (each run launches only the rays on the plane during it, from a global offset;
@@ -200,7 +224,7 @@ INLINE void store_ray_row(__global float *restrict plane, int pw, int ph, int i,
 
 // RAY_ROWS rows of 8 rays per work-item (lattice rows b .. b + RAY_ROWS - 1): the per-slice
 // work of finding the rays' taps is shared, and with rays 1 apart all but the first and
-// last rows of taps serve two rows of rays (1, 2, 4, 8 rows: 31, 19, 15, 18 ms at 256^3).
+// last rows of taps serve two rows of rays (more rows spill registers: docs/pocl-notes.md).
 #ifndef RAY_ROWS
 #error "RAY_ROWS: -D from render/sweep.py"
 #endif
@@ -234,7 +258,7 @@ INLINE void rays_directional(RAYS_PARAMS, int curve, int s) {
         int empty = !occ[t8.s6 + (clamp(iv, 0, nv - 1) >> OCC_SHIFT) * ostr.y + (clamp(iu, 0, nu - 1) >> OCC_SHIFT)];
         if (empty) {
 #pragma unroll
-            for (int m = 0; m < RAY_ROWS; ++m) r[m] = 0.0f;  // empty space: 59 % of the benchmark grid's bricks
+            for (int m = 0; m < RAY_ROWS; ++m) r[m] = 0.0f;  // empty space, not loaded
         } else if (iu >= 0 && iu + 7 * s + 1 <= nu - 1 && iv >= 0 && iv + (RAY_ROWS - 1) * s <= nv - 2) {
             // all taps inside the slice, at fixed offsets: unaligned 8-wide loads (rays 2
             // apart: a 16-wide load per row holds both taps of each ray)
@@ -307,12 +331,10 @@ INLINE void store_transmittance(__global const Volume *v, float8 depth, __global
 // (from the row's first), weight 1 - frac, and odd ones half a texel on. tgrid: the
 // volume's transmittance grid (voxel (u, v) of the slice at isteps[8 j + 2] + u + v *
 // layout.x); ea, eu, ev: index-space unit vectors of the sweep axis and of u and v.
-// 16 voxels of a row at once, by hand (8 instead of 1: 23 -> 17 ms at 256^3; 16 instead
-// of 8: 13.4 -> 12.8 ms, with rays 2 apart 15-16 -> 12-13.5 ms), VOXEL_GROUPS such groups
-// per work-item (the per-slice values found once: 12.5 -> 11 ms); the depth buffer has 8
-// floats past its last plane for the taps of a row's last group. occ, ostr: whether
-// brick u or u + 1 of a row is occupied (sweep_ray_occupancy's pair), one byte per
-// group (with the rays' grown occupancy instead: 9.2 ms, now 8.8).
+// 16 voxels of a row at once, by hand, VOXEL_GROUPS such groups per work-item (the
+// per-slice values found once; docs/pocl-notes.md); the depth buffer has 8 floats past its
+// last plane for the taps of a row's last group. occ, ostr: whether brick u or u + 1 of a
+// row is occupied (sweep_ray_occupancy's pair), one byte per group.
 #ifndef VOXEL_GROUPS
 #error "VOXEL_GROUPS: -D from render/sweep.py"
 #endif
@@ -321,7 +343,7 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
                                __global const float *fsteps, int j0, int4 layout, float4 ea, float4 eu,
                                float4 ev, float4 lpos, __global const float *gmap, float4 gorigin,
                                float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 ostr,
-                               int with_global, int s) {
+                               int every, int with_global, int s) {
     __global const Volume *v = vols + vi;
     int w = get_global_id(1), nu = layout.z;
     int pw = plane_texels(nu, s), ph = plane_texels(layout.w, s);
@@ -339,8 +361,9 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
     for (int u = 16 * VOXEL_GROUPS * get_global_id(0); u < u1; u += 16) {
         // No sample reads a voxel of an unoccupied brick where the density is not 0, so its
         // transmittance is never used (left as it was: the grid starts at 1, sweep.py), except
-        // by the global buffer's write-back at the box's exit.
-        if (!with_global && !occ_row[u >> OCC_SHIFT]) continue;
+        // by the global buffer's write-back at the box's exit and by the other members of a
+        // group (`every`).
+        if (!every && !occ_row[u >> OCC_SHIFT]) continue;
         __global float *out = row + u;
 #define STORE(depth, du) store_transmittance(v, depth, out + (du), u + (du), nu, w, k, ea, eu, ev, lpos, gmap, \
                                              gorigin, geu, gev, gres, with_global)
@@ -368,35 +391,70 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
 // whose dominant axis from the light is the sweep axis (ties to the lower axis: strides.w
 // bit 0 / bit 1 set when the u / v axis is lower than the sweep axis). ea, eu, ev: the
 // index-space unit vectors of the sweep axis (ea.w = this slice's index) and of u and v.
+// 8 voxels of a row (u = 8 get_global_id(0) + lane, v = get_global_id(1)) per work-item,
+// by hand: the gathers of the lookups in the previous slice keep PoCL from vectorising
+// across work-items. Along a row the light's distance along the axis and the crossing's
+// v are the same; its u is not.
 INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx, int curve) {
     __global const Volume *v = vols + vi;
-    int u = get_global_id(0), w = get_global_id(1);
-    int nu = get_global_size(0), nv = get_global_size(1), pw = nu + 2;
-    int t = strides.y + u + w * strides.x;
-    float ext = shadow_extinction_n(v, rho[strides.z + t], curve);
-    vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
+    int nu = (int)(eu.x * v->dims[0] + eu.y * v->dims[1] + eu.z * v->dims[2]);
+    int nv = (int)(ev.x * v->dims[0] + ev.y * v->dims[1] + ev.z * v->dims[2]);
+    int u0 = 8 * get_global_id(0), w = get_global_id(1), pw = nu + 2, lanes = min(nu - u0, 8);
+    int t = strides.y + u0 + w * strides.x;
+    const float8 lane = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
+    float8 r;
+    if (lanes == 8) {
+        r = vload8(0, rho + strides.z + t);
+    } else {
+        for (int l = 0; l < 8; ++l) r[l] = rho[strides.z + t + min(l, lanes - 1)];
+    }
+    float8 ext = shadow_extinction8_of(r, shadow_scale(v), v->atten_exponent, curve);
     vec3 L = vxyz(lidx);
-    vec3 d = vsub(p, L);
-    float da = fabs(vdot(d, vxyz(ea)));
+    float la = vdot(L, vxyz(ea)), lu = vdot(L, vxyz(eu)), lv = vdot(L, vxyz(ev));
+    float da = fabs(ea.w - la);
     float back = first ? 0.5f : 1.0f;
-    int at_light = da <= back;
-    vec3 q = vsel(at_light, L, vmad(L, d, (da - back) / da));
-    float seg = vlen(lin3(v->i2w, vsub(p, q)));
-    float fu, fv;
-    int iu = tap(vdot(q, vxyz(eu)) + 1.0f, nu + 2, &fu), iv = tap(vdot(q, vxyz(ev)) + 1.0f, nv + 2, &fv);
-    int i = iv * pw + iu;
-    float dprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
-    float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
-    eprev = (first || at_light) ? ext : eprev;
-    dprev = at_light ? 0.0f : dprev;
-    float depth = dprev + seg * 0.5f * (eprev + ext);
-    float T = exp_neg(depth);
-    int pi = (w + 1) * pw + u + 1;
-    curT[pi] = depth;
-    curE[pi] = ext;
-    float du = fabs(vdot(d, vxyz(eu))), dv = fabs(vdot(d, vxyz(ev)));
-    int owned = ((strides.w & 1) ? da > du : da >= du) && ((strides.w & 2) ? da > dv : da >= dv);
-    if (owned) tgrid[t] = T;
+    // a pyramid that starts inside the box starts at the light: its first slice's rays reach
+    // it (the plane before would lie inside the box, and nothing was swept there)
+    float na = ea.x * v->dims[0] + ea.y * v->dims[1] + ea.z * v->dims[2];
+    int at_light = da <= back || (first && la >= -0.5f && la <= na - 0.5f);
+    // the ray toward the light crosses the previous plane at q = L + s (p - L)
+    float s = at_light ? 0.0f : (da - back) / da;
+    float8 du = lane + (float)(u0 - lu);
+    float dv = w - lv;
+    vec3 A = lin3(v->i2w, vxyz(ea)), U = lin3(v->i2w, vxyz(eu)), V = lin3(v->i2w, vxyz(ev));
+    float8 gx = A.x * (ea.w - la) + U.x * du + V.x * dv, gy = A.y * (ea.w - la) + U.y * du + V.y * dv,
+           gz = A.z * (ea.w - la) + U.z * du + V.z * dv;
+    float8 seg = (1.0f - s) * sqrt(gx * gx + gy * gy + gz * gz);  // world length of p - q
+    float8 fu;
+    float fv;
+    int8 iu = tap8(lu + s * du + 1.0f, pw, &fu);
+    int iv = tap(lv + s * dv + 1.0f, nv + 2, &fv);
+    // depth bicubic: resampled on every slice, bilinear blurs the shadow (a diffusion of
+    // about f (1 - f) texels^2 a slice), first order in the voxel size; the extinction, not
+    // carried from slice to slice, bilinear
+    float8 dprev = bicubic8(prevT, pw, nv + 2, iu, iv, fu, fv);
+    int i = iv * pw;
+    float8 eprev = mix(mix(GATHER8(prevE, iu, i), GATHER8(prevE, iu, i + 1), fu),
+                       mix(GATHER8(prevE, iu, i + pw), GATHER8(prevE, iu, i + pw + 1), fu), fv);
+    if (first || at_light) eprev = ext;
+    if (at_light) dprev = 0.0f;
+    float8 depth = dprev + seg * 0.5f * (eprev + ext);
+    float8 T = exp_neg8(depth);
+    float8 adu = fabs(du);
+    float adv = fabs(dv);
+    int8 owned = ((strides.w & 1) ? da > adu : da >= adu) && (int8)(((strides.w & 2) ? da > adv : da >= adv) ? -1 : 0);
+    int pi = (w + 1) * pw + u0 + 1;
+    if (lanes == 8) {
+        vstore8(depth, 0, curT + pi);
+        vstore8(ext, 0, curE + pi);
+        vstore8(select(vload8(0, tgrid + t), T, owned), 0, tgrid + t);
+    } else {
+        for (int l = 0; l < lanes; ++l) {
+            curT[pi + l] = depth[l];
+            curE[pi + l] = ext[l];
+            if (owned[l]) tgrid[t + l] = T[l];
+        }
+    }
 }
 
 #define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, ostr
@@ -410,10 +468,13 @@ __kernel void sweep_rays_curve_s2(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1, 
         float4 gorigin, float4 geu, float4 gev, int4 gres, __global const uchar *occ, int4 ostr
 #define VOXELS_ARGS vols, vi, depths, tgrid, isteps, fsteps, j0, layout, ea, eu, ev, lpos, gmap, gorigin, geu, gev, gres, \
         occ, ostr
-__kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 1); }
-__kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1); }
-__kernel void sweep_voxels_directional_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 2); }
-__kernel void sweep_voxels_directional_global_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 2); }
+// variants: every voxel or only occupied bricks' (every), times the global buffer or not
+__kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 0, 1); }
+__kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1, 1); }
+__kernel void sweep_voxels_directional_every(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 0, 1); }
+__kernel void sweep_voxels_directional_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 0, 2); }
+__kernel void sweep_voxels_directional_global_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1, 2); }
+__kernel void sweep_voxels_directional_every_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 0, 2); }
 __kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
     slice_point(SLICE_ARGS, ea, eu, ev, lidx, 0);
 }
@@ -547,28 +608,145 @@ __kernel void sweep_clear_bricks(__global const Volume *restrict vols, int vi, _
     write_record(shaded, g, v3(0.0f, 0.0f, 0.0f), 0.0f);
 }
 
+// box_hit for 8 rays o + t d (index space): entry t0 and exit t1 (t0 > t1: missed).
+INLINE void box_span8(float8 ox, float8 oy, float8 oz, float8 dx, float8 dy, float8 dz, Grid g, float8 *t0,
+                      float8 *t1) {
+    float8 ax = (-0.5f - ox) / dx, bx = (g.nx - 0.5f - ox) / dx;
+    float8 ay = (-0.5f - oy) / dy, by = (g.ny - 0.5f - oy) / dy;
+    float8 az = (-0.5f - oz) / dz, bz = (g.nz - 0.5f - oz) / dz;
+    *t0 = fmax(fmax(fmin(ax, bx), fmin(ay, by)), fmin(az, bz));
+    *t1 = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmax(az, bz));
+}
+
+// Transmittance where 8 rays o + t d (volume v's index space) leave v's box at t1 (t0:
+// where they enter), from the grid `own` (v's, voxel (0, 0, 0) at 0): its value where a
+// ray leaves the box of the outermost voxel centres, times that of the half-voxel margin
+// beyond at the extinction there (the density is constant across the margin, and the grid
+// holds nothing past the centres: clamped there alone, it drops up to half a voxel of
+// depth). t0, t1 finite. 8 lanes by hand: gathers keep PoCL from vectorising across
+// work-items.
+INLINE float8 exit_transmittance8(__global const Volume *v, __global const float *own, __global const float *rho,
+                                  float8 ox, float8 oy, float8 oz, float8 dx, float8 dy, float8 dz, float8 t0,
+                                  float8 t1) {
+    Grid g = grid_of(v), centres = g;
+    g.off = 0;
+    centres.nx -= 1;  // [0, n - 1] is the box [-0.5, (n - 1) - 0.5] shifted by half a voxel
+    centres.ny -= 1;
+    centres.nz -= 1;
+    float8 c0, c1;
+    box_span8(ox - 0.5f, oy - 0.5f, oz - 0.5f, dx, dy, dz, centres, &c0, &c1);
+    float8 s = fmax(t0, fmin(c1, t1));
+    float8 T = sample_grid8(own, ox + dx * s, oy + dy * s, oz + dz * s, g);
+    float8 r = sample_grid8(rho, ox + dx * t1, oy + dy * t1, oz + dz * t1, grid_of(v));
+    float8 wx, wy, wz;
+    lin8(v->i2w, dx, dy, dz, &wx, &wy, &wz);
+    float8 ext = shadow_extinction8(v, r, v->atten_exponent != 1.0f);
+    return T * exp_neg8(ext * (t1 - s) * sqrt(wx * wx + wy * wy + wz * wz));
+}
+
 // After a box's sweep (section 2.3, step 1-3): every global-buffer texel whose ray crosses
-// the box takes the transmittance where the ray leaves it (tgrid sampled at the exit).
+// the box takes the transmittance where the ray leaves it (from tgrid), or with `multiply`
+// (a member of a group, tgrid its own transmittance) is multiplied by it. 8 texels of a
+// row per work-item (global size (texels / 8 rounded up, rows, faces)).
 __kernel void sweep_writeback(__global const Volume *vols, int vi, __global const float *tgrid,
-                              __global float *gmap, float4 lpos, float4 gorigin, float4 geu,
-                              float4 gev, int4 gres) {
+                              __global const float *rho, __global float *gmap, float4 lpos, float4 gorigin,
+                              float4 geu, float4 gev, int4 gres, int multiply) {
     __global const Volume *v = vols + vi;
-    int i = get_global_id(0), j = get_global_id(1), face = get_global_id(2);
-    if (i >= gres.x || j >= gres.y) return;
-    vec3 o, d;
-    if (lpos.w == 0.0f) {
-        o = vadd(vxyz(gorigin), vadd(vmul(vxyz(geu), (i + 0.5f) / dot(geu.xyz, geu.xyz)),
-                                     vmul(vxyz(gev), (j + 0.5f) / dot(gev.xyz, gev.xyz))));
-        d = vxyz(lpos);
-    } else {
-        float s = (face & 1) ? -1.0f : 1.0f;
-        d = vnorm(compose(face / 2, s, (i + 0.5f) * (2.0f / gres.x) - 1.0f, (j + 0.5f) * (2.0f / gres.x) - 1.0f));
-        o = vxyz(lpos);
+    int i0 = 8 * get_global_id(0), j = get_global_id(1), face = get_global_id(2);
+    int point = lpos.w != 0.0f;
+    float8 fi = (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f) + (float)i0;
+    float fj = j + 0.5f;
+    float8 ox, oy, oz, dx, dy, dz;
+    if (!point) {
+        float su = 1.0f / dot(geu.xyz, geu.xyz), sv = fj / dot(gev.xyz, gev.xyz);
+        ox = gorigin.x + geu.x * su * fi + gev.x * sv;
+        oy = gorigin.y + geu.y * su * fi + gev.y * sv;
+        oz = gorigin.z + geu.z * su * fi + gev.z * sv;
+        dx = lpos.x;
+        dy = lpos.y;
+        dz = lpos.z;
+    } else {  // cube face 2 a + (w < 0), texel (i, j) at (u, v) in [-1, 1]^2 on the plane w = +-1
+        int a = face / 2;
+        float w = (face & 1) ? -1.0f : 1.0f, fv = fj * (2.0f / gres.x) - 1.0f;
+        float8 fu = fi * (2.0f / gres.x) - 1.0f;
+        dx = a == 0 ? (float8)w : fu;
+        dy = a == 0 ? fu : (a == 1 ? (float8)w : (float8)fv);
+        dz = a == 2 ? (float8)w : (float8)fv;
+        float8 inv = rsqrt(dx * dx + dy * dy + dz * dz);
+        dx *= inv;
+        dy *= inv;
+        dz *= inv;
+        ox = lpos.x;
+        oy = lpos.y;
+        oz = lpos.z;
     }
-    vec3 oi = affine(v->w2i, o), di = lin3(v->w2i, d);
-    float2 t = box_hit(oi, di, grid_of(v));
-    if (t.x >= t.y || (lpos.w != 0.0f && t.y <= 0.0f)) return;
-    Grid own = grid_of(v);
-    own.off = 0;  // tgrid holds this volume only
-    gmap[(face * gres.y + j) * gres.x + i] = sample_grid(tgrid, vmad(oi, di, t.y), own);
+    float8 oix, oiy, oiz, dix, diy, diz, t0, t1;
+    affine8(v->w2i, ox, oy, oz, &oix, &oiy, &oiz);
+    lin8(v->w2i, dx, dy, dz, &dix, &diy, &diz);
+    box_span8(oix, oiy, oiz, dix, diy, diz, grid_of(v), &t0, &t1);
+    int8 hit = t0 < t1 && (point ? t1 > 0.0f : (int8)(-1));
+    t0 = select(0.0f, point ? fmax(t0, 0.0f) : t0, hit);  // finite where missed
+    t1 = select(0.0f, t1, hit);
+    float8 T = exit_transmittance8(v, tgrid, rho, oix, oiy, oiz, dix, diy, diz, t0, t1);
+    __global float *row = gmap + (face * gres.y + j) * gres.x;
+    for (int l = 0; l < 8 && i0 + l < gres.x; ++l)
+        if (hit[l]) row[i0 + l] = multiply ? row[i0 + l] * T[l] : T[l];
+}
+
+// Boxes that share volume cannot be swept one after another (render/sweep.py,
+// sweep_groups): each member of such a group is swept with its own extinction only, then
+// every voxel takes each other member's transmittance at the point of its light ray
+// clamped to that member's span along the ray: 1 before it, the voxel's own point inside
+// it, its exit beyond it. Optical depths add along a ray, so this is exact up to the
+// lookup's interpolation, whatever the boxes' resolutions, rotations and order.
+// Member vi's transmittance grid tgrid times member ci's (its own grid `own`, voxel (0, 0,
+// 0) at 0) on each voxel's light ray, in place, over the listed bricks of vi (those with
+// density that ci can shadow: render/sweep.py): bricks[get_global_id(1) / 8] = (bz nby + by)
+// nbx + bx, its row (y, z) = (get_global_id(0), get_global_id(1) % 8) in it, the row's 8
+// voxels one work-item's (by hand: gathers keep PoCL from vectorising across work-items).
+__kernel void sweep_partner(__global const Volume *vols, int vi, int ci, __global const float *own,
+                            __global const float *rho, __global float *tgrid, float4 lpos,
+                            __global const int *restrict bricks) {
+    __global const Volume *v = vols + vi, *c = vols + ci;
+    int b = bricks[get_global_id(1) / OCC_BRICK], nbx = v->occ[0], nby = v->occ[1];
+    int nx = v->dims[0], x0 = (b % nbx) * OCC_BRICK;
+    int y = ((b / nbx) % nby) * OCC_BRICK + get_global_id(0), z = (b / (nbx * nby)) * OCC_BRICK + get_global_id(1) % OCC_BRICK;
+    if (y >= v->dims[1] || z >= v->dims[2]) return;  // a brick cut short by the grid's edge
+    Grid g = grid_of(c);
+    g.off = 0;
+    float8 px = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f) + (float)x0, wx, wy, wz, xx, xy, xz;
+    affine8(v->i2w, px, (float8)y, (float8)z, &wx, &wy, &wz);
+    affine8(c->w2i, wx, wy, wz, &xx, &xy, &xz);  // in c's index space
+    int point = lpos.w != 0.0f;
+    // the ray o + t d: x at t = tx; a point light's starts at t = 0 (the light)
+    vec3 li = affine(c->w2i, vxyz(lpos)), dl = lin3(c->w2i, vxyz(lpos));
+    float8 ox = point ? (float8)li.x : xx, oy = point ? (float8)li.y : xy, oz = point ? (float8)li.z : xz;
+    float8 dx = point ? xx - li.x : (float8)dl.x, dy = point ? xy - li.y : (float8)dl.y,
+           dz = point ? xz - li.z : (float8)dl.z;
+    float tx = point ? 1.0f : 0.0f, t_start = point ? 0.0f : -INFINITY;
+    float8 enter, leave;
+    box_span8(ox, oy, oz, dx, dy, dz, g, &enter, &leave);
+    int8 crossed = fmax(enter, t_start) < fmin(leave, tx);  // the ray meets c before x
+    int8 beyond = crossed && leave < tx;                   // x past c: c's exit
+    float8 inside = sample_grid8(own, xx, xy, xz, g);
+    float8 past = exit_transmittance8(c, own, rho, ox, oy, oz, dx, dy, dz, select(0.0f, fmax(enter, t_start), beyond),
+                                      select(0.0f, leave, beyond));
+    float8 T = select(1.0f, select(inside, past, beyond), crossed);
+    __global float *row = tgrid + (z * v->dims[1] + y) * nx + x0;
+    if (x0 + 8 <= nx) {
+        vstore8(vload8(0, row) * T, 0, row);
+    } else {
+        for (int l = 0; l < nx - x0; ++l) row[l] *= T[l];
+    }
+}
+
+// dst = src times the global buffer's transmittance at every voxel of volume vi (a group
+// member's own transmittance and the shadow of the boxes swept before its group).
+__kernel void sweep_global_shadow(__global const Volume *vols, int vi, __global const float *src,
+                                  __global float *dst, float4 lpos, __global const float *gmap, float4 gorigin,
+                                  float4 geu, float4 gev, int4 gres) {
+    __global const Volume *v = vols + vi;
+    vec3 p;
+    int i = grid_voxel(v, &p);
+    dst[i] = src[i] * gmap_read(gmap, lpos, gorigin, geu, gev, gres, affine(v->i2w, p));
 }

@@ -44,8 +44,8 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
 
 # The slice compositor's planes may sit at most this far apart along a ray, in voxels along
 # the principal axis per unit of ray (1 / cos of the angle to it): beyond, "auto" marches
-# rays. Measured on a smooth 48^3 cloud against a converged raytrace, slices at 45 degrees
-# (0.18 %) and from near a box corner (1.0 %) were as accurate as rays (0.21 %, 1.3 %).
+# rays. Up to it, slices were as accurate as rays against a converged raytrace
+# (docs/pocl-notes.md).
 MAX_SLICE_OBLIQUITY = 4.0
 MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
 PLANES_PER_LAUNCH = 8    # planes a launch of the slice compositor (kernels/composite.cl, -D)
@@ -118,7 +118,10 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     The principal axis is the one, of those the eye lies outside of, most aligned with
     every ray to the box. Planes are `step` voxels apart along it (evened out over the
     box), at voxel centres when step is 1. Intermediate pixels are `pixels_per_voxel` per
-    voxel on the base plane, never smaller than an output pixel there.
+    voxel on the base plane whatever the output's size (clamped to the output's pixels, an
+    intermediate image where the grid is finer than them lost the detail between its
+    samples: docs/accuracy.md); the warp reads it at each output pixel's centre, a point
+    sample as raytrace's.
     """
     scene = packed.scene
     if len(scene.volumes) != 1 or settings.pixels_per_voxel == 0:
@@ -142,8 +145,7 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     base = -0.5 if sign > 0 else n[axis] - 0.5
     proj = e + r * ((base - e[axis]) / r[:, axis])[:, None]   # the corners on the base plane
     vox = vol.voxel_size.astype(np.float64)
-    pixel = 2 * np.tan(np.radians(cam.fov_y) / 2) / cam.height * vol.distance(cam.position)
-    size_w = max(vox.min() / settings.pixels_per_voxel, pixel)  # world size of an intermediate pixel
+    size_w = vox.min() / settings.pixels_per_voxel  # world size of an intermediate pixel
     du, dv = size_w / vox[ub], size_w / vox[vb]
     lo_u, hi_u, lo_v, hi_v = proj[:, ub].min(), proj[:, ub].max(), proj[:, vb].min(), proj[:, vb].max()
     w = round_up(int(np.ceil((hi_u - lo_u) / du)) + 3, 8)  # an empty pixel beyond each side
@@ -196,8 +198,8 @@ def composite_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan |
 
 def ray_shading(packed: PackedScene, settings: RenderSettings, plan: SlicePlan | None) -> bool:
     """Whether settings.shading lights the samples in the slice compositor ("ray"): then
-    the light sweep leaves its transmittance grid and skips the shading pass (the 256^3
-    benchmark grid's sweep 90 -> 45 ms), and the compositor applies the light's
+    the light sweep leaves its transmittance grid and skips the shading pass (half the
+    benchmark grid's sweep: docs/pocl-notes.md), and the compositor applies the light's
     irradiance, albedo and phase once per eye ray. That needs the phase constant along a
     ray: one directional light (the slice plan already means one volume), no surface terms
     (their normals vary per sample)."""

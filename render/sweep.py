@@ -11,7 +11,7 @@ import numpy as np
 
 from .context import round_up
 from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, occupancy_dims,
-                        plane_axes, slice_order, sweep_passes)
+                        plane_axes, slice_order, sweep_passes, volume_occupancy)
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
@@ -72,14 +72,109 @@ def global_map(packed: PackedScene, light_row: np.ndarray, occluders: list[int])
     return GlobalMap(z, z, z, np.array([res, res, 6, 1], np.int32))
 
 
-def light_order(packed: PackedScene, light_row: np.ndarray) -> list[int]:
-    """Volumes sorted along the light, nearest first (section 2.3, step 0-3)."""
+def _apart(a, b) -> tuple[np.ndarray, float, float] | None:
+    """A unit axis n along which boxes a and b (Volumes, rotated or not) lie apart, a below:
+    (n, the top of a's corners along n, the bottom of b's); None where they share volume
+    (the separating axis theorem: the 15 axes of two boxes). Boxes that only touch are apart."""
+    ca, cb = a.corners(), b.corners()
+    ra, rb = a.rotation.T, b.rotation.T  # rows: each box's edge directions
+    tol = 1e-6 * max(np.ptp(ca, 0).max(), np.ptp(cb, 0).max())
+    for n in (*ra, *rb, *(np.cross(x, y) for x in ra for y in rb)):
+        length = np.linalg.norm(n)
+        if length < 1e-6:
+            continue  # parallel edges: no axis
+        n = n / length
+        pa, pb = ca @ n, cb @ n
+        if pa.max() <= pb.min() + tol:
+            return n, pa.max(), pb.min()
+        if pb.max() <= pa.min() + tol:
+            return -n, -pa.min(), -pb.max()
+    return None
+
+
+def _first_along_light(a, b, light_row: np.ndarray) -> int | None:
+    """Which of boxes a, b (0 or 1) every light ray that crosses both meets first; None where
+    no ray can cross both; -1 where they share volume."""
+    apart = _apart(a, b)
+    if apart is None:
+        return -1
+    n, top_a, bottom_b = apart
+    at = float(light_row[:3].astype(np.float64) @ n)
+    if light_row[3] != 0:  # rays leave the point: the side of the separating slab it is on comes first
+        return 0 if at < top_a else (1 if at > bottom_b else None)
+    return None if abs(at) < 1e-9 else (0 if at > 0 else 1)
+
+
+def sweep_groups(packed: PackedScene, light_row: np.ndarray) -> list[list[int]]:
+    """The volumes in light order (section 2.3, step 0-3), in groups swept together: boxes
+    that cannot be put in one order along the light, because they share volume (the light
+    crosses them in turns) or shadow each other in a cycle, form one group; every other box
+    is a group of its own. Of two boxes apart, the one on the light's side of a plane
+    between them comes first on every light ray that crosses both; boxes free to go in
+    either order go by their centres along the light (distance to a point light), nearest
+    first. Boxes that shadow nothing constrain only against those that do."""
     vols = packed.scene.volumes
+    n = len(vols)
+    point = light_row[3] != 0
+    light = light_row[:3].astype(np.float64)
+    key = [v.distance(light) if point else float(v.center @ light) for v in vols]
+    before = np.eye(n, dtype=bool)  # before[i, j]: box i is swept no later than box j
+    for i in range(n):
+        for j in range(i + 1, n):
+            if vols[i].material.occludes or vols[j].material.occludes:
+                first = _first_along_light(vols[i], vols[j], light_row)
+                if first == -1:
+                    before[i, j] = before[j, i] = True
+                elif first is not None:
+                    before[(i, j) if first == 0 else (j, i)] = True
+    while True:  # closed under "no later than": a cycle makes its boxes one group
+        closed = before | (before.astype(np.int32) @ before.astype(np.int32) > 0)
+        if (closed == before).all():
+            break
+        before = closed
+    together = before & before.T
+    groups = []
+    for i in range(n):
+        if not any(i in g for g in groups):
+            groups.append([j for j in range(n) if together[i, j]])
+    ordered = []
+    while groups:  # of the groups nothing left must precede, the nearest first
+        free = [g for g in groups if not any(before[h[0], g[0]] for h in groups if h is not g)]
+        g = min(free, key=lambda g: min(key[i] for i in g))
+        ordered.append(g)
+        groups.remove(g)
+    return ordered
+
+
+def shadow_bricks(b, c, light_row: np.ndarray, occupied: np.ndarray) -> np.ndarray:
+    """(k,) int32: the bricks of volume b ((bz nby + by) nbx + bx, of its (nbz, nby, nbx)
+    bool occupancy `occupied`) that are occupied and may hold voxels whose light rays cross
+    volume c: those overlapping the box, in b's index space, around c's corners and their
+    images carried past b along the light (away from a point light)."""
+    corners = c.corners()
+    span = np.linalg.norm(b.center - c.center) + np.linalg.norm(b.bbox_max - b.bbox_min) + \
+        np.linalg.norm(c.bbox_max - c.bbox_min)
+    lo, hi = np.zeros(3), b.dims - 1.0
+    light = light_row[:3].astype(np.float64)
+    w2i = c.world_to_index()
     if light_row[3] == 0:
-        key = [float(v.center @ light_row[:3]) for v in vols]
+        far = corners + span * light
+    elif np.any(np.abs(w2i[:, :3] @ light + w2i[:, 3] - (c.dims - 1) / 2) > c.dims / 2):
+        out = corners - light
+        far = light + out * (1 + span / np.linalg.norm(out, axis=1).min())
     else:
-        key = [v.distance(light_row[:3]) for v in vols]
-    return sorted(range(len(vols)), key=lambda i: key[i])
+        far = None  # the light inside c: any ray may leave through it
+    if far is not None:
+        w2i = b.world_to_index()
+        p = np.concatenate([corners, far]) @ w2i[:, :3].T + w2i[:, 3]
+        # a voxel more: lookups reach one beyond
+        lo, hi = np.maximum(np.floor(p.min(0)) - 1, lo), np.minimum(np.ceil(p.max(0)) + 1, hi)
+        if np.any(hi < lo):
+            return np.zeros(0, np.int32)
+    (x0, y0, z0), (x1, y1, z1) = (np.asarray(e, int) // OCC_BRICK for e in (lo, hi))
+    near = np.zeros_like(occupied)
+    near[z0:z1 + 1, y0:y1 + 1, x0:x1 + 1] = True
+    return np.flatnonzero(occupied & near).astype(np.int32)
 
 
 def _directional_move(v, lidx: np.ndarray, axis: int) -> tuple[np.ndarray, float]:
@@ -135,6 +230,8 @@ class LightSweep:
         self.k_init = kernel("sweep_init")
         self.k_border = kernel("sweep_border")
         self.k_writeback = kernel("sweep_writeback")
+        self.k_partner = kernel("sweep_partner")
+        self.k_global_shadow = kernel("sweep_global_shadow")
         self.k_transpose = kernel("sweep_transpose")
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
@@ -145,8 +242,11 @@ class LightSweep:
         spaced = {1: "", 2: "_s2"}
         self.k_rays = {(curve, s): kernel(f"sweep_rays{'_curve' if curve else ''}{suffix}")
                        for curve in (False, True) for s, suffix in spaced.items()}
-        self.k_voxels = {(g, s): kernel(f"sweep_voxels_directional{'_global' if g else ''}{suffix}")
-                         for g in (False, True) for s, suffix in spaced.items()}
+        # (every voxel, times the global buffer): voxel passes of a box alone, of one after
+        # others (the global buffer's write-back reads every voxel), of a group's member
+        ways = {(False, False): "", (True, True): "_global", (True, False): "_every"}
+        self.k_voxels = {(*way, s): kernel(f"sweep_voxels_directional{name}{suffix}")
+                         for way, name in ways.items() for s, suffix in spaced.items()}
         self.k_shade = {(first, mix, surface, bricked):
                         kernel(f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
                                f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}")
@@ -240,17 +340,19 @@ class LightSweep:
         return (ny, 1, nx * ny) if axis == 0 else (1, nx, nx * ny)
 
     def _columns(self, v, vi, tables: ColumnTables, axis, ks, layout, r_off, d_records, d_r, d_tg, lpos,
-                 gargs, use_global, d_occ, spacing):
+                 gargs, every_voxel, with_global, d_occ, spacing):
         """A directional light's sweep along `axis` (sweep.cl, rays_directional): rays
         followed through runs of slices, then the voxels of those slices read them. Both
-        skip unoccupied bricks (d_occ, the volumes' occupancy, grown by _ray_occupancy)."""
+        skip unoccupied bricks (d_occ, the volumes' occupancy, grown by _ray_occupancy),
+        unless every_voxel: then every voxel is written; with_global: times the global
+        buffer gargs holds."""
         import pyopencl as cl
         q = self.gpu.queue
         ub, vb = plane_axes(axis)
         nu, nv = int(v.dims[ub]), int(v.dims[vb])
         pw, ph = plane_texels(nu, spacing), plane_texels(nv, spacing)
         ostr, d_ob, d_ovox = self._ray_occupancy(v, vi, d_records, d_occ, axis, spacing)
-        ostr[2] = use_global  # the voxel pass then reads every texel (the global buffer's write-back)
+        ostr[2] = every_voxel  # the voxel pass then reads every texel (for the global buffer's write-back)
         d_is, d_fs, moved, a0, b0, width, height = tables
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
         d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a row's last voxel group reads past
@@ -262,7 +364,7 @@ class LightSweep:
         cl.enqueue_fill_buffer(q, d_state, np.float32(0.0), 0, 8 * RAY_ROWS * width * groups)
         lay = np.array([layout[vb], r_off, nu, nv], np.int32)
         k_rays = self.k_rays[v.material.attenuation.exponent != 1.0, spacing]
-        k_vox = self.k_voxels[use_global, spacing]
+        k_vox = self.k_voxels[every_voxel, with_global, spacing]
         e = np.eye(4, dtype=np.float32)
         self._tables.append(tables)  # alive until the queue has run the sweep
         for j0 in range(0, len(ks), run):
@@ -331,22 +433,20 @@ class LightSweep:
                 self.k_init(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
             self._zero_layout, self._zero_bricks = records, occ() == 0
             return
-        occ = occ() if shade else None
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
         use_global = len(vols) > 1 and bool(occluders)
+        occ = occ() if shade or use_global else None  # (groups' partner passes read it too)
         plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for v in vols for a in range(3)
                     for b, c in [plane_axes(a)])
         planes = [self._buffer(f"plane{i}", 4 * plane) for i in range(4)]
         nbytes = 4 * max(int(np.prod(v.shape)) for v in vols)  # a grid of the largest volume
         d_t = self.transmittance(packed)
-        rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
         scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
         # A sparse volume is shaded on its occupied bricks only and its other records are
-        # cleared: shading 4 phase lobes cost 35 ms over the cumulus's grid, 9 ms over its
-        # 20 % occupied bricks. A brick-shaped launch costs more per voxel than rows, so a
-        # dense volume is shaded whole.
+        # cleared (docs/pocl-notes.md). A brick-shaped launch costs more per voxel than rows,
+        # so a dense volume is shaded whole.
         sparse = {}  # volume -> (its occupied bricks' list on the device, their count)
         for vi, (a, b) in enumerate(zip(packed.occ_offsets[:-1], packed.occ_offsets[1:]) if shade else []):
             flags = occ[a:b] != 0
@@ -360,77 +460,129 @@ class LightSweep:
             if empty is not None:
                 self.k_clear(q, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
                              empty, scratch)
+        rho_yx = [None]  # the volume whose rho the y-fastest copy holds
+
+        def sweep_volume(li, vi, lpos, gargs, d_out, from_global, every_voxel):
+            """Volume vi's transmittance toward light li into d_out (its voxel (0, 0, 0) at
+            0): times the global buffer gargs holds where from_global (a point light's borders
+            read it, a directional light's voxels multiply it in), every voxel written where
+            every_voxel (else only those a sample with density can read)."""
+            v = vols[vi]
+            nx, ny, nz = (int(d) for d in v.dims)
+            lidx = light_in_index_space(lpos, v)
+            k_slice = self.k_slice[v.material.attenuation.exponent != 1.0]
+            # Sweeps along x run on copies with y fastest (sweep.cl, SLICE_PARAMS), and
+            # run first: copying their transmittance back writes the whole grid, so a point
+            # light's other pyramids must come after.
+            passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
+            for ip, (axis, sign) in enumerate(passes):
+                layout = self._layout(v, axis)
+                if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
+                    d_r, r_off = self._buffer("rho_yx", nbytes), 0
+                    d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
+                    if rho_yx[0] != vi:
+                        self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
+                                         np.int32(packed.offsets[vi]), d_r)
+                        rho_yx[0] = vi
+                else:
+                    d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_out
+                ks = slice_order(lpos, v, axis, sign)
+                if lidx[3] == 0:
+                    tables = prepared[li, vi, axis, sign]
+                    self._columns(v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
+                                  lpos, gargs, every_voxel, from_global, d_occ, shadow_spacing)
+                else:
+                    ub, vb = plane_axes(axis)
+                    nu, nv = int(v.dims[ub]), int(v.dims[vb])
+                    ties = int(ub < axis) | (int(vb < axis) << 1)
+                    (pt, pe), (ct, ce) = planes[:2], planes[2:]
+                    full = (round_up((nu + 2) * (nv + 2), 64),)
+                    rows = (-(-nu // 8), nv)  # 8 voxels of a row a work-item (sweep.cl, slice_point)
+                    e = np.eye(4, dtype=np.float32)
+                    # the plane before the first slice is the box face, all from the global buffer
+                    self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
+                                  np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
+                    if not from_global:  # borders stay at depth 0: fill the other plane once too
+                        self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
+                                      np.float32(0), np.int32(1), lpos, *no_global)
+                    for j, k in enumerate(ks):
+                        strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
+                        ea = e[axis].copy()
+                        ea[3] = k
+                        k_slice(q, rows, self.gpu.rows(rows), d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
+                                np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
+                        if from_global:
+                            self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
+                                          np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
+                                          lpos, *gargs)
+                        pt, pe, ct, ce = ct, ce, pt, pe
+                if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
+                    self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_out)
+
+        def write_back(vi, d_own, gm, d_g, lpos, multiply):
+            w, h, faces = (int(x) for x in gm.res[:3])
+            self.k_writeback(q, (-(-w // 8), h, faces), None, d_records, np.int32(vi),
+                             d_own, d_rho, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res, np.int32(multiply))
+
+        def shade_volume(li, vi, lpos, lpow):
+            m = vols[vi].material
+            k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
+            if vi not in sparse:
+                k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                        d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
+            elif sparse[vi][1]:
+                k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                        sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
+
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
             d_g = gpu.empty(4 * gm.size)
             cl.enqueue_fill_buffer(q, d_g, np.float32(1.0), 0, 4 * gm.size)
             gargs = (d_g, gm.origin, gm.eu, gm.ev, gm.res)
-            for vi in (light_order(packed, lpos) if use_global else range(len(vols))):
-                v = vols[vi]
-                m = v.material
-                nx, ny, nz = (int(d) for d in v.dims)
-                lidx = light_in_index_space(lpos, v)
-                k_slice = self.k_slice[m.attenuation.exponent != 1.0]
-                # Sweeps along x run on copies with y fastest (sweep.cl, SLICE_PARAMS), and
-                # run first: copying their transmittance back writes the whole grid, so a point
-                # light's other pyramids must come after.
-                passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
-                for ip, (axis, sign) in enumerate(passes):
-                    layout = self._layout(v, axis)
-                    if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
-                        d_r, r_off = self._buffer("rho_yx", nbytes), 0
-                        d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
-                        if rho_yx != vi:
-                            self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
-                                             np.int32(packed.offsets[vi]), d_r)
-                            rho_yx = vi
-                    else:
-                        d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_t
-                    ks = slice_order(lpos, v, axis, sign)
-                    if lidx[3] == 0:
-                        tables = prepared[li, vi, axis, sign]
-                        self._columns(v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                      lpos, gargs, use_global, d_occ, shadow_spacing)
-                    else:
-                        ub, vb = plane_axes(axis)
-                        nu, nv = int(v.dims[ub]), int(v.dims[vb])
-                        ties = int(ub < axis) | (int(vb < axis) << 1)
-                        (pt, pe), (ct, ce) = planes[:2], planes[2:]
-                        full = (round_up((nu + 2) * (nv + 2), 64),)
-                        rows = self.gpu.rows((nu, nv))
-                        e = np.eye(4, dtype=np.float32)
-                        # the plane before the first slice is the box face, all from the global buffer
-                        self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
-                                      np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
-                        if not use_global:  # borders stay at depth 0: fill the other plane once too
-                            self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
-                                          np.float32(0), np.int32(1), lpos, *gargs)
-                        for j, k in enumerate(ks):
-                            strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
-                            ea = e[axis].copy()
-                            ea[3] = k
-                            k_slice(q, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
-                                    np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
-                            if use_global:
-                                self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
-                                              np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
-                                              lpos, *gargs)
-                            pt, pe, ct, ce = ct, ce, pt, pe
-                    if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
-                        self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
-                if use_global and m.occludes:
-                    w, h, faces = (int(x) for x in gm.res[:3])
-                    self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
-                                     d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
-                if not shade:
+            z = np.zeros(4, np.float32)
+            no_global = (d_g, z, z, z, np.array([1, 1, 1, 0], np.int32))  # a buffer of transmittance 1
+            shadowed = False  # whether a box has written the global buffer yet
+            for group in (sweep_groups(packed, lpos) if use_global else [[vi] for vi in range(len(vols))]):
+                if len(group) == 1:
+                    vi, = group
+                    sweep_volume(li, vi, lpos, gargs, d_t, use_global, use_global)
+                    if use_global and vols[vi].material.occludes:
+                        write_back(vi, d_t, gm, d_g, lpos, False)
+                        shadowed = True
+                    if shade:
+                        shade_volume(li, vi, lpos, lpow)
                     continue
-                k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
-                if vi not in sparse:
-                    k_shade(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                            d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
-                elif sparse[vi][1]:
-                    k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                            sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
+                # Boxes that share volume (sweep_groups): each swept with its
+                # own extinction only, then each voxel takes the others' transmittance where
+                # its light ray leaves them (sweep.cl, sweep_partner) and the global buffer's;
+                # the buffer takes the group's after all of it is lit (optical depths add).
+                owns = [self._buffer(f"own{k}", 4 * int(np.prod(vols[vi].shape))) for k, vi in enumerate(group)]
+                for vi, d_own in zip(group, owns):
+                    sweep_volume(li, vi, lpos, no_global, d_own, False, True)
+                for vi, d_own in zip(group, owns):
+                    v = vols[vi]
+                    if shadowed:  # by boxes swept before the group
+                        self.k_global_shadow(q, *self._grid_launch(v), d_records, np.int32(vi), d_own, d_t, lpos,
+                                             *gargs)
+                    else:
+                        cl.enqueue_copy(q, d_t, d_own, byte_count=4 * int(np.prod(v.shape)))
+                    for ci, d_c in zip(group, owns):
+                        if ci == vi or not vols[ci].material.occludes:
+                            continue
+                        # the bricks with density (the only voxels whose transmittance is read)
+                        # that ci can shadow
+                        bricks = shadow_bricks(v, vols[ci], lpos, volume_occupancy(packed, occ, vi))
+                        if len(bricks):
+                            d_bricks = gpu.to_device(bricks)
+                            self._tables.append(d_bricks)  # alive until the queue has run the sweep
+                            self.k_partner(q, (OCC_BRICK, OCC_BRICK * len(bricks)), (OCC_BRICK, OCC_BRICK), d_records,
+                                           np.int32(vi), np.int32(ci), d_c, d_rho, d_t, lpos, d_bricks)
+                    if shade:
+                        shade_volume(li, vi, lpos, lpow)
+                for vi, d_own in zip(group, owns):
+                    if vols[vi].material.occludes:
+                        write_back(vi, d_own, gm, d_g, lpos, True)
+                        shadowed = True
         if shade:
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them

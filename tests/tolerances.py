@@ -53,9 +53,10 @@ THICK_CLOUD_RRMS = 0.045
 
 # zbuffer with a point light inside the medium: irradiance ~ 1/d^2 varies by orders of
 # magnitude across the voxels next to the light, and the pyramid sweeps run at slopes up
-# to 1 there; measured 3.4 % on the stability scene (light inside a 28^3 grid, behind the
-# camera). Bound: 5 %.
-POINT_LIGHT_INSIDE_RRMS = 0.05
+# to 1 there; measured 0.59 % on the stability scene (light inside a 28^3 grid, behind the
+# camera) since each pyramid starts at the light and carries its depth bicubically (3.0 %
+# before, 3.4 % earlier). Bound: 2 %.
+POINT_LIGHT_INSIDE_RRMS = 0.02
 
 
 # zbuffer seen from inside a medium: every pixel looks through the deep interior, where
@@ -106,3 +107,17 @@ SEGMENT_POWER_RTOL = 1e-6
 # (a segment grown, a flash begun) of height <= 1 (a stroke's; leader steps are lower), and
 # a step errs the midpoint mean by at most its height / samples; tests allow 3 steps.
 SHUTTER_MIDPOINT_SAMPLES = 4000
+
+# zbuffer at its default settings against a converged raytrace, on the small scenes of
+# tests/test_accuracy_scenes.py (several boxes, lights and materials, both compositors): the
+# accuracy budget users are promised (relative RMS over the image's radiance, background
+# black so that no exact pixel dilutes it). The reference's steps are half a voxel; a
+# quarter of a voxel changed it by at most 0.31 % on these scenes (most by under 0.05 %).
+DEFAULT_SETTINGS_RRMS = 0.02
+
+# raytrace against the closed form of single scattering from a point light in a thin
+# homogeneous slab (the closed form neglects attenuation: optical depth at most 1e-3 along
+# any path there): the midpoint rule over irradiance ~ 1 / d^2 errs by about
+# (h^2 / 24) (6 / b^2) relative, 1e-3 for half-voxel steps (h = 0.016) at the closest
+# approach b = 0.35; with the neglected attenuation, 3e-3.
+THIN_MEDIUM_RAYTRACE_RTOL = 3e-3
