@@ -202,7 +202,7 @@ def overlaps(renderer, args) -> dict:
     ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
                                                 shadow_step=args.converged_step), pixels=ref_px).rgba
     error = rrms(at_pixels(frame.rgba, ref_px), ref)
-    sizes = " and ".join("x".join(map(str, v.density.shape[::-1])) for v in scene.volumes)
+    sizes = " and ".join("x".join(map(str, v.shape[::-1])) for v in scene.volumes)
     print(f"{w}x{h}, two interpenetrating volumes ({sizes}, the second rotated inside the first): zbuffer "
           f"{t_around * 1e3:.0f} ms (sweep {t['sweep'] * 1e3:.0f} ms, composite {t['composite'] * 1e3:.0f} ms by "
           f"{frame.metadata['composite']}; the same boxes apart: sweep {t_apart['sweep'] * 1e3:.0f} ms), raytrace "
