@@ -62,7 +62,8 @@ def list_devices() -> list[dict]:
         for di, d in enumerate(p.get_devices()):
             out.append({
                 "index": f"{pi}:{di}", "platform": p.name, "platform_version": p.version,
-                "device": d.name.strip(), "type": cl.device_type.to_string(d.type),
+                "device": d.name.strip(),
+                "type": " | ".join(k for k in ("CPU", "GPU", "ACCELERATOR") if d.type & getattr(cl.device_type, k)),
                 "compute_units": d.max_compute_units, "global_mem_mb": d.global_mem_size // 2**20,
             })
     return out
@@ -135,6 +136,10 @@ class GPU:
         if key not in self._programs:
             src = (resources.files("skyfire.kernels") / filename).read_text()
             opts = list(BUILD_OPTIONS) + [f"-I{kernel_dir()}"]
+            if "Oclgrind" in self.device.platform.name:
+                # Oclgrind (21.10) cannot run the noalias scopes that inlining restrict
+                # pointers leaves in LLVM's code; it checks kernels, it need not be fast
+                opts.append("-Drestrict=")
             opts += [f"-D{k}={v}" for k, v in sorted((defines or {}).items())]
             with warnings.catch_warnings():
                 # a build log with notes only (clang's, some drivers') is not the user's
