@@ -36,8 +36,8 @@ rising, (0, s, 0)), so edges boil while the cloud drifts. The volume's box drift
 wind, so the cloud stays inside its grid.
 
 Placements (``placement``), each seeded and reproducible, looked up in :data:`PLACEMENTS`:
-"cumulus" (hierarchical heap with a flat base), "mesh" (fill a closed mesh), "file" (an
-explicit particle array). Generated particles keep their support inside the box and come
+"cumulus" (hierarchical heap with a flat base), "mesh" (a closed mesh filled with large
+particles, smaller levels grown on their surfaces), "file" (an explicit particle array). Generated particles keep their support inside the box and come
 in Z order (:func:`morton_order`), which the splat is fastest on; a file's particles are
 used in the file's order.
 """
@@ -182,17 +182,17 @@ class Cloud:
 
     def fitted_mesh(self) -> "trimesh.Trimesh":
         """The "mesh" placement's closed mesh in world units: scaled uniformly and centred
-        into the box less the support of the smallest particles."""
+        into the box less :func:`mesh_margin` (how far its particles reach beyond it)."""
         import trimesh
 
         if self.placement != "mesh":
             raise ValueError(f"cloud 'mesh' is only used by placement 'mesh', not {self.placement!r}")
         mesh = load_closed_mesh(self.mesh)
-        margin = self.support_scale * self.level_radii()[-1]
+        margin = mesh_margin(self)
         lo, hi = self.bbox_min + margin, self.bbox_max - margin
         if np.any(hi <= lo):
             raise ValueError(f"cloud box {self.bbox_min.tolist()} - {self.bbox_max.tolist()} is smaller than "
-                             f"the support of its smallest particles ({margin:g})")
+                             f"twice the reach of its particles beyond the mesh ({margin:g})")
         vmin, vmax = mesh.bounds
         scale = np.min((hi - lo) / np.maximum(vmax - vmin, 1e-300))
         v = (mesh.vertices - 0.5 * (vmin + vmax)) * scale + 0.5 * (lo + hi)
@@ -314,6 +314,42 @@ BASE_CUT = 0.2            # the heap grows this fraction of the box height below
 MAX_ROUNDS = 64           # sampling rounds per level before giving up on the preferred sites
 
 
+def _children(parents: np.ndarray, n: int, parent_radius: float, earlier: list, rng: np.random.Generator,
+              upward: float, allowed: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """(<= n, 3) centres on the surfaces of random ``parents`` (between CHILD_DEPTH parent
+    radii from a parent's centre, a fraction ``upward`` of them flipped to the upper
+    hemisphere), each kept where ``allowed(centres)`` ((m,) bool; it may move them in
+    place) and not buried: no deeper than BURIED radii inside an earlier particle
+    (``earlier``: (cKDTree of a level's centres, its radius), most crowded last). Sites
+    that are allowed but buried make up the count where the visible ones run out (a crowded
+    level); fewer than n only where even those do."""
+    kept, spare = [], []
+    need = n
+    accept = 0.5  # expected fraction kept; updated from each round
+    for _ in range(MAX_ROUNDS):
+        m = int(1.2 * need / accept) + 64
+        parent = parents[rng.integers(0, len(parents), m)]
+        u = _unit_vectors(rng, m)
+        up = rng.random(m) < upward
+        u[up, 1] = np.abs(u[up, 1])
+        c = parent + u * (parent_radius * rng.uniform(*CHILD_DEPTH, m))[:, None]
+        ok = allowed(c)
+        visible = ok.copy()
+        for tree, r in reversed(earlier):  # the most crowded level first: fewer queries after
+            d, _ = tree.query(c[visible], distance_upper_bound=BURIED * r, workers=-1)
+            visible[np.flatnonzero(visible)[np.isfinite(d)]] = False
+        kept.append(c[visible])
+        spare.append(c[ok & ~visible])
+        accept = max(visible.mean(), 0.05)
+        need -= len(kept[-1])
+        if need <= 0:
+            break
+    c = np.vstack(kept)
+    if len(c) < n:  # crowded: fill with hidden ones rather than miss the count
+        c = np.vstack([c, np.vstack(spare)])
+    return c[:n]
+
+
 @placement("cumulus")
 def _cumulus(cloud: Cloud, rng: np.random.Generator) -> np.ndarray:
     """A flat-based heap grown hierarchically.
@@ -361,31 +397,10 @@ def _cumulus(cloud: Cloud, rng: np.random.Generator) -> np.ndarray:
     levels = [level]
     trees = [cKDTree(level)]
     for l in range(1, cloud.levels):
-        need, r, rp = int(counts[l]), radii[l], radii[l - 1]
-        kept, spare = [], []
-        accept = 0.5  # expected fraction not buried; updated from each round
-        for _ in range(MAX_ROUNDS):
-            m = int(1.2 * need / accept) + 64
-            parent = levels[-1][rng.integers(0, len(levels[-1]), m)]
-            u = _unit_vectors(rng, m)
-            up = rng.random(m) < UPWARD
-            u[up, 1] = np.abs(u[up, 1])
-            c = parent + u * (rp * rng.uniform(*CHILD_DEPTH, m))[:, None]
-            c[:, 1] = np.maximum(c[:, 1], grow_floor + k * r)  # none sinks through the floor
-            visible = np.ones(m, bool)
-            for j in reversed(range(l)):  # the most crowded level first: fewer queries after
-                d, _ = trees[j].query(c[visible], distance_upper_bound=BURIED * radii[j], workers=-1)
-                visible[np.flatnonzero(visible)[np.isfinite(d)]] = False
-            kept.append(c[visible])
-            spare.append(c[~visible])
-            accept = max(visible.mean(), 0.05)
-            need -= len(kept[-1])
-            if need <= 0:
-                break
-        c = np.vstack(kept)
-        if len(c) < counts[l]:  # crowded: fill with hidden ones rather than miss the count
-            c = np.vstack([c, np.vstack(spare)])
-        level = c[:counts[l]]
+        def lift(c, lowest=grow_floor + k * radii[l]):  # none sinks through the floor
+            c[:, 1] = np.maximum(c[:, 1], lowest)
+            return np.ones(len(c), bool)
+        level = _children(levels[-1], int(counts[l]), radii[l - 1], list(zip(trees, radii[:l])), rng, UPWARD, lift)
         levels.append(level)
         trees.append(cKDTree(level))
     radius = np.concatenate([np.full(n, r) for n, r in zip(counts, radii)])
@@ -495,60 +510,147 @@ def load_closed_mesh(path) -> "trimesh.Trimesh":
     return mesh
 
 
+# the mesh placement (see _mesh)
+FILL_SPACING = 1.0  # one fill particle per cubic cell of this many of its radii
+FILL_DEPTH = 1.0    # fill centres at least this many of their radii inside the mesh
+SKIN = 1.0          # child centres at most this many parent radii inside the mesh
+
+
+def mesh_margin(cloud: Cloud) -> float:
+    """How far (world units) the "mesh" placement's supports reach beyond its mesh: a fill
+    particle's support less FILL_DEPTH radii, or a child's whole support (its centre is
+    inside), the largest of them."""
+    radii, k = cloud.level_radii(), cloud.support_scale
+    return max((k - FILL_DEPTH) * radii[0], k * radii[min(1, len(radii) - 1)])
+
+
+class DepthMap:
+    """Signed distance to a closed mesh on a voxel grid (positive inside), from the
+    inside/outside grid (MeshRays.inside_grid) and scipy's Euclidean distance transform:
+    accurate to about half a voxel, trilinear between voxel centres."""
+
+    def __init__(self, rays: "MeshRays", vmin: np.ndarray, vmax: np.ndarray, voxels: int = MESH_VOXELS):
+        from scipy.ndimage import distance_transform_edt
+
+        self.h = float(np.max(vmax - vmin)) / voxels
+        self.origin = vmin - 2 * self.h
+        self.shape = tuple(int(s) for s in (np.ceil((vmax - vmin) / self.h).astype(int) + 4)[::-1])
+        self.inside = rays.inside_grid(self.origin, self.h, self.shape)
+        self.depth = ((distance_transform_edt(self.inside) - distance_transform_edt(~self.inside))
+                      * self.h).astype(np.float64)
+        # the surface lies between an inside and an outside centre: half a voxel off each
+        self.depth -= np.sign(self.depth) * 0.5 * self.h
+
+    def centres(self, cells: np.ndarray) -> np.ndarray:
+        """(n, 3) world centres of the voxels with flat indices ``cells``."""
+        zyx = np.column_stack(np.unravel_index(cells, self.shape))
+        return self.origin + (zyx[:, ::-1] + 0.5) * self.h
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """(n,) signed depth at (n, 3) world points (outside the grid: its edge values)."""
+        from scipy.ndimage import map_coordinates
+
+        ijk = ((points - self.origin) / self.h - 0.5)[:, ::-1].T
+        return map_coordinates(self.depth, ijk, order=1, mode="nearest")
+
+
+def _fill(depth: DepthMap, deep: float, spacing: float, earlier: list, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) centres of a level where it fits (``deep`` inside the mesh) and no earlier
+    particle's descendants reach (earlier: (cKDTree of a level's centres, how far its
+    descendants of this level may lie from them) per level): one random point per cubic
+    cell of ``spacing`` world units holding such voxels (a jittered grid: even cover, no
+    lattice)."""
+    cells = np.flatnonzero(depth.depth.ravel() >= deep)
+    c = depth.centres(cells) + (rng.random((len(cells), 3)) - 0.5) * depth.h
+    free = np.ones(len(c), bool)
+    for tree, reach in earlier:
+        d, _ = tree.query(c[free], distance_upper_bound=reach, workers=-1)
+        free[np.flatnonzero(free)[np.isfinite(d)]] = False
+    c = c[free]
+    c = c[depth(c) >= deep]
+    key = np.floor((c - depth.origin) / spacing).astype(np.int64)
+    pick = rng.permutation(len(c))  # a random voxel of each cell, not its first
+    _, first = np.unique(key[pick], axis=0, return_index=True)
+    return c[np.sort(pick[first])]
+
+
 @placement("mesh")
 def _mesh(cloud: Cloud, rng: np.random.Generator) -> np.ndarray:
-    """Fill a closed mesh, big particles deep inside and ever smaller ones toward the surface.
+    """Fill a closed mesh the way cumulus grows: large particles inside, then levels of
+    smaller ones on their surfaces.
 
-    The mesh is :meth:`Cloud.fitted_mesh`. A depth map (distance to the surface, from an
-    inside/outside grid of MESH_VOXELS cells along the longest axis and scipy's Euclidean
-    distance transform) splits the interior into shells: level l < L-1
-    takes centres at depth >= its support (so it stays inside the mesh), down to the next
-    bigger level's threshold; the smallest level takes the outer shell up to the surface,
-    which gives crisp edges. Counts per level follow shell volume / radius**3 (the same
-    overlap in every shell, so number density grows toward the surface). Centres are drawn
-    uniformly in shell voxels; each is checked exactly against the mesh (crossing parity),
-    so no centre lies outside it.
+    The mesh is :meth:`Cloud.fitted_mesh`; depths are a :class:`DepthMap` of it
+    (MESH_VOXELS cells along its longest axis). Level l (radius r_l = radius *
+    radius_ratio**l) is made of
+    - fill: particles on a jittered grid of FILL_SPACING radii wherever the level fits
+      (centre FILL_DEPTH radii inside the mesh) and no earlier level's descendants can
+      reach (CHILD_DEPTH of each generation's radius, then this one's): the largest level
+      that fits fills the body, touching the surface from inside, and smaller levels only
+      the parts too thin for the bigger ones;
+    - children (l >= 1): on the surfaces of random particles of the level before (0.6 to
+      1 parent radii from their centres), not buried deeper than half a radius in an
+      earlier particle (what :func:`_children` grows for the cumulus too), centre inside
+      the mesh (exact crossing parity) but no deeper than SKIN parent radii (inside the
+      body they would be hidden), support inside the box.
+    So the body's particles are the biggest billows, each level grows smaller bumps on the
+    one before (a cauliflower, not a layer of grains: a child grows only where a parent
+    is), and the silhouette follows the mesh at the scale of the largest particles,
+    poking out by at most :func:`mesh_margin` (which fitted_mesh leaves inside the box).
+    Counts: the body's fill first (all but one particle for each smaller level at most),
+    then the rest over the smaller levels growing as radius_ratio**-3 like the cumulus;
+    a level that cannot place its share (crowded) hands the rest to the next.
     """
-    from scipy.ndimage import distance_transform_edt
+    from scipy.spatial import cKDTree
 
     mesh = cloud.fitted_mesh()
     count = DEFAULT_COUNT if cloud.count is None else int(cloud.count)
-    radii = cloud.level_radii()
-    k = cloud.support_scale
+    if count < cloud.levels:
+        raise ValueError(f"cloud 'count' ({count}) must be at least 'levels' ({cloud.levels})")
+    radii, k = cloud.level_radii(), cloud.support_scale
     v = np.asarray(mesh.vertices, np.float64)
-    faces = np.asarray(mesh.faces, np.int64)
-    vmin, vmax = v.min(axis=0), v.max(axis=0)
-    h = float(np.max(vmax - vmin)) / MESH_VOXELS
-    origin = vmin - h
-    shape = tuple(int(s) for s in (np.ceil((vmax - vmin) / h).astype(int) + 2)[::-1])
-    rays = MeshRays(v, faces)
-    inside = rays.inside_grid(origin, h, shape)
-    if not inside.any():
-        raise ValueError(f"cloud 'mesh' {cloud.mesh} is thinner than its depth map's voxels ({h:g} world units)")
-    depth = (distance_transform_edt(inside) - 0.5) * h
-    # shell of level l: depth in [k r_l, k r_{l-1}), the smallest level from 0
-    lower = np.append(k * radii[:-1], 0.0)
-    upper = np.concatenate([[np.inf], lower[:-1]])
-    shells = [np.flatnonzero(inside.ravel() & (depth.ravel() >= a) & (depth.ravel() < b))
-              for a, b in zip(lower, upper)]
-    counts = _split(count, [len(s) / r ** 3 for s, r in zip(shells, radii)])
-    centres, radius = [], []
-    for cells, n, r in zip(shells, counts, radii):
-        got = np.zeros((0, 3))
-        for _ in range(MAX_ROUNDS):
-            if len(got) >= n:
-                break
-            m = 2 * (n - len(got)) + 64
-            idx = np.column_stack(np.unravel_index(rng.choice(cells, m), shape))[:, ::-1]
-            c = origin + (idx + rng.random((m, 3))) * h
-            ok = rays.contains(c)
-            ok &= np.all((c - k * r >= cloud.bbox_min) & (c + k * r <= cloud.bbox_max), axis=1)
-            got = np.vstack([got, c[ok]])
-        if len(got) < n:
-            raise ValueError(f"cloud 'mesh' {cloud.mesh}: could not place {n} particles of radius {r:g} inside it")
-        centres.append(got[:n])
-        radius.append(np.full(n, r))
-    return _pack(np.vstack(centres), np.concatenate(radius), cloud.weight)
+    rays = MeshRays(v, np.asarray(mesh.faces, np.int64))
+    depth = DepthMap(rays, v.min(axis=0), v.max(axis=0))
+    if not depth.inside.any():
+        raise ValueError(f"cloud 'mesh' {cloud.mesh} is thinner than its depth map's voxels ({depth.h:g} world units)")
+    lo, hi = cloud.bbox_min, cloud.bbox_max
+    placed = []  # (centres, cKDTree of them, radius) of each level placed so far
+    centres, sizes, want, owed = [], [], None, 0
+    for l, r in enumerate(radii):
+        # a level-l descendant of a centre of radius r_j lies within CHILD_DEPTH[1] of each
+        # generation's radius from it, then within r
+        reach = [(tree, CHILD_DEPTH[1] * radii[(radii <= rj) & (radii > r)].sum() + r) for _, tree, rj in placed]
+        fill = _fill(depth, FILL_DEPTH * r, FILL_SPACING * r, reach, rng)
+        smaller = cloud.levels - 1 - l
+        if want is None:  # the largest level that fits: its fill is the body
+            if not len(fill):
+                continue
+            share = min(len(fill), count - smaller)
+            want = 1 + _split(count - share - smaller, cloud.radius_ratio ** (-3.0 * np.arange(1, smaller + 1)))
+        else:
+            share = int(want[l - cloud.levels + len(want)]) + owed
+        level = fill[rng.permutation(len(fill))[:share]]
+        if placed and share > len(level):
+            parents, _, rp = placed[-1]
+
+            def allowed(c, r=r):
+                d = depth(c)
+                ok = np.all((c - k * r >= lo) & (c + k * r <= hi), axis=1) & (d >= 0.0) & (d <= SKIN * rp)
+                ok[ok] = rays.contains(c[ok])
+                return ok
+            level = np.vstack([level, _children(parents, share - len(level), rp,
+                                                [(tree, rj) for _, tree, rj in placed], rng, 0.0, allowed)])
+        owed = share - len(level)  # what this level could not place goes to the next
+        if len(level):
+            placed.append((level, cKDTree(level), r))
+            centres.append(level)
+            sizes.append(len(level))
+    if not placed:
+        raise ValueError(f"cloud 'mesh' {cloud.mesh} is too thin for particles of radius {radii[-1]:g} "
+                         f"(its depth map's voxels are {depth.h:g} world units)")
+    if owed:
+        raise ValueError(f"cloud 'mesh' {cloud.mesh}: could not place {owed} particles of radius {radii[-1]:g} "
+                         f"on it")
+    return _pack(np.vstack(centres), np.repeat([rj for _, _, rj in placed], sizes), cloud.weight)
 
 
 # -- file ---------------------------------------------------------------------------------

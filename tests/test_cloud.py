@@ -7,6 +7,7 @@ import pytest
 import trimesh
 
 from skyfire.phenomena import PLACEMENTS, Cloud
+from skyfire.phenomena.cloud import CHILD_DEPTH, SKIN, mesh_margin
 from skyfire.phenomena.noise import fbm_tile, sample_tile
 from skyfire.render.metaballs import falloff
 
@@ -153,6 +154,104 @@ def test_mesh_particles_fill_the_mesh_and_stay_inside(torus_file):
     assert np.all(p[:, :3] - cloud.support_scale * p[:, 3:4] >= cloud.bbox_min - 1e-12)
 
 
+@pytest.fixture(scope="module")
+def sphere_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("mesh") / "sphere.obj"
+    trimesh.creation.icosphere(subdivisions=4).export(path)
+    return path
+
+
+SPHERE = dict(placement="mesh", count=4000, radius=0.15, levels=4, seed=1, bbox_min=(-1, -1, -1), bbox_max=(1, 1, 1))
+
+
+@pytest.fixture(scope="module")
+def sphere_cloud(sphere_file):
+    """A mesh cloud in a sphere, its particles and each one's depth in the fitted sphere."""
+    cloud = Cloud(mesh=str(sphere_file), **SPHERE)
+    p = cloud.base_particles()
+    radius = np.ptp(cloud.fitted_mesh().bounds[:, 0]) / 2
+    return cloud, p, radius - np.linalg.norm(p[:, :3], axis=1)
+
+
+def test_mesh_grows_each_level_on_the_surfaces_of_the_one_before(sphere_cloud):
+    from scipy.spatial import cKDTree
+    cloud, p, depth = sphere_cloud
+    radii = cloud.level_radii()
+    assert np.array_equal(np.unique(p[:, 3])[::-1], radii)
+    h = 2 * np.ptp(cloud.fitted_mesh().bounds[:, 0]) / 96  # the depth map's accuracy (MESH_VOXELS)
+    for parent, r in zip(radii[:-1], radii[1:]):
+        d, _ = cKDTree(p[p[:, 3] == parent, :3]).query(p[p[:, 3] == r, :3])
+        # on a parent's surface: within its child distance, most beyond CHILD_DEPTH[0]
+        # (the nearest centre may be another parent's), none far from all parents
+        assert d.max() <= CHILD_DEPTH[1] * parent * (1 + 1e-9)
+        assert np.mean(d >= CHILD_DEPTH[0] * parent) > 0.7
+        # cauliflower on the surface, not hidden inside the body
+        child = depth[p[:, 3] == r]
+        assert child.min() >= 0 and child.max() <= SKIN * parent + h
+
+
+def assert_body_fills_the_sphere(cloud, p, depth, r0):
+    """The particles of radius r0 touch the surface of the fitted sphere from inside and
+    fill it: a jittered grid of cells r0 wide leaves every point deep inside within a
+    cell's diagonal of a centre."""
+    from scipy.spatial import cKDTree
+    body = p[:, 3] == r0
+    assert depth[body].min() >= r0 * (1 - 0.1) and depth[body].min() < 1.1 * r0
+    rng = np.random.default_rng(0)
+    radius = np.ptp(cloud.fitted_mesh().bounds[:, 0]) / 2
+    q = rng.normal(size=(2000, 3))
+    q *= (rng.random(2000) ** (1 / 3) * (radius - 1.5 * r0) / np.linalg.norm(q, axis=1))[:, None]
+    d, _ = cKDTree(p[body, :3]).query(q)
+    assert d.max() <= np.sqrt(3) * r0
+
+
+def test_mesh_body_is_the_largest_particles_filling_it_to_the_surface(sphere_cloud):
+    cloud, p, depth = sphere_cloud
+    assert_body_fills_the_sphere(cloud, p, depth, cloud.level_radii()[0])
+    # billows of every size at the surface: a good part of each level's supports cross it
+    k = cloud.support_scale
+    for r in cloud.level_radii():
+        assert np.mean(depth[p[:, 3] == r] < k * r) > 0.2, r
+
+
+def test_mesh_level_counts_grow_like_the_cumulus(sphere_cloud):
+    cloud, p, _ = sphere_cloud
+    counts = np.array([np.sum(p[:, 3] == r) for r in cloud.level_radii()])
+    assert counts.sum() == SPHERE["count"]
+    # after the body, each level has radius_ratio**-3 times the particles of the one before
+    assert np.allclose(counts[2:] / counts[1:-1], cloud.radius_ratio ** -3, rtol=0.1)
+
+
+def test_mesh_supports_stay_in_the_box_and_within_the_margin_of_the_mesh(sphere_cloud):
+    cloud, p, depth = sphere_cloud
+    k = cloud.support_scale
+    assert np.all(p[:, :3] - k * p[:, 3:4] >= cloud.bbox_min - 1e-12)
+    assert np.all(p[:, :3] + k * p[:, 3:4] <= cloud.bbox_max + 1e-12)
+    assert np.max(k * p[:, 3] - depth) <= mesh_margin(cloud) + 1e-12
+
+
+def test_mesh_too_thin_for_the_largest_particles_starts_with_smaller_ones(sphere_file):
+    # radii 0.85, 0.17, 0.034; the fitted sphere's radius is about 0.70
+    kw = {**SPHERE, "radius": 0.85, "radius_ratio": 0.2, "levels": 3, "count": 1000}
+    cloud = Cloud(mesh=str(sphere_file), **kw)
+    p = cloud.base_particles()
+    assert len(p) == 1000
+    assert np.array_equal(np.unique(p[:, 3])[::-1], cloud.level_radii()[1:])
+    radius = np.ptp(cloud.fitted_mesh().bounds[:, 0]) / 2
+    assert_body_fills_the_sphere(cloud, p, radius - np.linalg.norm(p[:, :3], axis=1), cloud.level_radii()[1])
+    with pytest.raises(ValueError, match=r"'mesh' .*sphere\.obj is too thin for particles of radius"):
+        Cloud(mesh=str(sphere_file), **{**kw, "radius": 0.9, "radius_ratio": 0.5, "levels": 2}).base_particles()
+    with pytest.raises(ValueError, match=r"'count' \(2\) must be at least 'levels' \(3\)"):
+        Cloud(mesh=str(sphere_file), **{**kw, "count": 2}).base_particles()
+
+
+def test_mesh_is_seeded(sphere_file):
+    kw = {**SPHERE, "count": 800}
+    a = Cloud(mesh=str(sphere_file), **kw).particles()
+    assert np.array_equal(a, Cloud(mesh=str(sphere_file), **kw).particles())
+    assert not np.array_equal(a, Cloud(mesh=str(sphere_file), **{**kw, "seed": 2}).particles())
+
+
 def _open_torus(tmp_path, removed):
     mesh = trimesh.creation.torus(major_radius=1.0, minor_radius=0.35, major_sections=24, minor_sections=12)
     keep = np.ones(len(mesh.faces), bool)
@@ -286,10 +385,12 @@ def test_phenomena_import_nothing_of_the_renderer():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_generated_particles_are_in_spatial_order():
+@pytest.mark.parametrize("placement", ["cumulus", "mesh"])
+def test_generated_particles_are_in_spatial_order(placement, sphere_file):
     # morton_order: neighbours in the array are neighbours in space (what makes the splat's
     # reads and atomics local), and the order is a permutation of the placement's particles
-    p = Cloud(count=3000, seed=5, levels=4, **BOX).particles()
+    mesh = dict(placement="mesh", mesh=str(sphere_file)) if placement == "mesh" else {}
+    p = Cloud(count=3000, seed=5, levels=4, **mesh, **BOX).particles()
     step = np.linalg.norm(np.diff(p[:, :3], axis=0), axis=1).mean()
     shuffled = p[np.random.default_rng(0).permutation(len(p))]
     assert step < 0.2 * np.linalg.norm(np.diff(shuffled[:, :3], axis=0), axis=1).mean()
