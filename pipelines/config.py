@@ -9,7 +9,9 @@ field = keyword argument):
 - ``[output]``: :class:`~skyfire.pipelines.export.OutputSettings` fields.
 - ``[animation]`` (optional): ``frames = "A-B"`` or ``[A, B]`` (inclusive), ``fps`` (24).
   Without it the config is a still: frame 1. A frame's time is ``(frame - A) / fps`` seconds.
-- ``[[lights]]``: ``type`` (a key of ``render.scene.LIGHTS``) plus that light's fields.
+- ``[[lights]]``: ``type`` (a key of ``render.scene.LIGHTS``) plus that light's fields; at
+  most one ``type = "sky"`` (render/sky.py), which gives the background (leave ``[render]
+  background`` out) and the ambient light.
 - ``[[volumes]]``: ``type`` (a key of :data:`~skyfire.pipelines.volume_types.VOLUME_TYPES`),
   the type's own keys, ``bbox_min``, ``bbox_max``, ``rotation`` (Euler degrees), ``name``,
   and the :class:`~skyfire.render.Material` fields (``phase`` and ``attenuation`` as tables).
@@ -636,10 +638,16 @@ def _check_document(path: Path, data: dict, origins: dict, problems: _Problems) 
     if "animation" in data and not where("animation", "[animation]").check(data["animation"], ANIMATION_KEYS,
                                                                            {"frames"}):
         skip.add("animation")
+    skies = 0
     for i, table in enumerate(data.get("lights", []), 1):
         w = where("lights", f"[[lights]] #{i}")
         kind = _check_type(w, table, LIGHTS, "light")
-        if kind is None or not w.check(table, {"type": "string", **_keys(LIGHTS[kind])}, _required(LIGHTS[kind])):
+        skies += kind == "sky"
+        second_sky = kind == "sky" and skies > 1
+        if second_sky:
+            w.report("type", "a second sky light: a scene has at most one sky")
+        if kind is None or not w.check(table, {"type": "string", **_keys(LIGHTS[kind])},
+                                       _required(LIGHTS[kind])) or second_sky:
             skip.add(("lights", i))
     folder = Path(origins.get("volumes", path)).parent
     for i, table in enumerate(data.get("volumes", []), 1):

@@ -8,6 +8,7 @@ from .emission import EMISSIONS, BlackbodyEmission, ChannelEmission, ConstantEmi
 from .scene import (AmbientLight, Attenuation, Camera, ChannelProvider, DirectionalLight,
                     Material, PointLight, Scene, Volume, CHANNELS, LIGHTS, PROVIDERS)
 from .settings import Frame, RenderSettings, METHODS
+from .sky import SkyLight
 
 
 def __getattr__(name):
@@ -21,4 +22,4 @@ def __getattr__(name):
 __all__ = ["AmbientLight", "Attenuation", "BlackbodyEmission", "Camera", "CHANNELS", "ChannelEmission",
            "ChannelProvider", "ConstantEmission", "DirectionalLight", "Emission", "EMISSIONS", "Frame", "LIGHTS",
            "Lobe", "Material", "METHODS", "NoEmission", "Phase", "PointLight", "PROVIDERS", "RenderSettings",
-           "Renderer", "Scene", "Volume"]
+           "Renderer", "Scene", "SkyLight", "Volume"]

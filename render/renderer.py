@@ -12,6 +12,7 @@ from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
 from .raytrace import RayTracer, traces_field
 from .scene import Scene
 from .settings import Frame, RenderSettings
+from .sky import SkyBackground
 from .sweep import LightSweep
 
 
@@ -75,6 +76,7 @@ class Renderer:
         # provider keeps of its place there: ChannelProvider.upload)}), new with the layout
         self._places = (None, None, {})
         self.sweep = LightSweep(self.gpu)
+        self.sky = SkyBackground(self.gpu)
         self.compositor = Compositor(self.gpu)
         self.raytracer = RayTracer(self.gpu)
         # method registry: name -> its host-side planning (packed scene, settings) -> dict,
@@ -197,6 +199,10 @@ class Renderer:
         # the method calls up.ready() (the upload's time) once it has enqueued what it can
         rgba, info, layers = method.run(packed, settings, up, plan, pixels, timings, aovs)
         up.ready()
+        if scene.sky is not None:  # the compositors composited over black (Scene: no background with a sky)
+            t_sky = time.perf_counter()
+            self.sky.add(rgba, scene.sky, scene.camera, pixels)
+            timings["sky"] = time.perf_counter() - t_sky
         cam = scene.camera
         meta = {"method": settings.method, "settings": settings.as_dict(), "device": self.description,
                 "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),

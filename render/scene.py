@@ -18,6 +18,7 @@ import numpy as np
 
 from .emission import Emission, NoEmission, emission_from_spec
 from .phase import Phase
+from .sky import SkyLight
 
 BLENDS = {"over": 0, "add": 1}
 
@@ -388,7 +389,7 @@ class AmbientLight:
         self.radiance = _rgb(self.radiance, "radiance")
 
 
-LIGHTS = {"directional": DirectionalLight, "point": PointLight, "ambient": AmbientLight}
+LIGHTS = {"directional": DirectionalLight, "point": PointLight, "ambient": AmbientLight, "sky": SkyLight}
 
 
 @dataclass
@@ -455,7 +456,9 @@ class Camera:
 
 @dataclass
 class Scene:
-    """Everything one frame needs. background : RGB radiance behind all volumes."""
+    """Everything one frame needs. background : RGB radiance behind all volumes; with a
+    sky light (at most one) the sky's radiance along each eye ray instead (render/sky.py),
+    and this must be left black."""
 
     camera: Camera
     volumes: list[Volume] = field(default_factory=list)
@@ -464,12 +467,25 @@ class Scene:
 
     def __post_init__(self):
         self.background = _rgb(self.background, "background")
+        skies = sum(isinstance(l, SkyLight) for l in self.lights)
+        if skies > 1:
+            raise ValueError(f"a scene has at most one sky light, got {skies}")
+        if skies and np.any(self.background != 0):
+            raise ValueError(f"'background' is the sky's where there is a sky light (its radiance along each eye "
+                             f"ray): leave it out, got {self.background.tolist()}")
+
+    @property
+    def sky(self) -> SkyLight | None:
+        """The sky light, if any."""
+        return next((l for l in self.lights if isinstance(l, SkyLight)), None)
 
     @property
     def ambient(self) -> np.ndarray:
-        """Summed ambient radiance of all ambient lights."""
-        return sum((l.radiance for l in self.lights if isinstance(l, AmbientLight)), np.zeros(3))
+        """Summed ambient radiance of all ambient lights and the sky's (SkyLight.ambient)."""
+        return sum((l.radiance if isinstance(l, AmbientLight) else l.ambient for l in self.lights
+                    if isinstance(l, (AmbientLight, SkyLight))), np.zeros(3))
 
     @property
     def direct_lights(self) -> list:
-        return [l for l in self.lights if not isinstance(l, AmbientLight)]
+        """The lights that cast shadows: directional and point lights and the sky's sun."""
+        return [l.sun_light() if isinstance(l, SkyLight) else l for l in self.lights if not isinstance(l, AmbientLight)]

@@ -86,7 +86,8 @@ class Frame:
         "transmittance" (H, W, 1): along the eye ray through every volume,
         "depth" (H, W, 1): world distance along the eye ray to where its opacity first
         passes 0.5, +inf where it never does;
-        with rgba[..., :3] = scatter + emission + background * transmittance."""
+        with rgba[..., :3] = scatter + emission + background * transmittance (the scene's
+        background, or with a sky light the sky's radiance along each pixel's eye ray)."""
 
     rgba: np.ndarray
     timings: dict = field(default_factory=dict)

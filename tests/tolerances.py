@@ -106,3 +106,26 @@ SEGMENT_POWER_RTOL = 1e-6
 # (a segment grown, a flash begun) of height <= 1 (a stroke's; leader steps are lower), and
 # a step errs the midpoint mean by at most its height / samples; tests allow 3 steps.
 SHUTTER_MIDPOINT_SAMPLES = 4000
+
+# Preetham's formulas against the same numbers worked by hand (a calculator, float64):
+# only float64 rounding and the order of operations differ.
+HAND_WORKED_RTOL = 1e-9
+
+# The sun's direct normal light against ASTM G-173's direct + circumsolar spectrum at
+# air mass 1.5 and its aerosol (AOD 0.084 at 500 nm): G-173 (SMARTS2, 1.42 cm of water,
+# 0.34 cm of ozone, a 2.5 degree circumsolar ring, fine absorption lines) is not
+# Preetham's model; measured 1.2 % apart in illuminance, and per 10 nm from 400 to 680 nm
+# within 2.4 % but at 590 and 630 nm (6.3 % and 5.4 %: G-173's water and oxygen lines,
+# which Iqbal's coarse tables leave out). Bounds: 3 % and 7 %.
+SUN_VS_G173_ILLUMINANCE_RTOL = 0.03
+SUN_VS_G173_SPECTRUM_RTOL = 0.07
+
+# The luminous solar constant from ASTM G-173's extraterrestrial spectrum against Darula,
+# Kittler and Gueymard (2005)'s 133.8 klx (from a newer spectrum): measured 0.5 % apart.
+SOLAR_ILLUMINANCE_CONSTANT_RTOL = 0.01
+
+# A frame's sky background (the model in float32: exp of arguments up to ~15, a few
+# roundings of 6e-8 each) against the model in float64 along float64 eye rays, added to
+# float32 pixels.
+SKY_BACKGROUND_RTOL = 1e-5
+SKY_BACKGROUND_ATOL = 1e-6
