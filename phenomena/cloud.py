@@ -568,9 +568,11 @@ def _fill(depth: DepthMap, deep: float, spacing: float, earlier: list, rng: np.r
         free[np.flatnonzero(free)[np.isfinite(d)]] = False
     c = c[free]
     c = c[depth(c) >= deep]
-    key = np.floor((c - depth.origin) / spacing).astype(np.int64)
+    cell = np.floor((c - depth.origin) / spacing).astype(np.int64)
+    cells = cell.max(axis=0, initial=0) + 1
+    key = (cell[:, 2] * cells[1] + cell[:, 1]) * cells[0] + cell[:, 0]
     pick = rng.permutation(len(c))  # a random voxel of each cell, not its first
-    _, first = np.unique(key[pick], axis=0, return_index=True)
+    _, first = np.unique(key[pick], return_index=True)
     return c[np.sort(pick[first])]
 
 

@@ -246,7 +246,7 @@ def test_mesh_too_thin_for_the_largest_particles_starts_with_smaller_ones(sphere
 
 
 def test_mesh_is_seeded(sphere_file):
-    kw = {**SPHERE, "count": 800}
+    kw = {**SPHERE, "count": 800, "levels": 2}
     a = Cloud(mesh=str(sphere_file), **kw).particles()
     assert np.array_equal(a, Cloud(mesh=str(sphere_file), **kw).particles())
     assert not np.array_equal(a, Cloud(mesh=str(sphere_file), **{**kw, "seed": 2}).particles())
