@@ -213,6 +213,19 @@ INLINE int tap(float p, int n, float *f) {
     return i;
 }
 
+// mix(a, b, t) as operators, to its bits (the product rounded apart, not fused with the
+// sum: two statements). PyPI's PoCL calls its builtins (mix, fmax, vloadn, ...) in hot
+// loops instead of inlining them (docs/pocl-notes.md, section 1).
+#define DEFINE_LERP(N)                                                                     \
+    INLINE float##N lerp##N(float##N a, float##N b, float##N t) {                          \
+        float##N p = (b - a) * t;                                                          \
+        return a + p;                                                                      \
+    }
+DEFINE_LERP()
+DEFINE_LERP(4)
+DEFINE_LERP(8)
+DEFINE_LERP(16)
+
 // tap for 8 lanes (kernels that vectorise by hand)
 INLINE int8 tap8(float8 p, int n, float8 *f) {
     p = clamp(p, 0.0f, (float)(n - 1));

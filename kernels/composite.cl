@@ -262,9 +262,10 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
         // slice compositor's one volume)
         int8 t1 = itab[4 * j] + iu * layout.x + iv * layout.y;
         int tu1 = nu > 1 ? layout.x : 0, tv1 = nv > 1 ? layout.y : 0, tz1 = itab[4 * j + 1];
-#define CHANNEL8(o) (tri ? mix(TAPS1(o), TAPS1((o) + tz1), fz) : TAPS1(o))
-#define TAPS1(o) mix(mix(GATHER8(rho_grid, t1, o), GATHER8(rho_grid, t1, (o) + tu1), fu), \
-                     mix(GATHER8(rho_grid, t1, (o) + tv1), GATHER8(rho_grid, t1, (o) + tv1 + tu1), fu), fv)
+        // (lerp8 is mix by operators: common.h)
+#define CHANNEL8(o) (tri ? lerp8(TAPS1(o), TAPS1((o) + tz1), (float8)(fz)) : TAPS1(o))
+#define TAPS1(o) lerp8(lerp8(GATHER8(rho_grid, t1, o), GATHER8(rho_grid, t1, (o) + tu1), fu), \
+                       lerp8(GATHER8(rho_grid, t1, (o) + tv1), GATHER8(rho_grid, t1, (o) + tv1 + tu1), fu), (float8)(fv))
         Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
         int nvox = v->dims[0] * v->dims[1] * v->dims[2];
         if (v->emit_source == EMIT_TABLE) ch.temperature = CHANNEL8(v->temperature - v->offset);

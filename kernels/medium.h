@@ -81,21 +81,27 @@ INLINE void medium_emission8(__global const Volume *v, __global const float4 *ta
     float8 er = 1.0f, eg = 1.0f, eb = 1.0f;
     int src = v->emit_source;
     if (src == EMIT_TABLE) {
+        // tap8's row and weight by operators (its clamp and min are calls: common.h, lerp)
         int n = v->table_count;
-        float8 x = (ch.temperature - v->table_t0) * v->table_inv_dt, f;
-        int8 i = tap8(x, n, &f);
-        float e0[8], e1[8], e2[8];
+        float8 x = (ch.temperature - v->table_t0) * v->table_inv_dt;
+        float8 p = x > 0.0f ? x : 0.0f;
+        p = p < (float)(n - 1) ? p : (float)(n - 1);
+        int8 i = convert_int8(p);
+        i = i < n - 2 ? i : n - 2;  // n >= 2 (render/blackbody.py, SAMPLES)
+        float8 f = p - convert_float8(i);
         __global const float4 *t = tables + v->table;
-        for (int l = 0; l < 8; ++l) {
-            float4 a = t[i[l]], b = t[i[l] + 1];  // n >= 2 (render/blackbody.py, SAMPLES)
-            float4 m = x[l] < 0.0f ? (float4)(0.0f) : mix(a, b, f[l]);
-            e0[l] = m.x;
-            e1[l] = m.y;
-            e2[l] = m.z;
+        // lane l's row, linear between samples, 0 below the table
+#define TABLE_LANE(l)                                                                      \
+        {                                                                                  \
+            float4 m = lerp4(t[i.s##l], t[i.s##l + 1], (float4)(f.s##l));                  \
+            m = x.s##l < 0.0f ? (float4)(0.0f) : m;                                        \
+            er.s##l = m.x;                                                                 \
+            eg.s##l = m.y;                                                                 \
+            eb.s##l = m.z;                                                                 \
         }
-        er = vload8(0, e0);
-        eg = vload8(0, e1);
-        eb = vload8(0, e2);
+        TABLE_LANE(0) TABLE_LANE(1) TABLE_LANE(2) TABLE_LANE(3)
+        TABLE_LANE(4) TABLE_LANE(5) TABLE_LANE(6) TABLE_LANE(7)
+#undef TABLE_LANE
     } else if (src == EMIT_CHANNEL) {
         er = ch.r;
         eg = ch.g;

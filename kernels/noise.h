@@ -17,21 +17,27 @@
               m[t.s8 + (off)], m[t.s9 + (off)], m[t.sa + (off)], m[t.sb + (off)],              \
               m[t.sc + (off)], m[t.sd + (off)], m[t.se + (off)], m[t.sf + (off)])
 
+// floor of x (|x| < 2^31) as floats and as ints: truncation, one less where it rounded
+// up (PoCL's floor is a call: docs/pocl-notes.md, section 1)
+#define FLOOR_PAIR(N, x, xf, xi)                                                               \
+    int##N xi = convert_int##N(x);                                                             \
+    xi = convert_float##N(xi) > (x) ? xi - 1 : xi;                                             \
+    float##N xf = convert_float##N(xi);
+
 // coordinates and weights as vectors, the 8 corner fetches per lane as scalar loads
 #define DEFINE_NOISE_FACTOR(N)                                                                  \
     INLINE float##N noise_factor##N(__global const float *tile, int shift, float##N ux, float##N uy, \
                                     float##N uz, float amplitude) {                             \
         int mask = (1 << shift) - 1, sy = (1 << shift) + 1, sz = sy * sy;                       \
-        float##N cx = floor(ux), cy = floor(uy), cz = floor(uz);                                \
+        FLOOR_PAIR(N, ux, cx, ix) FLOOR_PAIR(N, uy, cy, iy) FLOOR_PAIR(N, uz, cz, iz)           \
         float##N fx = ux - cx, fy = uy - cy, fz = uz - cz;                                      \
         /* two's complement: & wraps negatives too */                                          \
-        int##N c = (convert_int##N(cz) & mask) * sz + (convert_int##N(cy) & mask) * sy +        \
-                   (convert_int##N(cx) & mask);                                                 \
-        float##N a = mix(GATHER##N(tile, c, 0), GATHER##N(tile, c, 1), fx);                     \
-        float##N b = mix(GATHER##N(tile, c, sy), GATHER##N(tile, c, sy + 1), fx);               \
-        float##N d = mix(GATHER##N(tile, c, sz), GATHER##N(tile, c, sz + 1), fx);               \
-        float##N e = mix(GATHER##N(tile, c, sz + sy), GATHER##N(tile, c, sz + sy + 1), fx);     \
-        float##N s = 1.0f + amplitude * mix(mix(a, b, fy), mix(d, e, fy), fz);                 \
+        int##N c = (iz & mask) * sz + (iy & mask) * sy + (ix & mask);                           \
+        float##N a = lerp##N(GATHER##N(tile, c, 0), GATHER##N(tile, c, 1), fx);                    \
+        float##N b = lerp##N(GATHER##N(tile, c, sy), GATHER##N(tile, c, sy + 1), fx);              \
+        float##N d = lerp##N(GATHER##N(tile, c, sz), GATHER##N(tile, c, sz + 1), fx);              \
+        float##N e = lerp##N(GATHER##N(tile, c, sz + sy), GATHER##N(tile, c, sz + sy + 1), fx);    \
+        float##N s = 1.0f + amplitude * lerp##N(lerp##N(a, b, fy), lerp##N(d, e, fy), fz);              \
         return 1.0f / (s * s);                                                                  \
     }
 DEFINE_NOISE_FACTOR(8)

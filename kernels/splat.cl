@@ -19,6 +19,12 @@
 #define OCC_Z (BRICK_Z / OCC_BRICK)
 #define ROWS (BRICK_Y * BRICK_Z)
 #define LANES ((float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
+// Vectors at any float's address of the private rows, read and written by operators:
+// PoCL's vloadn, vstoren and fmax are calls here (docs/pocl-notes.md, section 1)
+typedef float row4 __attribute__((ext_vector_type(4), aligned(4)));
+typedef float row8 __attribute__((ext_vector_type(8), aligned(4)));
+#define AT4(p, w) (*((row4 *)(p) + (w)))
+#define AT8(p, w) (*((row8 *)(p) + (w)))
 
 // The noise factor (noise.h) of the ROW voxels of a row at tile coordinates u0 + i du
 inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0, float3 du,
@@ -215,7 +221,7 @@ __kernel void splat_metaballs(__global float *density, int offset, int temp_offs
 #if TEMPERATURE
 #define HEAT_ROWS float *hr = heat + r * ROW + o, *cr = cover + r * ROW + o;
         // with the density (weight w) at window w of n lanes, falloff f: the heat and cover
-#define ADD_HEAT(n, f, w) vstore##n(vload##n(w, hr) + kelvin * (f), w, hr); vstore##n(vload##n(w, cr) + (f), w, cr);
+#define ADD_HEAT(n, f, w) AT##n(hr, w) += kelvin * (f); AT##n(cr, w) += (f);
 #else
 #define HEAT_ROWS
 #define ADD_HEAT(n, f, w)
@@ -226,9 +232,10 @@ __kernel void splat_metaballs(__global float *density, int offset, int temp_offs
             int o = min(xa, ROW - 4);
             float4 dx = (LANES.lo.lo + (float)(x0 + o) - p.s0) * voxel.x, dx2 = dx * dx;
             SUPPORT_ROWS({
-                float4 t = fmax(1.0f - (dx2 + e) * p.s4 * vload4(0, gr), 0.0f);
+                float4 t = 1.0f - (dx2 + e) * p.s4 * AT4(gr, 0);
+                t = t > 0.0f ? t : 0.0f;
                 float4 f = t * t * t;
-                vstore4(vload4(0, ar) + p.s5 * f, 0, ar);
+                AT4(ar, 0) += p.s5 * f;
                 ADD_HEAT(4, f, 0)
             })
         } else {
@@ -244,9 +251,10 @@ __kernel void splat_metaballs(__global float *density, int offset, int temp_offs
                 dx2[w] = dx * dx;
             }
             SUPPORT_ROWS(for (int w = 0; w < windows; ++w) {
-                float8 t = fmax(1.0f - (dx2[w] + e) * p.s4 * vload8(w, gr), 0.0f);
+                float8 t = 1.0f - (dx2[w] + e) * p.s4 * AT8(gr, w);
+                t = t > 0.0f ? t : 0.0f;
                 float8 f = t * t * t;
-                vstore8(vload8(w, ar) + p.s5 * f, w, ar);
+                AT8(ar, w) += p.s5 * f;
                 ADD_HEAT(8, f, w)
             })
         }
