@@ -200,8 +200,8 @@ class Explosion:
                 raise ValueError(f"explosion '{name}' must be a number >= 0, got {v!r}")
         if not (np.isfinite(self.ambient_temperature) and np.isfinite(self.core_temperature)
                 and 0 < self.ambient_temperature < self.core_temperature):
-            raise ValueError(f"explosion temperatures must satisfy 0 < ambient_temperature < core_temperature "
-                             f"(K), got {self.ambient_temperature!r}, {self.core_temperature!r}")
+            raise ValueError(f"explosion 'core_temperature' must exceed 'ambient_temperature' and that 0 K, got "
+                             f"{self.core_temperature!r} and {self.ambient_temperature!r}")
         if not 0.0 <= self.noise_amplitude < 1.0:
             raise ValueError(f"explosion 'noise_amplitude' must be in [0, 1), got {self.noise_amplitude}")
         self._fuel = fuel_by_name(self.fuel, self.fuel_file)

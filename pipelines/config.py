@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from skyfire.phenomena.fuels import FUELS, fuel
 from skyfire.render import LIGHTS, Attenuation, Camera, Material, Phase, RenderSettings, Scene, Volume
 
 from . import keyframes
@@ -466,8 +467,14 @@ class Config:
                 return False
         return True
 
-    def _material(self, where: _Where, table: dict) -> Material | None:
+    def _material(self, where: _Where, table: dict, vtype, folder: Path) -> Material | None:
         kwargs = {f.name: table[f.name] for f in dataclasses.fields(Material) if f.name in table}
+        if vtype.material is not None:
+            kwargs = where.build(vtype.material, {k: v for k, v in table.items() if k in vtype.keys}, kwargs)
+            if kwargs is None:
+                return None
+        if isinstance(kwargs.get("emission"), dict) and kwargs["emission"].get("type") == "blackbody":
+            kwargs["emission"] = where.build(_with_fuel, kwargs["emission"], folder)
         if "phase" in kwargs:
             kwargs["phase"] = where.build(Phase.from_spec, kwargs["phase"], report_as="phase")
         if "attenuation" in kwargs:
@@ -481,18 +488,59 @@ class Config:
         vtype = VOLUME_TYPES[table["type"]]
         own = {k: v for k, v in table.items() if k in vtype.keys}
         geometry = {k: v for k, v in table.items() if k in _GEOMETRY_KEYS}
-        material = self._material(where, table)
-        if material is None:
-            return None
-        box = Box(np.asarray(geometry["bbox_min"], np.float64), np.asarray(geometry["bbox_max"], np.float64))
         folder = Path(self.origins.get("volumes", self.path)).absolute().parent
+        box = None if vtype.own_box else Box(np.asarray(geometry["bbox_min"], np.float64),
+                                             np.asarray(geometry["bbox_max"], np.float64))
+        # the channels first: a type's default material takes its keys (an explosion's fuel)
+        # as they are, so their problems are the builder's to name
         built = where.build(vtype.build, own, frame, self.time(frame), folder, box)
-        if built is None:
+        material = None if built is None else self._material(where, table, vtype, folder)
+        if material is None:
             return None
         channels, box = built if isinstance(built, tuple) else (built, box)
         geometry["bbox_min"], geometry["bbox_max"] = box
         geometry.setdefault("name", f"{vtype.name}{i}")
         return where.build(Volume, channels=channels, material=material, **geometry)
+
+
+def _with_fuel(emission: dict, folder: Path) -> dict:
+    """A blackbody ``emission`` table with its ``fuel`` (a skyfire.phenomena.fuels name)
+    and ``fuel_file`` (the CSV of "custom", relative to ``folder``) made a Fuel, the
+    keyword BlackbodyEmission takes; ValueError naming the key."""
+    if "fuel" not in emission:
+        if "fuel_file" in emission:
+            raise ValueError("'emission.fuel_file' is the CSV of fuel = \"custom\", and 'emission.fuel' is missing")
+        return emission
+    out = {k: v for k, v in emission.items() if k != "fuel_file"}
+    name, file = emission["fuel"], emission.get("fuel_file")
+    if not isinstance(name, str):
+        raise ValueError(f"'emission.fuel' must be a fuel name (one of {sorted(FUELS)}), got {name!r}")
+    if name not in FUELS:
+        raise ValueError(f"'emission.fuel' must be one of {sorted(FUELS)}, got {name!r}")
+    if file is not None:
+        if not isinstance(file, str):
+            raise ValueError(f"'emission.fuel_file' must be a file path (a string), got {file!r}")
+        if name != "custom":
+            raise ValueError(f"'emission.fuel_file' is the CSV of fuel = \"custom\", not of fuel {name!r}")
+        path = folder / file
+        if not path.is_file():
+            raise ValueError(f"'emission.fuel_file' no such file: {path}")
+        stat = path.stat()
+        out["fuel"] = _fuel_file(str(path), stat.st_mtime_ns, stat.st_size)
+    elif name == "custom":
+        raise ValueError("'emission.fuel_file' missing: fuel \"custom\" reads its table from a CSV file")
+    else:
+        out["fuel"] = fuel(name)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _fuel_file(filename: str, mtime_ns: int, size: int):
+    """The custom fuel of a CSV file, read once while it is unchanged on disk."""
+    try:
+        return fuel("custom", filename)
+    except ValueError as e:
+        raise ValueError(f"'emission.fuel_file' {e}") from None
 
 
 def load_config(path: str | os.PathLike) -> Config:
@@ -552,8 +600,12 @@ def _digest(filename: str, mtime_ns: int, size: int) -> str:
 def _input_files(path: Path, data: dict, origins: dict, skip) -> list[Path]:
     """The input files of the [[volumes]] tables (their keys of kind "file")."""
     folder = Path(origins.get("volumes", path)).absolute().parent
-    return [folder / table[k] for i, table in enumerate(data.get("volumes", []), 1) if ("volumes", i) not in skip
-            for k, kind in VOLUME_TYPES[table["type"]].keys.items() if kind == "file" and k in table]
+    tables = [t for i, t in enumerate(data.get("volumes", []), 1) if ("volumes", i) not in skip]
+    emitted = [e["fuel_file"] for e in (t.get("emission") for t in tables)
+               if isinstance(e, dict) and isinstance(e.get("fuel_file"), str) and (folder / e["fuel_file"]).is_file()]
+    return [folder / table[k] for table in tables
+            for k, kind in VOLUME_TYPES[table["type"]].keys.items() if kind == "file" and k in table] + \
+        [folder / f for f in emitted]
 
 
 def _read(path: Path, problems: _Problems, including: tuple) -> tuple[dict, dict]:
@@ -650,7 +702,10 @@ def _check_document(path: Path, data: dict, origins: dict, problems: _Problems) 
             continue
         vtype = VOLUME_TYPES[kind]
         keys = {"type": "string", **vtype.keys, **_GEOMETRY_KEYS, **_keys(Material)}
-        ok = w.check(table, keys, vtype.required | _GEOMETRY_REQUIRED, folder=folder)
+        ok = w.check(table, keys, vtype.required | (set() if vtype.own_box else _GEOMETRY_REQUIRED), folder=folder)
+        for k in sorted(_GEOMETRY_REQUIRED & set(table) if vtype.own_box else ()):
+            w.report(k, f"volumes of type '{kind}' place their own box (it follows what they hold): remove '{k}'")
+            ok = False
         if "phase" in table:
             ok &= w.check_phase("phase", table["phase"])
         if isinstance(table.get("attenuation"), dict):

@@ -17,6 +17,12 @@ depend on nothing else. The config layer handles the keys
 every volume shares: ``bbox_min``, ``bbox_max``, ``rotation``, ``name`` and the Material
 fields, so a type's keys may not reuse those names.
 
+``own_box=True``: the type places its box itself (an explosion's follows its fireball);
+its tables take no ``bbox_min`` / ``bbox_max``, the builder gets ``box = None`` and
+returns ``(channels, Box)``. ``material``: ``(table, keys) -> keys``, the type's default
+Material keys completed from the table's own (``keys``: the Material keys the table
+sets), for a type whose medium needs more than Material's defaults.
+
 A builder rejects a bad value by raising ValueError with a message that starts with the
 quoted key (``"'file' no such file: ..."``, the convention of render/scene.py); the config
 layer turns it into a ConfigError naming the config file and the table.
@@ -35,7 +41,9 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from skyfire.phenomena.cloud import DEFAULT_RESOLUTION, Cloud
+from skyfire.phenomena.explosion import DEFAULT_RESOLUTION as EXPLOSION_RESOLUTION, Explosion
 from skyfire.render import Material, Volume
+from skyfire.render.blackbody import blackbody_xyz
 
 # Keys the config layer owns in every [[volumes]] table.
 SHARED_KEYS = frozenset({"type"} | {f.name for f in dataclasses.fields(Volume)}
@@ -53,20 +61,26 @@ class Box(NamedTuple):
 class VolumeType:
     """name : the ``type`` value. build : ``(table, frame, time, config_dir, box) -> channels``
     (or ``(channels, box)``).
-    keys : type-specific key -> kind. required : keys that must be present."""
+    keys : type-specific key -> kind. required : keys that must be present.
+    own_box : the builder places the box (module doc). material : None, or the type's
+    default Material keys (module doc)."""
 
     name: str
     build: Callable
     keys: dict
     required: frozenset
+    own_box: bool = False
+    material: Callable | None = None
 
 
 VOLUME_TYPES: dict[str, VolumeType] = {}
 
 
-def volume_type(name: str, *, keys: dict[str, str], required=()):
+def volume_type(name: str, *, keys: dict[str, str], required=(), own_box: bool = False,
+                material: Callable | None = None):
     """Decorator registering ``build`` as the builder of ``[[volumes]]`` tables with
-    ``type = name``; ``keys`` maps each type-specific key to its kind."""
+    ``type = name``; ``keys`` maps each type-specific key to its kind; ``own_box`` and
+    ``material`` as VolumeType's."""
     clash = SHARED_KEYS & set(keys)
     if clash:
         raise ValueError(f"volume type {name!r}: keys {sorted(clash)} belong to every volume")
@@ -77,7 +91,7 @@ def volume_type(name: str, *, keys: dict[str, str], required=()):
     def register(build: Callable) -> Callable:
         if name in VOLUME_TYPES:
             raise ValueError(f"volume type {name!r} is already registered")
-        VOLUME_TYPES[name] = VolumeType(name, build, dict(keys), frozenset(required))
+        VOLUME_TYPES[name] = VolumeType(name, build, dict(keys), frozenset(required), own_box, material)
         return build
 
     return register
@@ -195,3 +209,73 @@ def _cloud(frozen: tuple, config_dir: str, bbox_min: tuple, bbox_max: tuple) -> 
                 raise ValueError(f"'{key}' no such file: {path}")
             kwargs[key] = str(path)
     return Cloud(bbox_min=bbox_min, bbox_max=bbox_max, **kwargs)
+
+
+# Explosion keys: each Explosion field's kind from its annotation, these by name
+_EXPLOSION_NAMED = {"centre": "vec3", "fuel_file": "file"}
+_ANNOTATED = {"int": "integer", "float": "number", "str": "string", "float | None": "number"}
+_EXPLOSION_KINDS = {f.name: _EXPLOSION_NAMED.get(f.name) or _ANNOTATED[f.type] for f in dataclasses.fields(Explosion)}
+# the default material of an explosion (explosion_material; the look in docs/explosion.md):
+# soot's extinction per world unit at soot density 1 times the fireball's radius (thick
+# where soot has formed, thin where the gas is hot), its albedo (soot is dark), and the
+# exposure's temperature: 1 / Y of a black body at this fraction of the core's, so that
+# thick gas there has radiance about 1 - albedo (the core, hotter, clips to yellow-white)
+EXPLOSION_SIGMA_T_RADIUS = 16.0
+EXPLOSION_ALBEDO = 0.15
+EXPLOSION_EXPOSURE_FRACTION = 0.7
+
+
+def explosion_material(own: dict, keys: dict) -> dict:
+    """Material keys of an explosion table: ``keys`` (the table's own) over the defaults
+    sigma_t = EXPLOSION_SIGMA_T_RADIUS / radius, albedo EXPLOSION_ALBEDO, and emission
+    blackbody from the explosion's own ``fuel`` (and ``fuel_file``), physical, intensity
+    1 / Y(EXPLOSION_EXPOSURE_FRACTION * core_temperature). A blackbody ``emission`` table
+    takes from them what it does not set: the fuel, and for the physical mode the
+    intensity."""
+    defaults = {f.name: f.default for f in dataclasses.fields(Explosion)}
+    radius, core = (own.get(k, defaults[k]) for k in ("radius", "core_temperature"))
+    fuel = {k: own[k] for k in ("fuel", "fuel_file") if k in own} or {"fuel": defaults["fuel"]}
+    emission = {"type": "blackbody", **fuel}
+    out = {"albedo": EXPLOSION_ALBEDO}
+    # a radius or temperature that is not > 0 is the explosion's own error (its builder's)
+    if radius > 0:
+        out["sigma_t"] = EXPLOSION_SIGMA_T_RADIUS / radius
+    if core > 0:
+        emission["intensity"] = 1.0 / float(blackbody_xyz(EXPLOSION_EXPOSURE_FRACTION * core)[1])
+    given = keys.get("emission", emission)
+    if isinstance(given, dict) and given.get("type") == "blackbody":
+        physical = given.get("mode", "physical") == "physical"
+        given = {**{k: v for k, v in emission.items() if physical or k != "intensity"},
+                 **({} if "fuel" in given else fuel), **given}
+    return {**out, **keys, "emission": given}
+
+
+@volume_type("explosion", keys={**_EXPLOSION_KINDS, "time_offset": "number", "resolution": "count_or_3"},
+             own_box=True, material=explosion_material)
+def explosion(table: dict, frame: int, time: float, config_dir: Path, box: None):
+    """A fireball (:class:`skyfire.phenomena.Explosion`, whose fields are these keys) at
+    ``time_offset + time`` seconds after its detonation (``time_offset`` s, default 0: the
+    explosion's age at the first frame; a still needs one), its particles splatted on the
+    device into a grid of ``resolution`` cubic voxels (one number: a cube of that many a
+    side; or [nx, ny, nz]) in a box that follows the fireball. ``fuel_file`` is relative
+    to the config's folder. Its default material: :func:`explosion_material`."""
+    own = {k: v for k, v in table.items() if k not in ("resolution", "time_offset")}
+    age = table.get("time_offset", 0.0) + time
+    if age < 0:
+        raise ValueError(f"'time_offset' puts the frame at {age:g} s, before the detonation")
+    data = _explosion(_freeze(own), str(config_dir)).metaballs(age, table.get("resolution", EXPLOSION_RESOLUTION))
+    return data, Box(data.bbox_min, data.bbox_max)
+
+
+@functools.lru_cache(maxsize=8)
+def _explosion(frozen: tuple, config_dir: str) -> Explosion:
+    # One Explosion per table for all frames: its labels and noise tile are made once.
+    kwargs = {k: (list(v) if isinstance(v, tuple) else v) for k, v in frozen}
+    if "fuel_file" in kwargs:
+        kwargs["fuel_file"] = str(Path(config_dir) / kwargs["fuel_file"])
+    try:
+        return Explosion(**kwargs)
+    except ValueError as e:
+        if str(e).startswith("fuel file "):  # the CSV's own message: file and line
+            raise ValueError(f"'fuel_file' {e}") from None
+        raise

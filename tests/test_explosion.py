@@ -184,7 +184,7 @@ def test_bad_parameters_are_named(tmp_path):
     for kwargs, message in [({"count": 0}, "'count'"), ({"seed": -1}, "'seed'"), ({"radius": 0.0}, "'radius'"),
                             ({"duration": -1.0}, "'duration'"), ({"soot": -1.0}, "'soot'"),
                             ({"centre": (0, 1)}, "'centre'"), ({"rise_speed": np.nan}, "'rise_speed'"),
-                            ({"core_temperature": 250.0}, "ambient_temperature < core_temperature"),
+                            ({"core_temperature": 250.0}, "'core_temperature' must exceed 'ambient_temperature'"),
                             ({"noise_amplitude": 1.0}, "'noise_amplitude'"), ({"fuel": "wood"}, "'fuel'"),
                             ({"fuel": "custom"}, "'fuel_file'"), ({"noise_size": 48}, "noise_size")]:
         with pytest.raises(ValueError, match=message):

@@ -105,13 +105,14 @@ def test_include_shares_tables_and_later_keys_override(tmp_path):
 # -- random mutations of the example configs (what a new user types) -----------------------
 
 def _example(path: Path) -> dict:
-    """An example config, its clouds shrunk so that placing them takes milliseconds (the
-    mutations are of the keys, not of the cloud's size), its relative paths made absolute."""
+    """An example config, its clouds and explosions shrunk so that building them takes
+    milliseconds (the mutations are of the keys, not of the sizes), its relative paths made
+    absolute."""
     data = tomllib.loads(path.read_text())
     if "include" in data:
         data["include"] = str(path.parent / data["include"])
     for table in data.get("volumes", []):
-        if table.get("type") == "cloud":
+        if table.get("type") in ("cloud", "explosion"):
             table.update(count=min(table.get("count", 400), 400), resolution=24, noise_size=16, noise_octaves=3)
         for key in ("file", "mesh"):
             if key in table:

@@ -106,3 +106,15 @@ SEGMENT_POWER_RTOL = 1e-6
 # (a segment grown, a flash begun) of height <= 1 (a stroke's; leader steps are lower), and
 # a step errs the midpoint mean by at most its height / samples; tests allow 3 steps.
 SHUTTER_MIDPOINT_SAMPLES = 4000
+
+# zbuffer against a converged raytrace on a small explosion at default settings
+# (tests/test_explosion_render.py: 400 particles at 0.7 s, fire and soot together, the
+# emission 45 % of the light): the sweep and compositing of the core bound, plus the black
+# body's steep table (at 1700 K a 1 % error in temperature is 13 % in radiance) sampled at
+# the compositor's planes and resampled by its warp; measured 1.05 % against the grid,
+# 1.77 % against the particles, over the image with its sky (the fireball's own light
+# alone, on black: 3.5 % and 6.5 %). Bound: 2 % (an emission 10 % too bright fails it,
+# 2.4 %; 5 % does not). The error grows with the emission's share of the light: at 0.6 s
+# (62 %) 2.2 % against the grid, at 0.5 s (77 %) 5.1 %; the paper's fireball at 0.3 s
+# and 96^3 is further off (docs/explosion.md).
+EXPLOSION_ZBUFFER_VS_RAYTRACE_RRMS = 0.02
