@@ -19,6 +19,15 @@ before and after it.
 Its reference is raytrace of the particles themselves (``raytrace_density = "exact"``:
 what the paper's ray tracer rendered, and the error of the whole method, texture build
 included); raytrace of the grid they are splatted into is timed and compared beside it.
+
+``skyfire bench explosion`` does the same for the paper's explosion row
+(configs/explosion.toml: 13,896 particles carrying temperature and soot), and times an
+animated detonation as ``skyfire render`` makes it (configs/explosion_anim.toml at
+1600x1200: every frame's particles generated and splatted anew, each frame's EXR written
+in a second thread while the next renders). Its raytrace frames take minutes (every eye
+sample's shadow ray sums the particles), so they are timed on every ``--raytrace-stride``
+th row (default 8) and scaled: the rows' 8-ray packets are a frame's, but neighbouring
+rows no longer share the caches, so the frame's time is overstated a little.
 """
 from __future__ import annotations
 
@@ -38,7 +47,10 @@ SIZES = ((500, 424), (1600, 1200))
 RESOLUTION_FACTORS = (0.75, 0.875, 1.0, 1.125)  # of the config's cloud resolution (resolution_sweep)
 CUMULUS = Path(__file__).resolve().parent.parent / "configs" / "cumulus.toml"
 CUMULUS_WIND = CUMULUS.with_name("cumulus_wind.toml")  # 48 frames, every one splatted anew (bench batch)
+EXPLOSION = CUMULUS.with_name("explosion.toml")
+EXPLOSION_ANIM = CUMULUS.with_name("explosion_anim.toml")  # 60 frames, every one splatted anew
 TARGETS = {"large_frame_s": 0.5, "large_over_small": 1.5, "speedup": 100.0, "rrms": 0.02}  # SIZES[1], SIZES[1] / SIZES[0]
+EXPLOSION_STRIDE = 8  # raytrace rows timed by bench explosion (module doc)
 
 
 def lattice(width: int, height: int, count: int) -> np.ndarray:
@@ -93,13 +105,19 @@ def matched_raytrace(zbuffer, raytrace_density: str = "exact"):
     return dataclasses.replace(zbuffer, method="raytrace", shadow_step=zbuffer.step, raytrace_density=raytrace_density)
 
 
-def raytrace_frame(renderer, scene, settings, runs: int) -> float:
-    """Seconds of a whole raytrace frame (upload and kernel), median of `runs`."""
-    return float(np.median([sum(renderer.render(scene, settings).timings[k] for k in ("upload", "raytrace"))
-                            for _ in range(runs)]))
+def raytrace_frame(renderer, scene, settings, runs: int, stride: int = 1) -> float:
+    """Seconds of a whole raytrace frame (upload and kernel), median of `runs`; with
+    `stride` > 1, of every stride-th row of the frame, times stride (module doc)."""
+    cam = scene.camera
+    rows = np.arange(stride // 2, cam.height, stride)
+    pixels = None if stride == 1 else np.stack(np.meshgrid(np.arange(cam.width) + 0.5, rows + 0.5), -1).reshape(
+        -1, 2).astype(np.float32)
+    scale = cam.height / len(rows)
+    return scale * float(np.median([sum(renderer.render(scene, settings, pixels).timings[k]
+                                        for k in ("upload", "raytrace")) for _ in range(runs)]))
 
 
-def paired_speedup(renderer, scene, raytraces, ways, runs: int, frames: int = 3):
+def paired_speedup(renderer, scene, raytraces, ways, runs: int, frames: int = 3, stride: int = 1):
     """(per raytrace settings in `raytraces`: median seconds of a whole frame; per zbuffer
     settings in `ways`: median seconds of its frames around them; per raytrace, per way:
     median speed-up): each of `runs` rounds times a frame of each raytrace between two sets
@@ -111,7 +129,7 @@ def paired_speedup(renderer, scene, raytraces, ways, runs: int, frames: int = 3)
     times, around = [], []
     for _ in range(runs):
         before = zbuffer()
-        times.append([raytrace_frame(renderer, scene, rt, 1) for rt in raytraces])
+        times.append([raytrace_frame(renderer, scene, rt, 1, stride) for rt in raytraces])
         around.append(np.median([before, zbuffer()], axis=0))
     times, around = np.array(times), np.array(around)  # (runs, raytraces), (runs, ways)
     ratios = np.median(times[:, :, None] / around[:, None, :], axis=0)
@@ -137,7 +155,8 @@ def measure(renderer, scene, zbuffer, args) -> dict:
                             pixels=ref_px).rgba for d in densities]  # (also builds the raytrace kernel)
     spaced = RenderSettings(shadow_spacing=2)
     t_rt, (t_around, t_spaced), ratios = paired_speedup(renderer, scene, [matched_raytrace(default, d) for d in densities],
-                                                        [default, spaced], args.raytrace_runs)
+                                                        [default, spaced], args.raytrace_runs,
+                                                        stride=args.raytrace_stride)
     spaced_frame = at_pixels(renderer.render(scene, spaced).rgba, ref_px)
     errors = [rrms(at_pixels(frame.rgba, ref_px), ref) for ref in refs]
     row = {"zbuffer": t_zb, "composite": frame.metadata["composite"], "shading": frame.metadata["shading"],
@@ -192,9 +211,76 @@ def run_cloud(args) -> dict:
                resolution_sweep)
 
 
+def run_explosion(args) -> dict:
+    """The paper's explosion row: 13,896 particles carrying temperature and soot
+    (configs/explosion.toml, or --config), and an animated detonation (module doc)."""
+    from skyfire.pipelines.config import load_config
+    t0 = time.perf_counter()
+    config = load_config(args.config)
+    base, _ = config.scene(1)   # makes the Explosion (labels, noise tile) and the frame's particles
+    generation = time.perf_counter() - t0
+    table = next(t for t in config.data["volumes"] if t.get("type") == "explosion")
+    particles = len(base.volumes[0].provider.particles)
+    # a frame's scene: the particles at its time (the Explosion is made once per table)
+    frame_generation = float(np.median([_time(lambda: config.scene(1)) for _ in range(5)]))
+
+    def make(w, h):
+        cam = base.camera
+        from skyfire.render import Camera, Scene
+        return Scene(Camera(cam.position, cam.look_at, cam.up, cam.fov_y, w, h), base.volumes,
+                     base.lights, base.background)
+
+    extra = {"generation_s": generation, "frame_scene_s": frame_generation, "particles": particles,
+             "resolution": table.get("resolution")}
+    print(f"generation of {particles} particles: {generation * 1e3:.0f} ms (once per animation: labels and noise "
+          f"tile); a frame's particles and scene: {frame_generation * 1e3:.1f} ms")
+    # the issue's targets: an animated HD frame with export under 0.1 s, 100x, 2 %
+    targets = {"animated_frame_s": 0.1, **{k: v for k, v in TARGETS.items() if k != "large_frame_s"}}
+    return run(args, "explosion", make, extra, targets,
+               lambda renderer, args: {**resolution_sweep(renderer, args), **animation(renderer, args)})
+
+
+def _time(f) -> float:
+    t = time.perf_counter()
+    f()
+    return time.perf_counter() - t
+
+
+def animation(renderer, args) -> dict:
+    """configs/explosion_anim.toml at SIZES[1] as `skyfire render` makes it (every frame
+    generated, splatted, rendered; each frame's files written in a second thread while the
+    next renders), --runs rounds: seconds a frame and per stage; beside it the same frames
+    rendered only (scenes built beforehand)."""
+    from skyfire.pipelines.config import load_config
+    from skyfire.pipelines.sequence import render_sequence
+    config = load_config(args.animation)
+    w, h = SIZES[1]
+    config = dataclasses.replace(config, data={**config.data, "camera": {**config.data["camera"], "width": w,
+                                                                         "height": h}})
+    frames = config.frames
+    walls, stages = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        render_sequence(config, frames[:2], Path(tmp) / "warmup" / "f.####.exr", renderer=renderer, progress="quiet")
+        for r in range(args.runs):
+            t = time.perf_counter()
+            summary = render_sequence(config, frames, Path(tmp) / f"run{r}" / "f.####.exr", renderer=renderer,
+                                      progress="quiet")
+            walls.append(time.perf_counter() - t)
+            stages = {k: v / len(frames) for k, v in summary.stages.items()}
+    scenes = [config.scene(f)[0] for f in frames]
+    render_only = np.median([[_time(lambda s=s: renderer.render(s)) for s in scenes] for _ in range(args.runs)])
+    frame = float(np.median(walls)) / len(frames)
+    split = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in stages.items())
+    print(f"animated explosion ({len(frames)} frames of {Path(args.animation).name} at {w}x{h}, every frame "
+          f"splatted, EXR written beside the next frame): {frame * 1e3:.1f} ms a frame (median of {args.runs} "
+          f"runs; stages per frame: {split}); rendering alone {render_only * 1e3:.1f} ms a frame")
+    return {"animation": {"frames": len(frames), "size": f"{w}x{h}", "frame_s": frame,
+                          "stages_per_frame_s": stages, "render_only_frame_s": float(render_only)}}
+
+
 def resolution_sweep(renderer, args) -> dict:
-    """The cloud grid's resolution, the knob between the texture build's cost and its
-    error, at SIZES[0] (where the texture build is most of a frame): per resolution
+    """The cloud's (or explosion's) grid resolution, the knob between the texture build's
+    cost and its error, at SIZES[0] (where the texture build is most of a frame): per resolution
     (RESOLUTION_FACTORS of the config's), the zbuffer frame, raytrace of the particles at
     matched sampling (its steps are that grid's voxels) and their ratio, and zbuffer's
     error against one converged raytrace of the particles (at the config's resolution:
@@ -202,7 +288,7 @@ def resolution_sweep(renderer, args) -> dict:
     from skyfire.pipelines.config import load_config
     from skyfire.render import Camera, RenderSettings, Scene
     config = load_config(args.config)
-    table = next(t for t in config.data["volumes"] if t.get("type") == "cloud")
+    table = next(t for t in config.data["volumes"] if t.get("type") in ("cloud", "explosion"))
     base = np.asarray(table.get("resolution", 128))
     w, h = SIZES[0]
     ref_px = lattice(w, h, args.reference_rays)
@@ -220,12 +306,13 @@ def resolution_sweep(renderer, args) -> dict:
         scene = scene_at(factor)
         (t, frame), = timed_frames(renderer, [scene], RenderSettings(), args.runs)
         (t_rt,), (t_around,), ((speedup,),) = paired_speedup(renderer, scene, [matched_raytrace(RenderSettings())],
-                                                             [RenderSettings()], args.raytrace_runs)
+                                                             [RenderSettings()], args.raytrace_runs,
+                                                             stride=args.raytrace_stride)
         rows.append({"resolution": table["resolution"], "grid": list(scene.volumes[0].shape[::-1]),
                      "zbuffer": t, "zbuffer_around_raytrace_s": t_around, "raytrace_frame_s": t_rt,
                      "speedup": speedup, "rrms_vs_converged": rrms(at_pixels(frame.rgba, ref_px), ref)})
         r = rows[-1]
-        print(f"{w}x{h}, cloud resolution {r['resolution']} (grid {'x'.join(map(str, r['grid']))}): zbuffer "
+        print(f"{w}x{h}, {table['type']} resolution {r['resolution']} (grid {'x'.join(map(str, r['grid']))}): zbuffer "
               f"{t_around * 1e3:.0f} ms (upload {t['upload'] * 1e3:.0f} ms), raytrace of the particles "
               f"{t_rt:.2f} s, {speedup:.0f}x; error {r['rrms_vs_converged'] * 100:.2f} % "
               f"(against raytrace step {args.converged_step} at resolution {base.tolist()})")
@@ -249,7 +336,7 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
                   "camera_moving": dataclasses.replace(scene, camera=dataclasses.replace(
                       cam, position=cam.position + 0.02 * np.linalg.norm(cam.position - cam.look_at)))}
         row = rows[f"{w}x{h}"]["kept"] = {"raytrace_frame_s": raytrace_frame(renderer, scene, matched_raytrace(settings),
-                                                                              args.raytrace_runs)}
+                                                                              args.raytrace_runs, args.raytrace_stride)}
         particles = "grid_reference" in rows[f"{w}x{h}"]
         for way, other in others.items():
             # the two scenes take turns, so every frame's sun or camera differs from the last's
@@ -291,8 +378,14 @@ def run(args, name: str, make_scene, extra: dict, targets: dict, more=None) -> d
     def render_only(row):
         return row["zbuffer"]["total"] - row["zbuffer"]["export"]
 
-    checks = {
-        f"zbuffer {large} under {targets['large_frame_s']} s with export": hd["zbuffer"]["total"] < targets["large_frame_s"],
+    checks = {}
+    if "large_frame_s" in targets:
+        checks[f"zbuffer {large} under {targets['large_frame_s']} s with export"] = \
+            hd["zbuffer"]["total"] < targets["large_frame_s"]
+    if "animated_frame_s" in targets:
+        checks[f"an animated frame at {large} under {targets['animated_frame_s']} s with export"] = \
+            report["animation"]["frame_s"] < targets["animated_frame_s"]
+    checks |= {
         # the paper's claim: rendering time hardly grows with the image (the EXR write, which
         # grows with the pixels, is printed beside it)
         f"{large} frame at most {targets['large_over_small']}x the {small} frame (rendered)":
@@ -338,7 +431,7 @@ def chart(renderer, scene, args, png: Path) -> list[dict]:
     for step in (2.0, 1.0):
         s = RenderSettings(method="raytrace", step=step, shadow_step=step)
         points.append({"method": "raytrace", "step": step, "rrms": rrms(renderer.render(scene, s, pixels=ref_px).rgba, ref),
-                       "seconds": raytrace_frame(renderer, scene, s, 1)})
+                       "seconds": raytrace_frame(renderer, scene, s, 1, args.raytrace_stride)})
     print(f"speed against accuracy at {w}x{h} (one frame each):")
     for p in points:
         knobs = f"{p['composite']:<6} {p['shading']:<5} pixels_per_voxel {p['pixels_per_voxel']:<4} step {p['step']:<4}" \
@@ -455,7 +548,7 @@ def run_batch(args) -> dict:
     return report
 
 
-BENCHES = {"core": run_core, "cloud": run_cloud, "batch": run_batch}
+BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -469,11 +562,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--converged-step", type=float, default=0.5, help="steps of the converged raytrace")
     p.add_argument("--out", default="bench-out", help="folder for the chart and the JSON report")
     p.add_argument("--config", default=None, help="the scene of 'bench cloud' (its first frame; default "
-                                                   "configs/cumulus.toml) or of 'bench batch' (default "
+                                                   "configs/cumulus.toml), 'bench explosion' (default "
+                                                   "configs/explosion.toml) or 'bench batch' (default "
                                                    "configs/cumulus_wind.toml)")
+    p.add_argument("--animation", default=str(EXPLOSION_ANIM), help="'bench explosion': the animated shot")
+    p.add_argument("--raytrace-stride", type=int, default=None,
+                   help=f"time raytrace frames on every Nth row, scaled by N (default 1; {EXPLOSION_STRIDE} for "
+                        "'bench explosion')")
     p.add_argument("--frames", type=int, default=48, help="'bench batch': frames of the sequence")
     p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
     args = p.parse_args(argv)
-    args.config = args.config or str(CUMULUS_WIND if args.name == "batch" else CUMULUS)
+    args.config = args.config or str({"batch": CUMULUS_WIND, "explosion": EXPLOSION}.get(args.name, CUMULUS))
+    args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name == "explosion" else 1)
     BENCHES[args.name](args)
     return 0

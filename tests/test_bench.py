@@ -94,3 +94,56 @@ sigma_t = 4.0
     assert "raytrace of the particles themselves" in printed and "raytrace of the grid" in printed
     # the texture is kept in both, the shadows only under the still sun
     assert "textures kept 1, shadows kept False" in printed and "textures kept 1, shadows kept True" in printed
+
+
+def test_explosion_bench_times_an_animation_and_strided_raytrace(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(bench, "SIZES", ((40, 34), (96, 80)))
+    still = tmp_path / "boom.toml"
+    still.write_text("""
+[camera]
+position = [0.0, 0.3, -6.0]
+look_at = [0.0, 0.2, 0.0]
+[render]
+background = [0.3, 0.35, 0.45]
+[[lights]]
+type = "directional"
+direction = [0.5, -0.8, 0.4]
+irradiance = [4.0, 3.8, 3.5]
+[[volumes]]
+type = "explosion"
+count = 200
+seed = 3
+noise_octaves = 2
+time_offset = 0.4
+resolution = 24
+""")
+    anim = tmp_path / "boom_anim.toml"
+    anim.write_text('include = "boom.toml"\n[animation]\nframes = "1-3"\n')
+    out = tmp_path / "bench"
+    assert bench.main(["explosion", "--config", str(still), "--animation", str(anim), "--runs", "1",
+                       "--raytrace-runs", "1", "--reference-rays", "30", "--out", str(out)]) == 0
+    report = json.loads((out / "explosion.json").read_text())
+    assert report["particles"] == 200 and report["generation_s"] > 0 and report["frame_scene_s"] > 0
+    for row in report["sizes"].values():
+        assert row["zbuffer"]["upload"] > 0 and row["speedup"] > 0 and row["grid_reference"]["speedup"] > 0
+    animation = report["animation"]
+    assert animation["frames"] == 3 and animation["size"] == "96x80"
+    assert animation["frame_s"] > 0 and animation["render_only_frame_s"] > 0
+    assert {"scene", "upload", "sweep", "composite", "export"} <= set(animation["stages_per_frame_s"])
+    assert [r["resolution"] for r in report["resolution"]] == [round(24 * f) for f in bench.RESOLUTION_FACTORS]
+    assert len(report["targets"]) == 4
+    printed = capsys.readouterr().out
+    assert "target: an animated frame at 96x80 under 0.1 s with export: " in printed
+    assert "explosion resolution 18 (grid 18x18x18)" in printed
+
+
+def test_strided_raytrace_frames_scale_to_the_whole_frame(renderer, monkeypatch):
+    # every 4th row of a frame, scaled by 4: the rays traced are those rows', whole
+    from skyfire.render import Camera, RenderSettings, Scene
+    traced = []
+    render = renderer.render
+    monkeypatch.setattr(renderer, "render", lambda *a: traced.append(a[2]) or render(*a))
+    scene = Scene(Camera([0, 0, -4], [0, 0, 0], width=10, height=9))
+    assert bench.raytrace_frame(renderer, scene, RenderSettings(method="raytrace"), 1, stride=4) >= 0
+    np.testing.assert_array_equal(np.unique(traced[0][:, 1]), [2.5, 6.5])
+    assert len(traced[0]) == 20 and set(traced[0][:, 0]) == set(np.arange(10) + 0.5)
