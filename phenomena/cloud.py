@@ -50,7 +50,7 @@ from typing import Callable
 
 import numpy as np
 
-from .data import Metaballs
+from .data import Metaballs, grid_cells, vec3
 from .noise import fbm_tile
 
 DEFAULT_COUNT = 75290  # the paper's figure 6 cloud
@@ -59,13 +59,6 @@ MESH_VOXELS = 96  # cells along the longest axis of the mesh's depth map
 
 # name -> function(cloud, rng) -> (N, 5) float64 particles at time 0
 PLACEMENTS: dict[str, Callable[["Cloud", np.random.Generator], np.ndarray]] = {}
-
-
-def _vec3(value, name: str) -> np.ndarray:
-    v = np.asarray(value, np.float64).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"'{name}' must be 3 finite numbers, got {value!r}")
-    return v
 
 
 def placement(name: str):
@@ -125,7 +118,7 @@ class Cloud:
     def __post_init__(self):
         if self.placement not in PLACEMENTS:
             raise ValueError(f"cloud 'placement' must be one of {sorted(PLACEMENTS)}, got {self.placement!r}")
-        self.bbox_min, self.bbox_max = _vec3(self.bbox_min, "bbox_min"), _vec3(self.bbox_max, "bbox_max")
+        self.bbox_min, self.bbox_max = vec3(self.bbox_min, "bbox_min"), vec3(self.bbox_max, "bbox_max")
         if np.any(self.bbox_max <= self.bbox_min):
             raise ValueError(f"cloud box has zero or negative size: bbox_min {self.bbox_min.tolist()}, "
                              f"bbox_max {self.bbox_max.tolist()}")
@@ -147,9 +140,9 @@ class Cloud:
             raise ValueError(f"cloud 'noise_amplitude' must be in [0, 1), got {self.noise_amplitude}")
         if not np.isfinite(self.growth):
             raise ValueError(f"cloud 'growth' must be a finite number, got {self.growth!r}")
-        self.wind = _vec3(self.wind, "wind")
+        self.wind = vec3(self.wind, "wind")
         speed = self.noise_speed
-        self.noise_speed = _vec3((0.0, speed, 0.0) if np.isscalar(speed) else speed, "noise_speed")
+        self.noise_speed = vec3((0.0, speed, 0.0) if np.isscalar(speed) else speed, "noise_speed")
         for key in ("mesh", "file"):
             if (getattr(self, key) is not None) != (self.placement == key):
                 raise ValueError(f"cloud '{key}' is given exactly when placement = {key!r} "
@@ -236,13 +229,7 @@ class Cloud:
     def grid_shape(self, resolution=DEFAULT_RESOLUTION) -> tuple[int, int, int]:
         """(nz, ny, nx) from ``resolution``: [nx, ny, nz] voxel counts, or one count for the
         longest box axis (the others in proportion, near-cubic voxels)."""
-        try:
-            r = np.asarray(resolution, np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            r = np.zeros(0)
-        if r.size not in (1, 3) or not np.all((r >= 1) & (r == np.round(r))):
-            raise ValueError(f"cloud 'resolution' must be a positive integer or 3 of them [nx, ny, nz], "
-                             f"got {resolution!r}")
+        r = grid_cells(resolution, "cloud")
         ext = self.bbox_max - self.bbox_min
         dims = (np.maximum(np.rint(r[0] * ext / ext.max()), 1) if r.size == 1 else r).astype(int)
         return int(dims[2]), int(dims[1]), int(dims[0])

@@ -14,6 +14,31 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+def vec3(value, name: str, owner: str = "") -> np.ndarray:
+    """(3,) float64 from 3 finite numbers; a ValueError naming ``owner``'s key ``name``
+    otherwise ("explosion 'centre' must be ...")."""
+    try:
+        v = np.asarray(value, np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{owner} '{name}' must be 3 finite numbers, got {value!r}".lstrip())
+    return v
+
+
+def grid_cells(resolution, owner: str) -> np.ndarray:
+    """(1,) or (3,) float64 voxel counts from ``resolution``: one positive whole number, or
+    3 of them [nx, ny, nz]; a ValueError naming ``owner``'s 'resolution' otherwise."""
+    try:
+        r = np.asarray(resolution, np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        r = np.zeros(0)
+    if r.size not in (1, 3) or not np.all(np.isfinite(r) & (r >= 1) & (r == np.round(r))):
+        raise ValueError(f"{owner} 'resolution' must be a positive integer or 3 of them [nx, ny, nz], "
+                         f"got {resolution!r}")
+    return r
+
+
 def _box(bbox_min, bbox_max) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = (np.asarray(b, np.float64).reshape(-1) for b in (bbox_min, bbox_max))
     if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):

@@ -78,7 +78,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .cloud import morton_order
-from .data import Metaballs
+from .data import Metaballs, grid_cells, vec3
 from .fuels import Fuel, fuel as fuel_by_name
 from .noise import fbm_tile, sample_tile
 
@@ -109,13 +109,6 @@ RISE_RADII = 2.0             # rise_speed / (radius / duration) when not given
 # times a particle's integral of F, 4 pi r^3 * 16/315, with E[r^3] of the log-normal sizes
 OVERLAP = (64.0 * np.pi / 315.0 * PARTICLE_RADIUS ** 3 * np.exp(3.0 * SIZE_SPREAD ** 2)
            / (4.0 / 3.0 * np.pi))
-
-
-def _vec3(value, name: str) -> np.ndarray:
-    v = np.asarray(value, np.float64).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"explosion '{name}' must be 3 finite numbers, got {value!r}")
-    return v
 
 
 def _rotation(rng: np.random.Generator) -> np.ndarray:
@@ -189,7 +182,7 @@ class Explosion:
         if int(self.seed) != self.seed or self.seed < 0:
             raise ValueError(f"explosion 'seed' must be an integer >= 0, got {self.seed!r}")
         self.count, self.seed = int(self.count), int(self.seed)
-        self.centre = _vec3(self.centre, "centre")
+        self.centre = vec3(self.centre, "centre", "explosion")
         for name in ("radius", "duration", "expansion_time"):  # None: derived
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
@@ -375,13 +368,7 @@ class Explosion:
         channels ``density`` (soot peak density) and ``temperature`` (K) per particle, in
         a box holding every particle's support (module doc) on a grid of ``resolution``:
         one count (a cube of that many cells a side) or [nx, ny, nz]; voxels are cubes."""
-        try:
-            r = np.asarray(resolution, np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            r = np.zeros(0)
-        if r.size not in (1, 3) or not np.all((r >= 1) & (r == np.round(r))):
-            raise ValueError(f"explosion 'resolution' must be a positive integer or 3 of them [nx, ny, nz], "
-                             f"got {resolution!r}")
+        r = grid_cells(resolution, "explosion")
         cells = np.broadcast_to(r, 3).astype(int)
         p = self.particles(time)
         centres, reach = p[:, :3].astype(np.float64), p[:, 3:4] * (1.0 + self.noise_amplitude)

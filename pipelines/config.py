@@ -50,6 +50,7 @@ from skyfire.render import LIGHTS, Attenuation, Camera, Material, Phase, RenderS
 
 from . import keyframes
 from .export import DEFAULT_PATTERN, OutputSettings
+from .memory import BYTES_PER_PIXEL, BYTES_PER_VOXEL, memory_bytes, size_text
 from .volume_types import VOLUME_TYPES, Box
 
 
@@ -136,26 +137,6 @@ _TOP_TABLES = {"camera": "table", "render": "table", "output": "table", "animati
 # A dataclass message that starts with a quoted key ("'sigma_t' must be ...", or "camera
 # 'fov_y' must ...") is reported under that key.
 _KEYED_MESSAGE = re.compile(r"(?:\w+ )?'([\w.]+)' (.*)", re.S)
-
-# Memory a frame needs, roughly, to refuse sizes that cannot fit before any work: per
-# output pixel (device image, host copy, half copy, preview, AOV layers) and per voxel of
-# a volume's grid (density, shaded light, transmittance).
-BYTES_PER_PIXEL = 160
-BYTES_PER_VOXEL = 24
-
-
-@functools.lru_cache(maxsize=1)
-def memory_bytes() -> int:
-    """This machine's physical memory."""
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
-def _size(n: float) -> str:
-    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if n < 1024 or unit == "PiB":
-            return f"{n:.0f} {unit}" if unit == "bytes" else f"{n:.1f} {unit}"
-        n /= 1024
-
 
 class _Problems:
     """Every problem of a config: message -> the frames it happened at (None: not a
@@ -463,9 +444,9 @@ class Config:
         total = sum(n[3] for n in needs)
         for where, key, what, need in needs:
             if need > limit or (total > limit and need == max(n[3] for n in needs)):
-                where.report(key, f"{what} needs about {_size(need)} of memory"
-                             f"{'' if need > limit else f' (the frame {_size(total)} in all)'}, "
-                             f"more than this machine's {_size(limit)}")
+                where.report(key, f"{what} needs about {size_text(need)} of memory"
+                             f"{'' if need > limit else f' (the frame {size_text(total)} in all)'}, "
+                             f"more than this machine's {size_text(limit)}")
                 return False
         return True
 

@@ -45,6 +45,8 @@ from skyfire.phenomena.explosion import DEFAULT_RESOLUTION as EXPLOSION_RESOLUTI
 from skyfire.render import Material, Volume
 from skyfire.render.blackbody import blackbody_xyz
 
+from .memory import check_particles
+
 # Keys the config layer owns in every [[volumes]] table.
 SHARED_KEYS = frozenset({"type"} | {f.name for f in dataclasses.fields(Volume)}
                         | {f.name for f in dataclasses.fields(Material)})
@@ -187,6 +189,7 @@ def cloud(table: dict, frame: int, time: float, config_dir: Path, box: Box):
     splatted on the device into a grid of ``resolution`` voxels (one number: along the
     longest box axis). The box drifts with ``wind``. ``mesh`` and ``file`` paths are
     relative to the config's folder."""
+    check_particles(table.get("count"))
     # the particles do not depend on the grid: one Cloud for every resolution
     c = _cloud(_freeze({k: v for k, v in table.items() if k != "resolution"}), str(config_dir),
                tuple(box.bbox_min), tuple(box.bbox_max))
@@ -259,6 +262,7 @@ def explosion(table: dict, frame: int, time: float, config_dir: Path, box: None)
     device into a grid of ``resolution`` cubic voxels (one number: a cube of that many a
     side; or [nx, ny, nz]) in a box that follows the fireball. ``fuel_file`` is relative
     to the config's folder. Its default material: :func:`explosion_material`."""
+    check_particles(table.get("count"))
     own = {k: v for k, v in table.items() if k not in ("resolution", "time_offset")}
     age = table.get("time_offset", 0.0) + time
     if age < 0:

@@ -64,6 +64,12 @@ def test_validate_renders_nothing(tmp_path, capsys):
     (lambda d: d.update(volumes=[{"type": "cloud", "count": 50, "resolution": 100_000, "bbox_min": [-1.0, -1.0, -1.0],
                                   "bbox_max": [1.0, 1.0, 1.0]}]),
      ["[[volumes]] #1 'resolution': a 100000x100000x100000 grid needs about", "more than this machine's"]),
+    # particles are made before their grid: a count that cannot fit is refused before that
+    (lambda d: d.update(volumes=[{"type": "cloud", "count": 10**12, "bbox_min": [-1.0, -1.0, -1.0],
+                                  "bbox_max": [1.0, 1.0, 1.0]}]),
+     ["[[volumes]] #1 'count': 1000000000000 particles need about", "more than this machine's"]),
+    (lambda d: d.update(volumes=[{"type": "explosion", "count": 2**40, "time_offset": 0.4}]),
+     ["[[volumes]] #1 'count': 1099511627776 particles need about", "more than this machine's"]),
 ])
 def test_sizes_that_cannot_fit_are_errors_before_any_work(tmp_path, edit, fragments):
     data = copy.deepcopy(BASE)
