@@ -154,6 +154,9 @@ class BlackbodyEmission(Emission):
         if not (0 < self.t_min < self.t_max < np.inf):
             raise ValueError(f"'emission.t_min' and 't_max' must satisfy 0 < t_min < t_max, got "
                              f"{self.t_min!r}, {self.t_max!r}")
+        if self.fuel is not None and not callable(getattr(self.fuel, "sampled", None)):
+            raise ValueError(f"'emission.fuel' must be a fuel with a sampled(t_min, t_max, n) method "
+                             f"(skyfire.phenomena.fuels.fuel(name)), got {self.fuel!r}")
         from .blackbody import COLOUR_SPACES
         if self.colour_space not in COLOUR_SPACES:
             raise ValueError(f"'emission.colour_space' must be one of {sorted(COLOUR_SPACES)}, "
