@@ -590,7 +590,13 @@ def run_batch(args) -> dict:
     return report
 
 
-BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch}
+def run_lod(args) -> dict:
+    """Quality "auto" against the presets, or the error model's calibration (pipelines/lod_bench.py)."""
+    from .lod_bench import run_lod as run_it  # it imports this module's helpers
+    return run_it(args)
+
+
+BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch, "lod": run_lod}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -613,6 +619,8 @@ def main(argv: list[str] | None = None) -> int:
                         "'bench explosion')")
     p.add_argument("--frames", type=int, default=48, help="'bench batch': frames of the sequence")
     p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
+    p.add_argument("--calibrate", action="store_true", help="'bench lod': fit the error model of quality auto")
+    p.add_argument("--no-chart", action="store_true", help="'bench lod': the table only")
     args = p.parse_args(argv)
     args.config = args.config or str({"batch": CUMULUS_WIND, "explosion": EXPLOSION}.get(args.name, CUMULUS))
     args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name == "explosion" else 1)

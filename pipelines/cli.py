@@ -48,6 +48,8 @@ def _parser() -> argparse.ArgumentParser:
                                                               "(tcp://host:8786); workers write the files")
     render.add_argument("--retries", type=int, default=2, help="Dask retries of a failed frame (default 2)")
     render.add_argument("--quiet", action="store_true", help="no progress bar or per-frame lines")
+    render.add_argument("--verbose", action="store_true", help="a line per frame of what [render] quality chose "
+                                                               "(resolutions, pixels_per_voxel, step, shadow_spacing)")
 
     preview = sub.add_parser("preview", help="a quick low-resolution PNG, contact sheet or movie",
                              description="Render at preview size: one frame's PNG, a contact sheet of every "
@@ -79,7 +81,8 @@ def _render(args) -> int:
         return _fail(f"--workers must be at least 1, got {args.workers}")
     summary = render_sequence(load_config(args.config), args.frames, args.out, method=args.method,
                               overwrite=args.overwrite, workers=args.workers, scheduler=args.scheduler,
-                              device=args.device, retries=args.retries, progress="quiet" if args.quiet else "auto")
+                              device=args.device, retries=args.retries, progress="quiet" if args.quiet else "auto",
+                              verbose=args.verbose)
     if not args.quiet:
         print("\n".join(summary.lines()), flush=True)
     elif summary.overflow:

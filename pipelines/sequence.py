@@ -30,6 +30,8 @@ from typing import Callable
 
 import numpy as np
 
+from skyfire.render import lod
+
 from .config import UNHASHED_OUTPUT, Config, ConfigError, frame_ranges, load_config, parse_frames
 from .export import (MissingAOVError, OutputSettings, check_writable, frame_metadata, read_header, remove_temporaries,
                      srgb_preview, write_movie)
@@ -128,6 +130,7 @@ class FrameResult:
     stages: dict
     kept: list = field(default_factory=list)
     overflow: str | None = None
+    chosen: str | None = None  # what quality "draft", "high" or "auto" chose (render/lod.py, describe)
 
 
 @dataclass
@@ -306,7 +309,8 @@ def write_frame(shot: Shot, frame: int, replace: bool, scene, settings, rendered
     md = rendered.metadata
     metadata = frame_metadata(frame=frame, time=shot.time(frame), scene=scene, settings=settings, device=device,
                               seconds=stages.pop("render_seconds"), timings=rendered.timings,
-                              ways={k: md[k] for k in ("composite", "shading") if k in md}, fps=shot.fps,
+                              ways={**{k: md[k] for k in ("composite", "shading") if k in md},
+                                    **(lod.header(md["lod"]) if "lod" in md else {})}, fps=shot.fps,
                               config_hash=shot.frame_hash(frame, (scene, settings)), config=shot.name)
     for p in shot.output.paths(frame):
         remove_temporaries(p)
@@ -317,14 +321,15 @@ def write_frame(shot: Shot, frame: int, replace: bool, scene, settings, rendered
     kept = [f"{grids} grid{'s' * (grids > 1)} kept"] if grids else []
     if md.get("shadows_kept"):
         kept.append("shadows kept")
-    return FrameResult(frame, paths, stages, kept, overflow)
+    return FrameResult(frame, paths, stages, kept, overflow, lod.describe(md["lod"]) if "lod" in md else None)
 
 
 class Progress:
     """A bar per shot (tqdm: frames done, seconds a frame, ETA), a line per frame, or
     nothing; "auto" is the bar when stdout is a terminal, else lines."""
 
-    def __init__(self, mode: str, total: int, name: str, stream=None):
+    def __init__(self, mode: str, total: int, name: str, stream=None, verbose: bool = False):
+        self.verbose = verbose
         if mode not in PROGRESS:
             raise ValueError(f"progress must be one of {list(PROGRESS)}, got {mode!r}")
         self.stream = stream or sys.stdout
@@ -349,6 +354,8 @@ class Progress:
         elif self.mode == "lines":
             kept = "".join(", " + k for k in result.kept)
             self.say(f"frame {result.frame}: {', '.join(map(str, result.paths))} ({total:.2f} s{kept})")
+        if self.verbose and result.chosen and self.mode != "quiet":
+            self.say(f"frame {result.frame}: {result.chosen}")
 
     def failed(self, frame: int, error: str) -> None:
         if self.bar is not None:
@@ -363,7 +370,8 @@ class Progress:
 def render_sequence(source, frames=None, out=None, *, fps: float | None = None, settings=None,
                     method: str | None = None, overwrite: bool | None = None, workers: int | None = None,
                     scheduler: str | None = None, device: str | None = None, renderer=None,
-                    progress: str = "auto", retries: int = DEFAULT_RETRIES, stream=None) -> Summary:
+                    progress: str = "auto", retries: int = DEFAULT_RETRIES, stream=None,
+                    verbose: bool = False) -> Summary:
     """Render a sequence to its files, as ``skyfire render`` does; returns its Summary.
 
     source : a config (a TOML path or a :class:`Config`), or a function of time (seconds
@@ -381,13 +389,14 @@ def render_sequence(source, frames=None, out=None, *, fps: float | None = None, 
         this process (default: one built once per process).
     progress : "auto", "bar", "lines" or "quiet" (see :class:`Progress`); stream : where
         progress goes (default stdout). retries : Dask's retries of a failed frame.
+    verbose : also a line per frame of what quality "auto" (or a preset) chose.
     """
     start = time.perf_counter()
     shot = make_shot(source, frames, out, fps=fps, settings=settings, method=method, overwrite=overwrite)
     check_writable([p for f in shot.frames for p in shot.output.paths(f)])
     todo = plan(shot)
     summary = Summary(shot.frames, skipped=todo.skipped, stale=todo.stale)
-    show = Progress(progress, len(todo.todo), Path(shot.name).name, stream)
+    show = Progress(progress, len(todo.todo), Path(shot.name).name, stream, verbose)
     if todo.skipped or todo.stale:
         show.say(f"{len(todo.skipped)} of {len(shot.frames)} frames complete (skipped)"
                  + (f", {len(todo.stale)} out of date (rendered again)" if todo.stale else ""))

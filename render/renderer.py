@@ -9,6 +9,7 @@ import numpy as np
 from .composite import Compositor, composite_plan, ray_shading
 from .context import GPU
 from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
+from .lod import choose as choose_lod
 from .raytrace import RayTracer, traces_field
 from .scene import Scene
 from .settings import Frame, RenderSettings
@@ -191,6 +192,11 @@ class Renderer:
             raise ValueError("a pixel subset is only for method 'raytrace'")
         timings = {}
         t = time.perf_counter()
+        lod = None
+        if settings.quality != "default" and settings.method == "zbuffer":
+            scene, settings, lod = choose_lod(scene, settings)
+            timings["lod"] = time.perf_counter() - t
+            t = time.perf_counter()
         packed = pack_scene(scene)
         method = self.methods[settings.method]
         plan = {}  # the method's host-side planning, done while the device builds the textures
@@ -208,6 +214,8 @@ class Renderer:
                 "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),
                            "up": cam.up.tolist(), "fov_y": cam.fov_y, "width": cam.width,
                            "height": cam.height}, "textures_kept": up.kept, **info}
+        if lod is not None:
+            meta["lod"] = lod
         timings["total"] = sum(timings.values())
         return Frame(rgba, timings, meta, layers or {})
 

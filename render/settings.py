@@ -10,6 +10,7 @@ COMPOSITES = ("auto", "slices", "rays")
 SHADINGS = ("auto", "voxel", "ray")
 SHADOW_SPACINGS = (1, 2)
 RAYTRACE_DENSITIES = ("exact", "grid")
+QUALITIES = ("default", "draft", "high", "auto")  # render/lod.py
 
 
 @dataclass
@@ -41,6 +42,12 @@ class RenderSettings:
         reference for the whole method, texture build included), or "grid", the voxel grids
         "zbuffer" renders, trilinear (the reference for the light sweep and compositing
         alone). The same for volumes given as grids.
+    quality : "default" (the settings above and each volume's resolution as given),
+        "draft" or "high" (fixed presets), or "auto": per frame, the cheapest resolution of
+        each provider volume and pixels_per_voxel, step and shadow_spacing predicted within
+        ``tolerance`` of a converged raytrace; volumes out of sight are not rendered unless
+        they shadow what is seen ("zbuffer" only; render/lod.py, docs/lod.md).
+    tolerance : the relative RMS error "auto" aims under, in (0, 1).
     """
 
     method: str = "zbuffer"
@@ -52,6 +59,8 @@ class RenderSettings:
     composite: str = "auto"
     shading: str = "auto"
     raytrace_density: str = "exact"
+    quality: str = "default"
+    tolerance: float = 0.02
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -71,6 +80,10 @@ class RenderSettings:
             raise ValueError(f"'shadow_spacing' must be one of {list(SHADOW_SPACINGS)} voxels, got {self.shadow_spacing!r}")
         if not (np.isfinite(self.pixels_per_voxel) and self.pixels_per_voxel >= 0):
             raise ValueError(f"'pixels_per_voxel' must be >= 0, got {self.pixels_per_voxel}")
+        if self.quality not in QUALITIES:
+            raise ValueError(f"'quality' must be one of {list(QUALITIES)}, got {self.quality!r}")
+        if isinstance(self.tolerance, bool) or not (np.isfinite(self.tolerance) and 0 < self.tolerance < 1):
+            raise ValueError(f"'tolerance' must be a relative RMS error in (0, 1), got {self.tolerance!r}")
         if not 0 <= self.min_transmittance < 1:
             raise ValueError(f"'min_transmittance' must be in [0, 1), got {self.min_transmittance}")
 

@@ -1,0 +1,224 @@
+"""``skyfire bench lod``: quality "auto" against the presets, and the error model's calibration.
+
+``skyfire bench lod`` renders the cloud bench's scene (configs/cumulus.toml at 500x424, or
+``--config``) at quality "default", "high", "draft" and "auto" at tolerances
+LOD_TOLERANCES, each timed (every frame built anew, as in an animation) and compared with
+a converged ``raytrace`` (steps of half a voxel, on a lattice of pixels, as ``bench
+cloud``); then the speed-against-accuracy chart of ``bench cloud`` with these points on it
+(``lod_speed_accuracy.png``, ``lod.json`` beside it).
+
+``skyfire bench lod --calibrate`` measures the error of ``zbuffer`` against a converged
+``raytrace`` on CALIBRATION scenes over resolutions, pixels_per_voxel, steps and light-ray
+spacings, fits render/lod.py's ErrorModel to them (least squares on the logarithm of the
+error, then the margin that puts every measurement at or under its prediction) and prints
+the constants to paste into render/lod.py, writing the measurements to
+``lod_calibration.json`` (docs/lod.md). The scenes before a sky are left out of the fit:
+they check the frame weights (render/lod.py, weights), which the others, on black or with
+one volume, do not exercise; the margin covers every scene.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from skyfire.render.metrics import relative_rms as rrms
+
+from .bench import CUMULUS, at_pixels, lattice, pyplot, timed_frames
+
+LOD_TOLERANCES = (0.01, 0.02, 0.05)
+# x = h / detail of the calibration's grids: from a voxel 1.5 details wide to one a quarter
+DETAIL_RATIOS = (1.5, 1.0, 0.7, 0.5, 0.35, 0.25)
+CALIBRATION_PPV = (0.5, 1.0, 2.0)
+CALIBRATION_MAX_RESOLUTION = 320
+FITTED = ("cumulus", "thin cloud", "thick cloud", "heap")  # the scenes the fit is made on (module doc)
+
+
+def calibration_scenes() -> dict:
+    """name -> Scene: clouds of the kinds auto meets, at small images: a few particles
+    apart, thin and thick, a heap of many sizes, one before a sky at two distances, and the
+    cloud bench's cumulus (configs/cumulus.toml at a quarter of its size)."""
+    from skyfire.phenomena import Cloud
+    from skyfire.render import Camera, DirectionalLight, Material, Scene, Volume
+    tiny = Cloud(count=400, seed=5, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), levels=3)
+    heap = Cloud(count=3000, seed=2, bbox_min=(-2, 0, -2), bbox_max=(2, 1.6, 2))
+    look = np.array([0.0, 0.45, 0.0])
+    away = np.array([0.3, 0.35, -3.5]) / np.linalg.norm([0.3, 0.35, -3.5])
+    sun = [DirectionalLight([0.5, -1, 0.3], [3, 3, 3])]
+
+    def cloud(c, sigma_t, g=0.4):
+        return Volume(c.metaballs(resolution=64), material=Material(sigma_t=sigma_t, albedo=0.9,
+                                                                    phase={"type": "hg", "g": g}), name="cloud")
+
+    def cam(dist, w=64, h=48, at=look):
+        return Camera(at + away * dist, at, fov_y=40, width=w, height=h)
+
+    from skyfire.pipelines.config import load_config
+    cumulus, _ = load_config(CUMULUS).scene(1)
+    c = cumulus.camera
+    small = dataclasses.replace(cumulus, camera=Camera(c.position, c.look_at, c.up, c.fov_y, 125, 106))
+    return {"cumulus": small, "thin cloud": Scene(cam(3.5), [cloud(tiny, 2.0)], sun),
+            "thick cloud": Scene(cam(3.5), [cloud(tiny, 8.0)], sun),
+            "heap": Scene(cam(7.5, 80, 56, np.array([0, 0.7, 0])), [cloud(heap, 20.0, 0.6)], sun,
+                          background=[0, 0, 0]),
+            "thin cloud before a sky": Scene(cam(3.5), [cloud(tiny, 2.0)], sun, background=[0.3, 0.4, 0.6]),
+            "thin cloud before a sky, far": Scene(cam(10.0), [cloud(tiny, 2.0)], sun, background=[0.3, 0.4, 0.6])}
+
+
+def calibrate(renderer, args) -> dict:
+    from skyfire.render import RenderSettings, lod
+    points = []
+    for name, scene in calibration_scenes().items():
+        ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
+                                                    shadow_step=args.converged_step)).rgba
+        vol = scene.volumes[0]
+        hd = lod.holds(vol)
+        w = lod.weights(scene, [0])[0]
+        ext = float((vol.bbox_max - vol.bbox_min).max())
+        knobs = [(ppv, 1.0, 1) for ppv in CALIBRATION_PPV]
+        knobs += [(1.0, step, 1) for step in (0.5, 2.0)] + [(1.0, 1.0, 2)]
+        for x in DETAIL_RATIOS:
+            n = int(np.ceil(ext / (x * hd.detail)))
+            if n > CALIBRATION_MAX_RESOLUTION:
+                continue
+            v = lod.resized(vol, ext / n)
+            for ppv, step, spacing in knobs:
+                settings = RenderSettings(pixels_per_voxel=ppv, step=step, shadow_spacing=spacing)
+                err = rrms(renderer.render(dataclasses.replace(scene, volumes=[v]), settings).rgba, ref)
+                h = float(v.voxel_size.max())
+                points.append({"scene": name, "shape": [int(s) for s in v.dims], "h_over_detail": h / hd.detail,
+                               "tau": hd.tau, "packing": hd.packing, "fineness": hd.fineness,
+                               "weight": w, "fitted": name in FITTED, "pixels_per_voxel": ppv, "step": step,
+                               "shadow_spacing": spacing, "rrms": err,
+                               "x": lod.term_lengths(h, hd.detail, ppv, step, spacing)})
+        print(f"{name}: detail {hd.detail:.4f}, tau {hd.tau:.3f}, packing {hd.packing:.3f}, weight {w:.3f}, "
+              f"{sum(p['scene'] == name for p in points)} frames", flush=True)
+    model = fit(points)
+    for p in points:
+        p["predicted"] = np.sqrt(p["weight"]) * float(model.volume_error(
+            p["x"], lod.Holds(1.0, p["tau"], p["packing"], p["fineness"])))
+    print("fitted: MODEL = ErrorModel(terms={" + ", ".join(f'"{k}": ({c:.4g}, {e:.3g})' for k, (c, e) in model.terms.items())
+          + f"}}, beta={model.beta:.3g}, gamma={model.gamma:.3g}, delta={model.delta:.3g}, margin={model.margin:.3g})")
+    for name in dict.fromkeys(p["scene"] for p in points):
+        ratio = [p["rrms"] / p["predicted"] for p in points if p["scene"] == name]
+        print(f"{name}{'' if name in FITTED else ' (not fitted)'}: measured / predicted {min(ratio):.2f} to {max(ratio):.2f}")
+    print(f"{'scene':<30} {'shape':<14} ppv  step spacing  measured  predicted")
+    for p in points:
+        print(f"{p['scene']:<30} {'x'.join(map(str, p['shape'])):<14} {p['pixels_per_voxel']:<4} {p['step']:<4} "
+              f"{p['shadow_spacing']:<7}  {p['rrms'] * 100:6.2f} %  {p['predicted'] * 100:6.2f} %")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = {"model": dataclasses.asdict(model), "points": points}
+    (out / "lod_calibration.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def fit(points: list[dict]):
+    """The ErrorModel through the fitted points, its margin over all (module doc)."""
+    from scipy.optimize import least_squares
+
+    from skyfire.render.lod import ErrorModel
+    names = list(points[0]["x"])
+    n = len(names)
+
+    def columns(pts):
+        return (np.array([[p["x"][k] for k in names] for p in pts]),
+                *(np.array([p[k] for p in pts]) for k in ("tau", "packing", "fineness", "weight", "rrms")))
+
+    def predict(params, pts):
+        x, tau, packing, fineness, w, _ = columns(pts)
+        c, e, (beta, gamma, delta) = np.exp(params[:n]), params[n:2 * n], params[2 * n:]
+        terms = (c * np.where(x > 0, x, 1.0) ** e) * (x > 0)
+        return np.sqrt(w) * (1 + tau) ** beta * packing ** gamma * (fineness / 0.01) ** delta * \
+            np.sqrt((terms ** 2).sum(1))
+
+    fitted = [p for p in points if p["fitted"]]
+    measured = columns(fitted)[-1]
+    start = np.concatenate([np.log(np.full(n, 0.05)), np.full(n, 1.5), [0.0, 0.0, 0.0]])
+    lower = np.concatenate([np.full(n, -12.0), np.full(n, 0.5), [-1.0, -2.0, -2.0]])
+    upper = np.concatenate([np.full(n, 2.0), np.full(n, 3.0), [2.0, 2.0, 2.0]])
+    res = least_squares(lambda q: np.log(predict(q, fitted)) - np.log(measured), start, bounds=(lower, upper))
+    margin = float(np.max(columns(points)[-1] / predict(res.x, points)))
+    c, e = np.exp(res.x[:n]), res.x[n:2 * n]
+    return ErrorModel({k: (float(ci), float(ei)) for k, ci, ei in zip(names, c, e)}, *map(float, res.x[2 * n:]),
+                      margin)
+
+
+def run_lod(args) -> dict:
+    """The bench (module doc): --calibrate fits the model instead."""
+    from skyfire.pipelines.config import load_config
+    from skyfire.render import Camera, Renderer, RenderSettings, Scene
+    renderer = Renderer(args.device, keep_unchanged=False)
+    print(f"device: {renderer.description}")
+    if args.calibrate:
+        return calibrate(renderer, args)
+    base, settings = load_config(args.config or CUMULUS).scene(1)
+    w, h = 500, 424
+    cam = base.camera
+    scene = Scene(Camera(cam.position, cam.look_at, cam.up, cam.fov_y, w, h), base.volumes, base.lights,
+                  base.background)
+    ref_px = lattice(w, h, args.reference_rays)
+    ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
+                                                shadow_step=args.converged_step), pixels=ref_px).rgba
+    ways = [("default", RenderSettings()), ("high", RenderSettings(quality="high")),
+            ("draft", RenderSettings(quality="draft"))]
+    ways += [(f"auto {tol:g}", RenderSettings(quality="auto", tolerance=tol)) for tol in LOD_TOLERANCES]
+    rows = []
+    # the ways take turns, args.runs rounds (the machine's speed drifts)
+    timed = {name: [] for name, _ in ways}
+    frames = {}
+    for _ in range(args.runs):
+        for name, s in ways:
+            (t, f), = timed_frames(renderer, [scene], s, 1)
+            timed[name].append(t["total"])
+            frames[name] = f
+    print(f"quality at {w}x{h}, {args.config or CUMULUS} (render only, median of {args.runs} frames each, in turns; "
+          f"error against raytrace at step {args.converged_step} on {len(ref_px)} pixels):")
+    print(f"  {'quality':<12} {'seconds':>8} {'error':>8} {'predicted':>9}  voxels       ppv  step spacing")
+    for name, _ in ways:
+        f = frames[name]
+        lod = f.metadata.get("lod", {})
+        used = {k: lod.get(k, f.metadata["settings"][k]) for k in ("pixels_per_voxel", "step", "shadow_spacing")}
+        voxels = lod.get("voxels", int(sum(np.prod(v.shape) for v in scene.volumes)))
+        row = {"quality": name, "seconds": float(np.median(timed[name])), "rrms": rrms(at_pixels(f.rgba, ref_px), ref),
+               "predicted": lod.get("predicted_rrms"), "voxels": voxels, **used,
+               "shapes": {k: v["shape"] for k, v in lod.get("volumes", {}).items()}}
+        rows.append(row)
+        pred = f"{row['predicted'] * 100:8.2f}%" if row["predicted"] is not None else " " * 9
+        print(f"  {name:<12} {row['seconds']:8.3f} {row['rrms'] * 100:7.2f}% {pred}  {voxels:<12} "
+              f"{used['pixels_per_voxel']:<4} {used['step']:<4} {used['shadow_spacing']}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = {"device": renderer.description, "size": f"{w}x{h}", "rows": rows}
+    if not args.no_chart:
+        from .bench import chart
+        report["chart"] = chart(renderer, scene, args, out / "cloud_speed_accuracy.png")
+        plot_lod(report["chart"], rows, out / "lod_speed_accuracy.png", f"{w}x{h}", args.converged_step)
+    (out / "lod.json").write_text(json.dumps(report, indent=2))
+    print(f"wrote {out / 'lod.json'}" + ("" if args.no_chart else f" and {out / 'lod_speed_accuracy.png'}"))
+    return report
+
+
+def plot_lod(points: list[dict], rows: list[dict], png: Path, size: str, converged_step: float) -> None:
+    """The chart's zbuffer and raytrace points (grey) with the quality rows on them."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    for method, marker in (("zbuffer", "o"), ("raytrace", "s")):
+        pts = [p for p in points if p["method"] == method]
+        ax.scatter([p["seconds"] for p in pts], [p["rrms"] * 100 for p in pts], marker=marker, color="0.7",
+                   label=f"{method}, the chart's settings")
+    for r in rows:
+        auto = r["quality"].startswith("auto")
+        ax.scatter([r["seconds"]], [r["rrms"] * 100], marker="*" if auto else "D", s=90 if auto else 40,
+                   color="tab:red" if auto else "tab:blue")
+        ax.annotate(r["quality"], (r["seconds"], r["rrms"] * 100), fontsize=7, xytext=(4, 4), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_xlabel(f"seconds per {size} frame (render, no export)")
+    ax.set_ylabel(f"relative RMS error vs raytrace step {converged_step} (%)")
+    ax.set_title("quality presets and auto (stars) on the speed-against-accuracy chart")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)

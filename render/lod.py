@@ -1,0 +1,402 @@
+"""Level of detail: model no more than a frame needs (``[render] quality``, docs/lod.md).
+
+``quality = "auto"`` chooses, per frame, the grid resolution of every volume a provider
+builds (metaball clouds and explosions: the resolution is a build parameter) and the
+frame's ``pixels_per_voxel``, ``step`` and ``shadow_spacing``: the cheapest whose predicted
+relative RMS error against a converged ``raytrace`` (point samples at the pixel centres,
+eye and shadow steps of half a voxel) is under ``tolerance``. ``"draft"`` and ``"high"``
+are fixed presets; ``"default"`` renders the settings and resolutions as given.
+
+The prediction (:class:`ErrorModel`) is fitted to measurements (``skyfire bench lod
+--calibrate``): the error of a volume, relative to its own radiance, is the root sum of
+squares of terms ``c * x**p``, times ``(1 + tau)**beta * packing**gamma * (fineness /
+0.01)**delta``, each x a length
+over the finest detail the volume holds (``detail``: its small particles' radius, or for a
+grid the density's own length scale):
+
+- ``build``: the voxel size h (the grid's reconstruction of the particles and the light
+  sweep's steps through it);
+- ``composite``: the composite's sample spacing h / pixels_per_voxel;
+- ``step``: the eye step beyond one voxel, (step - 1) h;
+- ``spacing``: light rays 2 voxels apart, 2 h (0 with shadow_spacing 1);
+
+with tau the optical depth across that detail (thick detail shows its voxels) and packing
+the particles' volume over the box's (many overlapping particles make a smoother field
+than a few apart, whose every edge is a small particle's; 1 for a grid) and fineness the
+detail over the box's longest side (small particles on a small cloud are more of its
+picture). A frame's
+error is the volumes' errors weighted by their share of the frame's squared radiance
+(:func:`weights`: the pixels each box covers, its estimated radiance, and the background
+on the rest), so a volume small on screen in front of a bright sky may be coarser.
+
+Work the camera cannot see is not done: a volume whose box is outside the view frustum is
+dropped from the frame (no splat, sweep or compositing) unless it may shadow a visible one
+(between a light and it), and then it is kept to be swept.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Camera, DirectionalLight, PointLight, Scene, Volume
+from .settings import QUALITIES, RenderSettings  # noqa: F401  (QUALITIES: the names these make)
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A fixed quality: resolution as a factor of each provider volume's own, and the frame settings."""
+
+    resolution: float
+    pixels_per_voxel: float
+    step: float
+    shadow_spacing: int
+
+
+PRESETS = {"draft": Preset(0.5, 0.5, 2.0, 2), "high": Preset(1.5, 2.0, 0.5, 1)}
+
+# what "auto" chooses among (frame settings), and the bounds on a provider's resolution
+PIXELS_PER_VOXEL = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+STEPS = (0.5, 1.0, 1.5, 2.0)
+SHADOW_SPACINGS = (1, 2)
+MIN_RESOLUTION, MAX_RESOLUTION = 8, 512   # voxels along a provider box's longest side
+
+# relative cost per unit of work (docs/lod.md: the cumulus's stages at 500x424 over its
+# voxels and composite samples): splat per voxel, sweep per voxel and light, composite per sample
+SPLAT_COST, SWEEP_COST, COMPOSITE_COST = 3.5, 1.0, 1.0
+SPACED_SWEEP = 0.7  # a directional sweep's cost with light rays 2 voxels apart, of its cost at 1
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """terms : name -> (c, p): the term c * x**p (module doc); beta, gamma, delta : the
+    optical depth's, the packing's and the fineness's exponents; margin : the factor the
+    fit's predictions were raised by so that no calibration measurement is above its
+    prediction."""
+
+    terms: dict
+    beta: float
+    gamma: float
+    delta: float
+    margin: float
+
+    def volume_error(self, x: dict, hd: "Holds"):
+        """Predicted relative RMS of one volume; x : name -> that term's length ratio (numbers,
+        or arrays of one shape: the errors at each)."""
+        scale = (1.0 + hd.tau) ** self.beta * hd.packing ** self.gamma * (hd.fineness / 0.01) ** self.delta
+        return self.margin * scale * np.sqrt(sum((c * np.maximum(x[k], 0.0) ** p) ** 2
+                                                 for k, (c, p) in self.terms.items()))
+
+
+# fitted by `skyfire bench lod --calibrate` (docs/lod.md: the scenes, the measurements, the fit)
+MODEL = ErrorModel(terms={"build": (0.01014, 1.39), "composite": (0.01182, 0.983), "step": (0.003361, 1.13),
+                          "spacing": (0.002096, 1.19)}, beta=1.66, gamma=-0.676, delta=0.842, margin=1.48)
+
+
+def term_lengths(h: float, detail: float, pixels_per_voxel: float, step: float, shadow_spacing: int) -> dict:
+    """The model's x per term (ErrorModel) for voxel size h (a number or an array) and a
+    detail of `detail` (world units)."""
+    return {"build": h / detail, "composite": h / (pixels_per_voxel * detail),
+            "step": max(step - 1.0, 0.0) * h / detail, "spacing": (shadow_spacing == 2) * 2.0 * h / detail}
+
+
+# ---- what a volume holds -------------------------------------------------------------
+
+DETAIL_PERCENTILE = 10  # the particles whose radius is the detail: the small ones make the edges
+# a grid's detail: this times the density's length scale rms(rho) / rms(grad rho) (voxels),
+# the ratio that scale has to the radius on the metaballs of the calibration cloud
+GRID_DETAIL_FACTOR = 2.5
+GRID_SAMPLES = 64  # voxels per side of the subsampled grid that length scale is measured on
+
+
+def resolvable(v: Volume) -> bool:
+    """Whether a provider builds this volume's grid at any shape (a build parameter)."""
+    p = v.provider
+    return p is not None and hasattr(p, "particles") and hasattr(p, "shape")
+
+
+@dataclass
+class Holds:
+    """What a volume holds, for the model: detail (world units), tau (optical depth across
+    it at the dense end), packing (particles' volume over the box's, at most 1), fineness
+    (detail over the box's longest side)."""
+
+    detail: float
+    tau: float
+    packing: float
+    fineness: float
+
+
+def holds(v: Volume) -> Holds:
+    """Detail and optical depth of a volume (module doc): a provider's particles, or its grid."""
+    sigma = v.material.sigma_t if v.material.occludes else 0.0
+    extent = float((v.bbox_max - v.bbox_min).max())
+    if resolvable(v):
+        p = v.provider.particles
+        r = float(np.percentile(p[:, 3], DETAIL_PERCENTILE))
+        packing = 4 / 3 * np.pi * float((p[:, 3].astype(np.float64) ** 3).sum()) / float(np.prod(v.bbox_max - v.bbox_min))
+        return Holds(r, sigma * float(np.median(p[:, 4])) * r, float(np.clip(packing, 1e-3, 1.0)), r / extent)
+    every = max(1, max(v.shape) // GRID_SAMPLES)  # a subsampled grid is enough for a length scale
+    rho = v.density_array()[::every, ::every, ::every].astype(np.float64)
+    h = float(v.voxel_size.min()) * every
+    grads = np.gradient(rho, h)
+    inside = rho > 0.01 * max(rho.max(), 1e-30)
+    if not inside.any():
+        return Holds(h, 0.0, 1.0, h / extent)
+    g = np.sqrt(sum(gi[inside] ** 2 for gi in grads).mean())
+    scale = np.sqrt((rho[inside] ** 2).mean()) / max(g, 1e-30)
+    detail = max(GRID_DETAIL_FACTOR * scale, h / 2)
+    return Holds(detail, sigma * float(np.percentile(rho[inside], 99)) * detail, 1.0, detail / extent)
+
+
+# ---- where it is on screen ---------------------------------------------------------
+
+def _camera_space(cam: Camera, points: np.ndarray) -> np.ndarray:
+    r, u, f = cam.basis()
+    d = points - cam.position
+    return np.stack([d @ r, d @ u, d @ f], -1)
+
+
+def _frustum_planes(cam: Camera) -> list[np.ndarray]:
+    """Inward normals (camera space) of the 4 side planes through the eye, and the near side."""
+    th = np.tan(np.radians(cam.fov_y) / 2)
+    tw = th * cam.width / cam.height
+    return [np.array([1, 0, tw]), np.array([-1, 0, tw]), np.array([0, 1, th]), np.array([0, -1, th]),
+            np.array([0, 0, 1.0])]
+
+
+def in_view(v: Volume, cam: Camera) -> bool:
+    """Whether the box may be seen: not wholly outside one of the frustum's planes
+    (conservative: a box beside a corner of the frustum may count as in view)."""
+    c = _camera_space(cam, v.corners())
+    return all((c @ n).max() > 0 for n in _frustum_planes(cam))
+
+
+def screen_area(v: Volume, cam: Camera) -> float:
+    """Pixels the box's projection covers (its corners' bounding rectangle, clipped to the
+    image); the whole image when a corner is behind the eye."""
+    c = _camera_space(cam, v.corners())
+    if c[:, 2].min() <= 1e-9:
+        return float(cam.width * cam.height)
+    th = np.tan(np.radians(cam.fov_y) / 2)
+    tw = th * cam.width / cam.height
+    x = (c[:, 0] / c[:, 2] / tw + 1) * cam.width / 2
+    y = (c[:, 1] / c[:, 2] / th + 1) * cam.height / 2
+    w = np.clip([x.min(), x.max()], 0, cam.width)
+    h = np.clip([y.min(), y.max()], 0, cam.height)
+    return float((w[1] - w[0]) * (h[1] - h[0]))
+
+
+def pixel_footprint(v: Volume, cam: Camera) -> float:
+    """World size of a pixel at the box's nearest point (a tenth of a voxel inside the box)."""
+    pixel = 2 * np.tan(np.radians(cam.fov_y) / 2) / cam.height
+    return pixel * max(v.distance(cam.position), 0.1 * float(v.voxel_size.min()))
+
+
+def _toward(light, point: np.ndarray) -> tuple[np.ndarray, float]:
+    """Unit direction of travel of `light` at `point`, and its irradiance's mean there."""
+    if isinstance(light, DirectionalLight):
+        return light.direction, float(np.mean(light.irradiance))
+    d = point - light.position
+    n = max(float(np.linalg.norm(d)), 1e-9)
+    return d / n, float(np.mean(light.intensity)) / n ** 2
+
+
+def radiance(v: Volume, scene: Scene) -> float:
+    """A rough mean radiance of the volume's pixels: single scattering off a thick medium,
+    half the light's phase-weighted irradiance, the ambient, its albedo (the model's
+    margin absorbs what this misses); 1 for a self-luminous volume."""
+    m = v.material
+    if m.emission.type != "none":
+        return 1.0
+    view = v.center - scene.camera.position
+    view /= max(np.linalg.norm(view), 1e-12)
+    light = 0.0
+    for l in scene.direct_lights:
+        d, e = _toward(l, v.center)
+        light += 0.5 * e * float(max(m.phase(float(d @ view)), 1 / (4 * np.pi)))
+    return float(np.mean(m.albedo)) * (light + float(np.mean(scene.ambient)))
+
+
+def weights(scene: Scene, visible: list[int]) -> dict[int, float]:
+    """Each visible volume's share of the frame's squared radiance (module doc): its box's
+    pixels times its radiance squared, over that of every volume and of the background on
+    the pixels no box covers (the sky's ambient where a sky gives the background)."""
+    cam = scene.camera
+    share = {i: screen_area(scene.volumes[i], cam) * radiance(scene.volumes[i], scene) ** 2 for i in visible}
+    covered = sum(screen_area(scene.volumes[i], cam) for i in visible)
+    sky = scene.sky
+    back = float(np.mean((sky.ambient if sky is not None else scene.background) ** 2))
+    total = sum(share.values()) + max(cam.width * cam.height - covered, 0.0) * back
+    return {i: s / total if total > 0 else 1.0 for i, s in share.items()}
+
+
+# ---- what may shadow what ----------------------------------------------------------
+
+def _sphere(v: Volume) -> tuple[np.ndarray, float]:
+    return v.center, 0.5 * float(np.linalg.norm(v.bbox_max - v.bbox_min))
+
+
+def shadows(a: Volume, b: Volume, light) -> bool:
+    """Whether box a may lie between `light` and box b (conservative: bounding spheres)."""
+    ca, ra = _sphere(a)
+    cb, rb = _sphere(b)
+    if isinstance(light, DirectionalLight):
+        d = light.direction
+        t = float((cb - ca) @ d)          # how far b is past a along the light
+        across = np.linalg.norm((cb - ca) - t * d)
+        return t > -(ra + rb) and across < ra + rb
+    p = light.position
+    axis = cb - p
+    length = float(np.linalg.norm(axis))
+    if length <= rb:
+        return True  # the light inside b's sphere: anything near may shadow
+    axis /= length
+    t = float((ca - p) @ axis)
+    if t < -ra or t > length + rb + ra:
+        return False
+    across = float(np.linalg.norm((ca - p) - t * axis))
+    return across < ra + rb * max(t, 0.0) / (length - rb)
+
+
+def classify(scene: Scene) -> list[str]:
+    """Per volume: "visible", "shadow" (out of view, may shadow a visible volume: swept,
+    not seen) or "culled" (neither: not rendered)."""
+    cam = scene.camera
+    vis = [in_view(v, cam) for v in scene.volumes]
+    out = []
+    for i, v in enumerate(scene.volumes):
+        if vis[i]:
+            out.append("visible")
+        elif v.material.occludes and any(shadows(v, scene.volumes[j], l) for j in range(len(vis)) if vis[j]
+                                         for l in scene.direct_lights):
+            out.append("shadow")
+        else:
+            out.append("culled")
+    return out
+
+
+# ---- the choice --------------------------------------------------------------------
+
+def resized(v: Volume, h: float) -> Volume:
+    """The volume with its provider building a grid of voxels about h wide (world units)."""
+    ext = v.bbox_max - v.bbox_min
+    n = np.clip(np.ceil(ext / h), 1, MAX_RESOLUTION).astype(int)
+    p = copy.copy(v.provider)
+    p.shape = (int(n[2]), int(n[1]), int(n[0]))
+    return dataclasses.replace(v, channels=p)
+
+
+RESOLUTION_LADDER = 256  # voxel sizes tried between the bounds, evenly in log h
+
+
+def _coarsest(model: ErrorModel, ext: float, hd: Holds, target: float, knobs: tuple) -> tuple[float, float]:
+    """(h, predicted error): the largest voxel size on a ladder within the resolution
+    bounds whose predicted error is at most target (the finest where none is)."""
+    hs = np.geomspace(ext / MAX_RESOLUTION, ext / MIN_RESOLUTION, RESOLUTION_LADDER)
+    errors = model.volume_error(term_lengths(hs, hd.detail, *knobs), hd)
+    ok = np.flatnonzero(errors <= target)
+    i = ok[-1] if len(ok) else 0
+    return float(hs[i]), float(errors[i])
+
+
+def _cost(v: Volume, h: float, cam: Camera, nlights: int, knobs: tuple, seen: bool, built: bool) -> float:
+    ppv, step, spacing = knobs
+    ext = v.bbox_max - v.bbox_min
+    voxels = float(np.prod(np.maximum(np.ceil(ext / h), 1)))
+    cost = voxels * (SPLAT_COST * built + SWEEP_COST * nlights * (SPACED_SWEEP if spacing == 2 else 1.0))
+    if seen:
+        # composite samples: ppv per voxel across the box's pixels, a sample per step through its depth
+        per_pixel = ppv * pixel_footprint(v, cam) / h
+        depth = float(np.linalg.norm(ext)) / (h * step)
+        cost += COMPOSITE_COST * screen_area(v, cam) * per_pixel ** 2 * depth
+    return cost
+
+
+def choose(scene: Scene, settings: RenderSettings, model: ErrorModel = MODEL) -> tuple[Scene, RenderSettings, dict]:
+    """The frame at ``settings.quality`` (module doc): the scene to render (volumes out of
+    sight dropped, provider volumes at the chosen resolution), the settings to render it
+    with, and what was chosen: {"quality", "tolerance", "predicted_rrms", the three
+    settings, "volumes": {name: {"state", "shape" (nx, ny, nz), "predicted_rrms"}}}."""
+    quality = settings.quality
+    states = classify(scene)
+    keep = [i for i, s in enumerate(states) if s != "culled"]
+    visible = [i for i, s in enumerate(states) if s == "visible"]
+    vols = list(scene.volumes)
+    info = {"quality": quality}
+    if quality in PRESETS:
+        pr = PRESETS[quality]
+        for i in keep:
+            if resolvable(vols[i]):
+                vols[i] = resized(vols[i], float(vols[i].voxel_size.max()) / pr.resolution)
+        knobs = (pr.pixels_per_voxel, pr.step, pr.shadow_spacing)
+    else:
+        knobs, vols, predicted, errors = _auto(scene, settings.tolerance, keep, visible, model)
+        info.update(tolerance=settings.tolerance, predicted_rrms=predicted)
+    chosen = dataclasses.replace(settings, pixels_per_voxel=knobs[0], step=knobs[1], shadow_spacing=knobs[2])
+    info.update(pixels_per_voxel=knobs[0], step=knobs[1], shadow_spacing=knobs[2])
+    info["volumes"] = {v.name: {"state": s, "shape": [int(n) for n in vols[i].dims],
+                                **({"predicted_rrms": errors[i]} if quality == "auto" and i in errors else {})}
+                       for i, (v, s) in enumerate(zip(scene.volumes, states))}
+    info["voxels"] = int(sum(np.prod(vols[i].shape) for i in keep))
+    return dataclasses.replace(scene, volumes=[vols[i] for i in keep]), chosen, info
+
+
+def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], model: ErrorModel):
+    """(knobs, volumes, predicted frame error, {volume: predicted error}) of the cheapest
+    frame settings and resolutions predicted under tolerance (the lowest predicted error
+    where none is)."""
+    cam, vols = scene.camera, scene.volumes
+    w = weights(scene, visible)
+    hd = {i: holds(vols[i]) for i in keep}
+    nlights = len(scene.direct_lights)
+    # an equal share of the squared budget per visible volume
+    target = {i: tolerance / np.sqrt(max(len(visible), 1) * max(w[i], 1e-12)) for i in visible}
+    best = None
+    for knobs in [(p, s, sp) for p in PIXELS_PER_VOXEL for s in STEPS for sp in SHADOW_SPACINGS]:
+        hs, errs, cost = {}, {}, 0.0
+        for i in keep:
+            v = vols[i]
+            ext = float((v.bbox_max - v.bbox_min).max())
+            if resolvable(v):
+                # a volume only swept for its shadow: the grid its shadow needs, as if seen
+                hs[i], errs[i] = _coarsest(model, ext, hd[i], target.get(i, tolerance), knobs)
+            else:
+                hs[i] = float(v.voxel_size.min())
+                errs[i] = float(model.volume_error(term_lengths(hs[i], hd[i].detail, *knobs), hd[i]))
+            cost += _cost(v, hs[i], cam, nlights, knobs, i in visible, resolvable(v))
+        frame = float(np.sqrt(sum(w[i] * errs[i] ** 2 for i in visible)))
+        key = (frame > tolerance * (1 + 1e-9), frame if frame > tolerance else cost)
+        if best is None or key < best[0]:
+            best = (key, knobs, hs, errs, frame)
+    _, knobs, hs, errs, frame = best
+    out = list(vols)
+    for i in keep:
+        if resolvable(vols[i]):
+            out[i] = resized(vols[i], hs[i])
+    return knobs, out, frame, errs
+
+
+def header(info: dict) -> dict:
+    """What was chosen as flat header values (the EXR's ``skyfire:used:<key>``): the three
+    settings, the predicted error and tolerance (auto), the voxels rendered, and per volume
+    ``volume:<name>:shape`` ("nx x ny x nz") and ``volume:<name>:state``."""
+    out = {"quality": info["quality"], **{k: info[k] for k in ("pixels_per_voxel", "step", "shadow_spacing",
+                                                              "voxels", "tolerance", "predicted_rrms") if k in info}}
+    for name, v in info["volumes"].items():
+        out[f"volume:{name}:shape"] = "x".join(map(str, v["shape"]))
+        out[f"volume:{name}:state"] = v["state"]
+    return out
+
+
+def describe(info: dict) -> str:
+    """One line of what was chosen (``skyfire render --verbose``)."""
+    head = f"quality {info['quality']}"
+    if "tolerance" in info:
+        head += f" (tolerance {info['tolerance'] * 100:g} %, predicted {info['predicted_rrms'] * 100:.2f} %)"
+    vols = ", ".join(f"{name} {'x'.join(map(str, v['shape']))}" + ("" if v["state"] == "visible" else f" ({v['state']})")
+                     for name, v in info["volumes"].items())
+    return (f"{head}: pixels_per_voxel {info['pixels_per_voxel']:g}, step {info['step']:g}, shadow_spacing "
+            f"{info['shadow_spacing']}; {vols}; {info['voxels']} voxels")

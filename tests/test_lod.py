@@ -1,0 +1,177 @@
+"""Level of detail (render/lod.py): quality "auto" within its tolerance of a converged
+raytrace and cheaper than "high", coarser far away, volumes out of sight not rendered
+unless they shadow what is seen, the presets, the config's errors, what was chosen in the
+frame's header and on the command line."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from skyfire.phenomena import Cloud
+from skyfire.render import Camera, DirectionalLight, Material, PointLight, RenderSettings, Scene, Volume, lod
+from skyfire.render.metrics import relative_rms as rrms
+
+from .conftest import smooth_density
+from .test_config import toml_dumps
+
+
+def cloud_scene(distance=3.5, background=(0.3, 0.4, 0.6), width=48, height=36):
+    """The small cloud of test_cloud_render.py (400 particles, 3 sizes) seen from `distance`
+    before a sky-blue background."""
+    cloud = Cloud(count=400, seed=5, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), levels=3)
+    vol = Volume(cloud.metaballs(resolution=64), name="cloud",
+                 material=Material(sigma_t=2.0, albedo=0.9, phase={"type": "hg", "g": 0.4}))
+    look = np.array([0.0, 0.45, 0.0])
+    away = np.array([0.3, 0.35, -3.5]) / np.linalg.norm([0.3, 0.35, -3.5])
+    return Scene(Camera(look + away * distance, look, fov_y=40, width=width, height=height), [vol],
+                 [DirectionalLight([0.5, -1, 0.3], [3, 3, 3])], background=list(background))
+
+
+def converged(renderer, scene):
+    return renderer.render(scene, RenderSettings(method="raytrace", step=0.5, shadow_step=0.5)).rgba
+
+
+def composite_samples(frame) -> float:
+    """Samples the compositor takes: the composite's pixels times the planes through the box."""
+    lod_info = frame.metadata["lod"]
+    return lod_info["voxels"] * lod_info["pixels_per_voxel"] ** 2 / lod_info["step"]
+
+
+@pytest.mark.parametrize("tolerance", [0.02, 0.05])
+def test_auto_meets_its_tolerance_and_costs_less_than_high(renderer, tolerance):
+    scene = cloud_scene()
+    ref = converged(renderer, scene)
+    auto = renderer.render(scene, RenderSettings(quality="auto", tolerance=tolerance))
+    high = renderer.render(scene, RenderSettings(quality="high"))
+    chosen = auto.metadata["lod"]
+    assert chosen["predicted_rrms"] <= tolerance
+    assert rrms(auto.rgba, ref) < tolerance
+    assert chosen["voxels"] < high.metadata["lod"]["voxels"]
+    assert composite_samples(auto) < composite_samples(high)
+    # the frame was rendered with what was chosen
+    assert {k: auto.metadata["settings"][k] for k in ("pixels_per_voxel", "step", "shadow_spacing")} == \
+        {k: chosen[k] for k in ("pixels_per_voxel", "step", "shadow_spacing")}
+
+
+def test_auto_on_black_meets_its_tolerance(renderer):
+    # no background to share the error with: the cloud's own error is the frame's
+    scene = cloud_scene(background=(0, 0, 0))
+    auto = renderer.render(scene, RenderSettings(quality="auto", tolerance=0.05))
+    assert rrms(auto.rgba, converged(renderer, scene)) < 0.05
+
+
+def test_moving_the_camera_away_lowers_the_resolution_within_the_tolerance(renderer):
+    shapes = []
+    for distance in (3.5, 7.0, 14.0):
+        scene = cloud_scene(distance)
+        frame = renderer.render(scene, RenderSettings(quality="auto", tolerance=0.02))
+        assert rrms(frame.rgba, converged(renderer, scene)) < 0.02, distance
+        shapes.append(frame.metadata["lod"]["volumes"]["cloud"]["shape"])
+    voxels = [np.prod(s) for s in shapes]
+    assert voxels[0] > voxels[1] > voxels[2], shapes
+
+
+def two_boxes(sun_direction):
+    """A grid cloud in view, and a second box behind the camera."""
+    seen = Volume(smooth_density((20, 20, 20), seed=4), [-1, -1, -1], [1, 1, 1],
+                  Material(sigma_t=4.0, albedo=0.9), name="seen")
+    behind = Volume(smooth_density((16, 16, 16), seed=2) * 3, [-1, -1, -7], [1, 1, -5],
+                    Material(sigma_t=8.0, albedo=0.9), name="behind")
+    cam = Camera([0, 0, -4], [0, 0, 0], fov_y=40, width=32, height=24)
+    return Scene(cam, [seen, behind], [DirectionalLight(sun_direction, [3, 3, 3])], background=[0, 0, 0])
+
+
+def swept(renderer, scene, settings):
+    """The frame, and the names of the volumes the light sweep was given."""
+    names = []
+    run = renderer.sweep.run
+
+    def counting(packed, *args, **kwargs):
+        names.append([v.name for v in packed.scene.volumes])
+        return run(packed, *args, **kwargs)
+
+    renderer.sweep.run = counting
+    try:
+        return renderer.render(scene, settings), names
+    finally:
+        renderer.sweep.run = run
+
+
+def test_a_volume_behind_the_camera_costs_no_sweep_unless_it_shadows(renderer):
+    auto = RenderSettings(quality="auto")
+    # the sun from above: the box behind the camera shadows nothing in view
+    scene = two_boxes([0, -1, 0])
+    frame, names = swept(renderer, scene, auto)
+    assert names == [["seen"]]
+    assert frame.metadata["lod"]["volumes"]["behind"]["state"] == "culled"
+    alone, _ = swept(renderer, dataclasses.replace(scene, volumes=scene.volumes[:1]), auto)
+    np.testing.assert_array_equal(frame.rgba, alone.rgba)
+    # the sun from behind the camera: the box is between the sun and the cloud, swept
+    scene = two_boxes([0, 0, 1])
+    frame, names = swept(renderer, scene, auto)
+    assert names == [["seen", "behind"]]
+    assert frame.metadata["lod"]["volumes"]["behind"]["state"] == "shadow"
+    used = RenderSettings(**{k: frame.metadata["settings"][k] for k in ("pixels_per_voxel", "step", "shadow_spacing")})
+    full = renderer.render(scene, used).rgba
+    bare = renderer.render(dataclasses.replace(scene, volumes=scene.volumes[:1]), used).rgba
+    np.testing.assert_array_equal(frame.rgba, full)
+    assert frame.rgba[..., :3].sum() < 0.9 * bare[..., :3].sum()  # its shadow is there
+
+
+def test_classify_point_light_and_frustum():
+    scene = two_boxes([0, -1, 0])
+    assert lod.classify(scene) == ["visible", "culled"]
+    # a lamp behind the box behind the camera: its shadow falls on the cloud
+    lamp = dataclasses.replace(scene, lights=[PointLight([0, 0, -12], [50, 50, 50])])
+    assert lod.classify(lamp) == ["visible", "shadow"]
+    # a lamp beside the cloud: the box behind the camera is not between them
+    side = dataclasses.replace(scene, lights=[PointLight([6, 0, 0], [50, 50, 50])])
+    assert lod.classify(side) == ["visible", "culled"]
+
+
+def test_presets():
+    scene = cloud_scene()
+    for quality, preset in lod.PRESETS.items():
+        chosen, settings, info = lod.choose(scene, RenderSettings(quality=quality))
+        assert (settings.pixels_per_voxel, settings.step, settings.shadow_spacing) == \
+            (preset.pixels_per_voxel, preset.step, preset.shadow_spacing)
+        assert chosen.volumes[0].dims.max() == round(64 * preset.resolution)
+
+
+@pytest.mark.parametrize("key, value, says", [
+    ("quality", "best", "'quality': must be one of"),
+    ("quality", 3, "'quality'"),
+    ("tolerance", 0.0, "'tolerance': must be a relative RMS error in (0, 1)"),
+    ("tolerance", 1.5, "'tolerance'"),
+    ("tolerance", "small", "'tolerance'"),
+])
+def test_config_errors_name_the_key(tmp_path, key, value, says):
+    from skyfire.pipelines.config import ConfigError, load_config
+    np.save(tmp_path / "density.npy", smooth_density((8, 8, 8)))
+    data = {"camera": {"position": [0.0, 0.0, -4.0], "look_at": [0.0, 0.0, 0.0], "width": 16, "height": 12},
+            "render": {key: value},
+            "volumes": [{"type": "grid", "file": "density.npy", "bbox_min": [-1.0, -1.0, -1.0],
+                         "bbox_max": [1.0, 1.0, 1.0]}]}
+    (tmp_path / "scene.toml").write_text(toml_dumps(data))
+    with pytest.raises(ConfigError) as e:
+        load_config(tmp_path / "scene.toml")
+    assert f"[render] {says}" in str(e.value), str(e.value)
+
+
+def test_the_choice_is_in_the_header_and_printed_with_verbose(tmp_path, capsys):
+    from skyfire.pipelines.cli import main
+    from skyfire.pipelines.export import read_header
+    data = {"camera": {"position": [0.3, 0.8, -3.5], "look_at": [0.0, 0.45, 0.0], "width": 24, "height": 18},
+            "render": {"quality": "auto", "tolerance": 0.05, "background": [0.3, 0.4, 0.6]},
+            "lights": [{"type": "directional", "direction": [0.5, -1.0, 0.3], "irradiance": [3.0, 3.0, 3.0]}],
+            "volumes": [{"type": "cloud", "count": 200, "seed": 5, "levels": 3, "bbox_min": [-1.0, 0.0, -1.0],
+                         "bbox_max": [1.0, 1.0, 1.0], "sigma_t": 2.0, "name": "puff"}]}
+    (tmp_path / "scene.toml").write_text(toml_dumps(data))
+    assert main(["render", str(tmp_path / "scene.toml"), "--out", str(tmp_path / "f.####.exr"), "--verbose"]) == 0
+    header = read_header(tmp_path / "f.0001.exr")
+    assert header["skyfire:used:quality"] == "auto"
+    assert header["skyfire:used:predicted_rrms"] <= 0.05 * (1 + 1e-6)  # a float32 attribute
+    shape = header["skyfire:used:volume:puff:shape"]
+    out = capsys.readouterr().out
+    assert "quality auto (tolerance 5 %" in out and f"puff {shape}" in out, out
+    assert f"pixels_per_voxel {header['skyfire:used:pixels_per_voxel']:g}" in out
