@@ -34,6 +34,7 @@ LOD_TOLERANCES = (0.01, 0.02, 0.05)
 DETAIL_RATIOS = (1.5, 1.0, 0.7, 0.5, 0.35, 0.25)
 CALIBRATION_PPV = (0.5, 1.0, 2.0)
 CALIBRATION_MAX_RESOLUTION = 320
+COST_SCENE = "cumulus"  # the largest grids: the stage times are mostly work, not launches
 FITTED = ("cumulus", "thin cloud", "thick cloud", "heap")  # the scenes the fit is made on (module doc)
 
 
@@ -87,12 +88,17 @@ def calibrate(renderer, args) -> dict:
             v = lod.resized(vol, ext / n)
             for ppv, step, spacing in knobs:
                 settings = RenderSettings(pixels_per_voxel=ppv, step=step, shadow_spacing=spacing)
-                err = rrms(renderer.render(dataclasses.replace(scene, volumes=[v]), settings).rgba, ref)
+                frame = renderer.render(dataclasses.replace(scene, volumes=[v]), settings)
+                err = rrms(frame.rgba, ref)
                 h = float(v.voxel_size.max())
+                voxels, samples = lod.work(v, h, lod.screen_area(v, scene.camera), lod.pixel_footprint(v, scene.camera),
+                                           (ppv, step, spacing))
                 points.append({"scene": name, "shape": [int(s) for s in v.dims], "h_over_detail": h / hd.detail,
                                "tau": hd.tau, "packing": hd.packing, "fineness": hd.fineness,
                                "weight": w, "fitted": name in FITTED, "pixels_per_voxel": ppv, "step": step,
-                               "shadow_spacing": spacing, "rrms": err,
+                               "shadow_spacing": spacing, "rrms": err, "voxels": voxels, "samples": samples,
+                               "lights": len(scene.direct_lights),
+                               "seconds": {k: frame.timings[k] for k in ("upload", "sweep", "composite")},
                                "x": lod.term_lengths(h, hd.detail, ppv, step, spacing)})
         print(f"{name}: detail {hd.detail:.4f}, tau {hd.tau:.3f}, packing {hd.packing:.3f}, weight {w:.3f}, "
               f"{sum(p['scene'] == name for p in points)} frames", flush=True)
@@ -109,11 +115,37 @@ def calibrate(renderer, args) -> dict:
     for p in points:
         print(f"{p['scene']:<30} {'x'.join(map(str, p['shape'])):<14} {p['pixels_per_voxel']:<4} {p['step']:<4} "
               f"{p['shadow_spacing']:<7}  {p['rrms'] * 100:6.2f} %  {p['predicted'] * 100:6.2f} %")
+    costs = fit_costs([p for p in points if p["scene"] == COST_SCENE])
+    print(f"costs per unit of work on the {COST_SCENE} (seconds per voxel or sample, and relative to the sweep's "
+          f"per voxel and light): " + ", ".join(f"{k} {v:.3g}" for k, v in costs.items()))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"model": dataclasses.asdict(model), "points": points}
+    report = {"model": dataclasses.asdict(model), "costs": costs, "points": points}
     (out / "lod_calibration.json").write_text(json.dumps(report, indent=2))
     return report
+
+
+def fit_costs(points: list[dict]) -> dict:
+    """Seconds per unit of each stage's work (straight lines through the frames' stage
+    times: upload per voxel splatted, sweep per voxel and light at each light-ray spacing,
+    composite per sample), and the constants render/lod.py takes (relative to the sweep)."""
+    def slope(x, y):
+        a = np.vstack([x, np.ones_like(x)]).T
+        return float(np.linalg.lstsq(a, y, rcond=None)[0][0])
+
+    col = {k: np.array([p[k] for p in points], np.float64) for k in ("voxels", "samples", "lights", "shadow_spacing")}
+    secs = {k: np.array([p["seconds"][k] for p in points]) for k in ("upload", "sweep", "composite")}
+    one = col["shadow_spacing"] == 1
+    sweep = slope(col["voxels"][one] * col["lights"][one], secs["sweep"][one])
+    spaced = secs["sweep"][~one] / (col["voxels"][~one] * col["lights"][~one])
+    # spacing-2 frames at each shape: their sweep over the spacing-1 frames' line there
+    at_one = np.interp(col["voxels"][~one], np.sort(col["voxels"][one]),
+                       secs["sweep"][one][np.argsort(col["voxels"][one])])
+    return {"splat_s": slope(col["voxels"], secs["upload"]), "sweep_s": sweep,
+            "composite_s": slope(col["samples"], secs["composite"]),
+            "SPLAT_COST": slope(col["voxels"], secs["upload"]) / sweep,
+            "COMPOSITE_COST": slope(col["samples"], secs["composite"]) / sweep,
+            "SPACED_SWEEP": float(np.median(spaced * col["voxels"][~one] * col["lights"][~one] / at_one))}
 
 
 def fit(points: list[dict]):

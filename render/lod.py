@@ -63,10 +63,11 @@ STEPS = (0.5, 1.0, 1.5, 2.0)
 SHADOW_SPACINGS = (1, 2)
 MIN_RESOLUTION, MAX_RESOLUTION = 8, 512   # voxels along a provider box's longest side
 
-# relative cost per unit of work (docs/lod.md: the cumulus's stages at 500x424 over its
-# voxels and composite samples): splat per voxel, sweep per voxel and light, composite per sample
-SPLAT_COST, SWEEP_COST, COMPOSITE_COST = 3.5, 1.0, 1.0
-SPACED_SWEEP = 0.7  # a directional sweep's cost with light rays 2 voxels apart, of its cost at 1
+# relative cost per unit of work, fitted by `skyfire bench lod --calibrate` to the cumulus's
+# stage times (docs/lod.md): splat per voxel, sweep per voxel and light, composite per sample
+SPLAT_COST, SWEEP_COST, COMPOSITE_COST = 2.3, 1.0, 0.45
+SPACED_SWEEP = 1.06  # a sweep's cost with light rays 2 voxels apart, of its cost at 1 (shaded per ray)
+TRILINEAR_COST = 1.35  # a composite sample's cost with planes off the voxel centres (step != 1)
 
 
 @dataclass(frozen=True)
@@ -289,30 +290,32 @@ def resized(v: Volume, h: float) -> Volume:
     return dataclasses.replace(v, channels=p)
 
 
-RESOLUTION_LADDER = 256  # voxel sizes tried between the bounds, evenly in log h
+RESOLUTION_LADDER = 128  # voxel sizes tried between the bounds, evenly in log h
 
 
-def _coarsest(model: ErrorModel, ext: float, hd: Holds, target: float, knobs: tuple) -> tuple[float, float]:
-    """(h, predicted error): the largest voxel size on a ladder within the resolution
-    bounds whose predicted error is at most target (the finest where none is)."""
-    hs = np.geomspace(ext / MAX_RESOLUTION, ext / MIN_RESOLUTION, RESOLUTION_LADDER)
+def _coarsest(model: ErrorModel, hs: np.ndarray, hd: Holds, target: float, knobs: tuple) -> tuple[float, float]:
+    """(h, predicted error): the largest voxel size of the ladder hs (ascending) whose
+    predicted error is at most target (the finest where none is)."""
     errors = model.volume_error(term_lengths(hs, hd.detail, *knobs), hd)
     ok = np.flatnonzero(errors <= target)
     i = ok[-1] if len(ok) else 0
     return float(hs[i]), float(errors[i])
 
 
-def _cost(v: Volume, h: float, cam: Camera, nlights: int, knobs: tuple, seen: bool, built: bool) -> float:
-    ppv, step, spacing = knobs
+def work(v: Volume, h: float, area: float, footprint: float, knobs: tuple) -> tuple[float, float]:
+    """(voxels, composite samples) of a volume at voxel size h whose box covers `area`
+    pixels of `footprint` world units (screen_area, pixel_footprint): the samples are
+    pixels_per_voxel per voxel across those pixels, one per step through its depth."""
+    ppv, step, _ = knobs
     ext = v.bbox_max - v.bbox_min
     voxels = float(np.prod(np.maximum(np.ceil(ext / h), 1)))
-    cost = voxels * (SPLAT_COST * built + SWEEP_COST * nlights * (SPACED_SWEEP if spacing == 2 else 1.0))
-    if seen:
-        # composite samples: ppv per voxel across the box's pixels, a sample per step through its depth
-        per_pixel = ppv * pixel_footprint(v, cam) / h
-        depth = float(np.linalg.norm(ext)) / (h * step)
-        cost += COMPOSITE_COST * screen_area(v, cam) * per_pixel ** 2 * depth
-    return cost
+    return voxels, area * (ppv * footprint / h) ** 2 * float(np.linalg.norm(ext)) / (h * step)
+
+
+def _cost(voxels: float, samples: float, nlights: int, knobs: tuple, seen: bool, built: bool) -> float:
+    sweep = SWEEP_COST * nlights * (SPACED_SWEEP if knobs[2] == 2 else 1.0)
+    taps = TRILINEAR_COST if knobs[1] != 1 else 1.0
+    return voxels * (SPLAT_COST * built + sweep) + COMPOSITE_COST * taps * samples * seen
 
 
 def choose(scene: Scene, settings: RenderSettings, model: ErrorModel = MODEL) -> tuple[Scene, RenderSettings, dict]:
@@ -352,6 +355,9 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
     w = weights(scene, visible)
     hd = {i: holds(vols[i]) for i in keep}
     nlights = len(scene.direct_lights)
+    screen = {i: (screen_area(vols[i], cam), pixel_footprint(vols[i], cam)) for i in keep}
+    ladder = {i: np.geomspace(*(float((vols[i].bbox_max - vols[i].bbox_min).max()) / n
+                                for n in (MAX_RESOLUTION, MIN_RESOLUTION)), RESOLUTION_LADDER) for i in keep}
     # an equal share of the squared budget per visible volume
     target = {i: tolerance / np.sqrt(max(len(visible), 1) * max(w[i], 1e-12)) for i in visible}
     best = None
@@ -359,14 +365,13 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
         hs, errs, cost = {}, {}, 0.0
         for i in keep:
             v = vols[i]
-            ext = float((v.bbox_max - v.bbox_min).max())
             if resolvable(v):
                 # a volume only swept for its shadow: the grid its shadow needs, as if seen
-                hs[i], errs[i] = _coarsest(model, ext, hd[i], target.get(i, tolerance), knobs)
+                hs[i], errs[i] = _coarsest(model, ladder[i], hd[i], target.get(i, tolerance), knobs)
             else:
                 hs[i] = float(v.voxel_size.min())
                 errs[i] = float(model.volume_error(term_lengths(hs[i], hd[i].detail, *knobs), hd[i]))
-            cost += _cost(v, hs[i], cam, nlights, knobs, i in visible, resolvable(v))
+            cost += _cost(*work(v, hs[i], *screen[i], knobs), nlights, knobs, i in visible, resolvable(v))
         frame = float(np.sqrt(sum(w[i] * errs[i] ** 2 for i in visible)))
         key = (frame > tolerance * (1 + 1e-9), frame if frame > tolerance else cost)
         if best is None or key < best[0]:
