@@ -11,7 +11,8 @@ cloud``); then the speed-against-accuracy chart of ``bench cloud`` with these po
 ``raytrace`` on CALIBRATION scenes over resolutions, pixels_per_voxel, steps and light-ray
 spacings, fits render/lod.py's ErrorModel to them (least squares on the logarithm of the
 error, then the margin that puts every measurement at or under its prediction) and prints
-the constants to paste into render/lod.py, writing the measurements to
+the constants to paste into render/lod.py, then measures the cost constants on the
+cumulus at its own size (``costs``), writing the measurements to
 ``lod_calibration.json`` (docs/lod.md). The scenes before a sky are left out of the fit:
 they check the frame weights (render/lod.py, weights), which the others, on black or with
 one volume, do not exercise; the margin covers every scene.
@@ -34,14 +35,13 @@ LOD_TOLERANCES = (0.01, 0.02, 0.05)
 DETAIL_RATIOS = (1.5, 1.0, 0.7, 0.5, 0.35, 0.25)
 CALIBRATION_PPV = (0.5, 1.0, 2.0)
 CALIBRATION_MAX_RESOLUTION = 320
-COST_SCENE = "cumulus"  # the largest grids: the stage times are mostly work, not launches
 FITTED = ("cumulus", "thin cloud", "thick cloud", "heap")  # the scenes the fit is made on (module doc)
 
 
 def calibration_scenes() -> dict:
     """name -> Scene: clouds of the kinds auto meets, at small images: a few particles
     apart, thin and thick, a heap of many sizes, one before a sky at two distances, and the
-    cloud bench's cumulus (configs/cumulus.toml at a quarter of its size)."""
+    cloud bench's cumulus (configs/cumulus.toml at half its size)."""
     from skyfire.phenomena import Cloud
     from skyfire.render import Camera, DirectionalLight, Material, Scene, Volume
     tiny = Cloud(count=400, seed=5, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), levels=3)
@@ -60,7 +60,7 @@ def calibration_scenes() -> dict:
     from skyfire.pipelines.config import load_config
     cumulus, _ = load_config(CUMULUS).scene(1)
     c = cumulus.camera
-    small = dataclasses.replace(cumulus, camera=Camera(c.position, c.look_at, c.up, c.fov_y, 125, 106))
+    small = dataclasses.replace(cumulus, camera=Camera(c.position, c.look_at, c.up, c.fov_y, 250, 212))
     return {"cumulus": small, "thin cloud": Scene(cam(3.5), [cloud(tiny, 2.0)], sun),
             "thick cloud": Scene(cam(3.5), [cloud(tiny, 8.0)], sun),
             "heap": Scene(cam(7.5, 80, 56, np.array([0, 0.7, 0])), [cloud(heap, 20.0, 0.6)], sun,
@@ -88,17 +88,12 @@ def calibrate(renderer, args) -> dict:
             v = lod.resized(vol, ext / n)
             for ppv, step, spacing in knobs:
                 settings = RenderSettings(pixels_per_voxel=ppv, step=step, shadow_spacing=spacing)
-                frame = renderer.render(dataclasses.replace(scene, volumes=[v]), settings)
-                err = rrms(frame.rgba, ref)
+                err = rrms(renderer.render(dataclasses.replace(scene, volumes=[v]), settings).rgba, ref)
                 h = float(v.voxel_size.max())
-                voxels, samples = lod.work(v, h, lod.screen_area(v, scene.camera), lod.pixel_footprint(v, scene.camera),
-                                           (ppv, step, spacing))
                 points.append({"scene": name, "shape": [int(s) for s in v.dims], "h_over_detail": h / hd.detail,
                                "tau": hd.tau, "packing": hd.packing, "fineness": hd.fineness,
                                "weight": w, "fitted": name in FITTED, "pixels_per_voxel": ppv, "step": step,
-                               "shadow_spacing": spacing, "rrms": err, "voxels": voxels, "samples": samples,
-                               "lights": len(scene.direct_lights),
-                               "seconds": {k: frame.timings[k] for k in ("upload", "sweep", "composite")},
+                               "shadow_spacing": spacing, "rrms": err,
                                "x": lod.term_lengths(h, hd.detail, ppv, step, spacing)})
         print(f"{name}: detail {hd.detail:.4f}, tau {hd.tau:.3f}, packing {hd.packing:.3f}, weight {w:.3f}, "
               f"{sum(p['scene'] == name for p in points)} frames", flush=True)
@@ -115,37 +110,61 @@ def calibrate(renderer, args) -> dict:
     for p in points:
         print(f"{p['scene']:<30} {'x'.join(map(str, p['shape'])):<14} {p['pixels_per_voxel']:<4} {p['step']:<4} "
               f"{p['shadow_spacing']:<7}  {p['rrms'] * 100:6.2f} %  {p['predicted'] * 100:6.2f} %")
-    costs = fit_costs([p for p in points if p["scene"] == COST_SCENE])
-    print(f"costs per unit of work on the {COST_SCENE} (seconds per voxel or sample, and relative to the sweep's "
-          f"per voxel and light): " + ", ".join(f"{k} {v:.3g}" for k, v in costs.items()))
+    from skyfire.pipelines.config import load_config
+    cumulus, _ = load_config(CUMULUS).scene(1)
+    cost = costs(renderer, cumulus, args.runs)
+    print(f"costs on {CUMULUS.name} at its size ({args.runs} rounds in turns, medians): " + ", ".join(
+        f"{k} {v:.3g}" for k, v in cost.items() if k != "cases"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"model": dataclasses.asdict(model), "costs": costs, "points": points}
+    report = {"model": dataclasses.asdict(model), "costs": cost, "points": points}
     (out / "lod_calibration.json").write_text(json.dumps(report, indent=2))
     return report
 
 
-def fit_costs(points: list[dict]) -> dict:
-    """Seconds per unit of each stage's work (straight lines through the frames' stage
-    times: upload per voxel splatted, sweep per voxel and light at each light-ray spacing,
-    composite per sample), and the constants render/lod.py takes (relative to the sweep)."""
-    def slope(x, y):
-        a = np.vstack([x, np.ones_like(x)]).T
-        return float(np.linalg.lstsq(a, y, rcond=None)[0][0])
+COST_CASES = ((256, 1.0, 1.0), (256, 2.0, 1.0), (256, 1.0, 2.0), (256, 1.0, 0.5), (160, 1.0, 1.0),
+              (160, 2.0, 1.0), (350, 1.0, 1.0), (200, 1.5, 1.0))  # (resolution, pixels_per_voxel, step)
 
-    col = {k: np.array([p[k] for p in points], np.float64) for k in ("voxels", "samples", "lights", "shadow_spacing")}
-    secs = {k: np.array([p["seconds"][k] for p in points]) for k in ("upload", "sweep", "composite")}
-    one = col["shadow_spacing"] == 1
-    sweep = slope(col["voxels"][one] * col["lights"][one], secs["sweep"][one])
-    spaced = secs["sweep"][~one] / (col["voxels"][~one] * col["lights"][~one])
-    # spacing-2 frames at each shape: their sweep over the spacing-1 frames' line there
-    at_one = np.interp(col["voxels"][~one], np.sort(col["voxels"][one]),
-                       secs["sweep"][one][np.argsort(col["voxels"][one])])
-    return {"splat_s": slope(col["voxels"], secs["upload"]), "sweep_s": sweep,
-            "composite_s": slope(col["samples"], secs["composite"]),
-            "SPLAT_COST": slope(col["voxels"], secs["upload"]) / sweep,
-            "COMPOSITE_COST": slope(col["samples"], secs["composite"]) / sweep,
-            "SPACED_SWEEP": float(np.median(spaced * col["voxels"][~one] * col["lights"][~one] / at_one))}
+
+def costs(renderer, scene, rounds: int) -> dict:
+    """render/lod.py's cost constants measured on `scene` (its one provider volume at
+    COST_CASES' resolutions and settings, the cases in turns, `rounds` rounds after a
+    warm-up, medians): straight lines through the stage times, upload per voxel, sweep
+    per voxel and light, composite per sample at step 1 and off the voxel centres,
+    relative to the sweep's."""
+    from skyfire.render import RenderSettings, lod
+    vol, cam = scene.volumes[0], scene.camera
+    times = {c: [] for c in COST_CASES}
+    work = {}
+    for r in range(rounds + 1):
+        for c in COST_CASES:
+            v = lod.resized(vol, float((vol.bbox_max - vol.bbox_min).max()) / c[0])
+            f = renderer.render(dataclasses.replace(scene, volumes=[v]), RenderSettings(pixels_per_voxel=c[1], step=c[2]))
+            work[c] = lod.work(v, float(v.voxel_size.max()), lod.screen_area(v, cam), lod.pixel_footprint(v, cam),
+                               (c[1], c[2], 1))
+            if r:
+                times[c].append(f.timings)
+    med = {c: {k: float(np.median([t[k] for t in times[c]])) for k in ("upload", "sweep", "composite")}
+           for c in COST_CASES}
+
+    def slope(cases, x, stage):
+        a = np.vstack([[x(c) for c in cases], np.ones(len(cases))]).T
+        return float(np.linalg.lstsq(a, [med[c][stage] for c in cases], rcond=None)[0][0])
+
+    at_centres = [c for c in COST_CASES if c[2] == 1.0]
+    nlights = len(scene.direct_lights)
+    sweep = slope(COST_CASES, lambda c: work[c][0] * nlights, "sweep")
+    composite = slope(at_centres, lambda c: work[c][1], "composite")
+    off = [c for c in COST_CASES if c[2] != 1.0]
+    # off-centre cases: their composite over what the line at the centres gives their samples
+    line = np.polyfit([work[c][1] for c in at_centres], [med[c]["composite"] for c in at_centres], 1)
+    trilinear = float(np.median([(med[c]["composite"] - line[1]) / (line[0] * work[c][1]) for c in off]))
+    return {"upload_s_per_voxel": slope(COST_CASES, lambda c: work[c][0], "upload"),
+            "sweep_s_per_voxel_light": sweep, "composite_s_per_sample": composite,
+            "SPLAT_COST": slope(COST_CASES, lambda c: work[c][0], "upload") / sweep,
+            "COMPOSITE_COST": composite / sweep, "TRILINEAR_COST": trilinear,
+            "cases": {f"{c[0]} ppv {c[1]} step {c[2]}": {"voxels": work[c][0], "samples": work[c][1], **med[c]}
+                      for c in COST_CASES}}
 
 
 def fit(points: list[dict]):

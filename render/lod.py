@@ -63,11 +63,13 @@ STEPS = (0.5, 1.0, 1.5, 2.0)
 SHADOW_SPACINGS = (1, 2)
 MIN_RESOLUTION, MAX_RESOLUTION = 8, 512   # voxels along a provider box's longest side
 
-# relative cost per unit of work, fitted by `skyfire bench lod --calibrate` to the cumulus's
-# stage times (docs/lod.md): splat per voxel, sweep per voxel and light, composite per sample
-SPLAT_COST, SWEEP_COST, COMPOSITE_COST = 2.3, 1.0, 0.45
-SPACED_SWEEP = 1.06  # a sweep's cost with light rays 2 voxels apart, of its cost at 1 (shaded per ray)
-TRILINEAR_COST = 1.35  # a composite sample's cost with planes off the voxel centres (step != 1)
+# relative cost per unit of work, measured by `skyfire bench lod --calibrate` on the cumulus
+# at 500x424 (docs/lod.md): splat per voxel, sweep per voxel and light, composite per sample
+SPLAT_COST, SWEEP_COST, COMPOSITE_COST = 3.0, 1.0, 0.57
+TRILINEAR_COST = 2.0  # a composite sample's cost with planes off the voxel centres (step != 1)
+# a directional sweep with light rays 2 voxels apart, of its cost at 1 (docs/benchmarks.md:
+# rays 7 ms instead of 12, the transmittance pass 9 against 8.5)
+SPACED_SWEEP = 0.76
 
 
 @dataclass(frozen=True)
@@ -92,8 +94,8 @@ class ErrorModel:
 
 
 # fitted by `skyfire bench lod --calibrate` (docs/lod.md: the scenes, the measurements, the fit)
-MODEL = ErrorModel(terms={"build": (0.01014, 1.39), "composite": (0.01182, 0.983), "step": (0.003361, 1.13),
-                          "spacing": (0.002096, 1.19)}, beta=1.66, gamma=-0.676, delta=0.842, margin=1.48)
+MODEL = ErrorModel(terms={"build": (0.01024, 1.39), "composite": (0.01194, 0.983), "step": (0.003466, 1.14),
+                          "spacing": (0.002094, 1.19)}, beta=1.66, gamma=-0.672, delta=0.838, margin=1.48)
 
 
 def term_lengths(h: float, detail: float, pixels_per_voxel: float, step: float, shadow_spacing: int) -> dict:
