@@ -28,20 +28,21 @@ import numpy as np
 
 from skyfire.render.metrics import relative_rms as rrms
 
-from .bench import CUMULUS, at_pixels, lattice, pyplot, timed_frames
+from .bench import CUMULUS, EXPLOSION, at_pixels, lattice, pyplot, timed_frames
 
 LOD_TOLERANCES = (0.01, 0.02, 0.05)
 # x = h / detail of the calibration's grids: from a voxel 1.5 details wide to one a quarter
 DETAIL_RATIOS = (1.5, 1.0, 0.7, 0.5, 0.35, 0.25)
 CALIBRATION_PPV = (0.5, 1.0, 2.0)
 CALIBRATION_MAX_RESOLUTION = 320
-FITTED = ("cumulus", "thin cloud", "thick cloud", "heap")  # the scenes the fit is made on (module doc)
+FITTED = ("cumulus", "explosion", "thin cloud", "thick cloud", "heap")  # the scenes the fit is made on (module doc)
 
 
 def calibration_scenes() -> dict:
     """name -> Scene: clouds of the kinds auto meets, at small images: a few particles
     apart, thin and thick, a heap of many sizes, one before a sky at two distances, and the
-    cloud bench's cumulus (configs/cumulus.toml at half its size)."""
+    cloud bench's cumulus (configs/cumulus.toml at half its size), and the explosion bench's
+    fireball (configs/explosion.toml at a quarter of its size)."""
     from skyfire.phenomena import Cloud
     from skyfire.render import Camera, DirectionalLight, Material, Scene, Volume
     tiny = Cloud(count=400, seed=5, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), levels=3)
@@ -61,7 +62,10 @@ def calibration_scenes() -> dict:
     cumulus, _ = load_config(CUMULUS).scene(1)
     c = cumulus.camera
     small = dataclasses.replace(cumulus, camera=Camera(c.position, c.look_at, c.up, c.fov_y, 250, 212))
-    return {"cumulus": small, "thin cloud": Scene(cam(3.5), [cloud(tiny, 2.0)], sun),
+    fire, _ = load_config(EXPLOSION).scene(1)
+    c = fire.camera
+    fire = dataclasses.replace(fire, camera=Camera(c.position, c.look_at, c.up, c.fov_y, 125, 106))
+    return {"cumulus": small, "explosion": fire, "thin cloud": Scene(cam(3.5), [cloud(tiny, 2.0)], sun),
             "thick cloud": Scene(cam(3.5), [cloud(tiny, 8.0)], sun),
             "heap": Scene(cam(7.5, 80, 56, np.array([0, 0.7, 0])), [cloud(heap, 20.0, 0.6)], sun,
                           background=[0, 0, 0]),
@@ -92,6 +96,7 @@ def calibrate(renderer, args) -> dict:
                 h = float(v.voxel_size.max())
                 points.append({"scene": name, "shape": [int(s) for s in v.dims], "h_over_detail": h / hd.detail,
                                "tau": hd.tau, "packing": hd.packing, "fineness": hd.fineness,
+                               "emissive": hd.emissive,
                                "weight": w, "fitted": name in FITTED, "pixels_per_voxel": ppv, "step": step,
                                "shadow_spacing": spacing, "rrms": err,
                                "x": lod.term_lengths(h, hd.detail, ppv, step, spacing)})
@@ -100,9 +105,10 @@ def calibrate(renderer, args) -> dict:
     model = fit(points)
     for p in points:
         p["predicted"] = np.sqrt(p["weight"]) * float(model.volume_error(
-            p["x"], lod.Holds(1.0, p["tau"], p["packing"], p["fineness"])))
+            p["x"], lod.Holds(1.0, p["tau"], p["packing"], p["fineness"], p["emissive"])))
     print("fitted: MODEL = ErrorModel(terms={" + ", ".join(f'"{k}": ({c:.4g}, {e:.3g})' for k, (c, e) in model.terms.items())
-          + f"}}, beta={model.beta:.3g}, gamma={model.gamma:.3g}, delta={model.delta:.3g}, margin={model.margin:.3g})")
+          + f"}}, beta={model.beta:.3g}, gamma={model.gamma:.3g}, delta={model.delta:.3g}, glow={model.glow:.3g}, "
+          f"margin={model.margin:.3g})")
     for name in dict.fromkeys(p["scene"] for p in points):
         ratio = [p["rrms"] / p["predicted"] for p in points if p["scene"] == name]
         print(f"{name}{'' if name in FITTED else ' (not fitted)'}: measured / predicted {min(ratio):.2f} to {max(ratio):.2f}")
@@ -177,25 +183,27 @@ def fit(points: list[dict]):
 
     def columns(pts):
         return (np.array([[p["x"][k] for k in names] for p in pts]),
-                *(np.array([p[k] for p in pts]) for k in ("tau", "packing", "fineness", "weight", "rrms")))
+                *(np.array([p[k] for p in pts], np.float64)
+                  for k in ("tau", "packing", "fineness", "emissive", "weight", "rrms")))
 
     def predict(params, pts):
-        x, tau, packing, fineness, w, _ = columns(pts)
-        c, e, (beta, gamma, delta) = np.exp(params[:n]), params[n:2 * n], params[2 * n:]
+        x, tau, packing, fineness, emissive, w, _ = columns(pts)
+        c, e, (beta, gamma, delta, log_glow) = np.exp(params[:n]), params[n:2 * n], params[2 * n:]
         terms = (c * np.where(x > 0, x, 1.0) ** e) * (x > 0)
         return np.sqrt(w) * (1 + tau) ** beta * packing ** gamma * (fineness / 0.01) ** delta * \
-            np.sqrt((terms ** 2).sum(1))
+            np.exp(log_glow * emissive) * np.sqrt((terms ** 2).sum(1))
 
     fitted = [p for p in points if p["fitted"]]
     measured = columns(fitted)[-1]
-    start = np.concatenate([np.log(np.full(n, 0.05)), np.full(n, 1.5), [0.0, 0.0, 0.0]])
-    lower = np.concatenate([np.full(n, -12.0), np.full(n, 0.5), [-1.0, -2.0, -2.0]])
-    upper = np.concatenate([np.full(n, 2.0), np.full(n, 3.0), [2.0, 2.0, 2.0]])
+    start = np.concatenate([np.log(np.full(n, 0.05)), np.full(n, 1.5), [0.0, 0.0, 0.0, 0.0]])
+    lower = np.concatenate([np.full(n, -12.0), np.full(n, 0.5), [-1.0, -2.0, -2.0, -3.0]])
+    upper = np.concatenate([np.full(n, 2.0), np.full(n, 3.0), [2.0, 2.0, 2.0, 5.0]])
     res = least_squares(lambda q: np.log(predict(q, fitted)) - np.log(measured), start, bounds=(lower, upper))
     margin = float(np.max(columns(points)[-1] / predict(res.x, points)))
     c, e = np.exp(res.x[:n]), res.x[n:2 * n]
-    return ErrorModel({k: (float(ci), float(ei)) for k, ci, ei in zip(names, c, e)}, *map(float, res.x[2 * n:]),
-                      margin)
+    beta, gamma, delta, log_glow = map(float, res.x[2 * n:])
+    return ErrorModel({k: (float(ci), float(ei)) for k, ci, ei in zip(names, c, e)}, beta, gamma, delta,
+                      float(np.exp(log_glow)), margin)
 
 
 def run_lod(args) -> dict:

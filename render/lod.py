@@ -10,7 +10,7 @@ are fixed presets; ``"default"`` renders the settings and resolutions as given.
 The prediction (:class:`ErrorModel`) is fitted to measurements (``skyfire bench lod
 --calibrate``): the error of a volume, relative to its own radiance, is the root sum of
 squares of terms ``c * x**p``, times ``(1 + tau)**beta * packing**gamma * (fineness /
-0.01)**delta``, each x a length
+0.01)**delta``, and ``glow`` for a self-luminous volume, each x a length
 over the finest detail the volume holds (``detail``: its small particles' radius, or for a
 grid the density's own length scale):
 
@@ -24,7 +24,8 @@ with tau the optical depth across that detail (thick detail shows its voxels) an
 the particles' volume over the box's (many overlapping particles make a smoother field
 than a few apart, whose every edge is a small particle's; 1 for a grid) and fineness the
 detail over the box's longest side (small particles on a small cloud are more of its
-picture). A frame's
+picture); glow is how much more a self-luminous volume errs (an explosion's black body:
+its radiance grows 13 % per 1 % of temperature, docs/explosion.md). A frame's
 error is the volumes' errors weighted by their share of the frame's squared radiance
 (:func:`weights`: the pixels each box covers, its estimated radiance, and the background
 on the rest), so a volume small on screen in front of a bright sky may be coarser.
@@ -62,11 +63,12 @@ PIXELS_PER_VOXEL = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 STEPS = (0.5, 1.0, 1.5, 2.0)
 SHADOW_SPACINGS = (1, 2)
 MIN_RESOLUTION, MAX_RESOLUTION = 8, 512   # voxels along a provider box's longest side
+MAX_VOXELS = 48 * 2**20  # a provider's grid at most (about 1.2 GB of grid and sweep buffers)
 
-# relative cost per unit of work, measured by `skyfire bench lod --calibrate` on the cumulus
+# relative cost per unit of work, medians of 3 runs of `skyfire bench lod --calibrate` on the cumulus
 # at 500x424 (docs/lod.md): splat per voxel, sweep per voxel and light, composite per sample
-SPLAT_COST, SWEEP_COST, COMPOSITE_COST = 3.0, 1.0, 0.57
-TRILINEAR_COST = 2.0  # a composite sample's cost with planes off the voxel centres (step != 1)
+SPLAT_COST, SWEEP_COST, COMPOSITE_COST = 2.7, 1.0, 0.45
+TRILINEAR_COST = 1.35  # a composite sample's cost with planes off the voxel centres (step != 1)
 # a directional sweep with light rays 2 voxels apart, of its cost at 1 (docs/benchmarks.md:
 # rays 7 ms instead of 12, the transmittance pass 9 against 8.5)
 SPACED_SWEEP = 0.76
@@ -75,27 +77,29 @@ SPACED_SWEEP = 0.76
 @dataclass(frozen=True)
 class ErrorModel:
     """terms : name -> (c, p): the term c * x**p (module doc); beta, gamma, delta : the
-    optical depth's, the packing's and the fineness's exponents; margin : the factor the
-    fit's predictions were raised by so that no calibration measurement is above its
-    prediction."""
+    optical depth's, the packing's and the fineness's exponents; glow : the factor of a
+    self-luminous volume; margin : the factor the fit's predictions were raised by so that
+    no calibration measurement is above its prediction."""
 
     terms: dict
     beta: float
     gamma: float
     delta: float
+    glow: float
     margin: float
 
     def volume_error(self, x: dict, hd: "Holds"):
         """Predicted relative RMS of one volume; x : name -> that term's length ratio (numbers,
         or arrays of one shape: the errors at each)."""
-        scale = (1.0 + hd.tau) ** self.beta * hd.packing ** self.gamma * (hd.fineness / 0.01) ** self.delta
+        scale = (1.0 + hd.tau) ** self.beta * hd.packing ** self.gamma * (hd.fineness / 0.01) ** self.delta * \
+            (self.glow if hd.emissive else 1.0)
         return self.margin * scale * np.sqrt(sum((c * np.maximum(x[k], 0.0) ** p) ** 2
                                                  for k, (c, p) in self.terms.items()))
 
 
 # fitted by `skyfire bench lod --calibrate` (docs/lod.md: the scenes, the measurements, the fit)
-MODEL = ErrorModel(terms={"build": (0.01024, 1.39), "composite": (0.01194, 0.983), "step": (0.003466, 1.14),
-                          "spacing": (0.002094, 1.19)}, beta=1.66, gamma=-0.672, delta=0.838, margin=1.48)
+MODEL = ErrorModel(terms={"build": (0.01103, 1.34), "composite": (0.01118, 0.986), "step": (0.005642, 1.1),
+                          "spacing": (0.001367, 1.3)}, beta=1.66, gamma=-0.672, delta=0.84, glow=6.46, margin=1.41)
 
 
 def term_lengths(h: float, detail: float, pixels_per_voxel: float, step: float, shadow_spacing: int) -> dict:
@@ -108,9 +112,10 @@ def term_lengths(h: float, detail: float, pixels_per_voxel: float, step: float, 
 # ---- what a volume holds -------------------------------------------------------------
 
 DETAIL_PERCENTILE = 10  # the particles whose radius is the detail: the small ones make the edges
-# a grid's detail: this times the density's length scale rms(rho) / rms(grad rho) (voxels),
-# the ratio that scale has to the radius on the metaballs of the calibration cloud
-GRID_DETAIL_FACTOR = 2.5
+# a grid's detail: this times the density's length scale rms(rho) / rms(grad rho): that
+# scale was 0.92 of the particles' detail on the calibration's 400-particle cloud splatted
+# at 128^3; the model is not calibrated on grids beyond that (docs/lod.md)
+GRID_DETAIL_FACTOR = 1.0
 GRID_SAMPLES = 64  # voxels per side of the subsampled grid that length scale is measured on
 
 
@@ -124,34 +129,36 @@ def resolvable(v: Volume) -> bool:
 class Holds:
     """What a volume holds, for the model: detail (world units), tau (optical depth across
     it at the dense end), packing (particles' volume over the box's, at most 1), fineness
-    (detail over the box's longest side)."""
+    (detail over the box's longest side), emissive (self-luminous)."""
 
     detail: float
     tau: float
     packing: float
     fineness: float
+    emissive: bool = False
 
 
 def holds(v: Volume) -> Holds:
     """Detail and optical depth of a volume (module doc): a provider's particles, or its grid."""
     sigma = v.material.sigma_t if v.material.occludes else 0.0
     extent = float((v.bbox_max - v.bbox_min).max())
+    glows = v.material.emission.type != "none"
     if resolvable(v):
         p = v.provider.particles
         r = float(np.percentile(p[:, 3], DETAIL_PERCENTILE))
         packing = 4 / 3 * np.pi * float((p[:, 3].astype(np.float64) ** 3).sum()) / float(np.prod(v.bbox_max - v.bbox_min))
-        return Holds(r, sigma * float(np.median(p[:, 4])) * r, float(np.clip(packing, 1e-3, 1.0)), r / extent)
+        return Holds(r, sigma * float(np.median(p[:, 4])) * r, float(np.clip(packing, 1e-3, 1.0)), r / extent, glows)
     every = max(1, max(v.shape) // GRID_SAMPLES)  # a subsampled grid is enough for a length scale
     rho = v.density_array()[::every, ::every, ::every].astype(np.float64)
     h = float(v.voxel_size.min()) * every
     grads = np.gradient(rho, h)
     inside = rho > 0.01 * max(rho.max(), 1e-30)
     if not inside.any():
-        return Holds(h, 0.0, 1.0, h / extent)
+        return Holds(h, 0.0, 1.0, h / extent, glows)
     g = np.sqrt(sum(gi[inside] ** 2 for gi in grads).mean())
     scale = np.sqrt((rho[inside] ** 2).mean()) / max(g, 1e-30)
     detail = max(GRID_DETAIL_FACTOR * scale, h / 2)
-    return Holds(detail, sigma * float(np.percentile(rho[inside], 99)) * detail, 1.0, detail / extent)
+    return Holds(detail, sigma * float(np.percentile(rho[inside], 99)) * detail, 1.0, detail / extent, glows)
 
 
 # ---- where it is on screen ---------------------------------------------------------
@@ -283,6 +290,13 @@ def classify(scene: Scene) -> list[str]:
 
 # ---- the choice --------------------------------------------------------------------
 
+def finest(v: Volume) -> float:
+    """The smallest voxel "auto" gives a provider volume: MAX_RESOLUTION along its longest
+    side, MAX_VOXELS in all."""
+    ext = v.bbox_max - v.bbox_min
+    return max(float(ext.max()) / MAX_RESOLUTION, float(np.prod(ext) / MAX_VOXELS) ** (1 / 3))
+
+
 def resized(v: Volume, h: float) -> Volume:
     """The volume with its provider building a grid of voxels about h wide (world units)."""
     ext = v.bbox_max - v.bbox_min
@@ -324,7 +338,8 @@ def choose(scene: Scene, settings: RenderSettings, model: ErrorModel = MODEL) ->
     """The frame at ``settings.quality`` (module doc): the scene to render (volumes out of
     sight dropped, provider volumes at the chosen resolution), the settings to render it
     with, and what was chosen: {"quality", "tolerance", "predicted_rrms", the three
-    settings, "volumes": {name: {"state", "shape" (nx, ny, nz), "predicted_rrms"}}}."""
+    settings, "volumes": {name (#n after a name that repeats): {"state", "shape" (nx, ny,
+    nz), "predicted_rrms"}}, "voxels"}."""
     quality = settings.quality
     states = classify(scene)
     keep = [i for i, s in enumerate(states) if s != "culled"]
@@ -342,9 +357,11 @@ def choose(scene: Scene, settings: RenderSettings, model: ErrorModel = MODEL) ->
         info.update(tolerance=settings.tolerance, predicted_rrms=predicted)
     chosen = dataclasses.replace(settings, pixels_per_voxel=knobs[0], step=knobs[1], shadow_spacing=knobs[2])
     info.update(pixels_per_voxel=knobs[0], step=knobs[1], shadow_spacing=knobs[2])
-    info["volumes"] = {v.name: {"state": s, "shape": [int(n) for n in vols[i].dims],
-                                **({"predicted_rrms": errors[i]} if quality == "auto" and i in errors else {})}
-                       for i, (v, s) in enumerate(zip(scene.volumes, states))}
+    names = [v.name for v in scene.volumes]
+    info["volumes"] = {(n if names.count(n) == 1 else f"{n}#{i + 1}"):
+                       {"state": s, "shape": [int(k) for k in vols[i].dims],
+                        **({"predicted_rrms": errors[i]} if quality == "auto" and i in errors else {})}
+                       for i, (n, s) in enumerate(zip(names, states))}
     info["voxels"] = int(sum(np.prod(vols[i].shape) for i in keep))
     return dataclasses.replace(scene, volumes=[vols[i] for i in keep]), chosen, info
 
@@ -358,8 +375,8 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
     hd = {i: holds(vols[i]) for i in keep}
     nlights = len(scene.direct_lights)
     screen = {i: (screen_area(vols[i], cam), pixel_footprint(vols[i], cam)) for i in keep}
-    ladder = {i: np.geomspace(*(float((vols[i].bbox_max - vols[i].bbox_min).max()) / n
-                                for n in (MAX_RESOLUTION, MIN_RESOLUTION)), RESOLUTION_LADDER) for i in keep}
+    ladder = {i: np.geomspace(finest(vols[i]), float((vols[i].bbox_max - vols[i].bbox_min).max()) / MIN_RESOLUTION,
+                              RESOLUTION_LADDER) for i in keep}
     # an equal share of the squared budget per visible volume
     target = {i: tolerance / np.sqrt(max(len(visible), 1) * max(w[i], 1e-12)) for i in visible}
     best = None
@@ -389,7 +406,7 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
 def header(info: dict) -> dict:
     """What was chosen as flat header values (the EXR's ``skyfire:used:<key>``): the three
     settings, the predicted error and tolerance (auto), the voxels rendered, and per volume
-    ``volume:<name>:shape`` ("nx x ny x nz") and ``volume:<name>:state``."""
+    ``volume:<name>:shape`` (e.g. "66x33x66", x by y by z) and ``volume:<name>:state``."""
     out = {"quality": info["quality"], **{k: info[k] for k in ("pixels_per_voxel", "step", "shadow_spacing",
                                                               "voxels", "tolerance", "predicted_rrms") if k in info}}
     for name, v in info["volumes"].items():
