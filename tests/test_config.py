@@ -105,7 +105,8 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     data["render"] = {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                       "pixels_per_voxel": 0.0,
                       "min_transmittance": 0.01, "composite": "rays", "shading": "voxel",
-                      "raytrace_density": "grid", "background": [0.1, 0.2, 0.3]}
+                      "raytrace_density": "grid", "quality": "high", "tolerance": 0.05,
+                      "background": [0.1, 0.2, 0.3]}
     data["output"] = {"path": "frames/x.##.exr", "png": True, "dtype": "float", "overwrite": True,
                       "exposure": -1.5}
     data["animation"] = {"frames": [3, 5], "fps": 12.0}
@@ -119,7 +120,8 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     scene, settings = config.scene(4)
     assert settings.as_dict() == {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                                   "pixels_per_voxel": 0.0, "min_transmittance": 0.01, "composite": "rays",
-                                  "shading": "voxel", "raytrace_density": "grid"}
+                                  "shading": "voxel", "raytrace_density": "grid", "quality": "high",
+                                  "tolerance": 0.05}
     np.testing.assert_array_equal(scene.background, [0.1, 0.2, 0.3])
     assert scene.camera.fov_y == 45.0 and (scene.camera.width, scene.camera.height) == (16, 12)
     np.testing.assert_array_equal(scene.camera.up, [1, 0, 0])
