@@ -13,6 +13,7 @@ from skyfire.render.metrics import relative_rms as rrms
 
 from .conftest import smooth_density
 from .test_config import toml_dumps
+from .tolerances import SHADOWED_LIGHT_FRACTION
 
 
 def cloud_scene(distance=3.5, background=(0.3, 0.4, 0.6), width=48, height=36):
@@ -115,7 +116,7 @@ def test_a_volume_behind_the_camera_costs_no_sweep_unless_it_shadows(renderer):
     full = renderer.render(scene, used).rgba
     bare = renderer.render(dataclasses.replace(scene, volumes=scene.volumes[:1]), used).rgba
     np.testing.assert_array_equal(frame.rgba, full)
-    assert frame.rgba[..., :3].sum() < 0.9 * bare[..., :3].sum()  # its shadow is there
+    assert frame.rgba[..., :3].sum() < SHADOWED_LIGHT_FRACTION * bare[..., :3].sum()  # its shadow is there
 
 
 def test_classify_point_light_and_frustum():

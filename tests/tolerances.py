@@ -156,3 +156,8 @@ SKY_BACKGROUND_ATOL = 1e-6
 # (62 %) 2.2 % against the grid, at 0.5 s (77 %) 5.1 %; the paper's fireball at 0.3 s
 # and 96^3 is further off (docs/explosion.md).
 EXPLOSION_ZBUFFER_VS_RAYTRACE_RRMS = 0.02
+
+# Quality "auto" (tests/test_lod.py): a box behind the camera between the sun and the cloud
+# in view, swept for its shadow, leaves the cloud 0.21 of its light (measured); with the
+# box not swept it would keep all of it. Bound: below 0.9 of the unshadowed frame's light.
+SHADOWED_LIGHT_FRACTION = 0.9
