@@ -2,8 +2,10 @@
 // ray, march a shadow ray to each light through every volume. Same shading (shade.h) and
 // the same eye-ray quadrature as composite.cl; only the transmittance toward the light is
 // found by ray marching instead of the light sweep.
+#include "field_bins.h"
 #include "march.h"
 #include "noise.h"
+#include "segments.h"
 #include "shade.h"
 
 // How a volume's density is sampled; layout matches render/raytrace.py (FIELD_DTYPE).
@@ -12,10 +14,14 @@ typedef struct {
     float voxel[3];      // world size of a voxel along x, y, z
     float amplitude;     // noise amplitude a
     int bins[3];         // particle bins along x, y, z
-    int particles;       // 0: the grid, trilinear; 1: metaball particles (render/splat.py)
+    int particles;       // 0: the grid, trilinear; FIELD_PARTICLES, FIELD_SEGMENTS: binned primitives
     int records, start, items, tile;  // offsets into the concatenated particle arrays
     int tile_shift, bin, pad[2];      // bin: voxels a side of a bin
 } Field;
+
+// Field.particles (render/particle_field.py ParticleField.kind, render/segments.py SegmentField.kind)
+#define FIELD_PARTICLES 1  // metaball particles (render/metaballs.py)
+#define FIELD_SEGMENTS 2   // line segments (render/segments.py): records of two float8 each
 
 // What the shadow rays and eye samples read: the volumes, their grids, and for particle
 // volumes the binned particles (render/splat.py, ParticleField): records (float8 each),
@@ -34,44 +40,46 @@ typedef struct {
 // Sums over the metaballs (render/metaballs.py) at 8 lanes' continuous voxel indices (qx,
 // qy, qz) of a particle volume, lanes not `in` 0: of weight * F, the density, or with
 // `temperature` of kelvin * F, and *cover the sum of F (the temperature is their ratio).
-// Each lane's bin is looped over once for all the lanes in that bin (neighbouring rays
-// mostly share one).
 INLINE float8 particle_sum8(const Media *m, __global const Field *f, float8 qx, float8 qy, float8 qz, int8 in,
                             int temperature, float8 *cover) {
-    int nbx = f->bins[0], nby = f->bins[1], nbz = f->bins[2];
     float vx = f->voxel[0], vy = f->voxel[1], vz = f->voxel[2], a = f->amplitude;
     __global const float *u = f->noise;
     float8 g = a == 0.0f ? (float8)1.0f
                          : noise_factor8(m->tiles + f->tile, f->tile_shift, u[0] * qx + u[1] * qy + u[2] * qz + u[3],
                                          u[4] * qx + u[5] * qy + u[6] * qz + u[7],
                                          u[8] * qx + u[9] * qy + u[10] * qz + u[11], a);
-    float s = 1.0f / f->bin;
-    int8 bx = clamp(convert_int8(floor((qx + 0.5f) * s)), 0, nbx - 1);
-    int8 by = clamp(convert_int8(floor((qy + 0.5f) * s)), 0, nby - 1);
-    int8 bz = clamp(convert_int8(floor((qz + 0.5f) * s)), 0, nbz - 1);
-    int8 b = (bz * nby + by) * nbx + bx;
     __global const float8 *rec = m->records + f->records;
     __global const int *start = m->start + f->start, *items = m->items + f->items;
     float8 sum = 0.0f, cov = 0.0f;
-    int8 todo = in;
-    while (any(todo)) {
-        int lanes[8], bins[8], bin = 0;
-        vstore8(todo, 0, lanes);
-        vstore8(b, 0, bins);
-        for (int l = 7; l >= 0; --l)
-            if (lanes[l]) bin = bins[l];
-        int8 mine = todo && b == bin;
-        todo = todo && !mine;
-        for (int k = start[bin]; k < start[bin + 1]; ++k) {
-            float8 p = rec[items[k]];
-            float8 dx = (qx - p.s0) * vx, dy = (qy - p.s1) * vy, dz = (qz - p.s2) * vz;
-            float8 t = fmax(1.0f - (dx * dx + dy * dy + dz * dz) * p.s4 * g, 0.0f), f3 = t * t * t;
-            sum += select((float8)0.0f, (temperature ? p.s3 : p.s5) * f3, mine);
-            if (temperature) cov += select((float8)0.0f, f3, mine);
-        }
-    }
+    FOR_BIN_ITEMS(qx, qy, qz, in, f->bin, f->bins[0], f->bins[1], f->bins[2], start, mine, k, {
+        float8 p = rec[items[k]];
+        float8 dx = (qx - p.s0) * vx, dy = (qy - p.s1) * vy, dz = (qz - p.s2) * vz;
+        float8 t = fmax(1.0f - (dx * dx + dy * dy + dz * dz) * p.s4 * g, 0.0f), f3 = t * t * t;
+        sum += select((float8)0.0f, (temperature ? p.s3 : p.s5) * f3, mine);
+        if (temperature) cov += select((float8)0.0f, f3, mine);
+    })
     if (temperature) *cover = cov;
     return sum;
+}
+
+// The emission (r, g, b) of a segment volume (render/segments.py) at 8 lanes' continuous
+// voxel indices, lanes not `in` 0: its records (segments.h) summed over the lanes' bins.
+INLINE void segment_sum8(const Media *m, __global const Field *f, float8 qx, float8 qy, float8 qz, int8 in,
+                         float8 *r, float8 *g, float8 *b) {
+    float vx = f->voxel[0], vy = f->voxel[1], vz = f->voxel[2];
+    __global const float *rec = (__global const float *)(m->records + f->records);  // vload16: float-aligned
+    __global const int *start = m->start + f->start, *items = m->items + f->items;
+    float8 sr = 0.0f, sg = 0.0f, sb = 0.0f;
+    FOR_BIN_ITEMS(qx, qy, qz, in, f->bin, f->bins[0], f->bins[1], f->bins[2], start, mine, k, {
+        float16 p = vload16(items[k], rec);
+        float8 w = select((float8)0.0f, segment_profile8(p, qx * vx - p.s0, qy * vy - p.s1, qz * vz - p.s2), mine);
+        sr += p.sd * w;
+        sg += p.se * w;
+        sb += p.sf * w;
+    })
+    *r = sr;
+    *g = sg;
+    *b = sb;
 }
 
 // Volume i's density at 8 lanes' continuous voxel indices; lanes not `in` are
@@ -79,16 +87,22 @@ INLINE float8 particle_sum8(const Media *m, __global const Field *f, float8 qx, 
 // whether any volume has particles; without, the particle code is left out: a branch the
 // grids never take still slowed them (docs/pocl-notes.md, section 3).
 INLINE float8 density8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in) {
-    if (PARTICLES && m->fields[i].particles) return particle_sum8(m, m->fields + i, qx, qy, qz, in, 0, 0);
+    if (PARTICLES && m->fields[i].particles == FIELD_PARTICLES)
+        return particle_sum8(m, m->fields + i, qx, qy, qz, in, 0, 0);
     return sample_grid8(m->rho, qx, qy, qz, grid_of(m->vols + i));
 }
 
 // The channels emission reads (medium.h) of volume i at 8 lanes, rho its density there:
-// the particles' temperature (their falloff-weighted mean, fading where they cover less
-// than once: render/metaballs.py) or the grids, trilinear.
+// the segments' emission, the particles' temperature (their falloff-weighted mean, fading
+// where they cover less than once: render/metaballs.py) or the grids, trilinear.
 INLINE Channels8 channels8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in, float8 rho) {
     __global const Volume *v = m->vols + i;
-    if (PARTICLES && m->fields[i].particles) {
+    if (PARTICLES && m->fields[i].particles == FIELD_SEGMENTS) {
+        Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
+        segment_sum8(m, m->fields + i, qx, qy, qz, in, &ch.r, &ch.g, &ch.b);
+        return ch;
+    }
+    if (PARTICLES && m->fields[i].particles == FIELD_PARTICLES) {
         Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
         if (v->emit_source == EMIT_TABLE) {
             float8 cover;

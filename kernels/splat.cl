@@ -9,31 +9,14 @@
 // else the one or two 8-voxel windows of a row it reaches, in the rows of its support's
 // y-z box (the rows outside its disc add zeros: cheaper than a square root per z).
 // BRICK_Y, BRICK_Z : -D from splat.py (they size the private arrays).
+#include "bins.h"
 #include "noise.h"
-
-#define ROW 16
-#if ROW != 2 * OCC_BRICK || BRICK_Y % OCC_BRICK || BRICK_Z % OCC_BRICK
-#error "a splat brick must be two occupancy bricks along x and whole ones along y and z"
-#endif
-#define OCC_Y (BRICK_Y / OCC_BRICK)  // occupancy bricks in a splat brick along y, z
-#define OCC_Z (BRICK_Z / OCC_BRICK)
-#define ROWS (BRICK_Y * BRICK_Z)
-#define LANES ((float16)(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15))
 
 // The noise factor (noise.h) of the ROW voxels of a row at tile coordinates u0 + i du
 inline float16 row_noise_factor(__global const float *tile, int shift, float3 u0, float3 du,
                                 float amplitude) {
     return noise_factor16(tile, shift, u0.x + LANES * du.x, u0.y + LANES * du.y, u0.z + LANES * du.z, amplitude);
 }
-
-// A particle's brick box, box = (first brick x, y, z, 0, bricks spanned x, y, z, 0) (int8,
-// held privately: a box read from global memory would be read again after every store);
-// nb = bricks along x, y, z. Calls visit(brick index) for each brick of the box.
-#define FOR_BRICKS(box, nb, visit)                                                           \
-    for (int z = box.s2; z < box.s2 + box.s6; ++z)                                           \
-        for (int y = box.s1; y < box.s1 + box.s5; ++y)                                       \
-            for (int x = box.s0; x < box.s0 + box.s4; ++x)                                   \
-                visit((z * nb.y + y) * nb.x + x);
 
 // The noise tile padded by one cell along each axis (kernels/noise.h; render/splat.py,
 // padded_tile), one work-item per padded cell: global size (2^shift + 1) along x, y, z
@@ -66,51 +49,11 @@ __kernel void splat_count(__global const float *particles, int n, int chunk, flo
         float3 e = sup * reach.xyz + 1e-3f;
         int3 lo = max(ceil_int4((float4)(c - e, 0.0f)).xyz, (int3)(0));
         int3 hi = min(floor_int4((float4)(c + e, 0.0f)).xyz, dims.xyz - 1);
-        int3 size = (int3)(ROW, BRICK_Y, BRICK_Z);
-        int3 b0 = lo / size, ext = any(hi < lo) ? (int3)(0) : hi / size - b0 + 1;
         vstore8((float8)(c, sup / voxel.x, 1.0f / (r * r), p[4], sup / voxel.y, sup / voxel.z), i, records);
-        int8 box = (int8)(b0, 0, ext, 0);
+        int8 box = brick_box(lo, hi);
         vstore8(box, i, boxes);
 #define COUNT(b) ++h[b]
         FOR_BRICKS(box, nb, COUNT)
-    }
-}
-
-// Per brick b: count[b] = its pairs over all chunks, and hist[g * bricks + b] becomes the
-// pairs of b in the chunks before g (where chunk g's part of b's list begins)
-__kernel void splat_offsets(__global int *hist, int chunks, int bricks, __global int *count) {
-    int b = get_global_id(0);
-    if (b >= bricks) return;
-    int s = 0;
-    for (int g = 0; g < chunks; ++g) {
-        int c = hist[(size_t)g * bricks + b];
-        hist[(size_t)g * bricks + b] = s;
-        s += c;
-    }
-    count[b] = s;
-}
-
-// start[b] = the sum of count before b (start[bricks] = all pairs): one work-item (a few
-// thousand bricks)
-__kernel void splat_scan(__global const int *count, int bricks, __global int *start) {
-    int s = 0;
-    for (int b = 0; b < bricks; ++b) {
-        start[b] = s;
-        s += count[b];
-    }
-    start[bricks] = s;
-}
-
-// items[start[b] ..] = the particles of brick b in increasing order: chunk g writes its
-// particles, in order, after those of the chunks before it
-__kernel void splat_fill(__global const int *boxes, int n, int chunk, __global int *hist,
-                         __global const int *start, __global int *items, int4 nb) {
-    int g = get_global_id(0);
-    __global int *h = hist + (size_t)g * nb.x * nb.y * nb.z;
-    for (int i = g * chunk; i < min(n, (g + 1) * chunk); ++i) {
-        int8 box = vload8(i, boxes);
-#define FILL(b) items[start[b] + h[b]++] = i
-        FOR_BRICKS(box, nb, FILL)
     }
 }
 
@@ -123,19 +66,6 @@ __kernel void splat_fill(__global const int *boxes, int n, int chunk, __global i
 // to 1 are written (nocc = 0: none). zeros: a byte per brick, set where the brick has no
 // particles (so all its voxels are 0); where zeros_known, it says so of `density` as it
 // is before the launch (the last splat into it), and such a brick is not written again.
-// A row of ROW voxels into the grid at dst, of which `left` lie inside it.
-INLINE void store_row(__global float *dst, float16 a, int left) {
-    if (left >= ROW) {
-        // the grid is larger than the caches and read only by later passes
-        if (!STREAM_STORE(float16, a, dst)) vstore16(a, 0, dst);
-    } else {
-        float s[ROW];
-        vstore16(a, 0, s);
-        for (int i = 0; i < left; ++i)
-            dst[i] = s[i];
-    }
-}
-
 // TEMPERATURE (-D, render/splat.py): the particles carry kelvin too (temps[i]), and the
 // grid's temperature channel (from float index temp_offset on) is their falloff-weighted
 // mean, sum T F / max(sum F, 1): a particle's own temperature where it covers a voxel
@@ -254,14 +184,7 @@ __kernel void splat_metaballs(__global float *density, int offset, int temp_offs
 #undef HEAT_ROWS
 #undef ADD_HEAT
     }
-    // the occupancy (kernels/composite.cl's rule) as the rows are written: each voxel with
-    // density marks every occupancy brick whose box grown by one voxel holds it. Along an
-    // axis, voxel v of this brick lies in occupancy brick v / OCC_BRICK (from this brick's
-    // first, b0) and in the brick before or after too at a brick's first or last voxel:
-    // this brick reaches occupancy bricks b0 - 1 .. b0 + B / OCC_BRICK (target t + 1 of
-    // the maxima below). Along x (one row: 2 bricks) the lanes of a float4 of maxima hold
-    // voxel 0; voxels 0 .. 8; 7 .. 15; 15; the rows' maxima per y target make a plane's
-    // (rows[]), the planes' per z target the brick's (reach[][]).
+    // the rows written, and the occupancy they reach (bins.h)
     float4 reach[OCC_Z + 2][OCC_Y + 2];
     for (int k = 0; k < OCC_Z + 2; ++k)
         for (int j = 0; j < OCC_Y + 2; ++j)
@@ -280,40 +203,11 @@ __kernel void splat_metaballs(__global float *density, int offset, int temp_offs
             store_row(density + temp_offset + at, vload16(row, heat) / fmax(c, 1.0f), dims.x - x0);
             a = fmax(a, c);  // a voxel with particles marks its bricks, cold or without soot
 #endif
-            if (x0 + ROW > dims.x)
-                a = select(a, 0.0f, LANES >= (float)(dims.x - x0));  // lanes past the grid's end
-            if (empty)  // an empty brick marks nothing
-                continue;
-            float4 l = fmax(a.lo.lo, a.lo.hi), r = fmax(a.hi.lo, a.hi.hi);
-            l.xy = fmax(l.xy, l.zw);
-            r.xy = fmax(r.xy, r.zw);
-            float4 m = (float4)(a.s0, fmax(fmax(l.x, l.y), a.s8), fmax(fmax(r.x, r.y), a.s7), a.sf);
-            int v = y - y0, t = v / OCC_BRICK + 1;
-            rows[t] = fmax(rows[t], m);
-            if (v % OCC_BRICK == 0)
-                rows[t - 1] = fmax(rows[t - 1], m);
-            if (v % OCC_BRICK == OCC_BRICK - 1)
-                rows[t + 1] = fmax(rows[t + 1], m);
+            if (!empty)  // an empty brick marks nothing
+                reach_row(rows, a, x0, dims.x, y - y0);
         }
-        int v = z - z0, t = v / OCC_BRICK + 1;
-        for (int j = 0; j < OCC_Y + 2; ++j) {
-            reach[t][j] = fmax(reach[t][j], rows[j]);
-            if (v % OCC_BRICK == 0)
-                reach[t - 1][j] = fmax(reach[t - 1][j], rows[j]);
-            if (v % OCC_BRICK == OCC_BRICK - 1)
-                reach[t + 1][j] = fmax(reach[t + 1][j], rows[j]);
-        }
+        reach_plane(reach, rows, z - z0);
     }
-    if (empty)
-        return;
-    for (int k = 0; k < OCC_Z + 2; ++k)
-        for (int j = 0; j < OCC_Y + 2; ++j) {
-            float m[4];
-            vstore4(reach[k][j], 0, m);
-            for (int i = 0; i < 4; ++i) {
-                int3 t = (int3)(2 * bx - 1 + i, OCC_Y * by - 1 + j, OCC_Z * bz - 1 + k);
-                if (m[i] > 0.0f && all(t >= 0) && all(t < nocc.xyz))
-                    occ[occ_offset + (t.z * nocc.y + t.y) * nocc.x + t.x] = 1;
-            }
-        }
+    if (!empty)
+        store_reach(reach, bx, by, bz, occ, occ_offset, nocc);
 }

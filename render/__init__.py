@@ -3,7 +3,7 @@
 Nothing here imports pyopencl at import time: the scene model is plain NumPy, and the
 OpenCL context is made when a :class:`Renderer` is."""
 from .phase import Lobe, Phase
-from . import metaballs  # noqa: F401  (registers the "metaballs" channel provider)
+from . import metaballs, segments  # noqa: F401  (register the "metaballs" and "segments" channel providers)
 from .emission import EMISSIONS, BlackbodyEmission, ChannelEmission, ConstantEmission, Emission, NoEmission
 from .scene import (AmbientLight, Attenuation, Camera, ChannelProvider, DirectionalLight,
                     Material, PointLight, Scene, Volume, CHANNELS, LIGHTS, PROVIDERS)

@@ -8,6 +8,7 @@ import numpy as np
 from .gpu_scene import PackedScene
 from .settings import RenderSettings
 from .metaballs import padded_tile
+from .particle_field import ParticleField
 
 
 PACKET = 8  # rays traced together by one work-item (kernels/raytrace.cl)
@@ -46,10 +47,11 @@ def point_field(vol, raytrace_density: str):
 
 
 class Fields(NamedTuple):
-    """How raytrace samples each volume: records (nvol,) FIELD_DTYPE; the particle
-    volumes' ParticleField arrays concatenated (records (N, 8) float32, start, items int32,
-    tiles float32, each at least one element); occ : the scene's concatenated occupancy
-    (uint8) with each particle volume's part taken from its bins."""
+    """How raytrace samples each volume: records (nvol,) FIELD_DTYPE; the point fields'
+    arrays concatenated (ParticleField's and SegmentField's records as float8 rows (N, 8)
+    float32, start, items int32, the particles' tiles float32, each at least one element);
+    occ : the scene's concatenated occupancy (uint8) with each field volume's part taken
+    from its bins."""
     records: np.ndarray
     particles: np.ndarray
     start: np.ndarray
@@ -70,14 +72,15 @@ def pack_fields(packed: PackedScene, occ: np.ndarray, raytrace_density: str) -> 
         if f is None:
             continue
         r = recs[i]
-        r["noise"], r["voxel"], r["amplitude"] = f.noise.ravel(), f.voxel, f.amplitude
-        r["bins"], r["bin"], r["particles"] = f.bins, f.bin, 1
+        r["voxel"], r["bins"], r["bin"], r["particles"] = f.voxel, f.bins, f.bin, f.kind
         r["records"], r["start"], r["items"] = (sum(len(a) for a in arrs) for arrs in (parts, starts, items))
-        r["tile"], r["tile_shift"] = sum(t.size for t in tiles), f.tile.shape[0].bit_length() - 1
-        parts.append(f.records)
+        if f.kind == ParticleField.kind:  # the noise the particles' radii wobble by
+            r["noise"], r["amplitude"] = f.noise.ravel(), f.amplitude
+            r["tile"], r["tile_shift"] = sum(t.size for t in tiles), f.tile.shape[0].bit_length() - 1
+            tiles.append(padded_tile(f.tile).ravel())
+        parts.append(f.records.reshape(-1, 8))  # float8 rows: a particle's one, a segment's two
         starts.append(f.start)
         items.append(f.items)
-        tiles.append(padded_tile(f.tile).ravel())
         occ[packed.occ_offsets[i]:packed.occ_offsets[i + 1]] = f.occupancy().ravel()
 
     def cat(arrs, dtype, shape=(1,)):

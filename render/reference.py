@@ -14,7 +14,7 @@ from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes,
 from .medium import eye_extinction, shadow_extinction
 from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
-from .sweep import column_steps, global_map, light_order, plane_texels
+from .sweep import column_steps, global_map, light_order, plane_texels, swept_by_lights
 
 # ---------------------------------------------------------------- sampling and shading
 
@@ -308,13 +308,14 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
         s[..., 3] = rho
         shaded.append(s)
     occluders = [i for i, v in enumerate(vols) if v.material.occludes]
-    use_global = len(vols) > 1 and bool(occluders)
+    swept = [i for i, v in enumerate(vols) if swept_by_lights(v)]
+    use_global = len(swept) > 1 and bool(occluders)
     for lpos, lpow in packed.lights.astype(np.float64):
         light_row = np.stack([lpos, lpow])
         gm = global_map(packed, lpos.astype(np.float32), occluders if use_global else [])
         gmap = np.ones(gm.size)
         order = light_order(packed, lpos.astype(np.float32)) if use_global else range(len(vols))
-        for vi in order:
+        for vi in (i for i in order if i in swept):
             v, rho = vols[vi], rhos[vi]
             T_all = np.zeros(rho.shape)
             lidx = light_in_index_space(lpos.astype(np.float32), v).astype(np.float64)

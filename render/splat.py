@@ -2,7 +2,8 @@
 volume's channels on the device.
 
 The kernel (kernels/splat.cl) gathers: the grid is cut into bricks of ROW x BRICK_Y x
-BRICK_Z voxels; per particle, the device finds the box of bricks its support reaches
+BRICK_Z voxels (kernels/bins.h, the binning and brick writing the segment splat shares:
+brick_lists, occupancy_target, zero_bricks); per particle, the device finds the box of bricks its support reaches
 (widened by a thousandth of a voxel against float32 rounding: a brick too many costs
 nothing, the rows are clipped to the support again) and lists per brick the particles
 whose box holds it, in particle order (a count per chunk of particles, a prefix sum and a
@@ -31,10 +32,63 @@ BRICK_Z = 16
 # bricks keep a work-item's rows in the caches
 HOT_BRICK = (16, 16)
 SPLAT_FILE = "splat.cl"
-SPLAT_KERNELS = ("splat_pad_tile", "splat_count", "splat_offsets", "splat_scan", "splat_fill", "splat_metaballs")
+SPLAT_KERNELS = ("splat_pad_tile", "splat_count", "splat_metaballs")  # and the binning (brick_lists)
 # chunks of particles binned apart per compute unit: enough for PoCL to balance its
 # threads, few enough that the per-brick sum over chunks stays small
 CHUNKS_PER_UNIT = 8
+
+
+def brick_lists(gpu, name: str, program: str, defines: dict, count: int, nb: np.ndarray, boxes, counting):
+    """Bin `count` primitives into the bricks (kernels/bins.h) of program `program` built
+    with `defines`: ``counting(chunks, chunk, hist)`` enqueues the program's count kernel
+    (each primitive's brick box into `boxes` as FOR_BRICKS's, and its count into chunk
+    g's histogram), then the offsets, the scan and the fill. nb : (3,) bricks along x, y,
+    z. Buffers are kept under `name`. Returns the list starts ((bricks + 1,) int32) and
+    items, on the device; waits once, for the pair count (the items' size)."""
+    import pyopencl as cl
+    k_offsets, k_scan, k_fill = (gpu.kernel(program, k, defines) for k in ("splat_offsets", "splat_scan", "splat_fill"))
+    bricks = int(np.prod(nb))
+    chunks = CHUNKS_PER_UNIT * gpu.device.max_compute_units
+    chunk = np.int32(-(-count // chunks))
+    hist, counts = gpu.kept(f"{name}.hist", 4 * chunks * bricks), gpu.kept(f"{name}.count", 4 * bricks)
+    start = gpu.kept(f"{name}.start", 4 * (bricks + 1))
+    q = gpu.queue
+    cl.enqueue_fill_buffer(q, hist, np.int32(0), 0, 4 * chunks * bricks)
+    if count:
+        counting(chunks, chunk, hist)
+    k_offsets(q, (round_up(bricks, 64),), (64,), hist, np.int32(chunks), np.int32(bricks), counts)
+    k_scan(q, (1,), (1,), counts, np.int32(bricks), start)
+    pairs = np.zeros(1, np.int32)
+    cl.enqueue_copy(q, pairs, start, src_offset=4 * bricks)  # waits
+    items = gpu.kept(f"{name}.items", 4 * max(int(pairs[0]), 1))
+    if count:
+        k_fill(q, (chunks,), (1,), boxes, np.int32(count), chunk, hist, start, items,
+               np.array([*nb, 0], np.int32))
+    return start, items
+
+
+def occupancy_target(gpu, occupancy, dims: np.ndarray):
+    """Where a splat marks the grid's occupancy: (buffer, byte offset, (4,) int32 bricks
+    along x, y, z), zeroed first; with occupancy None, a scratch byte and no bricks."""
+    import pyopencl as cl
+    if occupancy is None:
+        return gpu.kept("splat.no_occupancy", 4), 0, np.zeros(4, np.int32)
+    (d_occ, offset), nocc = occupancy, np.array([*-(-dims[:3] // OCC_BRICK), 0], np.int32)
+    cl.enqueue_fill_buffer(gpu.queue, d_occ, np.uint8(0), offset, int(nocc[:3].prod()))
+    return d_occ, offset, nocc
+
+
+def zero_bricks(gpu, state, layout, bricks: int, name: str):
+    """A byte per brick the splat sets where it left a brick all zeros, and whether it
+    says so of the output as it is now (the last splat at this place, ``state``
+    (ChannelProvider.upload), had the same brick `layout`): such bricks are not written
+    again. Kept in `state`, or without one under `name` (never known)."""
+    held = None if state is None else state.get("zero_bricks")
+    known = held is not None and held[0] == layout
+    d_zeros = held[1] if known else gpu.empty(bricks) if state is not None else gpu.kept(name, bricks)
+    if state is not None:
+        state["zero_bricks"] = (layout, d_zeros)  # true once this splat has run
+    return d_zeros, known
 
 
 def splat(gpu, balls, world_to_index: np.ndarray, out, offsets: dict, occupancy=None, state=None):
@@ -63,14 +117,8 @@ def splat(gpu, balls, world_to_index: np.ndarray, out, offsets: dict, occupancy=
     by, bz = (BRICK_Y, BRICK_Z) if temps is None else HOT_BRICK
     nb = -(-dims[:3] // [ROW, by, bz])
     nb4 = np.array([*nb, 0], np.int32)
-    bricks = int(nb.prod())
     defines = {"BRICK_Y": by, "BRICK_Z": bz, "TEMPERATURE": int(temps is not None)}
-    k_pad, k_count, k_offsets, k_scan, k_fill, k_splat = (gpu.kernel(SPLAT_FILE, name, defines)
-                                                          for name in SPLAT_KERNELS)
-    chunks = CHUNKS_PER_UNIT * gpu.device.max_compute_units
-    chunk = np.int32(-(-m // chunks))
-    hist, count = gpu.kept("splat.hist", 4 * chunks * bricks), gpu.kept("splat.count", 4 * bricks)
-    start = gpu.kept("splat.start", 4 * (bricks + 1))
+    k_pad, k_count, k_splat = (gpu.kernel(SPLAT_FILE, name, defines) for name in SPLAT_KERNELS)
     records, boxes = gpu.kept("splat.records", 32 * max(m, 1)), gpu.kept("splat.boxes", 32 * max(m, 1))
     # the input buffers must stay referenced until enqueued: set_args does not keep them
     d_particles = gpu.wrap(balls.particles if m else np.zeros((1, 5), np.float32))
@@ -90,28 +138,15 @@ def splat(gpu, balls, world_to_index: np.ndarray, out, offsets: dict, occupancy=
         k_pad(q, (side,) * 3, gpu.rows((side,) * 3), d_tile, shift, d_padded)
         if keep:
             state["tile"] = (balls.tile, d_padded)
-    cl.enqueue_fill_buffer(q, hist, np.int32(0), 0, 4 * chunks * bricks)
-    if m:
+
+    def counting(chunks, chunk, hist):
         k_count(q, (chunks,), (1,), d_particles, np.int32(m), chunk, w2i[0], w2i[1], w2i[2], reach, voxel,
                 np.float32(balls.amplitude), dims, nb4, records, boxes, hist)
-    k_offsets(q, (round_up(bricks, 64),), (64,), hist, np.int32(chunks), np.int32(bricks), count)
-    k_scan(q, (1,), (1,), count, np.int32(bricks), start)
-    pairs = np.zeros(1, np.int32)
-    cl.enqueue_copy(q, pairs, start, src_offset=4 * bricks)  # waits
-    items = gpu.kept("splat.items", 4 * max(int(pairs[0]), 1))
-    if m:
-        k_fill(q, (chunks,), (1,), boxes, np.int32(m), chunk, hist, start, items, nb4)
-    if occupancy is None:
-        d_occ, occ_offset, nocc = gpu.kept("splat.no_occupancy", 4), 0, np.zeros(4, np.int32)
-    else:
-        (d_occ, occ_offset), nocc = occupancy, np.array([*-(-dims[:3] // OCC_BRICK), 0], np.int32)
-        cl.enqueue_fill_buffer(q, d_occ, np.uint8(0), occ_offset, int(nocc[:3].prod()))
+
+    start, items = brick_lists(gpu, "splat", SPLAT_FILE, defines, m, nb, boxes, counting)
+    d_occ, occ_offset, nocc = occupancy_target(gpu, occupancy, dims)
     # which bricks the last splat at this place (a grid of this shape) left empty
-    held = None if state is None else state.get("zero_bricks")
-    known = held is not None and held[0] == (balls.shape, by, bz)
-    d_zeros = held[1] if known else gpu.empty(bricks) if state is not None else gpu.kept("splat.zeros", bricks)
-    if state is not None:
-        state["zero_bricks"] = ((balls.shape, by, bz), d_zeros)  # true once this splat has run
+    d_zeros, known = zero_bricks(gpu, state, (balls.shape, by, bz), int(nb.prod()), "splat.zeros")
     d_temps = gpu.wrap(temps if temps is not None and m else np.zeros(1, np.float32))
     k_splat.set_args(out, np.int32(offsets["density"]), np.int32(offsets.get("temperature", 0)), d_temps, records,
                      start, items, d_padded, shift, rows[0], rows[1], rows[2], np.float32(balls.amplitude), voxel,

@@ -22,6 +22,12 @@ DEFINES = {"RAY_ROWS": RAY_ROWS, "VOXEL_GROUPS": VOXEL_GROUPS}  # kernels/sweep.
 RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
 
 
+def swept_by_lights(vol) -> bool:
+    """Whether the light sweep shades a volume: one without a density channel (a bolt's
+    emission alone) neither scatters nor shadows, and its shaded records are zeros."""
+    return "density" in vol.channel_names
+
+
 @dataclass
 class GlobalMap:
     """Geometry of one light's global shadow buffer (see gmap_coords in sweep.cl).
@@ -158,6 +164,7 @@ class LightSweep:
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
         self._prepared, self._prepared_for = {}, None  # see prepare: the tables and their inputs
         self._result_of = None  # see run: the inputs of what the buffers hold
+        self._cleared = None  # see _clear_unswept: the layout and volumes whose records are zeros
 
     def _buffer(self, name: str, nbytes: int, fill: float | None = None):
         return self.gpu.kept(f"sweep.{name}", nbytes, fill)
@@ -284,6 +291,18 @@ class LightSweep:
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
+    def _clear_unswept(self, packed: PackedScene, d_shaded, records, swept: list[int]) -> None:
+        """Zero the records of the volumes no light sweeps (swept_by_lights), once while
+        the buffer and the grids' layout (`records`) are the same: nothing else writes them."""
+        import pyopencl as cl
+        unswept = tuple(vi for vi in range(len(packed.scene.volumes)) if vi not in swept)
+        if self._cleared == (records, unswept):
+            return
+        for vi in unswept:
+            start, end = (int(x) for x in packed.offsets[vi:vi + 2])
+            cl.enqueue_fill_buffer(self.gpu.queue, d_shaded, np.float32(0.0), 16 * start, 16 * (end - start))
+        self._cleared = (records, unswept)
+
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ,
             shade: bool = True, shadow_spacing: int = 1, state=None) -> bool:
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
@@ -326,15 +345,17 @@ class LightSweep:
         known = self._zero_bricks if self._zero_layout == records else None
         kept_state = self._zero_layout, self._zero_bricks
         self._zero_layout = None  # until this sweep is enqueued whole
+        swept = [vi for vi, v in enumerate(vols) if swept_by_lights(v)]
+        self._clear_unswept(packed, d_shaded, records, swept)
         if len(packed.lights) == 0:
-            for vi, v in enumerate(vols):
-                self.k_init(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
+            for vi in swept:
+                self.k_init(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
             self._zero_layout, self._zero_bricks = records, occ() == 0
             return
         occ = occ() if shade else None
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
-        use_global = len(vols) > 1 and bool(occluders)
+        use_global = len(swept) > 1 and bool(occluders)
         plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for v in vols for a in range(3)
                     for b, c in [plane_axes(a)])
         planes = [self._buffer(f"plane{i}", 4 * plane) for i in range(4)]
@@ -350,6 +371,8 @@ class LightSweep:
         sparse = {}  # volume -> (its occupied bricks' list on the device, their count)
         for vi, (a, b) in enumerate(zip(packed.occ_offsets[:-1], packed.occ_offsets[1:]) if shade else []):
             flags = occ[a:b] != 0
+            if vi not in swept:
+                continue
             if flags.mean() >= SPARSE_OCCUPANCY:
                 continue
             clear = ~flags if known is None else ~flags & ~known[a:b]
@@ -365,7 +388,7 @@ class LightSweep:
             d_g = gpu.empty(4 * gm.size)
             cl.enqueue_fill_buffer(q, d_g, np.float32(1.0), 0, 4 * gm.size)
             gargs = (d_g, gm.origin, gm.eu, gm.ev, gm.res)
-            for vi in (light_order(packed, lpos) if use_global else range(len(vols))):
+            for vi in ([i for i in light_order(packed, lpos) if i in swept] if use_global else swept):
                 v = vols[vi]
                 m = v.material
                 nx, ny, nz = (int(d) for d in v.dims)

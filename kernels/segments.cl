@@ -1,0 +1,108 @@
+// Segment splat, gather form: a bolt's segments into one grid's emission channel (the
+// profile: render/segments.py, segments.h). Binning as the metaball splat's (bins.h):
+// each segment's box of bricks from its voxel span (segments_count), then the shared
+// offsets, scan and fill; one work-item owns a brick, accumulates its rows of r, g, b
+// privately while looping over its list, visiting in each row of a segment's span only
+// the voxels inside its support's cylinder (segment_row: a glow's cylinder fills a small
+// part of its box), in the one or two 8-voxel windows of the row they lie in, and writes
+// every voxel once (the same floats added in the same order every run), marking the
+// occupancy as it goes.
+// BRICK_Y, BRICK_Z : -D from render/segments.py (they size the private arrays).
+#include "bins.h"
+#include "segments.h"
+
+// Chunk g of `chunk` consecutive segments, one work-item each: segment i's brick box (as
+// FOR_BRICKS) from its voxel span (spans[8 i ..] = lo x, y, z, 0, hi x, y, z, 0, clipped to
+// the grid: render/segments.py, voxel_ranges) into boxes, and hist[g * bricks + b] += 1 for
+// every brick b of it (hist zeroed by the host; no atomics, as splat_count's).
+__kernel void segments_count(__global const int *spans, int n, int chunk, int4 nb, __global int *boxes,
+                             __global int *hist) {
+    int g = get_global_id(0);
+    __global int *h = hist + (size_t)g * nb.x * nb.y * nb.z;
+    for (int i = g * chunk; i < min(n, (g + 1) * chunk); ++i) {
+        int8 s = vload8(i, spans);
+        int8 box = brick_box(s.s012, s.s456);
+        vstore8(box, i, boxes);
+#define COUNT(b) ++h[b]
+        FOR_BRICKS(box, nb, COUNT)
+#undef COUNT
+    }
+}
+
+// grid: output, the r, g, b grids of nx*ny*nz floats each (x fastest) from float index
+// `offset` on. records, spans: per segment (segments.h; voxel spans as segments_count's).
+// voxel: world size of a voxel along x, y, z. dims: nx, ny, nz. nbricks: bricks along x,
+// y. occ, occ_offset, nocc, zeros, zeros_known: as splat_metaballs' (splat.cl): the
+// occupancy of every voxel where some channel is > 0, and the bricks left all zeros.
+__kernel void segments_splat(__global float *grid, int offset, __global const float16 *records,
+                             __global const int8 *spans, __global const int *brick_start,
+                             __global const int *brick_items, float4 voxel, int4 dims, int2 nbricks,
+                             __global uchar *occ, int occ_offset, int4 nocc, __global uchar *zeros, int zeros_known) {
+    int bx = get_global_id(0), by = get_global_id(1), bz = get_global_id(2);
+    int b = (bz * nbricks.y + by) * nbricks.x + bx;
+    int x0 = bx * ROW, y0 = by * BRICK_Y, z0 = bz * BRICK_Z;
+    int y1 = min(y0 + BRICK_Y, dims.y) - 1, z1 = min(z0 + BRICK_Z, dims.z) - 1;
+    int begin = brick_start[b], end = brick_start[b + 1];
+    bool empty = begin == end;
+    if (empty && zeros_known && zeros[b])
+        return;
+    zeros[b] = empty;
+    float acc[3][ROWS * ROW];
+    for (int r = 0; r < ROWS; ++r)
+        for (int c = 0; c < 3; ++c)
+            vstore16(0.0f, r, acc[c]);
+    for (int k = begin; k < end; ++k) {
+        int i = brick_items[k];
+        float16 p = records[i];
+        int8 span = spans[i];
+        int3 lo = max(span.s012, (int3)(x0, y0, z0)), hi = min(span.s456, (int3)(x0 + ROW - 1, y1, z1));
+        float rs = segment_support(p);
+        for (int z = lo.z; z <= hi.z; ++z) {
+            float dz = z * voxel.z - p.s2;
+            for (int y = lo.y; y <= hi.y; ++y) {
+                float dy = y * voxel.y - p.s1;
+                // the voxels of the row inside the support's cylinder, and of this brick
+                float2 t = clamp(segment_row(p, dy, dz, rs, x0 * voxel.x - p.s0, voxel.x), -1.0f, (float)ROW);
+                int xa = max(ceil_int(t.x), lo.x - x0), xc = min(floor_int(t.y), hi.x - x0);
+                if (xa > xc)
+                    continue;
+                // the one window [o, o + 8) of the row holding them, or the row's two
+                int o = min(xa, ROW - 8), windows = xc - o < 8 ? 1 : 2;
+                if (windows == 2)
+                    o = 0;
+                int at = ((z - z0) * BRICK_Y + (y - y0)) * ROW + o;
+                for (int w = 0; w < windows; ++w) {
+                    float8 dx = (LANES.lo + (float)(x0 + o + 8 * w)) * voxel.x - p.s0;
+                    float8 f = segment_profile8(p, dx, dy, dz);
+                    vstore8(vload8(w, acc[0] + at) + p.sd * f, w, acc[0] + at);
+                    vstore8(vload8(w, acc[1] + at) + p.se * f, w, acc[1] + at);
+                    vstore8(vload8(w, acc[2] + at) + p.sf * f, w, acc[2] + at);
+                }
+            }
+        }
+    }
+    // the rows written, and the occupancy they reach (bins.h)
+    size_t n = (size_t)dims.x * dims.y * dims.z;
+    float4 reach[OCC_Z + 2][OCC_Y + 2];
+    for (int k = 0; k < OCC_Z + 2; ++k)
+        for (int j = 0; j < OCC_Y + 2; ++j)
+            reach[k][j] = 0.0f;
+    for (int z = z0; z <= z1; ++z) {
+        float4 rows[OCC_Y + 2];
+        for (int j = 0; j < OCC_Y + 2; ++j)
+            rows[j] = 0.0f;
+        for (int y = y0; y <= y1; ++y) {
+            int row = (z - z0) * BRICK_Y + (y - y0);
+            size_t at = offset + ((size_t)z * dims.y + y) * dims.x + x0;
+            float16 r = vload16(row, acc[0]), g = vload16(row, acc[1]), bl = vload16(row, acc[2]);
+            store_row(grid + at, r, dims.x - x0);
+            store_row(grid + at + n, g, dims.x - x0);
+            store_row(grid + at + 2 * n, bl, dims.x - x0);
+            if (!empty)  // an empty brick marks nothing
+                reach_row(rows, fmax(fmax(r, g), bl), x0, dims.x, y - y0);
+        }
+        reach_plane(reach, rows, z - z0);
+    }
+    if (!empty)
+        store_reach(reach, bx, by, bz, occ, occ_offset, nocc);
+}

@@ -1,0 +1,378 @@
+"""Line segments (a lightning bolt's channel, skyfire.phenomena.data.Segments) as a
+volume's emission channel: the paper's cylinder textures, all of a bolt's segments built
+into one grid (kernels/segments.cl), and the channel provider that builds them.
+
+Emission at a world point x (RGB radiance per world unit)::
+
+    j(x) = sum_i I_i [ K(rho_i; W_i) H(s_i; L_i, W_i) + g C_i(rho_i) H(s_i; L_i, R_g) ]
+
+Segment i runs from a_i along the unit axis e_i for L_i world units; s_i = (x - a_i) . e_i
+is how far along it x lies, rho_i how far x is from its line; I_i its RGB radiant intensity
+per unit length (W/(sr m)).
+
+- The core: K(rho; W) = 4 / (pi W^2) (1 - rho^2 / W^2)^3 for rho < W, a smooth bump
+  (zero with zero slope at W) whose integral over the cross-section is 1; its support
+  W_i = 2 max(r_i, MIN_WIDTH_VOXELS * the grid's largest voxel side): a channel thinner
+  than a voxel is drawn a voxel wide, with the same energy, so it neither vanishes nor
+  flickers between voxels (at 2 voxels of support a segment's sum over the voxel centres
+  is within 0.6 % of its integral, whatever its position and direction).
+- Along the segment: H(s; L, W) = G(s / W) - G((s - L) / W), G the cumulative of the 1D
+  bump 35/32 (1 - u^2)^3 on [-1, 1]: the segment convolved with that bump, so that
+  integral H ds = L exactly, the segment's ends fade over W, and consecutive segments of
+  a channel add to 1 where they meet (G(u) + G(-u) = 1), without the doubled caps of
+  capsules.
+- The glow (the halo of the channel's light scattered by the air around it, as Dobashi,
+  Yamamoto and Nishita 2001 rendered lightning's glow from atmospheric scattering):
+  single scattering around a line source gives an emission falling as exp(-rho / R) / rho
+  (R the glow's radius, the scattering air's mean free path), here softened over the
+  core's width w_i = W_i / 2 and tapered to 0 at R_g = GLOW_REACH R:
+  C_i(rho) = c_i exp(-rho / R) (rho^2 + w_i^2)^(-1/2) (1 - rho^2 / R_g^2)^2, c_i making its
+  integral over the cross-section 1 (quadrature); g = glow_strength, the glow's power
+  over the channel's. It lives in the same emission channel, so cloud in front of it
+  dims it like the channel itself. Being smooth at the scale R, it is drawn around chords
+  of consecutive segments of a channel (each about GLOW_CHORD R long, carrying their
+  power, sum I_i L_i; bent from its segments by a small part of R at the bolt's
+  jaggedness) rather than around every segment: a glow's support is hundreds of times a
+  core's, and a chord's costs about what one short segment's does.
+
+So a segment emits 4 pi I_i L_i (1 + g) watts in the grid, at every resolution (the
+grid's sum of j times the voxel's volume is (1 + g) sum_i I_i L_i up to the sampling
+error above); an eye ray crossing the channel collects I_i per unit length of channel in
+its pixel's footprint. Drawn blend = "add" (eq. 12): it emits and neither absorbs nor
+scatters.
+
+``raytrace`` samples the same j(x) at any point from the segments binned on the host
+(SegmentField), as it does metaball particles: the segments themselves, not the grid.
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .metaballs import split_affine, voxel_sizes
+from .scene import ChannelProvider, provider
+
+DEFAULT_RESOLUTION = 256  # voxels along the longest side of the box
+MIN_WIDTH_VOXELS = 1.0    # the core's width is at least this many voxels (its support twice that)
+GLOW_REACH = 2.5          # the glow is cut at this many glow radii (there exp(-2.5) / 2.5: 3 % of its value at R)
+GLOW_CHORD = 2.0          # the glow's chords are about this many glow radii long
+GLOW_QUADRATURE = 512     # points of the glow's normalising integral (relative error < 1e-6)
+RECORD = 16               # floats per segment record (kernels/segments.h)
+MAX_CHUNK = 2**21         # points times segments of one block of the NumPy definition
+
+
+def ramp(u):
+    """G(u): the cumulative of the bump 35/32 (1 - u^2)^3 on [-1, 1]; 0 below, 1 above."""
+    u = np.clip(np.asarray(u, np.float64), -1.0, 1.0)
+    return 0.5 + 35.0 / 32.0 * u * (1.0 + u * u * (-1.0 + u * u * (0.6 - u * u / 7.0)))
+
+
+@functools.lru_cache(maxsize=1)
+def _legendre() -> tuple[np.ndarray, np.ndarray]:
+    return np.polynomial.legendre.leggauss(GLOW_QUADRATURE)  # its eigenvalues take 0.1 s: once
+
+
+def glow_norms(width: np.ndarray, radius: float) -> np.ndarray:
+    """c per segment: 1 / the integral over the cross-section of exp(-rho / R) (rho^2 +
+    w^2)^(-1/2) (1 - rho^2 / R_g^2)^2, for core widths w (N,) and glow radius R: Gauss-
+    Legendre on [0, R_g] (the integrand is smooth there)."""
+    x, wq = _legendre()
+    reach = GLOW_REACH * radius
+    rho = 0.5 * reach * (x + 1.0)
+    f = (2 * np.pi * rho * np.exp(-rho / radius) * (1.0 - (rho / reach) ** 2) ** 2)[None, :] \
+        / np.sqrt(rho[None, :] ** 2 + np.asarray(width, np.float64)[:, None] ** 2)
+    return 1.0 / (0.5 * reach * (f @ wq))
+
+
+def grid_shape(extent: np.ndarray, resolution) -> tuple[int, int, int]:
+    """(nz, ny, nx) for a box of (3,) extent: ``resolution`` voxels along its longest side
+    (near-cubic voxels), or [nx, ny, nz]."""
+    r = np.asarray(resolution, np.float64).reshape(-1)
+    if r.size not in (1, 3) or not np.all((r >= 1) & (r == np.round(r))):
+        raise ValueError(f"'resolution' must be a positive integer or 3 of them [nx, ny, nz], got {resolution!r}")
+    dims = (np.maximum(np.rint(r[0] * extent / extent.max()), 1) if r.size == 1 else r).astype(int)
+    return int(dims[2]), int(dims[1]), int(dims[0])
+
+
+@provider("segments")
+class SegmentSplat(ChannelProvider):
+    """The emission channel of line segments (module doc), built on a grid over their box
+    (the data's, grown where the glow or the core would reach past it).
+
+    data : :class:`skyfire.phenomena.data.Segments`.
+    resolution : voxels along the box's longest side, or [nx, ny, nz].
+    glow_radius : R, world units (> 0 where glow_strength > 0); glow_strength : g >= 0,
+        the glow's power over the channel's (0: no glow).
+    """
+
+    channels = ("emission",)
+    has_field = True
+    writes_occupancy = True
+
+    def __init__(self, data, resolution=DEFAULT_RESOLUTION, glow_radius: float = 0.0, glow_strength: float = 0.0):
+        if not (np.isfinite(glow_strength) and glow_strength >= 0):
+            raise ValueError(f"'glow_strength' must be a number >= 0, got {glow_strength!r}")
+        if glow_strength > 0 and not (np.isfinite(glow_radius) and glow_radius > 0):
+            raise ValueError(f"'glow_radius' must be a number > 0 for a glow, got {glow_radius!r}")
+        self.start = np.asarray(data.start, np.float64)
+        self.end = np.asarray(data.end, np.float64)
+        self.radius = np.asarray(data.radius, np.float64)
+        self.emission = np.ascontiguousarray(data.emission, np.float32)
+        self.glow_radius, self.glow_strength = float(glow_radius), float(glow_strength)
+        self.resolution = resolution
+        self.chords = (glow_chords(data.parent, data.generation, np.linalg.norm(self.end - self.start, axis=1),
+                                   GLOW_CHORD * self.glow_radius) if glow_strength > 0 else np.zeros((0, 2), np.int64))
+        lo, hi = np.asarray(data.bbox_min, np.float64), np.asarray(data.bbox_max, np.float64)
+        self.shape = grid_shape(hi - lo, resolution)
+        # grow the box to hold every support; the voxel grows with it, so settle twice
+        for _ in range(2):
+            reach = self.reach(np.max((hi - lo) / self.shape[::-1]))
+            lo = np.minimum(lo, (np.minimum(self.start, self.end) - reach[:, None]).min(axis=0, initial=np.inf))
+            hi = np.maximum(hi, (np.maximum(self.start, self.end) + reach[:, None]).max(axis=0, initial=-np.inf))
+            self.shape = grid_shape(hi - lo, resolution)
+        self.bbox_min, self.bbox_max = lo, hi
+
+    def key(self) -> tuple:
+        """Every input of the channel, by value."""
+        return (self.shape, self.start.tobytes(), self.end.tobytes(), self.radius.tobytes(), self.emission.tobytes(),
+                self.glow_radius, self.glow_strength)
+
+    def widths(self, voxel: float) -> np.ndarray:
+        """(N,) the core's width per segment, max(radius, MIN_WIDTH_VOXELS voxel), for a grid
+        whose largest voxel side is `voxel`; its support W is twice it."""
+        return np.maximum(self.radius, MIN_WIDTH_VOXELS * voxel)
+
+    def reach(self, voxel: float) -> np.ndarray:
+        """(N,) world distance from its ends that a segment emits to, its glow's included
+        (a chord's ends are its first and last segments'): its support is a cylinder
+        reaching its support's radius beyond both ends, whose rims lie sqrt(2) times that
+        from the ends, for a grid whose largest voxel side is `voxel`."""
+        core = 2.0 * self.widths(voxel)
+        return np.sqrt(2.0) * (np.maximum(core, GLOW_REACH * self.glow_radius) if self.glow_strength > 0 else core)
+
+    def ends(self) -> tuple[np.ndarray, np.ndarray]:
+        """World start and end points of every record (render/segments.py, records): the
+        segments', then the glow chords', (N + M, 3) float64 each."""
+        return (np.concatenate([self.start, self.start[self.chords[:, 0]]]),
+                np.concatenate([self.end, self.end[self.chords[:, 1]]]))
+
+    def records(self, world_to_index: np.ndarray) -> np.ndarray:
+        """(N + M, RECORD) float32, what the kernels read (kernels/segments.h) for the grid
+        of `world_to_index`: a core per segment, then a glow per chord (M: none without a
+        glow). In grid-aligned world coordinates (continuous voxel index times the voxel's
+        sides, so distances are world distances): the start a (3), length L, axis e (3);
+        a core's support W and norm 4 / (pi W^2), or a glow's norm g c, 1 / R, the core's
+        width squared w^2 and the reach R_g; the RGB intensity per length."""
+        lin, off = split_affine(world_to_index)
+        h = voxel_sizes(lin)
+        start, end = self.ends()
+        a, b = (start @ lin.T + off) * h, (end @ lin.T + off) * h
+        length = np.linalg.norm(b - a, axis=1)
+        axis = np.where(length[:, None] > 0, (b - a) / np.where(length > 0, length, 1.0)[:, None], [1.0, 0.0, 0.0])
+        width = self.widths(h.max())
+        n, m = len(self.start), len(self.chords)
+        rec = np.zeros((n + m, RECORD), np.float64)
+        rec[:, 0:3], rec[:, 3], rec[:, 4:7] = a, length, axis
+        rec[:n, 7] = 2.0 * width
+        rec[:n, 8] = 1.0 / (np.pi * width ** 2)  # 4 / (pi W^2)
+        rec[:n, 13:16] = self.emission
+        if m:
+            # a chord's power is its segments', spread over its length (0 where too short)
+            first, last = self.chords[:, 0], self.chords[:, 1]
+            power = np.add.reduceat(self.emission * length[:n, None], first, axis=0)  # chords tile 0 .. n - 1
+            chord = length[n:]
+            soft = np.maximum(width[first], width[last])
+            rec[n:, 9] = self.glow_strength * glow_norms(soft, self.glow_radius)
+            rec[n:, 10] = 1.0 / self.glow_radius
+            rec[n:, 11] = soft ** 2
+            rec[n:, 12] = GLOW_REACH * self.glow_radius
+            rec[n:, 13:16] = np.where(chord[:, None] > 0, power / np.where(chord > 0, chord, 1.0)[:, None], 0.0)
+        return rec.astype(np.float32)
+
+    def index_extents(self, world_to_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per record (records): the centre of its support's box in continuous voxel index
+        and its half extent along x, y, z, (N + M, 3) float64 each."""
+        lin, off = split_affine(world_to_index)
+        h = voxel_sizes(lin)
+        start, end = self.ends()
+        a, b = start @ lin.T + off, end @ lin.T + off
+        reach = np.sqrt(2.0) * np.concatenate([2.0 * self.widths(h.max()),
+                                               np.full(len(self.chords), GLOW_REACH * self.glow_radius)])
+        return 0.5 * (a + b), 0.5 * np.abs(b - a) + reach[:, None] / h
+
+    def voxel_ranges(self, world_to_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per record: inclusive voxel ranges lo, hi (N + M, 3) int64 (x, y, z) holding every
+        voxel centre of its support's box (widened by a thousandth of a voxel against
+        float32 rounding), clipped to the grid (empty where hi < lo)."""
+        c, e = self.index_extents(world_to_index)
+        e = e + 1e-3
+        lo = np.maximum(np.ceil(c - e), 0).astype(np.int64)
+        hi = np.minimum(np.floor(c + e), np.array(self.shape[::-1]) - 1).astype(np.int64)
+        return lo, hi
+
+    def emission_at(self, world: np.ndarray, world_to_index: np.ndarray) -> np.ndarray:
+        """j (module doc) at world points (..., 3), (..., 3) float64, summed over every
+        segment, for the grid of `world_to_index` (whose voxel sets the core's width): the
+        definition, for tests and the NumPy twins (points times segments in work)."""
+        x = np.asarray(world, np.float64)
+        lin, off = split_affine(world_to_index)
+        h = voxel_sizes(lin)
+        flat = (x.reshape(-1, 3) @ lin.T + off) * h
+        rec = self.records(world_to_index).astype(np.float64)
+        out = np.zeros((len(flat), 3))
+        chunk = max(1, MAX_CHUNK // max(len(rec), 1))
+        for i in range(0, len(flat), chunk):
+            out[i:i + chunk] = profile(rec, flat[i:i + chunk, None, :] - rec[None, :, 0:3]) @ rec[:, 13:16]
+        return out.reshape(x.shape)
+
+    def to_arrays(self, world_to_index: np.ndarray) -> dict:
+        """{"emission": (nz, ny, nx, 3) float32} at the voxel centres, in float64 then
+        rounded: each segment over its own voxel ranges (a test oracle)."""
+        lin, off = split_affine(world_to_index)
+        h = voxel_sizes(lin)
+        rec = self.records(world_to_index).astype(np.float64)
+        lo, hi = self.voxel_ranges(world_to_index)
+        grid = np.zeros(self.shape + (3,))
+        for i in np.flatnonzero(np.all(hi >= lo, axis=1)):
+            (x0, y0, z0), (x1, y1, z1) = lo[i], hi[i] + 1
+            z, y, x = np.meshgrid(np.arange(z0, z1), np.arange(y0, y1), np.arange(x0, x1), indexing="ij")
+            d = np.stack([x, y, z], -1) * h - rec[i, 0:3]
+            grid[z0:z1, y0:y1, x0:x1] += profile(rec[i:i + 1], d[..., None, :])[..., 0, None] * rec[i, 13:16]
+        return {"emission": grid.astype(np.float32)}
+
+    def field(self, world_to_index: np.ndarray):
+        """The segments binned for raytrace (SegmentField)."""
+        return bin_segments(self, world_to_index)
+
+    def upload(self, gpu, world_to_index, out, offsets, occupancy=None, state=None):
+        """Splat on the device (kernels/segments.cl, segment_splat)."""
+        segment_splat(gpu, self, world_to_index, out, offsets, occupancy, state)
+
+
+def profile(rec: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The weight of each record (module doc's j over I: a core, or where rec[:, 9] > 0 a
+    glow) at offsets d (..., N, 3) from its start, in grid-aligned world coordinates; rec
+    (N, RECORD) float64. (..., N)."""
+    s = (d * rec[:, 4:7]).sum(-1)
+    rho2 = np.maximum((d * d).sum(-1) - s * s, 0.0)
+    length, glow = rec[:, 3], rec[:, 9] > 0
+    support = np.where(glow, rec[:, 12], rec[:, 7])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.maximum(1.0 - rho2 / support ** 2, 0.0)
+        core = rec[:, 8] * t ** 3
+        halo = rec[:, 9] * np.exp(-np.sqrt(rho2) * rec[:, 10]) / np.sqrt(rho2 + rec[:, 11]) * t ** 2
+    return np.where(glow, halo, core) * (ramp(s / support) - ramp((s - length) / support))
+
+
+def glow_chords(parent: np.ndarray, generation: np.ndarray, length: np.ndarray, target: float) -> np.ndarray:
+    """(M, 2) int64 first and last segment of each glow chord, in order, together every
+    segment once: runs of consecutive segments of one channel (segment i continuing i - 1,
+    its parent, in its generation) cut once they reach `target` of length; a segment that
+    continues nothing starts a chord."""
+    n = len(parent)
+    chords, run, first = [], 0.0, None
+    for i in range(n):
+        p = int(parent[i])
+        follows = first is not None and p == i - 1 and generation[p] == generation[i] and run < target
+        if not follows:
+            if first is not None:
+                chords.append((first, i - 1))
+            first, run = i, 0.0
+        run += float(length[i])
+    if first is not None:
+        chords.append((first, n - 1))
+    return np.array(chords, np.int64).reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class SegmentField:
+    """Segments binned for point queries by ``raytrace`` (kernels/segments.h,
+    segment_emission8): bins of FIELD_BIN voxels as ParticleField's, each listing every
+    segment whose support's box reaches into it, in increasing order.
+
+    records : (N, RECORD) float32 (SegmentSplat.records). start, items : int32 lists.
+    bin, bins : voxels a side of a bin, bins along x, y, z. voxel : (3,) float32 world
+    size of a voxel along x, y, z. provider, world_to_index : where it came from.
+    """
+    records: np.ndarray
+    start: np.ndarray
+    items: np.ndarray
+    bin: int
+    bins: np.ndarray
+    voxel: np.ndarray
+    provider: object
+    world_to_index: np.ndarray
+    kind = 2  # raytrace.py FIELD_DTYPE "particles": segments
+
+    def occupancy(self) -> np.ndarray:
+        """(nbz, nby, nbx) bool over the occupancy bricks: those with a segment's support
+        in one of their bins."""
+        from .particle_field import bin_occupancy
+        return bin_occupancy(self.start, self.bin, self.bins)
+
+    def channels(self, p: np.ndarray) -> dict:
+        """{"density": 0, "emission": (..., 3)} at continuous voxel index points p (..., 3):
+        the NumPy twin of the kernel's lookup (by the definition, not by the bins)."""
+        lin, off = split_affine(self.world_to_index)
+        world = np.einsum("...j,kj->...k", np.asarray(p, np.float64) - off, np.linalg.inv(lin))
+        return {"density": np.zeros(world.shape[:-1]), "emission": self.provider.emission_at(world, self.world_to_index)}
+
+    def density(self, p: np.ndarray) -> np.ndarray:
+        return np.zeros(np.shape(p)[:-1])
+
+
+def bin_segments(segments: SegmentSplat, world_to_index: np.ndarray) -> SegmentField:
+    """The segments of a SegmentSplat binned (:class:`SegmentField`)."""
+    from .particle_field import FIELD_BIN, bin_boxes
+    c, e = segments.index_extents(world_to_index)
+    start, items, nb = bin_boxes(c, e + 1e-3, np.array(segments.shape[::-1]))
+    return SegmentField(segments.records(world_to_index), start, items, FIELD_BIN, nb.astype(np.int32),
+                        voxel_sizes(split_affine(world_to_index)[0]).astype(np.float32), segments,
+                        np.asarray(world_to_index, np.float64))
+
+
+def segment_splat(gpu, segments: SegmentSplat, world_to_index, out, offsets: dict, occupancy=None, state=None):
+    """Build the emission channel of `segments` on the device into the float buffer `out`:
+    its r, g, b grids (nz*ny*nx float32 each, x fastest) from float index
+    offsets["emission"] on; occupancy and state as render/splat.py's splat (the brick
+    lists, the occupancy and the bricks known to be zeros are its). Enqueued, but for one
+    wait on the binning's pair count."""
+    import pyopencl as cl
+    from .splat import ROW, brick_lists, occupancy_target, zero_bricks
+
+    nz, ny, nx = segments.shape
+    dims = np.array([nx, ny, nz, 0], np.int32)
+    nb = -(-dims[:3] // [ROW, *SEGMENT_BRICK])
+    nb4 = np.array([*nb, 0], np.int32)
+    defines = {"BRICK_Y": SEGMENT_BRICK[0], "BRICK_Z": SEGMENT_BRICK[1]}
+    k_count, k_splat = (gpu.kernel(SEGMENTS_FILE, k, defines) for k in ("segments_count", "segments_splat"))
+    records = segments.records(world_to_index)
+    m = len(records)
+    lo, hi = segments.voxel_ranges(world_to_index)
+    spans = np.zeros((max(m, 1), 8), np.int32)
+    spans[:m, 0:3], spans[:m, 4:7] = lo, hi
+    # the input buffers must stay referenced until enqueued: set_args does not keep them
+    d_records = gpu.to_device(records if m else np.zeros((1, RECORD), np.float32))
+    d_spans = gpu.to_device(spans)
+    boxes = gpu.kept("segments.boxes", 32 * max(m, 1))
+    q = gpu.queue
+
+    def counting(chunks, chunk, hist):
+        k_count(q, (chunks,), (1,), d_spans, np.int32(m), chunk, nb4, boxes, hist)
+
+    start, items = brick_lists(gpu, "segments", SEGMENTS_FILE, defines, m, nb, boxes, counting)
+    d_occ, occ_offset, nocc = occupancy_target(gpu, occupancy, dims)
+    d_zeros, known = zero_bricks(gpu, state, (segments.shape, *SEGMENT_BRICK), int(nb.prod()), "segments.zeros")
+    voxel = np.array([*voxel_sizes(split_affine(world_to_index)[0]), 0], np.float32)
+    k_splat.set_args(out, np.int32(offsets["emission"]), d_records, d_spans, start, items, voxel, dims,
+                     nb4[:2].copy(), d_occ, np.int32(occ_offset), nocc, d_zeros, np.int32(known))
+    cl.enqueue_nd_range_kernel(q, k_splat, tuple(int(b) for b in nb), (1, 1, 1))
+
+
+SEGMENTS_FILE = "segments.cl"
+# rows per brick along y and z: three channels of sums per voxel, so bricks as small as
+# the metaballs' with temperature (render/splat.py, HOT_BRICK) keep a work-item's rows in
+# the caches
+SEGMENT_BRICK = (16, 16)
