@@ -48,15 +48,18 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
             int8 in = q.live && inside_box8(qx, qy, qz, g);
             if (!any(in)) continue;
             Corners8 c = corners8(qx, qy, qz, g);
-            // scattered radiance per extinction and density, each interpolated: their
-            // product stays right where a voxel is optically thick
-            float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
-            float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
-            float8 rho = select((float8)0.0f, (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w), in);
-            float8 kx = v->sigma_t * rho;
-            ar += kx * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
-            ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
-            ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+            float8 rho = 0.0f;
+            if (reads_records(v)) {  // else emission alone (a bolt's): nothing the records hold counts
+                // scattered radiance per extinction and density, each interpolated: their
+                // product stays right where a voxel is optically thick
+                float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
+                float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
+                rho = select((float8)0.0f, (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w), in);
+                float8 kx = v->sigma_t * rho;
+                ar += kx * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
+                ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
+                ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+            }
             if (emits(v)) {
                 float8 jr, jg, jb;
                 medium_emission8(v, tables, emission_channels8(v, grids, c, rho), &jr, &jg, &jb);
@@ -157,17 +160,24 @@ __kernel void occupancy_z(__global const Volume *vols, int vi, __global const uc
 }
 
 // Warp the (w, h) composite to (out_w, out_h) pixels: both sample the same camera, so the
-// map is a scale; bilinear between the composite's sample centres.
+// map is a scale; bilinear between the composite's sample centres. 8 output pixels of a
+// row per work-item, their taps found as float8 (one pixel a work-item: 3 times slower at
+// 1600x1200); lanes past the row's end write nothing.
 __kernel void warp(__global const float4 *src, int w, int h, __global float4 *dst, int out_w, int out_h) {
-    int x = get_global_id(0), y = get_global_id(1);
-    if (x >= out_w || y >= out_h) return;
-    float2 uv = ((float2)(x, y) + 0.5f) * (float2)((float)w / out_w, (float)h / out_h) - 0.5f;
-    uv = clamp(uv, (float2)(0.0f), (float2)(w - 1, h - 1));
-    float2 fl = fmin(floor(uv), fmax((float2)(w - 2, h - 2), (float2)(0.0f)));
-    float2 f = uv - fl;
-    int i = (int)fl.y * w + (int)fl.x;
+    int x0 = 8 * get_global_id(0), y = get_global_id(1);
+    float8 u = ((float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f) + (float)x0) * ((float)w / out_w) - 0.5f;
+    float v = clamp((y + 0.5f) * ((float)h / out_h) - 0.5f, 0.0f, (float)(h - 1));
+    u = clamp(u, 0.0f, (float)(w - 1));
+    float8 u0 = fmin(floor(u), fmax((float)(w - 2), 0.0f)), fu = u - u0;
+    float v0 = fmin(floor(v), fmax((float)(h - 2), 0.0f)), fv = v - v0;
+    int8 i = (int)v0 * w + convert_int8(u0);
     int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
-    dst[y * out_w + x] = mix(mix(src[i], src[i + sx], f.x), mix(src[i + sy], src[i + sy + sx], f.x), f.y);
+#define WARP_PIXEL(l)                                                                                  \
+    if (x0 + l < out_w)                                                                                \
+        dst[y * out_w + x0 + l] = mix(mix(src[i.s##l], src[i.s##l + sx], fu.s##l),                      \
+                                      mix(src[i.s##l + sy], src[i.s##l + sy + sx], fu.s##l), fv);
+    WARP_PIXEL(0) WARP_PIXEL(1) WARP_PIXEL(2) WARP_PIXEL(3) WARP_PIXEL(4) WARP_PIXEL(5) WARP_PIXEL(6) WARP_PIXEL(7)
+#undef WARP_PIXEL
 }
 
 // Shear-warp compositing of one volume (Lacroute and Levoy 1994), object order like the
@@ -248,6 +258,8 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
         sr = a.x + Cr * Tl;
         sg = a.y + Cg * Tl;
         sb = a.z + Cb * Tl;
+    } else if (!reads_records(v)) {  // emission alone (a bolt's): nothing the records hold counts
+        sr = sg = sb = rho = 0.0f;
     } else {
         float4 r0 = LANE_PLANE(0), r1 = LANE_PLANE(1), r2 = LANE_PLANE(2), r3 = LANE_PLANE(3);
         float4 r4 = LANE_PLANE(4), r5 = LANE_PLANE(5), r6 = LANE_PLANE(6), r7 = LANE_PLANE(7);

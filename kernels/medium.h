@@ -106,3 +106,10 @@ INLINE void medium_emission8(__global const Volume *v, __global const float4 *ta
     *jg = on * eg * (v->emit_k0[1] + v->emit_k1[1] * ch.rho);
     *jb = on * eb * (v->emit_k0[2] + v->emit_k1[2] * ch.rho);
 }
+
+// Whether a sample of the volume depends on its density (or the sweep's records of it):
+// not where nothing absorbs or scatters (sigma_t 0) and the emission does not grow with
+// density (k1 0): a bolt's emission channel alone.
+INLINE int reads_records(__global const Volume *v) {
+    return v->sigma_t > 0.0f || v->emit_k1[0] > 0.0f || v->emit_k1[1] > 0.0f || v->emit_k1[2] > 0.0f;
+}

@@ -7,7 +7,8 @@
 #include "phase.h"
 
 // Light record: pos.w = 0: directional, pos.xyz = direction of travel (unit);
-// pos.w = 1: point light at pos.xyz. power.xyz = irradiance (directional) or intensity.
+// pos.w = 1: point light at pos.xyz. power.xyz = irradiance (directional) or intensity;
+// power.w = a point light's radius squared (irradiance intensity / (d^2 + radius^2)).
 // Returns the irradiance at x (unshadowed) and the direction light travels there.
 INLINE vec3 light_at(float4 pos, float4 power, vec3 x, vec3 *travel) {
     vec3 r = vsub(x, vxyz(pos));
@@ -15,7 +16,8 @@ INLINE vec3 light_at(float4 pos, float4 power, vec3 x, vec3 *travel) {
     float inv = rsqrt(d2);
     int point = pos.w != 0.0f;
     *travel = vsel(point, vmul(r, inv), vxyz(pos));
-    return vmul(vxyz(power), point ? inv * inv : 1.0f);
+    float falloff = power.w > 0.0f ? 1.0f / (d2 + power.w) : inv * inv;
+    return vmul(vxyz(power), point ? falloff : 1.0f);
 }
 
 // d rho / d world = (d index / d world)^T d rho / d index

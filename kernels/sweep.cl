@@ -1,13 +1,10 @@
 // The paper's light sweep (sections 2.1-2.3): a 2D shadow buffer, here one slice of the
 // volume across the sweep axis, is carried through the voxels in light order: on each
 // slice, read the optical depth the light had on the previous slice, add the segment
-// between the slices, and keep it for the next slice and in a transmittance grid. A point
-// light does so a launch per slice (bilinear in the previous slice, where the ray toward
-// the light crosses it; the buffer has a one-texel border outside the box holding what the
-// global shadow buffer says there, so rays entering through a side or the first face read
-// it without a branch); a directional light's rays are parallel and followed whole
-// (sweep_rays). Shading (step 1-3) is a separate pass over the grid in memory order
-// (sweep_shade_*).
+// between the slices, and keep it for the next slice and in a transmittance grid. A
+// directional light's rays are parallel and followed whole (sweep_rays); point lights
+// sweep six pyramids around the light (point_sweep.cl). Shading (step 1-3) is a separate
+// pass over the grid in memory order (sweep_shade_*), for every light.
 // The NumPy twin of every kernel here is render/reference.py.
 //
 // PoCL runs a kernel fast only when it vectorises it across work-items, or when it is
@@ -17,88 +14,10 @@
 // loads that LLVM's SLP vectoriser makes out of a record's four adjacent channels).
 #include "common.h"
 #include "shade.h"
+#include "records.h"
+#include "shadow_map.h"
 // float16 loads on AVX2 hosts: clang warns that the vector ABI differs from AVX-512; harmless
 #pragma clang diagnostic ignored "-Wpsabi"
-
-INLINE float in_u(int a, vec3 p) { return a == 0 ? p.y : p.x; }
-INLINE float in_v(int a, vec3 p) { return a == 2 ? p.y : p.z; }
-
-// Bilinear lookup in an (h, w) map clamped to its outermost texel centres.
-INLINE float bilinear(__global const float *m, int w, int h, float u, float v) {
-    float fu, fv;
-    int iu = tap(u, w, &fu), iv = tap(v, h, &fv);
-    int i = iv * w + iu;
-    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
-    return mix(mix(m[i], m[i + sx], fu), mix(m[i + sy], m[i + sy + sx], fu), fv);
-}
-
-// Global shadow buffer of one light (section 2.3): transmittance of everything swept so
-// far. Directional: one map in the plane perpendicular to the light, texel (i, j) centred
-// at origin + (i + 0.5) eu / |eu|^2 + (j + 0.5) ev / |ev|^2 (eu, ev: axes / texel size);
-// outside it, 1. Point: six cube faces around the light, gres.x texels square, face
-// 2 * axis + (w < 0). gres.w = 0: no buffer (transmittance 1).
-INLINE float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, float4 geu,
-                       float4 gev, int4 gres, vec3 q) {
-    if (gres.w == 0) return 1.0f;
-    if (lpos.w == 0.0f) {
-        vec3 r = vsub(q, vxyz(gorigin));
-        float u = vdot(r, vxyz(geu)) - 0.5f, v = vdot(r, vxyz(gev)) - 0.5f;
-        if (u < -0.5f || v < -0.5f || u > gres.x - 0.5f || v > gres.y - 0.5f) return 1.0f;
-        return bilinear(gmap, gres.x, gres.y, u, v);
-    }
-    vec3 w = vsub(q, vxyz(lpos));
-    float ax = fabs(w.x), ay = fabs(w.y), az = fabs(w.z);
-    int a = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
-    float wa = vget(w, a);
-    int face = 2 * a + (wa < 0.0f ? 1 : 0);
-    float s = 0.5f * gres.x / fabs(wa);
-    return bilinear(gmap + face * gres.x * gres.x, gres.x, gres.x,
-                    (in_u(a, w) * s + 0.5f * gres.x) - 0.5f, (in_v(a, w) * s + 0.5f * gres.x) - 0.5f);
-}
-
-// Fill the border of a shadow-buffer plane (all of it when `full`) lying at coordinate
-// `k` along axis a with the optical depth the global buffer's transmittance means there.
-// Planes hold optical depth, not transmittance: interpolating the convex exp(-depth)
-// between texels brightens every slice a little, a bias that grows with depth. Planes are
-// (nu + 2) x (nv + 2) floats, texel (u, v) at [(v + 1) * (nu + 2) + u + 1], u, v from -1.
-// Optical depth of transmittance T, capped where exp(-depth) is 0 in float anyway (an
-// infinite depth would make NaN of the bilinear weights).
-INLINE float depth_of(float T) { return fmin(-log2_pos(fmax(T, 1e-37f)) / LOG2E, 88.0f); }
-
-__kernel void sweep_border(__global const Volume *vols, int vi, __global float *planeT,
-                           __global float *planeE, int a, float k, int full, float4 lpos,
-                           __global const float *gmap, float4 gorigin, float4 geu, float4 gev,
-                           int4 gres) {
-    __global const Volume *v = vols + vi;
-    int nu = a == 0 ? v->dims[1] : v->dims[0];
-    int nv = a == 2 ? v->dims[1] : v->dims[2];
-    int i = get_global_id(0), pu, pv;
-    if (full) {
-        if (i >= (nu + 2) * (nv + 2)) return;
-        pu = i % (nu + 2) - 1;
-        pv = i / (nu + 2) - 1;
-    } else {
-        if (i >= 2 * (nu + 2) + 2 * nv) return;
-        if (i < 2 * (nu + 2)) { pu = i % (nu + 2) - 1; pv = i < nu + 2 ? -1 : nv; }
-        else { int j = i - 2 * (nu + 2); pu = (j & 1) ? nu : -1; pv = j / 2; }
-    }
-    vec3 q = affine(v->i2w, compose(a, k, (float)pu, (float)pv));
-    int pi = (pv + 1) * (nu + 2) + pu + 1;
-    planeT[pi] = depth_of(gmap_read(gmap, lpos, gorigin, geu, gev, gres, q));
-    planeE[pi] = 0.0f;
-}
-
-// Arguments of the slice kernels. prev/cur: bordered planes of (optical depth toward the
-// light, shadow extinction) of the previous slice (on the first slice: the box face, border and all
-// from the global buffer) and this one; tgrid: the volume's transmittance grid, written.
-// In-plane voxel (u, v) is tgrid[strides.y + u + v * strides.x] and rho[strides.z + that]:
-// u has stride 1 (a strided access makes PoCL run the kernel scalar), so the sweep along
-// x reads and writes copies of rho and tgrid with y fastest (sweep_transpose).
-#define SLICE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho, \
-        __global float *restrict tgrid, __global const float *restrict prevT,                       \
-        __global const float *restrict prevE, __global float *restrict curT,                         \
-        __global float *restrict curE, int first, int4 strides
-#define SLICE_ARGS vols, vi, rho, tgrid, prevT, prevE, curT, curE, first, strides
 
 // The occupancy a directional sweep along one axis tests, from volume vi's (occ, one byte
 // per brick; bstr: its strides along the sweep axis and the plane's u and v, brick_strides),
@@ -363,42 +282,6 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
 #undef STORE
 }
 
-// The same for a point light at lidx (index space): the crossing point differs per voxel.
-// A point light sweeps one of six pyramids and keeps T only for the voxels in it, those
-// whose dominant axis from the light is the sweep axis (ties to the lower axis: strides.w
-// bit 0 / bit 1 set when the u / v axis is lower than the sweep axis). ea, eu, ev: the
-// index-space unit vectors of the sweep axis (ea.w = this slice's index) and of u and v.
-INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx, int curve) {
-    __global const Volume *v = vols + vi;
-    int u = get_global_id(0), w = get_global_id(1);
-    int nu = get_global_size(0), nv = get_global_size(1), pw = nu + 2;
-    int t = strides.y + u + w * strides.x;
-    float ext = shadow_extinction_n(v, rho[strides.z + t], curve);
-    vec3 p = vadd(vmul(vxyz(ea), ea.w), vadd(vmul(vxyz(eu), (float)u), vmul(vxyz(ev), (float)w)));
-    vec3 L = vxyz(lidx);
-    vec3 d = vsub(p, L);
-    float da = fabs(vdot(d, vxyz(ea)));
-    float back = first ? 0.5f : 1.0f;
-    int at_light = da <= back;
-    vec3 q = vsel(at_light, L, vmad(L, d, (da - back) / da));
-    float seg = vlen(lin3(v->i2w, vsub(p, q)));
-    float fu, fv;
-    int iu = tap(vdot(q, vxyz(eu)) + 1.0f, nu + 2, &fu), iv = tap(vdot(q, vxyz(ev)) + 1.0f, nv + 2, &fv);
-    int i = iv * pw + iu;
-    float dprev = mix(mix(prevT[i], prevT[i + 1], fu), mix(prevT[i + pw], prevT[i + pw + 1], fu), fv);
-    float eprev = mix(mix(prevE[i], prevE[i + 1], fu), mix(prevE[i + pw], prevE[i + pw + 1], fu), fv);
-    eprev = (first || at_light) ? ext : eprev;
-    dprev = at_light ? 0.0f : dprev;
-    float depth = dprev + seg * 0.5f * (eprev + ext);
-    float T = exp_neg(depth);
-    int pi = (w + 1) * pw + u + 1;
-    curT[pi] = depth;
-    curE[pi] = ext;
-    float du = fabs(vdot(d, vxyz(eu))), dv = fabs(vdot(d, vxyz(ev)));
-    int owned = ((strides.w & 1) ? da > du : da >= du) && ((strides.w & 2) ? da > dv : da >= dv);
-    if (owned) tgrid[t] = T;
-}
-
 #define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, ostr
 __kernel void sweep_rays(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0, 1); }
 __kernel void sweep_rays_curve(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1, 1); }
@@ -414,13 +297,6 @@ __kernel void sweep_voxels_directional(VOXELS_PARAMS) { voxels_directional(VOXEL
 __kernel void sweep_voxels_directional_global(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1); }
 __kernel void sweep_voxels_directional_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 2); }
 __kernel void sweep_voxels_directional_global_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 2); }
-__kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
-    slice_point(SLICE_ARGS, ea, eu, ev, lidx, 0);
-}
-__kernel void sweep_slice_point_curve(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
-    slice_point(SLICE_ARGS, ea, eu, ev, lidx, 1);
-}
-
 // Plane-wise transpose: dst[(z * b + c) * a + r] = src[src_off + (z * a + r) * b + c] for a
 // grid of a x b planes (r < a, c < b, global size (a, b, planes)): rho to the copy with y
 // fastest that the sweep along x reads, and its transmittance back.
@@ -428,26 +304,6 @@ __kernel void sweep_transpose(__global const float *restrict src, int src_off, _
     int r = get_global_id(0), c = get_global_id(1), z = get_global_id(2);
     int a = get_global_size(0), b = get_global_size(1);
     dst[(z * b + c) * a + r] = src[src_off + (z * a + r) * b + c];
-}
-
-// A voxel's record in the shaded grid at float g: (r, g, b) radiance scattered toward the
-// eye per unit extinction, and the density. The compositor multiplies the two after
-// interpolating each (kernels/composite.cl), which stays right in optically thick voxels
-// where interpolating their product does not. Channels are g + k * channel_stride()
-// (common.h).
-INLINE void write_record(__global float *shaded, int g, vec3 src, float rho) {
-    int c = channel_stride();
-    shaded[g] = src.x;
-    shaded[g + c] = src.y;
-    shaded[g + 2 * c] = src.z;
-    shaded[g + 3 * c] = rho;
-}
-
-INLINE void add_record(__global float *shaded, int g, vec3 src) {
-    int c = channel_stride();
-    shaded[g] += src.x;
-    shaded[g + c] += src.y;
-    shaded[g + 2 * c] += src.z;
 }
 
 // The voxel of this work-item in a launch over a volume's grid (global size = its dims
@@ -467,26 +323,6 @@ __kernel void sweep_init(__global const Volume *restrict vols, int vi, __global 
     int i = grid_voxel(v, &p);
     float r = rho[v->offset + i];
     write_record(shaded, 4 * (v->offset + i), ambient_scatter(v, ambient), r);
-}
-
-// The voxel of this work-item in a launch over a volume's occupied bricks, global size
-// (8, 8, 8 * count): bricks[get_global_id(2) / 8] is the brick's index (bz * nby + by) *
-// nbx + bx. A brick cut short by the grid's edge has work-items past it: they read the
-// edge voxel and store to the scratch record `scratch` (a float index past the grids), so
-// none branches. Returns the voxel's index in its volume; *store: its record's float index.
-INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int scratch, vec3 *p, int *store) {
-    int gz = get_global_id(2), b = bricks[gz / OCC_BRICK];
-    int nbx = v->occ[0], nby = v->occ[1], nx = v->dims[0], ny = v->dims[1], nz = v->dims[2];
-    int x = (b % nbx) * OCC_BRICK + get_global_id(0), y = ((b / nbx) % nby) * OCC_BRICK + get_global_id(1);
-    int z = (b / (nbx * nby)) * OCC_BRICK + gz % OCC_BRICK;
-    int inside = x < nx && y < ny && z < nz;
-    x = min(x, nx - 1);
-    y = min(y, ny - 1);
-    z = min(z, nz - 1);
-    *p = v3((float)x, (float)y, (float)z);
-    int i = (z * ny + y) * nx + x;
-    *store = inside ? 4 * (v->offset + i) : scratch;
-    return i;
 }
 
 // Shade every voxel with one light from the transmittance its sweep left in tgrid (section

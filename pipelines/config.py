@@ -437,8 +437,10 @@ class Config:
             if ("lights", i) not in skip:
                 where = self._where(problems, "lights", f"[[lights]] #{i}", frame)
                 lights.append(where.build(LIGHTS[table["type"]], **{k: v for k, v in table.items() if k != "type"}))
-        volumes = [self._volume(problems, i, table, frame) for i, table in enumerate(data.get("volumes", []), 1)
-                   if ("volumes", i) not in skip]
+        built = [(i, table, self._volume(problems, i, table, frame)) for i, table in enumerate(data.get("volumes", []), 1)
+                 if ("volumes", i) not in skip]
+        volumes = [v for _, _, v in built]
+        lights += self._volume_lights(problems, built, volumes, frame)
         if not (skip or problems.found or camera is None):
             background = {k: v for k, v in data.get("render", {}).items() if k == "background"}
             scene = render.build(Scene, camera, volumes, lights, **background)
@@ -466,8 +468,26 @@ class Config:
                 return False
         return True
 
-    def _material(self, where: _Where, table: dict) -> Material | None:
+    def _volume_lights(self, problems: _Problems, built: list, volumes: list, frame: int) -> list:
+        """The lights volume types add to the scene (VolumeType.lights), of the volumes
+        built: (index from 1, table, Volume or None) each."""
+        lights = []
+        folder = Path(self.origins.get("volumes", self.path)).absolute().parent
+        for i, table, vol in built:
+            vtype = VOLUME_TYPES[table["type"]]
+            if vtype.lights is None or vol is None:
+                continue
+            where = self._where(problems, "volumes", f"[[volumes]] #{i}", frame)
+            own = {k: v for k, v in table.items() if k in vtype.keys}
+            lights += where.build(vtype.lights, own, frame, self.time(frame), folder, vol, volumes) or []
+        return lights
+
+    def _material(self, where: _Where, table: dict, vtype) -> Material | None:
         kwargs = {f.name: table[f.name] for f in dataclasses.fields(Material) if f.name in table}
+        if vtype.material is not None:
+            kwargs = where.build(vtype.material, {k: v for k, v in table.items() if k in vtype.keys}, kwargs)
+            if kwargs is None:
+                return None
         if "phase" in kwargs:
             kwargs["phase"] = where.build(Phase.from_spec, kwargs["phase"], report_as="phase")
         if "attenuation" in kwargs:
@@ -481,10 +501,11 @@ class Config:
         vtype = VOLUME_TYPES[table["type"]]
         own = {k: v for k, v in table.items() if k in vtype.keys}
         geometry = {k: v for k, v in table.items() if k in _GEOMETRY_KEYS}
-        material = self._material(where, table)
+        material = self._material(where, table, vtype)
         if material is None:
             return None
-        box = Box(np.asarray(geometry["bbox_min"], np.float64), np.asarray(geometry["bbox_max"], np.float64))
+        box = None if vtype.own_box else Box(np.asarray(geometry["bbox_min"], np.float64),
+                                             np.asarray(geometry["bbox_max"], np.float64))
         folder = Path(self.origins.get("volumes", self.path)).absolute().parent
         built = where.build(vtype.build, own, frame, self.time(frame), folder, box)
         if built is None:
@@ -650,7 +671,10 @@ def _check_document(path: Path, data: dict, origins: dict, problems: _Problems) 
             continue
         vtype = VOLUME_TYPES[kind]
         keys = {"type": "string", **vtype.keys, **_GEOMETRY_KEYS, **_keys(Material)}
-        ok = w.check(table, keys, vtype.required | _GEOMETRY_REQUIRED, folder=folder)
+        ok = w.check(table, keys, vtype.required | (set() if vtype.own_box else _GEOMETRY_REQUIRED), folder=folder)
+        for k in sorted(_GEOMETRY_REQUIRED & set(table) if vtype.own_box else ()):
+            w.report(k, f"a {kind} volume places its own box (it follows what it holds): remove '{k}'")
+            ok = False
         if "phase" in table:
             ok &= w.check_phase("phase", table["phase"])
         if isinstance(table.get("attenuation"), dict):

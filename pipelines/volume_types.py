@@ -17,6 +17,16 @@ depend on nothing else. The config layer handles the keys
 every volume shares: ``bbox_min``, ``bbox_max``, ``rotation``, ``name`` and the Material
 fields, so a type's keys may not reuse those names.
 
+``own_box=True``: the type places its box itself (an explosion's follows its fireball, a
+bolt's holds its segments); its tables take no ``bbox_min`` / ``bbox_max``, the builder
+gets ``box = None`` and returns ``(channels, Box)``. ``material``: ``(table, keys) ->
+keys``, the type's default Material keys completed from the table's own (``keys``: the
+Material keys the table sets), for a type whose medium needs more than Material's
+defaults. ``lights``: ``(table, frame, time, config_dir, volume, volumes) -> [light,
+...]``, lights the volume adds to the scene (a bolt lighting its cloud), given its built
+:class:`~skyfire.render.Volume` and every volume of the frame; the config layer adds them
+after the ``[[lights]]`` tables'. Only these hooks change a scene beyond its own volume.
+
 A builder rejects a bad value by raising ValueError with a message that starts with the
 quoted key (``"'file' no such file: ..."``, the convention of render/scene.py); the config
 layer turns it into a ConfigError naming the config file and the table.
@@ -35,7 +45,10 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from skyfire.phenomena.cloud import DEFAULT_RESOLUTION, Cloud
-from skyfire.render import Material, Volume
+from skyfire.phenomena.lightning import Lightning
+from skyfire.render import Material, PointLight, Volume
+from skyfire.render.segments import DEFAULT_RESOLUTION as SEGMENT_RESOLUTION, SegmentSplat
+from skyfire.render.sweep import swept_by_lights
 
 # Keys the config layer owns in every [[volumes]] table.
 SHARED_KEYS = frozenset({"type"} | {f.name for f in dataclasses.fields(Volume)}
@@ -53,20 +66,28 @@ class Box(NamedTuple):
 class VolumeType:
     """name : the ``type`` value. build : ``(table, frame, time, config_dir, box) -> channels``
     (or ``(channels, box)``).
-    keys : type-specific key -> kind. required : keys that must be present."""
+    keys : type-specific key -> kind. required : keys that must be present.
+    own_box : the builder places the box (module doc). material : None, or the type's
+    default Material keys (module doc). lights : None, or the lights the volume adds to
+    the scene (module doc)."""
 
     name: str
     build: Callable
     keys: dict
     required: frozenset
+    own_box: bool = False
+    material: Callable | None = None
+    lights: Callable | None = None
 
 
 VOLUME_TYPES: dict[str, VolumeType] = {}
 
 
-def volume_type(name: str, *, keys: dict[str, str], required=()):
+def volume_type(name: str, *, keys: dict[str, str], required=(), own_box: bool = False,
+                material: Callable | None = None, lights: Callable | None = None):
     """Decorator registering ``build`` as the builder of ``[[volumes]]`` tables with
-    ``type = name``; ``keys`` maps each type-specific key to its kind."""
+    ``type = name``; ``keys`` maps each type-specific key to its kind; ``own_box``,
+    ``material`` and ``lights`` as VolumeType's."""
     clash = SHARED_KEYS & set(keys)
     if clash:
         raise ValueError(f"volume type {name!r}: keys {sorted(clash)} belong to every volume")
@@ -77,7 +98,7 @@ def volume_type(name: str, *, keys: dict[str, str], required=()):
     def register(build: Callable) -> Callable:
         if name in VOLUME_TYPES:
             raise ValueError(f"volume type {name!r} is already registered")
-        VOLUME_TYPES[name] = VolumeType(name, build, dict(keys), frozenset(required))
+        VOLUME_TYPES[name] = VolumeType(name, build, dict(keys), frozenset(required), own_box, material, lights)
         return build
 
     return register
@@ -195,3 +216,92 @@ def _cloud(frozen: tuple, config_dir: str, bbox_min: tuple, bbox_max: tuple) -> 
                 raise ValueError(f"'{key}' no such file: {path}")
             kwargs[key] = str(path)
     return Cloud(bbox_min=bbox_min, bbox_max=bbox_max, **kwargs)
+
+
+# Lightning keys: each Lightning field's kind from its default, these by name
+_LIGHTNING_NAMED = {"start": "vec3", "target": "vec3", "colour": "vec3", "target_kind": "string"}
+_LIGHTNING_KINDS = {f.name: _LIGHTNING_NAMED.get(f.name) or ("integer" if isinstance(f.default, int) else "number")
+                    for f in dataclasses.fields(Lightning)}
+# the glow's defaults: a radius of GLOW_RADII channel radii, GLOW_STRENGTH of the channel's
+# power, tinted as air scatters: Rayleigh's lambda^-4 over an equal-energy spectrum through
+# the CIE 1931 observer into linear Rec. 709, over the flat spectrum's, at luminance 1
+GLOW_RADII = 5.0
+GLOW_STRENGTH = 1.0
+GLOW_COLOUR = (0.535, 0.999, 2.38)
+# the cloud's point lights (lights_cloud): one per LIGHT_SPACING voxels of the lit cloud
+# along the bolt's extent, at most MAX_CLOUD_LIGHTS (each costs a light sweep of the cloud)
+LIGHT_SPACING = 24
+MAX_CLOUD_LIGHTS = 4
+# a light's radius (PointLight.radius) over its share of the channel's length: a line of
+# length l and intensity I per length gives irradiance pi I / d beside its middle, the
+# light of power I l and radius l / 4 its value at d = l / 4, and I l / d^2 far away
+LIGHT_RADIUS = 0.25
+
+
+def lightning_material(own: dict, keys: dict) -> dict:
+    """Material keys of a lightning table: ``keys`` (the table's own) over the defaults of
+    a self-luminous channel: the emission channel, ``blend = "add"`` (eq. 12), and no
+    extinction (sigma_t 0)."""
+    return {"emission": {"type": "channel"}, "blend": "add", "sigma_t": 0.0, **keys}
+
+
+def lightning_lights(table: dict, frame: int, time: float, config_dir: Path, volume: Volume, volumes: list) -> list:
+    """With ``lights_cloud = true``, the bolt's light on the clouds near it: point lights
+    placed along its channel (Lightning.point_lights: the channel's power split among
+    them, flashing with the strike), one per LIGHT_SPACING voxels of the finest cloud
+    whose box reaches within the bolt's extent of the bolt's box, along that extent (its
+    segments' box's diagonal), at most MAX_CLOUD_LIGHTS, each of radius LIGHT_RADIUS times
+    its share of the channel's length; those dark at ``time`` left out. None without such a
+    cloud."""
+    if not table.get("lights_cloud", False):
+        return []
+    bolt = _lightning(_freeze(_bolt_keys(table)))
+    t = bolt.tree()
+    points = np.concatenate([t["start"], t["end"]])
+    extent = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    lo, hi = volume.world_bounds()
+    near = [v for v in volumes if v is not volume and v is not None and swept_by_lights(v)
+            and v.material.sigma_t > 0 and np.any(v.material.albedo > 0)
+            and np.all(v.world_bounds()[0] <= hi + extent) and np.all(v.world_bounds()[1] >= lo - extent)]
+    if not near:
+        return []
+    voxel = min(float(v.voxel_size.min()) for v in near)
+    count = int(np.clip(np.ceil(extent / (LIGHT_SPACING * voxel)), 1, MAX_CLOUD_LIGHTS))
+    positions, intensity = bolt.point_lights(time, count, table.get("shutter", 0.0))
+    # each light stands for a piece of channel, a line: its irradiance stays finite near it
+    radius = LIGHT_RADIUS * float(t["length"].sum()) / len(positions)
+    return [PointLight(p, i, radius) for p, i in zip(positions, intensity) if np.any(i > 0)]
+
+
+def _bolt_keys(table: dict) -> dict:
+    return {k: v for k, v in table.items() if k in _LIGHTNING_KINDS}
+
+
+@functools.lru_cache(maxsize=8)
+def _lightning(frozen: tuple) -> Lightning:
+    # One Lightning per table for all frames: its tree is built once.
+    return Lightning(**{k: (list(v) if isinstance(v, tuple) else v) for k, v in frozen})
+
+
+@volume_type("lightning", keys={**_LIGHTNING_KINDS, "shutter": "number", "resolution": "count_or_3",
+                                "glow_radius": "number", "glow_strength": "number", "glow_colour": "vec3",
+                                "lights_cloud": "bool"},
+             own_box=True, material=lightning_material, lights=lightning_lights)
+def lightning(table: dict, frame: int, time: float, config_dir: Path, box: None):
+    """A lightning flash (:class:`skyfire.phenomena.Lightning`, whose fields are these keys)
+    at ``time`` seconds, its light averaged over ``shutter`` seconds from it (the camera's
+    exposure; 0, the default, is the instant), its segments built on the device into the
+    emission channel of a grid of ``resolution`` voxels along its box's longest side (or
+    [nx, ny, nz]) with a glow of ``glow_radius`` (world units; default GLOW_RADII times the
+    channel's ``radius``), ``glow_strength`` (its power over the channel's, default
+    GLOW_STRENGTH; 0: none) and ``glow_colour`` (its tint, default GLOW_COLOUR: air's)
+    (render/segments.py). The box holds the bolt, its ``margin``
+    and glow. ``lights_cloud = true``: the bolt lights the clouds near it (lightning_lights)."""
+    bolt = _lightning(_freeze(_bolt_keys(table)))
+    glow_radius = table.get("glow_radius", GLOW_RADII * bolt.radius)
+    shutter = table.get("shutter", 0.0)
+    if not shutter >= 0:
+        raise ValueError(f"'shutter' must be >= 0 seconds, got {shutter!r}")
+    splat = SegmentSplat(bolt.segments(time, shutter), table.get("resolution", SEGMENT_RESOLUTION),
+                         glow_radius, table.get("glow_strength", GLOW_STRENGTH), table.get("glow_colour", GLOW_COLOUR))
+    return splat, Box(splat.bbox_min, splat.bbox_max)

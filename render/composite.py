@@ -301,8 +301,8 @@ class Compositor:
         if direct:
             return gpu.fetch(d_small, rgba), (w, h)
         rgba, d_out = gpu.output("composite.out", (H, W, 4))
-        self.k_warp(q, (round_up(W, 16), round_up(H, 4)), (16, 4), d_small, np.int32(w),
-                    np.int32(h), d_out, np.int32(W), np.int32(H))
+        gx = -(-W // 8)  # 8 pixels of a row a work-item
+        self.k_warp(q, (gx, H), gpu.rows((gx, 1)), d_small, np.int32(w), np.int32(h), d_out, np.int32(W), np.int32(H))
         return gpu.fetch(d_out, rgba), (w, h)
 
     def _slices(self, packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded):

@@ -77,11 +77,11 @@ def pack_volume(vol: Volume, offset: int, occ_offset: int, places: dict, emissio
 
 def pack_light(light) -> np.ndarray:
     """(2, 4) float32: position row (w = 0 directional: direction of travel; w = 1 point)
-    and power row (irradiance or intensity)."""
+    and power row (irradiance or intensity; w: a point light's radius squared)."""
     if isinstance(light, DirectionalLight):
         return np.array([[*light.direction, 0.0], [*light.irradiance, 0.0]], np.float32)
     if isinstance(light, PointLight):
-        return np.array([[*light.position, 1.0], [*light.intensity, 0.0]], np.float32)
+        return np.array([[*light.position, 1.0], [*light.intensity, light.radius ** 2]], np.float32)
     raise TypeError(f"not a direct light: {light!r}")
 
 

@@ -84,7 +84,7 @@ def light_at(light_row: np.ndarray, x: np.ndarray):
         return np.broadcast_to(pos[:3], x.shape), np.broadcast_to(power[:3], x.shape)
     r = x - pos[:3]
     d2 = np.maximum((r * r).sum(-1, keepdims=True), 1e-12)
-    return r / np.sqrt(d2), power[:3] / d2
+    return r / np.sqrt(d2), power[:3] / (d2 + power[3])  # power[3]: the light's radius squared
 
 
 def density_gradient(vol, density, p: np.ndarray) -> np.ndarray:

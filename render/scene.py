@@ -364,16 +364,21 @@ class DirectionalLight:
 
 @dataclass
 class PointLight:
-    """position : world position. intensity : RGB radiant intensity; irradiance at distance
-    d is intensity / d**2."""
+    """position : world position. intensity : RGB radiant intensity. radius : world size
+    of the light (>= 0): irradiance at distance d is intensity / (d**2 + radius**2), finite
+    at the light (a cluster of a lightning channel's segments; 0: a point, intensity /
+    d**2). Shadows are cast from its position."""
 
     position: np.ndarray
     intensity: np.ndarray = field(default_factory=lambda: np.ones(3))
+    radius: float = 0.0
     type = "point"
 
     def __post_init__(self):
         self.position = _vec3(self.position, "position")
         self.intensity = _rgb(self.intensity, "intensity")
+        if not (np.isfinite(self.radius) and self.radius >= 0):
+            raise ValueError(f"'radius' of a point light must be a number >= 0, got {self.radius!r}")
 
 
 @dataclass

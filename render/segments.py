@@ -57,7 +57,8 @@ from .scene import ChannelProvider, provider
 DEFAULT_RESOLUTION = 256  # voxels along the longest side of the box
 MIN_WIDTH_VOXELS = 1.0    # the core's width is at least this many voxels (its support twice that)
 GLOW_REACH = 2.5          # the glow is cut at this many glow radii (there exp(-2.5) / 2.5: 3 % of its value at R)
-GLOW_CHORD = 2.0          # the glow's chords are about this many glow radii long
+GLOW_CHORD = 3.0          # the glow's chords are about this many glow radii long
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709, linear: the glow's tint keeps the glow's luminance
 GLOW_QUADRATURE = 512     # points of the glow's normalising integral (relative error < 1e-6)
 RECORD = 16               # floats per segment record (kernels/segments.h)
 MAX_CHUNK = 2**21         # points times segments of one block of the NumPy definition
@@ -104,18 +105,24 @@ class SegmentSplat(ChannelProvider):
     data : :class:`skyfire.phenomena.data.Segments`.
     resolution : voxels along the box's longest side, or [nx, ny, nz].
     glow_radius : R, world units (> 0 where glow_strength > 0); glow_strength : g >= 0,
-        the glow's power over the channel's (0: no glow).
+        the glow's power over the channel's (0: no glow); glow_colour : linear RGB tint of
+        the glow, scaled to Rec. 709 luminance 1 (its luminance is the channel's times g).
     """
 
     channels = ("emission",)
     has_field = True
     writes_occupancy = True
 
-    def __init__(self, data, resolution=DEFAULT_RESOLUTION, glow_radius: float = 0.0, glow_strength: float = 0.0):
+    def __init__(self, data, resolution=DEFAULT_RESOLUTION, glow_radius: float = 0.0, glow_strength: float = 0.0,
+                 glow_colour=(1.0, 1.0, 1.0)):
         if not (np.isfinite(glow_strength) and glow_strength >= 0):
             raise ValueError(f"'glow_strength' must be a number >= 0, got {glow_strength!r}")
         if glow_strength > 0 and not (np.isfinite(glow_radius) and glow_radius > 0):
             raise ValueError(f"'glow_radius' must be a number > 0 for a glow, got {glow_radius!r}")
+        tint = np.asarray(glow_colour, np.float64).reshape(-1)
+        if tint.shape != (3,) or not np.all(np.isfinite(tint)) or np.any(tint < 0) or not tint @ LUMINANCE > 0:
+            raise ValueError(f"'glow_colour' must be 3 numbers >= 0 with some luminance, got {glow_colour!r}")
+        self.glow_colour = tint / (tint @ LUMINANCE)
         self.start = np.asarray(data.start, np.float64)
         self.end = np.asarray(data.end, np.float64)
         self.radius = np.asarray(data.radius, np.float64)
@@ -137,7 +144,7 @@ class SegmentSplat(ChannelProvider):
     def key(self) -> tuple:
         """Every input of the channel, by value."""
         return (self.shape, self.start.tobytes(), self.end.tobytes(), self.radius.tobytes(), self.emission.tobytes(),
-                self.glow_radius, self.glow_strength)
+                self.glow_radius, self.glow_strength, self.glow_colour.tobytes())
 
     def widths(self, voxel: float) -> np.ndarray:
         """(N,) the core's width per segment, max(radius, MIN_WIDTH_VOXELS voxel), for a grid
@@ -188,7 +195,7 @@ class SegmentSplat(ChannelProvider):
             rec[n:, 10] = 1.0 / self.glow_radius
             rec[n:, 11] = soft ** 2
             rec[n:, 12] = GLOW_REACH * self.glow_radius
-            rec[n:, 13:16] = np.where(chord[:, None] > 0, power / np.where(chord > 0, chord, 1.0)[:, None], 0.0)
+            rec[n:, 13:16] = self.glow_colour * np.where(chord[:, None] > 0, power / np.where(chord > 0, chord, 1.0)[:, None], 0.0)
         return rec.astype(np.float32)
 
     def index_extents(self, world_to_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,7 @@ import numpy as np
 
 from .context import round_up
 from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, occupancy_dims,
-                        plane_axes, slice_order, sweep_passes)
+                        plane_axes, slice_order, sweep_passes, volume_occupancy)
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
@@ -20,6 +20,31 @@ RAY_ROWS = 4            # rows of 8 light rays per work-item of a directional sw
 VOXEL_GROUPS = 4        # 16-voxel groups of a row per work-item of a directional sweep's voxel pass (kernels/sweep.cl)
 DEFINES = {"RAY_ROWS": RAY_ROWS, "VOXEL_GROUPS": VOXEL_GROUPS}  # kernels/sweep.cl's -D
 RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
+POINT_SHADE_LIGHTS = 8  # point lights one shading pass adds (point_sweep.cl, sweep_shade_points)
+
+
+def point_slices(occ: np.ndarray, lidx: np.ndarray, axis: int, ks: list[int]) -> tuple[int, int]:
+    """The slices a point light's pyramid along `axis` must sweep: indices j0 <= j < j1 into
+    its slices ks (slice_order), from the first to the last whose footprint (the texels
+    within the light's distance along the axis plus one of it, point_sweep.cl) holds an
+    occupied brick of occ ((nbz, nby, nbx) bool, the volume's occupancy); (0, 0) for none.
+    Before j0 nothing absorbs (the depth stays 0), after j1 no voxel that is read lies."""
+    ub, vb = plane_axes(axis)
+    # occupancy as (slab along axis, v brick, u brick), summed over each slab's rectangles
+    occ = np.transpose(occ, (2 - axis, 2 - vb, 2 - ub))
+    sat = np.zeros((occ.shape[0], occ.shape[1] + 1, occ.shape[2] + 1), np.int64)
+    sat[:, 1:, 1:] = occ.cumsum(1).cumsum(2)
+    k = np.asarray(ks)
+    da = np.abs(k - float(lidx[axis])) + 1.0
+
+    def bricks(centre: float, n: int):
+        lo = np.clip(np.ceil(centre - da), 0, n - 1).astype(np.int64) >> OCC_SHIFT
+        return lo, (np.clip(np.floor(centre + da), 0, n - 1).astype(np.int64) >> OCC_SHIFT) + 1
+
+    (u0, u1), (v0, v1), b = bricks(float(lidx[ub]), occ.shape[2] * OCC_BRICK), \
+        bricks(float(lidx[vb]), occ.shape[1] * OCC_BRICK), k >> OCC_SHIFT
+    hit = np.flatnonzero(sat[b, v1, u1] - sat[b, v0, u1] - sat[b, v1, u0] + sat[b, v0, u0] > 0)
+    return (int(hit[0]), int(hit[-1]) + 1) if len(hit) else (0, 0)
 
 
 def swept_by_lights(vol) -> bool:
@@ -116,6 +141,15 @@ def column_steps(v, lidx: np.ndarray, axis: int, count: int, spacing: int = 1):
     return np.diff(whole, axis=0, prepend=0.0).astype(int), at - whole, segment
 
 
+class PointGrid(NamedTuple):
+    """A point light's transmittance grid (LightSweep._point_sweeps): `buffer`, the grid's
+    own, within `parent`, the grids of the lights swept together, where it is number `slot`
+    (two grids a light apart: its own and its copy with y fastest)."""
+    buffer: object
+    parent: object
+    slot: int
+
+
 class ColumnTables(NamedTuple):
     """A directional sweep's per-slice tables on the device (isteps, fsteps: sweep.cl,
     rays_directional), the whole texels its rays have moved by each slice (moved, (slices,
@@ -139,14 +173,13 @@ class LightSweep:
         self.gpu = gpu
         kernel = lambda name: gpu.kernel("sweep.cl", name, DEFINES)
         self.k_init = kernel("sweep_init")
-        self.k_border = kernel("sweep_border")
         self.k_writeback = kernel("sweep_writeback")
         self.k_transpose = kernel("sweep_transpose")
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
-        self.k_slice = {curve: kernel(f"sweep_slice_point{'_curve' if curve else ''}")
-                        for curve in (False, True)}
+        self.k_point = gpu.kernel("point_sweep.cl", "sweep_point_pyramids")
+        self.k_point_merge = gpu.kernel("point_sweep.cl", "sweep_point_merge")
         # directional sweeps by light-ray spacing (RenderSettings.shadow_spacing) too
         spaced = {1: "", 2: "_s2"}
         self.k_rays = {(curve, s): kernel(f"sweep_rays{'_curve' if curve else ''}{suffix}")
@@ -242,7 +275,7 @@ class LightSweep:
     @staticmethod
     def _layout(v, axis: int) -> tuple[int, int, int]:
         """Memory strides along x, y, z of the grids a sweep along axis reads: with y fastest
-        along x (sweep.cl, SLICE_PARAMS)."""
+        along x (sweep.cl, sweep_transpose: a strided access makes PoCL run a kernel scalar)."""
         nx, ny = int(v.dims[0]), int(v.dims[1])
         return (ny, 1, nx * ny) if axis == 0 else (1, nx, nx * ny)
 
@@ -284,6 +317,109 @@ class LightSweep:
                    np.int32(j0), lay, np.array([a0, b0, width, j1], np.int32), d_ob, ostr, global_offset=(g0, r0))
             k_vox(q, (-(-nu // (16 * VOXEL_GROUPS)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_ovox, ostr)
+
+    def _directional(self, packed, vi, li, lpos, d_records, d_rho, d_t, gargs, use_global, d_occ, shadow_spacing,
+                     prepared):
+        """Volume vi's sweep toward directional light li (lpos) into its transmittance
+        grid d_t: along the index axis most aligned with the light (rays_directional)."""
+        q, v = self.gpu.queue, packed.scene.volumes[vi]
+        nx, ny, nz = (int(d) for d in v.dims)
+        nbytes = 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes)  # a grid of the largest volume
+        (axis, sign), = sweep_passes(lpos, v)
+        layout = self._layout(v, axis)
+        if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
+            d_r, r_off = self._buffer("rho_yx", nbytes), 0
+            d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
+            if self._rho_yx != vi:
+                self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho, np.int32(packed.offsets[vi]), d_r)
+                self._rho_yx = vi
+        else:
+            d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_t
+        self._columns(v, vi, prepared[li, vi, axis, sign], axis, slice_order(lpos, v, axis, sign), layout, r_off,
+                      d_records, d_r, d_tg, lpos, gargs, use_global, d_occ, shadow_spacing)
+        if axis == 0:
+            self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
+
+    def _point_sweeps(self, packed, vi, lights: list[int], d_records, d_rho, occ, gargs) -> dict:
+        """Volume vi's sweeps toward the point lights `lights` (indices into packed.lights),
+        every pyramid of every one in one launch (point_sweep.cl), each light into its own
+        transmittance grid: {light: PointGrid}. occ : the volumes' occupancy on the host (the
+        slices each pyramid needs, point_slices); gargs : the global buffer's arguments (one
+        light), or None for none."""
+        gpu, q, v = self.gpu, self.gpu.queue, packed.scene.volumes[vi]
+        nx, ny, nz = (int(d) for d in v.dims)
+        occ3 = volume_occupancy(packed, occ, vi) != 0
+        plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for b, c in map(plane_axes, range(3)))
+        grid = round_up(4 * nx * ny * nz, 4096)  # bytes of a grid, aligned for a sub-buffer
+        table, lidxs = [], []
+        for slot, li in enumerate(lights):
+            lpos = packed.lights[li, 0]
+            lidx = light_in_index_space(lpos, v)
+            lidxs.append(lidx)
+            for axis, sign in sweep_passes(lpos, v):
+                ks = slice_order(lpos, v, axis, sign)
+                j0, j1 = (0, len(ks)) if gargs is not None else point_slices(occ3, lidx, axis, ks)
+                if j1 > j0:  # a light's grid, then its copy with y fastest (the pyramids along x)
+                    table.append([axis, sign, ks[j0], j1 - j0, int(j0 == 0), slot, 4 * plane * len(table),
+                                  (2 * slot + (axis == 0)) * grid // 4])
+        # a value in [0, 1] where no sweep wrote (sweep.cl, transmittance)
+        d_grids = self._buffer("point_transmittance", 2 * grid * len(lights), fill=1.0)
+        along_x = any(row[0] == 0 for row in table)
+        if along_x and self._rho_yx != vi:
+            self.k_transpose(q, (ny, nx, nz), gpu.rows((ny, nx, nz)), d_rho, np.int32(packed.offsets[vi]),
+                             self._buffer("rho_yx", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes)))
+            self._rho_yx = vi
+        if table:
+            d_planes = self._buffer("point_planes", 16 * plane * len(table))
+            d_table = gpu.to_device(np.array(table, np.int32))
+            d_lights = gpu.to_device(np.array(lidxs, np.float32))
+            self._tables.extend([d_table, d_lights])  # alive until the queue has run the sweep
+            no_map = (np.zeros(4, np.float32),) * 4
+            lpos, gmap, origin, eu, ev, res = ((packed.lights[lights[0], 0], *gargs) if gargs is not None else
+                                               (no_map[0], d_records, *no_map[1:], np.zeros(4, np.int32)))
+            self.k_point(q, (len(table),), (1,), d_records, np.int32(vi), d_rho, self._buffer("rho_yx", 4), d_grids,
+                         d_planes, d_table, d_lights, np.int32(v.material.attenuation.exponent != 1.0), lpos, gmap,
+                         origin, eu, ev, res)
+        out = {li: PointGrid(d_grids.get_sub_region(2 * slot * grid, grid), d_grids, slot)
+               for slot, li in enumerate(lights)}
+        copies = [d_grids.get_sub_region((2 * slot + 1) * grid, grid) for slot in range(len(lights))]
+        # sub-buffers dropped before their commands have run lose their memory on PoCL
+        self._tables.extend([*(g.buffer for g in out.values()), *copies])
+        if along_x and occ3.any():
+            d_bricks = gpu.to_device(np.flatnonzero(occ3.ravel()).astype(np.int32))
+            self._tables.append(d_bricks)
+            for slot, li in enumerate(lights):
+                if any(row[0] == 0 and row[5] == slot for row in table):
+                    self.k_point_merge(q, *self._brick_launch(int(occ3.sum())), d_records, np.int32(vi), copies[slot],
+                                       out[li].buffer, d_bricks, lidxs[slot])
+        return out
+
+    def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ, scratch,
+                      eye4) -> None:
+        """The light of point lights `lights` (indices into packed.lights, swept side by side
+        by _point_sweeps: point_t) added to volume vi's records over its occupied bricks,
+        POINT_SHADE_LIGHTS lights a pass (point_sweep.cl, sweep_shade_points): the records
+        are read and written once for them all, and each light costs its phase alone."""
+        lights = [li for li in lights if (li, vi) in point_t]
+        occ3 = volume_occupancy(packed, occ, vi) != 0
+        if not lights or not occ3.any():
+            return
+        v, m = packed.scene.volumes[vi], packed.scene.volumes[vi].material
+        d_bricks = self.gpu.to_device(np.flatnonzero(occ3.ravel()).astype(np.int32))
+        self._tables.append(d_bricks)
+        grid = round_up(4 * int(np.prod(v.shape)), 4096)
+        for c in range(0, len(lights), POINT_SHADE_LIGHTS):
+            group = lights[c:c + POINT_SHADE_LIGHTS]
+            k = self.gpu.kernel("point_sweep.cl", "sweep_shade_points",
+                                {"POINT_LIGHTS": len(group), "LOBES": len(m.phase.lobes), "SURFACE": int(m.Kd > 0 or m.Ks > 0)})
+            rows = np.array([row for li in group for row in packed.lights[li]], np.float32)
+            d_lights = self.gpu.to_device(rows)
+            self._tables.append(d_lights)
+            # the group's grids lie 2 grids apart (_point_sweeps: each light's, then its copy)
+            d_grids, slot = point_t[group[0], vi].parent, point_t[group[0], vi].slot
+            assert [point_t[li, vi].slot for li in group] == list(range(slot, slot + len(group)))
+            k(self.gpu.queue, *self._brick_launch(int(occ3.sum())), d_records, np.int32(vi), d_rho, d_grids,
+              np.int32(2 * slot * grid // 4), np.int32(2 * grid // 4), d_shaded, d_bricks, scratch, d_lights, eye4)
 
     def transmittance(self, packed: PackedScene):
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
@@ -356,12 +492,8 @@ class LightSweep:
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
         use_global = len(swept) > 1 and bool(occluders)
-        plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for v in vols for a in range(3)
-                    for b, c in [plane_axes(a)])
-        planes = [self._buffer(f"plane{i}", 4 * plane) for i in range(4)]
-        nbytes = 4 * max(int(np.prod(v.shape)) for v in vols)  # a grid of the largest volume
         d_t = self.transmittance(packed)
-        rho_yx = None  # the volume whose rho the y-fastest copy holds
+        self._rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
         scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
         # A sparse volume is shaded on its occupied bricks only and its other records are
@@ -383,6 +515,11 @@ class LightSweep:
             if empty is not None:
                 self.k_clear(q, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
                              empty, scratch)
+        # without a global buffer each volume's point lights are swept side by side, one launch
+        points = [li for li, (lpos, _) in enumerate(packed.lights) if lpos[3] != 0]
+        point_t = {} if use_global or not points else {
+            (li, vi): t for vi in swept for li, t in self._point_sweeps(packed, vi, points, d_records, d_rho, occ,
+                                                                          None).items()}
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
             d_g = gpu.empty(4 * gm.size)
@@ -393,68 +530,30 @@ class LightSweep:
                 m = v.material
                 nx, ny, nz = (int(d) for d in v.dims)
                 lidx = light_in_index_space(lpos, v)
-                k_slice = self.k_slice[m.attenuation.exponent != 1.0]
-                # Sweeps along x run on copies with y fastest (sweep.cl, SLICE_PARAMS), and
-                # run first: copying their transmittance back writes the whole grid, so a point
-                # light's other pyramids must come after.
-                passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
-                for ip, (axis, sign) in enumerate(passes):
-                    layout = self._layout(v, axis)
-                    if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
-                        d_r, r_off = self._buffer("rho_yx", nbytes), 0
-                        d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
-                        if rho_yx != vi:
-                            self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
-                                             np.int32(packed.offsets[vi]), d_r)
-                            rho_yx = vi
-                    else:
-                        d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_t
-                    ks = slice_order(lpos, v, axis, sign)
-                    if lidx[3] == 0:
-                        tables = prepared[li, vi, axis, sign]
-                        self._columns(v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                      lpos, gargs, use_global, d_occ, shadow_spacing)
-                    else:
-                        ub, vb = plane_axes(axis)
-                        nu, nv = int(v.dims[ub]), int(v.dims[vb])
-                        ties = int(ub < axis) | (int(vb < axis) << 1)
-                        (pt, pe), (ct, ce) = planes[:2], planes[2:]
-                        full = (round_up((nu + 2) * (nv + 2), 64),)
-                        rows = self.gpu.rows((nu, nv))
-                        e = np.eye(4, dtype=np.float32)
-                        # the plane before the first slice is the box face, all from the global buffer
-                        self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
-                                      np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
-                        if not use_global:  # borders stay at depth 0: fill the other plane once too
-                            self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
-                                          np.float32(0), np.int32(1), lpos, *gargs)
-                        for j, k in enumerate(ks):
-                            strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
-                            ea = e[axis].copy()
-                            ea[3] = k
-                            k_slice(q, (nu, nv), rows, d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
-                                    np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
-                            if use_global:
-                                self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
-                                              np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
-                                              lpos, *gargs)
-                            pt, pe, ct, ce = ct, ce, pt, pe
-                    if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
-                        self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
+                if lidx[3] != 0:  # a point light: its pyramids, swept already where lights go together
+                    d_tl = (point_t[li, vi] if not use_global else
+                            self._point_sweeps(packed, vi, [li], d_records, d_rho, occ, gargs)[li]).buffer
+                else:
+                    d_tl = d_t
+                    self._directional(packed, vi, li, lpos, d_records, d_rho, d_t, gargs, use_global, d_occ,
+                                      shadow_spacing, prepared)
                 if use_global and m.occludes:
                     w, h, faces = (int(x) for x in gm.res[:3])
                     self.k_writeback(q, (round_up(w, 16), round_up(h, 4), faces), (16, 4, 1),
-                                     d_records, np.int32(vi), d_t, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
-                if not shade:
+                                     d_records, np.int32(vi), d_tl, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res)
+                if not shade or (li, vi) in point_t and li > 0:  # point lights shade together, below
                     continue
                 k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
                 if vi not in sparse:
-                    k_shade(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                    k_shade(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
                             d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
                 elif sparse[vi][1]:
-                    k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                    k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
                             sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
         if shade:
+            for vi in swept:
+                self._shade_points(packed, vi, [li for li in points if li > 0], point_t, d_records, d_rho, d_shaded,
+                                   occ, scratch, eye4)
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them
             self._zero_layout, self._zero_bricks = kept_state

@@ -355,7 +355,7 @@ def test_kernels_without_argument_types_render_the_same(renderer, monkeypatch):
     scene = Scene(CAM, [cloud(), glow()], [SUN, LAMP], background=[0.05, 0.1, 0.2])
     for settings in (RenderSettings(), RenderSettings(method="raytrace")):
         np.testing.assert_array_equal(untyped.render(scene, settings).rgba, renderer.render(scene, settings).rgba)
-    assert {"sweep_border", "composite", "raytrace"} <= set(asked)
+    assert {"sweep_point_pyramids", "composite", "raytrace"} <= set(asked)
 
 
 def test_auto_shading_is_per_ray_only_where_it_applies(renderer):

@@ -1,0 +1,50 @@
+#pragma once
+// The global shadow buffer's lookups and the optical depth planes hold, shared by the
+// light sweeps (sweep.cl: directional lights; point_sweep.cl: point lights).
+#include "common.h"
+
+INLINE float in_u(int a, vec3 p) { return a == 0 ? p.y : p.x; }
+INLINE float in_v(int a, vec3 p) { return a == 2 ? p.y : p.z; }
+
+// Bilinear lookup in an (h, w) map clamped to its outermost texel centres.
+INLINE float bilinear(__global const float *m, int w, int h, float u, float v) {
+    float fu, fv;
+    int iu = tap(u, w, &fu), iv = tap(v, h, &fv);
+    int i = iv * w + iu;
+    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
+    return mix(mix(m[i], m[i + sx], fu), mix(m[i + sy], m[i + sy + sx], fu), fv);
+}
+
+// Global shadow buffer of one light (section 2.3): transmittance of everything swept so
+// far. Directional: one map in the plane perpendicular to the light, texel (i, j) centred
+// at origin + (i + 0.5) eu / |eu|^2 + (j + 0.5) ev / |ev|^2 (eu, ev: axes / texel size);
+// outside it, 1. Point: six cube faces around the light, gres.x texels square, face
+// 2 * axis + (w < 0). gres.w = 0: no buffer (transmittance 1).
+INLINE float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, float4 geu,
+                       float4 gev, int4 gres, vec3 q) {
+    if (gres.w == 0) return 1.0f;
+    if (lpos.w == 0.0f) {
+        vec3 r = vsub(q, vxyz(gorigin));
+        float u = vdot(r, vxyz(geu)) - 0.5f, v = vdot(r, vxyz(gev)) - 0.5f;
+        if (u < -0.5f || v < -0.5f || u > gres.x - 0.5f || v > gres.y - 0.5f) return 1.0f;
+        return bilinear(gmap, gres.x, gres.y, u, v);
+    }
+    vec3 w = vsub(q, vxyz(lpos));
+    float ax = fabs(w.x), ay = fabs(w.y), az = fabs(w.z);
+    int a = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
+    float wa = vget(w, a);
+    int face = 2 * a + (wa < 0.0f ? 1 : 0);
+    float s = 0.5f * gres.x / fabs(wa);
+    return bilinear(gmap + face * gres.x * gres.x, gres.x, gres.x,
+                    (in_u(a, w) * s + 0.5f * gres.x) - 0.5f, (in_v(a, w) * s + 0.5f * gres.x) - 0.5f);
+}
+
+// Fill the border of a shadow-buffer plane (all of it when `full`) lying at coordinate
+// `k` along axis a with the optical depth the global buffer's transmittance means there.
+// Planes hold optical depth, not transmittance: interpolating the convex exp(-depth)
+// between texels brightens every slice a little, a bias that grows with depth. Planes are
+// (nu + 2) x (nv + 2) floats, texel (u, v) at [(v + 1) * (nu + 2) + u + 1], u, v from -1.
+// Optical depth of transmittance T, capped where exp(-depth) is 0 in float anyway (an
+// infinite depth would make NaN of the bilinear weights).
+INLINE float depth_of(float T) { return fmin(-log2_pos(fmax(T, 1e-37f)) / LOG2E, 88.0f); }
+
