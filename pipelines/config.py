@@ -437,8 +437,8 @@ class Config:
             if ("lights", i) not in skip:
                 where = self._where(problems, "lights", f"[[lights]] #{i}", frame)
                 lights.append(where.build(LIGHTS[table["type"]], **{k: v for k, v in table.items() if k != "type"}))
-        built = [(i, table, self._volume(problems, i, table, frame)) for i, table in enumerate(data.get("volumes", []), 1)
-                 if ("volumes", i) not in skip]
+        built = [(i, table, self._volume(problems, i, table, frame, camera))
+                 for i, table in enumerate(data.get("volumes", []), 1) if ("volumes", i) not in skip]
         volumes = [v for _, _, v in built]
         lights += self._volume_lights(problems, built, volumes, frame)
         if not (skip or problems.found or camera is None):
@@ -496,7 +496,7 @@ class Config:
             return None
         return where.build(Material, **kwargs)
 
-    def _volume(self, problems: _Problems, i: int, table: dict, frame: int) -> Volume | None:
+    def _volume(self, problems: _Problems, i: int, table: dict, frame: int, camera: Camera | None) -> Volume | None:
         where = self._where(problems, "volumes", f"[[volumes]] #{i}", frame)
         vtype = VOLUME_TYPES[table["type"]]
         own = {k: v for k, v in table.items() if k in vtype.keys}
@@ -507,7 +507,10 @@ class Config:
         box = None if vtype.own_box else Box(np.asarray(geometry["bbox_min"], np.float64),
                                              np.asarray(geometry["bbox_max"], np.float64))
         folder = Path(self.origins.get("volumes", self.path)).absolute().parent
-        built = where.build(vtype.build, own, frame, self.time(frame), folder, box)
+        if vtype.camera and camera is None:
+            return None  # the camera's own problem, reported there
+        built = where.build(vtype.build, own, frame, self.time(frame), folder, box,
+                            **({"camera": camera} if vtype.camera else {}))
         if built is None:
             return None
         channels, box = built if isinstance(built, tuple) else (built, box)

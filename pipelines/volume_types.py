@@ -25,7 +25,9 @@ Material keys the table sets), for a type whose medium needs more than Material'
 defaults. ``lights``: ``(table, frame, time, config_dir, volume, volumes) -> [light,
 ...]``, lights the volume adds to the scene (a bolt lighting its cloud), given its built
 :class:`~skyfire.render.Volume` and every volume of the frame; the config layer adds them
-after the ``[[lights]]`` tables'. Only these hooks change a scene beyond its own volume.
+after the ``[[lights]]`` tables'. ``camera=True``: the builder also takes the frame's
+:class:`~skyfire.render.Camera` as the keyword ``camera`` (a bolt drawn at least a pixel
+wide). Only these hooks make a volume depend on more than its own table.
 
 A builder rejects a bad value by raising ValueError with a message that starts with the
 quoted key (``"'file' no such file: ..."``, the convention of render/scene.py); the config
@@ -46,7 +48,7 @@ import numpy as np
 
 from skyfire.phenomena.cloud import DEFAULT_RESOLUTION, Cloud
 from skyfire.phenomena.lightning import Lightning
-from skyfire.render import Material, PointLight, Volume
+from skyfire.render import Camera, Material, PointLight, Volume
 from skyfire.render.segments import DEFAULT_RESOLUTION as SEGMENT_RESOLUTION, SegmentSplat
 from skyfire.render.sweep import swept_by_lights
 
@@ -69,7 +71,7 @@ class VolumeType:
     keys : type-specific key -> kind. required : keys that must be present.
     own_box : the builder places the box (module doc). material : None, or the type's
     default Material keys (module doc). lights : None, or the lights the volume adds to
-    the scene (module doc)."""
+    the scene (module doc). camera : the builder takes the camera (module doc)."""
 
     name: str
     build: Callable
@@ -78,16 +80,17 @@ class VolumeType:
     own_box: bool = False
     material: Callable | None = None
     lights: Callable | None = None
+    camera: bool = False
 
 
 VOLUME_TYPES: dict[str, VolumeType] = {}
 
 
 def volume_type(name: str, *, keys: dict[str, str], required=(), own_box: bool = False,
-                material: Callable | None = None, lights: Callable | None = None):
+                material: Callable | None = None, lights: Callable | None = None, camera: bool = False):
     """Decorator registering ``build`` as the builder of ``[[volumes]]`` tables with
     ``type = name``; ``keys`` maps each type-specific key to its kind; ``own_box``,
-    ``material`` and ``lights`` as VolumeType's."""
+    ``material``, ``lights`` and ``camera`` as VolumeType's."""
     clash = SHARED_KEYS & set(keys)
     if clash:
         raise ValueError(f"volume type {name!r}: keys {sorted(clash)} belong to every volume")
@@ -98,7 +101,7 @@ def volume_type(name: str, *, keys: dict[str, str], required=(), own_box: bool =
     def register(build: Callable) -> Callable:
         if name in VOLUME_TYPES:
             raise ValueError(f"volume type {name!r} is already registered")
-        VOLUME_TYPES[name] = VolumeType(name, build, dict(keys), frozenset(required), own_box, material, lights)
+        VOLUME_TYPES[name] = VolumeType(name, build, dict(keys), frozenset(required), own_box, material, lights, camera)
         return build
 
     return register
@@ -286,8 +289,8 @@ def _lightning(frozen: tuple) -> Lightning:
 @volume_type("lightning", keys={**_LIGHTNING_KINDS, "shutter": "number", "resolution": "count_or_3",
                                 "glow_radius": "number", "glow_strength": "number", "glow_colour": "vec3",
                                 "lights_cloud": "bool"},
-             own_box=True, material=lightning_material, lights=lightning_lights)
-def lightning(table: dict, frame: int, time: float, config_dir: Path, box: None):
+             own_box=True, material=lightning_material, lights=lightning_lights, camera=True)
+def lightning(table: dict, frame: int, time: float, config_dir: Path, box: None, camera: Camera):
     """A lightning flash (:class:`skyfire.phenomena.Lightning`, whose fields are these keys)
     at ``time`` seconds, its light averaged over ``shutter`` seconds from it (the camera's
     exposure; 0, the default, is the instant), its segments built on the device into the
@@ -295,7 +298,7 @@ def lightning(table: dict, frame: int, time: float, config_dir: Path, box: None)
     [nx, ny, nz]) with a glow of ``glow_radius`` (world units; default GLOW_RADII times the
     channel's ``radius``), ``glow_strength`` (its power over the channel's, default
     GLOW_STRENGTH; 0: none) and ``glow_colour`` (its tint, default GLOW_COLOUR: air's)
-    (render/segments.py). The box holds the bolt, its ``margin``
+    (render/segments.py), the channel at least a pixel of ``camera`` wide. The box holds the bolt, its ``margin``
     and glow. ``lights_cloud = true``: the bolt lights the clouds near it (lightning_lights)."""
     bolt = _lightning(_freeze(_bolt_keys(table)))
     glow_radius = table.get("glow_radius", GLOW_RADII * bolt.radius)
@@ -303,5 +306,6 @@ def lightning(table: dict, frame: int, time: float, config_dir: Path, box: None)
     if not shutter >= 0:
         raise ValueError(f"'shutter' must be >= 0 seconds, got {shutter!r}")
     splat = SegmentSplat(bolt.segments(time, shutter), table.get("resolution", SEGMENT_RESOLUTION),
-                         glow_radius, table.get("glow_strength", GLOW_STRENGTH), table.get("glow_colour", GLOW_COLOUR))
+                         glow_radius, table.get("glow_strength", GLOW_STRENGTH), table.get("glow_colour", GLOW_COLOUR),
+                         camera.position, 2 * np.tan(np.radians(camera.fov_y) / 2) / camera.height)
     return splat, Box(splat.bbox_min, splat.bbox_max)

@@ -66,7 +66,8 @@ class Renderer:
         self.gpu = GPU(device)
         self.keep_unchanged = keep_unchanged
         # what the kept density buffer holds from the last upload: (buffer, {float offset:
-        # (floats, provider key and box)}) for the grids that density providers built there
+        # (floats, provider key and box, its channels' places)}) for the grids that density
+        # providers built there
         self._held = (None, {})
         # a new object whenever the density grids' contents may have changed
         self._rho_state = object()
@@ -145,7 +146,9 @@ class Renderer:
                 w2i = v.world_to_index()
                 key = v.provider.key() if self.keep_unchanged else None
                 if key is not None:
-                    holds[off] = (size, (key, w2i.tobytes()))
+                    # where every channel goes: a provider's other channels follow all the
+                    # densities, so they move when other volumes come or go
+                    holds[off] = (size, (key, w2i.tobytes()), tuple(sorted(at.items())))
                     if buffer is d_rho and held.get(off) == holds[off]:
                         kept += 1
                         continue

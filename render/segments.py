@@ -12,10 +12,12 @@ per unit length (W/(sr m)).
 
 - The core: K(rho; W) = 4 / (pi W^2) (1 - rho^2 / W^2)^3 for rho < W, a smooth bump
   (zero with zero slope at W) whose integral over the cross-section is 1; its support
-  W_i = 2 max(r_i, MIN_WIDTH_VOXELS * the grid's largest voxel side): a channel thinner
-  than a voxel is drawn a voxel wide, with the same energy, so it neither vanishes nor
-  flickers between voxels (at 2 voxels of support a segment's sum over the voxel centres
-  is within 0.6 % of its integral, whatever its position and direction).
+  W_i = 2 w_i, w_i = max(r_i, MIN_WIDTH_VOXELS * the grid's largest voxel side, the
+  angle of a pixel times the segment's distance from the eye): a channel thinner than a
+  voxel or a pixel is drawn a voxel or a pixel wide, with the same energy, so it neither
+  vanishes nor flickers between voxels or between pixels (at 2 voxels of support a
+  segment's sum over the voxel centres is within 0.6 % of its integral, whatever its
+  position and direction; so is an image's over its pixels).
 - Along the segment: H(s; L, W) = G(s / W) - G((s - L) / W), G the cumulative of the 1D
   bump 35/32 (1 - u^2)^3 on [-1, 1]: the segment convolved with that bump, so that
   integral H ds = L exactly, the segment's ends fade over W, and consecutive segments of
@@ -104,6 +106,9 @@ class SegmentSplat(ChannelProvider):
 
     data : :class:`skyfire.phenomena.data.Segments`.
     resolution : voxels along the box's longest side, or [nx, ny, nz].
+    eye, pixel_angle : the camera's position ((3,) world) and the angle of one of its
+        pixels (radians), for the width floor of a channel thinner than a pixel (module
+        doc); pixel_angle 0 (the default): none.
     glow_radius : R, world units (> 0 where glow_strength > 0); glow_strength : g >= 0,
         the glow's power over the channel's (0: no glow); glow_colour : linear RGB tint of
         the glow, scaled to Rec. 709 luminance 1 (its luminance is the channel's times g).
@@ -114,7 +119,7 @@ class SegmentSplat(ChannelProvider):
     writes_occupancy = True
 
     def __init__(self, data, resolution=DEFAULT_RESOLUTION, glow_radius: float = 0.0, glow_strength: float = 0.0,
-                 glow_colour=(1.0, 1.0, 1.0)):
+                 glow_colour=(1.0, 1.0, 1.0), eye=None, pixel_angle: float = 0.0):
         if not (np.isfinite(glow_strength) and glow_strength >= 0):
             raise ValueError(f"'glow_strength' must be a number >= 0, got {glow_strength!r}")
         if glow_strength > 0 and not (np.isfinite(glow_radius) and glow_radius > 0):
@@ -126,6 +131,11 @@ class SegmentSplat(ChannelProvider):
         self.start = np.asarray(data.start, np.float64)
         self.end = np.asarray(data.end, np.float64)
         self.radius = np.asarray(data.radius, np.float64)
+        if not (np.isfinite(pixel_angle) and pixel_angle >= 0):
+            raise ValueError(f"'pixel_angle' must be a number >= 0, got {pixel_angle!r}")
+        if pixel_angle > 0:  # the segments' distances from the eye, a pixel's width there
+            mid = 0.5 * (self.start + self.end) - np.asarray(eye, np.float64).reshape(3)
+            self.radius = np.maximum(self.radius, pixel_angle * np.linalg.norm(mid, axis=1))
         self.emission = np.ascontiguousarray(data.emission, np.float32)
         self.glow_radius, self.glow_strength = float(glow_radius), float(glow_strength)
         self.resolution = resolution

@@ -106,3 +106,31 @@ SEGMENT_POWER_RTOL = 1e-6
 # (a segment grown, a flash begun) of height <= 1 (a stroke's; leader steps are lower), and
 # a step errs the midpoint mean by at most its height / samples; tests allow 3 steps.
 SHUTTER_MIDPOINT_SAMPLES = 4000
+
+
+# A bolt's emission channel summed over the grid (times the voxel's volume) against the
+# channel's power, sum of intensity per length times length: each segment is drawn with a
+# support of at least 2 voxels, where its sum over voxel centres is within 0.6 % of its
+# integral whatever its place and direction (render/segments.py); a bolt's few hundred
+# segments of every place and direction average that down: measured at most 4.7e-4 from
+# 24^3 (voxels 12 times the channel's radius) to 256^3. Bound: 2e-3.
+SEGMENT_ENERGY_RTOL = 2e-3
+
+# The same with its glow: the glow's profile peaks over the core's width and is sampled by
+# voxels up to twice its radius at 24^3: measured 0.85 % there, at most 5.6e-4 from 48^3
+# on. Bound: 1.5 %.
+GLOW_ENERGY_RTOL = 1.5e-2
+
+# A bolt's image flux (radiance times pixel solid angle, summed) against the irradiance its
+# segments give the camera (intensity times length over distance squared, summed): the
+# voxels' sampling of each segment (above), the pixels' of the channel drawn at least a
+# pixel wide (the same bound, 0.6 %), the far field's error in the reference
+# ((size / distance)^2 of each segment, under 1e-4), and the warp's bilinear interpolation
+# of the composite; measured at most 0.57 % (3 to 30 units away, 32^3 to 128^3, sub-pixel
+# moves). Bound: 1.5 %.
+BOLT_FLUX_RTOL = 1.5e-2
+
+# A bolt behind a cloud against the cloud's own transmittance times the bolt behind the
+# same cloud made transparent: the same samples along every ray, so only float32 rounding
+# of the products along the rays (a few hundred): measured 2e-6. Bound: 2e-5.
+DIMMING_RTOL = 2e-5
