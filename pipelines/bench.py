@@ -16,6 +16,10 @@ before and after it.
 
 ``skyfire bench cloud`` does the same for the paper's cloud row (configs/cumulus.toml:
 75,290 particles), with the particle generation timed apart and the splat in "upload".
+``skyfire bench lightning`` for its lightning row (configs/lightning.toml: a bolt of 283
+segments alone), ``skyfire bench storm`` for a bolt lighting a cumulus (configs/storm.toml:
+the cloud's point lights swept every frame); their references are raytrace of the segments
+themselves beside raytrace of the grid they are drawn into.
 Its reference is raytrace of the particles themselves (``raytrace_density = "exact"``:
 what the paper's ray tracer rendered, and the error of the whole method, texture build
 included); raytrace of the grid they are splatted into is timed and compared beside it.
@@ -154,8 +158,8 @@ def measure(renderer, scene, zbuffer, args) -> dict:
     print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
           f"{row['composite_resolution'][1]}, shaded per {row['shading']}; upload includes building the texture)")
     for d, t, (speedup, speedup_spaced), err, ref in zip(densities, t_rt, ratios, errors, refs):
-        what = "" if len(densities) == 1 else (" of the particles themselves" if d == "exact" else
-                                                " of the grid the particles are splatted into")
+        what = "" if len(densities) == 1 else (f" of the {primitives(scene)} themselves" if d == "exact"
+                                                else f" of the grid the {primitives(scene)} are built into")
         print(f"{w}x{h} raytrace{what} at matched sampling, whole frame: {t:.2f} s (median of {args.raytrace_runs}); "
               f"zbuffer (without export) is {speedup:.0f}x faster (median of the ratios to the zbuffer "
               f"frames timed around each: {t_around * 1e3:.0f} ms)")
@@ -166,30 +170,72 @@ def measure(renderer, scene, zbuffer, args) -> dict:
     return row
 
 
+def primitives(scene) -> str:
+    """What raytrace samples itself in the scene: "particles", "segments" or both."""
+    from skyfire.render.metaballs import MetaballSplat
+    from skyfire.render.segments import SegmentSplat
+    kinds = [name for name, cls in (("particles", MetaballSplat), ("segments", SegmentSplat))
+             if any(isinstance(v.provider, cls) for v in scene.volumes)]
+    return " and ".join(kinds) or "volumes"
+
+
 def run_core(args) -> dict:
     """The core renderer on a cloud-like grid (targets of the core issue)."""
     return run(args, "core", lambda w, h: core_scene(args.size, w, h), {}, TARGETS)
 
 
-def run_cloud(args) -> dict:
-    """The paper's cloud row: 75,290 metaball particles (configs/cumulus.toml, or --config)."""
+def config_scenes(path):
+    """The first frame of config `path` (its generation timed: seconds) and make(w, h), the
+    same scene seen at w x h."""
     from skyfire.pipelines.config import load_config
+    from skyfire.render import Camera, Scene
     t0 = time.perf_counter()
-    base, _ = load_config(args.config).scene(1)   # places the particles, builds the noise tile
+    base, _ = load_config(path).scene(1)   # generates the volumes (particles, noise tiles, bolts)
     generation = time.perf_counter() - t0
 
     def make(w, h):
         cam = base.camera
-        from skyfire.render import Camera, Scene
         return Scene(Camera(cam.position, cam.look_at, cam.up, cam.fov_y, w, h), base.volumes,
                      base.lights, base.background)
+    return base, generation, make
 
+
+def run_cloud(args) -> dict:
+    """The paper's cloud row: 75,290 metaball particles (configs/cumulus.toml, or --config)."""
+    base, generation, make = config_scenes(args.config)
     extra = {"generation_s": generation}
     print(f"generation of {len(base.volumes[0].provider.particles)} particles: {generation * 1e3:.0f} ms "
           "(once per animation; each frame then only moves them)")
     # the cloud issue's targets: 1.5 s per HD frame, flat in image size, 100x; no error bound
     return run(args, "cloud", make, extra, {k: v for k, v in {**TARGETS, "large_frame_s": 1.5}.items() if k != "rrms"},
                resolution_sweep)
+
+
+def run_lightning(args) -> dict:
+    """The paper's lightning row: a bolt of 283 segments alone (configs/lightning.toml, or
+    --config); the issue's target: under 20 ms at SIZES[1], rendered."""
+    return run_bolts(args, "lightning", {"large_render_s": 0.02, "large_over_small": 1.5})
+
+
+def run_storm(args) -> dict:
+    """The paper's figure 7 and beyond: a bolt and a cumulus, the cloud lit by the bolt's
+    point lights, every frame's lights swept (configs/storm.toml, or --config); the issue's
+    target: under 0.3 s at SIZES[1] with export."""
+    return run_bolts(args, "storm", {"large_frame_s": 0.3, "large_over_small": 1.5})
+
+
+def run_bolts(args, name: str, targets: dict) -> dict:
+    """A config with lightning (its first frame) through run(): what its generation costs,
+    the bolts' segments and the lights they add, and the targets."""
+    from skyfire.render import PointLight
+    from skyfire.render.segments import SegmentSplat
+    base, generation, make = config_scenes(args.config)
+    bolts = [v.provider for v in base.volumes if isinstance(v.provider, SegmentSplat)]
+    lights = sum(isinstance(l, PointLight) for l in base.lights)
+    print(f"generation of the scene ({', '.join(f'a bolt of {len(b.start)} segments' for b in bolts)}"
+          f"{', and its ' + str(lights) + ' point lights on the cloud' if lights else ''}): {generation * 1e3:.0f} ms")
+    return run(args, name, make, {"generation_s": generation, "segments": [len(b.start) for b in bolts],
+                                  "point_lights": lights}, targets)
 
 
 def resolution_sweep(renderer, args) -> dict:
@@ -259,7 +305,7 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
                   f"(upload {t['upload'] * 1e3:.0f} ms, sweep {t['sweep'] * 1e3:.0f} ms; textures kept "
                   f"{f.metadata['textures_kept']}, shadows kept {f.metadata['shadows_kept']}), "
                   f"{row['raytrace_frame_s'] / t['total']:.0f}x the raytrace frame ({row['raytrace_frame_s']:.2f} s)"
-                  f"{' of the particles themselves' if particles else ''}")
+                  f"{f' of the {primitives(scene)} themselves' if particles else ''}")
     renderer.keep_unchanged = False
 
 
@@ -292,20 +338,27 @@ def run(args, name: str, make_scene, extra: dict, targets: dict, more=None) -> d
         return row["zbuffer"]["total"] - row["zbuffer"]["export"]
 
     checks = {
-        f"zbuffer {large} under {targets['large_frame_s']} s with export": hd["zbuffer"]["total"] < targets["large_frame_s"],
         # the paper's claim: rendering time hardly grows with the image (the EXR write, which
         # grows with the pixels, is printed beside it)
         f"{large} frame at most {targets['large_over_small']}x the {small} frame (rendered)":
             render_only(hd) <= targets["large_over_small"] * render_only(sd),
-        f"at least {targets['speedup']:.0f}x faster than raytrace": min(sd["speedup"], hd["speedup"]) >= targets["speedup"],
     }
+    if "large_frame_s" in targets:
+        checks[f"zbuffer {large} under {targets['large_frame_s']} s with export"] = \
+            hd["zbuffer"]["total"] < targets["large_frame_s"]
+    if "large_render_s" in targets:
+        checks[f"zbuffer {large} under {targets['large_render_s'] * 1e3:.0f} ms rendered"] = \
+            render_only(hd) < targets["large_render_s"]
+    if "speedup" in targets:
+        checks[f"at least {targets['speedup']:.0f}x faster than raytrace"] = \
+            min(sd["speedup"], hd["speedup"]) >= targets["speedup"]
     if "rrms" in targets:
         checks[f"relative RMS error under {targets['rrms'] * 100:.0f} %"] = \
             max(sd["rrms_vs_converged"], hd["rrms_vs_converged"]) < targets["rrms"]
     print(f"{large} / {small} frame time: {hd['zbuffer']['total'] / sd['zbuffer']['total']:.2f} with export, "
           f"{render_only(hd) / render_only(sd):.2f} render only")
     if "grid_reference" in sd:
-        print(f"speed-ups against raytrace of the particles themselves (the target's): {sd['speedup']:.0f}x at "
+        print(f"speed-ups against raytrace of the {primitives(scenes[0])} themselves: {sd['speedup']:.0f}x at "
               f"{small}, {hd['speedup']:.0f}x at {large}; against raytrace of their grid: "
               f"{sd['grid_reference']['speedup']:.0f}x and {hd['grid_reference']['speedup']:.0f}x")
     for check, ok in checks.items():
@@ -455,7 +508,10 @@ def run_batch(args) -> dict:
     return report
 
 
-BENCHES = {"core": run_core, "cloud": run_cloud, "batch": run_batch}
+BENCHES = {"core": run_core, "cloud": run_cloud, "batch": run_batch, "lightning": run_lightning, "storm": run_storm}
+# the scene of each bench that reads a config (--config overrides)
+CONFIGS = {"cloud": CUMULUS, "batch": CUMULUS_WIND, "lightning": CUMULUS.with_name("lightning.toml"),
+           "storm": CUMULUS.with_name("storm.toml")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -468,12 +524,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference-rays", type=int, default=400, help="pixels of the converged reference")
     p.add_argument("--converged-step", type=float, default=0.5, help="steps of the converged raytrace")
     p.add_argument("--out", default="bench-out", help="folder for the chart and the JSON report")
-    p.add_argument("--config", default=None, help="the scene of 'bench cloud' (its first frame; default "
-                                                   "configs/cumulus.toml) or of 'bench batch' (default "
+    p.add_argument("--config", default=None, help="the scene of 'bench cloud', 'lightning' or 'storm' (its "
+                                                   "first frame; default configs/cumulus.toml, lightning.toml, "
+                                                   "storm.toml) or of 'bench batch' (default "
                                                    "configs/cumulus_wind.toml)")
     p.add_argument("--frames", type=int, default=48, help="'bench batch': frames of the sequence")
     p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
     args = p.parse_args(argv)
-    args.config = args.config or str(CUMULUS_WIND if args.name == "batch" else CUMULUS)
+    args.config = args.config or str(CONFIGS.get(args.name, CUMULUS))
     BENCHES[args.name](args)
     return 0
