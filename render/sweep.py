@@ -23,11 +23,12 @@ RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slice
 POINT_SHADE_LIGHTS = 8  # point lights one shading pass adds (point_sweep.cl, sweep_shade_points)
 
 
-def point_slices(occ: np.ndarray, lidx: np.ndarray, axis: int, ks: list[int]) -> tuple[int, int]:
+def point_slices(occ: np.ndarray, dims: np.ndarray, lidx: np.ndarray, axis: int, ks: list[int]) -> tuple[int, int]:
     """The slices a point light's pyramid along `axis` must sweep: indices j0 <= j < j1 into
     its slices ks (slice_order), from the first to the last whose footprint (the texels
     within the light's distance along the axis plus one of it, point_sweep.cl) holds an
-    occupied brick of occ ((nbz, nby, nbx) bool, the volume's occupancy); (0, 0) for none.
+    occupied brick of occ ((nbz, nby, nbx) bool, the occupancy of a grid of dims (nx, ny,
+    nz) voxels); (0, 0) for none.
     Before j0 nothing absorbs (the depth stays 0), after j1 no voxel that is read lies."""
     ub, vb = plane_axes(axis)
     # occupancy as (slab along axis, v brick, u brick), summed over each slab's rectangles
@@ -38,12 +39,16 @@ def point_slices(occ: np.ndarray, lidx: np.ndarray, axis: int, ks: list[int]) ->
     da = np.abs(k - float(lidx[axis])) + 1.0
 
     def bricks(centre: float, n: int):
-        lo = np.clip(np.ceil(centre - da), 0, n - 1).astype(np.int64) >> OCC_SHIFT
-        return lo, (np.clip(np.floor(centre + da), 0, n - 1).astype(np.int64) >> OCC_SHIFT) + 1
+        """The footprint's brick range along an in-plane axis of n voxels, and whether the
+        footprint meets the plane at all (a light outside the box: not near it)."""
+        lo, hi = np.ceil(centre - da), np.floor(centre + da)
+        meets = (hi >= 0) & (lo <= n - 1)
+        lo = np.clip(lo, 0, n - 1).astype(np.int64) >> OCC_SHIFT
+        return lo, (np.clip(hi, 0, n - 1).astype(np.int64) >> OCC_SHIFT) + 1, meets
 
-    (u0, u1), (v0, v1), b = bricks(float(lidx[ub]), occ.shape[2] * OCC_BRICK), \
-        bricks(float(lidx[vb]), occ.shape[1] * OCC_BRICK), k >> OCC_SHIFT
-    hit = np.flatnonzero(sat[b, v1, u1] - sat[b, v0, u1] - sat[b, v1, u0] + sat[b, v0, u0] > 0)
+    (u0, u1, mu), (v0, v1, mv), b = bricks(float(lidx[ub]), int(dims[ub])), bricks(float(lidx[vb]), int(dims[vb])), \
+        k >> OCC_SHIFT
+    hit = np.flatnonzero(mu & mv & (sat[b, v1, u1] - sat[b, v0, u1] - sat[b, v1, u0] + sat[b, v0, u0] > 0))
     return (int(hit[0]), int(hit[-1]) + 1) if len(hit) else (0, 0)
 
 
@@ -358,7 +363,7 @@ class LightSweep:
             lidxs.append(lidx)
             for axis, sign in sweep_passes(lpos, v):
                 ks = slice_order(lpos, v, axis, sign)
-                j0, j1 = (0, len(ks)) if gargs is not None else point_slices(occ3, lidx, axis, ks)
+                j0, j1 = (0, len(ks)) if gargs is not None else point_slices(occ3, v.dims, lidx, axis, ks)
                 if j1 > j0:  # a light's grid, then its copy with y fastest (the pyramids along x)
                     table.append([axis, sign, ks[j0], j1 - j0, int(j0 == 0), slot, 4 * plane * len(table),
                                   (2 * slot + (axis == 0)) * grid // 4])

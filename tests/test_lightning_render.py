@@ -377,14 +377,31 @@ def test_a_point_light_of_a_size_irradiates_as_intensity_over_distance_and_radiu
 
 
 def test_point_lights_in_a_sparse_cloud_skip_its_empty_slices_and_change_nothing(renderer):
-    # a light far below a cloud whose density lies in a few bricks: its pyramids start at
+    # a light below and beside a cloud whose density lies in a few bricks: its pyramids start at
     # the first occupied slice and stop after the last (render/sweep.py, point_slices)
     d = smooth_density((29, 41, 37), seed=7)
-    vol = Volume(np.where(d > 0.6, d - 0.6, 0).astype(np.float32), [-1, -1.1, -0.8], [1, 1.1, 0.8],
-                 Material(sigma_t=30.0, albedo=0.8))
-    scene = Scene(ROOM, [vol], [PointLight([0.2, -3.0, 0.1], [20, 20, 20], 0.2), PointLight([0.0, 0.1, 0.0], [1, 1, 1])])
+    d = np.where(d > 0.6, d - 0.6, 0).astype(np.float32)
+    d[:, :2] = 0.5  # a base along the box's bottom face
+    vol = Volume(d, [-1, -1.1, -0.8], [1, 1.1, 0.8], Material(sigma_t=30.0, albedo=0.8))
+    from skyfire.render.gpu_scene import light_in_index_space, slice_order, sweep_passes
+    from skyfire.render.sweep import point_slices
+    scene = Scene(ROOM, [vol], [PointLight([1.6, -2.5, 0.1], [20, 20, 20], 0.2), PointLight([0.0, 0.1, 0.0], [1, 1, 1])])
     settings = RenderSettings(pixels_per_voxel=0)
     close(renderer.render(scene, settings).rgba, ref.zbuffer_reference(pack_scene(scene), settings))
+    # the slices kept: the side pyramids of the light below start where their footprint
+    # first meets the box's density, and stop where it last does
+    packed = pack_scene(scene)
+    occ = ref.occupancy_reference(vol)
+    lpos = packed.lights[0, 0]
+    kept = {(a, s): (point_slices(occ, vol.dims, light_in_index_space(lpos, vol), a, slice_order(lpos, vol, a, s)),
+                     len(slice_order(lpos, vol, a, s))) for a, s in sweep_passes(lpos, vol)}
+    assert all(j1 <= n for (j0, j1), n in kept.values())
+    assert any(j0 > 0 for (j0, _), _ in kept.values()) and any(j1 < n for (_, j1), n in kept.values())
+    # none before its footprint (within the light's distance along x, plus one) reaches the box
+    lidx = light_in_index_space(lpos, vol)
+    ks = np.array(slice_order(lpos, vol, 0, -1))
+    (j0, _), _ = kept[0, -1]
+    assert np.abs(ks[j0] - lidx[0]) + 1 >= -lidx[1] > np.abs(ks[0] - lidx[0]) + 1
 
 
 # ---------------------------------------------------------------- the config layer and the API
