@@ -39,6 +39,7 @@ import numpy as np
 from skyfire.render.metrics import relative_rms as rrms
 
 SIZES = ((500, 424), (1600, 1200))
+BOLT_BLOCK = 4  # pixels a side of the blocks a bolt's error is measured over (bolt_errors)
 RESOLUTION_FACTORS = (0.75, 0.875, 1.0, 1.125)  # of the config's cloud resolution (resolution_sweep)
 CUMULUS = Path(__file__).resolve().parent.parent / "configs" / "cumulus.toml"
 CUMULUS_WIND = CUMULUS.with_name("cumulus_wind.toml")  # 48 frames, every one splatted anew (bench batch)
@@ -235,7 +236,33 @@ def run_bolts(args, name: str, targets: dict) -> dict:
     print(f"generation of the scene ({', '.join(f'a bolt of {len(b.start)} segments' for b in bolts)}"
           f"{', and its ' + str(lights) + ' point lights on the cloud' if lights else ''}): {generation * 1e3:.0f} ms")
     return run(args, name, make, {"generation_s": generation, "segments": [len(b.start) for b in bolts],
-                                  "point_lights": lights}, targets)
+                                  "point_lights": lights}, targets, lambda renderer, args: bolt_errors(renderer, make, args))
+
+
+def bolt_errors(renderer, make, args) -> dict:
+    """A bolt's error at SIZES[0] where a lattice of pixels says little (a channel a few
+    pixels wide, saturated, that a few lattice pixels hit or miss): against a converged
+    raytrace of the whole frame (of the segments themselves), the image's flux (radiance
+    summed over the pixels) and the relative RMS error of the images averaged over blocks
+    of BOLT_BLOCK x BOLT_BLOCK pixels (the scale of the channel's width)."""
+    from skyfire.render import RenderSettings
+    scene = make(*SIZES[0])
+    ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
+                                                shadow_step=args.converged_step)).rgba
+    zb = renderer.render(scene, RenderSettings()).rgba
+
+    def blocks(a):
+        h, w = (n // BOLT_BLOCK * BOLT_BLOCK for n in a.shape[:2])
+        return a[:h, :w, :3].reshape(h // BOLT_BLOCK, BOLT_BLOCK, w // BOLT_BLOCK, BOLT_BLOCK, 3).mean(axis=(1, 3))
+
+    flux = float(zb[..., :3].sum() / ref[..., :3].sum())
+    blurred = rrms(blocks(zb), blocks(ref))
+    w, h = SIZES[0]
+    print(f"{w}x{h} zbuffer against a whole converged raytrace frame (step {args.converged_step}): flux "
+          f"{flux:.4f} of raytrace's, relative RMS error over {BOLT_BLOCK}x{BOLT_BLOCK}-pixel blocks "
+          f"{blurred * 100:.2f} %, over pixels {rrms(zb, ref) * 100:.2f} %")
+    return {"bolt_errors": {"size": f"{w}x{h}", "flux_over_raytrace": flux, "block": BOLT_BLOCK,
+                            "rrms_blocks": blurred, "rrms_pixels": rrms(zb, ref)}}
 
 
 def resolution_sweep(renderer, args) -> dict:

@@ -94,3 +94,25 @@ sigma_t = 4.0
     assert "raytrace of the particles themselves" in printed and "raytrace of the grid" in printed
     # the texture is kept in both, the shadows only under the still sun
     assert "textures kept 1, shadows kept False" in printed and "textures kept 1, shadows kept True" in printed
+
+
+@pytest.mark.parametrize("name", ["lightning", "storm"])
+def test_bolt_benches_report_the_targets_and_the_bolts_errors(tmp_path, monkeypatch, capsys, name):
+    # the benches of configs/lightning.toml and storm.toml on small frames (the storm's
+    # cloud and bolt at small grids): every number, the targets, the bolt's errors
+    monkeypatch.setattr(bench, "SIZES", ((40, 32), (96, 72)))
+    config = tmp_path / f"{name}.toml"
+    text = (bench.CONFIGS[name]).read_text().replace("resolution = 256", "resolution = 24") \
+        .replace("resolution = 192", "resolution = 24").replace("count = 75290", "count = 300")
+    config.write_text(text)
+    out = tmp_path / "bench"
+    assert bench.main([name, "--config", str(config), "--runs", "1", "--raytrace-runs", "1", "--reference-rays",
+                       "30", "--out", str(out)]) == 0
+    report = json.loads((out / f"{name}.json").read_text())
+    errors = report["bolt_errors"]
+    assert 0.5 < errors["flux_over_raytrace"] < 2 and np.isfinite(errors["rrms_blocks"])
+    assert report["segments"] and (report["point_lights"] > 0) == (name == "storm")
+    target = "under 20 ms rendered" if name == "lightning" else "under 0.3 s with export"
+    assert any(target in t for t in report["targets"])
+    printed = capsys.readouterr().out
+    assert "segments themselves" in printed and "flux" in printed
