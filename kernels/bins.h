@@ -125,6 +125,35 @@ INLINE void reach_plane(float4 reach[OCC_Z + 2][OCC_Y + 2], const float4 *rows, 
     }
 }
 
+// A splat brick's rows written, and the occupancy they reach: for each row (z, y; its
+// private row `row`, `at` the grid's index of its first voxel) the statement (the last
+// argument) stores the row's channels and sets float16 `mark`, the values whose voxels
+// mark the occupancy; in scope: the brick's bx, by, bz, x0, y0, z0, y1, z1, the grid's dims,
+// `empty` (a brick without primitives marks nothing), occ, occ_offset and nocc.
+#define WRITE_BRICK_ROWS(...)                                                                   \
+    {                                                                                          \
+        float4 reach[OCC_Z + 2][OCC_Y + 2];                                                    \
+        for (int k = 0; k < OCC_Z + 2; ++k)                                                    \
+            for (int j = 0; j < OCC_Y + 2; ++j)                                                \
+                reach[k][j] = 0.0f;                                                            \
+        for (int z = z0; z <= z1; ++z) {                                                       \
+            float4 rows[OCC_Y + 2];                                                            \
+            for (int j = 0; j < OCC_Y + 2; ++j)                                                \
+                rows[j] = 0.0f;                                                                \
+            for (int y = y0; y <= y1; ++y) {                                                   \
+                int row = (z - z0) * BRICK_Y + (y - y0);                                       \
+                size_t at = ((size_t)z * dims.y + y) * dims.x + x0;                            \
+                float16 mark;                                                                  \
+                __VA_ARGS__                                                                    \
+                if (!empty)                                                                    \
+                    reach_row(rows, mark, x0, dims.x, y - y0);                                 \
+            }                                                                                  \
+            reach_plane(reach, rows, z - z0);                                                  \
+        }                                                                                      \
+        if (!empty)                                                                            \
+            store_reach(reach, bx, by, bz, occ, occ_offset, nocc);                             \
+    }
+
 // The occupancy bricks brick (bx, by, bz) reaches with a value: set to 1 in occ (from byte
 // occ_offset on, (nocc.z, nocc.y, nocc.x) bricks; only bytes set to 1 are written).
 INLINE void store_reach(float4 reach[OCC_Z + 2][OCC_Y + 2], int bx, int by, int bz, __global uchar *occ,

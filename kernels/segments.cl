@@ -83,26 +83,11 @@ __kernel void segments_splat(__global float *grid, int offset, __global const fl
     }
     // the rows written, and the occupancy they reach (bins.h)
     size_t n = (size_t)dims.x * dims.y * dims.z;
-    float4 reach[OCC_Z + 2][OCC_Y + 2];
-    for (int k = 0; k < OCC_Z + 2; ++k)
-        for (int j = 0; j < OCC_Y + 2; ++j)
-            reach[k][j] = 0.0f;
-    for (int z = z0; z <= z1; ++z) {
-        float4 rows[OCC_Y + 2];
-        for (int j = 0; j < OCC_Y + 2; ++j)
-            rows[j] = 0.0f;
-        for (int y = y0; y <= y1; ++y) {
-            int row = (z - z0) * BRICK_Y + (y - y0);
-            size_t at = offset + ((size_t)z * dims.y + y) * dims.x + x0;
-            float16 r = vload16(row, acc[0]), g = vload16(row, acc[1]), bl = vload16(row, acc[2]);
-            store_row(grid + at, r, dims.x - x0);
-            store_row(grid + at + n, g, dims.x - x0);
-            store_row(grid + at + 2 * n, bl, dims.x - x0);
-            if (!empty)  // an empty brick marks nothing
-                reach_row(rows, fmax(fmax(r, g), bl), x0, dims.x, y - y0);
-        }
-        reach_plane(reach, rows, z - z0);
-    }
-    if (!empty)
-        store_reach(reach, bx, by, bz, occ, occ_offset, nocc);
+    WRITE_BRICK_ROWS(
+        float16 r = vload16(row, acc[0]), g = vload16(row, acc[1]), bl = vload16(row, acc[2]);
+        store_row(grid + offset + at, r, dims.x - x0);
+        store_row(grid + offset + at + n, g, dims.x - x0);
+        store_row(grid + offset + at + 2 * n, bl, dims.x - x0);
+        mark = fmax(fmax(r, g), bl);
+    )
 }

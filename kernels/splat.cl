@@ -184,30 +184,20 @@ __kernel void splat_metaballs(__global float *density, int offset, int temp_offs
 #undef HEAT_ROWS
 #undef ADD_HEAT
     }
-    // the rows written, and the occupancy they reach (bins.h)
-    float4 reach[OCC_Z + 2][OCC_Y + 2];
-    for (int k = 0; k < OCC_Z + 2; ++k)
-        for (int j = 0; j < OCC_Y + 2; ++j)
-            reach[k][j] = 0.0f;
-    for (int z = z0; z <= z1; ++z) {
-        float4 rows[OCC_Y + 2];
-        for (int j = 0; j < OCC_Y + 2; ++j)
-            rows[j] = 0.0f;
-        for (int y = y0; y <= y1; ++y) {
-            int row = (z - z0) * BRICK_Y + (y - y0);
-            size_t at = ((size_t)z * dims.y + y) * dims.x + x0;
-            float16 a = vload16(row, acc);
-            store_row(density + offset + at, a, dims.x - x0);
+    // the rows written, and the occupancy they reach (bins.h); a voxel with particles marks
+    // its bricks, cold or without soot
 #if TEMPERATURE
-            float16 c = vload16(row, cover);
-            store_row(density + temp_offset + at, vload16(row, heat) / fmax(c, 1.0f), dims.x - x0);
-            a = fmax(a, c);  // a voxel with particles marks its bricks, cold or without soot
+#define HOT_ROW                                                                                 \
+    float16 c = vload16(row, cover);                                                           \
+    store_row(density + temp_offset + at, vload16(row, heat) / fmax(c, 1.0f), dims.x - x0);    \
+    mark = fmax(mark, c);
+#else
+#define HOT_ROW
 #endif
-            if (!empty)  // an empty brick marks nothing
-                reach_row(rows, a, x0, dims.x, y - y0);
-        }
-        reach_plane(reach, rows, z - z0);
-    }
-    if (!empty)
-        store_reach(reach, bx, by, bz, occ, occ_offset, nocc);
+    WRITE_BRICK_ROWS(
+        mark = vload16(row, acc);
+        store_row(density + offset + at, mark, dims.x - x0);
+        HOT_ROW
+    )
+#undef HOT_ROW
 }

@@ -15,25 +15,19 @@ FIELD_BIN = 4
 
 
 @dataclass(frozen=True)
-class ParticleField:
-    """Metaball particles binned for point queries.
+class BinnedField:
+    """Primitives binned for point queries by ``raytrace``: bins are cubes of `bin` voxels a
+    side; a point at continuous voxel index p lies in bin floor((p + 0.5) / bin) per axis
+    (clamped to the grid), and a bin lists every primitive whose support reaches into it,
+    in increasing order (bin_boxes). So a bin with an empty list holds nothing: the
+    occupancy bricks (OCC_BRICK, kernels/common.h) are whole numbers of bins, and a brick is
+    occupied when one of its bins is.
 
-    A bin is a cube of `bin` voxels a side; a point at continuous voxel index p lies in bin
-    floor((p + 0.5) / bin) per axis (clamped to the grid), and a bin lists every particle
-    whose support reaches into it, in increasing particle order. So a bin with an empty
-    list has density 0 throughout: the occupancy bricks (OCC_BRICK, kernels/common.h) are
-    whole numbers of bins, and a brick is occupied when one of its bins is.
-
-    records : (N, 8) float32 per particle: centre in continuous voxel index x, y, z;
-        temperature (kelvin, 0 where particles carry none); 1/r^2 (world units^-2); weight;
-        0, 0.
-    start : (nbins + 1,) int32, items : (pairs,) int32: bin b's particles are
+    records : (N, k) float32, what the kernel reads of each primitive (k a multiple of 8).
+    start : (nbins + 1,) int32, items : (pairs,) int32: bin b's primitives are
         items[start[b]:start[b + 1]], bins x fastest.
     bins : (3,) int32 bins along x, y, z. voxel : (3,) float32 world size of a voxel along
         x, y, z (the grid's axes are orthogonal).
-    tile : (n, n, n) float32 noise tile; noise : (3, 4) float32 continuous voxel index ->
-        tile cells (the constant wrapped into [0, n)); amplitude : as MetaballSplat's.
-    provider, world_to_index : where it came from (the NumPy evaluation, channels()).
     """
     records: np.ndarray
     start: np.ndarray
@@ -41,18 +35,30 @@ class ParticleField:
     bin: int
     bins: np.ndarray
     voxel: np.ndarray
+
+    def occupancy(self) -> np.ndarray:
+        """(nbz, nby, nbx) bool over the occupancy bricks: those with a primitive's support
+        in one of their bins."""
+        return bin_occupancy(self.start, self.bin, self.bins)
+
+
+@dataclass(frozen=True)
+class ParticleField(BinnedField):
+    """Metaball particles binned for point queries (BinnedField).
+
+    records : (N, 8) float32 per particle: centre in continuous voxel index x, y, z;
+        temperature (kelvin, 0 where particles carry none); 1/r^2 (world units^-2); weight;
+        0, 0.
+    tile : (n, n, n) float32 noise tile; noise : (3, 4) float32 continuous voxel index ->
+        tile cells (the constant wrapped into [0, n)); amplitude : as MetaballSplat's.
+    provider, world_to_index : where it came from (the NumPy evaluation, channels()).
+    """
     tile: np.ndarray
     noise: np.ndarray
     amplitude: float
     provider: object
     world_to_index: np.ndarray
-
     kind = 1  # raytrace.py FIELD_DTYPE "particles": metaball particles
-
-    def occupancy(self) -> np.ndarray:
-        """(nbz, nby, nbx) bool over the occupancy bricks: those with a particle's support
-        in one of their bins."""
-        return bin_occupancy(self.start, self.bin, self.bins)
 
     def channels(self, p: np.ndarray) -> dict:
         """The channels at continuous voxel index points p (..., 3) (x, y, z), float64: the

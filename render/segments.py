@@ -54,6 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .metaballs import split_affine, voxel_sizes
+from .particle_field import BinnedField
 from .scene import ChannelProvider, provider
 
 DEFAULT_RESOLUTION = 256  # voxels along the longest side of the box
@@ -304,30 +305,13 @@ def glow_chords(parent: np.ndarray, generation: np.ndarray, length: np.ndarray, 
 
 
 @dataclass(frozen=True)
-class SegmentField:
+class SegmentField(BinnedField):
     """Segments binned for point queries by ``raytrace`` (kernels/segments.h,
-    segment_emission8): bins of FIELD_BIN voxels as ParticleField's, each listing every
-    segment whose support's box reaches into it, in increasing order.
-
-    records : (N, RECORD) float32 (SegmentSplat.records). start, items : int32 lists.
-    bin, bins : voxels a side of a bin, bins along x, y, z. voxel : (3,) float32 world
-    size of a voxel along x, y, z. provider, world_to_index : where it came from.
-    """
-    records: np.ndarray
-    start: np.ndarray
-    items: np.ndarray
-    bin: int
-    bins: np.ndarray
-    voxel: np.ndarray
+    segment_profile8; render/particle_field.py, BinnedField): records (N, RECORD) float32
+    (SegmentSplat.records). provider, world_to_index : where it came from."""
     provider: object
     world_to_index: np.ndarray
     kind = 2  # raytrace.py FIELD_DTYPE "particles": segments
-
-    def occupancy(self) -> np.ndarray:
-        """(nbz, nby, nbx) bool over the occupancy bricks: those with a segment's support
-        in one of their bins."""
-        from .particle_field import bin_occupancy
-        return bin_occupancy(self.start, self.bin, self.bins)
 
     def channels(self, p: np.ndarray) -> dict:
         """{"density": 0, "emission": (..., 3)} at continuous voxel index points p (..., 3):
