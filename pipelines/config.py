@@ -11,8 +11,11 @@ field = keyword argument):
   Without it the config is a still: frame 1. A frame's time is ``(frame - A) / fps`` seconds.
 - ``[[lights]]``: ``type`` (a key of ``render.scene.LIGHTS``) plus that light's fields.
 - ``[[volumes]]``: ``type`` (a key of :data:`~skyfire.pipelines.volume_types.VOLUME_TYPES`),
-  the type's own keys, ``bbox_min``, ``bbox_max``, ``rotation`` (Euler degrees), ``name``,
-  and the :class:`~skyfire.render.Material` fields (``phase`` and ``attenuation`` as tables).
+  the type's own keys, ``bbox_min``, ``bbox_max`` (but for types that place their own box:
+  ``lightning``), ``rotation`` (Euler degrees), ``name``, and the
+  :class:`~skyfire.render.Material` fields (``phase`` and ``attenuation`` as tables; a type
+  may give them defaults). A volume type may add lights to the scene after the
+  ``[[lights]]`` tables' (a bolt's ``lights_cloud``: VolumeType.lights).
 - ``include = "shared.toml"`` (or a list): configs read first, this file's keys overriding
   theirs: a table's keys one by one, an array of tables ([[lights]], [[volumes]]) whole.
 
