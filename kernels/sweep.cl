@@ -1,13 +1,10 @@
 // The paper's light sweep (sections 2.1-2.3): a 2D shadow buffer, here one slice of the
 // volume across the sweep axis, is carried through the voxels in light order: on each
 // slice, read the optical depth the light had on the previous slice, add the segment
-// between the slices, and keep it for the next slice and in a transmittance grid. A point
-// light does so a launch per slice (bilinear in the previous slice, where the ray toward
-// the light crosses it; the buffer has a one-texel border outside the box holding what the
-// global shadow buffer says there, so rays entering through a side or the first face read
-// it without a branch); a directional light's rays are parallel and followed whole
-// (sweep_rays). Shading (step 1-3) is a separate pass over the grid in memory order
-// (sweep_shade_*).
+// between the slices, and keep it for the next slice and in a transmittance grid. A
+// directional light's rays are parallel and followed whole (sweep_rays); point lights
+// sweep six pyramids around the light (point_sweep.cl). Shading (step 1-3) is a separate
+// pass over the grid in memory order (sweep_shade_*), for every light.
 // The NumPy twin of every kernel here is render/reference.py.
 //
 // PoCL runs a kernel fast only when it vectorises it across work-items, or when it is
@@ -17,113 +14,10 @@
 // loads that LLVM's SLP vectoriser makes out of a record's four adjacent channels).
 #include "common.h"
 #include "shade.h"
+#include "records.h"
+#include "shadow_map.h"
 // float16 loads on AVX2 hosts: clang warns that the vector ABI differs from AVX-512; harmless
 #pragma clang diagnostic ignored "-Wpsabi"
-
-INLINE float in_u(int a, vec3 p) { return a == 0 ? p.y : p.x; }
-INLINE float in_v(int a, vec3 p) { return a == 2 ? p.y : p.z; }
-
-// Bilinear lookup in an (h, w) map clamped to its outermost texel centres.
-INLINE float bilinear(__global const float *m, int w, int h, float u, float v) {
-    float fu, fv;
-    int iu = tap(u, w, &fu), iv = tap(v, h, &fv);
-    int i = iv * w + iu;
-    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
-    return mix(mix(m[i], m[i + sx], fu), mix(m[i + sy], m[i + sy + sx], fu), fv);
-}
-
-// Catmull-Rom weights of the taps at -1, 0, 1, 2 for the fractions f between taps 0 and 1.
-INLINE void cubic_weights8(float8 f, float8 *w0, float8 *w1, float8 *w2, float8 *w3) {
-    *w0 = ((-0.5f * f + 1.0f) * f - 0.5f) * f;
-    *w1 = (1.5f * f - 2.5f) * f * f + 1.0f;
-    *w2 = ((-1.5f * f + 2.0f) * f + 0.5f) * f;
-    *w3 = (0.5f * f - 0.5f) * f * f;
-}
-
-// Bicubic (Catmull-Rom) lookups in an (h, w) map at 8 points of one row of texels: between
-// texels (iu, iv) and (iu + 1, iv + 1) at fractions (fu, fv) (as tap8 and tap give them),
-// taps past the edges clamped to it, each result clamped to its four nearest texels' range
-// (no overshoot where the map jumps).
-INLINE float8 bicubic8(__global const float *m, int w, int h, int8 iu, int iv, float8 fu, float fv) {
-    float8 a0, a1, a2, a3, b0, b1, b2, b3;
-    cubic_weights8(fu, &a0, &a1, &a2, &a3);
-    cubic_weights8((float8)fv, &b0, &b1, &b2, &b3);
-    int8 c0 = max(iu - 1, 0), c1 = iu, c2 = min(iu + 1, w - 1), c3 = min(iu + 2, w - 1);
-    int r0 = max(iv - 1, 0) * w, r1 = iv * w, r2 = min(iv + 1, h - 1) * w, r3 = min(iv + 2, h - 1) * w;
-#define CUBIC_ROW(r) (a0 * GATHER8(m, c0, r) + a1 * GATHER8(m, c1, r) + a2 * GATHER8(m, c2, r) + a3 * GATHER8(m, c3, r))
-    float8 c = b0 * CUBIC_ROW(r0) + b1 * CUBIC_ROW(r1) + b2 * CUBIC_ROW(r2) + b3 * CUBIC_ROW(r3);
-#undef CUBIC_ROW
-    float8 p = GATHER8(m, c1, r1), q = GATHER8(m, c2, r1), s = GATHER8(m, c1, r2), t = GATHER8(m, c2, r2);
-    return clamp(c, fmin(fmin(p, q), fmin(s, t)), fmax(fmax(p, q), fmax(s, t)));
-}
-
-// Global shadow buffer of one light (section 2.3): transmittance of everything swept so
-// far. Directional: one map in the plane perpendicular to the light, texel (i, j) centred
-// at origin + (i + 0.5) eu / |eu|^2 + (j + 0.5) ev / |ev|^2 (eu, ev: axes / texel size);
-// outside it, 1. Point: six cube faces around the light, gres.x texels square, face
-// 2 * axis + (w < 0). gres.w = 0: no buffer (transmittance 1).
-INLINE float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, float4 geu,
-                       float4 gev, int4 gres, vec3 q) {
-    if (gres.w == 0) return 1.0f;
-    if (lpos.w == 0.0f) {
-        vec3 r = vsub(q, vxyz(gorigin));
-        float u = vdot(r, vxyz(geu)) - 0.5f, v = vdot(r, vxyz(gev)) - 0.5f;
-        if (u < -0.5f || v < -0.5f || u > gres.x - 0.5f || v > gres.y - 0.5f) return 1.0f;
-        return bilinear(gmap, gres.x, gres.y, u, v);
-    }
-    vec3 w = vsub(q, vxyz(lpos));
-    float ax = fabs(w.x), ay = fabs(w.y), az = fabs(w.z);
-    int a = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
-    float wa = vget(w, a);
-    int face = 2 * a + (wa < 0.0f ? 1 : 0);
-    float s = 0.5f * gres.x / fabs(wa);
-    return bilinear(gmap + face * gres.x * gres.x, gres.x, gres.x,
-                    (in_u(a, w) * s + 0.5f * gres.x) - 0.5f, (in_v(a, w) * s + 0.5f * gres.x) - 0.5f);
-}
-
-// Fill the border of a shadow-buffer plane (all of it when `full`) lying at coordinate
-// `k` along axis a with the optical depth the global buffer's transmittance means there.
-// Planes hold optical depth, not transmittance: interpolating the convex exp(-depth)
-// between texels brightens every slice a little, a bias that grows with depth. Planes are
-// (nu + 2) x (nv + 2) floats, texel (u, v) at [(v + 1) * (nu + 2) + u + 1], u, v from -1.
-// Optical depth of transmittance T, capped where exp(-depth) is 0 in float anyway (an
-// infinite depth would make NaN of the bilinear weights).
-INLINE float depth_of(float T) { return fmin(-log2_pos(fmax(T, 1e-37f)) / LOG2E, 88.0f); }
-
-__kernel void sweep_border(__global const Volume *vols, int vi, __global float *planeT,
-                           __global float *planeE, int a, float k, int full, float4 lpos,
-                           __global const float *gmap, float4 gorigin, float4 geu, float4 gev,
-                           int4 gres) {
-    __global const Volume *v = vols + vi;
-    int nu = a == 0 ? v->dims[1] : v->dims[0];
-    int nv = a == 2 ? v->dims[1] : v->dims[2];
-    int i = get_global_id(0), pu, pv;
-    if (full) {
-        if (i >= (nu + 2) * (nv + 2)) return;
-        pu = i % (nu + 2) - 1;
-        pv = i / (nu + 2) - 1;
-    } else {
-        if (i >= 2 * (nu + 2) + 2 * nv) return;
-        if (i < 2 * (nu + 2)) { pu = i % (nu + 2) - 1; pv = i < nu + 2 ? -1 : nv; }
-        else { int j = i - 2 * (nu + 2); pu = (j & 1) ? nu : -1; pv = j / 2; }
-    }
-    vec3 q = affine(v->i2w, compose(a, k, (float)pu, (float)pv));
-    int pi = (pv + 1) * (nu + 2) + pu + 1;
-    planeT[pi] = depth_of(gmap_read(gmap, lpos, gorigin, geu, gev, gres, q));
-    planeE[pi] = 0.0f;
-}
-
-// Arguments of the slice kernels. prev/cur: bordered planes of (optical depth toward the
-// light, shadow extinction) of the previous slice (on the first slice: the box face, border and all
-// from the global buffer) and this one; tgrid: the volume's transmittance grid, written.
-// In-plane voxel (u, v) is tgrid[strides.y + u + v * strides.x] and rho[strides.z + that]:
-// u has stride 1 (a strided access makes PoCL run the kernel scalar), so the sweep along
-// x reads and writes copies of rho and tgrid with y fastest (sweep_transpose).
-#define SLICE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho, \
-        __global float *restrict tgrid, __global const float *restrict prevT,                       \
-        __global const float *restrict prevE, __global float *restrict curT,                         \
-        __global float *restrict curE, int first, int4 strides
-#define SLICE_ARGS vols, vi, rho, tgrid, prevT, prevE, curT, curE, first, strides
 
 // The occupancy a directional sweep along one axis tests, from volume vi's (occ, one byte
 // per brick; bstr: its strides along the sweep axis and the plane's u and v, brick_strides),
@@ -386,77 +280,6 @@ INLINE void voxels_directional(__global const Volume *vols, int vi, __global con
 #undef STORE
 }
 
-// The same for a point light at lidx (index space): the crossing point differs per voxel.
-// A point light sweeps one of six pyramids and keeps T only for the voxels in it, those
-// whose dominant axis from the light is the sweep axis (ties to the lower axis: strides.w
-// bit 0 / bit 1 set when the u / v axis is lower than the sweep axis). ea, eu, ev: the
-// index-space unit vectors of the sweep axis (ea.w = this slice's index) and of u and v.
-// 8 voxels of a row (u = 8 get_global_id(0) + lane, v = get_global_id(1)) per work-item,
-// by hand: the gathers of the lookups in the previous slice keep PoCL from vectorising
-// across work-items. Along a row the light's distance along the axis and the crossing's
-// v are the same; its u is not.
-INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx, int curve) {
-    __global const Volume *v = vols + vi;
-    int nu = (int)(eu.x * v->dims[0] + eu.y * v->dims[1] + eu.z * v->dims[2]);
-    int nv = (int)(ev.x * v->dims[0] + ev.y * v->dims[1] + ev.z * v->dims[2]);
-    int u0 = 8 * get_global_id(0), w = get_global_id(1), pw = nu + 2, lanes = min(nu - u0, 8);
-    int t = strides.y + u0 + w * strides.x;
-    const float8 lane = (float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f);
-    float8 r;
-    if (lanes == 8) {
-        r = vload8(0, rho + strides.z + t);
-    } else {
-        for (int l = 0; l < 8; ++l) r[l] = rho[strides.z + t + min(l, lanes - 1)];
-    }
-    float8 ext = shadow_extinction8_of(r, shadow_scale(v), v->atten_exponent, curve);
-    vec3 L = vxyz(lidx);
-    float la = vdot(L, vxyz(ea)), lu = vdot(L, vxyz(eu)), lv = vdot(L, vxyz(ev));
-    float da = fabs(ea.w - la);
-    float back = first ? 0.5f : 1.0f;
-    // a pyramid that starts inside the box starts at the light: its first slice's rays reach
-    // it (the plane before would lie inside the box, and nothing was swept there)
-    float na = ea.x * v->dims[0] + ea.y * v->dims[1] + ea.z * v->dims[2];
-    int at_light = da <= back || (first && la >= -0.5f && la <= na - 0.5f);
-    // the ray toward the light crosses the previous plane at q = L + s (p - L)
-    float s = at_light ? 0.0f : (da - back) / da;
-    float8 du = lane + (float)(u0 - lu);
-    float dv = w - lv;
-    vec3 A = lin3(v->i2w, vxyz(ea)), U = lin3(v->i2w, vxyz(eu)), V = lin3(v->i2w, vxyz(ev));
-    float8 gx = A.x * (ea.w - la) + U.x * du + V.x * dv, gy = A.y * (ea.w - la) + U.y * du + V.y * dv,
-           gz = A.z * (ea.w - la) + U.z * du + V.z * dv;
-    float8 seg = (1.0f - s) * sqrt(gx * gx + gy * gy + gz * gz);  // world length of p - q
-    float8 fu;
-    float fv;
-    int8 iu = tap8(lu + s * du + 1.0f, pw, &fu);
-    int iv = tap(lv + s * dv + 1.0f, nv + 2, &fv);
-    // depth bicubic: resampled on every slice, bilinear blurs the shadow (a diffusion of
-    // about f (1 - f) texels^2 a slice), first order in the voxel size; the extinction, not
-    // carried from slice to slice, bilinear
-    float8 dprev = bicubic8(prevT, pw, nv + 2, iu, iv, fu, fv);
-    int i = iv * pw;
-    float8 eprev = mix(mix(GATHER8(prevE, iu, i), GATHER8(prevE, iu, i + 1), fu),
-                       mix(GATHER8(prevE, iu, i + pw), GATHER8(prevE, iu, i + pw + 1), fu), fv);
-    if (first || at_light) eprev = ext;
-    if (at_light) dprev = 0.0f;
-    float8 depth = dprev + seg * 0.5f * (eprev + ext);
-    float8 T = exp_neg8(depth);
-    float8 adu = fabs(du);
-    float adv = fabs(dv);
-    int8 owned = ((strides.w & 1) ? da > adu : da >= adu) && (int8)(((strides.w & 2) ? da > adv : da >= adv) ? -1 : 0);
-    int pi = (w + 1) * pw + u0 + 1;
-    if (lanes == 8) {
-        vstore8(depth, 0, curT + pi);
-        vstore8(ext, 0, curE + pi);
-        vstore8(select(vload8(0, tgrid + t), T, owned), 0, tgrid + t);
-    } else {
-        for (int l = 0; l < lanes; ++l) {
-            curT[pi + l] = depth[l];
-            curE[pi + l] = ext[l];
-            if (owned[l]) tgrid[t + l] = T[l];
-        }
-    }
-}
-
 #define RAYS_ARGS vols, vi, rho, depths, state, isteps, fsteps, j0, layout, lattice, occ, ostr
 __kernel void sweep_rays(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 0, 1); }
 __kernel void sweep_rays_curve(RAYS_PARAMS) { rays_directional(RAYS_ARGS, 1, 1); }
@@ -475,13 +298,6 @@ __kernel void sweep_voxels_directional_every(VOXELS_PARAMS) { voxels_directional
 __kernel void sweep_voxels_directional_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 0, 0, 2); }
 __kernel void sweep_voxels_directional_global_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 1, 2); }
 __kernel void sweep_voxels_directional_every_s2(VOXELS_PARAMS) { voxels_directional(VOXELS_ARGS, 1, 0, 2); }
-__kernel void sweep_slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
-    slice_point(SLICE_ARGS, ea, eu, ev, lidx, 0);
-}
-__kernel void sweep_slice_point_curve(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 lidx) {
-    slice_point(SLICE_ARGS, ea, eu, ev, lidx, 1);
-}
-
 // Plane-wise transpose: dst[(z * b + c) * a + r] = src[src_off + (z * a + r) * b + c] for a
 // grid of a x b planes (r < a, c < b, global size (a, b, planes)): rho to the copy with y
 // fastest that the sweep along x reads, and its transmittance back.
@@ -489,26 +305,6 @@ __kernel void sweep_transpose(__global const float *restrict src, int src_off, _
     int r = get_global_id(0), c = get_global_id(1), z = get_global_id(2);
     int a = get_global_size(0), b = get_global_size(1);
     dst[(z * b + c) * a + r] = src[src_off + (z * a + r) * b + c];
-}
-
-// A voxel's record in the shaded grid at float g: (r, g, b) radiance scattered toward the
-// eye per unit extinction, and the density. The compositor multiplies the two after
-// interpolating each (kernels/composite.cl), which stays right in optically thick voxels
-// where interpolating their product does not. Channels are g + k * channel_stride()
-// (common.h).
-INLINE void write_record(__global float *shaded, int g, vec3 src, float rho) {
-    int c = channel_stride();
-    shaded[g] = src.x;
-    shaded[g + c] = src.y;
-    shaded[g + 2 * c] = src.z;
-    shaded[g + 3 * c] = rho;
-}
-
-INLINE void add_record(__global float *shaded, int g, vec3 src) {
-    int c = channel_stride();
-    shaded[g] += src.x;
-    shaded[g + c] += src.y;
-    shaded[g + 2 * c] += src.z;
 }
 
 // The voxel of this work-item in a launch over a volume's grid (global size = its dims
@@ -528,26 +324,6 @@ __kernel void sweep_init(__global const Volume *restrict vols, int vi, __global 
     int i = grid_voxel(v, &p);
     float r = rho[v->offset + i];
     write_record(shaded, 4 * (v->offset + i), ambient_scatter(v, ambient), r);
-}
-
-// The voxel of this work-item in a launch over a volume's occupied bricks, global size
-// (8, 8, 8 * count): bricks[get_global_id(2) / 8] is the brick's index (bz * nby + by) *
-// nbx + bx. A brick cut short by the grid's edge has work-items past it: they read the
-// edge voxel and store to the scratch record `scratch` (a float index past the grids), so
-// none branches. Returns the voxel's index in its volume; *store: its record's float index.
-INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int scratch, vec3 *p, int *store) {
-    int gz = get_global_id(2), b = bricks[gz / OCC_BRICK];
-    int nbx = v->occ[0], nby = v->occ[1], nx = v->dims[0], ny = v->dims[1], nz = v->dims[2];
-    int x = (b % nbx) * OCC_BRICK + get_global_id(0), y = ((b / nbx) % nby) * OCC_BRICK + get_global_id(1);
-    int z = (b / (nbx * nby)) * OCC_BRICK + gz % OCC_BRICK;
-    int inside = x < nx && y < ny && z < nz;
-    x = min(x, nx - 1);
-    y = min(y, ny - 1);
-    z = min(z, nz - 1);
-    *p = v3((float)x, (float)y, (float)z);
-    int i = (z * ny + y) * nx + x;
-    *store = inside ? 4 * (v->offset + i) : scratch;
-    return i;
 }
 
 // Shade every voxel with one light from the transmittance its sweep left in tgrid (section

@@ -329,8 +329,9 @@ class Compositor:
         if not direct:
             rgba, d_out = gpu.output("composite.out", (H, W, 4))
             aov, d_aov = self._aov_output(aovs, (H, W))
-            k.warp(q, (round_up(W, 16), round_up(H, 4)), (16, 4), d_small, np.int32(w),
-                   np.int32(h), d_out, np.int32(W), np.int32(H), d_aov_small, d_aov)
+            gx = -(-W // 8)  # 8 pixels of a row a work-item
+            k.warp(q, (gx, H), gpu.rows((gx, 1)), d_small, np.int32(w), np.int32(h), d_out, np.int32(W),
+                   np.int32(H), d_aov_small, d_aov)
             d_small, d_aov_small = d_out, d_aov
         gpu.fetch(d_small, rgba)
         return rgba, (w, h), aov_layers(gpu.fetch(d_aov_small, aov), (H, W)) if aovs else None

@@ -14,7 +14,7 @@ from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes,
 from .medium import eye_extinction, shadow_extinction
 from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
-from .sweep import GlobalMap, column_steps, global_map, plane_texels, sweep_groups
+from .sweep import GlobalMap, column_steps, global_map, plane_texels, sweep_groups, swept_by_lights
 
 # ---------------------------------------------------------------- sampling and shading
 
@@ -48,7 +48,7 @@ def bilinear(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def bicubic(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """m : (h, w); uv : (..., 2) continuous texel coordinates clamped to centres: Catmull-Rom,
     taps past the edges clamped to it, the result clamped to the four nearest texels'
-    range (sweep.cl: bicubic8)."""
+    range (shadow_map.h: bicubic8)."""
     h, w = m.shape
     p = np.clip(uv, 0.0, [w - 1.0, h - 1.0])
     i = np.minimum(np.floor(p), np.maximum([w - 2.0, h - 2.0], 0.0)).astype(np.int64)
@@ -104,7 +104,7 @@ def light_at(light_row: np.ndarray, x: np.ndarray):
         return np.broadcast_to(pos[:3], x.shape), np.broadcast_to(power[:3], x.shape)
     r = x - pos[:3]
     d2 = np.maximum((r * r).sum(-1, keepdims=True), 1e-12)
-    return r / np.sqrt(d2), power[:3] / d2
+    return r / np.sqrt(d2), power[:3] / (d2 + power[3])  # power[3]: the light's radius squared
 
 
 def density_gradient(vol, density, p: np.ndarray) -> np.ndarray:
@@ -278,7 +278,7 @@ def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, spacing):
 
 def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
     """One pyramid of a point light's sweep: each voxel reads the bordered plane of the
-    previous slice where its ray toward the light crosses it (sweep.cl: slice_point)."""
+    previous slice where its ray toward the light crosses it (point_sweep.cl: sweep_point_pyramids)."""
     i2w = v.index_to_world()
     nu, nv = (int(v.dims[b]) for b in plane_axes(a))
     ks = slice_order(lpos.astype(np.float32), v, a, sgn)
@@ -340,7 +340,8 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
         s[..., 3] = rho
         shaded.append(s)
     occluders = [i for i, v in enumerate(vols) if v.material.occludes]
-    use_global = len(vols) > 1 and bool(occluders)
+    swept = [i for i, v in enumerate(vols) if swept_by_lights(v)]
+    use_global = len(swept) > 1 and bool(occluders)
     z = np.zeros(4)
     no_global = GlobalMap(z, z, z, np.array([1, 1, 1, 0]))
     for lpos, lpow in packed.lights.astype(np.float64):
@@ -360,7 +361,7 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
             return T_all
 
         lit = []  # (volume, its transmittance toward the light)
-        for group in (sweep_groups(packed, lpos.astype(np.float32)) if use_global else [[i] for i in range(len(vols))]):
+        for group in (sweep_groups(packed, lpos.astype(np.float32), swept) if use_global else [[i] for i in swept]):
             if len(group) == 1:
                 vi, = group
                 lit.append((vi, transmittance(vi, gmap, gm)))

@@ -478,4 +478,5 @@ def test_example_configs_load_and_check(path):
     config = load_config(path)
     config.check(config.frames)
     scene, settings = config.scene(config.frames[0])
-    assert scene.volumes and scene.lights
+    # lights wherever a volume scatters (a bolt alone is its own light)
+    assert scene.volumes and (scene.lights or all(v.material.sigma_t == 0 for v in scene.volumes))
