@@ -9,13 +9,17 @@
 //
 // One work-item sweeps one pyramid whole, slice after slice (the planes are its own), so
 // a light's sweep is one launch, not one per slice, and the lights of a volume sweep side
-// by side. It computes each slice's whole plane (the bicubic taps reach two texels past a
-// texel's ray, so what the pyramid's own voxels read widens toward the light to about the
-// whole plane: docs/pocl-notes.md), 8 texels of a row at once (explicit float8: PoCL runs
-// a loop in a work-item scalar), and only the slices from the first whose plane holds an
-// occupied brick to the last whose footprint (the pyramid's texels and one around them)
-// does (render/sweep.py, point_slices): before the first the depth is 0 everywhere
-// (nothing absorbs), after the last none of the pyramid's voxels is read.
+// by side. It computes on each slice only a window: the pyramid's footprint and
+// POINT_MARGIN texels around it, its lookups' taps clamped to the previous slice's window
+// (the contraction toward the light moves a texel at the footprint's edge inward by about
+// one texel, and the bicubic taps reach two past it: the footprint's own texels read only
+// texels of the window, the margin's outermost clamp; the windows chained exactly would
+// widen toward the light to about the whole plane, three times the work), 8 texels of a
+// row at once (explicit float8: PoCL runs a loop in a work-item scalar), and only the
+// slices from the first whose plane holds an occupied brick to the last whose footprint
+// (the pyramid's texels and one around them) does (render/sweep.py, point_slices): before
+// the first the depth is 0 everywhere (nothing absorbs), after the last none of the
+// pyramid's voxels is read.
 //
 // Planes are (nu + 2) x (nv + 2) floats, texel (u, v) at [(v + 1) * (nu + 2) + u + 1], u, v
 // from -1: the border texels outside the box hold the depth the global shadow buffer says
@@ -29,6 +33,9 @@
 #include "shadow_map.h"
 
 #define LANES8 ((float8)(0.0f, 1.0f, 2.0f, 3.0f, 4.0f, 5.0f, 6.0f, 7.0f))
+#ifndef POINT_MARGIN
+#error "POINT_MARGIN: -D from render/sweep.py"
+#endif
 
 INLINE int other_axis(int a, int first) { return first ? (a == 0 ? 1 : 0) : (a == 2 ? 1 : 2); }
 INLINE float axis_of(float4 p, int a) { return a == 0 ? p.x : (a == 1 ? p.y : p.z); }
@@ -74,9 +81,11 @@ __kernel void sweep_point_pyramids(__global const Volume *restrict vols, int vi,
     __global float *prevT = planes + P.s6, *prevE = prevT + pw * ph, *curT = prevE + pw * ph, *curE = curT + pw * ph;
     __global float *tg = tgrids + P.s7;
     __global const float *r0 = yx ? rho_yx : rho + v->offset;
-    // the previous plane of the first slice: the box face before the sweep's first slice
-    // from the global buffer, else (slices skipped, depth 0 up to there) zeros
+    // the previous plane of the first slice, all of it (its window): the box face before the
+    // sweep's first slice from the global buffer, else (slices skipped, depth 0 up to there)
+    // zeros
     float kb = (float)k0 - 0.5f * sgn;
+    int pu0 = -1, pu1 = nu, pw0 = -1, pw1 = nv;  // the previous plane's window
     for (int w = -1; w <= nv; ++w)
         for (int u = -1; u <= nu; ++u) {
             int i = (w + 1) * pw + u + 1;
@@ -92,24 +101,33 @@ __kernel void sweep_point_pyramids(__global const Volume *restrict vols, int vi,
         int at_light = da <= back || (first && light_inside);
         // the ray of a texel at offset d from the light crosses the previous plane at L + f d
         float f = at_light ? 0.0f : (da - back) / da, seg_scale = at_light ? 1.0f : back / da;
-        int uz = nu - 1;
-        for (int w = 0; w < nv; ++w) {
+        // this slice's window (u0 .. u1, w0 .. w1, border texels -1 and n included), and the
+        // previous one's at (bordered) texel (pu0 + 1, pw0 + 1), tw x th texels; never empty:
+        // a footprint beside the box keeps the border texel nearest it (the depth outside)
+        float reach = da + POINT_MARGIN;
+        int u0 = clamp((int)ceil(Lu - reach), -1, nu), u1 = clamp((int)floor(Lu + reach), -1, nu);
+        int w0 = clamp((int)ceil(Lv - reach), -1, nv), w1 = clamp((int)floor(Lv + reach), -1, nv);
+        int tw = pu1 - pu0 + 1, th = pw1 - pw0 + 1, origin = (pw0 + 1) * pw + pu0 + 1;
+        __global const float *winT = prevT + origin, *winE = prevE + origin;
+        int ua = max(u0, 0), uz = min(u1, nu - 1);
+        for (int w = max(w0, 0); w <= min(w1, nv - 1); ++w) {
             float dv = (float)w - Lv, fv;
-            int iv = tap(Lv + dv * f + 1.0f, ph, &fv);
-            __global const float *e0 = prevE + iv * pw, *e1 = e0 + pw;
+            int iv = tap(Lv + dv * f - (float)pw0, th, &fv);
+            __global const float *e0 = winE + iv * pw, *e1 = e0 + (th > 1 ? pw : 0);
             int base = k * sa + w * sv;
             float wx = ma[0] * dk + mv[0] * dv, wy = ma[1] * dk + mv[1] * dv, wz = ma[2] * dk + mv[2] * dv;
             int owned_v = tie_v ? da > fabs(dv) : da >= fabs(dv);
-            for (int u = 0; u <= uz; u += 8) {
+            for (int u = ua; u <= uz; u += 8) {
                 float8 uu = (float)u + LANES8, du = uu - Lu, fu;
                 int8 live = uu <= (float)uz;
-                int8 iu = tap8(Lu + du * f + 1.0f, pw, &fu);
+                int8 iu = tap8(Lu + du * f - (float)pu0, tw, &fu);
                 // depth bicubic: resampled on every slice, bilinear blurs the shadow (a
                 // diffusion of about f (1 - f) texels^2 a slice), first order in the voxel size;
                 // the extinction, not carried from slice to slice, bilinear
-                float8 dprev = bicubic8(prevT, pw, ph, iu, iv, fu, fv);
-                float8 eprev = mix(mix(GATHER8(e0, iu, 0), GATHER8(e0, iu, 1), fu),
-                                   mix(GATHER8(e1, iu, 0), GATHER8(e1, iu, 1), fu), fv);
+                float8 dprev = bicubic8(winT, pw, tw, th, iu, iv, fu, fv);
+                int8 iu1 = min(iu + 1, tw - 1);
+                float8 eprev = mix(mix(GATHER8(e0, iu, 0), GATHER8(e0, iu1, 0), fu),
+                                   mix(GATHER8(e1, iu, 0), GATHER8(e1, iu1, 0), fu), fv);
                 int8 at = base + convert_int8(min(uu, (float)uz)) * su;
                 int whole = u + 7 <= uz;  // all 8 texels in the row: vector loads and stores
                 float8 ext = shadow_extinction8_of(whole && su == 1 ? vload8(0, r0 + base + u) : GATHER8(r0, at, 0), ks, ke,
@@ -149,9 +167,9 @@ __kernel void sweep_point_pyramids(__global const Volume *restrict vols, int vi,
                 }
             }
         }
-        // the border texels: what the global buffer says at this slice
-        for (int w = -1; w <= nv; ++w)
-            for (int u = -1; u <= nu; ++u) {
+        // the border texels of the window: what the global buffer says at this slice
+        for (int w = w0; w <= w1; ++w)
+            for (int u = u0; u <= u1; ++u) {
                 if (u >= 0 && u < nu && w >= 0 && w < nv) {
                     u = nu - 1;  // the interior is done: on to the row's last texel
                     continue;
@@ -160,6 +178,10 @@ __kernel void sweep_point_pyramids(__global const Volume *restrict vols, int vi,
                 curT[i] = border_depth(v, a, (float)k, u, w, lpos, gmap, gorigin, geu, gev, gres);
                 curE[i] = 0.0f;
             }
+        pu0 = u0;
+        pu1 = u1;
+        pw0 = w0;
+        pw1 = w1;
         __global float *t = prevT, *e = prevE;
         prevT = curT;
         prevE = curE;

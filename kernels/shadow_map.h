@@ -57,16 +57,17 @@ INLINE void cubic_weights8(float8 f, float8 *w0, float8 *w1, float8 *w2, float8 
     *w3 = (0.5f * f - 0.5f) * f * f;
 }
 
-// Bicubic (Catmull-Rom) lookups in an (h, w) map at 8 points of one row of texels: between
-// texels (iu, iv) and (iu + 1, iv + 1) at fractions (fu, fv) (as tap8 and tap give them),
-// taps past the edges clamped to it, each result clamped to its four nearest texels' range
-// (no overshoot where the map jumps).
-INLINE float8 bicubic8(__global const float *m, int w, int h, int8 iu, int iv, float8 fu, float fv) {
+// Bicubic (Catmull-Rom) lookups in an (h, w) map (rows `stride` floats apart) at 8 points
+// of one row of texels: between texels (iu, iv) and (iu + 1, iv + 1) at fractions (fu, fv)
+// (as tap8 and tap give them), taps past the edges clamped to it, each result clamped to
+// its four nearest texels' range (no overshoot where the map jumps).
+INLINE float8 bicubic8(__global const float *m, int stride, int w, int h, int8 iu, int iv, float8 fu, float fv) {
     float8 a0, a1, a2, a3, b0, b1, b2, b3;
     cubic_weights8(fu, &a0, &a1, &a2, &a3);
     cubic_weights8((float8)fv, &b0, &b1, &b2, &b3);
     int8 c0 = max(iu - 1, 0), c1 = iu, c2 = min(iu + 1, w - 1), c3 = min(iu + 2, w - 1);
-    int r0 = max(iv - 1, 0) * w, r1 = iv * w, r2 = min(iv + 1, h - 1) * w, r3 = min(iv + 2, h - 1) * w;
+    int r0 = max(iv - 1, 0) * stride, r1 = iv * stride, r2 = min(iv + 1, h - 1) * stride,
+        r3 = min(iv + 2, h - 1) * stride;
 #define CUBIC_ROW(r) (a0 * GATHER8(m, c0, r) + a1 * GATHER8(m, c1, r) + a2 * GATHER8(m, c2, r) + a3 * GATHER8(m, c3, r))
     float8 c = b0 * CUBIC_ROW(r0) + b1 * CUBIC_ROW(r1) + b2 * CUBIC_ROW(r2) + b3 * CUBIC_ROW(r3);
 #undef CUBIC_ROW

@@ -14,7 +14,7 @@ from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes,
 from .medium import eye_extinction, shadow_extinction
 from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
-from .sweep import GlobalMap, column_steps, global_map, plane_texels, sweep_groups, swept_by_lights
+from .sweep import POINT_MARGIN, GlobalMap, column_steps, global_map, plane_texels, sweep_groups, swept_by_lights
 
 # ---------------------------------------------------------------- sampling and shading
 
@@ -278,7 +278,9 @@ def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, spacing):
 
 def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
     """One pyramid of a point light's sweep: each voxel reads the bordered plane of the
-    previous slice where its ray toward the light crosses it (point_sweep.cl: sweep_point_pyramids)."""
+    previous slice where its ray toward the light crosses it, clamped to that slice's window
+    (its footprint and POINT_MARGIN texels around it; the first slice reads all of the
+    plane before it) (point_sweep.cl: sweep_point_pyramids)."""
     i2w = v.index_to_world()
     nu, nv = (int(v.dims[b]) for b in plane_axes(a))
     ks = slice_order(lpos.astype(np.float32), v, a, sgn)
@@ -294,6 +296,9 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
 
     prev = np.stack([border(ks[0] - 0.5 * sgn), np.zeros(pu.shape)], -1)
     uu, vv = pu[1:-1, 1:-1], pv[1:-1, 1:-1]
+    f32 = np.float32
+    lu, lv = (f32(lidx[b]) for b in plane_axes(a))
+    window = (slice(None), slice(None))  # of the previous plane, in bordered texels
     for j, k in enumerate(ks):
         first = j == 0
         p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
@@ -307,9 +312,14 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
         with np.errstate(divide="ignore", invalid="ignore"):
             q = np.where(at_light[..., None], lidx[:3], lidx[:3] + d * ((da - back) / da)[..., None])
         seg = np.linalg.norm((p - q) @ i2w[:, :3].T, axis=-1)
-        at = _in_plane(a, q) + 1.0
-        dprev = np.where(at_light, 0.0, bicubic(prev[..., 0], at))
-        eprev = np.where(at_light | first, ext, bilinear(prev[..., 1], at))
+        at = _in_plane(a, q) + 1.0 - [window[1].start or 0, window[0].start or 0]
+        dprev = np.where(at_light, 0.0, bicubic(prev[window][..., 0], at))
+        eprev = np.where(at_light | first, ext, bilinear(prev[window][..., 1], at))
+        # this slice's window (as the kernel finds it, in float32), never empty
+        reach = f32(np.abs(f32(k) - f32(lidx[a]))) + f32(POINT_MARGIN)
+        (u0, u1), (w0, w1) = ((int(np.clip(np.ceil(c - reach), -1, n)) + 1, int(np.clip(np.floor(c + reach), -1, n)) + 1)
+                              for c, n in ((lu, nu), (lv, nv)))
+        window = (slice(w0, w1 + 1), slice(u0, u1 + 1))
         depth = dprev + seg * 0.5 * (eprev + ext)
         T = np.exp(-depth)
         prev = np.stack([np.where(ring, border(k), 0.0), np.zeros(pu.shape)], -1)

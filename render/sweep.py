@@ -21,6 +21,8 @@ VOXEL_GROUPS = 4        # 16-voxel groups of a row per work-item of a directiona
 DEFINES = {"RAY_ROWS": RAY_ROWS, "VOXEL_GROUPS": VOXEL_GROUPS}  # kernels/sweep.cl's -D
 RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
 POINT_SHADE_LIGHTS = 8  # point lights one shading pass adds (point_sweep.cl, sweep_shade_points)
+POINT_MARGIN = 2        # texels a point light's sweep computes around a pyramid's footprint (point_sweep.cl)
+POINT_DEFINES = {"POINT_MARGIN": POINT_MARGIN}  # kernels/point_sweep.cl's -D (its shading pass adds its own)
 
 
 def point_slices(occ: np.ndarray, dims: np.ndarray, lidx: np.ndarray, axis: int, ks: list[int]) -> tuple[int, int]:
@@ -284,8 +286,8 @@ class LightSweep:
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
-        self.k_point = gpu.kernel("point_sweep.cl", "sweep_point_pyramids")
-        self.k_point_merge = gpu.kernel("point_sweep.cl", "sweep_point_merge")
+        self.k_point = gpu.kernel("point_sweep.cl", "sweep_point_pyramids", POINT_DEFINES)
+        self.k_point_merge = gpu.kernel("point_sweep.cl", "sweep_point_merge", POINT_DEFINES)
         # directional sweeps by light-ray spacing (RenderSettings.shadow_spacing) too
         spaced = {1: "", 2: "_s2"}
         self.k_rays = {(curve, s): kernel(f"sweep_rays{'_curve' if curve else ''}{suffix}")
@@ -528,7 +530,8 @@ class LightSweep:
         for c in range(0, len(lights), POINT_SHADE_LIGHTS):
             group = lights[c:c + POINT_SHADE_LIGHTS]
             k = self.gpu.kernel("point_sweep.cl", "sweep_shade_points",
-                                {"POINT_LIGHTS": len(group), "LOBES": len(m.phase.lobes), "SURFACE": int(m.Kd > 0 or m.Ks > 0)})
+                                {**POINT_DEFINES, "POINT_LIGHTS": len(group), "LOBES": len(m.phase.lobes),
+                                 "SURFACE": int(m.Kd > 0 or m.Ks > 0)})
             rows = np.array([row for li in group for row in packed.lights[li]], np.float32)
             d_lights = self.gpu.to_device(rows)
             self._tables.append(d_lights)
