@@ -612,7 +612,7 @@ def run_batch(args) -> dict:
     on a local Dask cluster of --workers processes (cluster start, a renderer per worker).
     The ways take turns, --runs rounds of each (the machine's speed drifts)."""
     from skyfire.pipelines.config import load_config
-    from skyfire.pipelines.sequence import dask_client, render_sequence
+    from skyfire.pipelines.sequence import render_sequence
     from skyfire.render import Renderer
     config = load_config(args.config)
     frames = config.frames[:args.frames]
