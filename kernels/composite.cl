@@ -49,15 +49,18 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
             int8 in = q.live && inside_box8(qx, qy, qz, g);
             if (!any(in)) continue;
             Corners8 c = corners8(qx, qy, qz, g);
-            // scattered radiance per extinction and density, each interpolated: their
-            // product stays right where a voxel is optically thick
-            float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
-            float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
-            float8 rho = select((float8)0.0f, (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w), in);
-            float8 kx = v->sigma_t * rho;
-            ar += kx * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
-            ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
-            ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+            float8 rho = 0.0f;
+            if (reads_records(v)) {  // else emission alone (a bolt's): nothing the records hold counts
+                // scattered radiance per extinction and density, each interpolated: their
+                // product stays right where a voxel is optically thick
+                float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
+                float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
+                rho = select((float8)0.0f, (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w), in);
+                float8 kx = v->sigma_t * rho;
+                ar += kx * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
+                ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
+                ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+            }
             if (emits(v)) {
                 float8 er, eg, eb;
                 medium_emission8(v, tables, emission_channels8(v, grids, c, rho), &er, &eg, &eb);
@@ -153,30 +156,36 @@ __kernel void occupancy_z(__global const Volume *vols, int vi, __global const uc
 }
 
 // Warp the (w, h) composite to (out_w, out_h) pixels: both sample the same camera, so the
-// map is a scale; bilinear between the composite's sample centres. With AOVS also its AOV
+// map is a scale; bilinear between the composite's sample centres. 8 output pixels of a
+// row per work-item, their taps found as float8 (one pixel a work-item: 3 times slower at
+// 1600x1200); lanes past the row's end write nothing. With AOVS also the composite's AOV
 // records (aov_src, two float4 a pixel: kernels/march.h, store_gathered) into aov, the
 // depth from the nearest sample (depth is not blended across a silhouette).
 __kernel void warp(__global const float4 *src, int w, int h, __global float4 *dst, int out_w, int out_h,
                    __global const float4 *aov_src, __global float4 *aov) {
-    int x = get_global_id(0), y = get_global_id(1);
-    if (x >= out_w || y >= out_h) return;
-    float2 uv = ((float2)(x, y) + 0.5f) * (float2)((float)w / out_w, (float)h / out_h) - 0.5f;
-    uv = clamp(uv, (float2)(0.0f), (float2)(w - 1, h - 1));
-    float2 fl = fmin(floor(uv), fmax((float2)(w - 2, h - 2), (float2)(0.0f)));
-    float2 f = uv - fl;
-    int i = (int)fl.y * w + (int)fl.x;
-    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0, o = y * out_w + x;
-#define BILINEAR(m, i) mix(mix(m[i], m[(i) + sx], f.x), mix(m[(i) + sy], m[(i) + sy + sx], f.x), f.y)
-    dst[o] = BILINEAR(src, i);
-    if (AOVS) {
-        // records 2 i and 2 i + 1: a pixel's neighbours are 2 sx, 2 sy records on
-        sx *= 2;
-        sy *= 2;
-        aov[2 * o] = BILINEAR(aov_src, 2 * i);
-        float4 e = BILINEAR(aov_src, 2 * i + 1);
-        e.w = aov_src[2 * i + 1 + (f.x > 0.5f ? sx : 0) + (f.y > 0.5f ? sy : 0)].w;
-        aov[2 * o + 1] = e;
+    int x0 = 8 * get_global_id(0), y = get_global_id(1);
+    float8 u = ((float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f) + (float)x0) * ((float)w / out_w) - 0.5f;
+    float v = clamp((y + 0.5f) * ((float)h / out_h) - 0.5f, 0.0f, (float)(h - 1));
+    u = clamp(u, 0.0f, (float)(w - 1));
+    float8 u0 = fmin(floor(u), fmax((float)(w - 2), 0.0f)), fu = u - u0;
+    float v0 = fmin(floor(v), fmax((float)(h - 2), 0.0f)), fv = v - v0;
+    int8 i = (int)v0 * w + convert_int8(u0);
+    int sx = w > 1 ? 1 : 0, sy = h > 1 ? w : 0;
+#define BILINEAR(m, i, sx, sy, l) mix(mix(m[i], m[(i) + (sx)], fu.s##l), mix(m[(i) + (sy)], m[(i) + (sy) + (sx)], fu.s##l), fv)
+    // AOV records 2 i and 2 i + 1: a pixel's neighbours are 2 sx, 2 sy records on
+#define WARP_PIXEL(l)                                                                                  \
+    if (x0 + l < out_w) {                                                                              \
+        int o = y * out_w + x0 + l;                                                                    \
+        dst[o] = BILINEAR(src, i.s##l, sx, sy, l);                                                     \
+        if (AOVS) {                                                                                    \
+            aov[2 * o] = BILINEAR(aov_src, 2 * i.s##l, 2 * sx, 2 * sy, l);                             \
+            float4 e = BILINEAR(aov_src, 2 * i.s##l + 1, 2 * sx, 2 * sy, l);                           \
+            e.w = aov_src[2 * i.s##l + 1 + (fu.s##l > 0.5f ? 2 * sx : 0) + (fv > 0.5f ? 2 * sy : 0)].w;   \
+            aov[2 * o + 1] = e;                                                                        \
+        }                                                                                              \
     }
+    WARP_PIXEL(0) WARP_PIXEL(1) WARP_PIXEL(2) WARP_PIXEL(3) WARP_PIXEL(4) WARP_PIXEL(5) WARP_PIXEL(6) WARP_PIXEL(7)
+#undef WARP_PIXEL
 #undef BILINEAR
 }
 
@@ -260,6 +269,8 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
         sr = a.x + Cr * Tl;
         sg = a.y + Cg * Tl;
         sb = a.z + Cb * Tl;
+    } else if (!reads_records(v)) {  // emission alone (a bolt's): nothing the records hold counts
+        sr = sg = sb = rho = 0.0f;
     } else {
         float4 r0 = LANE_PLANE(0), r1 = LANE_PLANE(1), r2 = LANE_PLANE(2), r3 = LANE_PLANE(3);
         float4 r4 = LANE_PLANE(4), r5 = LANE_PLANE(5), r6 = LANE_PLANE(6), r7 = LANE_PLANE(7);

@@ -20,6 +20,11 @@ Its reference is raytrace of the particles themselves (``raytrace_density = "exa
 what the paper's ray tracer rendered, and the error of the whole method, texture build
 included); raytrace of the grid they are splatted into is timed and compared beside it.
 
+``skyfire bench lightning`` does the same for its lightning row (configs/lightning.toml: a
+bolt of 283 segments alone), ``skyfire bench storm`` for a bolt lighting a cumulus
+(configs/storm.toml: the cloud's point lights swept every frame); their references are
+raytrace of the segments themselves beside raytrace of the grid they are drawn into.
+
 ``skyfire bench explosion`` does the same for the paper's explosion row
 (configs/explosion.toml: 13,896 particles carrying temperature and soot), and times an
 animated detonation as ``skyfire render`` makes it (configs/explosion_anim.toml at
@@ -44,6 +49,7 @@ import numpy as np
 from skyfire.render.metrics import relative_rms as rrms
 
 SIZES = ((500, 424), (1600, 1200))
+BOLT_BLOCK = 4  # pixels a side of the blocks a bolt's error is measured over (bolt_errors)
 RESOLUTION_FACTORS = (0.75, 0.875, 1.0, 1.125)  # of the config's cloud resolution (resolution_sweep)
 CUMULUS = Path(__file__).resolve().parent.parent / "configs" / "cumulus.toml"
 CUMULUS_WIND = CUMULUS.with_name("cumulus_wind.toml")  # 48 frames, every one splatted anew (bench batch)
@@ -188,8 +194,8 @@ def measure(renderer, scene, zbuffer, args) -> dict:
     print(f"{w}x{h} zbuffer: {stages}  (composited by {row['composite']} at {row['composite_resolution'][0]}x"
           f"{row['composite_resolution'][1]}, shaded per {row['shading']}; upload includes building the texture)")
     for d, t, (speedup, speedup_spaced), err, ref in zip(densities, t_rt, ratios, errors, refs):
-        what = "" if len(densities) == 1 else (" of the particles themselves" if d == "exact" else
-                                                " of the grid the particles are splatted into")
+        what = "" if len(densities) == 1 else (f" of the {primitives(scene)} themselves" if d == "exact"
+                                                else f" of the grid the {primitives(scene)} are built into")
         print(f"{w}x{h} raytrace{what} at matched sampling, whole frame: {t:.2f} s (median of {args.raytrace_runs}); "
               f"zbuffer (without export) is {speedup:.0f}x faster (median of the ratios to the zbuffer "
               f"frames timed around each: {t_around * 1e3:.0f} ms)")
@@ -198,6 +204,15 @@ def measure(renderer, scene, zbuffer, args) -> dict:
         print(f"{w}x{h} zbuffer with shadow_spacing 2 (light rays 2 voxels apart): {t_spaced * 1e3:.0f} ms, "
               f"{speedup_spaced:.0f}x faster than the same raytrace frames, error {rrms(spaced_frame, ref) * 100:.2f} %")
     return row
+
+
+def primitives(scene) -> str:
+    """What raytrace samples itself in the scene: "particles", "segments" or both."""
+    from skyfire.render.metaballs import MetaballSplat
+    from skyfire.render.segments import SegmentSplat
+    kinds = [name for name, cls in (("particles", MetaballSplat), ("segments", SegmentSplat))
+             if any(isinstance(v.provider, cls) for v in scene.volumes)]
+    return " and ".join(kinds) or "volumes"
 
 
 def run_core(args) -> dict:
@@ -232,19 +247,25 @@ def overlaps(renderer, args) -> dict:
                         "rrms_vs_converged": error, "reference_rays": len(ref_px)}}
 
 
-def run_cloud(args) -> dict:
-    """The paper's cloud row: 75,290 metaball particles (configs/cumulus.toml, or --config)."""
+def config_scenes(path):
+    """The first frame of config `path` (its generation timed: seconds) and make(w, h), the
+    same scene seen at w x h."""
     from skyfire.pipelines.config import load_config
+    from skyfire.render import Camera, Scene
     t0 = time.perf_counter()
-    base, _ = load_config(args.config).scene(1)   # places the particles, builds the noise tile
+    base, _ = load_config(path).scene(1)   # generates the volumes (particles, noise tiles, bolts)
     generation = time.perf_counter() - t0
 
     def make(w, h):
         cam = base.camera
-        from skyfire.render import Camera, Scene
         return Scene(Camera(cam.position, cam.look_at, cam.up, cam.fov_y, w, h), base.volumes,
                      base.lights, base.background)
+    return base, generation, make
 
+
+def run_cloud(args) -> dict:
+    """The paper's cloud row: 75,290 metaball particles (configs/cumulus.toml, or --config)."""
+    base, generation, make = config_scenes(args.config)
     extra = {"generation_s": generation}
     print(f"generation of {len(base.volumes[0].provider.particles)} particles: {generation * 1e3:.0f} ms "
           "(once per animation; each frame then only moves them)")
@@ -318,6 +339,57 @@ def animation(renderer, args) -> dict:
           f"runs; stages per frame: {split}); rendering alone {render_only * 1e3:.1f} ms a frame")
     return {"animation": {"frames": len(frames), "size": f"{w}x{h}", "frame_s": frame,
                           "stages_per_frame_s": stages, "render_only_frame_s": float(render_only)}}
+def run_lightning(args) -> dict:
+    """The paper's lightning row: a bolt of 283 segments alone (configs/lightning.toml, or
+    --config); the issue's target: under 20 ms at SIZES[1], rendered."""
+    return run_bolts(args, "lightning", {"large_render_s": 0.02, "large_over_small": 1.5})
+
+
+def run_storm(args) -> dict:
+    """The paper's figure 7 and beyond: a bolt and a cumulus, the cloud lit by the bolt's
+    point lights, every frame's lights swept (configs/storm.toml, or --config); the issue's
+    target: under 0.3 s at SIZES[1] with export."""
+    return run_bolts(args, "storm", {"large_frame_s": 0.3, "large_over_small": 1.5})
+
+
+def run_bolts(args, name: str, targets: dict) -> dict:
+    """A config with lightning (its first frame) through run(): what its generation costs,
+    the bolts' segments and the lights they add, and the targets."""
+    from skyfire.render import PointLight
+    from skyfire.render.segments import SegmentSplat
+    base, generation, make = config_scenes(args.config)
+    bolts = [v.provider for v in base.volumes if isinstance(v.provider, SegmentSplat)]
+    lights = sum(isinstance(l, PointLight) for l in base.lights)
+    print(f"generation of the scene ({', '.join(f'a bolt of {len(b.start)} segments' for b in bolts)}"
+          f"{', and its ' + str(lights) + ' point lights on the cloud' if lights else ''}): {generation * 1e3:.0f} ms")
+    return run(args, name, make, {"generation_s": generation, "segments": [len(b.start) for b in bolts],
+                                  "point_lights": lights}, targets, lambda renderer, args: bolt_errors(renderer, make, args))
+
+
+def bolt_errors(renderer, make, args) -> dict:
+    """A bolt's error at SIZES[0] where a lattice of pixels says little (a channel a few
+    pixels wide, saturated, that a few lattice pixels hit or miss): against a converged
+    raytrace of the whole frame (of the segments themselves), the image's flux (radiance
+    summed over the pixels) and the relative RMS error of the images averaged over blocks
+    of BOLT_BLOCK x BOLT_BLOCK pixels (the scale of the channel's width)."""
+    from skyfire.render import RenderSettings
+    scene = make(*SIZES[0])
+    ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
+                                                shadow_step=args.converged_step)).rgba
+    zb = renderer.render(scene, RenderSettings()).rgba
+
+    def blocks(a):
+        h, w = (n // BOLT_BLOCK * BOLT_BLOCK for n in a.shape[:2])
+        return a[:h, :w, :3].reshape(h // BOLT_BLOCK, BOLT_BLOCK, w // BOLT_BLOCK, BOLT_BLOCK, 3).mean(axis=(1, 3))
+
+    flux = float(zb[..., :3].sum() / ref[..., :3].sum())
+    blurred = rrms(blocks(zb), blocks(ref))
+    w, h = SIZES[0]
+    print(f"{w}x{h} zbuffer against a whole converged raytrace frame (step {args.converged_step}): flux "
+          f"{flux:.4f} of raytrace's, relative RMS error over {BOLT_BLOCK}x{BOLT_BLOCK}-pixel blocks "
+          f"{blurred * 100:.2f} %, over pixels {rrms(zb, ref) * 100:.2f} %")
+    return {"bolt_errors": {"size": f"{w}x{h}", "flux_over_raytrace": flux, "block": BOLT_BLOCK,
+                            "rrms_blocks": blurred, "rrms_pixels": rrms(zb, ref)}}
 
 
 def resolution_sweep(renderer, args) -> dict:
@@ -388,7 +460,7 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
                   f"(upload {t['upload'] * 1e3:.0f} ms, sweep {t['sweep'] * 1e3:.0f} ms; textures kept "
                   f"{f.metadata['textures_kept']}, shadows kept {f.metadata['shadows_kept']}), "
                   f"{row['raytrace_frame_s'] / t['total']:.0f}x the raytrace frame ({row['raytrace_frame_s']:.2f} s)"
-                  f"{' of the particles themselves' if particles else ''}")
+                  f"{f' of the {primitives(scene)} themselves' if particles else ''}")
     renderer.keep_unchanged = False
 
 
@@ -420,27 +492,31 @@ def run(args, name: str, make_scene, extra: dict, targets: dict, more=None) -> d
     def render_only(row):
         return row["zbuffer"]["total"] - row["zbuffer"]["export"]
 
-    checks = {}
+    checks = {
+        # the paper's claim: rendering time hardly grows with the image (the EXR write, which
+        # grows with the pixels, is printed beside it)
+        f"{large} frame at most {targets['large_over_small']}x the {small} frame (rendered)":
+            render_only(hd) <= targets["large_over_small"] * render_only(sd),
+    }
     if "large_frame_s" in targets:
         checks[f"zbuffer {large} under {targets['large_frame_s']} s with export"] = \
             hd["zbuffer"]["total"] < targets["large_frame_s"]
     if "animated_frame_s" in targets:
         checks[f"an animated frame at {large} under {targets['animated_frame_s']} s with export"] = \
             report["animation"]["frame_s"] < targets["animated_frame_s"]
-    checks |= {
-        # the paper's claim: rendering time hardly grows with the image (the EXR write, which
-        # grows with the pixels, is printed beside it)
-        f"{large} frame at most {targets['large_over_small']}x the {small} frame (rendered)":
-            render_only(hd) <= targets["large_over_small"] * render_only(sd),
-        f"at least {targets['speedup']:.0f}x faster than raytrace": min(sd["speedup"], hd["speedup"]) >= targets["speedup"],
-    }
+    if "large_render_s" in targets:
+        checks[f"zbuffer {large} under {targets['large_render_s'] * 1e3:.0f} ms rendered"] = \
+            render_only(hd) < targets["large_render_s"]
+    if "speedup" in targets:
+        checks[f"at least {targets['speedup']:.0f}x faster than raytrace"] = \
+            min(sd["speedup"], hd["speedup"]) >= targets["speedup"]
     if "rrms" in targets:
         checks[f"relative RMS error under {targets['rrms'] * 100:.0f} %"] = \
             max(sd["rrms_vs_converged"], hd["rrms_vs_converged"]) < targets["rrms"]
     print(f"{large} / {small} frame time: {hd['zbuffer']['total'] / sd['zbuffer']['total']:.2f} with export, "
           f"{render_only(hd) / render_only(sd):.2f} render only")
     if "grid_reference" in sd:
-        print(f"speed-ups against raytrace of the particles themselves (the target's): {sd['speedup']:.0f}x at "
+        print(f"speed-ups against raytrace of the {primitives(scenes[0])} themselves: {sd['speedup']:.0f}x at "
               f"{small}, {hd['speedup']:.0f}x at {large}; against raytrace of their grid: "
               f"{sd['grid_reference']['speedup']:.0f}x and {hd['grid_reference']['speedup']:.0f}x")
     for check, ok in checks.items():
@@ -536,7 +612,7 @@ def run_batch(args) -> dict:
     on a local Dask cluster of --workers processes (cluster start, a renderer per worker).
     The ways take turns, --runs rounds of each (the machine's speed drifts)."""
     from skyfire.pipelines.config import load_config
-    from skyfire.pipelines.sequence import dask_client, render_sequence
+    from skyfire.pipelines.sequence import render_sequence
     from skyfire.render import Renderer
     config = load_config(args.config)
     frames = config.frames[:args.frames]
@@ -596,7 +672,11 @@ def run_lod(args) -> dict:
     return run_it(args)
 
 
-BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch, "lod": run_lod}
+BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch,
+           "lightning": run_lightning, "storm": run_storm, "lod": run_lod}
+# the scene of each bench that reads a config (--config overrides)
+CONFIGS = {"cloud": CUMULUS, "explosion": EXPLOSION, "batch": CUMULUS_WIND, "lightning": CUMULUS.with_name("lightning.toml"),
+           "storm": CUMULUS.with_name("storm.toml")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -609,9 +689,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference-rays", type=int, default=400, help="pixels of the converged reference")
     p.add_argument("--converged-step", type=float, default=0.5, help="steps of the converged raytrace")
     p.add_argument("--out", default="bench-out", help="folder for the chart and the JSON report")
-    p.add_argument("--config", default=None, help="the scene of 'bench cloud' (its first frame; default "
-                                                   "configs/cumulus.toml), 'bench explosion' (default "
-                                                   "configs/explosion.toml) or 'bench batch' (default "
+    p.add_argument("--config", default=None, help="the scene of 'bench cloud', 'explosion', 'lightning' or "
+                                                   "'storm' (its first frame; default configs/cumulus.toml, "
+                                                   "explosion.toml, lightning.toml, storm.toml) or of 'bench "
+                                                   "batch' (default "
                                                    "configs/cumulus_wind.toml)")
     p.add_argument("--animation", default=str(EXPLOSION_ANIM), help="'bench explosion': the animated shot")
     p.add_argument("--raytrace-stride", type=int, default=None,
@@ -622,7 +703,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--calibrate", action="store_true", help="'bench lod': fit the error model of quality auto")
     p.add_argument("--no-chart", action="store_true", help="'bench lod': the table only")
     args = p.parse_args(argv)
-    args.config = args.config or str({"batch": CUMULUS_WIND, "explosion": EXPLOSION}.get(args.name, CUMULUS))
+    args.config = args.config or str(CONFIGS.get(args.name, CUMULUS))
     args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name == "explosion" else 1)
     BENCHES[args.name](args)
     return 0

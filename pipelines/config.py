@@ -13,8 +13,11 @@ field = keyword argument):
   most one ``type = "sky"`` (render/sky.py), which gives the background (leave ``[render]
   background`` out) and the ambient light.
 - ``[[volumes]]``: ``type`` (a key of :data:`~skyfire.pipelines.volume_types.VOLUME_TYPES`),
-  the type's own keys, ``bbox_min``, ``bbox_max``, ``rotation`` (Euler degrees), ``name``,
-  and the :class:`~skyfire.render.Material` fields (``phase`` and ``attenuation`` as tables).
+  the type's own keys, ``bbox_min``, ``bbox_max`` (but for types that place their own box:
+  ``explosion``, ``lightning``), ``rotation`` (Euler degrees), ``name``, and the
+  :class:`~skyfire.render.Material` fields (``phase`` and ``attenuation`` as tables; a type
+  may give them defaults). A volume type may add lights to the scene after the
+  ``[[lights]]`` tables' (a bolt's ``lights_cloud``: VolumeType.lights).
 - ``include = "shared.toml"`` (or a list): configs read first, this file's keys overriding
   theirs: a table's keys one by one, an array of tables ([[lights]], [[volumes]]) whole.
 
@@ -421,8 +424,10 @@ class Config:
             if ("lights", i) not in skip:
                 where = self._where(problems, "lights", f"[[lights]] #{i}", frame)
                 lights.append(where.build(LIGHTS[table["type"]], **{k: v for k, v in table.items() if k != "type"}))
-        volumes = [self._volume(problems, i, table, frame) for i, table in enumerate(data.get("volumes", []), 1)
-                   if ("volumes", i) not in skip]
+        built = [(i, table, self._volume(problems, i, table, frame, camera))
+                 for i, table in enumerate(data.get("volumes", []), 1) if ("volumes", i) not in skip]
+        volumes = [v for _, _, v in built]
+        lights += self._volume_lights(problems, built, volumes, frame)
         if not (skip or problems.found or camera is None):
             background = {k: v for k, v in data.get("render", {}).items() if k == "background"}
             scene = render.build(Scene, camera, volumes, lights, **background)
@@ -450,6 +455,20 @@ class Config:
                 return False
         return True
 
+    def _volume_lights(self, problems: _Problems, built: list, volumes: list, frame: int) -> list:
+        """The lights volume types add to the scene (VolumeType.lights), of the volumes
+        built: (index from 1, table, Volume or None) each."""
+        lights = []
+        folder = Path(self.origins.get("volumes", self.path)).absolute().parent
+        for i, table, vol in built:
+            vtype = VOLUME_TYPES[table["type"]]
+            if vtype.lights is None or vol is None:
+                continue
+            where = self._where(problems, "volumes", f"[[volumes]] #{i}", frame)
+            own = {k: v for k, v in table.items() if k in vtype.keys}
+            lights += where.build(vtype.lights, own, frame, self.time(frame), folder, vol, volumes) or []
+        return lights
+
     def _material(self, where: _Where, table: dict, vtype, folder: Path) -> Material | None:
         kwargs = {f.name: table[f.name] for f in dataclasses.fields(Material) if f.name in table}
         if vtype.material is not None:
@@ -466,7 +485,7 @@ class Config:
             return None
         return where.build(Material, **kwargs)
 
-    def _volume(self, problems: _Problems, i: int, table: dict, frame: int) -> Volume | None:
+    def _volume(self, problems: _Problems, i: int, table: dict, frame: int, camera: Camera | None) -> Volume | None:
         where = self._where(problems, "volumes", f"[[volumes]] #{i}", frame)
         vtype = VOLUME_TYPES[table["type"]]
         own = {k: v for k, v in table.items() if k in vtype.keys}
@@ -474,9 +493,12 @@ class Config:
         folder = Path(self.origins.get("volumes", self.path)).absolute().parent
         box = None if vtype.own_box else Box(np.asarray(geometry["bbox_min"], np.float64),
                                              np.asarray(geometry["bbox_max"], np.float64))
+        if vtype.camera and camera is None:
+            return None  # the camera's own problem, reported there
         # the channels first: a type's default material takes its keys (an explosion's fuel)
         # as they are, so their problems are the builder's to name
-        built = where.build(vtype.build, own, frame, self.time(frame), folder, box)
+        built = where.build(vtype.build, own, frame, self.time(frame), folder, box,
+                            **({"camera": camera} if vtype.camera else {}))
         material = None if built is None else self._material(where, table, vtype, folder)
         if material is None:
             return None

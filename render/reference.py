@@ -14,7 +14,7 @@ from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes,
 from .medium import eye_extinction, shadow_extinction
 from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
-from .sweep import GlobalMap, column_steps, global_map, plane_texels, sweep_groups
+from .sweep import POINT_MARGIN, GlobalMap, column_steps, global_map, plane_texels, sweep_groups, swept_by_lights
 
 # ---------------------------------------------------------------- sampling and shading
 
@@ -48,7 +48,7 @@ def bilinear(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def bicubic(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """m : (h, w); uv : (..., 2) continuous texel coordinates clamped to centres: Catmull-Rom,
     taps past the edges clamped to it, the result clamped to the four nearest texels'
-    range (sweep.cl: bicubic8)."""
+    range (shadow_map.h: bicubic8)."""
     h, w = m.shape
     p = np.clip(uv, 0.0, [w - 1.0, h - 1.0])
     i = np.minimum(np.floor(p), np.maximum([w - 2.0, h - 2.0], 0.0)).astype(np.int64)
@@ -104,7 +104,7 @@ def light_at(light_row: np.ndarray, x: np.ndarray):
         return np.broadcast_to(pos[:3], x.shape), np.broadcast_to(power[:3], x.shape)
     r = x - pos[:3]
     d2 = np.maximum((r * r).sum(-1, keepdims=True), 1e-12)
-    return r / np.sqrt(d2), power[:3] / d2
+    return r / np.sqrt(d2), power[:3] / (d2 + power[3])  # power[3]: the light's radius squared
 
 
 def density_gradient(vol, density, p: np.ndarray) -> np.ndarray:
@@ -278,7 +278,9 @@ def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, spacing):
 
 def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
     """One pyramid of a point light's sweep: each voxel reads the bordered plane of the
-    previous slice where its ray toward the light crosses it (sweep.cl: slice_point)."""
+    previous slice where its ray toward the light crosses it, clamped to that slice's window
+    (its footprint and POINT_MARGIN texels around it; the first slice reads all of the
+    plane before it) (point_sweep.cl: sweep_point_pyramids)."""
     i2w = v.index_to_world()
     nu, nv = (int(v.dims[b]) for b in plane_axes(a))
     ks = slice_order(lpos.astype(np.float32), v, a, sgn)
@@ -294,6 +296,9 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
 
     prev = np.stack([border(ks[0] - 0.5 * sgn), np.zeros(pu.shape)], -1)
     uu, vv = pu[1:-1, 1:-1], pv[1:-1, 1:-1]
+    f32 = np.float32
+    lu, lv = (f32(lidx[b]) for b in plane_axes(a))
+    window = (slice(None), slice(None))  # of the previous plane, in bordered texels
     for j, k in enumerate(ks):
         first = j == 0
         p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
@@ -307,9 +312,14 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
         with np.errstate(divide="ignore", invalid="ignore"):
             q = np.where(at_light[..., None], lidx[:3], lidx[:3] + d * ((da - back) / da)[..., None])
         seg = np.linalg.norm((p - q) @ i2w[:, :3].T, axis=-1)
-        at = _in_plane(a, q) + 1.0
-        dprev = np.where(at_light, 0.0, bicubic(prev[..., 0], at))
-        eprev = np.where(at_light | first, ext, bilinear(prev[..., 1], at))
+        at = _in_plane(a, q) + 1.0 - [window[1].start or 0, window[0].start or 0]
+        dprev = np.where(at_light, 0.0, bicubic(prev[window][..., 0], at))
+        eprev = np.where(at_light | first, ext, bilinear(prev[window][..., 1], at))
+        # this slice's window (as the kernel finds it, in float32), never empty
+        reach = f32(np.abs(f32(k) - f32(lidx[a]))) + f32(POINT_MARGIN)
+        (u0, u1), (w0, w1) = ((int(np.clip(np.ceil(c - reach), -1, n)) + 1, int(np.clip(np.floor(c + reach), -1, n)) + 1)
+                              for c, n in ((lu, nu), (lv, nv)))
+        window = (slice(w0, w1 + 1), slice(u0, u1 + 1))
         depth = dprev + seg * 0.5 * (eprev + ext)
         T = np.exp(-depth)
         prev = np.stack([np.where(ring, border(k), 0.0), np.zeros(pu.shape)], -1)
@@ -340,7 +350,8 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
         s[..., 3] = rho
         shaded.append(s)
     occluders = [i for i, v in enumerate(vols) if v.material.occludes]
-    use_global = len(vols) > 1 and bool(occluders)
+    swept = [i for i, v in enumerate(vols) if swept_by_lights(v)]
+    use_global = len(swept) > 1 and bool(occluders)
     z = np.zeros(4)
     no_global = GlobalMap(z, z, z, np.array([1, 1, 1, 0]))
     for lpos, lpow in packed.lights.astype(np.float64):
@@ -360,7 +371,7 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
             return T_all
 
         lit = []  # (volume, its transmittance toward the light)
-        for group in (sweep_groups(packed, lpos.astype(np.float32)) if use_global else [[i] for i in range(len(vols))]):
+        for group in (sweep_groups(packed, lpos.astype(np.float32), swept) if use_global else [[i] for i in swept]):
             if len(group) == 1:
                 vi, = group
                 lit.append((vi, transmittance(vi, gmap, gm)))

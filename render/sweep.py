@@ -20,6 +20,47 @@ RAY_ROWS = 4            # rows of 8 light rays per work-item of a directional sw
 VOXEL_GROUPS = 4        # 16-voxel groups of a row per work-item of a directional sweep's voxel pass (kernels/sweep.cl)
 DEFINES = {"RAY_ROWS": RAY_ROWS, "VOXEL_GROUPS": VOXEL_GROUPS}  # kernels/sweep.cl's -D
 RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
+POINT_SHADE_LIGHTS = 8  # point lights one shading pass adds (point_sweep.cl, sweep_shade_points)
+POINT_MARGIN = 2        # texels a point light's sweep computes around a pyramid's footprint (point_sweep.cl)
+POINT_DEFINES = {"POINT_MARGIN": POINT_MARGIN}  # kernels/point_sweep.cl's -D (its shading pass adds its own)
+
+
+def point_slices(occ: np.ndarray, dims: np.ndarray, lidx: np.ndarray, axis: int, ks: list[int]) -> tuple[int, int]:
+    """The slices a point light's pyramid along `axis` must sweep: indices j0 <= j < j1 into
+    its slices ks (slice_order), from the first whose plane holds an occupied brick of occ
+    ((nbz, nby, nbx) bool, the occupancy of a grid of dims (nx, ny, nz) voxels) to the last
+    whose footprint (the texels within the light's distance along the axis plus one of it,
+    point_sweep.cl) does; (0, 0) for none.
+    Before j0 nothing absorbs (the depth stays 0 on the whole plane, which the bicubic taps
+    read), after j1 none of the pyramid's voxels that is read lies."""
+    ub, vb = plane_axes(axis)
+    # occupancy as (slab along axis, v brick, u brick), summed over each slab's rectangles
+    occ = np.transpose(occ, (2 - axis, 2 - vb, 2 - ub))
+    sat = np.zeros((occ.shape[0], occ.shape[1] + 1, occ.shape[2] + 1), np.int64)
+    sat[:, 1:, 1:] = occ.cumsum(1).cumsum(2)
+    k = np.asarray(ks)
+    da = np.abs(k - float(lidx[axis])) + 1.0
+
+    def bricks(centre: float, n: int):
+        """The footprint's brick range along an in-plane axis of n voxels, and whether the
+        footprint meets the plane at all (a light outside the box: not near it)."""
+        lo, hi = np.ceil(centre - da), np.floor(centre + da)
+        meets = (hi >= 0) & (lo <= n - 1)
+        lo = np.clip(lo, 0, n - 1).astype(np.int64) >> OCC_SHIFT
+        return lo, (np.clip(hi, 0, n - 1).astype(np.int64) >> OCC_SHIFT) + 1, meets
+
+    (u0, u1, mu), (v0, v1, mv), b = bricks(float(lidx[ub]), int(dims[ub])), bricks(float(lidx[vb]), int(dims[vb])), \
+        k >> OCC_SHIFT
+    hit = np.flatnonzero(mu & mv & (sat[b, v1, u1] - sat[b, v0, u1] - sat[b, v1, u0] + sat[b, v0, u0] > 0))
+    if not len(hit):
+        return 0, 0
+    return int(np.flatnonzero(sat[b, -1, -1] > 0)[0]), int(hit[-1]) + 1
+
+
+def swept_by_lights(vol) -> bool:
+    """Whether the light sweep shades a volume: one without a density channel (a bolt's
+    emission alone) neither scatters nor shadows, and its shaded records are zeros."""
+    return "density" in vol.channel_names
 
 
 @dataclass
@@ -105,15 +146,16 @@ def _first_along_light(a, b, light_row: np.ndarray) -> int | None:
     return None if abs(at) < 1e-9 else (0 if at > 0 else 1)
 
 
-def sweep_groups(packed: PackedScene, light_row: np.ndarray) -> list[list[int]]:
-    """The volumes in light order (section 2.3, step 0-3), in groups swept together: boxes
-    that cannot be put in one order along the light, because they share volume (the light
-    crosses them in turns) or shadow each other in a cycle, form one group; every other box
-    is a group of its own. Of two boxes apart, the one on the light's side of a plane
-    between them comes first on every light ray that crosses both; boxes free to go in
-    either order go by their centres along the light (distance to a point light), nearest
-    first. Boxes that shadow nothing constrain only against those that do."""
-    vols = packed.scene.volumes
+def sweep_groups(packed: PackedScene, light_row: np.ndarray, among: list[int] | None = None) -> list[list[int]]:
+    """The volumes `among` (indices; None: all) in light order (section 2.3, step 0-3), in
+    groups swept together: boxes that cannot be put in one order along the light, because
+    they share volume (the light crosses them in turns) or shadow each other in a cycle,
+    form one group; every other box is a group of its own. Of two boxes apart, the one on
+    the light's side of a plane between them comes first on every light ray that crosses
+    both; boxes free to go in either order go by their centres along the light (distance to
+    a point light), nearest first. Boxes that shadow nothing constrain only against those that do."""
+    among = list(range(len(packed.scene.volumes))) if among is None else among
+    vols = [packed.scene.volumes[i] for i in among]
     n = len(vols)
     point = light_row[3] != 0
     light = light_row[:3].astype(np.float64)
@@ -143,7 +185,7 @@ def sweep_groups(packed: PackedScene, light_row: np.ndarray) -> list[list[int]]:
         g = min(free, key=lambda g: min(key[i] for i in g))
         ordered.append(g)
         groups.remove(g)
-    return ordered
+    return [[among[i] for i in g] for g in ordered]
 
 
 def shadow_bricks(b, c, light_row: np.ndarray, occupied: np.ndarray) -> np.ndarray:
@@ -205,6 +247,15 @@ def column_steps(v, lidx: np.ndarray, axis: int, count: int, spacing: int = 1):
     return np.diff(whole, axis=0, prepend=0.0).astype(int), at - whole, segment
 
 
+class PointGrid(NamedTuple):
+    """A point light's transmittance grid (LightSweep._point_sweeps): `buffer`, the grid's
+    own, within `parent`, the grids of the lights swept together, where it is number `slot`
+    (two grids a light apart: its own and its copy with y fastest)."""
+    buffer: object
+    parent: object
+    slot: int
+
+
 class ColumnTables(NamedTuple):
     """A directional sweep's per-slice tables on the device (isteps, fsteps: sweep.cl,
     rays_directional), the whole texels its rays have moved by each slice (moved, (slices,
@@ -228,7 +279,6 @@ class LightSweep:
         self.gpu = gpu
         kernel = lambda name: gpu.kernel("sweep.cl", name, DEFINES)
         self.k_init = kernel("sweep_init")
-        self.k_border = kernel("sweep_border")
         self.k_writeback = kernel("sweep_writeback")
         self.k_partner = kernel("sweep_partner")
         self.k_global_shadow = kernel("sweep_global_shadow")
@@ -236,8 +286,8 @@ class LightSweep:
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
-        self.k_slice = {curve: kernel(f"sweep_slice_point{'_curve' if curve else ''}")
-                        for curve in (False, True)}
+        self.k_point = gpu.kernel("point_sweep.cl", "sweep_point_pyramids", POINT_DEFINES)
+        self.k_point_merge = gpu.kernel("point_sweep.cl", "sweep_point_merge", POINT_DEFINES)
         # directional sweeps by light-ray spacing (RenderSettings.shadow_spacing) too
         spaced = {1: "", 2: "_s2"}
         self.k_rays = {(curve, s): kernel(f"sweep_rays{'_curve' if curve else ''}{suffix}")
@@ -258,6 +308,7 @@ class LightSweep:
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
         self._prepared, self._prepared_for = {}, None  # see prepare: the tables and their inputs
         self._result_of = None  # see run: the inputs of what the buffers hold
+        self._cleared = None  # see _clear_unswept: the layout and volumes whose records are zeros
 
     def _buffer(self, name: str, nbytes: int, fill: float | None = None):
         return self.gpu.kept(f"sweep.{name}", nbytes, fill)
@@ -335,7 +386,7 @@ class LightSweep:
     @staticmethod
     def _layout(v, axis: int) -> tuple[int, int, int]:
         """Memory strides along x, y, z of the grids a sweep along axis reads: with y fastest
-        along x (sweep.cl, SLICE_PARAMS)."""
+        along x (sweep.cl, sweep_transpose: a strided access makes PoCL run a kernel scalar)."""
         nx, ny = int(v.dims[0]), int(v.dims[1])
         return (ny, 1, nx * ny) if axis == 0 else (1, nx, nx * ny)
 
@@ -380,11 +431,133 @@ class LightSweep:
             k_vox(q, (-(-nu // (16 * VOXEL_GROUPS)), nv, j1 - j0), None, d_records, np.int32(vi), d_depths,
                   d_tg, d_is, d_fs, np.int32(j0), lay, e[axis], e[ub], e[vb], lpos, *gargs, d_ovox, ostr)
 
+    def _directional(self, packed, vi, li, lpos, d_records, d_rho, d_t, gargs, every_voxel, with_global, d_occ,
+                     shadow_spacing, prepared):
+        """Volume vi's sweep toward directional light li (lpos) into its transmittance
+        grid d_t: along the index axis most aligned with the light (rays_directional);
+        every_voxel, with_global as _columns'."""
+        q, v = self.gpu.queue, packed.scene.volumes[vi]
+        nx, ny, nz = (int(d) for d in v.dims)
+        nbytes = 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes)  # a grid of the largest volume
+        (axis, sign), = sweep_passes(lpos, v)
+        layout = self._layout(v, axis)
+        if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
+            d_r, r_off = self._buffer("rho_yx", nbytes), 0
+            d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
+            if self._rho_yx != vi:
+                self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho, np.int32(packed.offsets[vi]), d_r)
+                self._rho_yx = vi
+        else:
+            d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_t
+        self._columns(v, vi, prepared[li, vi, axis, sign], axis, slice_order(lpos, v, axis, sign), layout, r_off,
+                      d_records, d_r, d_tg, lpos, gargs, every_voxel, with_global, d_occ, shadow_spacing)
+        if axis == 0:
+            self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
+
+    def _point_sweeps(self, packed, vi, lights: list[int], d_records, d_rho, occ, gargs, every_voxel: bool = False,
+                      name: str = "point_transmittance") -> dict:
+        """Volume vi's sweeps toward the point lights `lights` (indices into packed.lights),
+        every pyramid of every one in one launch (point_sweep.cl), each light into its own
+        transmittance grid, in the buffer `name`: {light: PointGrid}. occ : the volumes'
+        occupancy on the host (the slices each pyramid needs, point_slices); gargs : the
+        global buffer's arguments (one light), or None for none; every_voxel: every voxel's
+        transmittance written (the global buffer's write-back and a group's other members
+        read it anywhere), else only where a sample with density can read it."""
+        gpu, q, v = self.gpu, self.gpu.queue, packed.scene.volumes[vi]
+        nx, ny, nz = (int(d) for d in v.dims)
+        occ3 = volume_occupancy(packed, occ, vi) != 0
+        plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for b, c in map(plane_axes, range(3)))
+        grid = round_up(4 * nx * ny * nz, 4096)  # bytes of a grid, aligned for a sub-buffer
+        table, lidxs = [], []
+        for slot, li in enumerate(lights):
+            lpos = packed.lights[li, 0]
+            lidx = light_in_index_space(lpos, v)
+            lidxs.append(lidx)
+            for axis, sign in sweep_passes(lpos, v):
+                ks = slice_order(lpos, v, axis, sign)
+                whole = gargs is not None or every_voxel
+                j0, j1 = (0, len(ks)) if whole else point_slices(occ3, v.dims, lidx, axis, ks)
+                if j1 > j0:  # a light's grid, then its copy with y fastest (the pyramids along x)
+                    table.append([axis, sign, ks[j0], j1 - j0, int(j0 == 0), slot, 4 * plane * len(table),
+                                  (2 * slot + (axis == 0)) * grid // 4])
+        # a value in [0, 1] where no sweep wrote (sweep.cl, transmittance)
+        d_grids = self._buffer(name, 2 * grid * len(lights), fill=1.0)
+        along_x = any(row[0] == 0 for row in table)
+        if along_x and self._rho_yx != vi:
+            self.k_transpose(q, (ny, nx, nz), gpu.rows((ny, nx, nz)), d_rho, np.int32(packed.offsets[vi]),
+                             self._buffer("rho_yx", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes)))
+            self._rho_yx = vi
+        if table:
+            d_planes = self._buffer("point_planes", 16 * plane * len(table))
+            d_table = gpu.to_device(np.array(table, np.int32))
+            d_lights = gpu.to_device(np.array(lidxs, np.float32))
+            self._tables.extend([d_table, d_lights])  # alive until the queue has run the sweep
+            no_map = (np.zeros(4, np.float32),) * 4
+            lpos, gmap, origin, eu, ev, res = ((packed.lights[lights[0], 0], *gargs) if gargs is not None else
+                                               (no_map[0], d_records, *no_map[1:], np.zeros(4, np.int32)))
+            self.k_point(q, (len(table),), (1,), d_records, np.int32(vi), d_rho, self._buffer("rho_yx", 4), d_grids,
+                         d_planes, d_table, d_lights, np.int32(v.material.attenuation.exponent != 1.0), lpos, gmap,
+                         origin, eu, ev, res)
+        out = {li: PointGrid(d_grids.get_sub_region(2 * slot * grid, grid), d_grids, slot)
+               for slot, li in enumerate(lights)}
+        copies = [d_grids.get_sub_region((2 * slot + 1) * grid, grid) for slot in range(len(lights))]
+        # sub-buffers dropped before their commands have run lose their memory on PoCL
+        self._tables.extend([*(g.buffer for g in out.values()), *copies])
+        merged = np.ones_like(occ3) if every_voxel else occ3  # the bricks whose transmittance is read
+        if along_x and merged.any():
+            d_bricks = gpu.to_device(np.flatnonzero(merged.ravel()).astype(np.int32))
+            self._tables.append(d_bricks)
+            for slot, li in enumerate(lights):
+                if any(row[0] == 0 and row[5] == slot for row in table):
+                    self.k_point_merge(q, *self._brick_launch(int(merged.sum())), d_records, np.int32(vi),
+                                       copies[slot], out[li].buffer, d_bricks, lidxs[slot])
+        return out
+
+    def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ, scratch,
+                      eye4) -> None:
+        """The light of point lights `lights` (indices into packed.lights, swept side by side
+        by _point_sweeps: point_t) added to volume vi's records over its occupied bricks,
+        POINT_SHADE_LIGHTS lights a pass (point_sweep.cl, sweep_shade_points): the records
+        are read and written once for them all, and each light costs its phase alone."""
+        lights = [li for li in lights if (li, vi) in point_t]
+        occ3 = volume_occupancy(packed, occ, vi) != 0
+        if not lights or not occ3.any():
+            return
+        v, m = packed.scene.volumes[vi], packed.scene.volumes[vi].material
+        d_bricks = self.gpu.to_device(np.flatnonzero(occ3.ravel()).astype(np.int32))
+        self._tables.append(d_bricks)
+        grid = round_up(4 * int(np.prod(v.shape)), 4096)
+        for c in range(0, len(lights), POINT_SHADE_LIGHTS):
+            group = lights[c:c + POINT_SHADE_LIGHTS]
+            k = self.gpu.kernel("point_sweep.cl", "sweep_shade_points",
+                                {**POINT_DEFINES, "POINT_LIGHTS": len(group), "LOBES": len(m.phase.lobes),
+                                 "SURFACE": int(m.Kd > 0 or m.Ks > 0)})
+            rows = np.array([row for li in group for row in packed.lights[li]], np.float32)
+            d_lights = self.gpu.to_device(rows)
+            self._tables.append(d_lights)
+            # the group's grids lie 2 grids apart (_point_sweeps: each light's, then its copy)
+            d_grids, slot = point_t[group[0], vi].parent, point_t[group[0], vi].slot
+            assert [point_t[li, vi].slot for li in group] == list(range(slot, slot + len(group)))
+            k(self.gpu.queue, *self._brick_launch(int(occ3.sum())), d_records, np.int32(vi), d_rho, d_grids,
+              np.int32(2 * slot * grid // 4), np.int32(2 * grid // 4), d_shaded, d_bricks, scratch, d_lights, eye4)
+
     def transmittance(self, packed: PackedScene):
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
         (with run(shade=False): of the one volume toward the one light). Right wherever a
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
+
+    def _clear_unswept(self, packed: PackedScene, d_shaded, records, swept: list[int]) -> None:
+        """Zero the records of the volumes no light sweeps (swept_by_lights), once while
+        the buffer and the grids' layout (`records`) are the same: nothing else writes them."""
+        import pyopencl as cl
+        unswept = tuple(vi for vi in range(len(packed.scene.volumes)) if vi not in swept)
+        if self._cleared == (records, unswept):
+            return
+        for vi in unswept:
+            start, end = (int(x) for x in packed.offsets[vi:vi + 2])
+            cl.enqueue_fill_buffer(self.gpu.queue, d_shaded, np.float32(0.0), 16 * start, 16 * (end - start))
+        self._cleared = (records, unswept)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ,
             shade: bool = True, shadow_spacing: int = 1, state=None) -> bool:
@@ -428,20 +601,21 @@ class LightSweep:
         known = self._zero_bricks if self._zero_layout == records else None
         kept_state = self._zero_layout, self._zero_bricks
         self._zero_layout = None  # until this sweep is enqueued whole
+        swept = [vi for vi, v in enumerate(vols) if swept_by_lights(v)]
+        self._clear_unswept(packed, d_shaded, records, swept)
         if len(packed.lights) == 0:
-            for vi, v in enumerate(vols):
-                self.k_init(q, *self._grid_launch(v), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
+            for vi in swept:
+                self.k_init(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_shaded, packed.ambient)
             self._zero_layout, self._zero_bricks = records, occ() == 0
             return
         occluders = [i for i, v in enumerate(vols) if v.material.occludes]
         # the global buffer only matters when one box can shadow another
-        use_global = len(vols) > 1 and bool(occluders)
-        occ = occ() if shade or use_global else None  # (groups' partner passes read it too)
-        plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for v in vols for a in range(3)
-                    for b, c in [plane_axes(a)])
-        planes = [self._buffer(f"plane{i}", 4 * plane) for i in range(4)]
-        nbytes = 4 * max(int(np.prod(v.shape)) for v in vols)  # a grid of the largest volume
+        use_global = len(swept) > 1 and bool(occluders)
+        points = [li for li, (lpos, _) in enumerate(packed.lights) if lpos[3] != 0]
+        # (groups' partner passes and the point sweeps read it too)
+        occ = occ() if shade or use_global or points else None
         d_t = self.transmittance(packed)
+        self._rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
         scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
         # A sparse volume is shaded on its occupied bricks only and its other records are
@@ -450,6 +624,8 @@ class LightSweep:
         sparse = {}  # volume -> (its occupied bricks' list on the device, their count)
         for vi, (a, b) in enumerate(zip(packed.occ_offsets[:-1], packed.occ_offsets[1:]) if shade else []):
             flags = occ[a:b] != 0
+            if vi not in swept:
+                continue
             if flags.mean() >= SPARSE_OCCUPANCY:
                 continue
             clear = ~flags if known is None else ~flags & ~known[a:b]
@@ -460,78 +636,37 @@ class LightSweep:
             if empty is not None:
                 self.k_clear(q, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
                              empty, scratch)
-        rho_yx = [None]  # the volume whose rho the y-fastest copy holds
+        # without a global buffer each volume's point lights are swept side by side, one launch
+        point_t = {} if use_global or not points else {
+            (li, vi): t for vi in swept for li, t in self._point_sweeps(packed, vi, points, d_records, d_rho, occ,
+                                                                          None).items()}
 
-        def sweep_volume(li, vi, lpos, gargs, d_out, from_global, every_voxel):
-            """Volume vi's transmittance toward light li into d_out (its voxel (0, 0, 0) at
-            0): times the global buffer gargs holds where from_global (a point light's borders
-            read it, a directional light's voxels multiply it in), every voxel written where
-            every_voxel (else only those a sample with density can read)."""
-            v = vols[vi]
-            nx, ny, nz = (int(d) for d in v.dims)
-            lidx = light_in_index_space(lpos, v)
-            k_slice = self.k_slice[v.material.attenuation.exponent != 1.0]
-            # Sweeps along x run on copies with y fastest (sweep.cl, SLICE_PARAMS), and
-            # run first: copying their transmittance back writes the whole grid, so a point
-            # light's other pyramids must come after.
-            passes = sorted(sweep_passes(lpos, v), key=lambda p: p[0] != 0)
-            for ip, (axis, sign) in enumerate(passes):
-                layout = self._layout(v, axis)
-                if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
-                    d_r, r_off = self._buffer("rho_yx", nbytes), 0
-                    d_tg = self._buffer("transmittance_yx", nbytes, fill=1.0)
-                    if rho_yx[0] != vi:
-                        self.k_transpose(q, (ny, nx, nz), self.gpu.rows((ny, nx, nz)), d_rho,
-                                         np.int32(packed.offsets[vi]), d_r)
-                        rho_yx[0] = vi
-                else:
-                    d_r, r_off, d_tg = d_rho, int(packed.offsets[vi]), d_out
-                ks = slice_order(lpos, v, axis, sign)
-                if lidx[3] == 0:
-                    tables = prepared[li, vi, axis, sign]
-                    self._columns(v, vi, tables, axis, ks, layout, r_off, d_records, d_r, d_tg,
-                                  lpos, gargs, every_voxel, from_global, d_occ, shadow_spacing)
-                else:
-                    ub, vb = plane_axes(axis)
-                    nu, nv = int(v.dims[ub]), int(v.dims[vb])
-                    ties = int(ub < axis) | (int(vb < axis) << 1)
-                    (pt, pe), (ct, ce) = planes[:2], planes[2:]
-                    full = (round_up((nu + 2) * (nv + 2), 64),)
-                    rows = (-(-nu // 8), nv)  # 8 voxels of a row a work-item (sweep.cl, slice_point)
-                    e = np.eye(4, dtype=np.float32)
-                    # the plane before the first slice is the box face, all from the global buffer
-                    self.k_border(q, full, (64,), d_records, np.int32(vi), pt, pe, np.int32(axis),
-                                  np.float32(ks[0] - 0.5 * sign), np.int32(1), lpos, *gargs)
-                    if not from_global:  # borders stay at depth 0: fill the other plane once too
-                        self.k_border(q, full, (64,), d_records, np.int32(vi), ct, ce, np.int32(axis),
-                                      np.float32(0), np.int32(1), lpos, *no_global)
-                    for j, k in enumerate(ks):
-                        strides = np.array([layout[vb], k * layout[axis], r_off, ties], np.int32)
-                        ea = e[axis].copy()
-                        ea[3] = k
-                        k_slice(q, rows, self.gpu.rows(rows), d_records, np.int32(vi), d_r, d_tg, pt, pe, ct, ce,
-                                np.int32(j == 0), strides, ea, e[ub], e[vb], lidx)
-                        if from_global:
-                            self.k_border(q, (round_up(2 * (nu + 2) + 2 * nv, 64),), (64,), d_records,
-                                          np.int32(vi), ct, ce, np.int32(axis), np.float32(k), np.int32(0),
-                                          lpos, *gargs)
-                        pt, pe, ct, ce = ct, ce, pt, pe
-                if axis == 0 and (ip + 1 == len(passes) or passes[ip + 1][0] != 0):
-                    self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_out)
+        def sweep_volume(li, vi, lpos, gargs, d_out, from_global, every_voxel, name="point_transmittance"):
+            """Volume vi's transmittance toward light li: times the global buffer gargs holds
+            where from_global (a point light's borders read it, a directional light's voxels
+            multiply it in), every voxel written where every_voxel (else only those a sample
+            with density can read). Returns its grid (voxel (0, 0, 0) at 0): d_out for a
+            directional light, a point light's own (in the buffer `name`, _point_sweeps)."""
+            if lpos[3] == 0:
+                self._directional(packed, vi, li, lpos, d_records, d_rho, d_out, gargs, every_voxel, from_global,
+                                  d_occ, shadow_spacing, prepared)
+                return d_out
+            return self._point_sweeps(packed, vi, [li], d_records, d_rho, occ, gargs if from_global else None,
+                                      every_voxel, name)[li].buffer
 
         def write_back(vi, d_own, gm, d_g, lpos, multiply):
             w, h, faces = (int(x) for x in gm.res[:3])
             self.k_writeback(q, (-(-w // 8), h, faces), None, d_records, np.int32(vi),
                              d_own, d_rho, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res, np.int32(multiply))
 
-        def shade_volume(li, vi, lpos, lpow):
+        def shade_volume(li, vi, lpos, lpow, d_tl):
             m = vols[vi].material
             k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
             if vi not in sparse:
-                k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
                         d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
             elif sparse[vi][1]:
-                k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
+                k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
                         sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
 
         for li, (lpos, lpow) in enumerate(packed.lights):
@@ -542,23 +677,24 @@ class LightSweep:
             z = np.zeros(4, np.float32)
             no_global = (d_g, z, z, z, np.array([1, 1, 1, 0], np.int32))  # a buffer of transmittance 1
             shadowed = False  # whether a box has written the global buffer yet
-            for group in (sweep_groups(packed, lpos) if use_global else [[vi] for vi in range(len(vols))]):
+            for group in (sweep_groups(packed, lpos, swept) if use_global else [[vi] for vi in swept]):
                 if len(group) == 1:
                     vi, = group
-                    sweep_volume(li, vi, lpos, gargs, d_t, use_global, use_global)
+                    # a point light's pyramids: swept already where the lights go together
+                    d_tl = point_t[li, vi].buffer if (li, vi) in point_t else \
+                        sweep_volume(li, vi, lpos, gargs, d_t, use_global, use_global)
                     if use_global and vols[vi].material.occludes:
-                        write_back(vi, d_t, gm, d_g, lpos, False)
+                        write_back(vi, d_tl, gm, d_g, lpos, False)
                         shadowed = True
-                    if shade:
-                        shade_volume(li, vi, lpos, lpow)
+                    if shade and not ((li, vi) in point_t and li > 0):  # point lights shade together, below
+                        shade_volume(li, vi, lpos, lpow, d_tl)
                     continue
                 # Boxes that share volume (sweep_groups): each swept with its
                 # own extinction only, then each voxel takes the others' transmittance where
                 # its light ray leaves them (sweep.cl, sweep_partner) and the global buffer's;
                 # the buffer takes the group's after all of it is lit (optical depths add).
-                owns = [self._buffer(f"own{k}", 4 * int(np.prod(vols[vi].shape))) for k, vi in enumerate(group)]
-                for vi, d_own in zip(group, owns):
-                    sweep_volume(li, vi, lpos, no_global, d_own, False, True)
+                owns = [sweep_volume(li, vi, lpos, no_global, self._buffer(f"own{k}", 4 * int(np.prod(vols[vi].shape))),
+                                     False, True, f"point_own{k}") for k, vi in enumerate(group)]
                 for vi, d_own in zip(group, owns):
                     v = vols[vi]
                     if shadowed:  # by boxes swept before the group
@@ -578,12 +714,15 @@ class LightSweep:
                             self.k_partner(q, (OCC_BRICK, OCC_BRICK * len(bricks)), (OCC_BRICK, OCC_BRICK), d_records,
                                            np.int32(vi), np.int32(ci), d_c, d_rho, d_t, lpos, d_bricks)
                     if shade:
-                        shade_volume(li, vi, lpos, lpow)
+                        shade_volume(li, vi, lpos, lpow, d_t)
                 for vi, d_own in zip(group, owns):
                     if vols[vi].material.occludes:
                         write_back(vi, d_own, gm, d_g, lpos, True)
                         shadowed = True
         if shade:
+            for vi in swept:
+                self._shade_points(packed, vi, [li for li in points if li > 0], point_t, d_records, d_rho, d_shaded,
+                                   occ, scratch, eye4)
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them
             self._zero_layout, self._zero_bricks = kept_state
