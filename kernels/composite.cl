@@ -212,8 +212,12 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
         __global const float *restrict rho, __global float *restrict acc, int n,                       \
         __global const int *restrict itab, __global const float *restrict ftab, int4 layout,           \
         float4 q0, float4 q1, float min_t, float4 ambient, __global const uchar *restrict occ, int4 bstr,    \
-        __global const float4 *restrict tables
-#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, layout, q0, q1, min_t, ambient, occ, bstr, tables
+        __global const float4 *restrict tables, float4 ms
+#define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, layout, q0, q1, min_t, ambient, occ, bstr, tables, ms
+// With `shade` and multiple scattering (ms = (octaves, a, b, c): shade.h), acc's planes from
+// OCTAVE_PLANES on hold each ray's ratio of octave n's light to single scattering's, plane
+// OCTAVE_PLANES + n - 1 (composite_ray_light).
+#define OCTAVE_PLANES 11
 
 // Lane l's record (radiance r, g, b per unit extinction, density) bilinear in the slice at
 // float offset o from its lower taps: each tap one 16-byte load (faster than gathering the
@@ -227,13 +231,15 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 #define PLANE8(m) (tri ? mix(TAPS8(m, 0), TAPS8(m, tz), fz) : TAPS8(m, 0))
 
 // Plane j's samples of the 8 rays of row k, columns fi, composited under (L, T); with
-// `shade`, C = the light per ray (irradiance times albedo times phase, r, g, b); with
-// `emit`, the medium's emission from its channels in rho_grid (the channel buffer).
+// `shade`, C = the light per ray (irradiance times albedo times phase, r, g, b) and the
+// octaves' ratios to it at `ratio`, planes `stride` floats apart; with `emit`, the medium's
+// emission from its channels in rho_grid (the channel buffer).
 INLINE void plane_sample(__global const Volume *v, __global const float *restrict grid,
                          __global const float *restrict rho_grid, __global const int *restrict itab,
                          __global const float *restrict ftab, int j, int4 layout, float8 fi, int k, float8 ds,
                          float min_t, int tri, int shade, int emit, float4 ambient, __global const uchar *restrict occ,
                          int4 bstr, __global const float4 *restrict tables, float8 Cr, float8 Cg, float8 Cb,
+                         __global const float *ratio, int stride, float4 ms,
                          float8 *T, float8 *Lr, float8 *Lg, float8 *Lb, float8 *Er, float8 *Eg, float8 *Eb,
                          float8 *depth) {
     int nu = layout.z, nv = layout.w;
@@ -255,11 +261,12 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     float8 sr, sg, sb, rho;
     if (shade) {
         vec3 a = ambient_scatter(v, ambient);
-        float8 Tl = PLANE8(grid);
+        float8 Tl = PLANE8(grid), lit = Tl;
+        if (ms.x > 1.0f) lit += higher_octaves8(Tl, ratio, stride, ms);
         rho = PLANE8(rho_grid);
-        sr = a.x + Cr * Tl;
-        sg = a.y + Cg * Tl;
-        sb = a.z + Cb * Tl;
+        sr = a.x + Cr * lit;
+        sg = a.y + Cg * lit;
+        sb = a.z + Cb * lit;
     } else {
         float4 r0 = LANE_PLANE(0), r1 = LANE_PLANE(1), r2 = LANE_PLANE(2), r3 = LANE_PLANE(3);
         float4 r4 = LANE_PLANE(4), r5 = LANE_PLANE(5), r6 = LANE_PLANE(6), r7 = LANE_PLANE(7);
@@ -360,7 +367,8 @@ INLINE void composite_plane(SLICES_PARAMS, int tri, int shade, int emit) {
 #pragma unroll
     for (int q = 0; q < PLANES_PER_LAUNCH; ++q)
         plane_sample(v, grid, rho, itab, ftab, j + q, layout, fi, k, ds, min_t, tri, shade, emit, ambient, occ,
-                     bstr, tables, Cr, Cg, Cb, &T, &Lr, &Lg, &Lb, &Er, &Eg, &Eb, &depth);
+                     bstr, tables, Cr, Cg, Cb, acc + p + OCTAVE_PLANES * n, n, ms, &T, &Lr, &Lg, &Lb, &Er, &Eg, &Eb,
+                     &depth);
     if (AOVS) {
         vstore8(Er, 0, acc + p + 7 * n);
         vstore8(Eg, 0, acc + p + 8 * n);
@@ -394,18 +402,27 @@ PLANE_KERNEL(composite_plane_trilinear_shade_emit, 1, 1, 1)
 // texel = (u0, du, v0, dv), axes = (principal, u, v)) and the light it scatters toward the
 // eye per unit extinction and transmittance: irradiance times albedo times the phase at
 // the angle between the light (lpos: direction it travels, lpow: irradiance) and the
-// ray's way back to the eye. Written to planes 4, 5, 6 of acc (n pixels, row length w).
+// ray's way back to the eye. Written to planes 4, 5, 6 of acc (n pixels, row length w);
+// with multiple scattering (ms, shade.h) each octave n's a^n p(mu; g b^n) over that phase
+// to plane OCTAVE_PLANES + n - 1 (a phase is never 0).
 __kernel void composite_ray_light(__global const Volume *vols, int vi, __global float *acc, int n, int w,
-                                  float4 eye, float4 texel, int4 axes, float base, float4 lpos, float4 lpow) {
+                                  float4 eye, float4 texel, int4 axes, float base, float4 lpos, float4 lpow,
+                                  float4 ms) {
     __global const Volume *v = vols + vi;
     int i = get_global_id(0), k = get_global_id(1);
     float du = texel.x + i * texel.y - eye.x, dv = texel.z + k * texel.w - eye.y, da = base - eye.z;
     vec3 to_eye = vmul(vnorm(lin3(v->i2w, compose(axes.x, da, du, dv))), -1.0f);
-    float c = phase_eval(v, vdot(vxyz(lpos), to_eye));
+    float mu = vdot(vxyz(lpos), to_eye), c = phase_eval(v, mu);
     int p = k * w + i;
     acc[p + 4 * n] = c * v->albedo[0] * lpow.x;
     acc[p + 5 * n] = c * v->albedo[1] * lpow.y;
     acc[p + 6 * n] = c * v->albedo[2] * lpow.z;
+    float an = 1.0f, bn = 1.0f;
+    for (int o = 1; o < (int)ms.x; ++o) {
+        an *= ms.y;
+        bn *= ms.z;
+        acc[p + (OCTAVE_PLANES + o - 1) * n] = an * phase_eval_scaled(v, mu, MAX_LOBES, bn) / c;
+    }
 }
 
 // The intermediate image's planes r, g, b, transmittance (n pixels each, in acc) as one

@@ -557,10 +557,15 @@ INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int
 // the occupied bricks (brick_voxel), for sparse volumes; the others are cleared
 // (sweep_clear_bricks). `first`, `lobes` (the phase's lobe count: 1, or MAX_LOBES for a
 // mix), `surface` (Kd or Ks > 0: normals from the density gradient) and `bricked` are
-// constants of each kernel below: a vectorised branch costs both of its paths.
+// constants of each kernel below, OCTAVES (of multiple scattering, ms = (octaves, a, b, c):
+// shade.h) of the program: a vectorised branch costs both of its paths.
+#ifndef OCTAVES
+#error "OCTAVES: -D from render/sweep.py (the settings' multiple-scattering octaves)"
+#endif
 INLINE void shade_grid(__global const Volume *v, __global const float *rho, __global const float *tgrid,
                        __global float *shaded, __global const int *bricks, int scratch, float4 lpos,
-                       float4 lpow, float4 eye, float4 ambient, int first, int lobes, int surface, int bricked) {
+                       float4 lpow, float4 eye, float4 ambient, float4 ms, int first, int lobes, int surface,
+                       int bricked) {
     vec3 p;
     int g, i;
     if (bricked) {
@@ -574,20 +579,24 @@ INLINE void shade_grid(__global const Volume *v, __global const float *rho, __gl
     vec3 grad = v3(0.0f, 0.0f, 0.0f);
     if (surface) grad = voxel_gradient(v, rho, i, p);
     // per unit extinction: ext = 1
-    vec3 s = shade_light_n(v, 1.0f, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad, lobes, surface);
+    vec3 s = shade_light_n(v, 1.0f, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad, lobes, surface, ms,
+                           OCTAVES);
     if (first) write_record(shaded, g, vadd(ambient_scatter(v, ambient), s), r);
     else add_record(shaded, g, s);
 }
 
 #define SHADE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,    \
         __global const float *restrict tgrid, __global float *restrict shaded,                          \
-        __global const int *restrict bricks, int scratch, float4 lpos, float4 lpow, float4 eye, float4 ambient
+        __global const int *restrict bricks, int scratch, float4 lpos, float4 lpow, float4 eye, float4 ambient, \
+        float4 ms
 #define SHADE_KERNELS(name, first, lobes, surface)                                                        \
     __kernel void name(SHADE_PARAMS) {                                                                   \
-        shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, first, lobes, surface, 0); \
+        shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, ms, first, lobes, \
+                   surface, 0);                                                                          \
     }                                                                                                    \
     __kernel void name##_bricks(SHADE_PARAMS) {                                                          \
-        shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, first, lobes, surface, 1); \
+        shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, ms, first, lobes, \
+                   surface, 1);                                                                          \
     }
 SHADE_KERNELS(sweep_shade_first, 1, 1, 0)
 SHADE_KERNELS(sweep_shade_first_mix, 1, MAX_LOBES, 0)

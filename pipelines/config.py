@@ -4,8 +4,8 @@ Tables and keys are the names of the scene model (one name per idea: config key 
 field = keyword argument):
 
 - ``[camera]``: :class:`~skyfire.render.Camera` fields.
-- ``[render]``: :class:`~skyfire.render.RenderSettings` fields, plus ``background`` (RGB
-  radiance, :attr:`Scene.background`).
+- ``[render]``: :class:`~skyfire.render.RenderSettings` fields (``multiple_scattering`` as a
+  table), plus ``background`` (RGB radiance, :attr:`Scene.background`).
 - ``[output]``: :class:`~skyfire.pipelines.export.OutputSettings` fields.
 - ``[animation]`` (optional): ``frames = "A-B"`` or ``[A, B]`` (inclusive), ``fps`` (24).
   Without it the config is a still: frame 1. A frame's time is ``(frame - A) / fps`` seconds.
@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from skyfire.render import LIGHTS, Attenuation, Camera, Material, Phase, RenderSettings, Scene, Volume
+from skyfire.render import LIGHTS, Attenuation, Camera, Material, MultipleScattering, Phase, RenderSettings, Scene, Volume
 
 from . import keyframes
 from .export import DEFAULT_PATTERN, OutputSettings
@@ -101,7 +101,7 @@ KEY_KINDS = {
     "bbox_min": "vec3", "bbox_max": "vec3", "rotation": "vec3",
     "albedo": "rgb", "emission": "emission", "irradiance": "rgb", "intensity": "rgb",
     "radiance": "rgb", "background": "rgb",
-    "phase": "phase", "attenuation": "table", "path": "string", "aovs": "names",
+    "phase": "phase", "attenuation": "table", "path": "string", "aovs": "names", "multiple_scattering": "table",
 }
 _ANNOTATION_KINDS = {"float": "number", "int": "integer", "str": "string", "bool": "bool"}
 ANIMATION_KEYS = {"frames": "frames", "fps": "number"}
@@ -629,7 +629,11 @@ def _check_document(path: Path, data: dict, origins: dict, problems: _Problems) 
         data.setdefault("camera", {})
     elif not where("camera", "[camera]").check(data["camera"], _keys(Camera), _required(Camera)):
         skip.add("camera")
-    if not where("render", "[render]").check(data.get("render", {}), _RENDER_KEYS):
+    render = data.get("render", {})
+    if not where("render", "[render]").check(render, _RENDER_KEYS):
+        skip.add("render")
+    elif isinstance(render.get("multiple_scattering"), dict) and not where("render", "[render]").check(
+            render["multiple_scattering"], _keys(MultipleScattering), prefix="multiple_scattering."):
         skip.add("render")
     if not where("output", "[output]").check(data.get("output", {}), _keys(OutputSettings)):
         skip.add("output")

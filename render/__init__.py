@@ -5,6 +5,7 @@ OpenCL context is made when a :class:`Renderer` is."""
 from .phase import Lobe, Phase
 from . import metaballs  # noqa: F401  (registers the "metaballs" channel provider)
 from .emission import EMISSIONS, BlackbodyEmission, ChannelEmission, ConstantEmission, Emission, NoEmission
+from .multiscatter import MultipleScattering
 from .scene import (AmbientLight, Attenuation, Camera, ChannelProvider, DirectionalLight,
                     Material, PointLight, Scene, Volume, CHANNELS, LIGHTS, PROVIDERS)
 from .settings import Frame, RenderSettings, METHODS
@@ -20,5 +21,5 @@ def __getattr__(name):
 
 __all__ = ["AmbientLight", "Attenuation", "BlackbodyEmission", "Camera", "CHANNELS", "ChannelEmission",
            "ChannelProvider", "ConstantEmission", "DirectionalLight", "Emission", "EMISSIONS", "Frame", "LIGHTS",
-           "Lobe", "Material", "METHODS", "NoEmission", "Phase", "PointLight", "PROVIDERS", "RenderSettings",
+           "Lobe", "Material", "METHODS", "MultipleScattering", "NoEmission", "Phase", "PointLight", "PROVIDERS", "RenderSettings",
            "Renderer", "Scene", "Volume"]

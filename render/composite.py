@@ -49,6 +49,7 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
 MAX_SLICE_OBLIQUITY = 4.0
 MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
 PLANES_PER_LAUNCH = 8    # planes a launch of the slice compositor (kernels/composite.cl, -D)
+OCTAVE_PLANES = 11       # the slice compositor's first plane of multiple-scattering octaves (composite.cl)
 
 
 @dataclass
@@ -343,8 +344,11 @@ class Compositor:
         w, h = plan.size
         rows = plan.rows(volume_occupancy(packed, occ, 0))
         # planes of the intermediate image: radiance 0-2, transmittance 3, the light per ray
-        # 4-6, with AOVS the emitted light 7-9 and depth 10 (kernels/composite.cl)
-        planes = 11 if aovs else 7 if ray_shaded else 4
+        # 4-6, with AOVS the emitted light 7-9 and depth 10, the multiple-scattering octaves'
+        # ratios from 11 (kernels/composite.cl)
+        ms = settings.multiple_scattering
+        octaves = ms.octaves - 1 if ray_shaded else 0
+        planes = OCTAVE_PLANES + octaves if octaves else 11 if aovs else 7 if ray_shaded else 4
         d_acc = gpu.kept("composite.acc", 4 * planes * w * h)
         eye, texel = np.array([*plan.eye, 0], np.float32), plan.texel.astype(np.float32)
         axes = np.array([plan.axis, plan.ub, plan.vb, 0], np.int32)
@@ -359,7 +363,7 @@ class Compositor:
         d_tables = gpu.to_device(packed.tables)
         kernel.set_args(d_records, np.int32(0), d_grid, d_rho, d_acc, np.int32(w * h), d_itab, d_ftab, plan.layout,
                         plan.q0, plan.q1, np.float32(settings.min_transmittance), packed.ambient, d_occ,
-                        brick_strides(vol, plan.axis), d_tables)
+                        brick_strides(vol, plan.axis), d_tables, ms.packed())
         # each launch's rows: from the first to the last that one of its planes composites
         live = rows[:, 1] > rows[:, 0]
         groups = -(-len(rows) // PLANES_PER_LAUNCH) * PLANES_PER_LAUNCH
@@ -386,7 +390,7 @@ class Compositor:
             if ray_shaded:  # the light each ray scatters, planes 4-6
                 (lpos, lpow), = packed.lights
                 k.ray_light(q, (w, h), gpu.rows((w, 1)), d_records, np.int32(0), d_acc, np.int32(n),
-                            np.int32(w), eye, texel, axes, np.float32(plan.base), lpos, lpow)
+                            np.int32(w), eye, texel, axes, np.float32(plan.base), lpos, lpow, ms.packed())
             for gsize, offset in launches:
                 cl.enqueue_nd_range_kernel(q, kernel, gsize, local, global_work_offset=offset)
             k.interleave(q, (n,), None, d_acc, np.int32(n), d_rgbt)

@@ -119,7 +119,7 @@ class RayTracer:
         k(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)), d_occ, d_rho, *fields,
           d_tables, d_lights, np.int32(len(packed.lights)), packed.ambient, c[0], c[1], c[2], c[3], d_px, np.int32(n),
           np.float32(settings.step), np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
-          packed.background, d_out, d_aov)
+          packed.background, settings.multiple_scattering.packed(), d_out, d_aov)
         gpu.fetch(d_out, out)
         shape = (cam.height, cam.width) if whole else (n,)
         layers = aov_layers(gpu.fetch(d_aov, aov), shape) if aovs else None

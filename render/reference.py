@@ -12,6 +12,7 @@ from . import medium
 from .composite import SlicePlan, composite_plan, composite_resolution, ray_shading
 from .gpu_scene import OCC_BRICK, PackedScene, light_in_index_space, plane_axes, slice_order, sweep_passes
 from .medium import eye_extinction, shadow_extinction
+from .multiscatter import SINGLE
 from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
 from .sweep import GlobalMap, column_steps, global_map, plane_texels, sweep_groups
@@ -146,11 +147,12 @@ def emitted(vol, channels, p: np.ndarray) -> np.ndarray:
     return medium.emission(vol, channels(p))
 
 
-def shade_light(vol, ext, x, to_eye, light_row, T, grad):
-    """Source per world unit from one light (shade.h: shade_light)."""
+def shade_light(vol, ext, x, to_eye, light_row, T, grad, multiple_scattering=SINGLE):
+    """Source per world unit from one light (shade.h: shade_light), with the octaves of
+    multiple scattering (render/multiscatter.py; the surface terms on octave 0 alone)."""
     m = vol.material
     travel, E = light_at(light_row, x)
-    w = m.phase((travel * to_eye).sum(-1))
+    w = multiple_scattering.scattered(m.phase, (travel * to_eye).sum(-1), T)
     if m.Kd > 0 or m.Ks > 0:
         gl = np.linalg.norm(grad, axis=-1)
         ok = gl > 1e-20
@@ -158,8 +160,8 @@ def shade_light(vol, ext, x, to_eye, light_row, T, grad):
         ndl = -(n * travel).sum(-1)
         r = travel - 2 * (travel * n).sum(-1, keepdims=True) * n
         rv = np.maximum((r * to_eye).sum(-1), 0.0)
-        w = w + np.where(ok, m.Kd * np.maximum(ndl, 0) + np.where(ndl > 0, m.Ks * rv ** m.Shi, 0), 0)
-    return (ext * T * w)[..., None] * m.albedo * E
+        w = w + T * np.where(ok, m.Kd * np.maximum(ndl, 0) + np.where(ndl > 0, m.Ks * rv ** m.Shi, 0), 0)
+    return (ext * w)[..., None] * m.albedo * E
 
 
 def segment_weight(tau: np.ndarray) -> np.ndarray:
@@ -323,10 +325,11 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
         T_all[sel[:, 2], sel[:, 1], sel[:, 0]] = T[mine]
 
 
-def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int = 1) -> list[np.ndarray]:
+def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int = 1,
+                    multiple_scattering=SINGLE) -> list[np.ndarray]:
     """Shaded grids, one (nz, ny, nx, 4) float64 per volume: radiance scattered toward the
     eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl);
-    shadow_spacing as RenderSettings'.
+    shadow_spacing and multiple_scattering as RenderSettings'.
     shade=False (one light): the grids of transmittance toward it and density instead,
     (nz, ny, nx, 2), what the compositor shades per ray (RenderSettings.shading "ray")."""
     scene = packed.scene
@@ -392,7 +395,8 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
             to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
             grad = (density_gradient(v, lambda q: sample_grid(rho, q), p) if (v.material.Kd > 0 or v.material.Ks > 0)
                     else np.zeros_like(p))
-            shaded[vi][..., :3] += shade_light(v, np.ones_like(rho), x, to_eye, light_row, T_all, grad)
+            shaded[vi][..., :3] += shade_light(v, np.ones_like(rho), x, to_eye, light_row, T_all, grad,
+                                               multiple_scattering)
     return shaded
 
 
@@ -498,7 +502,8 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
     if ray_shaded:
         (lpos, lpow), = packed.lights.astype(np.float64)
         to_eye = -world / np.linalg.norm(world, axis=-1, keepdims=True)
-        light = m.phase((to_eye * lpos[:3]).sum(-1))[..., None] * m.albedo * lpow[:3]
+        mu = (to_eye * lpos[:3]).sum(-1)
+        light = m.albedo * lpow[:3]
         ambient = m.albedo * packed.ambient[:3].astype(np.float64)
     for pos in plan.positions:
         p = np.array([0.0, 0.0, 0.0]) + r * ((pos - ea) / (plan.base - ea))
@@ -508,7 +513,8 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
         ins = inside_box(p, vol.dims) & (T > settings.min_transmittance)  # as the ray march stops
         g = sample_grid(grid, p)
         rho = np.where(ins, g[..., -1], 0.0)
-        scattered = ambient + light * g[..., :1] if ray_shaded else g[..., :3]
+        scattered = (ambient + light * settings.multiple_scattering.scattered(m.phase, mu, g[..., 0])[..., None]
+                     if ray_shaded else g[..., :3])
         src = rho[..., None] * m.sigma_t * scattered
         src[ins] += emitted(vol, channels, p[ins])
         tau = eye_extinction(vol, rho) * ds
@@ -568,7 +574,8 @@ def zbuffer_reference(packed: PackedScene, settings: RenderSettings) -> np.ndarr
     plan = composite_plan(packed, settings)
     ray_shaded = ray_shading(packed, settings, plan)
     return composite_reference(packed, settings, plan, sweep_reference(packed, shade=not ray_shaded,
-                                                                       shadow_spacing=settings.shadow_spacing),
+                                                                       shadow_spacing=settings.shadow_spacing,
+                                                                       multiple_scattering=settings.multiple_scattering),
                                ray_shaded)
 
 
@@ -634,7 +641,7 @@ def raytrace_reference(packed: PackedScene, settings: RenderSettings,
         for lrow in lights:  # one shadow ray per light, shared by overlapping volumes
             Tl = shadow_transmittance(vols, densities, x, lrow[0], settings.shadow_step)
             for v, r, grad in here:
-                src += shade_light(v, v.material.sigma_t * r, x, to_eye, lrow, Tl, grad)
+                src += shade_light(v, v.material.sigma_t * r, x, to_eye, lrow, Tl, grad, settings.multiple_scattering)
         return src, ext
 
     out = march(vols, o, d, settings.step, settings.min_transmittance,

@@ -218,7 +218,8 @@ class Renderer:
         # occupancy only when it shades per voxel)
         shadows_kept = self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ,
                                       up.occ, shade=not ray_shaded, shadow_spacing=settings.shadow_spacing,
-                                      state=up.rho_state if self.keep_unchanged else None)
+                                      state=up.rho_state if self.keep_unchanged else None,
+                                      multiple_scattering=settings.multiple_scattering)
         up.ready()
         t = time.perf_counter()
         d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded

@@ -5,6 +5,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .multiscatter import MultipleScattering
+
 METHODS = ("zbuffer", "raytrace")
 COMPOSITES = ("auto", "slices", "rays")
 SHADINGS = ("auto", "voxel", "ray")
@@ -41,6 +43,10 @@ class RenderSettings:
         reference for the whole method, texture build included), or "grid", the voxel grids
         "zbuffer" renders, trilinear (the reference for the light sweep and compositing
         alone). The same for volumes given as grids.
+    multiple_scattering : :class:`~skyfire.render.multiscatter.MultipleScattering` (or its
+        config table ``{octaves = 3, a = ..., b = ..., c = ...}``): light scattered many times
+        approximated by octaves of single scattering, in every method and way of shading;
+        the default, one octave, is single scattering.
     """
 
     method: str = "zbuffer"
@@ -52,8 +58,10 @@ class RenderSettings:
     composite: str = "auto"
     shading: str = "auto"
     raytrace_density: str = "exact"
+    multiple_scattering: MultipleScattering = field(default_factory=MultipleScattering)
 
     def __post_init__(self):
+        self.multiple_scattering = MultipleScattering.from_spec(self.multiple_scattering)
         if self.method not in METHODS:
             raise ValueError(f"'method' must be one of {list(METHODS)}, got {self.method!r}")
         if self.composite not in COMPOSITES:

@@ -12,13 +12,15 @@ import numpy as np
 from .context import round_up
 from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, occupancy_dims,
                         plane_axes, slice_order, sweep_passes, volume_occupancy)
+from .multiscatter import SINGLE
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
 MAX_CUBE_RES = 1024     # texels per side of each cube face of a point light's buffer
 SPARSE_OCCUPANCY = 0.5  # below this fraction of occupied bricks a volume is shaded brick by brick
 RAY_ROWS = 4            # rows of 8 light rays per work-item of a directional sweep (kernels/sweep.cl)
 VOXEL_GROUPS = 4        # 16-voxel groups of a row per work-item of a directional sweep's voxel pass (kernels/sweep.cl)
-DEFINES = {"RAY_ROWS": RAY_ROWS, "VOXEL_GROUPS": VOXEL_GROUPS}  # kernels/sweep.cl's -D
+# kernels/sweep.cl's -D; the shading passes' OCTAVES is the frame's (multiple scattering)
+DEFINES = {"RAY_ROWS": RAY_ROWS, "VOXEL_GROUPS": VOXEL_GROUPS, "OCTAVES": 1}
 RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slices (sweep.cl, rays_directional)
 
 
@@ -235,7 +237,8 @@ class LightSweep:
         self.k_transpose = kernel("sweep_transpose")
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
-        # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0).
+        # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0):
+        # k_shade, by the frame's multiple-scattering octaves too.
         self.k_slice = {curve: kernel(f"sweep_slice_point{'_curve' if curve else ''}")
                         for curve in (False, True)}
         # directional sweeps by light-ray spacing (RenderSettings.shadow_spacing) too
@@ -247,17 +250,20 @@ class LightSweep:
         ways = {(False, False): "", (True, True): "_global", (True, False): "_every"}
         self.k_voxels = {(*way, s): kernel(f"sweep_voxels_directional{name}{suffix}")
                          for way, name in ways.items() for s, suffix in spaced.items()}
-        self.k_shade = {(first, mix, surface, bricked):
-                        kernel(f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
-                               f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}")
-                        for first in (False, True) for mix in (False, True) for surface in (False, True)
-                        for bricked in (False, True)}
         self.k_clear = kernel("sweep_clear_bricks")
         self.k_ray_occ = kernel("sweep_ray_occupancy")
         self._tables: list = []
         self._zero_layout, self._zero_bricks = None, None  # see run: records known to hold density 0
         self._prepared, self._prepared_for = {}, None  # see prepare: the tables and their inputs
         self._result_of = None  # see run: the inputs of what the buffers hold
+
+    def k_shade(self, octaves: int, first: bool, mix: bool, surface: bool, bricked: bool):
+        """The shading pass by first light, phase mix (more than one lobe), surface terms (Kd
+        or Ks > 0), brick list and multiple-scattering octaves (a -D: the octaves' loop
+        unrolled, so PoCL vectorises the pass; GPU.kernel builds each count once)."""
+        return self.gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
+                                           f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}",
+                               {**DEFINES, "OCTAVES": octaves})
 
     def _buffer(self, name: str, nbytes: int, fill: float | None = None):
         return self.gpu.kept(f"sweep.{name}", nbytes, fill)
@@ -387,7 +393,7 @@ class LightSweep:
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ,
-            shade: bool = True, shadow_spacing: int = 1, state=None) -> bool:
+            shade: bool = True, shadow_spacing: int = 1, state=None, multiple_scattering=SINGLE) -> bool:
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
         float32, written where bricks are occupied (the last record is scratch). eye : (3,)
         camera position (the view direction of each voxel). d_occ : (total bricks,) uint8 on
@@ -395,22 +401,24 @@ class LightSweep:
         host, called only where the host needs it (shading), as it may wait for the device.
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
         compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
-        directional light's rays (RenderSettings). state: None, or an object that is the
+        directional light's rays (RenderSettings). multiple_scattering: the shading's octaves
+        (RenderSettings, render/multiscatter.py). state: None, or an object that is the
         same exactly while d_rho's contents are (Renderer.upload): when it, the records,
         lights and settings (and with shade, eye) are those of the last run, and the output
         buffers the same, that run's result is still there and nothing is enqueued.
         Returns True then, False when it swept."""
         inputs = None if state is None else (
             state, d_rho, packed.records.tobytes(), packed.lights.tobytes(), packed.ambient.tobytes(), shade,
-            shadow_spacing, eye.tobytes() if shade else None, d_shaded if shade else self.transmittance(packed))
+            shadow_spacing, eye.tobytes() if shade else None, d_shaded if shade else self.transmittance(packed),
+            multiple_scattering if shade else None)
         if inputs is not None and inputs == self._result_of:
             return True
         self._result_of = None  # until this sweep is enqueued whole
-        self._sweep(packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing)
+        self._sweep(packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, multiple_scattering)
         self._result_of = inputs
         return False
 
-    def _sweep(self, packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing):
+    def _sweep(self, packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, ms):
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         self._tables.clear()
@@ -443,6 +451,7 @@ class LightSweep:
         nbytes = 4 * max(int(np.prod(v.shape)) for v in vols)  # a grid of the largest volume
         d_t = self.transmittance(packed)
         eye4 = np.array([*eye, 1.0], np.float32)
+        ms_row = ms.packed()
         scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
         # A sparse volume is shaded on its occupied bricks only and its other records are
         # cleared (docs/pocl-notes.md). A brick-shaped launch costs more per voxel than rows,
@@ -526,13 +535,13 @@ class LightSweep:
 
         def shade_volume(li, vi, lpos, lpow):
             m = vols[vi].material
-            k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
+            k_shade = self.k_shade(ms.octaves, li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)
             if vi not in sparse:
                 k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                        d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
+                        d_records, scratch, lpos, lpow, eye4, packed.ambient, ms_row)  # (no brick list: any buffer)
             elif sparse[vi][1]:
                 k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                        sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
+                        sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient, ms_row)
 
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])

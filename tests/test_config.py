@@ -105,7 +105,8 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     data["render"] = {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                       "pixels_per_voxel": 0.0,
                       "min_transmittance": 0.01, "composite": "rays", "shading": "voxel",
-                      "raytrace_density": "grid", "background": [0.1, 0.2, 0.3]}
+                      "raytrace_density": "grid", "background": [0.1, 0.2, 0.3],
+                      "multiple_scattering": {"octaves": 3, "a": 0.6, "b": 0.4, "c": 0.3}}
     data["output"] = {"path": "frames/x.##.exr", "png": True, "dtype": "float", "overwrite": True,
                       "exposure": -1.5}
     data["animation"] = {"frames": [3, 5], "fps": 12.0}
@@ -119,7 +120,8 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     scene, settings = config.scene(4)
     assert settings.as_dict() == {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                                   "pixels_per_voxel": 0.0, "min_transmittance": 0.01, "composite": "rays",
-                                  "shading": "voxel", "raytrace_density": "grid"}
+                                  "shading": "voxel", "raytrace_density": "grid",
+                                  "multiple_scattering": {"octaves": 3, "a": 0.6, "b": 0.4, "c": 0.3}}
     np.testing.assert_array_equal(scene.background, [0.1, 0.2, 0.3])
     assert scene.camera.fov_y == 45.0 and (scene.camera.width, scene.camera.height) == (16, 12)
     np.testing.assert_array_equal(scene.camera.up, [1, 0, 0])
@@ -313,6 +315,14 @@ ERRORS = {
                              ["[render] 'raytrace_density'", "exact", "'particles'"]),
     "bad step": (_set(("render",), {"step": 0.0}), ["[render] 'step'"]),
     "bad shadow_spacing": (_set(("render",), {"shadow_spacing": 3}), ["[render] 'shadow_spacing'", "[1, 2]", "3"]),
+    "unknown multiple_scattering key": (_set(("render",), {"multiple_scattering": {"octave": 3}}),
+                                        ["[render] 'multiple_scattering.octave'", "did you mean 'octaves'"]),
+    "multiple_scattering a above 1": (_set(("render",), {"multiple_scattering": {"octaves": 3, "a": 1.5}}),
+                                      ["[render] 'multiple_scattering.a'", "[0, 1]", "1.5"]),
+    "multiple_scattering octaves 0": (_set(("render",), {"multiple_scattering": {"octaves": 0}}),
+                                      ["[render] 'multiple_scattering.octaves'", "1 to 8"]),
+    "multiple_scattering not a table": (_set(("render",), {"multiple_scattering": 3}),
+                                        ["[render] 'multiple_scattering'", "a table"]),
     "shadow_spacing not an integer": (_set(("render",), {"shadow_spacing": 1.5}),
                                       ["[render] 'shadow_spacing'", "an integer"]),
     "negative background": (_set(("render",), {"background": -1.0}), ["[render] 'background'"]),

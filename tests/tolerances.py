@@ -121,3 +121,16 @@ DEFAULT_SETTINGS_RRMS = 0.02
 # (h^2 / 24) (6 / b^2) relative, 1e-3 for half-voxel steps (h = 0.016) at the closest
 # approach b = 0.35; with the neglected attenuation, 3e-3.
 THIN_MEDIUM_RAYTRACE_RTOL = 3e-3
+
+# Not a tolerance but the target it checks (issue 21): multiple-scattering octaves with the
+# fitted defaults must at least halve single scattering's relative RMS error against full
+# multiple scattering (Mitsuba 3); the reference's own noise (about 5 % at 1024 samples a
+# pixel on the marked test's blob) adds to both errors in quadrature, so it cannot make
+# a model that fails the target pass.
+MITSUBA_HALVING = 0.5
+
+# A kernel's alpha is 1 - T in float32, T the product of a ray's segment transmittances: near
+# T = 1 each is rounded to 6e-8 of 1 while the radiance those segments add is not, so at the
+# silhouettes (alpha ~ 1e-7) radiance over alpha means nothing; a few hundred segments
+# round alpha by at most 1e-6 absolute.
+ALPHA_ROUNDING_ATOL = 1e-6

@@ -1,0 +1,98 @@
+"""Multiple scattering approximated by octaves of single scattering (Wrenninge, Kulla and
+Lundqvist 2013, "Oz: the great and volumetric"; Hillaire 2016, Frostbite).
+
+Octave n (0 .. octaves - 1) scatters with the albedo times a^n, sees the extinction on its
+way to the light times c^n (so its transmittance is T^(c^n), from the same light sweep: no
+new sweep) and uses a phase whose lobes' g are times b^n. Octave 0 is single scattering, so
+``octaves = 1`` is exactly the paper's first-order scattering whatever a, b, c are. The
+kernels evaluate the octaves in kernels/shade.h (higher_octaves); this module is their
+NumPy twin and the settings' type (RenderSettings.multiple_scattering, the ``[render]
+multiple_scattering`` table). The surface terms (Kd, Ks) stay on octave 0 only.
+
+The default a, b, c are fitted to full multiple scattering (Mitsuba 3, unlimited depth) on
+three clouds (``skyfire bench multiscatter``; docs/multiscatter.md has the fit and the
+errors before and after).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .phase import Lobe, Phase
+
+MAX_OCTAVES = 8
+# fitted defaults (docs/multiscatter.md): a, b, c where a config gives only `octaves`,
+# fitted with FITTED_OCTAVES octaves
+FITTED_OCTAVES = 3
+FITTED_A, FITTED_B, FITTED_C = 0.5, 0.5, 0.5
+# the transmittance below which the octaves take it as this (kernels/shade.h, MIN_OCTAVE_T):
+# its log must stay finite; T^(c^n) of it is invisible for any c^n >= 2^-7
+MIN_OCTAVE_T = 1e-37
+
+
+@dataclass(frozen=True)
+class MultipleScattering:
+    """octaves : how many octaves, 1 (single scattering: off, the default) to MAX_OCTAVES.
+    a : albedo factor per octave in [0, 1]: octave n scatters albedo * a^n.
+    b : phase factor per octave in [0, 1]: octave n's lobes have g * b^n (more isotropic).
+    c : extinction factor per octave in [0, 1]: octave n sees T^(c^n) toward the light (light
+        that reaches deep into the cloud by many scatterings)."""
+
+    octaves: int = 1
+    a: float = FITTED_A
+    b: float = FITTED_B
+    c: float = FITTED_C
+
+    def __post_init__(self):
+        if isinstance(self.octaves, bool) or int(self.octaves) != self.octaves or not 1 <= self.octaves <= MAX_OCTAVES:
+            raise ValueError(f"'multiple_scattering.octaves' must be an integer from 1 to {MAX_OCTAVES}, "
+                             f"got {self.octaves!r}")
+        object.__setattr__(self, "octaves", int(self.octaves))
+        for name in ("a", "b", "c"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (np.isfinite(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"'multiple_scattering.{name}' must be a number in [0, 1], got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+    @classmethod
+    def from_spec(cls, spec) -> "MultipleScattering":
+        """From a config table ``{octaves = 3, a = 0.5, b = 0.5, c = 0.5}`` (a, b, c optional:
+        the fitted defaults) or a MultipleScattering."""
+        if isinstance(spec, MultipleScattering):
+            return spec
+        if not isinstance(spec, dict):
+            raise ValueError(f"'multiple_scattering' must be a table {{octaves = ..., a = ..., b = ..., c = ...}}, "
+                             f"got {spec!r}")
+        unknown = sorted(set(spec) - {"octaves", "a", "b", "c"})
+        if unknown:
+            raise ValueError(f"'multiple_scattering' has unknown key(s) {unknown} (known: octaves, a, b, c)")
+        return cls(**spec)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def packed(self) -> np.ndarray:
+        """(4,) float32 (octaves, a, b, c): the kernels' argument `ms` (kernels/shade.h)."""
+        return np.array([self.octaves, self.a, self.b, self.c], np.float32)
+
+    def octave_phase(self, phase: Phase, n: int) -> Phase:
+        """Octave n's phase: every lobe's g times b^n (isotropic and Rayleigh lobes have none)."""
+        s = self.b ** n
+        return Phase(tuple(Lobe(l.type, l.g * s, l.weight) for l in phase.lobes))
+
+    def scattered(self, phase: Phase, mu: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Sum over the octaves of a^n T^(c^n) p_n(mu) (..., float64): what single scattering's
+        T p(mu) becomes (shade.h: shade_light_n with higher_octaves). mu : cosine between the
+        direction light travels and the direction toward the eye; T : transmittance toward
+        the light, broadcast with mu."""
+        mu, T = np.asarray(mu, np.float64), np.asarray(T, np.float64)
+        out = T * phase(mu)
+        if self.octaves > 1:
+            log_t = np.log(np.maximum(T, MIN_OCTAVE_T))
+            for n in range(1, self.octaves):
+                out = out + self.a ** n * np.exp(self.c ** n * log_t) * self.octave_phase(phase, n)(mu)
+        return out
+
+
+SINGLE = MultipleScattering()  # octaves = 1: the paper's single scattering
