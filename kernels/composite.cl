@@ -212,9 +212,9 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
         __global const float *restrict rho, __global float *restrict acc, int n,                       \
         __global const int *restrict itab, __global const float *restrict ftab, int4 layout,           \
         float4 q0, float4 q1, float min_t, float4 ambient, __global const uchar *restrict occ, int4 bstr,    \
-        __global const float4 *restrict tables, float4 ms
+        __global const float4 *restrict tables, float8 ms
 #define SLICES_ARGS vols, vi, grid, rho, acc, n, itab, ftab, layout, q0, q1, min_t, ambient, occ, bstr, tables, ms
-// With `shade` and multiple scattering (ms = (octaves, a, b, c): shade.h), acc's planes from
+// With `shade` and multiple scattering (ms = (octaves, a, b, c, d, ...): shade.h), acc's planes from
 // OCTAVE_PLANES on hold each ray's ratio of octave n's light to single scattering's, plane
 // OCTAVE_PLANES + n - 1 (composite_ray_light).
 #define OCTAVE_PLANES 11
@@ -239,7 +239,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
                          __global const float *restrict ftab, int j, int4 layout, float8 fi, int k, float8 ds,
                          float min_t, int tri, int shade, int emit, float4 ambient, __global const uchar *restrict occ,
                          int4 bstr, __global const float4 *restrict tables, float8 Cr, float8 Cg, float8 Cb,
-                         __global const float *ratio, int stride, float4 ms,
+                         __global const float *ratio, int stride, float8 ms,
                          float8 *T, float8 *Lr, float8 *Lg, float8 *Lb, float8 *Er, float8 *Eg, float8 *Eb,
                          float8 *depth) {
     int nu = layout.z, nv = layout.w;
@@ -262,8 +262,8 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     if (shade) {
         vec3 a = ambient_scatter(v, ambient);
         float8 Tl = PLANE8(grid), lit = Tl;
-        if (ms.x > 1.0f) lit += higher_octaves8(Tl, ratio, stride, ms);
         rho = PLANE8(rho_grid);
+        if (ms.s0 > 1.0f) lit += octave_buildup8(v->sigma_t * rho, ms.s4) * higher_octaves8(Tl, ratio, stride, ms);
         sr = a.x + Cr * lit;
         sg = a.y + Cg * lit;
         sb = a.z + Cb * lit;
@@ -407,7 +407,7 @@ PLANE_KERNEL(composite_plane_trilinear_shade_emit, 1, 1, 1)
 // to plane OCTAVE_PLANES + n - 1 (a phase is never 0).
 __kernel void composite_ray_light(__global const Volume *vols, int vi, __global float *acc, int n, int w,
                                   float4 eye, float4 texel, int4 axes, float base, float4 lpos, float4 lpow,
-                                  float4 ms) {
+                                  float8 ms) {
     __global const Volume *v = vols + vi;
     int i = get_global_id(0), k = get_global_id(1);
     float du = texel.x + i * texel.y - eye.x, dv = texel.z + k * texel.w - eye.y, da = base - eye.z;
@@ -418,9 +418,9 @@ __kernel void composite_ray_light(__global const Volume *vols, int vi, __global 
     acc[p + 5 * n] = c * v->albedo[1] * lpow.y;
     acc[p + 6 * n] = c * v->albedo[2] * lpow.z;
     float an = 1.0f, bn = 1.0f;
-    for (int o = 1; o < (int)ms.x; ++o) {
-        an *= ms.y;
-        bn *= ms.z;
+    for (int o = 1; o < (int)ms.s0; ++o) {
+        an *= ms.s1;
+        bn *= ms.s2;
         acc[p + (OCTAVE_PLANES + o - 1) * n] = an * phase_eval_scaled(v, mu, MAX_LOBES, bn) / c;
     }
 }

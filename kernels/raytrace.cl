@@ -166,7 +166,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                        __global const float4 *tables, __global const float4 *lights, int nlights, float4 ambient,
                        float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                        __global const float2 *pixels, int npix,
-                       float step, float shadow_step, float min_t, float4 background, float4 ms,
+                       float step, float shadow_step, float min_t, float4 background, float8 ms,
                        __global float4 *out, __global float4 *aov) {
     Media m = {vols, nvol, rho, fields, records, start, items, tiles, tables};
     int g0 = 8 * get_global_id(0);

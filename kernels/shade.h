@@ -63,21 +63,22 @@ INLINE int has_surface_terms(__global const Volume *v) {
 }
 
 // Multiple scattering by octaves (render/multiscatter.py; RenderSettings.multiple_scattering,
-// ms = (octaves, a, b, c)): octave n scatters a^n as much as single scattering (octave 0),
-// sees T^(c^n) toward the light and its phase's lobes have g b^n. The octaves beyond the
-// first: the sum of a^n T^(c^n) p(mu; g b^n), from one log and an exp per octave. `octaves`
+// ms = (octaves, a, b, c, d, 0, 0, 0)): octave n scatters a^n as much as single scattering
+// (octave 0), sees T^(c^n) toward the light and its phase's lobes have g b^n; the octaves
+// beyond the first are weighted by octave_buildup. Their sum of a^n T^(c^n) p(mu; g b^n),
+// from one log and an exp per octave. `octaves`
 // is a constant in the light sweep's kernels: the loop, unrolled over MAX_OCTAVES, leaves
 // only its octaves there (a loop keeps PoCL from vectorising them). Transmittance below
 // MIN_OCTAVE_T is taken as it (a finite log).
 #define MAX_OCTAVES 8        // render/multiscatter.py
 #define MIN_OCTAVE_T 1e-37f  // render/multiscatter.py
-INLINE float higher_octaves(__global const Volume *v, float mu, float T, float4 ms, int octaves, int lobes) {
+INLINE float higher_octaves(__global const Volume *v, float mu, float T, float8 ms, int octaves, int lobes) {
     float lt = log2_pos(fmax(T, MIN_OCTAVE_T)), an = 1.0f, bn = 1.0f, cn = 1.0f, sum = 0.0f;
 #pragma unroll
     for (int n = 1; n < MAX_OCTAVES; ++n) {
-        an *= ms.y;
-        bn *= ms.z;
-        cn *= ms.w;
+        an *= ms.s1;
+        bn *= ms.s2;
+        cn *= ms.s3;
         if (n < octaves) sum += an * exp2_fast(cn * lt) * phase_eval_scaled(v, mu, lobes, bn);
     }
     return sum;
@@ -86,29 +87,39 @@ INLINE float higher_octaves(__global const Volume *v, float mu, float T, float4 
 // The same sum at 8 lanes of transmittance T for a fixed direction per lane: ratio[(n - 1)
 // stride ..] holds a^n p(mu; g b^n) / p(mu) of each lane's ray (the slice compositor's light
 // per ray, composite.cl), so the sum is over ratio T^(c^n), times single scattering's light.
-INLINE float8 higher_octaves8(float8 T, __global const float *ratio, int stride, float4 ms) {
+INLINE float8 higher_octaves8(float8 T, __global const float *ratio, int stride, float8 ms) {
     float8 lt = log2_pos8(fmax(T, MIN_OCTAVE_T)), sum = 0.0f;
     float cn = 1.0f;
-    for (int n = 1; n < (int)ms.x; ++n) {
-        cn *= ms.w;
+    for (int n = 1; n < (int)ms.s0; ++n) {
+        cn *= ms.s3;
         sum += vload8(0, ratio + (n - 1) * stride) * exp2_fast8(cn * lt);
     }
     return sum;
 }
 
+// Multiple scattering builds up only where the medium is optically thick around a point:
+// the octaves beyond the first are weighted by 1 - exp(-extinction d), the chance that light
+// is scattered within d (world units, ms's fifth value) of it; d = 0: no weight (1).
+INLINE float octave_buildup(float extinction, float d) { return d > 0.0f ? 1.0f - exp_neg(extinction * d) : 1.0f; }
+INLINE float8 octave_buildup8(float8 extinction, float d) {
+    return d > 0.0f ? 1.0f - exp_neg8(extinction * d) : (float8)1.0f;
+}
+
 // shade_light with the phase's first `lobes` lobes, the surface terms when `surface` (on
-// octave 0 alone) and `octaves` of multiple scattering: the light sweep passes constants
+// octave 0 alone) and `octaves` of multiple scattering (`extinction`: the medium's at x,
+// sigma_t density, for octave_buildup; ext may be per unit of it): the light sweep passes constants
 // (the material's lobe count, has_surface_terms(v), the settings' octaves), because a
 // vectorised branch costs both of its paths.
 INLINE vec3 shade_light_n(__global const Volume *v, float ext, vec3 x, vec3 to_eye, float4 lpos,
-                          float4 lpow, float T, vec3 grad, int lobes, int surface, float4 ms, int octaves) {
+                          float4 lpow, float T, vec3 grad, int lobes, int surface, float8 ms, int octaves,
+                          float extinction) {
     vec3 travel;
     vec3 E = light_at(lpos, lpow, x, &travel);
     float mu = vdot(travel, to_eye);
     float w = phase_eval_n(v, mu, lobes);
     if (surface) w += surface_terms(v, grad, travel, to_eye);
     float k = ext * T * w;
-    if (octaves > 1) k += ext * higher_octaves(v, mu, T, ms, octaves, lobes);
+    if (octaves > 1) k += ext * octave_buildup(extinction, ms.s4) * higher_octaves(v, mu, T, ms, octaves, lobes);
     return v3(k * v->albedo[0] * E.x, k * v->albedo[1] * E.y, k * v->albedo[2] * E.z);
 }
 
@@ -117,8 +128,9 @@ INLINE vec3 shade_light_n(__global const Volume *v, float ext, vec3 x, vec3 to_e
 // direction toward the eye `to_eye`, the density gradient (used only with Kd, Ks) and
 // multiple scattering ms (its octaves at run time).
 INLINE vec3 shade_light(__global const Volume *v, float ext, vec3 x, vec3 to_eye,
-                        float4 lpos, float4 lpow, float T, vec3 grad, float4 ms) {
-    return shade_light_n(v, ext, x, to_eye, lpos, lpow, T, grad, MAX_LOBES, has_surface_terms(v), ms, (int)ms.x);
+                        float4 lpos, float4 lpow, float T, vec3 grad, float8 ms) {
+    return shade_light_n(v, ext, x, to_eye, lpos, lpow, T, grad, MAX_LOBES, has_surface_terms(v), ms, (int)ms.s0,
+                         ext);
 }
 
 // Unshadowed ambient light scattered per unit extinction.

@@ -557,14 +557,14 @@ INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int
 // the occupied bricks (brick_voxel), for sparse volumes; the others are cleared
 // (sweep_clear_bricks). `first`, `lobes` (the phase's lobe count: 1, or MAX_LOBES for a
 // mix), `surface` (Kd or Ks > 0: normals from the density gradient) and `bricked` are
-// constants of each kernel below, OCTAVES (of multiple scattering, ms = (octaves, a, b, c):
+// constants of each kernel below, OCTAVES (of multiple scattering, ms = (octaves, a, b, c, d, ...):
 // shade.h) of the program: a vectorised branch costs both of its paths.
 #ifndef OCTAVES
 #error "OCTAVES: -D from render/sweep.py (the settings' multiple-scattering octaves)"
 #endif
 INLINE void shade_grid(__global const Volume *v, __global const float *rho, __global const float *tgrid,
                        __global float *shaded, __global const int *bricks, int scratch, float4 lpos,
-                       float4 lpow, float4 eye, float4 ambient, float4 ms, int first, int lobes, int surface,
+                       float4 lpow, float4 eye, float4 ambient, float8 ms, int first, int lobes, int surface,
                        int bricked) {
     vec3 p;
     int g, i;
@@ -580,7 +580,7 @@ INLINE void shade_grid(__global const Volume *v, __global const float *rho, __gl
     if (surface) grad = voxel_gradient(v, rho, i, p);
     // per unit extinction: ext = 1
     vec3 s = shade_light_n(v, 1.0f, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad, lobes, surface, ms,
-                           OCTAVES);
+                           OCTAVES, v->sigma_t * r);
     if (first) write_record(shaded, g, vadd(ambient_scatter(v, ambient), s), r);
     else add_record(shaded, g, s);
 }
@@ -588,7 +588,7 @@ INLINE void shade_grid(__global const Volume *v, __global const float *rho, __gl
 #define SHADE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,    \
         __global const float *restrict tgrid, __global float *restrict shaded,                          \
         __global const int *restrict bricks, int scratch, float4 lpos, float4 lpow, float4 eye, float4 ambient, \
-        float4 ms
+        float8 ms
 #define SHADE_KERNELS(name, first, lobes, surface)                                                        \
     __kernel void name(SHADE_PARAMS) {                                                                   \
         shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, ms, first, lobes, \

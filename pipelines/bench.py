@@ -497,7 +497,13 @@ def run_batch(args) -> dict:
     return report
 
 
-BENCHES = {"core": run_core, "cloud": run_cloud, "batch": run_batch}
+def run_multiscatter(args) -> dict:
+    """Multiple-scattering octaves against full multiple scattering (pipelines/bench_multiscatter.py)."""
+    from .bench_multiscatter import run_multiscatter
+    return run_multiscatter(args)
+
+
+BENCHES = {"core": run_core, "cloud": run_cloud, "batch": run_batch, "multiscatter": run_multiscatter}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -515,6 +521,8 @@ def main(argv: list[str] | None = None) -> int:
                                                    "configs/cumulus_wind.toml)")
     p.add_argument("--frames", type=int, default=48, help="'bench batch': frames of the sequence")
     p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
+    p.add_argument("--octaves", type=int, default=None, help="'bench multiscatter': the octaves a, b, c are "
+                                                             "fitted for (default: the defaults')")
     args = p.parse_args(argv)
     args.config = args.config or str(CUMULUS_WIND if args.name == "batch" else CUMULUS)
     BENCHES[args.name](args)

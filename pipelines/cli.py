@@ -5,7 +5,7 @@
     skyfire preview CONFIG.toml [--frame 12 | --every N] [--movie] [--size PIXELS] [--out FILE]
     skyfire validate CONFIG.toml
     skyfire info
-    skyfire bench core|cloud|batch [ARGS...]
+    skyfire bench core|cloud|batch|multiscatter [ARGS...]
 
 Exit status: 0 done, 2 a usage, config or device error (printed as ``skyfire: error: ...``,
 one line per problem, without a traceback), 1 an output that could not be written or a
@@ -68,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("info", help="list OpenCL devices and the default one")
 
-    bench = sub.add_parser("bench", help="benchmarks: `skyfire bench core|cloud|batch ...`")
+    bench = sub.add_parser("bench", help="benchmarks: `skyfire bench core|cloud|batch|multiscatter ...`")
     bench.add_argument("args", nargs=argparse.REMAINDER, help="passed to skyfire.pipelines.bench.main")
     return parser
 

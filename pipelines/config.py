@@ -81,6 +81,7 @@ KINDS = {
     "vec3": ("3 finite numbers [x, y, z]", _vec3),
     "rgb": ("a finite number or 3 finite numbers [r, g, b]", lambda v: _number(v) or _vec3(v)),
     "table": ("a table", lambda v: isinstance(v, dict)),
+    "table_or_bool": ("true, false or a table", lambda v: isinstance(v, (dict, bool))),
     "number_or_vec3": ("a finite number or 3 finite numbers", lambda v: _number(v) or _vec3(v)),
     "count_or_3": ("a positive integer or 3 of them [nx, ny, nz]",
                    lambda v: _integer(v) or (isinstance(v, list) and len(v) == 3 and all(map(_integer, v)))),
@@ -101,7 +102,8 @@ KEY_KINDS = {
     "bbox_min": "vec3", "bbox_max": "vec3", "rotation": "vec3",
     "albedo": "rgb", "emission": "emission", "irradiance": "rgb", "intensity": "rgb",
     "radiance": "rgb", "background": "rgb",
-    "phase": "phase", "attenuation": "table", "path": "string", "aovs": "names", "multiple_scattering": "table",
+    "phase": "phase", "attenuation": "table", "path": "string", "aovs": "names",
+    "multiple_scattering": "table_or_bool",
 }
 _ANNOTATION_KINDS = {"float": "number", "int": "integer", "str": "string", "bool": "bool"}
 ANIMATION_KEYS = {"frames": "frames", "fps": "number"}

@@ -24,8 +24,8 @@ from .phase import Lobe, Phase
 MAX_OCTAVES = 8
 # fitted defaults (docs/multiscatter.md): a, b, c where a config gives only `octaves`,
 # fitted with FITTED_OCTAVES octaves
-FITTED_OCTAVES = 3
-FITTED_A, FITTED_B, FITTED_C = 0.5, 0.5, 0.5
+FITTED_OCTAVES = 4
+FITTED_A, FITTED_B, FITTED_C, FITTED_D = 0.811, 0.591, 0.483, 0.261
 # the transmittance below which the octaves take it as this (kernels/shade.h, MIN_OCTAVE_T):
 # its log must stay finite; T^(c^n) of it is invisible for any c^n >= 2^-7
 MIN_OCTAVE_T = 1e-37
@@ -37,12 +37,17 @@ class MultipleScattering:
     a : albedo factor per octave in [0, 1]: octave n scatters albedo * a^n.
     b : phase factor per octave in [0, 1]: octave n's lobes have g * b^n (more isotropic).
     c : extinction factor per octave in [0, 1]: octave n sees T^(c^n) toward the light (light
-        that reaches deep into the cloud by many scatterings)."""
+        that reaches deep into the cloud by many scatterings).
+    d : world length >= 0 over which multiple scattering builds up: the octaves beyond the
+        first are weighted by 1 - exp(-extinction d) at each point, the chance that light is
+        scattered within d of it (a thin wisp scatters light once, not many times); 0 leaves
+        them unweighted (the octave model of Wrenninge et al.)."""
 
     octaves: int = 1
     a: float = FITTED_A
     b: float = FITTED_B
     c: float = FITTED_C
+    d: float = FITTED_D
 
     def __post_init__(self):
         if isinstance(self.octaves, bool) or int(self.octaves) != self.octaves or not 1 <= self.octaves <= MAX_OCTAVES:
@@ -54,44 +59,58 @@ class MultipleScattering:
             if isinstance(v, bool) or not (np.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ValueError(f"'multiple_scattering.{name}' must be a number in [0, 1], got {v!r}")
             object.__setattr__(self, name, float(v))
+        if isinstance(self.d, bool) or not (np.isfinite(self.d) and self.d >= 0.0):
+            raise ValueError(f"'multiple_scattering.d' must be a world length >= 0, got {self.d!r}")
+        object.__setattr__(self, "d", float(self.d))
 
     @classmethod
     def from_spec(cls, spec) -> "MultipleScattering":
-        """From a config table ``{octaves = 3, a = 0.5, b = 0.5, c = 0.5}`` (a, b, c optional:
-        the fitted defaults) or a MultipleScattering."""
+        """From ``true`` (FITTED_OCTAVES octaves at the fitted defaults), ``false`` (single
+        scattering), a config table ``{octaves = 3, a = 0.5, b = 0.5, c = 0.5, d = 0.1}``
+        (a, b, c, d optional: the fitted defaults) or a MultipleScattering."""
         if isinstance(spec, MultipleScattering):
             return spec
+        if isinstance(spec, bool):
+            return cls(FITTED_OCTAVES) if spec else cls()
         if not isinstance(spec, dict):
-            raise ValueError(f"'multiple_scattering' must be a table {{octaves = ..., a = ..., b = ..., c = ...}}, "
-                             f"got {spec!r}")
-        unknown = sorted(set(spec) - {"octaves", "a", "b", "c"})
+            raise ValueError(f"'multiple_scattering' must be true, false or a table {{octaves = ..., a = ..., "
+                             f"b = ..., c = ..., d = ...}}, got {spec!r}")
+        unknown = sorted(set(spec) - {"octaves", "a", "b", "c", "d"})
         if unknown:
-            raise ValueError(f"'multiple_scattering' has unknown key(s) {unknown} (known: octaves, a, b, c)")
+            raise ValueError(f"'multiple_scattering' has unknown key(s) {unknown} (known: octaves, a, b, c, d)")
         return cls(**spec)
 
     def as_dict(self) -> dict:
         return asdict(self)
 
     def packed(self) -> np.ndarray:
-        """(4,) float32 (octaves, a, b, c): the kernels' argument `ms` (kernels/shade.h)."""
-        return np.array([self.octaves, self.a, self.b, self.c], np.float32)
+        """(8,) float32 (octaves, a, b, c, d, 0, 0, 0): the kernels' argument `ms` (kernels/shade.h)."""
+        return np.array([self.octaves, self.a, self.b, self.c, self.d, 0, 0, 0], np.float32)
+
+    def buildup(self, extinction: np.ndarray) -> np.ndarray:
+        """The weight of the octaves beyond the first at extinction (sigma_t density) per world
+        unit: 1 - exp(-extinction d), or 1 where d = 0 (shade.h, octave_buildup)."""
+        e = np.asarray(extinction, np.float64)
+        return 1.0 - np.exp(-e * self.d) if self.d > 0 else np.ones_like(e)
 
     def octave_phase(self, phase: Phase, n: int) -> Phase:
         """Octave n's phase: every lobe's g times b^n (isotropic and Rayleigh lobes have none)."""
         s = self.b ** n
         return Phase(tuple(Lobe(l.type, l.g * s, l.weight) for l in phase.lobes))
 
-    def scattered(self, phase: Phase, mu: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """Sum over the octaves of a^n T^(c^n) p_n(mu) (..., float64): what single scattering's
-        T p(mu) becomes (shade.h: shade_light_n with higher_octaves). mu : cosine between the
-        direction light travels and the direction toward the eye; T : transmittance toward
-        the light, broadcast with mu."""
+    def scattered(self, phase: Phase, mu: np.ndarray, T: np.ndarray, extinction: np.ndarray) -> np.ndarray:
+        """T p(mu) plus the buildup times the sum over the octaves beyond the first of a^n
+        T^(c^n) p_n(mu) (..., float64): what single scattering's T p(mu) becomes (shade.h:
+        shade_light_n). mu : cosine between the direction light travels and the direction
+        toward the eye; T : transmittance toward the light; extinction : the medium's per
+        world unit there; all broadcast together."""
         mu, T = np.asarray(mu, np.float64), np.asarray(T, np.float64)
         out = T * phase(mu)
         if self.octaves > 1:
             log_t = np.log(np.maximum(T, MIN_OCTAVE_T))
-            for n in range(1, self.octaves):
-                out = out + self.a ** n * np.exp(self.c ** n * log_t) * self.octave_phase(phase, n)(mu)
+            higher = sum(self.a ** n * np.exp(self.c ** n * log_t) * self.octave_phase(phase, n)(mu)
+                         for n in range(1, self.octaves))
+            out = out + self.buildup(extinction) * higher
         return out
 
 

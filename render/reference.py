@@ -147,12 +147,14 @@ def emitted(vol, channels, p: np.ndarray) -> np.ndarray:
     return medium.emission(vol, channels(p))
 
 
-def shade_light(vol, ext, x, to_eye, light_row, T, grad, multiple_scattering=SINGLE):
+def shade_light(vol, ext, x, to_eye, light_row, T, grad, multiple_scattering=SINGLE, extinction=None):
     """Source per world unit from one light (shade.h: shade_light), with the octaves of
-    multiple scattering (render/multiscatter.py; the surface terms on octave 0 alone)."""
+    multiple scattering (render/multiscatter.py; the surface terms on octave 0 alone) at
+    the medium's extinction there (default ext)."""
+    extinction = ext if extinction is None else extinction
     m = vol.material
     travel, E = light_at(light_row, x)
-    w = multiple_scattering.scattered(m.phase, (travel * to_eye).sum(-1), T)
+    w = multiple_scattering.scattered(m.phase, (travel * to_eye).sum(-1), T, extinction)
     if m.Kd > 0 or m.Ks > 0:
         gl = np.linalg.norm(grad, axis=-1)
         ok = gl > 1e-20
@@ -396,7 +398,7 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
             grad = (density_gradient(v, lambda q: sample_grid(rho, q), p) if (v.material.Kd > 0 or v.material.Ks > 0)
                     else np.zeros_like(p))
             shaded[vi][..., :3] += shade_light(v, np.ones_like(rho), x, to_eye, light_row, T_all, grad,
-                                               multiple_scattering)
+                                               multiple_scattering, v.material.sigma_t * rho)
     return shaded
 
 
@@ -513,7 +515,8 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
         ins = inside_box(p, vol.dims) & (T > settings.min_transmittance)  # as the ray march stops
         g = sample_grid(grid, p)
         rho = np.where(ins, g[..., -1], 0.0)
-        scattered = (ambient + light * settings.multiple_scattering.scattered(m.phase, mu, g[..., 0])[..., None]
+        scattered = (ambient + light * settings.multiple_scattering.scattered(m.phase, mu, g[..., 0],
+                                                                              m.sigma_t * g[..., 1])[..., None]
                      if ray_shaded else g[..., :3])
         src = rho[..., None] * m.sigma_t * scattered
         src[ins] += emitted(vol, channels, p[ins])

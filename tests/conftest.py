@@ -1,5 +1,18 @@
+import importlib.util
+
 import numpy as np
 import pytest
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked mitsuba compare against Mitsuba 3, an optional extra: skipped, saying
+    why, where it is not installed."""
+    if importlib.util.find_spec("mitsuba") is not None:
+        return
+    skip = pytest.mark.skip(reason="needs Mitsuba 3 as reference: pip install -e '.[reference]' (mitsuba==3.9.1)")
+    for item in items:
+        if "mitsuba" in item.keywords:
+            item.add_marker(skip)
 
 
 @pytest.fixture(scope="session")

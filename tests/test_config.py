@@ -106,7 +106,7 @@ def test_every_key_reaches_its_dataclass(tmp_path):
                       "pixels_per_voxel": 0.0,
                       "min_transmittance": 0.01, "composite": "rays", "shading": "voxel",
                       "raytrace_density": "grid", "background": [0.1, 0.2, 0.3],
-                      "multiple_scattering": {"octaves": 3, "a": 0.6, "b": 0.4, "c": 0.3}}
+                      "multiple_scattering": {"octaves": 3, "a": 0.6, "b": 0.4, "c": 0.3, "d": 0.2}}
     data["output"] = {"path": "frames/x.##.exr", "png": True, "dtype": "float", "overwrite": True,
                       "exposure": -1.5}
     data["animation"] = {"frames": [3, 5], "fps": 12.0}
@@ -121,7 +121,7 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     assert settings.as_dict() == {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                                   "pixels_per_voxel": 0.0, "min_transmittance": 0.01, "composite": "rays",
                                   "shading": "voxel", "raytrace_density": "grid",
-                                  "multiple_scattering": {"octaves": 3, "a": 0.6, "b": 0.4, "c": 0.3}}
+                                  "multiple_scattering": {"octaves": 3, "a": 0.6, "b": 0.4, "c": 0.3, "d": 0.2}}
     np.testing.assert_array_equal(scene.background, [0.1, 0.2, 0.3])
     assert scene.camera.fov_y == 45.0 and (scene.camera.width, scene.camera.height) == (16, 12)
     np.testing.assert_array_equal(scene.camera.up, [1, 0, 0])
@@ -322,7 +322,9 @@ ERRORS = {
     "multiple_scattering octaves 0": (_set(("render",), {"multiple_scattering": {"octaves": 0}}),
                                       ["[render] 'multiple_scattering.octaves'", "1 to 8"]),
     "multiple_scattering not a table": (_set(("render",), {"multiple_scattering": 3}),
-                                        ["[render] 'multiple_scattering'", "a table"]),
+                                        ["[render] 'multiple_scattering'", "true, false or a table"]),
+    "multiple_scattering d negative": (_set(("render",), {"multiple_scattering": {"octaves": 3, "d": -1.0}}),
+                                       ["[render] 'multiple_scattering.d'", "world length >= 0"]),
     "shadow_spacing not an integer": (_set(("render",), {"shadow_spacing": 1.5}),
                                       ["[render] 'shadow_spacing'", "an integer"]),
     "negative background": (_set(("render",), {"background": -1.0}), ["[render] 'background'"]),

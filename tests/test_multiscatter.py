@@ -16,7 +16,9 @@ from .test_analytic import SETTINGS, centre, slab_scene
 from .test_kernels import CAM, CASES, MIX, SUN, close, cloud
 from .tolerances import ALPHA_ROUNDING_ATOL, KERNEL_VS_REFERENCE_RTOL, MITSUBA_HALVING, SLAB_SINGLE_SCATTER_RTOL
 
-OCTAVES = MultipleScattering(octaves=4, a=0.6, b=0.7, c=0.4)
+# d: the buildup weighs the octaves beyond the first by 1 - exp(-sigma_t rho d), 0.63 in
+# test_analytic's slab (sigma_t 4)
+OCTAVES = MultipleScattering(octaves=4, a=0.6, b=0.7, c=0.4, d=0.25)
 
 # every way a frame is shaded: per voxel (rays and slices compositors), per eye ray in the
 # slice compositor, raytrace's shadow rays
@@ -67,14 +69,16 @@ def test_one_octave_is_single_scattering_in_every_kernel(renderer, case, method)
 def test_octaves_in_slab_lit_from_behind_camera(renderer, method, phase):
     # test_analytic's slab, the sun behind the camera: at depth t octave n's light has come
     # through optical depth c^n sigma_t t and goes back through sigma_t t, so
-    # L = albedo E sum_n a^n p(-1; g b^n) (1 - exp(-(1 + c^n) sigma_t d)) / (1 + c^n)
+    # L = albedo E sum_n w_n a^n p(-1; g b^n) (1 - exp(-(1 + c^n) sigma_t d)) / (1 + c^n),
+    # w_0 = 1 and the buildup w_n = 1 - exp(-sigma_t D) beyond (D the model's length d)
     sigma_t, depth, E, albedo = 4.0, 1.0, 3.0, np.array([0.9, 0.6, 0.3])
     mat = Material(sigma_t=sigma_t, albedo=albedo, phase=phase)
     scene = slab_scene(sigma_t, depth, mat, [DirectionalLight([0, 0, 1], [E] * 3)], n=(8, 8, 256))
     f = renderer.render(scene, RenderSettings(**SETTINGS[method], multiple_scattering=OCTAVES))
     a, b, c = OCTAVES.a, OCTAVES.b, OCTAVES.c
-    octaves = [a ** n * OCTAVES.octave_phase(mat.phase, n)(-1.0) * (1 - np.exp(-(1 + c ** n) * sigma_t * depth))
-               / (1 + c ** n) for n in range(OCTAVES.octaves)]
+    buildup = [1.0] + [1 - np.exp(-sigma_t * OCTAVES.d)] * (OCTAVES.octaves - 1)
+    octaves = [buildup[n] * a ** n * OCTAVES.octave_phase(mat.phase, n)(-1.0)
+               * (1 - np.exp(-(1 + c ** n) * sigma_t * depth)) / (1 + c ** n) for n in range(OCTAVES.octaves)]
     np.testing.assert_allclose(centre(f)[:3], albedo * E * sum(octaves), rtol=SLAB_SINGLE_SCATTER_RTOL)
     # each octave shows: the octaves beyond the first are a third or more of the light
     assert sum(octaves[1:]) > 0.3 * octaves[0]
@@ -89,7 +93,7 @@ def isotropic_cloud_scene(attenuation=None):
 
 
 @pytest.mark.parametrize("way", WAYS)
-@pytest.mark.parametrize("ms", [OCTAVES, MultipleScattering(8, 1.0, 0.0, 0.0), MultipleScattering(3, 0.5, 1.0, 1.0)])
+@pytest.mark.parametrize("ms", [OCTAVES, MultipleScattering(8, 1.0, 0.0, 0.0, 0.0), MultipleScattering(3, 0.5, 1.0, 1.0, 0.0)])
 def test_octaves_never_exceed_the_light_that_reaches_the_medium(renderer, way, ms):
     # Energy. Per unit extinction a point scatters albedo E T p of single scattering; octave
     # n scatters albedo a^n E T^(c^n) p_n, at most a^n of what the point would scatter if the
@@ -98,7 +102,7 @@ def test_octaves_never_exceed_the_light_that_reaches_the_medium(renderer, way, m
     # phase makes it albedo E sum_n a^n / (4 pi) toward every direction). A pixel gathers
     # that through its ray's transmittance: L <= bound * (1 - T) = bound * alpha, with
     # equality where every point receives the full sun (the attenuation curve's scale 0:
-    # no self-shadowing), which checks the sum of a^n exactly.
+    # no self-shadowing) and the buildup is 1 (d = 0), which checks the sum of a^n exactly.
     m = isotropic_cloud_scene().volumes[0].material
     bound = m.albedo * np.array([2, 3, 4]) * sum(ms.a ** n for n in range(ms.octaves)) / (4 * np.pi)
     settings = RenderSettings(**WAYS[way], multiple_scattering=ms)
@@ -106,7 +110,11 @@ def test_octaves_never_exceed_the_light_that_reaches_the_medium(renderer, way, m
     assert lit[..., 3].max() > 0.9
     assert np.all(lit[..., :3] <= bound * (lit[..., 3:] * (1 + KERNEL_VS_REFERENCE_RTOL) + ALPHA_ROUNDING_ATOL))
     full_sun = renderer.render(isotropic_cloud_scene(Attenuation(scale=0.0)), settings).rgba
-    close(full_sun[..., :3], bound * full_sun[..., 3:])
+    if ms.d == 0:
+        close(full_sun[..., :3], bound * full_sun[..., 3:])
+    else:  # the buildup only takes light away
+        assert np.all(full_sun[..., :3] <= bound * (full_sun[..., 3:] * (1 + KERNEL_VS_REFERENCE_RTOL)
+                                                    + ALPHA_ROUNDING_ATOL))
     # shadowed, the octaves' light stays inside the bound, well inside unless c = 0 (octaves
     # beyond the first see no shadow then)
     assert lit[..., :3].sum() < (0.9 if ms.c > 0 else 1.0) * full_sun[..., :3].sum()
@@ -115,7 +123,7 @@ def test_octaves_never_exceed_the_light_that_reaches_the_medium(renderer, way, m
 @pytest.mark.parametrize("way", WAYS)
 def test_brightness_rises_with_a(renderer, way):
     scene = ways_scene()
-    frames = [renderer.render(scene, RenderSettings(**WAYS[way], multiple_scattering=MultipleScattering(3, a, 0.5, 0.5))).rgba
+    frames = [renderer.render(scene, RenderSettings(**WAYS[way], multiple_scattering=MultipleScattering(3, a, 0.5, 0.5, 0.0))).rgba
               for a in (0.0, 0.25, 0.5, 0.75, 1.0)]
     totals = [f[..., :3].sum() for f in frames]
     assert all(t1 > 1.02 * t0 for t0, t1 in zip(totals, totals[1:])), totals
@@ -173,10 +181,14 @@ def test_settings_check_their_octaves():
     s = RenderSettings(multiple_scattering={"octaves": 3})
     assert s.multiple_scattering == MultipleScattering(3)
     assert s.as_dict()["multiple_scattering"]["octaves"] == 3
+    # `true` is the fitted model, `false` single scattering
+    assert RenderSettings(multiple_scattering=True).multiple_scattering == MultipleScattering(FITTED_OCTAVES)
+    assert RenderSettings(multiple_scattering=False).multiple_scattering == MultipleScattering(1)
     for bad, words in [({"octaves": 0}, "'multiple_scattering.octaves'"), ({"octaves": 9}, "1 to 8"),
                        ({"octaves": 2.5}, "integer"), ({"octaves": True}, "integer"), ({"a": 1.5}, "'multiple_scattering.a'"),
                        ({"c": -0.1}, "[0, 1]"), ({"b": float("nan")}, "'multiple_scattering.b'"),
-                       ({"d": 1}, "unknown key"), (3, "a table")]:
+                       ({"d": -0.1}, "'multiple_scattering.d'"), ({"d": float("inf")}, "world length"),
+                       ({"e": 1}, "unknown key"), (3, "a table")]:
         with pytest.raises(ValueError, match=words.replace("[", r"\[").replace("]", r"\]")):
             RenderSettings(multiple_scattering=bad)
 
@@ -191,26 +203,28 @@ def test_octave_phase_scales_every_lobe():
 
 
 @pytest.mark.mitsuba
-def test_fitted_octaves_halve_single_scatterings_error_against_mitsuba(renderer, tmp_path):
+def test_fitted_octaves_against_mitsuba():
     # The defaults were fitted to full multiple scattering (docs/multiscatter.md); here a
     # small smooth blob (not a fitted scene: 40^3, its own sun and view) against Mitsuba 3's
-    # volpath of unlimited depth: the default octaves at least halve single scattering's error.
-    mr = pytest.importorskip("skyfire.pipelines.mitsuba_reference")
-    try:
-        mr.mitsuba()
-    except (ModuleNotFoundError, RuntimeError) as e:
-        pytest.skip(f"needs Mitsuba 3 with a vectorised variant: {e}")
-    from skyfire.pipelines.bench import lattice
+    # volpath of unlimited depth: the default octaves (`true`) at least halve single
+    # scattering's error and bring its total brightness (a fifth of the reference's here)
+    # near the reference's. Skipped without Mitsuba (tests/conftest.py says why).
+    from skyfire.pipelines import mitsuba_reference as mr
+    from skyfire.pipelines.bench import at_pixels, lattice
     from skyfire.phenomena.fields import fractal_blob
+    from skyfire.render import Renderer
+    from .tolerances import MITSUBA_BRIGHTNESS_RATIO, MITSUBA_HALVING
+    renderer = Renderer()  # its own context: not the session's, which other tests' programs fill
     vol = Volume(fractal_blob((40, 40, 40), roughness=0.1, seed=3), [-1, -1, -1], [1, 1, 1],
                  Material(sigma_t=10.0, albedo=0.95, phase={"type": "hg", "g": 0.6}))
     scene = Scene(Camera([0.5, 0.6, -3.5], [0, 0, 0], fov_y=40, width=40, height=30), [vol],
                   [DirectionalLight([-0.3, -0.8, 0.6], [3, 3, 3])])
     single = renderer.render(scene, RenderSettings()).rgba
-    px = lattice(40, 30, 400)
-    px = px[single[px[:, 1].astype(int), px[:, 0].astype(int), 3] > 0.01]
-    full, _ = mr.render(scene, px, -1, 1024, passes=4)
-    octaves = renderer.render(scene, RenderSettings(multiple_scattering={"octaves": FITTED_OCTAVES}))
-    at = lambda img: img[px[:, 1].astype(int), px[:, 0].astype(int)]
-    before, after = rrms(at(single), full), rrms(at(octaves.rgba), full)
+    px = lattice(40, 30, 150)
+    px = px[at_pixels(single, px)[:, 3] > 0.01]
+    full, _ = mr.render(scene, px, -1, 512, passes=4)
+    octaves = renderer.render(scene, RenderSettings(multiple_scattering=True)).rgba
+    before, after = rrms(at_pixels(single, px), full), rrms(at_pixels(octaves, px), full)
     assert after < MITSUBA_HALVING * before, (before, after)
+    ratio = at_pixels(octaves, px)[:, :3].sum() / full.sum()
+    assert 1 / MITSUBA_BRIGHTNESS_RATIO < ratio < MITSUBA_BRIGHTNESS_RATIO, ratio

@@ -124,10 +124,14 @@ THIN_MEDIUM_RAYTRACE_RTOL = 3e-3
 
 # Not a tolerance but the target it checks (issue 21): multiple-scattering octaves with the
 # fitted defaults must at least halve single scattering's relative RMS error against full
-# multiple scattering (Mitsuba 3); the reference's own noise (about 5 % at 1024 samples a
+# multiple scattering (Mitsuba 3); the reference's own noise (about 4 % at 512 samples a
 # pixel on the marked test's blob) adds to both errors in quadrature, so it cannot make
 # a model that fails the target pass.
 MITSUBA_HALVING = 0.5
+# ... and bring the total brightness within this factor of the reference's (single
+# scattering is 0.2 of it on that blob; the fitted octaves measured 0.9-1.05 on the fitted
+# clouds, docs/multiscatter.md); the reference's noise moves the total by under 1 %.
+MITSUBA_BRIGHTNESS_RATIO = 1.25
 
 # A kernel's alpha is 1 - T in float32, T the product of a ray's segment transmittances: near
 # T = 1 each is rounded to 6e-8 of 1 while the radiance those segments add is not, so at the
