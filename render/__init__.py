@@ -9,6 +9,7 @@ from .multiscatter import MultipleScattering
 from .scene import (AmbientLight, Attenuation, Camera, ChannelProvider, DirectionalLight,
                     Material, PointLight, Scene, Volume, CHANNELS, LIGHTS, PROVIDERS)
 from .settings import Frame, RenderSettings, METHODS
+from .sky import SkyLight
 
 
 def __getattr__(name):
@@ -21,5 +22,5 @@ def __getattr__(name):
 
 __all__ = ["AmbientLight", "Attenuation", "BlackbodyEmission", "Camera", "CHANNELS", "ChannelEmission",
            "ChannelProvider", "ConstantEmission", "DirectionalLight", "Emission", "EMISSIONS", "Frame", "LIGHTS",
-           "Lobe", "Material", "METHODS", "MultipleScattering", "NoEmission", "Phase", "PointLight", "PROVIDERS", "RenderSettings",
-           "Renderer", "Scene", "Volume"]
+           "Lobe", "Material", "METHODS", "MultipleScattering", "NoEmission", "Phase", "PointLight", "PROVIDERS",
+           "RenderSettings", "Renderer", "Scene", "SkyLight", "Volume"]

@@ -138,3 +138,38 @@ MITSUBA_BRIGHTNESS_RATIO = 1.25
 # silhouettes (alpha ~ 1e-7) radiance over alpha means nothing; a few hundred segments
 # round alpha by at most 1e-6 absolute.
 ALPHA_ROUNDING_ATOL = 1e-6
+
+# Preetham's formulas against the same numbers worked by hand (a calculator, float64):
+# only float64 rounding and the order of operations differ.
+HAND_WORKED_RTOL = 1e-9
+
+# The sun's direct normal light against ASTM G-173's direct + circumsolar spectrum at
+# air mass 1.5 and its aerosol (AOD 0.084 at 500 nm): G-173 (SMARTS2, 1.42 cm of water,
+# 0.34 cm of ozone, a 2.5 degree circumsolar ring, fine absorption lines) is not
+# Preetham's model; measured 1.2 % apart in illuminance, and per 10 nm from 400 to 680 nm
+# within 2.4 % but at 590 and 630 nm (6.3 % and 5.4 %: G-173's water and oxygen lines,
+# which Iqbal's coarse tables leave out). Bounds: 3 % and 7 %.
+SUN_VS_G173_ILLUMINANCE_RTOL = 0.03
+SUN_VS_G173_SPECTRUM_RTOL = 0.07
+
+# The luminous solar constant from ASTM G-173's extraterrestrial spectrum against Darula,
+# Kittler and Gueymard (2005)'s 133.8 klx (from a newer spectrum): measured 0.5 % apart.
+SOLAR_ILLUMINANCE_CONSTANT_RTOL = 0.01
+
+# A frame's sky background (the model in float32: exp of arguments up to ~15, a few
+# roundings of 6e-8 each) against the model in float64 along float64 eye rays, added to
+# float32 pixels.
+SKY_BACKGROUND_RTOL = 1e-5
+SKY_BACKGROUND_ATOL = 1e-6
+
+# zbuffer against a converged raytrace on a small explosion at default settings
+# (tests/test_explosion_render.py: 400 particles at 0.7 s, fire and soot together, the
+# emission 45 % of the light): the sweep and compositing of the core bound, plus the black
+# body's steep table (at 1700 K a 1 % error in temperature is 13 % in radiance) sampled at
+# the compositor's planes and resampled by its warp; measured 1.05 % against the grid,
+# 1.77 % against the particles, over the image with its sky (the fireball's own light
+# alone, on black: 3.5 % and 6.5 %). Bound: 2 % (an emission 10 % too bright fails it,
+# 2.4 %; 5 % does not). The error grows with the emission's share of the light: at 0.6 s
+# (62 %) 2.2 % against the grid, at 0.5 s (77 %) 5.1 %; the paper's fireball at 0.3 s
+# and 96^3 is further off (docs/explosion.md).
+EXPLOSION_ZBUFFER_VS_RAYTRACE_RRMS = 0.02
