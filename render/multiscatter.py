@@ -25,7 +25,7 @@ MAX_OCTAVES = 8
 # fitted defaults (docs/multiscatter.md): a, b, c where a config gives only `octaves`,
 # fitted with FITTED_OCTAVES octaves
 FITTED_OCTAVES = 4
-FITTED_A, FITTED_B, FITTED_C, FITTED_D = 0.811, 0.591, 0.483, 0.261
+FITTED_A, FITTED_B, FITTED_C, FITTED_D = 0.817, 0.591, 0.489, 0.253
 # the transmittance below which the octaves take it as this (kernels/shade.h, MIN_OCTAVE_T):
 # its log must stay finite; T^(c^n) of it is invisible for any c^n >= 2^-7
 MIN_OCTAVE_T = 1e-37
