@@ -313,6 +313,7 @@ def plot(report: dict, png: Path) -> None:
     noise = [report["clouds"][c]["noise"] * 100 for c in clouds]
     ax.scatter(np.arange(len(clouds)), noise, marker="_", s=400, color="k", label="reference noise", zorder=3)
     ax.set_xticks(np.arange(len(clouds)), clouds)
+    ax.margins(y=0.12)  # room for the bars' labels
     ax.set_ylabel("relative RMS error vs full multiple scattering (%)")
     ax.set_title("zbuffer against Mitsuba 3 volpath (unlimited depth); labels: error, brightness ratio", fontsize=9)
     ax.legend(fontsize=8)

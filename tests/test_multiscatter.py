@@ -9,7 +9,7 @@ from skyfire.render import (Attenuation, Camera, DirectionalLight, Material, Mul
 from skyfire.render import reference as ref
 from skyfire.render.gpu_scene import pack_scene
 from skyfire.render.metrics import relative_rms as rrms
-from skyfire.render.multiscatter import FITTED_OCTAVES
+from skyfire.render.multiscatter import FITTED_A, FITTED_B, FITTED_C, FITTED_D, FITTED_OCTAVES
 
 from .conftest import smooth_density
 from .test_analytic import SETTINGS, centre, slab_scene
@@ -93,7 +93,8 @@ def isotropic_cloud_scene(attenuation=None):
 
 
 @pytest.mark.parametrize("way", WAYS)
-@pytest.mark.parametrize("ms", [OCTAVES, MultipleScattering(8, 1.0, 0.0, 0.0, 0.0), MultipleScattering(3, 0.5, 1.0, 1.0, 0.0)])
+@pytest.mark.parametrize("ms", [OCTAVES, MultipleScattering(8, 1.0, 0.0, 0.0, 0.0),
+                                MultipleScattering(3, 0.5, 1.0, 1.0, 0.0)])
 def test_octaves_never_exceed_the_light_that_reaches_the_medium(renderer, way, ms):
     # Energy. Per unit extinction a point scatters albedo E T p of single scattering; octave
     # n scatters albedo a^n E T^(c^n) p_n, at most a^n of what the point would scatter if the
@@ -123,7 +124,9 @@ def test_octaves_never_exceed_the_light_that_reaches_the_medium(renderer, way, m
 @pytest.mark.parametrize("way", WAYS)
 def test_brightness_rises_with_a(renderer, way):
     scene = ways_scene()
-    frames = [renderer.render(scene, RenderSettings(**WAYS[way], multiple_scattering=MultipleScattering(3, a, 0.5, 0.5, 0.0))).rgba
+    # d = 0: each step of a shows in full (the buildup would only scale them down)
+    frames = [renderer.render(scene, RenderSettings(**WAYS[way],
+                                                    multiple_scattering=MultipleScattering(3, a, 0.5, 0.5, 0.0))).rgba
               for a in (0.0, 0.25, 0.5, 0.75, 1.0)]
     totals = [f[..., :3].sum() for f in frames]
     assert all(t1 > 1.02 * t0 for t0, t1 in zip(totals, totals[1:])), totals
@@ -193,6 +196,19 @@ def test_settings_check_their_octaves():
             RenderSettings(multiple_scattering=bad)
 
 
+@pytest.mark.parametrize("value", [True, False, {"octaves": 2}])
+def test_config_picks_the_fitted_model(tmp_path, value):
+    # `multiple_scattering = true` and `{octaves = N}` in a config take the fitted a, b, c, d
+    import copy
+    from skyfire.pipelines.config import load_config
+    from .test_config import BASE, write_config
+    data = copy.deepcopy(BASE)
+    data.setdefault("render", {})["multiple_scattering"] = value
+    _, settings = load_config(write_config(tmp_path, data)).scene(1)
+    octaves = value["octaves"] if isinstance(value, dict) else FITTED_OCTAVES if value else 1
+    assert settings.multiple_scattering == MultipleScattering(octaves, FITTED_A, FITTED_B, FITTED_C, FITTED_D)
+
+
 def test_octave_phase_scales_every_lobe():
     ms = MultipleScattering(3, b=0.5)
     p = Phase.from_spec({"type": "mix", "lobes": [{"type": "hg", "g": 0.8, "weight": 3},
@@ -207,7 +223,7 @@ def test_fitted_octaves_against_mitsuba():
     # The defaults were fitted to full multiple scattering (docs/multiscatter.md); here a
     # small smooth blob (not a fitted scene: 40^3, its own sun and view) against Mitsuba 3's
     # volpath of unlimited depth: the default octaves (`true`) at least halve single
-    # scattering's error and bring its total brightness (a fifth of the reference's here)
+    # scattering's error and bring its total brightness (a sixth of the reference's here)
     # near the reference's. Skipped without Mitsuba (tests/conftest.py says why).
     from skyfire.pipelines import mitsuba_reference as mr
     from skyfire.pipelines.bench import at_pixels, lattice

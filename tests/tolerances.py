@@ -124,13 +124,14 @@ THIN_MEDIUM_RAYTRACE_RTOL = 3e-3
 
 # Not a tolerance but the target it checks (issue 21): multiple-scattering octaves with the
 # fitted defaults must at least halve single scattering's relative RMS error against full
-# multiple scattering (Mitsuba 3); the reference's own noise (about 4 % at 512 samples a
-# pixel on the marked test's blob) adds to both errors in quadrature, so it cannot make
-# a model that fails the target pass.
+# multiple scattering (Mitsuba 3): measured 86 % -> 18 % on the marked test's blob (52
+# pixels, 512 samples a pixel); the reference's own noise there (7 %) adds to both errors
+# in quadrature, so it cannot make a model that fails the target pass (a = 0.4 fails it:
+# 66 %).
 MITSUBA_HALVING = 0.5
 # ... and bring the total brightness within this factor of the reference's (single
-# scattering is 0.2 of it on that blob; the fitted octaves measured 0.9-1.05 on the fitted
-# clouds, docs/multiscatter.md); the reference's noise moves the total by under 1 %.
+# scattering is 0.16 of it on that blob, the fitted octaves 1.00; 0.98-1.09 on the fitted
+# clouds, docs/multiscatter.md); the reference's noise moves the total by about 1 %.
 MITSUBA_BRIGHTNESS_RATIO = 1.25
 
 # A kernel's alpha is 1 - T in float32, T the product of a ray's segment transmittances: near
