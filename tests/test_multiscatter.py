@@ -244,3 +244,21 @@ def test_fitted_octaves_against_mitsuba():
     assert after < MITSUBA_HALVING * before, (before, after)
     ratio = at_pixels(octaves, px)[:, :3].sum() / full.sum()
     assert 1 / MITSUBA_BRIGHTNESS_RATIO < ratio < MITSUBA_BRIGHTNESS_RATIO, ratio
+
+
+@pytest.mark.parametrize("way", ["rays", "slices", "slices, warped", "raytrace"])
+def test_aov_layers_hold_the_octaves(renderer, way):
+    # the AOVs (test_aovs) with multiple scattering: the scattered light's layer is the
+    # octaves' light (the frame without emission), the layers still add up to the beauty
+    import dataclasses
+    from .test_aovs import BACKGROUND, WAYS as AOV_WAYS, scenes
+    scene = scenes()["fire"]
+    settings = dataclasses.replace(AOV_WAYS[way], multiple_scattering=OCTAVES)
+    frame = renderer.render(scene, settings, aovs=True)
+    a = frame.aovs
+    close(frame.rgba[..., :3], a["scatter"] + a["emission"] + np.float32(BACKGROUND) * a["transmittance"])
+    quiet = [dataclasses.replace(v, material=dataclasses.replace(v.material, emission=None)) for v in scene.volumes]
+    lit = renderer.render(dataclasses.replace(scene, volumes=quiet, background=np.zeros(3)), settings).rgba
+    single = renderer.render(scene, AOV_WAYS[way], aovs=True).aovs["scatter"]
+    assert a["scatter"].sum() > 1.1 * single.sum()
+    close(a["scatter"], lit[..., :3])
