@@ -138,6 +138,8 @@ def _bench(args) -> int:
         if e.name == "skyfire.pipelines.bench":
             return _fail("`skyfire bench` is not available: this installation has no "
                          "skyfire.pipelines.bench module (pipelines/bench.py)")
+        if e.name == "mitsuba":  # an optional extra (the reference): its message says how to get it
+            return _fail(str(e))
         package = (e.name or "?").partition(".")[0]
         return _fail(f"`skyfire bench` needs the package {package!r}, a dependency of skyfire: pip install {package}")
 

@@ -166,7 +166,7 @@ def scene_key(scene, max_depth: int, spp: int, passes: int, seed: int) -> str:
     """A hash of everything a reference depends on but its pixels: grids, boxes, materials,
     lights, camera, the sampling and Mitsuba's version (the file name of its cached result,
     which keeps its pixels)."""
-    import mitsuba as mi  # noqa: F401 (its version is part of the key)
+    mi = mitsuba()  # its version is part of the key
     h = hashlib.sha256()
     cam = scene.camera
     h.update(json.dumps({"max_depth": max_depth, "spp": spp, "passes": passes, "seed": seed,

@@ -218,6 +218,15 @@ def test_octave_phase_scales_every_lobe():
     np.testing.assert_array_equal(q.weights, p.weights)
 
 
+def test_bench_without_mitsuba_says_how_to_get_it(monkeypatch, tmp_path, capsys):
+    import sys
+    from skyfire.pipelines.cli import main
+    monkeypatch.setitem(sys.modules, "mitsuba", None)  # as where it is not installed
+    assert main(["bench", "multiscatter", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "pip install -e '.[reference]'" in err and "a dependency of skyfire" not in err, err
+
+
 @pytest.mark.mitsuba
 def test_fitted_octaves_against_mitsuba():
     # The defaults were fitted to full multiple scattering (docs/multiscatter.md); here a
