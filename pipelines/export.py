@@ -273,7 +273,8 @@ def frame_metadata(*, frame: int, time: float, scene, settings, device: str, sec
     """EXR header attributes of a rendered frame: ``skyfire:version``, ``skyfire:frame``,
     ``skyfire:time`` (s), ``skyfire:fps``, ``skyfire:config_hash`` (what resume compares)
     and ``skyfire:config`` (the config file), every render setting as ``skyfire:<field>``
-    (``skyfire:method``, ``skyfire:step``, ...), the camera as ``skyfire:camera:<field>``,
+    (``skyfire:method``, ``skyfire:step``, ..., a table's keys as ``skyfire:<field>:<key>``:
+    ``skyfire:multiple_scattering:octaves``), the camera as ``skyfire:camera:<field>``,
     ``skyfire:device``, ``skyfire:render_seconds`` (wall time of the render),
     ``skyfire:timing:<stage>`` (s) and what "auto" settings chose as
     ``skyfire:used:<setting>`` (``ways``, e.g. composite "slices", shading "ray": the
@@ -283,7 +284,8 @@ def frame_metadata(*, frame: int, time: float, scene, settings, device: str, sec
           "skyfire:frame": frame, "skyfire:time": time}
     md.update({k: v for k, v in (("skyfire:fps", fps), ("skyfire:config_hash", config_hash),
                                  ("skyfire:config", config)) if v is not None})
-    md.update({f"skyfire:{k}": v for k, v in settings.as_dict().items()})
+    for k, v in settings.as_dict().items():  # a table setting (multiple_scattering) as one attribute a key
+        md.update({f"skyfire:{k}:{kk}": vv for kk, vv in v.items()} if isinstance(v, dict) else {f"skyfire:{k}": v})
     md.update({f"skyfire:camera:{f.name}": getattr(scene.camera, f.name)
                for f in dataclasses.fields(scene.camera)})
     md.update({"skyfire:device": device, "skyfire:render_seconds": seconds})

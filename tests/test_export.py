@@ -68,7 +68,7 @@ def test_exr_rejects_bad_input(tmp_path):
 
 def test_exr_metadata(tmp_path):
     camera = Camera(position=[0, 1, -4], look_at=[0, 0, 0], fov_y=40.0, width=7, height=5)
-    settings = RenderSettings(method="raytrace", step=0.5)
+    settings = RenderSettings(method="raytrace", step=0.5, multiple_scattering={"octaves": 3, "a": 0.5})
     md = frame_metadata(frame=12, time=0.5, scene=Scene(camera), settings=settings,
                         device="PoCL / cpu", seconds=1.25, timings={"sweep": 0.75},
                         ways={"composite": "slices", "shading": "ray"})
@@ -77,7 +77,11 @@ def test_exr_metadata(tmp_path):
     assert get("skyfire:version") == skyfire.__version__
     assert get("skyfire:frame") == 12 and get("skyfire:time") == 0.5
     assert get("skyfire:method") == "raytrace" and get("skyfire:step") == 0.5
-    for name, value in settings.as_dict().items():
+    flat = {}
+    for name, value in settings.as_dict().items():  # a table's keys one attribute each
+        flat.update({f"{name}:{k}": v for k, v in value.items()} if isinstance(value, dict) else {name: value})
+    assert flat["multiple_scattering:octaves"] == 3 and flat["multiple_scattering:a"] == 0.5
+    for name, value in flat.items():
         assert get(f"skyfire:{name}") == (value if isinstance(value, str) else pytest.approx(value))
     assert get("skyfire:camera:position") == pytest.approx((0, 1, -4))
     assert get("skyfire:camera:look_at") == pytest.approx((0, 0, 0))
