@@ -209,15 +209,16 @@ __kernel void sweep_point_merge(__global const Volume *restrict vols, int vi, __
 // brick_voxel's; a volume's occupied ones, its other records cleared by the sweep) added
 // to its record (section 2.2, eq. 8's third term), all in one pass: light l at lights[2 l]
 // (position, w = 1) with lights[2 l + 1] (intensity, w = radius squared), its
-// transmittance grid at float tbase + l * tstride of tgrids. LOBES, SURFACE (-D, render/sweep.py): the
-// phase's lobes and whether the material has surface terms, constants as the sweep's
-// shading kernels' (sweep.cl, shade_grid).
+// transmittance grid at float tbase + l * tstride of tgrids. LOBES, SURFACE, OCTAVES (-D,
+// render/sweep.py): the phase's lobes, whether the material has surface terms and the
+// multiple-scattering octaves of ms, constants as the sweep's shading kernels' (sweep.cl,
+// shade_grid).
 #ifdef POINT_LIGHTS
 __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, __global const float *restrict rho,
                                  __global const float *restrict tgrids, int tbase, int tstride,
                                  __global float *restrict shaded,
                                  __global const int *restrict bricks, int scratch, __global const float4 *restrict lights,
-                                 float4 eye) {
+                                 float4 eye, float8 ms) {
     __global const Volume *v = vols + vi;
     vec3 p;
     int g, i = brick_voxel(v, bricks, scratch, &p, &g);
@@ -228,7 +229,7 @@ __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, _
 #pragma unroll
     for (int l = 0; l < POINT_LIGHTS; ++l)
         s = vadd(s, shade_light_n(v, 1.0f, x, to_eye, lights[2 * l], lights[2 * l + 1], tgrids[tbase + l * tstride + i], grad,
-                                  LOBES, SURFACE));
+                                  LOBES, SURFACE, ms, OCTAVES, v->sigma_t * rho[v->offset + i]));
     add_record(shaded, g, s);
 }
 #endif

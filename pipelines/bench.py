@@ -672,8 +672,14 @@ def run_lod(args) -> dict:
     return run_it(args)
 
 
+def run_multiscatter(args) -> dict:
+    """Multiple-scattering octaves against full multiple scattering (pipelines/bench_multiscatter.py)."""
+    from .bench_multiscatter import run_multiscatter
+    return run_multiscatter(args)
+
+
 BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch,
-           "lightning": run_lightning, "storm": run_storm, "lod": run_lod}
+           "lightning": run_lightning, "storm": run_storm, "lod": run_lod, "multiscatter": run_multiscatter}
 # the scene of each bench that reads a config (--config overrides)
 CONFIGS = {"cloud": CUMULUS, "explosion": EXPLOSION, "batch": CUMULUS_WIND, "lightning": CUMULUS.with_name("lightning.toml"),
            "storm": CUMULUS.with_name("storm.toml")}
@@ -702,6 +708,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
     p.add_argument("--calibrate", action="store_true", help="'bench lod': fit the error model of quality auto")
     p.add_argument("--no-chart", action="store_true", help="'bench lod': the table only")
+    p.add_argument("--octaves", type=int, default=None, help="'bench multiscatter': the octaves a, b, c are "
+                                                             "fitted for (default: the defaults')")
     args = p.parse_args(argv)
     args.config = args.config or str(CONFIGS.get(args.name, CUMULUS))
     args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name == "explosion" else 1)

@@ -5,7 +5,7 @@
     skyfire preview CONFIG.toml [--frame 12 | --every N] [--movie] [--size PIXELS] [--out FILE]
     skyfire validate CONFIG.toml
     skyfire info
-    skyfire bench core|cloud|batch [ARGS...]
+    skyfire bench core|cloud|explosion|batch|multiscatter [ARGS...]
 
 Exit status: 0 done, 2 a usage, config or device error (printed as ``skyfire: error: ...``,
 one line per problem, without a traceback), 1 an output that could not be written or a
@@ -70,7 +70,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sub.add_parser("info", help="list OpenCL devices and the default one")
 
-    bench = sub.add_parser("bench", help="benchmarks: `skyfire bench core|cloud|batch ...`")
+    bench = sub.add_parser("bench", help="benchmarks: `skyfire bench core|cloud|explosion|batch|multiscatter ...`")
     bench.add_argument("args", nargs=argparse.REMAINDER, help="passed to skyfire.pipelines.bench.main")
     return parser
 
@@ -141,6 +141,8 @@ def _bench(args) -> int:
         if e.name == "skyfire.pipelines.bench":
             return _fail("`skyfire bench` is not available: this installation has no "
                          "skyfire.pipelines.bench module (pipelines/bench.py)")
+        if e.name == "mitsuba":  # an optional extra (the reference): its message says how to get it
+            return _fail(str(e))
         package = (e.name or "?").partition(".")[0]
         return _fail(f"`skyfire bench` needs the package {package!r}, a dependency of skyfire: pip install {package}")
 

@@ -4,8 +4,8 @@ Tables and keys are the names of the scene model (one name per idea: config key 
 field = keyword argument):
 
 - ``[camera]``: :class:`~skyfire.render.Camera` fields.
-- ``[render]``: :class:`~skyfire.render.RenderSettings` fields, plus ``background`` (RGB
-  radiance, :attr:`Scene.background`).
+- ``[render]``: :class:`~skyfire.render.RenderSettings` fields (``multiple_scattering`` as a
+  table), plus ``background`` (RGB radiance, :attr:`Scene.background`).
 - ``[output]``: :class:`~skyfire.pipelines.export.OutputSettings` fields.
 - ``[animation]`` (optional): ``frames = "A-B"`` or ``[A, B]`` (inclusive), ``fps`` (24).
   Without it the config is a still: frame 1. A frame's time is ``(frame - A) / fps`` seconds.
@@ -49,7 +49,8 @@ from pathlib import Path
 import numpy as np
 
 from skyfire.phenomena.fuels import FUELS, fuel
-from skyfire.render import LIGHTS, Attenuation, Camera, Material, Phase, RenderSettings, Scene, Volume
+from skyfire.render import (LIGHTS, Attenuation, Camera, Material, MultipleScattering, Phase, RenderSettings, Scene,
+                            Volume)
 
 from . import keyframes
 from .export import DEFAULT_PATTERN, OutputSettings
@@ -88,6 +89,7 @@ KINDS = {
     "vec3": ("3 finite numbers [x, y, z]", _vec3),
     "rgb": ("a finite number or 3 finite numbers [r, g, b]", lambda v: _number(v) or _vec3(v)),
     "table": ("a table", lambda v: isinstance(v, dict)),
+    "table_or_bool": ("true, false or a table", lambda v: isinstance(v, (dict, bool))),
     "number_or_vec3": ("a finite number or 3 finite numbers", lambda v: _number(v) or _vec3(v)),
     "count_or_3": ("a positive integer or 3 of them [nx, ny, nz]",
                    lambda v: _integer(v) or (isinstance(v, list) and len(v) == 3 and all(map(_integer, v)))),
@@ -109,6 +111,7 @@ KEY_KINDS = {
     "albedo": "rgb", "emission": "emission", "irradiance": "rgb", "intensity": "rgb",
     "radiance": "rgb", "background": "rgb",
     "phase": "phase", "attenuation": "table", "path": "string", "aovs": "names",
+    "multiple_scattering": "table_or_bool",
 }
 _ANNOTATION_KINDS = {"float": "number", "int": "integer", "str": "string", "bool": "bool"}
 ANIMATION_KEYS = {"frames": "frames", "fps": "number"}
@@ -686,7 +689,11 @@ def _check_document(path: Path, data: dict, origins: dict, problems: _Problems) 
         data.setdefault("camera", {})
     elif not where("camera", "[camera]").check(data["camera"], _keys(Camera), _required(Camera)):
         skip.add("camera")
-    if not where("render", "[render]").check(data.get("render", {}), _RENDER_KEYS):
+    render = data.get("render", {})
+    if not where("render", "[render]").check(render, _RENDER_KEYS):
+        skip.add("render")
+    elif isinstance(render.get("multiple_scattering"), dict) and not where("render", "[render]").check(
+            render["multiple_scattering"], _keys(MultipleScattering), prefix="multiple_scattering."):
         skip.add("render")
     if not where("output", "[output]").check(data.get("output", {}), _keys(OutputSettings)):
         skip.add("output")

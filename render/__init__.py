@@ -5,6 +5,7 @@ OpenCL context is made when a :class:`Renderer` is."""
 from .phase import Lobe, Phase
 from . import metaballs, segments  # noqa: F401  (register the "metaballs" and "segments" channel providers)
 from .emission import EMISSIONS, BlackbodyEmission, ChannelEmission, ConstantEmission, Emission, NoEmission
+from .multiscatter import MultipleScattering
 from .scene import (AmbientLight, Attenuation, Camera, ChannelProvider, DirectionalLight,
                     Material, PointLight, Scene, Volume, CHANNELS, LIGHTS, PROVIDERS)
 from .settings import Frame, RenderSettings, METHODS
@@ -21,5 +22,5 @@ def __getattr__(name):
 
 __all__ = ["AmbientLight", "Attenuation", "BlackbodyEmission", "Camera", "CHANNELS", "ChannelEmission",
            "ChannelProvider", "ConstantEmission", "DirectionalLight", "Emission", "EMISSIONS", "Frame", "LIGHTS",
-           "Lobe", "Material", "METHODS", "NoEmission", "Phase", "PointLight", "PROVIDERS", "RenderSettings",
-           "Renderer", "Scene", "SkyLight", "Volume"]
+           "Lobe", "Material", "METHODS", "MultipleScattering", "NoEmission", "Phase", "PointLight", "PROVIDERS",
+           "RenderSettings", "Renderer", "Scene", "SkyLight", "Volume"]

@@ -5,6 +5,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .multiscatter import MultipleScattering
+
 METHODS = ("zbuffer", "raytrace")
 COMPOSITES = ("auto", "slices", "rays")
 SHADINGS = ("auto", "voxel", "ray")
@@ -48,6 +50,10 @@ class RenderSettings:
         ``tolerance`` of a converged raytrace; volumes out of sight are not rendered unless
         they shadow what is seen ("zbuffer" only; render/lod.py, docs/lod.md).
     tolerance : the relative RMS error "auto" aims under, in (0, 1).
+    multiple_scattering : :class:`~skyfire.render.multiscatter.MultipleScattering` (or its
+        config table ``{octaves = 3, a = ..., b = ..., c = ...}``): light scattered many times
+        approximated by octaves of single scattering, in every method and way of shading;
+        the default, one octave, is single scattering.
     """
 
     method: str = "zbuffer"
@@ -61,8 +67,10 @@ class RenderSettings:
     raytrace_density: str = "exact"
     quality: str = "default"
     tolerance: float = 0.02
+    multiple_scattering: MultipleScattering = field(default_factory=MultipleScattering)
 
     def __post_init__(self):
+        self.multiple_scattering = MultipleScattering.from_spec(self.multiple_scattering)
         if self.method not in METHODS:
             raise ValueError(f"'method' must be one of {list(METHODS)}, got {self.method!r}")
         if self.composite not in COMPOSITES:

@@ -122,6 +122,24 @@ DEFAULT_SETTINGS_RRMS = 0.02
 # approach b = 0.35; with the neglected attenuation, 3e-3.
 THIN_MEDIUM_RAYTRACE_RTOL = 3e-3
 
+# Not a tolerance but the target it checks (issue 21): multiple-scattering octaves with the
+# fitted defaults must at least halve single scattering's relative RMS error against full
+# multiple scattering (Mitsuba 3): measured 86 % -> 18 % on the marked test's blob (52
+# pixels, 512 samples a pixel); the reference's own noise there (7 %) adds to both errors
+# in quadrature, so it cannot make a model that fails the target pass (a = 0.4 fails it:
+# 66 %).
+MITSUBA_HALVING = 0.5
+# ... and bring the total brightness within this factor of the reference's (single
+# scattering is 0.16 of it on that blob, the fitted octaves 1.00; 0.98-1.09 on the fitted
+# clouds, docs/multiscatter.md); the reference's noise moves the total by about 1 %.
+MITSUBA_BRIGHTNESS_RATIO = 1.25
+
+# A kernel's alpha is 1 - T in float32, T the product of a ray's segment transmittances: near
+# T = 1 each is rounded to 6e-8 of 1 while the radiance those segments add is not, so at the
+# silhouettes (alpha ~ 1e-7) radiance over alpha means nothing; a few hundred segments
+# round alpha by at most 1e-6 absolute.
+ALPHA_ROUNDING_ATOL = 1e-6
+
 # Preetham's formulas against the same numbers worked by hand (a calculator, float64):
 # only float64 rounding and the order of operations differ.
 HAND_WORKED_RTOL = 1e-9
