@@ -46,9 +46,9 @@ INLINE float8 particle_sum8(const Media *m, __global const Field *f, float8 qx, 
                                          u[4] * qx + u[5] * qy + u[6] * qz + u[7],
                                          u[8] * qx + u[9] * qy + u[10] * qz + u[11], a);
     float s = 1.0f / f->bin;
-    int8 bx = clamp(convert_int8(floor((qx + 0.5f) * s)), 0, nbx - 1);
-    int8 by = clamp(convert_int8(floor((qy + 0.5f) * s)), 0, nby - 1);
-    int8 bz = clamp(convert_int8(floor((qz + 0.5f) * s)), 0, nbz - 1);
+    int8 bx = clamp(convert_int8(floor((qx + 0.5f) * s)), (int8)(0), (int8)(nbx - 1));
+    int8 by = clamp(convert_int8(floor((qy + 0.5f) * s)), (int8)(0), (int8)(nby - 1));
+    int8 bz = clamp(convert_int8(floor((qz + 0.5f) * s)), (int8)(0), (int8)(nbz - 1));
     int8 b = (bz * nby + by) * nbx + bx;
     __global const float8 *rec = m->records + f->records;
     __global const int *start = m->start + f->start, *items = m->items + f->items;

@@ -48,7 +48,9 @@ INLINE float8 bicubic8(__global const float *m, int w, int h, int8 iu, int iv, f
     float8 a0, a1, a2, a3, b0, b1, b2, b3;
     cubic_weights8(fu, &a0, &a1, &a2, &a3);
     cubic_weights8((float8)fv, &b0, &b1, &b2, &b3);
-    int8 c0 = max(iu - 1, 0), c1 = iu, c2 = min(iu + 1, w - 1), c3 = min(iu + 2, w - 1);
+    // vector bounds, not scalar ones: Oclgrind (21.10) gets integer min/max of a vector and
+    // a scalar wrong in lanes 1-7
+    int8 c0 = max(iu - 1, (int8)(0)), c1 = iu, c2 = min(iu + 1, (int8)(w - 1)), c3 = min(iu + 2, (int8)(w - 1));
     int r0 = max(iv - 1, 0) * w, r1 = iv * w, r2 = min(iv + 1, h - 1) * w, r3 = min(iv + 2, h - 1) * w;
 #define CUBIC_ROW(r) (a0 * GATHER8(m, c0, r) + a1 * GATHER8(m, c1, r) + a2 * GATHER8(m, c2, r) + a3 * GATHER8(m, c3, r))
     float8 c = b0 * CUBIC_ROW(r0) + b1 * CUBIC_ROW(r1) + b2 * CUBIC_ROW(r2) + b3 * CUBIC_ROW(r3);
@@ -442,7 +444,9 @@ INLINE void slice_point(SLICE_PARAMS, float4 ea, float4 eu, float4 ev, float4 li
     float8 T = exp_neg8(depth);
     float8 adu = fabs(du);
     float adv = fabs(dv);
-    int8 owned = ((strides.w & 1) ? da > adu : da >= adu) && (int8)(((strides.w & 2) ? da > adv : da >= adv) ? -1 : 0);
+    // the v test as a scalar branch: Oclgrind (21.10) makes 1, not -1, of a vector && with a splat here
+    int owned_v = (strides.w & 2) ? da > adv : da >= adv;
+    int8 owned = owned_v ? ((strides.w & 1) ? da > adu : da >= adu) : (int8)(0);
     int pi = (w + 1) * pw + u0 + 1;
     if (lanes == 8) {
         vstore8(depth, 0, curT + pi);

@@ -136,7 +136,7 @@ class GPU:
         if key not in self._programs:
             src = (resources.files("skyfire.kernels") / filename).read_text()
             opts = list(BUILD_OPTIONS) + [f"-I{kernel_dir()}"]
-            if "Oclgrind" in self.device.platform.name:
+            if self.simulator:
                 # Oclgrind (21.10) cannot run the noalias scopes that inlining restrict
                 # pointers leaves in LLVM's code; it checks kernels, it need not be fast
                 opts.append("-Drestrict=")
@@ -178,10 +178,18 @@ class GPU:
         return cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
 
     @property
+    def simulator(self) -> bool:
+        """Whether the device is Oclgrind, which interprets kernels to check their memory
+        accesses (docs/memory-safety.md)."""
+        return "Oclgrind" in self.device.platform.name
+
+    @property
     def host_memory(self) -> bool:
         """Whether the device works in host memory (a CPU device): a buffer over a host
-        array then costs no copy."""
-        return bool(self.device.type & _cl().device_type.CPU)
+        array then costs no copy. Not Oclgrind, which says it is a CPU but keeps its own
+        copy of a buffer (its uninitialised-value check does not see what a host pointer
+        holds)."""
+        return bool(self.device.type & _cl().device_type.CPU) and not self.simulator
 
     def wrap(self, array: np.ndarray):
         """A read-only device buffer over a C-contiguous host array, without copying it on
