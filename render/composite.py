@@ -20,9 +20,17 @@ from .gpu_scene import OCC_BRICK, PackedScene, brick_strides, plane_axes, volume
 from .settings import RenderSettings, aov_layers
 
 
+# Compositing samples `pixels_per_voxel` per voxel where a box is nearest the eye, and the
+# perspective spreads them over its far side; seen from close by, the far side is much
+# farther: it keeps at least this fraction of them (a camera 0.02 from a box's face sampled
+# it at 1 x 1 pixels, 78 % off raytrace: docs/accuracy.md).
+FAR_SAMPLING = 0.5
+
+
 def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple[int, int]:
     """(w, h) of the composite: ``pixels_per_voxel`` samples per voxel footprint at the
-    nearest point of the nearest box, never more than the output has pixels.
+    nearest point of the nearest box (or at FAR_SAMPLING of its farthest corner's distance,
+    whichever is farther), never more than the output has pixels.
 
     A voxel of size s at distance z subtends s / z radians; an output pixel subtends about
     2 tan(fov_y / 2) / height. Compositing costs per sample, so this keeps frame time flat
@@ -37,7 +45,8 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
         dist = v.distance(cam.position)
         if dist == 0:
             return cam.width, cam.height
-        voxel = min(voxel, v.voxel_size.min() / dist)
+        far = np.linalg.norm(v.corners() - cam.position, axis=1).max()
+        voxel = min(voxel, v.voxel_size.min() / max(dist, FAR_SAMPLING * far))
     scale = min(1.0, settings.pixels_per_voxel * pixel / voxel)
     return max(1, int(np.ceil(cam.width * scale))), max(1, int(np.ceil(cam.height * scale)))
 
@@ -47,6 +56,12 @@ def composite_resolution(packed: PackedScene, settings: RenderSettings) -> tuple
 # rays. Up to it, slices were as accurate as rays against a converged raytrace
 # (docs/pocl-notes.md).
 MAX_SLICE_OBLIQUITY = 4.0
+# Where the two best axes' qualities (slice_plan: the smallest cosine of a ray to the box
+# with the axis) are closer than this, the frame blends their composites: switching axes
+# moves every ray's samples at once, a pop between frames of a moving camera (the error
+# changed by 5.3 % at the switch, 0.8-1.9 % a frame elsewhere: docs/accuracy.md); 3 degrees
+# of orbit either side of the switch for a box seen from twice its size.
+BLEND_BAND = 0.08
 MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
 PLANES_PER_LAUNCH = 8    # planes a launch of the slice compositor (kernels/composite.cl, -D)
 
@@ -67,6 +82,8 @@ class SlicePlan:
     planes is q0.x + q0.y i + q0.z k + q1.x i^2 + q1.y i k + q1.z k^2.
     k_lo : (m,) int, the slice below each plane (the one above weighs ftab[:, 4]).
     trilinear : some plane is not at voxel centres (step != 1).
+    blend : None, or (the plan along the second-best axis, its weight in the frame): near
+        the switch between two axes the frame is (1 - weight) this plan's + weight that one's.
     """
 
     axis: int
@@ -84,6 +101,7 @@ class SlicePlan:
     q1: np.ndarray
     k_lo: np.ndarray
     trilinear: bool
+    blend: tuple | None = None
 
     def rows(self, occ: np.ndarray | None) -> np.ndarray:
         """(m, 2) int: the intermediate rows [k0, k1) each plane composites, given the
@@ -116,7 +134,8 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     axis than MAX_SLICE_OBLIQUITY, or pixels_per_voxel 0 (compositing per output pixel).
 
     The principal axis is the one, of those the eye lies outside of, most aligned with
-    every ray to the box. Planes are `step` voxels apart along it (evened out over the
+    every ray to the box; within BLEND_BAND of the next one, the plan blends in that axis's
+    (SlicePlan.blend, blend_weight). Planes are `step` voxels apart along it (evened out over the
     box), at voxel centres when step is 1. Intermediate pixels are `pixels_per_voxel` per
     voxel on the base plane whatever the output's size (clamped to the output's pixels, an
     intermediate image where the grid is finer than them lost the detail between its
@@ -131,21 +150,39 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     w2i = vol.world_to_index().astype(np.float64)
     e = w2i[:, :3] @ cam.position + w2i[:, 3]
     r = vol.corners() @ w2i[:, :3].T + w2i[:, 3] - e   # eye to the box corners, index space
-    best, axis = 1.0 / MAX_SLICE_OBLIQUITY, None
-    for a in range(3):
-        if -0.5 <= e[a] <= n[a] - 0.5:
-            continue
-        cos = float(np.min(np.abs(r[:, a]) / np.linalg.norm(r, axis=1)))
-        if cos >= best:
-            best, axis = cos, a
-    if axis is None:
-        return None
+    quality = {a: float(np.min(np.abs(r[:, a]) / np.linalg.norm(r, axis=1))) for a in range(3)
+               if not -0.5 <= e[a] <= n[a] - 0.5}
+    ranked = sorted((a for a in quality if quality[a] >= 1.0 / MAX_SLICE_OBLIQUITY), key=lambda a: -quality[a])
+    plan = _plan_along(packed, settings, ranked[0], e, r) if ranked else None
+    if plan is not None and len(ranked) > 1 and quality[ranked[0]] - quality[ranked[1]] < BLEND_BAND:
+        other = _plan_along(packed, settings, ranked[1], e, r)
+        if other is not None:
+            plan.blend = (other, blend_weight(quality[ranked[0]] - quality[ranked[1]]))
+    return plan
+
+
+def blend_weight(gap: float) -> float:
+    """The second-best axis's weight in the frame (SlicePlan.blend) where its quality is
+    `gap` below the best's: 1/2 where they tie, falling smoothly (C1) to 0 at BLEND_BAND."""
+    x = min(max(gap / BLEND_BAND, 0.0), 1.0)
+    return 0.5 * (1.0 - x * x * (3.0 - 2.0 * x))
+
+
+def _plan_along(packed: PackedScene, settings: RenderSettings, axis: int, e: np.ndarray,
+                r: np.ndarray) -> SlicePlan | None:
+    """slice_plan's plan with principal axis `axis`, the eye at e and the rays to the box's
+    corners r (index space); None where its intermediate image would be too large."""
+    vol = packed.scene.volumes[0]
+    n = vol.dims.astype(np.float64)
     ub, vb = plane_axes(axis)
     sign = 1.0 if e[axis] < 0 else -1.0
     base = -0.5 if sign > 0 else n[axis] - 0.5
     proj = e + r * ((base - e[axis]) / r[:, axis])[:, None]   # the corners on the base plane
     vox = vol.voxel_size.astype(np.float64)
-    size_w = vox.min() / settings.pixels_per_voxel  # world size of an intermediate pixel
+    # world size of an intermediate pixel, on the base plane; the far face's samples are
+    # farther apart by the perspective: at most 1 / FAR_SAMPLING times
+    spread = abs(n[axis] - 1 - base - e[axis]) / abs(base - e[axis])  # the far face's distance over the base's
+    size_w = vox.min() / settings.pixels_per_voxel * min(1.0, 1.0 / (FAR_SAMPLING * spread))
     du, dv = size_w / vox[ub], size_w / vox[vb]
     lo_u, hi_u, lo_v, hi_v = proj[:, ub].min(), proj[:, ub].max(), proj[:, vb].min(), proj[:, vb].max()
     w = round_up(int(np.ceil((hi_u - lo_u) / du)) + 3, 8)  # an empty pixel beyond each side
@@ -228,6 +265,22 @@ def occupancy_channels(packed: PackedScene, vi: int) -> list[tuple[int, float]]:
     return out
 
 
+def blended(first, prepare_second, weight: float):
+    """The composite (1 - weight) first's + weight second's (SlicePlan.blend): first() and
+    prepare_second()() return (rgba, (w, h), AOV layers or None) as Compositor._slices's
+    functions; the depth layer is the heavier one's (depth is not blended)."""
+    def run():
+        a, size, la = first()
+        b, _, lb = prepare_second()()
+        rgba = ((1.0 - weight) * a + weight * b).astype(np.float32)
+        if la is None:
+            return rgba, size, None
+        layers = {name: ((1.0 - weight) * la[name] + weight * lb[name]).astype(np.float32) for name in la}
+        layers["depth"] = la["depth"] if weight <= 0.5 else lb["depth"]
+        return rgba, size, layers
+    return run
+
+
 class Kernels:
     """The kernels of composite.cl built with or without AOVS (kernels/march.h: emission,
     scattering and depth kept apart for the frame's AOV layers)."""
@@ -294,6 +347,11 @@ class Compositor:
         else:
             composite = self._slices(k, packed, settings, plan, d_records, d_occ, occ, d_grid, d_rho, ray_shaded,
                                      aovs)
+            if plan.blend is not None:
+                other, weight = plan.blend
+                # prepared once the first has run: the plane kernel's arguments are set when prepared
+                composite = blended(composite, lambda: self._slices(k, packed, settings, other, d_records, d_occ, occ,
+                                                                    d_grid, d_rho, ray_shaded, aovs), weight)
 
         def finish():
             rgba, size, layers = composite()

@@ -535,7 +535,11 @@ def composite_reference(packed: PackedScene, settings: RenderSettings, plan: Sli
     by slices along `plan` (composite_plan) or by rays (None); `ray_shaded` as
     composite_slices_reference's."""
     if plan is not None:
-        return composite_slices_reference(packed, settings, plan, shaded, ray_shaded)
+        out = composite_slices_reference(packed, settings, plan, shaded, ray_shaded)
+        if plan.blend is None:
+            return out
+        other, weight = plan.blend  # near an axis switch, both axes' (Compositor.prepare, blended)
+        return (1 - weight) * out + weight * composite_slices_reference(packed, settings, other, shaded, ray_shaded)
     scene = packed.scene
     cam = scene.camera
     W, H = cam.width, cam.height

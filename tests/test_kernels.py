@@ -11,6 +11,8 @@ from skyfire.render.gpu_scene import pack_scene
 from .conftest import smooth_density
 from .tolerances import KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL, SHADING_PER_RAY_VS_VOXEL_RRMS
 
+pytestmark = pytest.mark.oclgrind  # small enough to run on Oclgrind (pytest --oclgrind)
+
 CAM = Camera([0.5, 0.3, -5], [0, 0, 0], fov_y=35, width=23, height=19)
 
 

@@ -6,13 +6,15 @@ import pytest
 
 from skyfire.render import (Camera, DirectionalLight, Material, PointLight, RenderSettings, Scene,
                             Volume)
+from skyfire.pipelines import stability
 from skyfire.render import reference as ref
+from skyfire.render.composite import composite_plan
 from skyfire.render.gpu_scene import pack_scene
 from skyfire.render.metrics import relative_rms as rrms
 
 from .conftest import smooth_density
 from .tolerances import (DEEP_INTERIOR_RRMS, KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL,
-                         POINT_LIGHT_INSIDE_RRMS, ZBUFFER_VS_RAYTRACE_RRMS)
+                         POINT_LIGHT_INSIDE_RRMS, POPPING_RATIO, STABILITY_RRMS, ZBUFFER_VS_RAYTRACE_RRMS)
 
 CAM = Camera([0.3, 0.4, -4], [0, 0, 0], fov_y=35, width=24, height=20)
 
@@ -86,3 +88,64 @@ def test_voxels_thick_along_the_light_converge_as_they_are_split(renderer):
         errors.append(rrms(zb[..., :3], rt[..., :3]))
     assert errors[0] > 0.25 and all(b < 0.6 * a for a, b in zip(errors, errors[1:])), errors
     assert errors[-1] < ZBUFFER_VS_RAYTRACE_RRMS, errors
+
+
+# --- the stability suite (skyfire.pipelines.stability; `skyfire bench stability` at full size)
+
+SMALL = stability.SIZES["small"]
+
+
+@pytest.mark.parametrize("name", stability.CASES)
+def test_stability_case(renderer, name):
+    # each frame finite, non-negative, alpha in [0, 1], within single scattering's energy
+    # bound; the error under the case's documented bound and falling as quality rises
+    case = stability.CASES[name]
+    row = stability.measure(renderer, case, SMALL)
+    for level in row.levels:
+        assert level["checks"].ok, (level["label"], level["checks"].failures())
+    if row.reference_checks is not None:
+        assert row.reference_checks.ok, ("reference", row.reference_checks.failures())
+    assert row.errors[0] < STABILITY_RRMS[name], row.errors
+    assert stability.converges(row.errors, STABILITY_RRMS[name]), row.errors
+
+
+def test_energy_bound_is_tight_and_fails_on_too_much_light(renderer):
+    # lit from behind the camera, the brightest pixels reach 90 % of the bound; the same
+    # frame with 20 % more light breaks it
+    scene = stability.CASES["sun-behind-camera"].build(SMALL, 1)
+    settings = RenderSettings()
+    rgba = renderer.render(scene, settings).rgba
+    assert 0.9 < stability.check(scene, rgba, settings).bound_ratio <= 1.0
+    brighter = rgba.copy()
+    brighter[..., :3] *= 1.2
+    assert not stability.check(scene, brighter, settings).ok
+
+
+def test_subnormal_densities_render_as_zeros(renderer):
+    # float32 subnormals are flushed (-cl-denorms-are-zero): the same frame as with zeros
+    # there, and a grid of nothing but subnormals is empty, in both methods
+    vol = stability.subnormal_cloud(SMALL.voxels)
+    d = vol.channels["density"]
+    assert ((d > 0) & (d < np.finfo(np.float32).tiny)).sum() > 500
+    zeroed = Volume(np.where(d < np.finfo(np.float32).tiny, 0, d), vol.bbox_min, vol.bbox_max, vol.material)
+    empty = Volume(np.full_like(d, 1e-42), vol.bbox_min, vol.bbox_max, vol.material)
+    cam = stability.camera(SMALL, stability.EYE)
+    for settings in (RenderSettings(), RenderSettings(method="raytrace")):
+        a, b = (renderer.render(Scene(cam, [v], [stability.SUN]), settings).rgba for v in (vol, zeroed))
+        np.testing.assert_allclose(a, b, rtol=KERNEL_VS_REFERENCE_RTOL, atol=KERNEL_VS_REFERENCE_ATOL * b.max())
+        assert renderer.render(Scene(cam, [empty], [stability.SUN]), settings).rgba[..., 3].max() == 0.0
+
+
+def test_orbit_across_the_slice_axis_switch_does_not_pop(renderer):
+    # the camera orbits the cloud from 35 to 59 degrees in 48 frames, across 45, where the
+    # slice compositor's principal axis switches from z to x: the frame-to-frame change of
+    # zbuffer's error (what flickers beyond raytrace's own change) has no step that stands
+    # out of the steps around it (measured 2.67 times with the switch a step, 5.0 % against
+    # 0.8-1.9 %; 1.62 with the two axes blended across it)
+    _, scenes = stability.sequence("orbit", SMALL)
+    axes = [composite_plan(pack_scene(s), RenderSettings()).axis for s in scenes]
+    assert axes[0] == 2 and axes[-1] == 0
+    zb = [renderer.render(s).rgba for s in scenes]
+    rt = [renderer.render(s, RenderSettings(**stability.CONVERGED)).rgba for s in scenes]
+    change = stability.flicker(zb, rt)
+    assert stability.popping(change["method"]) < POPPING_RATIO, change["method"]

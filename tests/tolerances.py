@@ -144,3 +144,49 @@ SOLAR_ILLUMINANCE_CONSTANT_RTOL = 0.01
 # float32 pixels.
 SKY_BACKGROUND_RTOL = 1e-5
 SKY_BACKGROUND_ATOL = 1e-6
+
+# The stability suite (skyfire.pipelines.stability, tests/test_stability.py): zbuffer at its
+# default settings against each case's reference, small size (40 x 32 pixels, 28 voxels
+# along the cloud's box). Measured (docs/accuracy.md, where zbuffer fails) plus a quarter;
+# the clouds are metaball particles with noisy edges compared with raytrace of the particles
+# themselves, so every case carries the grid's own error at 28 voxels (9-11 %, 2.4-2.7 % at
+# twice the resolution). Relative RMS, or for "flux" cases the relative error of the image's
+# total radiance.
+STABILITY_RRMS = {
+    "grazing-sun": 0.14,          # 11.1 %
+    "diagonal-sun": 0.13,         # 10.5 %
+    "sun-behind-camera": 0.12,    # 9.5 %
+    # the rim lit by g = 0.9's forward peak is thinner than a voxel: 33 %, 8.2 % at 56 voxels
+    "silver-lining": 0.40,
+    # optical depth 18 to 36 per voxel: the light reaches a layer far thinner than a voxel,
+    # which a transmittance at voxel centres cannot hold: black (100 %) at every level
+    "thick-1000": 1.0 + 1e-6,
+    "density-1e6": 1.0 + 1e-6,
+    # 1.8 to 3.6 per voxel: 91 %, 72 % at 56 voxels
+    "thick-100": 0.95,
+    "thin-1e-4": 0.09,            # 6.8 %
+    "subnormal-tails": 0.10,      # 8.0 %
+    # flux of a line thinner than a voxel and a pixel: point samples of a box-filtered line
+    # (1.2 %, 2.0 % at 56 voxels, where its voxels are smaller than the pixels)
+    "lightning-channel": 0.03,
+    # the grid's samples at voxel centres miss most of a particle a third of a voxel across
+    # (31 %, 28 % at 56 voxels): only raytrace of the particles sees them whole
+    "sub-voxel-particles": 0.36,
+    "camera-inside": 0.10,        # 7.5 %
+    "camera-near": 0.11,          # 8.6 % (78 % before the composite kept samples on the far side)
+    "camera-far": 0.11,           # 8.6 %
+    "sixteen-lights": 0.14,       # 11.1 %
+    # a lamp in view inside the cloud: irradiance 1 / d^2 across voxels next to it, 56 %,
+    # 21 % at 56 voxels
+    "point-light-inside": 0.65,
+    # blackbody emission (~T^5 at 2400-2900 K) of the temperature interpolated between voxel
+    # centres, against the particles' own temperature: 49 %, 21 % at 56 voxels
+    "explosion": 0.60,
+}
+
+# Temporal stability: the largest frame-to-frame change of zbuffer's error over the median
+# of the 8 steps around it (stability.popping), on the cloud orbited across the slice
+# compositor's axis switch in 48 half-degree steps: 2.67 with the switch a step (5.0 %
+# against 0.8-1.9 % a step elsewhere), 1.62 with the two axes blended across it (the largest
+# step 2.6 %, where both axes' own composites change by 3-4 %). Bound: 2.
+POPPING_RATIO = 2.0
