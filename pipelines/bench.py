@@ -590,7 +590,14 @@ def run_batch(args) -> dict:
     return report
 
 
-BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch}
+def run_stability(args) -> dict:
+    """Where methods fail (skyfire.pipelines.stability.run)."""
+    from skyfire.pipelines import stability
+    return stability.run(args)
+
+
+BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch,
+           "stability": run_stability}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -613,6 +620,9 @@ def main(argv: list[str] | None = None) -> int:
                         "'bench explosion')")
     p.add_argument("--frames", type=int, default=48, help="'bench batch': frames of the sequence")
     p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
+    p.add_argument("--stability-size", choices=("small", "full"), default="full",
+                   help="'bench stability': the scenes' size (small: the tests')")
+    p.add_argument("--pictures", type=int, default=4, help="'bench stability': PNGs of the worst cases")
     args = p.parse_args(argv)
     args.config = args.config or str({"batch": CUMULUS_WIND, "explosion": EXPLOSION}.get(args.name, CUMULUS))
     args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name == "explosion" else 1)

@@ -53,7 +53,7 @@ class Size:
     frames: int = 48
 
 
-SIZES = {"small": Size(40, 32, 28, 48), "full": Size(480, 384, 96, 48)}
+SIZES = {"small": Size(40, 32, 28, 48), "full": Size(320, 256, 64, 48)}
 
 CONVERGED = dict(method="raytrace", step=0.5, shadow_step=0.5)  # of the scene at twice the resolution
 # The quality ladder: (label, resolution factor, zbuffer settings); the first is the default
@@ -164,19 +164,22 @@ def subnormal_cloud(voxels: int) -> Volume:
                   Material(sigma_t=6.0, albedo=0.9, phase={"type": "hg", "g": 0.4}), name="subnormal")
 
 
+# the small explosion of tests/test_explosion_render.py (400 particles, two noise octaves)
+# at 0.7 s: a hot core inside the soot formed around it
+EXPLOSION = dict(count=400, seed=3, noise_octaves=2, turbulence=0.35)
+EXPLOSION_AGE = 0.7
+
+
 def explosion(voxels: int) -> Volume:
-    """A fireball: a hot core (2400-2900 K) of glowing soot inside a cool, dense soot shell."""
-    rng = np.random.default_rng(9)
-    core = rng.normal(0, 0.12, (30, 3))
-    shell_dir = rng.normal(size=(90, 3))
-    shell = shell_dir / np.linalg.norm(shell_dir, axis=1, keepdims=True) * rng.uniform(0.35, 0.6, (90, 1))
-    c = np.vstack([core, shell])
-    r = np.concatenate([rng.uniform(0.15, 0.3, 30), rng.uniform(0.18, 0.32, 90)])
-    w = np.concatenate([np.full(30, 0.6), rng.uniform(0.5, 1.0, 90)])
-    t = np.concatenate([rng.uniform(2400, 2900, 30), rng.uniform(600, 900, 90)])
-    vol = metaballs(c, r, w, voxels, temperature=t, amplitude=0.2)
-    return Volume(vol, material=Material(sigma_t=10.0, albedo=0.3, phase={"type": "hg", "g": 0.2},
-                                         emission=BlackbodyEmission(intensity=2e-3)), name="fireball")
+    """The explosion volume type ([[volumes]] type = "explosion", its default material) at
+    EXPLOSION_AGE s on a grid of `voxels` a side; raytrace samples its particles."""
+    from skyfire.phenomena import Explosion, fuel
+    from skyfire.pipelines.volume_types import explosion_material
+    keys = explosion_material(EXPLOSION, {})
+    emission = {k: v for k, v in keys.pop("emission").items() if k != "type"}
+    emission["fuel"] = fuel(emission["fuel"])
+    return Volume(Explosion(**EXPLOSION).metaballs(EXPLOSION_AGE, max(2, voxels)),
+                  material=Material(**keys, emission=BlackbodyEmission(**emission)), name="explosion")
 
 
 def sixteen_lights() -> list:
@@ -194,12 +197,14 @@ class Case:
     table; reference : "raytrace" (converged, CONVERGED) or a closed form
     (scene, pixels (n, 2)) -> (n, 4) RGBA; metric : "rrms" (relative RMS over the image) or
     "flux" (relative error of the image's total radiance: features thinner than a pixel,
-    which point-sampled pixels alias)."""
+    which point-sampled pixels alias); whole_image : the bench measures every pixel, not a
+    lattice of them (a volume a few pixels across; "flux" cases always)."""
     name: str
     what: str
     build: Callable
     reference: object = "raytrace"
     metric: str = "rrms"
+    whole_image: bool = False
 
 
 def closed_form_thick(scene: Scene, px: np.ndarray) -> np.ndarray:
@@ -230,6 +235,14 @@ def closed_form_thick(scene: Scene, px: np.ndarray) -> np.ndarray:
     out[:, :3] = np.where(hit, frac * p, 0.0)[:, None] * m.albedo * sun.irradiance
     out[:, 3] = hit
     return out
+
+
+def _explosion_scene(size: Size, f: int) -> Scene:
+    vol = explosion(size.voxels * f)
+    lo, hi = vol.world_bounds()
+    mid = 0.5 * (lo + hi)
+    eye = mid + np.array([0.15, 0.1, -1.0]) * 1.9 * np.linalg.norm(hi - lo)
+    return Scene(camera(size, eye, mid), [vol], [SUN])
 
 
 def _cloud_scene(sun=SUN, **kw):
@@ -270,13 +283,13 @@ CASES = {c.name: c for c in [
                                [cloud(size.voxels * f)], [SUN])),
     Case("camera-far", "the cloud 1000 units away: a few pixels across",
          lambda size, f: Scene(camera(size, EYE / np.linalg.norm(EYE) * 1000.0, fov_y=0.45),
-                               [cloud(size.voxels * f)], [SUN])),
+                               [cloud(size.voxels * f)], [SUN]), whole_image=True),
     Case("sixteen-lights", "8 suns and 8 lamps of different colours",
          lambda size, f: Scene(camera(size, EYE), [cloud(size.voxels * f)], sixteen_lights())),
     Case("point-light-inside", "a lamp inside the cloud, in view",
          lambda size, f: Scene(camera(size, EYE), [cloud(size.voxels * f)], [PointLight([0.05, 0.1, -0.1], [2, 2, 2])])),
-    Case("explosion", "a fireball's hot core (2400-2900 K) behind its soot shell, blackbody emission",
-         lambda size, f: Scene(camera(size, [0.3, 0.4, -3.0]), [explosion(size.voxels * f)], [SUN])),
+    Case("explosion", "an explosion's hot core behind its soot (the explosion volume type at 0.7 s)",
+         lambda size, f: _explosion_scene(size, f)),
 ]}
 
 
@@ -299,6 +312,20 @@ def _phase_max(phase, cos_lo, cos_hi) -> np.ndarray:
     t = np.linspace(0, 1, 33)
     mu = cos_lo[:, None] + (cos_hi - cos_lo)[:, None] * t[None, :]
     return phase(mu).max(1)
+
+
+def _hottest(vol: Volume) -> float:
+    """The volume's highest temperature (K): its particles' (a cell's is a weighted mean of
+    theirs) or its grid's."""
+    particles = getattr(vol.provider, "temperature", None)
+    return float(np.max(particles if particles is not None else vol.arrays()["temperature"]))
+
+
+def _table_top(packed, kelvin: float) -> np.ndarray:
+    """(3,) the colour table's largest value at temperatures up to `kelvin` (linear between
+    samples: its samples up to the one at or above it)."""
+    last = int(np.clip(np.ceil((kelvin - packed.t0) / packed.dt), 0, len(packed.table) - 1))
+    return packed.table[:last + 1].max(0)
 
 
 def energy_bound(scene: Scene, px: np.ndarray, settings: RenderSettings, alpha: np.ndarray) -> np.ndarray:
@@ -350,10 +377,11 @@ def energy_bound(scene: Scene, px: np.ndarray, settings: RenderSettings, alpha: 
         if m.emission.emits:
             packed = m.emission.pack(m.sigma_t, m.albedo)
             k0, k1 = packed.k0, packed.k1
-            top = (packed.table.max(0) if packed.table is not None else
+            top = (_table_top(packed, _hottest(vol)) if packed.table is not None else
                    vol.arrays()["emission"].reshape(-1, 3).max(0) if "emission" in m.emission.channels else np.ones(3))
         if m.occludes:  # k1 rho per unit extinction sigma_t rho: weighted by alpha as the scattering
-            lit = np.where(alpha > 0, (k + top * k1 / m.sigma_t) * alpha, 0.0)  # k may be inf at a lamp
+            with np.errstate(invalid="ignore"):
+                lit = np.where(alpha > 0, (k + top * k1 / m.sigma_t) * alpha, 0.0)  # k may be inf at a lamp
             out = out + lit + chord * top * k0
         else:  # transparent: scatters sigma_t rho of it and emits along the whole chord
             rho = float(vol.density_array().max()) if "density" in vol.channel_names else 0.0
@@ -411,17 +439,10 @@ def error(metric: str, image: np.ndarray, reference: np.ndarray) -> float:
 
 # --- measuring a case -----------------------------------------------------------------
 
-def pixel_lattice(width: int, height: int, count: int | None) -> np.ndarray | None:
-    """(n, 2) pixel centres on a regular lattice of about `count` pixels (None: every pixel)."""
-    if count is None or count >= width * height:
-        return None
-    stride = max(1, int(np.sqrt(width * height / count)))
-    y, x = np.mgrid[stride // 2:height:stride, stride // 2:width:stride]
-    return np.stack([x.ravel() + 0.5, y.ravel() + 0.5], 1).astype(np.float32)
-
-
 def at(rgba: np.ndarray, px: np.ndarray | None) -> np.ndarray:
-    return rgba if px is None else rgba[px[:, 1].astype(int), px[:, 0].astype(int)]
+    """rgba (h, w, 4) at pixels px (n, 2), or whole where px is None."""
+    from skyfire.pipelines.bench import at_pixels
+    return rgba if px is None else at_pixels(rgba, px)
 
 
 def reference(renderer, case: Case, size: Size, px: np.ndarray | None = None) -> np.ndarray:
@@ -445,15 +466,19 @@ class Row:
     metric: str
     levels: list = field(default_factory=list)   # dicts: label, factor, settings, error, checks, composite
     reference_checks: Checks | None = None
+    raytrace: dict | None = None                 # raytrace at its defaults: error, checks
 
     @property
     def errors(self) -> list[float]:
         return [lv["error"] for lv in self.levels]
 
 
-def measure(renderer, case: Case, size: Size, px: np.ndarray | None = None, frames: dict | None = None) -> Row:
-    """The case at every quality level (QUALITY) against its reference, each frame checked;
-    frames, if given, receives {label: rgba} and "reference"."""
+def measure(renderer, case: Case, size: Size, px: np.ndarray | None = None, frames: dict | None = None,
+            raytrace: bool = False) -> Row:
+    """The case at every quality level (QUALITY) against its reference (at pixels px, None:
+    all), each frame checked; with `raytrace`, raytrace at its default settings too (row
+    attribute raytrace: its error and checks at px); frames, if given, receives {label:
+    rgba} and "reference" (then px must be None)."""
     ref = reference(renderer, case, size, px)
     row = Row(case.name, case.what, case.metric)
     ref_scene = case.build(size, 2)
@@ -470,7 +495,22 @@ def measure(renderer, case: Case, size: Size, px: np.ndarray | None = None, fram
             frames[label] = f.rgba
     if frames is not None:
         frames["reference"] = ref
+    if raytrace:
+        scene, settings = case.build(size, 1), RenderSettings(method="raytrace")
+        rgba = renderer.render(scene, settings, pixels=px).rgba
+        row.raytrace = {"error": error(case.metric, rgba, ref), "checks": check(scene, rgba, settings, px)}
     return row
+
+
+# The bench's pass: every check passes, and the default's error is under the renderer's
+# accuracy target or falls (by 5 % of it at least) as quality rises
+TARGET_RRMS = 0.02
+
+
+def passes(row: Row) -> bool:
+    checks = [lv["checks"] for lv in row.levels] + [c for c in (row.reference_checks,) if c is not None]
+    falls = min(row.errors[1:]) < 0.95 * row.errors[0]
+    return all(c.ok for c in checks) and (row.errors[0] < TARGET_RRMS or falls)
 
 
 def converges(errors: list[float], bound: float) -> bool:
@@ -555,3 +595,114 @@ def picture(path, case: str, frames: dict, errors: dict) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+# --- skyfire bench stability ----------------------------------------------------------
+
+def sequence_flicker(renderer, kind: str, size: Size, px: np.ndarray) -> dict:
+    """The temporal sequence `kind` at pixels px: converged raytrace's frames, and zbuffer's
+    with the slice compositor's two axes blended near its switch (the default) and without
+    (BLEND_BAND 0, before the blend); flicker() and popping() of each, and the principal
+    axis of each frame."""
+    import skyfire.render.composite as composite
+    from skyfire.render.gpu_scene import pack_scene
+    values, scenes = sequence(kind, size)
+    rt = [renderer.render(s, RenderSettings(**CONVERGED), pixels=px).rgba for s in scenes]
+    out = {"values": values.tolist(), "raytrace_change": None, "ways": {}}
+    band = composite.BLEND_BAND
+    for way, width in (("axes switched (before)", 0.0), ("axes blended", band)):
+        composite.BLEND_BAND = width
+        try:
+            zb = [at(renderer.render(s).rgba, px) for s in scenes]
+            plans = [composite.composite_plan(pack_scene(s), RenderSettings()) for s in scenes]
+        finally:
+            composite.BLEND_BAND = band
+        change = flicker(zb, rt)
+        out["raytrace_change"] = change["raytrace"].tolist()
+        out["ways"][way] = {"method": change["method"].tolist(), "zbuffer": change["zbuffer"].tolist(),
+                            "error": change["error"].tolist(), "popping": popping(change["method"]),
+                            "axes": [None if p is None else p.axis for p in plans],
+                            "blended": [p is not None and p.blend is not None for p in plans]}
+    return out
+
+
+def run(args) -> dict:
+    """``skyfire bench stability``: every case at the bench's size (--stability-size) at each
+    quality level and raytrace at its defaults, against its reference on a lattice of
+    --reference-rays pixels (whole images where the case asks); the temporal sequences'
+    flicker before and after the blend; a table (stdout and stability.md), stability.json
+    and PNGs of the --pictures worst cases in --out."""
+    import json
+    import time
+    from pathlib import Path
+
+    from skyfire.pipelines.bench import lattice
+    from skyfire.render import Renderer
+    renderer = Renderer(args.device)
+    size = SIZES[args.stability_size]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"device: {renderer.description}; {size.width}x{size.height}, {size.voxels} voxels along the cloud's box")
+    grid_px = lattice(size.width, size.height, args.reference_rays)
+    rows = []
+    for case in CASES.values():
+        t = time.perf_counter()
+        row = measure(renderer, case, size, None if case.whole_image or case.metric == "flux" else grid_px,
+                      raytrace=True)
+        rows.append(row)
+        print(f"  {case.name:<20} zbuffer {' / '.join(f'{e * 100:.2f}' for e in row.errors)} %, raytrace "
+              f"{row.raytrace['error'] * 100:.2f} %, {'pass' if passes(row) else 'FAIL'} ({time.perf_counter() - t:.0f} s)",
+              flush=True)
+    temporal = {}
+    for kind in ("orbit", "sun"):
+        t = time.perf_counter()
+        temporal[kind] = sequence_flicker(renderer, kind, size, grid_px)
+        print(f"  {kind} sequence ({time.perf_counter() - t:.0f} s)", flush=True)
+    table = stability_table(rows, temporal)
+    print("\n".join(table))
+    worst = sorted((r for r in rows if r.metric == "rrms"), key=lambda r: -r.errors[0])[:args.pictures]
+    for row in worst:
+        frames = {}
+        again = measure(renderer, CASES[row.case], size, None, frames)
+        picture(out / f"stability_{row.case}.png", row.case, frames,
+                {lv["label"]: lv["error"] for lv in again.levels})
+    (out / "stability.md").write_text("\n".join(table) + "\n")
+    report = {"size": dataclasses.asdict(size), "cases": [_row_json(r) for r in rows], "temporal": temporal}
+    (out / "stability.json").write_text(json.dumps(report, indent=2))
+    print(f"wrote {out / 'stability.md'}, {out / 'stability.json'} and pictures of "
+          f"{', '.join(r.case for r in worst)}")
+    return report
+
+
+def _row_json(row: Row) -> dict:
+    return {"case": row.case, "what": row.what, "metric": row.metric, "pass": passes(row),
+            "levels": [{**{k: v for k, v in lv.items() if k != "checks"}, "checks": dataclasses.asdict(lv["checks"])}
+                       for lv in row.levels],
+            "raytrace": {"error": row.raytrace["error"], "checks": dataclasses.asdict(row.raytrace["checks"])}}
+
+
+def stability_table(rows: list, temporal: dict) -> list[str]:
+    """The bench's table (Markdown): scene, method, settings, error, flicker, pass/fail."""
+    lines = ["| scene | method | settings | error | flicker | checks | pass |", "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        unit = "flux " if row.metric == "flux" else ""
+        for lv in row.levels:
+            lines.append(f"| {row.case} | zbuffer | {lv['label']} ({lv['composite']}) | {unit}{lv['error'] * 100:.2f} % "
+                         f"| | {'ok' if lv['checks'].ok else ', '.join(lv['checks'].failures())} "
+                         f"| {'pass' if passes(row) else 'FAIL'} |")
+        rt = row.raytrace
+        lines.append(f"| {row.case} | raytrace | step 1 | {unit}{rt['error'] * 100:.2f} % | | "
+                     f"{'ok' if rt['checks'].ok else ', '.join(rt['checks'].failures())} | |")
+    for kind, seq in temporal.items():
+        own = np.asarray(seq["raytrace_change"])
+        for way, m in seq["ways"].items():
+            method = np.asarray(m["method"])
+            lines.append(f"| {kind}, {len(seq['values'])} frames | zbuffer | default, {way} | "
+                         f"mean {np.mean(m['error']) * 100:.2f} % | method {method.mean() * 100:.2f} % mean, "
+                         f"{method.max() * 100:.2f} % max, popping {m['popping']:.2f}; raytrace's own "
+                         f"{own.mean() * 100:.2f} % mean | | {'pass' if m['popping'] < POPPING_LIMIT else 'FAIL'} |")
+    return lines
+
+
+# the bench's popping verdict (tests/tolerances.py POPPING_RATIO: the same bound)
+POPPING_LIMIT = 2.0

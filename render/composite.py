@@ -62,6 +62,9 @@ MAX_SLICE_OBLIQUITY = 4.0
 # changed by 5.3 % at the switch, 0.8-1.9 % a frame elsewhere: docs/accuracy.md); 3 degrees
 # of orbit either side of the switch for a box seen from twice its size.
 BLEND_BAND = 0.08
+# Intermediate pixels across the box's face at least (a 1x1x1 grid at pixels_per_voxel 0.7
+# was sampled only on its edges and beyond them: an empty frame)
+MIN_SLICE_SAMPLES = 4
 MAX_INTERMEDIATE = 8192  # pixels per side of the intermediate image
 PLANES_PER_LAUNCH = 8    # planes a launch of the slice compositor (kernels/composite.cl, -D)
 
@@ -183,8 +186,10 @@ def _plan_along(packed: PackedScene, settings: RenderSettings, axis: int, e: np.
     # farther apart by the perspective: at most 1 / FAR_SAMPLING times
     spread = abs(n[axis] - 1 - base - e[axis]) / abs(base - e[axis])  # the far face's distance over the base's
     size_w = vox.min() / settings.pixels_per_voxel * min(1.0, 1.0 / (FAR_SAMPLING * spread))
-    du, dv = size_w / vox[ub], size_w / vox[vb]
     lo_u, hi_u, lo_v, hi_v = proj[:, ub].min(), proj[:, ub].max(), proj[:, vb].min(), proj[:, vb].max()
+    # a box a few voxels across: intermediate pixels as large as it fall beside its voxels
+    size_w = min(size_w, min((hi_u - lo_u) * vox[ub], (hi_v - lo_v) * vox[vb]) / MIN_SLICE_SAMPLES)
+    du, dv = size_w / vox[ub], size_w / vox[vb]
     w = round_up(int(np.ceil((hi_u - lo_u) / du)) + 3, 8)  # an empty pixel beyond each side
     h = int(np.ceil((hi_v - lo_v) / dv)) + 3
     if max(w, h) > MAX_INTERMEDIATE:

@@ -11,8 +11,6 @@ from skyfire.render.gpu_scene import pack_scene
 from .conftest import smooth_density
 from .tolerances import KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL, SHADING_PER_RAY_VS_VOXEL_RRMS
 
-pytestmark = pytest.mark.oclgrind  # small enough to run on Oclgrind (pytest --oclgrind)
-
 CAM = Camera([0.5, 0.3, -5], [0, 0, 0], fov_y=35, width=23, height=19)
 
 
@@ -436,3 +434,44 @@ def test_global_buffer_carries_shadow_between_boxes(renderer):
     # the near box (depth 1, sigma_t 3) passes exp(-3) of the light to the far box
     assert abs(shadowed_zb / lit_zb - np.exp(-3.0)) < 0.02
     assert abs(shadowed_rt / lit_rt - np.exp(-3.0)) < 0.02
+
+
+# Ragged sizes (also the Oclgrind set, docs/pocl-notes.md): a one-voxel grid, a grid one
+# voxel thick and two wide, an image of one pixel and one 3 wide and 1001 tall; grids and
+# particles splatted on them, under a sun and a lamp inside the box (its six pyramids),
+# composited by rays and by slices (warped to the output), and raytraced.
+RAGGED_GRIDS = [(1, 1, 1), (1, 300, 2)]
+RAGGED_IMAGES = [(1, 1), (3, 1001)]
+
+
+def ragged_volume(shape, particles: bool):
+    lo, hi = [-0.6, -1.0, -0.5], [0.7, 1.0, 0.4]
+    if not particles:
+        rng = np.random.default_rng(5)
+        return Volume(rng.uniform(0.2, 1.0, shape).astype(np.float32), lo, hi, Material(sigma_t=3.0, albedo=0.8))
+    from skyfire.phenomena.data import Metaballs
+    rng = np.random.default_rng(6)
+    centres = rng.uniform(-0.4, 0.3, (12, 3)).astype(np.float32)
+    return Volume(Metaballs(centres, rng.uniform(0.1, 0.4, 12).astype(np.float32),
+                            {"density": rng.uniform(0.5, 1.0, 12).astype(np.float32)}, np.zeros((4, 4, 4), np.float32),
+                            np.zeros((3, 4)), 0.0,
+                            shape, lo, hi), material=Material(sigma_t=3.0, albedo=0.8, phase={"type": "hg", "g": 0.3}))
+
+
+@pytest.mark.oclgrind  # the set pytest --oclgrind runs
+@pytest.mark.parametrize("shape", RAGGED_GRIDS, ids=lambda s: "x".join(map(str, s)))
+@pytest.mark.parametrize("image", RAGGED_IMAGES, ids=lambda s: "x".join(map(str, s)))
+@pytest.mark.parametrize("particles", [False, True], ids=["grid", "particles"])
+@pytest.mark.parametrize("way", [dict(pixels_per_voxel=0), dict(pixels_per_voxel=0.7),
+                                 dict(method="raytrace", step=4.0, shadow_step=4.0)], ids=["rays", "auto", "raytrace"])
+def test_ragged_sizes_match_reference(renderer, shape, image, particles, way):
+    cam = Camera([0.4, 0.3, -4], [0, 0, 0], fov_y=100, width=image[0], height=image[1])  # most rays miss: fast twins
+    scene = Scene(cam, [ragged_volume(shape, particles)],
+                  [DirectionalLight([0.4, -1, 0.3], [2, 2, 2]), PointLight([0.05, 0.1, -0.05], [1, 1, 1])])
+    settings = RenderSettings(**way)
+    f = renderer.render(scene, settings)
+    packed = pack_scene(scene)
+    expected = (ref.raytrace_reference(packed, settings) if settings.method == "raytrace"
+                else ref.zbuffer_reference(packed, settings))
+    assert expected[..., 3].max() > 0.1  # the volume is in view
+    close(f.rgba, expected)

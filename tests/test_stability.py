@@ -8,12 +8,12 @@ from skyfire.render import (Camera, DirectionalLight, Material, PointLight, Rend
                             Volume)
 from skyfire.pipelines import stability
 from skyfire.render import reference as ref
-from skyfire.render.composite import composite_plan
+from skyfire.render.composite import BLEND_BAND, blend_weight, composite_plan
 from skyfire.render.gpu_scene import pack_scene
 from skyfire.render.metrics import relative_rms as rrms
 
 from .conftest import smooth_density
-from .tolerances import (DEEP_INTERIOR_RRMS, KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL,
+from .tolerances import (BLEND_SWITCH_RRMS, DEEP_INTERIOR_RRMS, KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL,
                          POINT_LIGHT_INSIDE_RRMS, POPPING_RATIO, STABILITY_RRMS, ZBUFFER_VS_RAYTRACE_RRMS)
 
 CAM = Camera([0.3, 0.4, -4], [0, 0, 0], fov_y=35, width=24, height=20)
@@ -149,3 +149,27 @@ def test_orbit_across_the_slice_axis_switch_does_not_pop(renderer):
     rt = [renderer.render(s, RenderSettings(**stability.CONVERGED)).rgba for s in scenes]
     change = stability.flicker(zb, rt)
     assert stability.popping(change["method"]) < POPPING_RATIO, change["method"]
+
+
+def test_slice_axis_switch_has_no_jump(renderer):
+    # 0.02 degrees of orbit either side of where the slice compositor's principal axis
+    # switches from z to x: each frame is both axes' composites half and half, so the frame
+    # and its AOV layers barely change (measured 0.14 %; 4.4 % with the axes switched
+    # outright); depth is the heavier axis's
+    scenes = [stability.orbit_scene(SMALL, azimuth) for azimuth in (44.99, 45.01)]
+    plans = [composite_plan(pack_scene(s), RenderSettings()) for s in scenes]
+    assert [p.axis for p in plans] == [2, 0] and all(p.blend[1] == pytest.approx(0.5, abs=1e-3) for p in plans)
+    a, b = (renderer.render(s, aovs=True) for s in scenes)
+    assert rrms(a.rgba, b.rgba) < BLEND_SWITCH_RRMS
+    for layer in ("scatter", "transmittance"):
+        assert rrms(a.aovs[layer], b.aovs[layer]) < BLEND_SWITCH_RRMS, layer
+    # either side, the blend of the beauty is the blend of its layers
+    np.testing.assert_allclose(a.aovs["scatter"], a.rgba[..., :3], rtol=KERNEL_VS_REFERENCE_RTOL,
+                               atol=KERNEL_VS_REFERENCE_ATOL * a.rgba.max())
+
+
+def test_blend_weight_falls_smoothly_to_zero_across_the_band():
+    gaps = np.linspace(0, BLEND_BAND, 41)
+    w = np.array([blend_weight(g) for g in gaps])
+    assert w[0] == 0.5 and w[-1] == 0.0 and blend_weight(2 * BLEND_BAND) == 0.0
+    assert np.all(np.diff(w) <= 0) and np.abs(np.diff(w)).max() < 0.03  # no step inside the band

@@ -190,6 +190,11 @@ STABILITY_RRMS = {
 # against 0.8-1.9 % a step elsewhere), 1.62 with the two axes blended across it (the largest
 # step 2.6 %, where both axes' own composites change by 3-4 %). Bound: 2.
 POPPING_RATIO = 2.0
+# Frames 0.02 degrees of orbit either side of the slice compositor's axis switch, each the
+# two axes' composites half and half (the blend's weights 0.49999 and 0.49999 of the other
+# axis): measured 0.14 % apart, the orbit's own change over 0.02 degrees and float32
+# compositing; 4.4 % with the axes switched outright. Bound: 0.5 %.
+BLEND_SWITCH_RRMS = 0.005
 
 # zbuffer against a converged raytrace on a small explosion at default settings
 # (tests/test_explosion_render.py: 400 particles at 0.7 s, fire and soot together, the
