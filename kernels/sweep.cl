@@ -537,9 +537,10 @@ __kernel void sweep_init(__global const Volume *restrict vols, int vi, __global 
 // The voxel of this work-item in a launch over a volume's occupied bricks, global size
 // (8, 8, 8 * count): bricks[get_global_id(2) / 8] is the brick's index (bz * nby + by) *
 // nbx + bx. A brick cut short by the grid's edge has work-items past it: they read the
-// edge voxel and store to the scratch record `scratch` (a float index past the grids), so
-// none branches. Returns the voxel's index in its volume; *store: its record's float index.
-INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int scratch, vec3 *p, int *store) {
+// edge voxel, so that only their store is masked (*store -1; one shared record they all
+// wrote was a write-write race to Oclgrind: docs/pocl-notes.md). Returns the voxel's
+// index in its volume; *store: its record's float index.
+INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, vec3 *p, int *store) {
     int gz = get_global_id(2), b = bricks[gz / OCC_BRICK];
     int nbx = v->occ[0], nby = v->occ[1], nx = v->dims[0], ny = v->dims[1], nz = v->dims[2];
     int x = (b % nbx) * OCC_BRICK + get_global_id(0), y = ((b / nbx) % nby) * OCC_BRICK + get_global_id(1);
@@ -550,7 +551,7 @@ INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int
     z = min(z, nz - 1);
     *p = v3((float)x, (float)y, (float)z);
     int i = (z * ny + y) * nx + x;
-    *store = inside ? 4 * (v->offset + i) : scratch;
+    *store = inside ? 4 * (v->offset + i) : -1;
     return i;
 }
 
@@ -563,12 +564,12 @@ INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int
 // mix), `surface` (Kd or Ks > 0: normals from the density gradient) and `bricked` are
 // constants of each kernel below: a vectorised branch costs both of its paths.
 INLINE void shade_grid(__global const Volume *v, __global const float *rho, __global const float *tgrid,
-                       __global float *shaded, __global const int *bricks, int scratch, float4 lpos,
+                       __global float *shaded, __global const int *bricks, float4 lpos,
                        float4 lpow, float4 eye, float4 ambient, int first, int lobes, int surface, int bricked) {
     vec3 p;
     int g, i;
     if (bricked) {
-        i = brick_voxel(v, bricks, scratch, &p, &g);
+        i = brick_voxel(v, bricks, &p, &g);
     } else {
         i = grid_voxel(v, &p);
         g = 4 * (v->offset + i);
@@ -579,19 +580,20 @@ INLINE void shade_grid(__global const Volume *v, __global const float *rho, __gl
     if (surface) grad = voxel_gradient(v, rho, i, p);
     // per unit extinction: ext = 1
     vec3 s = shade_light_n(v, 1.0f, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad, lobes, surface);
+    if (g < 0) return;
     if (first) write_record(shaded, g, vadd(ambient_scatter(v, ambient), s), r);
     else add_record(shaded, g, s);
 }
 
 #define SHADE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,    \
         __global const float *restrict tgrid, __global float *restrict shaded,                          \
-        __global const int *restrict bricks, int scratch, float4 lpos, float4 lpow, float4 eye, float4 ambient
+        __global const int *restrict bricks, float4 lpos, float4 lpow, float4 eye, float4 ambient
 #define SHADE_KERNELS(name, first, lobes, surface)                                                        \
     __kernel void name(SHADE_PARAMS) {                                                                   \
-        shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, first, lobes, surface, 0); \
+        shade_grid(vols + vi, rho, tgrid, shaded, bricks, lpos, lpow, eye, ambient, first, lobes, surface, 0); \
     }                                                                                                    \
     __kernel void name##_bricks(SHADE_PARAMS) {                                                          \
-        shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, first, lobes, surface, 1); \
+        shade_grid(vols + vi, rho, tgrid, shaded, bricks, lpos, lpow, eye, ambient, first, lobes, surface, 1); \
     }
 SHADE_KERNELS(sweep_shade_first, 1, 1, 0)
 SHADE_KERNELS(sweep_shade_first_mix, 1, MAX_LOBES, 0)
@@ -605,11 +607,11 @@ SHADE_KERNELS(sweep_shade_add_mix_surface, 0, MAX_LOBES, 1)
 // The records of a sparse volume's empty bricks (the list in `bricks`, as brick_voxel):
 // radiance and density 0, what a sample there must read.
 __kernel void sweep_clear_bricks(__global const Volume *restrict vols, int vi, __global float *restrict shaded,
-                                 __global const int *restrict bricks, int scratch) {
+                                 __global const int *restrict bricks) {
     vec3 p;
     int g;
-    brick_voxel(vols + vi, bricks, scratch, &p, &g);
-    write_record(shaded, g, v3(0.0f, 0.0f, 0.0f), 0.0f);
+    brick_voxel(vols + vi, bricks, &p, &g);
+    if (g >= 0) write_record(shaded, g, v3(0.0f, 0.0f, 0.0f), 0.0f);
 }
 
 // box_hit for 8 rays o + t d (index space): entry t0 and exit t1 (t0 > t1: missed).

@@ -413,6 +413,10 @@ class Checks:
 # ray's sum), and an absolute floor for pixels whose bound is 0 (a black pixel summed from
 # float32 values)
 BOUND_RTOL, BOUND_ATOL = 1e-3, 1e-6
+# alpha = 1 - T in float32, T a product of hundreds of float32 factors: off by up to about
+# 1e-5 where T is near 1 (a back-lit rim's faint edge had alpha 9.5e-7, 2^-20, and radiance
+# 1.065 times the bound it gave)
+ALPHA_ATOL = 1e-5
 
 
 def check(scene: Scene, rgba: np.ndarray, settings: RenderSettings, px: np.ndarray | None = None) -> Checks:
@@ -422,7 +426,7 @@ def check(scene: Scene, rgba: np.ndarray, settings: RenderSettings, px: np.ndarr
     if px is None:
         px = all_pixels(scene.camera.width, scene.camera.height)
     finite = bool(np.isfinite(flat).all())
-    bound = energy_bound(scene, px, settings, np.nan_to_num(flat[:, 3]))
+    bound = energy_bound(scene, px, settings, np.nan_to_num(flat[:, 3]) + ALPHA_ATOL)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(flat[:, :3] > BOUND_ATOL, flat[:, :3] / (bound * (1 + BOUND_RTOL) + BOUND_ATOL), 0.0)
     return Checks(finite, bool((flat[:, :3] >= 0).all()), bool(((flat[:, 3] >= 0) & (flat[:, 3] <= 1)).all()),
@@ -588,7 +592,7 @@ def picture(path, case: str, frames: dict, errors: dict) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.2 * ref.shape[0] / ref.shape[1] + 0.6))
     for ax, (label, rgb, note) in zip(axes, panels):
         x = np.clip(rgb * scale, 0, None)
-        ax.imshow(x / (1 + x) * 2, interpolation="nearest")
+        ax.imshow(np.minimum(2 * x / (1 + x), 1.0), interpolation="nearest")
         ax.set_title(f"{label}\n{note}", fontsize=8)
         ax.axis("off")
     fig.suptitle(case, fontsize=10)

@@ -388,8 +388,8 @@ class LightSweep:
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ,
             shade: bool = True, shadow_spacing: int = 1, state=None) -> bool:
-        """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
-        float32, written where bricks are occupied (the last record is scratch). eye : (3,)
+        """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox, 4)
+        float32, written where bricks are occupied. eye : (3,)
         camera position (the view direction of each voxel). d_occ : (total bricks,) uint8 on
         the device, the volumes' occupancy (Compositor.occupancy); occ() : the same on the
         host, called only where the host needs it (shading), as it may wait for the device.
@@ -443,7 +443,6 @@ class LightSweep:
         nbytes = 4 * max(int(np.prod(v.shape)) for v in vols)  # a grid of the largest volume
         d_t = self.transmittance(packed)
         eye4 = np.array([*eye, 1.0], np.float32)
-        scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
         # A sparse volume is shaded on its occupied bricks only and its other records are
         # cleared (docs/pocl-notes.md). A brick-shaped launch costs more per voxel than rows,
         # so a dense volume is shaded whole.
@@ -459,7 +458,7 @@ class LightSweep:
             sparse[vi] = (full, int(flags.sum()))
             if empty is not None:
                 self.k_clear(q, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
-                             empty, scratch)
+                             empty)
         rho_yx = [None]  # the volume whose rho the y-fastest copy holds
 
         def sweep_volume(li, vi, lpos, gargs, d_out, from_global, every_voxel):
@@ -529,10 +528,10 @@ class LightSweep:
             k_shade = self.k_shade[(li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)]
             if vi not in sparse:
                 k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                        d_records, scratch, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
+                        d_records, lpos, lpow, eye4, packed.ambient)  # (no brick list: any buffer)
             elif sparse[vi][1]:
                 k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_t, d_shaded,
-                        sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient)
+                        sparse[vi][0], lpos, lpow, eye4, packed.ambient)
 
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])

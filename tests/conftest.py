@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-# Debian's oclgrind package (21.10); docs/memory-safety.md
+# Debian's oclgrind package (21.10); docs/pocl-notes.md
 OCLGRIND_ICD = "/usr/lib/oclgrind/liboclgrind-rt-icd.so"
 # PyOpenCL asks every device for OpenCL 2.x and 3.0 parameters when it builds a program;
 # Oclgrind, an OpenCL 1.2 device, answers CL_INVALID_VALUE: PyOpenCL's probes, not skyfire's calls
@@ -17,7 +17,7 @@ PYOPENCL_PROBE = re.compile(r"Oclgrind - OpenCL runtime error detected\s+Functio
 def pytest_addoption(parser):
     parser.addoption("--oclgrind", action="store_true",
                      help="run the tests marked 'oclgrind' on Oclgrind, with its checks of memory accesses, data "
-                          "races and API calls; any error it reports fails the test (docs/memory-safety.md)")
+                          "races and API calls; any error it reports fails the test (docs/pocl-notes.md)")
 
 
 def pytest_configure(config):
@@ -44,7 +44,7 @@ def poison_fresh_buffers():
     """Every fresh device buffer starts as bytes 0xff (a float NaN, an int -1): a kernel that
     reads what nobody wrote gets NaN into its result or an index Oclgrind sees out of bounds.
     Oclgrind's own uninitialised-value check cannot be used: it takes no account of fills and
-    host pointers, and crashes on the compositors (docs/memory-safety.md)."""
+    host pointers, and crashes on the compositors (docs/pocl-notes.md)."""
     import pyopencl as cl
 
     from skyfire.render.context import GPU

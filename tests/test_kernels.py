@@ -439,16 +439,21 @@ def test_global_buffer_carries_shadow_between_boxes(renderer):
 # Ragged sizes (also the Oclgrind set, docs/pocl-notes.md): a one-voxel grid, a grid one
 # voxel thick and two wide, an image of one pixel and one 3 wide and 1001 tall; grids and
 # particles splatted on them, under a sun and a lamp inside the box (its six pyramids),
-# composited by rays and by slices (warped to the output), and raytraced.
+# composited by rays and by slices (warped to the output), and raytraced; a sparse grid
+# shaded brick by brick.
 RAGGED_GRIDS = [(1, 1, 1), (1, 300, 2)]
 RAGGED_IMAGES = [(1, 1), (3, 1001)]
 
 
-def ragged_volume(shape, particles: bool):
+def ragged_volume(shape, kind: str):
+    """kind: "grid", "sparse" (density in 24 rows of y only: shaded brick by brick,
+    its bricks cut short by the grid's edges) or "particles"."""
     lo, hi = [-0.6, -1.0, -0.5], [0.7, 1.0, 0.4]
-    if not particles:
-        rng = np.random.default_rng(5)
-        return Volume(rng.uniform(0.2, 1.0, shape).astype(np.float32), lo, hi, Material(sigma_t=3.0, albedo=0.8))
+    if kind != "particles":
+        d = np.random.default_rng(5).uniform(0.2, 1.0, shape).astype(np.float32)
+        if kind == "sparse":
+            d[:, :140] = d[:, 164:] = 0
+        return Volume(d, lo, hi, Material(sigma_t=3.0, albedo=0.8))
     from skyfire.phenomena.data import Metaballs
     rng = np.random.default_rng(6)
     centres = rng.uniform(-0.4, 0.3, (12, 3)).astype(np.float32)
@@ -459,14 +464,15 @@ def ragged_volume(shape, particles: bool):
 
 
 @pytest.mark.oclgrind  # the set pytest --oclgrind runs
-@pytest.mark.parametrize("shape", RAGGED_GRIDS, ids=lambda s: "x".join(map(str, s)))
+@pytest.mark.parametrize("shape,kind", [(s, k) for s in RAGGED_GRIDS for k in ("grid", "sparse", "particles")
+                                         if s != (1, 1, 1) or k != "sparse"],  # one voxel is not sparse
+                         ids=lambda x: "x".join(map(str, x)) if isinstance(x, tuple) else x)
 @pytest.mark.parametrize("image", RAGGED_IMAGES, ids=lambda s: "x".join(map(str, s)))
-@pytest.mark.parametrize("particles", [False, True], ids=["grid", "particles"])
 @pytest.mark.parametrize("way", [dict(pixels_per_voxel=0), dict(pixels_per_voxel=0.7),
                                  dict(method="raytrace", step=4.0, shadow_step=4.0)], ids=["rays", "auto", "raytrace"])
-def test_ragged_sizes_match_reference(renderer, shape, image, particles, way):
+def test_ragged_sizes_match_reference(renderer, shape, image, kind, way):
     cam = Camera([0.4, 0.3, -4], [0, 0, 0], fov_y=100, width=image[0], height=image[1])  # most rays miss: fast twins
-    scene = Scene(cam, [ragged_volume(shape, particles)],
+    scene = Scene(cam, [ragged_volume(shape, kind)],
                   [DirectionalLight([0.4, -1, 0.3], [2, 2, 2]), PointLight([0.05, 0.1, -0.05], [1, 1, 1])])
     settings = RenderSettings(**way)
     f = renderer.render(scene, settings)

@@ -179,9 +179,10 @@ STABILITY_RRMS = {
     # a lamp in view inside the cloud: irradiance 1 / d^2 across voxels next to it, 56 %,
     # 21 % at 56 voxels
     "point-light-inside": 0.65,
-    # blackbody emission (~T^5 at 2400-2900 K) of the temperature interpolated between voxel
-    # centres, against the particles' own temperature: 49 %, 21 % at 56 voxels
-    "explosion": 0.60,
+    # the explosion volume type at 0.7 s (its default material): the black body's steep
+    # table at the temperature interpolated between voxel centres, against the particles'
+    # own temperature: 29.2 %, 9.3 % at 56 voxels (docs/explosion.md)
+    "explosion": 0.37,
 }
 
 # Temporal stability: the largest frame-to-frame change of zbuffer's error over the median
