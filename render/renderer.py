@@ -219,7 +219,7 @@ class Renderer:
     def _zbuffer(self, packed, settings, up, plan, pixels, timings, aovs):
         d_records, d_rho, d_occ = up.d_records, up.d_rho, up.d_occ
         slices, ray_shaded = plan["slices"], plan["ray_shaded"]
-        d_shaded = self.gpu.kept("shaded", 16 * max(packed.nvox, 1))  # OpenCL buffers are never empty
+        d_shaded = self.gpu.kept("shaded", 16 * packed.nvox)
         # the sweep's host-side work while the device builds the textures (it waits for the
         # occupancy only when it shades per voxel)
         shadows_kept = self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ,
