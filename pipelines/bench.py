@@ -28,6 +28,12 @@ in a second thread while the next renders). Its raytrace frames take minutes (ev
 sample's shadow ray sums the particles), so they are timed on every ``--raytrace-stride``
 th row (default 8) and scaled: the rows' 8-ray packets are a frame's, but neighbouring
 rows no longer share the caches, so the frame's time is overstated a little.
+
+``skyfire bench stability`` runs the stability suite (skyfire.pipelines.stability: where
+methods fail) at full size: every case's error at three qualities and raytrace's, the
+checks of every frame, the flicker of a camera orbit and a moving sun over 48 frames with
+the slice compositor's axes blended and without, a table and pictures of the worst cases
+(docs/accuracy.md, "Where zbuffer fails").
 """
 from __future__ import annotations
 

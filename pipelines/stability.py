@@ -7,7 +7,7 @@ scene at twice the resolution; of the particles themselves where the volume is m
 particles, so that every resolution is compared with the same truth) or a closed form.
 For each frame the checks are: no NaN or infinity, no negative radiance, alpha in [0, 1],
 and no more light than single scattering of the incoming light allows (energy_bound).
-The error is measured at rising quality (quality_ladder): it must fall, or stay under the
+The error is measured at rising quality (QUALITY): it must fall, or stay under the
 case's documented bound (tests/tolerances.py, STABILITY_RRMS).
 
 The energy bound (per pixel, per channel c). Along an eye ray the renderer's radiance is
