@@ -11,9 +11,9 @@
 #define FOR_BIN_ITEMS(qx, qy, qz, in, size, nbx, nby, nbz, start, mine, k, ...)                    \
     {                                                                                              \
         float inv_ = 1.0f / (size);                                                                \
-        int8 bx_ = clamp(convert_int8(floor(((qx) + 0.5f) * inv_)), 0, (nbx) - 1);                 \
-        int8 by_ = clamp(convert_int8(floor(((qy) + 0.5f) * inv_)), 0, (nby) - 1);                 \
-        int8 bz_ = clamp(convert_int8(floor(((qz) + 0.5f) * inv_)), 0, (nbz) - 1);                 \
+        int8 bx_ = clamp(convert_int8(floor(((qx) + 0.5f) * inv_)), (int8)(0), (int8)((nbx) - 1));                 \
+        int8 by_ = clamp(convert_int8(floor(((qy) + 0.5f) * inv_)), (int8)(0), (int8)((nby) - 1));                 \
+        int8 bz_ = clamp(convert_int8(floor(((qz) + 0.5f) * inv_)), (int8)(0), (int8)((nbz) - 1));                 \
         int8 b_ = (bz_ * (nby) + by_) * (nbx) + bx_;                                               \
         int8 todo_ = (in);                                                                         \
         while (any(todo_)) {                                                                       \

@@ -125,7 +125,7 @@ __kernel void sweep_point_pyramids(__global const Volume *restrict vols, int vi,
                 // diffusion of about f (1 - f) texels^2 a slice), first order in the voxel size;
                 // the extinction, not carried from slice to slice, bilinear
                 float8 dprev = bicubic8(winT, pw, tw, th, iu, iv, fu, fv);
-                int8 iu1 = min(iu + 1, tw - 1);
+                int8 iu1 = min(iu + 1, (int8)(tw - 1));  // vector bounds: Oclgrind (21.10), as bicubic8's
                 float8 eprev = mix(mix(GATHER8(e0, iu, 0), GATHER8(e0, iu1, 0), fu),
                                    mix(GATHER8(e1, iu, 0), GATHER8(e1, iu1, 0), fu), fv);
                 int8 at = base + convert_int8(min(uu, (float)uz)) * su;
@@ -141,7 +141,8 @@ __kernel void sweep_point_pyramids(__global const Volume *restrict vols, int vi,
                 float8 depth = dprev + seg * 0.5f * (eprev + ext);
                 float8 T = exp_neg8(depth);
                 float8 adu = fabs(du);
-                int8 owned = live && (tie_u ? da > adu : da >= adu) && owned_v;
+                // the v test as a scalar branch: Oclgrind (21.10) makes 1, not -1, of a vector && with a splat
+                int8 owned = owned_v ? live && (tie_u ? da > adu : da >= adu) : (int8)(0);
                 int c = (w + 1) * pw + u + 1;
                 if (whole) {
                     vstore8(depth, 0, curT + c);
@@ -199,7 +200,7 @@ __kernel void sweep_point_merge(__global const Volume *restrict vols, int vi, __
                                 __global float *restrict tgrid, __global const int *restrict bricks, float4 lidx) {
     __global const Volume *v = vols + vi;
     vec3 p;
-    int store, i = brick_voxel(v, bricks, -1, &p, &store);
+    int store, i = brick_voxel(v, bricks, &p, &store);
     float dx = fabs(p.x - lidx.x), dy = fabs(p.y - lidx.y), dz = fabs(p.z - lidx.z);
     if (store >= 0 && dx >= dy && dx >= dz)
         tgrid[i] = t_yx[((int)p.z * v->dims[0] + (int)p.x) * v->dims[1] + (int)p.y];
@@ -217,11 +218,11 @@ __kernel void sweep_point_merge(__global const Volume *restrict vols, int vi, __
 __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, __global const float *restrict rho,
                                  __global const float *restrict tgrids, int tbase, int tstride,
                                  __global float *restrict shaded,
-                                 __global const int *restrict bricks, int scratch, __global const float4 *restrict lights,
+                                 __global const int *restrict bricks, __global const float4 *restrict lights,
                                  float4 eye, float8 ms) {
     __global const Volume *v = vols + vi;
     vec3 p;
-    int g, i = brick_voxel(v, bricks, scratch, &p, &g);
+    int g, i = brick_voxel(v, bricks, &p, &g);
     vec3 x = affine(v->i2w, p), to_eye = vnorm(vsub(vxyz(eye), x));
     vec3 grad = v3(0.0f, 0.0f, 0.0f);
     if (SURFACE) grad = voxel_gradient(v, rho, i, p);
@@ -230,6 +231,6 @@ __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, _
     for (int l = 0; l < POINT_LIGHTS; ++l)
         s = vadd(s, shade_light_n(v, 1.0f, x, to_eye, lights[2 * l], lights[2 * l + 1], tgrids[tbase + l * tstride + i], grad,
                                   LOBES, SURFACE, ms, OCTAVES, v->sigma_t * rho[v->offset + i]));
-    add_record(shaded, g, s);
+    if (g >= 0) add_record(shaded, g, s);
 }
 #endif

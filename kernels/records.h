@@ -26,9 +26,10 @@ INLINE void add_record(__global float *shaded, int g, vec3 src) {
 // The voxel of this work-item in a launch over a volume's occupied bricks, global size
 // (8, 8, 8 * count): bricks[get_global_id(2) / 8] is the brick's index (bz * nby + by) *
 // nbx + bx. A brick cut short by the grid's edge has work-items past it: they read the
-// edge voxel and store to the scratch record `scratch` (a float index past the grids), so
-// none branches. Returns the voxel's index in its volume; *store: its record's float index.
-INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int scratch, vec3 *p, int *store) {
+// edge voxel, so that only their store is masked (*store -1; one shared scratch record they
+// all wrote was a write-write race to Oclgrind: docs/pocl-notes.md). Returns the voxel's
+// index in its volume; *store: its record's float index.
+INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, vec3 *p, int *store) {
     int gz = get_global_id(2), b = bricks[gz / OCC_BRICK];
     int nbx = v->occ[0], nby = v->occ[1], nx = v->dims[0], ny = v->dims[1], nz = v->dims[2];
     int x = (b % nbx) * OCC_BRICK + get_global_id(0), y = ((b / nbx) % nby) * OCC_BRICK + get_global_id(1);
@@ -39,6 +40,6 @@ INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, int
     z = min(z, nz - 1);
     *p = v3((float)x, (float)y, (float)z);
     int i = (z * ny + y) * nx + x;
-    *store = inside ? 4 * (v->offset + i) : scratch;
+    *store = inside ? 4 * (v->offset + i) : -1;
     return i;
 }

@@ -65,7 +65,9 @@ INLINE float8 bicubic8(__global const float *m, int stride, int w, int h, int8 i
     float8 a0, a1, a2, a3, b0, b1, b2, b3;
     cubic_weights8(fu, &a0, &a1, &a2, &a3);
     cubic_weights8((float8)fv, &b0, &b1, &b2, &b3);
-    int8 c0 = max(iu - 1, 0), c1 = iu, c2 = min(iu + 1, w - 1), c3 = min(iu + 2, w - 1);
+    // vector bounds, not scalar ones: Oclgrind (21.10) gets integer min/max of a vector and
+    // a scalar wrong in lanes 1-7
+    int8 c0 = max(iu - 1, (int8)(0)), c1 = iu, c2 = min(iu + 1, (int8)(w - 1)), c3 = min(iu + 2, (int8)(w - 1));
     int r0 = max(iv - 1, 0) * stride, r1 = iv * stride, r2 = min(iv + 1, h - 1) * stride,
         r3 = min(iv + 2, h - 1) * stride;
 #define CUBIC_ROW(r) (a0 * GATHER8(m, c0, r) + a1 * GATHER8(m, c1, r) + a2 * GATHER8(m, c2, r) + a3 * GATHER8(m, c3, r))

@@ -339,13 +339,13 @@ __kernel void sweep_init(__global const Volume *restrict vols, int vi, __global 
 #error "OCTAVES: -D from render/sweep.py (the settings' multiple-scattering octaves)"
 #endif
 INLINE void shade_grid(__global const Volume *v, __global const float *rho, __global const float *tgrid,
-                       __global float *shaded, __global const int *bricks, int scratch, float4 lpos,
+                       __global float *shaded, __global const int *bricks, float4 lpos,
                        float4 lpow, float4 eye, float4 ambient, float8 ms, int first, int lobes, int surface,
                        int bricked) {
     vec3 p;
     int g, i;
     if (bricked) {
-        i = brick_voxel(v, bricks, scratch, &p, &g);
+        i = brick_voxel(v, bricks, &p, &g);
     } else {
         i = grid_voxel(v, &p);
         g = 4 * (v->offset + i);
@@ -357,21 +357,22 @@ INLINE void shade_grid(__global const Volume *v, __global const float *rho, __gl
     // per unit extinction: ext = 1
     vec3 s = shade_light_n(v, 1.0f, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad, lobes, surface, ms,
                            OCTAVES, v->sigma_t * r);
+    if (g < 0) return;
     if (first) write_record(shaded, g, vadd(ambient_scatter(v, ambient), s), r);
     else add_record(shaded, g, s);
 }
 
 #define SHADE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,    \
         __global const float *restrict tgrid, __global float *restrict shaded,                          \
-        __global const int *restrict bricks, int scratch, float4 lpos, float4 lpow, float4 eye, float4 ambient, \
+        __global const int *restrict bricks, float4 lpos, float4 lpow, float4 eye, float4 ambient, \
         float8 ms
 #define SHADE_KERNELS(name, first, lobes, surface)                                                        \
     __kernel void name(SHADE_PARAMS) {                                                                   \
-        shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, ms, first, lobes, \
+        shade_grid(vols + vi, rho, tgrid, shaded, bricks, lpos, lpow, eye, ambient, ms, first, lobes, \
                    surface, 0);                                                                          \
     }                                                                                                    \
     __kernel void name##_bricks(SHADE_PARAMS) {                                                          \
-        shade_grid(vols + vi, rho, tgrid, shaded, bricks, scratch, lpos, lpow, eye, ambient, ms, first, lobes, \
+        shade_grid(vols + vi, rho, tgrid, shaded, bricks, lpos, lpow, eye, ambient, ms, first, lobes, \
                    surface, 1);                                                                          \
     }
 SHADE_KERNELS(sweep_shade_first, 1, 1, 0)
@@ -386,11 +387,11 @@ SHADE_KERNELS(sweep_shade_add_mix_surface, 0, MAX_LOBES, 1)
 // The records of a sparse volume's empty bricks (the list in `bricks`, as brick_voxel):
 // radiance and density 0, what a sample there must read.
 __kernel void sweep_clear_bricks(__global const Volume *restrict vols, int vi, __global float *restrict shaded,
-                                 __global const int *restrict bricks, int scratch) {
+                                 __global const int *restrict bricks) {
     vec3 p;
     int g;
-    brick_voxel(vols + vi, bricks, scratch, &p, &g);
-    write_record(shaded, g, v3(0.0f, 0.0f, 0.0f), 0.0f);
+    brick_voxel(vols + vi, bricks, &p, &g);
+    if (g >= 0) write_record(shaded, g, v3(0.0f, 0.0f, 0.0f), 0.0f);
 }
 
 // box_hit for 8 rays o + t d (index space): entry t0 and exit t1 (t0 > t1: missed).

@@ -33,6 +33,12 @@ in a second thread while the next renders). Its raytrace frames take minutes (ev
 sample's shadow ray sums the particles), so they are timed on every ``--raytrace-stride``
 th row (default 8) and scaled: the rows' 8-ray packets are a frame's, but neighbouring
 rows no longer share the caches, so the frame's time is overstated a little.
+
+``skyfire bench stability`` runs the stability suite (skyfire.pipelines.stability: where
+methods fail) at full size: every case's error at three qualities and raytrace's, the
+checks of every frame, the flicker of a camera orbit and a moving sun over 48 frames with
+the slice compositor's axes blended and without, a table and pictures of the worst cases
+(docs/accuracy.md, "Where zbuffer fails").
 """
 from __future__ import annotations
 
@@ -678,8 +684,15 @@ def run_multiscatter(args) -> dict:
     return run_multiscatter(args)
 
 
+def run_stability(args) -> dict:
+    """Where methods fail (skyfire.pipelines.stability.run)."""
+    from skyfire.pipelines import stability
+    return stability.run(args)
+
+
 BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch,
-           "lightning": run_lightning, "storm": run_storm, "lod": run_lod, "multiscatter": run_multiscatter}
+           "lightning": run_lightning, "storm": run_storm, "lod": run_lod, "multiscatter": run_multiscatter,
+           "stability": run_stability}
 # the scene of each bench that reads a config (--config overrides)
 CONFIGS = {"cloud": CUMULUS, "explosion": EXPLOSION, "batch": CUMULUS_WIND, "lightning": CUMULUS.with_name("lightning.toml"),
            "storm": CUMULUS.with_name("storm.toml")}
@@ -710,6 +723,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-chart", action="store_true", help="'bench lod': the table only")
     p.add_argument("--octaves", type=int, default=None, help="'bench multiscatter': the octaves a, b, c are "
                                                              "fitted for (default: the defaults')")
+    p.add_argument("--stability-size", choices=("small", "full"), default="full",
+                   help="'bench stability': the scenes' size (small: the tests')")
+    p.add_argument("--pictures", type=int, default=4, help="'bench stability': PNGs of the worst cases")
     args = p.parse_args(argv)
     args.config = args.config or str(CONFIGS.get(args.name, CUMULUS))
     args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name == "explosion" else 1)

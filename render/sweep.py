@@ -519,7 +519,7 @@ class LightSweep:
                                        copies[slot], out[li].buffer, d_bricks, lidxs[slot])
         return out
 
-    def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ, scratch,
+    def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ,
                       eye4, ms) -> None:
         """The light of point lights `lights` (indices into packed.lights, swept side by side
         by _point_sweeps: point_t) added to volume vi's records over its occupied bricks,
@@ -545,7 +545,7 @@ class LightSweep:
             d_grids, slot = point_t[group[0], vi].parent, point_t[group[0], vi].slot
             assert [point_t[li, vi].slot for li in group] == list(range(slot, slot + len(group)))
             k(self.gpu.queue, *self._brick_launch(int(occ3.sum())), d_records, np.int32(vi), d_rho, d_grids,
-              np.int32(2 * slot * grid // 4), np.int32(2 * grid // 4), d_shaded, d_bricks, scratch, d_lights, eye4,
+              np.int32(2 * slot * grid // 4), np.int32(2 * grid // 4), d_shaded, d_bricks, d_lights, eye4,
               ms.packed())
 
     def transmittance(self, packed: PackedScene):
@@ -568,8 +568,8 @@ class LightSweep:
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ,
             shade: bool = True, shadow_spacing: int = 1, state=None, multiple_scattering=SINGLE) -> bool:
-        """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox + 1, 4)
-        float32, written where bricks are occupied (the last record is scratch). eye : (3,)
+        """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox, 4)
+        float32, written where bricks are occupied. eye : (3,)
         camera position (the view direction of each voxel). d_occ : (total bricks,) uint8 on
         the device, the volumes' occupancy (Compositor.occupancy); occ() : the same on the
         host, called only where the host needs it (shading), as it may wait for the device.
@@ -627,7 +627,6 @@ class LightSweep:
         self._rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
         ms_row = ms.packed()
-        scratch = np.int32(4 * packed.nvox)  # the float index of the scratch record
         # A sparse volume is shaded on its occupied bricks only and its other records are
         # cleared (docs/pocl-notes.md). A brick-shaped launch costs more per voxel than rows,
         # so a dense volume is shaded whole.
@@ -645,7 +644,7 @@ class LightSweep:
             sparse[vi] = (full, int(flags.sum()))
             if empty is not None:
                 self.k_clear(q, *self._brick_launch(int(clear.sum())), d_records, np.int32(vi), d_shaded,
-                             empty, scratch)
+                             empty)
         # without a global buffer each volume's point lights are swept side by side, one launch
         point_t = {} if use_global or not points else {
             (li, vi): t for vi in swept for li, t in self._point_sweeps(packed, vi, points, d_records, d_rho, occ,
@@ -674,10 +673,10 @@ class LightSweep:
             k_shade = self.k_shade(ms.octaves, li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)
             if vi not in sparse:
                 k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
-                        d_records, scratch, lpos, lpow, eye4, packed.ambient, ms_row)  # (no brick list: any buffer)
+                        d_records, lpos, lpow, eye4, packed.ambient, ms_row)  # (no brick list: any buffer)
             elif sparse[vi][1]:
                 k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
-                        sparse[vi][0], scratch, lpos, lpow, eye4, packed.ambient, ms_row)
+                        sparse[vi][0], lpos, lpow, eye4, packed.ambient, ms_row)
 
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
@@ -732,7 +731,7 @@ class LightSweep:
         if shade:
             for vi in swept:
                 self._shade_points(packed, vi, [li for li in points if li > 0], point_t, d_records, d_rho, d_shaded,
-                                   occ, scratch, eye4, ms)
+                                   occ, eye4, ms)
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them
             self._zero_layout, self._zero_bricks = kept_state
