@@ -1,5 +1,6 @@
-"""skyfire: volumetric clouds rendered fast with the paper's shadow-buffer light sweep
-(first-order scattering, voxel textures, OpenCL on PoCL), config-driven frame sequences
-and a Python API. Lightning and explosion fire are on the way."""
+"""skyfire: clouds, lightning and explosion fire generated and rendered fast with the
+paper's shadow-buffer light sweep (voxel textures, first-order scattering with optional
+multiple-scattering octaves, OpenCL on PoCL), config-driven frame sequences and a Python
+API per phenomenon."""
 
 __version__ = "0.1.0"

@@ -108,7 +108,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .data import Segments
+from .data import Segments, vec3
 
 TARGET_KINDS = ("ground", "cloud", "air")
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec. 709 / sRGB primaries, linear
@@ -184,7 +184,7 @@ class Lightning:
 
     def __post_init__(self):
         for key in ("start", "target"):
-            _set(self, key, _vec3(getattr(self, key), key))
+            _set(self, key, vec3(getattr(self, key), key, "lightning"))
         if not np.linalg.norm(self.target - self.start) > 0:
             raise ValueError(f"lightning 'target' must differ from 'start', both are {self.start.tolist()}")
         if self.target_kind not in TARGET_KINDS:
@@ -206,7 +206,7 @@ class Lightning:
                 ("restroke_brightness", 0, 1, False), ("fade_time", 0, np.inf, True),
                 ("margin", 0, np.inf, False)):
             _set(self, key, _number(getattr(self, key), key, lo, hi, *open_))
-        colour = _vec3(self.colour, "colour")
+        colour = vec3(self.colour, "colour", "lightning")
         if np.any(colour < 0) or not colour @ LUMINANCE > 0:
             raise ValueError(f"lightning 'colour' must be 3 numbers >= 0 with some luminance, got {self.colour!r}")
         _set(self, "colour", colour / (colour @ LUMINANCE))
@@ -424,16 +424,6 @@ class Lightning:
 # -- helpers -------------------------------------------------------------------------------
 def _set(obj, name, value):
     object.__setattr__(obj, name, value)  # a frozen dataclass: its cache and normalised fields
-
-
-def _vec3(value, key: str) -> np.ndarray:
-    try:
-        v = np.asarray(value, np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        v = np.zeros(0)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"lightning '{key}' must be 3 finite numbers, got {value!r}")
-    return v
 
 
 def _count(value, key: str) -> int:
