@@ -29,8 +29,30 @@ class DeviceError(RuntimeError):
     """No usable OpenCL device, or the one asked for does not exist."""
 
 
-def kernel_dir() -> str:
-    return str(resources.files("skyfire.kernels"))
+_INCLUDE = re.compile(r'\s*#\s*include\s+"([\w.]+)"\s*$')
+_PRAGMA_ONCE = re.compile(r"\s*#\s*pragma\s+once\s*$")
+
+
+def kernel_source(filename: str) -> str:
+    """``kernels/<filename>`` with each ``#include "header.h"`` replaced by the header's
+    text, every header once (``#pragma once``; all includes are unconditional). The
+    program's text then names no folder: PyOpenCL and PoCL cache a build by its source
+    and options, and an ``-I`` path made every checkout, venv or CI clone compile every
+    kernel anew (minutes of the test suite)."""
+    root, seen = resources.files("skyfire.kernels"), set()
+
+    def expand(name: str) -> list[str]:
+        lines = []
+        for line in (root / name).read_text().splitlines():
+            if m := _INCLUDE.match(line):
+                if m.group(1) not in seen:
+                    seen.add(m.group(1))
+                    lines += expand(m.group(1))
+            elif not _PRAGMA_ONCE.match(line):
+                lines.append(line)
+        return lines
+
+    return "\n".join(expand(filename)) + "\n"
 
 
 def _cl():
@@ -129,13 +151,14 @@ class GPU:
         return f"{self.device.platform.name} {self.device.platform.version} / {self.device.name.strip()}"
 
     def program(self, filename: str, defines: dict | None = None):
-        """Build ``kernels/<filename>`` with ``-I kernels`` once per set of ``-D`` values
-        (only values that shape code go there; per-frame values are kernel arguments)."""
+        """Build ``kernels/<filename>`` (its headers inlined: kernel_source) once per set of
+        ``-D`` values (only values that shape code go there; per-frame values are kernel
+        arguments)."""
         cl = _cl()
         key = (filename, tuple(sorted((defines or {}).items())))
         if key not in self._programs:
-            src = (resources.files("skyfire.kernels") / filename).read_text()
-            opts = list(BUILD_OPTIONS) + [f"-I{kernel_dir()}"]
+            src = kernel_source(filename)
+            opts = list(BUILD_OPTIONS)
             if self.simulator:
                 # Oclgrind (21.10) cannot run the noalias scopes that inlining restrict
                 # pointers leaves in LLVM's code; it checks kernels, it need not be fast
