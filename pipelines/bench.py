@@ -34,6 +34,10 @@ sample's shadow ray sums the particles), so they are timed on every ``--raytrace
 th row (default 8) and scaled: the rows' 8-ray packets are a frame's, but neighbouring
 rows no longer share the caches, so the frame's time is overstated a little.
 
+``skyfire bench paper`` sets the paper's timing table beside the rows of ``bench cloud``,
+``lightning`` and ``explosion``; ``skyfire bench scaling`` charts how both methods' cost
+grows with particles, grid resolution, pixels and suns (pipelines/bench_paper.py).
+
 ``skyfire bench stability`` runs the stability suite (skyfire.pipelines.stability: where
 methods fail) at full size: every case's error at three qualities and raytrace's, the
 checks of every frame, the flicker of a camera orbit and a moving sun over 48 frames with
@@ -684,6 +688,18 @@ def run_multiscatter(args) -> dict:
     return run_multiscatter(args)
 
 
+def run_paper(args) -> dict:
+    """The paper's table beside this machine's rows (pipelines/bench_paper.py)."""
+    from .bench_paper import run_paper as run_it
+    return run_it(args)
+
+
+def run_scaling(args) -> dict:
+    """How each method's cost grows with particles, resolution, pixels, suns (pipelines/bench_paper.py)."""
+    from .bench_paper import run_scaling as run_it
+    return run_it(args)
+
+
 def run_stability(args) -> dict:
     """Where methods fail (skyfire.pipelines.stability.run)."""
     from skyfire.pipelines import stability
@@ -692,7 +708,7 @@ def run_stability(args) -> dict:
 
 BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch,
            "lightning": run_lightning, "storm": run_storm, "lod": run_lod, "multiscatter": run_multiscatter,
-           "stability": run_stability}
+           "stability": run_stability, "paper": run_paper, "scaling": run_scaling}
 # the scene of each bench that reads a config (--config overrides)
 CONFIGS = {"cloud": CUMULUS, "explosion": EXPLOSION, "batch": CUMULUS_WIND, "lightning": CUMULUS.with_name("lightning.toml"),
            "storm": CUMULUS.with_name("storm.toml")}
@@ -716,7 +732,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--animation", default=str(EXPLOSION_ANIM), help="'bench explosion': the animated shot")
     p.add_argument("--raytrace-stride", type=int, default=None,
                    help=f"time raytrace frames on every Nth row, scaled by N (default 1; {EXPLOSION_STRIDE} for "
-                        "'bench explosion')")
+                        "'bench explosion' and 'scaling')")
     p.add_argument("--frames", type=int, default=48, help="'bench batch': frames of the sequence")
     p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
     p.add_argument("--calibrate", action="store_true", help="'bench lod': fit the error model of quality auto")
@@ -728,6 +744,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pictures", type=int, default=4, help="'bench stability': PNGs of the worst cases")
     args = p.parse_args(argv)
     args.config = args.config or str(CONFIGS.get(args.name, CUMULUS))
-    args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name == "explosion" else 1)
+    args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name in ("explosion", "scaling") else 1)
     BENCHES[args.name](args)
     return 0
