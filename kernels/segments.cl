@@ -91,3 +91,69 @@ __kernel void segments_splat(__global float *grid, int offset, __global const fl
         mark = fmax(fmax(r, g), bl);
     )
 }
+
+// A bolt straight into the image (render/segments.py, SegmentImage): per pixel, the sum
+// over the records near it of their profile's integral along the pixel's eye ray, added to
+// the background (eq. 12; alpha 0). One work-item per tile of 8 x IMAGE_ROWS pixels,
+// looping over its list of records (binned on the host); 8 pixels of a row at a time find
+// their spans, then each pixel in one integrates along its ray.
+// records: world coordinates (the start a, axis e: SegmentSplat.records). tile_start (tiles
+// + 1), tile_items: the records of each tile, tiles x fastest. origin, d00, ddx, ddy: the
+// camera (Camera.raster). coarse: where `scale` > 0, an image of (coarse_h, coarse_w, 4)
+// whose pixel (i, j) is this one's (i + 1/2) scale - 1/2, (j + 1/2) scale - 1/2 (the glows,
+// drawn by this kernel at fewer pixels), read bilinearly and added. rgba: (height, width, 4)
+// premultiplied RGBA.
+#define IMAGE_ROWS 8
+__kernel void segments_image(__global const float16 *records, __global const int *tile_start,
+                             __global const int *tile_items, float4 origin, float4 d00, float4 ddx, float4 ddy,
+                             int width, int height, float4 background, __global const float4 *coarse,
+                             int coarse_w, int coarse_h, float scale, __global float *rgba) {
+    int tx = get_global_id(0), ty = get_global_id(1), t = ty * get_global_size(0) + tx;
+    int x0 = 8 * tx, y0 = IMAGE_ROWS * ty;
+    float8 acc[3][IMAGE_ROWS];
+    for (int row = 0; row < IMAGE_ROWS; ++row)
+        acc[0][row] = acc[1][row] = acc[2][row] = 0.0f;
+    float8 px = LANES.lo + (x0 + 0.5f);
+    for (int k = tile_start[t]; k < tile_start[t + 1]; ++k) {
+        float16 r = records[tile_items[k]];
+        float h = 0.5f * r.s3;
+        float mx = r.s0 + h * r.s4 - origin.x, my = r.s1 + h * r.s5 - origin.y, mz = r.s2 + h * r.s6 - origin.z;
+        for (int row = 0; row < IMAGE_ROWS; ++row) {
+            float py = y0 + row + 0.5f;
+            float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
+                   dz = d00.z + px * ddx.z + py * ddy.z;
+            float8 n = rsqrt(dx * dx + dy * dy + dz * dz);
+            dx *= n; dy *= n; dz *= n;
+            // the point of each ray nearest the midpoint, from the midpoint
+            float8 tm = mx * dx + my * dy + mz * dz;
+            float8 qx = tm * dx - mx, qy = tm * dy - my, qz = tm * dz - mz;
+            float8 tau0, tau1, A, B, C;
+            segment_span8(r, qx, qy, qz, dx, dy, dz, -tm, &tau0, &tau1, &A, &B, &C);
+            int8 hit = tau0 < tau1;
+            if (!any(hit))
+                continue;
+            float8 w = segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C);
+            acc[0][row] += w * r.sd;
+            acc[1][row] += w * r.se;
+            acc[2][row] += w * r.sf;
+        }
+    }
+    for (int row = 0; row < IMAGE_ROWS && y0 + row < height; ++row) {
+        float o[3][8];
+        vstore8(acc[0][row] + background.x, 0, o[0]);
+        vstore8(acc[1][row] + background.y, 0, o[1]);
+        vstore8(acc[2][row] + background.z, 0, o[2]);
+        __global float *dst = rgba + ((size_t)(y0 + row) * width + x0) * 4;
+        float fv = 0.0f, fu;
+        int j = scale > 0.0f ? tap((y0 + row + 0.5f) / scale - 0.5f, coarse_h, &fv) : 0;
+        for (int i = 0; i < min(8, width - x0); ++i) {
+            float4 c = (float4)(o[0][i], o[1][i], o[2][i], 0.0f);
+            if (scale > 0.0f) {
+                int at = j * coarse_w + tap((x0 + i + 0.5f) / scale - 0.5f, coarse_w, &fu);
+                int du = coarse_w > 1 ? 1 : 0, dv = coarse_h > 1 ? coarse_w : 0;
+                c += mix(mix(coarse[at], coarse[at + du], fu), mix(coarse[at + dv], coarse[at + dv + du], fu), fv);
+            }
+            vstore4(c, i, dst);
+        }
+    }
+}

@@ -63,3 +63,88 @@ INLINE float2 segment_row(float16 r, float dy, float dz, float rs, float dx0, fl
     }
     return (float2)(lo, hi);
 }
+
+// Gauss-Legendre's 8 nodes and weights on [-1, 1]: exact for polynomials of degree 15, so
+// for a core's line integral (its profile is of degree 6 along a ray, its ramp of degree
+// 7 between the points where it clamps, and C3 there)
+__constant float GL8_NODE[8] = {-0.96028986f, -0.79666648f, -0.52553241f, -0.18343464f,
+                                0.18343464f,  0.52553241f,  0.79666648f,  0.96028986f};
+__constant float GL8_WEIGHT[8] = {0.10122854f, 0.22238103f, 0.31370665f, 0.36268378f,
+                                  0.36268378f, 0.31370665f, 0.22238103f, 0.10122854f};
+
+// asinh(x) = sign(x) log(|x| + sqrt(x^2 + 1)), by log2_pos (the builtin is a call)
+INLINE float8 segment_asinh8(float8 x) {
+    float8 ax = fabs(x);
+    return copysign(log2_pos8(ax + sqrt(ax * ax + 1.0f)) * (1.0f / LOG2E), x);
+}
+
+// A ray against record r's support, the ray taken from its point p nearest to r's midpoint
+// (offset p from the midpoint; unit direction d; tau from p): rho^2(tau) = A tau^2 + 2 B tau
+// + C and the place along the axis s(tau) = pe + de tau from the midpoint, in the cylinder
+// of the support's radius rs reaching rs beyond both ends, and in front of the eye (tau >=
+// tmin). Offsets from the midpoint, not the eye: rho^2 at the eye's distance would lose the
+// support's width to float32 rounding. Returns the span (tau0, tau1), empty (tau0 >= tau1)
+// where the ray misses it; and A, B, C. For 8 lanes (8 pixels).
+INLINE void segment_span8(float16 r, float8 px, float8 py, float8 pz, float8 dx, float8 dy, float8 dz,
+                          float8 tmin, float8 *tau0, float8 *tau1, float8 *A, float8 *B, float8 *C) {
+    float rs = segment_support(r), ends = 0.5f * r.s3 + rs;
+    float8 pe = px * r.s4 + py * r.s5 + pz * r.s6, de = dx * r.s4 + dy * r.s5 + dz * r.s6;
+    float8 a = fmax(1.0f - de * de, 0.0f);
+    float8 b = px * dx + py * dy + pz * dz - pe * de;
+    float8 c = px * px + py * py + pz * pz - pe * pe;
+    float8 disc = b * b - a * (c - rs * rs), q = sqrt(fmax(disc, 0.0f)), inv_a = 1.0f / fmax(a, 1e-12f);
+    int8 oblique = a > 1e-9f;
+    // along the axis (a ~ 0): inside the cylinder everywhere or nowhere
+    float8 lo = select((float8)(-INFINITY), (-b - q) * inv_a, oblique);
+    float8 hi = select(select((float8)(INFINITY), (float8)(-INFINITY), c > rs * rs), (-b + q) * inv_a, oblique);
+    hi = select(hi, (float8)(-INFINITY), oblique & (disc <= 0.0f));
+    float8 inv = 1.0f / select(de, (float8)(1e-30f), fabs(de) < 1e-30f);
+    float8 u0 = (-ends - pe) * inv, u1 = (ends - pe) * inv;
+    *tau0 = fmax(fmax(lo, fmin(u0, u1)), tmin);
+    *tau1 = fmin(hi, fmax(u0, u1));
+    *A = a;
+    *B = b;
+    *C = c;
+}
+
+// The integral of record r's profile along that ray over its span (segment_span), by
+// Gauss-Legendre on 8 nodes: for a core in tau, for a glow in v, tau = tau* + b sinh(v)
+// about the point tau* nearest the axis, b the distance from the axis there (softened by
+// the core's width w) over sin of the ray's angle to the axis: that takes the glow's
+// 1 / sqrt(rho^2 + w^2) peak out of the integrand (within 1e-3 of a fine rule where the
+// plain rule in tau was 10 % off).
+INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz, float8 dx, float8 dy, float8 dz,
+                                     float8 tau0, float8 tau1, float8 A, float8 B, float8 C) {
+    int8 hit = tau0 < tau1;
+    tau0 = select(0.0f, tau0, hit);
+    tau1 = select(0.0f, tau1, hit);
+    float8 base, scale, mid = 0.0f, b = 0.0f;
+    int glow = r.s9 > 0.0f;
+    if (glow) {
+        float8 a = fmax(A, 1e-12f);
+        mid = clamp(-B / a, tau0, tau1);
+        b = sqrt((fmax(C - B * B / a, 0.0f) + r.sb) / a);
+        float8 v0 = segment_asinh8((tau0 - mid) / b), v1 = segment_asinh8((tau1 - mid) / b);
+        base = 0.5f * (v0 + v1);
+        scale = 0.5f * (v1 - v0);
+    } else {
+        base = 0.5f * (tau0 + tau1);
+        scale = 0.5f * (tau1 - tau0);
+    }
+    // offsets from the start, the profile's origin
+    float h = 0.5f * r.s3;
+    px += h * r.s4;
+    py += h * r.s5;
+    pz += h * r.s6;
+    float8 sum = 0.0f;
+    for (int k = 0; k < 8; ++k) {
+        float8 x = base + scale * GL8_NODE[k], tau = x, jac = GL8_WEIGHT[k];
+        if (glow) {
+            float8 ev = exp2_fast8(x * LOG2E), iv = 1.0f / ev;
+            tau = mid + 0.5f * b * (ev - iv);
+            jac *= 0.5f * b * (ev + iv);
+        }
+        sum += jac * segment_profile8(r, px + tau * dx, py + tau * dy, pz + tau * dz);
+    }
+    return select(0.0f, scale * sum, hit);
+}

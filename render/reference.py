@@ -666,3 +666,79 @@ def raytrace_reference(packed: PackedScene, settings: RenderSettings,
                 packed.background.astype(np.float64), sample)
     return out.reshape(cam.height, cam.width, 4) if pixels is None else out
 
+
+
+def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Twin of kernels/segments.h's segment_span8 and segment_line_integral8: record rec's
+    (RECORD,) profile integrated along rays from the eye o (3,) along unit directions d
+    (n, 3), over the span of its support in front of the eye, by Gauss-Legendre on 8 nodes
+    (in tau for a core, in v of tau = tau* + b sinh(v) for a glow). (n,) float64."""
+    from .segments import profile
+    r = np.asarray(rec, np.float64)
+    e, length = r[4:7], r[3]
+    rs = r[12] if r[9] > 0 else r[7]
+    m = r[0:3] + 0.5 * length * e - o
+    tm = d @ m
+    q = tm[:, None] * d - m
+    pe, de = q @ e, d @ e
+    a = np.maximum(1.0 - de * de, 0.0)
+    b = (q * d).sum(1) - pe * de
+    c = (q * q).sum(1) - pe * pe
+    disc = b * b - a * (c - rs * rs)
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    oblique = a > 1e-9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = np.where(oblique, (-b - sq) / np.maximum(a, 1e-12), -np.inf)
+        hi = np.where(oblique, np.where(disc <= 0, -np.inf, (-b + sq) / np.maximum(a, 1e-12)),
+                      np.where(c > rs * rs, -np.inf, np.inf))
+        inv = 1.0 / np.where(np.abs(de) < 1e-30, 1e-30, de)
+    u0, u1 = (-(0.5 * length + rs) - pe) * inv, (0.5 * length + rs - pe) * inv
+    tau0 = np.maximum(np.maximum(lo, np.minimum(u0, u1)), -tm)
+    tau1 = np.minimum(hi, np.maximum(u0, u1))
+    hit = tau0 < tau1
+    tau0, tau1 = np.where(hit, tau0, 0.0), np.where(hit, tau1, 0.0)
+    x, w = np.polynomial.legendre.leggauss(8)
+    if r[9] > 0:
+        aa = np.maximum(a, 1e-12)
+        mid = np.clip(-b / aa, tau0, tau1)
+        bb = np.sqrt((np.maximum(c - b * b / aa, 0.0) + r[11]) / aa)
+        v0, v1 = np.arcsinh((tau0 - mid) / bb), np.arcsinh((tau1 - mid) / bb)
+        v = 0.5 * (v0 + v1)[:, None] + 0.5 * (v1 - v0)[:, None] * x
+        tau = mid[:, None] + bb[:, None] * np.sinh(v)
+        jac = 0.5 * (v1 - v0)[:, None] * bb[:, None] * np.cosh(v) * w
+    else:
+        tau = 0.5 * (tau0 + tau1)[:, None] + 0.5 * (tau1 - tau0)[:, None] * x
+        jac = 0.5 * (tau1 - tau0)[:, None] * w
+    p = q[:, None, :] + 0.5 * length * e + tau[..., None] * d[:, None, :]   # (n, 8, 3) from the start
+    f = profile(r[None], p[..., None, :])[..., 0]
+    return np.where(hit, (f * jac).sum(1), 0.0)
+
+
+def segment_image_reference(scene) -> np.ndarray:
+    """Twin of render/segments.py's SegmentImage (kernels/segments.cl, segments_image): every
+    record at every pixel (no tiles), the glows at one pixel per glow_scale, added
+    bilinearly. (height, width, 4) float64."""
+    from .segments import glow_scale, image_records
+    cam = scene.camera
+    rec = image_records(scene.volumes).astype(np.float64)
+    glow = rec[:, 9] > 0
+    scale = glow_scale(rec, cam)
+    raster = cam.raster().astype(np.float64)
+
+    def draw(records, k):
+        w, h = -(-cam.width // k), -(-cam.height // k)
+        px = all_pixels(w, h).astype(np.float64)
+        d = raster[1, :3] + k * (px[:, :1] * raster[2, :3] + px[:, 1:] * raster[3, :3])
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        out = np.zeros((len(px), 3))
+        for r in records:
+            out += segment_line_integrals(r, raster[0, :3], d)[:, None] * r[13:16]
+        return out.reshape(h, w, 3)
+
+    out = np.zeros((cam.height, cam.width, 4))
+    out[..., :3] = draw(rec[~glow], 1) + scene.background
+    if glow.any():
+        coarse = draw(rec[glow], scale)
+        uv = all_pixels(cam.width, cam.height).astype(np.float64) / scale - 0.5
+        out[..., :3] += bilinear(coarse, uv).reshape(cam.height, cam.width, 3)
+    return out

@@ -12,6 +12,7 @@ from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
 from .lod import choose as choose_lod
 from .raytrace import RayTracer, traces_field
 from .scene import Scene
+from .segments import SegmentImage, draws_segments
 from .settings import Frame, RenderSettings
 from .sky import SkyBackground
 from .sweep import LightSweep
@@ -81,6 +82,7 @@ class Renderer:
         self.sky = SkyBackground(self.gpu)
         self.compositor = Compositor(self.gpu)
         self.raytracer = RayTracer(self.gpu)
+        self.segment_image = SegmentImage(self.gpu)
         # method registry: name -> its host-side planning (packed scene, settings) -> dict,
         # done while the device builds the textures, its run (packed scene, settings,
         # device buffers, plan, pixels, timings, aovs) -> (rgba, info, AOV layers or None),
@@ -200,6 +202,9 @@ class Renderer:
             scene, settings, lod = choose_lod(scene, settings)
             timings["lod"] = time.perf_counter() - t
             t = time.perf_counter()
+        if settings.method == "zbuffer" and not aovs and draws_segments(scene, settings):
+            rgba, info = self.segment_image.render(scene, timings)
+            return self._frame(scene, settings, rgba, timings, {"textures_kept": 0, **info}, lod, pixels)
         packed = pack_scene(scene)
         method = self.methods[settings.method]
         plan = {}  # the method's host-side planning, done while the device builds the textures
@@ -208,6 +213,11 @@ class Renderer:
         # the method calls up.ready() (the upload's time) once it has enqueued what it can
         rgba, info, layers = method.run(packed, settings, up, plan, pixels, timings, aovs)
         up.ready()
+        return self._frame(scene, settings, rgba, timings, {"textures_kept": up.kept, **info}, lod, pixels,
+                           layers)
+
+    def _frame(self, scene, settings, rgba, timings, info, lod, pixels, layers=None) -> Frame:
+        """The Frame of a rendered rgba: the sky added, the metadata."""
         if scene.sky is not None:  # the compositors composited over black (Scene: no background with a sky)
             t_sky = time.perf_counter()
             self.sky.add(rgba, scene.sky, scene.camera, pixels)
@@ -216,7 +226,7 @@ class Renderer:
         meta = {"method": settings.method, "settings": settings.as_dict(), "device": self.description,
                 "camera": {"position": cam.position.tolist(), "look_at": cam.look_at.tolist(),
                            "up": cam.up.tolist(), "fov_y": cam.fov_y, "width": cam.width,
-                           "height": cam.height}, "textures_kept": up.kept, **info}
+                           "height": cam.height}, **info}
         if lod is not None:
             meta["lod"] = lod
         timings["total"] = sum(timings.values())

@@ -377,3 +377,162 @@ SEGMENTS_FILE = "segments.cl"
 # the metaballs' with temperature (render/splat.py, HOT_BRICK) keep a work-item's rows in
 # the caches
 SEGMENT_BRICK = (16, 16)
+
+
+# ---------------------------------------------------------------- a bolt straight into the image
+
+IMAGE_TILE = (8, 8)  # pixels a side (x, y) of the tiles segments_image bins records into (its IMAGE_ROWS)
+# The glows are drawn at one pixel per this many of the core's width w (the narrowest part
+# of a glow's image: its 1 / sqrt(rho^2 + w^2) peak, seen at its farthest) and added
+# bilinearly: a glow reaches hundreds of times a core's pixels
+GLOW_SAMPLES_PER_WIDTH = 2.0
+MAX_GLOW_SCALE = 8   # output pixels a side of a glow pixel at most
+
+
+def draws_segments(scene, settings) -> bool:
+    """Whether ``zbuffer`` draws the scene's bolts straight into the image (SegmentImage):
+    composite "segments", or "auto" where every volume is a bolt (a SegmentSplat's emission
+    channel that neither absorbs nor scatters, blend "add", ChannelEmission) and no AOVs are
+    asked for. "segments" where that does not hold is an error."""
+    from .emission import ChannelEmission
+    fits = bool(scene.volumes) and all(
+        isinstance(v.provider, SegmentSplat) and v.material.blend == "add" and v.material.sigma_t == 0
+        and isinstance(v.material.emission, ChannelEmission) for v in scene.volumes)
+    if settings.composite == "segments" and not fits:
+        raise ValueError("composite = 'segments' needs a scene of bolts alone (lightning volumes, blend 'add', "
+                         "sigma_t 0, emission 'channel'); use 'auto', 'slices' or 'rays'")
+    return fits and settings.composite in ("auto", "segments")
+
+
+def image_records(volumes) -> np.ndarray:
+    """(N, RECORD) float32: every bolt's records (SegmentSplat.records, for its volume's
+    grid, so widths and glows are the grid path's and raytrace's) in world coordinates, the
+    intensity scaled by the material's emission scale."""
+    out = []
+    for v in volumes:
+        w2i = v.world_to_index()
+        lin, off = split_affine(w2i)
+        h = voxel_sizes(lin)
+        m = h[:, None] * lin  # grid-aligned world coordinates g = m x + h off; m is a rotation
+        rec = v.provider.records(w2i).astype(np.float64)
+        inv = np.linalg.inv(m)
+        rec[:, 0:3] = (rec[:, 0:3] - h * off) @ inv.T
+        rec[:, 4:7] = rec[:, 4:7] @ inv.T
+        rec[:, 13:16] *= v.material.emission.scale
+        out.append(rec)
+    return np.concatenate(out).astype(np.float32) if out else np.zeros((0, RECORD), np.float32)
+
+
+def glow_scale(records: np.ndarray, cam) -> int:
+    """Output pixels a side of the image the glow records are drawn at (GLOW_SAMPLES_PER_WIDTH):
+    1 without glows."""
+    glow = records[:, 9] > 0
+    if not glow.any():
+        return 1
+    rec = records[glow].astype(np.float64)
+    ends = np.concatenate([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position
+    far = np.max(ends @ cam.forward) + rec[:, 12].max()
+    focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2)
+    width = np.sqrt(rec[:, 11].min()) * focal / far
+    return int(np.clip(np.floor(width / GLOW_SAMPLES_PER_WIDTH), 1, MAX_GLOW_SCALE))
+
+
+def image_bins(records: np.ndarray, cam, scale: int = 1) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """The records each IMAGE_TILE tile of the camera's image, at one pixel per `scale` a
+    side (its pixel (i, j) at the camera's ((i + 1/2) scale, (j + 1/2) scale)), needs: (tiles + 1,) int32
+    starts and int32 items (tiles x fastest), and (tiles_x, tiles_y). A record is in a tile
+    whose centre lies within the bound of its support's projection of the segment's
+    projection plus the tile's half diagonal: every support point is within sqrt(2) rs
+    of the segment, and projects within that times the projection's largest stretch
+    (focal / depth times sqrt(1 + tan^2), tan the image-plane tangent, largest at the
+    projected segment's ends or the image's corners) of the projected segment. A record
+    reaching behind the eye's plane is in every tile (the kernel's spans decide)."""
+    w, h = -(-cam.width // scale), -(-cam.height // scale)
+    nx, ny = -(-w // IMAGE_TILE[0]), -(-h // IMAGE_TILE[1])
+    right, up, fwd = cam.basis()
+    focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / scale
+    rec = records.astype(np.float64)
+    support = np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])
+    reach = np.sqrt(2.0) * support
+    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position  # (2, N, 3)
+    depth = ends @ fwd
+    near = depth.min(0) - reach
+    seen = depth.max(0) + reach > 0
+    ahead = near > 1e-6 * (1.0 + depth.max(0))
+    safe = np.where(ahead, depth, 1.0)
+    tan = np.stack([ends @ right, -(ends @ up)], -1) / safe[..., None]   # (2, N, 2), image-plane tangents
+    p = np.array([0.5 * cam.width, 0.5 * cam.height]) / scale + focal * tan   # the ends in pixels
+    corner = np.hypot(w, h) / focal
+    stretch = np.sqrt(1.0 + np.maximum(corner, np.linalg.norm(tan, axis=-1).max(0)) ** 2)
+    radius = 1.01 * reach * focal / np.where(ahead, near, 1.0) * stretch + 1.0 + np.hypot(*IMAGE_TILE) / 2
+    lo = np.floor((p.min(0) - radius[:, None]) / IMAGE_TILE).astype(np.int64)
+    hi = np.floor((p.max(0) + radius[:, None]) / IMAGE_TILE).astype(np.int64)
+    lo = np.where(ahead[:, None], np.maximum(lo, 0), 0)
+    hi = np.where(ahead[:, None], np.minimum(hi, [nx - 1, ny - 1]), [nx - 1, ny - 1])
+    live = seen & np.all(hi >= lo, axis=1)
+    idx = np.flatnonzero(live)
+    span = hi[idx] - lo[idx] + 1
+    counts = span[:, 0] * span[:, 1]
+    which = np.repeat(idx, counts)
+    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    sx = np.repeat(span[:, 0], counts)
+    tx, ty = lo[which, 0] + local % sx, lo[which, 1] + local // sx
+    # the tile centre's distance from the projected segment
+    c = (np.stack([tx, ty], -1) + 0.5) * IMAGE_TILE
+    a, b = p[0, which], p[1, which]
+    ab = b - a
+    s = np.clip(((c - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-30), 0.0, 1.0)
+    near_enough = ~ahead[which] | (np.linalg.norm(c - a - s[:, None] * ab, axis=1) <= radius[which])
+    tile = (ty * nx + tx)[near_enough]
+    order = np.argsort(tile, kind="stable")
+    start = np.zeros(nx * ny + 1, np.int32)
+    start[1:] = np.cumsum(np.bincount(tile, minlength=nx * ny))
+    return start, which[near_enough][order].astype(np.int32), (nx, ny)
+
+
+class SegmentImage:
+    """Owner of kernels/segments.cl's segments_image: a scene of bolts alone (draws_segments)
+    drawn straight into the image, each pixel the background plus the integral along its
+    eye ray of j (the module doc), by Gauss-Legendre over the span of each record's support
+    it crosses (kernels/segments.h, segment_line_integral): no grid, no light sweep, no
+    compositing; its work follows the pixels near the bolt's channel and glow."""
+
+    def __init__(self, gpu):
+        self.gpu = gpu
+
+    def render(self, scene, timings: dict) -> tuple[np.ndarray, dict]:
+        """(height, width, 4) float32 premultiplied RGBA (alpha 0: a bolt occludes nothing)
+        and the frame's metadata; timings["upload"]: the records and their bins (host),
+        timings["composite"]: the kernel and the image."""
+        import time
+        gpu, cam = self.gpu, scene.camera
+        t = time.perf_counter()
+        records = image_records(scene.volumes)
+        glow = records[:, 9] > 0
+        scale = glow_scale(records, cam)
+        passes = [(records[glow], scale), (records[~glow], 1)] if glow.any() else [(records, 1)]
+        binned = [(rec, *image_bins(rec, cam, k), k) for rec, k in passes]
+        timings["upload"] = time.perf_counter() - t
+        t = time.perf_counter()
+        k_image = gpu.kernel(SEGMENTS_FILE, "segments_image", {"BRICK_Y": SEGMENT_BRICK[0],
+                                                               "BRICK_Z": SEGMENT_BRICK[1]})
+        raster = cam.raster()
+        coarse, size, held = gpu.kept("segments.none", 16), (1, 1), []
+        for i, (rec, start, items, (nx, ny), k) in enumerate(binned):
+            last = i == len(binned) - 1
+            w, h = -(-cam.width // k), -(-cam.height // k)
+            if last:
+                rgba, d_out = gpu.output("segments.image", (cam.height, cam.width, 4))
+            else:
+                d_out = gpu.kept("segments.glow", 16 * w * h)
+            background = np.array([*scene.background, 0.0] if last else [0.0] * 4, np.float32)
+            held += [gpu.to_device(rec if len(rec) else np.zeros((1, RECORD), np.float32)), gpu.to_device(start),
+                     gpu.to_device(items if len(items) else np.zeros(1, np.int32))]
+            k_image(gpu.queue, (nx, ny), gpu.rows((nx, 1)), *held[-3:], raster[0], raster[1], k * raster[2],
+                    k * raster[3], np.int32(w), np.int32(h), background, coarse, np.int32(size[0]),
+                    np.int32(size[1]), np.float32(scale if len(binned) > 1 and last else 0.0), d_out)
+            coarse, size = d_out, (w, h)
+        gpu.fetch(d_out, rgba)
+        timings["composite"] = time.perf_counter() - t
+        return rgba, {"composite": "segments", "composite_resolution": [cam.width, cam.height], "shading": "none",
+                      "shadows_kept": False, "glow_scale": scale}

@@ -8,7 +8,7 @@ import numpy as np
 from .multiscatter import MultipleScattering
 
 METHODS = ("zbuffer", "raytrace")
-COMPOSITES = ("auto", "slices", "rays")
+COMPOSITES = ("auto", "slices", "rays", "segments")
 SHADINGS = ("auto", "voxel", "ray")
 SHADOW_SPACINGS = (1, 2)
 RAYTRACE_DENSITIES = ("exact", "grid")
@@ -33,7 +33,10 @@ class RenderSettings:
     min_transmittance : eye rays stop once their transmittance falls below this.
     composite : how "zbuffer" composites toward the camera (render/composite.py): "slices"
         (shear-warp, plane by plane: one volume seen from outside), "rays" (an eye ray per
-        composite pixel: any scene), or "auto", "slices" where it applies.
+        composite pixel: any scene), "segments" (a scene of bolts alone drawn straight
+        into the image, each pixel integrating their emission along its ray:
+        render/segments.py, SegmentImage), or "auto": "segments" where it applies, else
+        "slices" where it applies.
     shading : where "zbuffer" turns the light sweep's transmittance into scattered light:
         "voxel" (a pass over the grid after each light's sweep: any lights and materials),
         "ray" (in the slice compositor, the phase function once per eye ray: one volume

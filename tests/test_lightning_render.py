@@ -20,6 +20,7 @@ from .conftest import smooth_density
 from .test_kernels import close
 from .tolerances import (BOLT_FLUX_RTOL, DIMMING_RTOL, GLOW_ENERGY_RTOL, KERNEL_VS_REFERENCE_ATOL,
                          KERNEL_VS_REFERENCE_RTOL, RAYTRACE_CONVERGED_RRMS, SEGMENT_ENERGY_RTOL,
+                         SEGMENT_IMAGE_VS_RAYTRACE_RRMS,
                          ZBUFFER_VS_RAYTRACE_RRMS)
 
 BOLT = Lightning(seed=3, generations=2)
@@ -147,6 +148,46 @@ def test_bolt_through_every_compositor_matches_its_twin(renderer, way, glow):
     expected = twin(pack_scene(scene), settings)
     assert expected[..., :3].max() > 5  # the bolt is in view
     close(renderer.render(scene, settings).rgba, expected)
+
+
+# ---------------------------------------------------------------- a bolt straight into the image
+
+# a camera close enough that the glows are drawn at 2 x 2 pixels each (glow_scale), on odd sizes
+NEAR = Camera([0.35, 0.45, -1.1], [0.1, 0.55, 0.0], fov_y=10, width=45, height=37)
+
+
+@pytest.mark.parametrize("cam, glow, rotation", [(CAM, 0.0, None), (CAM, 0.8, (15, -30, 40)), (NEAR, 0.8, None)])
+def test_a_bolt_drawn_into_the_image_matches_its_twin(renderer, cam, glow, rotation):
+    # the kernel's tiles hold every record reaching a pixel (the twin loops over all of
+    # them at every pixel); the glows at fewer pixels, added bilinearly
+    vol = bolt_volume(glow=glow)
+    scene = Scene(cam, [Volume(vol.provider, material=Material(sigma_t=0.0, emission=ChannelEmission(scale=0.7),
+                                                               blend="add"), rotation=rotation)], [],
+                  background=[0.02, 0.02, 0.04])
+    f = renderer.render(scene)
+    assert f.metadata["composite"] == "segments" and f.metadata["glow_scale"] == (2 if cam is NEAR else 1)
+    expected = ref.segment_image_reference(scene)
+    assert expected[..., :3].max() > 5  # the bolt is in view
+    close(f.rgba, expected)
+
+
+@pytest.mark.parametrize("cam", [CAM, NEAR])
+def test_a_bolt_drawn_into_the_image_matches_a_converged_raytrace(renderer, cam):
+    # the independent reference: raytrace marching the segments themselves, converged
+    scene = Scene(cam, [bolt_volume(glow=0.8)], [], background=[0.02, 0.02, 0.04])
+    fine, finer = (renderer.render(scene, RenderSettings(method="raytrace", step=s)).rgba for s in (0.25, 0.125))
+    assert rrms(fine, finer) < RAYTRACE_CONVERGED_RRMS
+    zb = renderer.render(scene)
+    assert zb.metadata["composite"] == "segments"
+    assert rrms(zb.rgba, finer) < SEGMENT_IMAGE_VS_RAYTRACE_RRMS
+
+
+def test_composite_segments_is_for_bolts_alone(renderer):
+    scene = Scene(CAM, [bolt_volume(), Volume(smooth_density((9, 9, 9)), [-1, -1, -1], [1, 1, 1])],
+                  [DirectionalLight([0, -1, 0], 1)])
+    with pytest.raises(ValueError, match="bolts alone"):
+        renderer.render(scene, RenderSettings(composite="segments"))
+    assert renderer.render(scene).metadata["composite"] == "rays"  # "auto": the bolt in the grid
 
 
 # ---------------------------------------------------------------- energy, thin channels

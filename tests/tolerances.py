@@ -253,6 +253,11 @@ GLOW_ENERGY_RTOL = 1.5e-2
 # of the composite; measured at most 0.57 % (3 to 30 units away, 32^3 to 128^3, sub-pixel
 # moves). Bound: 1.5 %.
 BOLT_FLUX_RTOL = 1.5e-2
+# A bolt drawn straight into the image (render/segments.py, SegmentImage) against a converged
+# raytrace of its segments: the same j(x) integrated along each pixel's ray by Gauss-Legendre
+# (exact for the core's polynomial profile, 1e-3 for a glow), the glows at fewer pixels
+# added bilinearly; measured MEASURED_SEGMENT_IMAGE. Bound: 1 %.
+SEGMENT_IMAGE_VS_RAYTRACE_RRMS = 1e-2
 
 # A bolt behind a cloud against the cloud's own transmittance times the bolt behind the
 # same cloud made transparent: the same samples along every ray, so only float32 rounding
