@@ -100,8 +100,9 @@ __kernel void segments_splat(__global float *grid, int offset, __global const fl
 // records: world coordinates (the start a, axis e: SegmentSplat.records). tile_start (tiles
 // + 1), tile_items: the records of each tile, tiles x fastest. origin, d00, ddx, ddy: the
 // camera (Camera.raster). coarse: where `scale` > 0, an image of (coarse_h, coarse_w, 4)
-// whose pixel (i, j) is this one's (i + 1/2) scale - 1/2, (j + 1/2) scale - 1/2 (the glows,
-// drawn by this kernel at fewer pixels), read bilinearly and added. rgba: (height, width, 4)
+// whose pixel (i, j) is centred at this one's continuous pixel coordinates ((i - 1/2) scale,
+// (j - 1/2) scale) (the glows, drawn by this kernel at fewer pixels: segments.py,
+// glow_grid), read bilinearly and added. rgba: (height, width, 4)
 // premultiplied RGBA.
 #define IMAGE_ROWS 8
 __kernel void segments_image(__global const float16 *records, __global const int *tile_start,
@@ -145,11 +146,11 @@ __kernel void segments_image(__global const float16 *records, __global const int
         vstore8(acc[2][row] + background.z, 0, o[2]);
         __global float *dst = rgba + ((size_t)(y0 + row) * width + x0) * 4;
         float fv = 0.0f, fu;
-        int j = scale > 0.0f ? tap((y0 + row + 0.5f) / scale - 0.5f, coarse_h, &fv) : 0;
+        int j = scale > 0.0f ? tap((y0 + row + 0.5f) / scale + 0.5f, coarse_h, &fv) : 0;
         for (int i = 0; i < min(8, width - x0); ++i) {
             float4 c = (float4)(o[0][i], o[1][i], o[2][i], 0.0f);
             if (scale > 0.0f) {
-                int at = j * coarse_w + tap((x0 + i + 0.5f) / scale - 0.5f, coarse_w, &fu);
+                int at = j * coarse_w + tap((x0 + i + 0.5f) / scale + 0.5f, coarse_w, &fu);
                 int du = coarse_w > 1 ? 1 : 0, dv = coarse_h > 1 ? coarse_w : 0;
                 c += mix(mix(coarse[at], coarse[at + du], fu), mix(coarse[at + dv], coarse[at + dv + du], fu), fv);
             }

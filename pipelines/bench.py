@@ -463,7 +463,7 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
             (t, f), _ = timed_frames(renderer, [scene, other], settings, args.runs)
             row[way] = t
             print(f"{w}x{h}, a still {name}, the {way.replace('_', ' ')}: zbuffer {t['total'] * 1e3:.0f} ms a frame "
-                  f"(upload {t['upload'] * 1e3:.0f} ms, sweep {t['sweep'] * 1e3:.0f} ms; textures kept "
+                  f"(upload {t['upload'] * 1e3:.0f} ms, sweep {t.get('sweep', 0.0) * 1e3:.0f} ms; textures kept "
                   f"{f.metadata['textures_kept']}, shadows kept {f.metadata['shadows_kept']}), "
                   f"{row['raytrace_frame_s'] / t['total']:.0f}x the raytrace frame ({row['raytrace_frame_s']:.2f} s)"
                   f"{f' of the {primitives(scene)} themselves' if particles else ''}")

@@ -716,9 +716,9 @@ def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.
 
 def segment_image_reference(scene) -> np.ndarray:
     """Twin of render/segments.py's SegmentImage (kernels/segments.cl, segments_image): every
-    record at every pixel (no tiles), the glows at one pixel per glow_scale, added
+    record at every pixel (no tiles), the glows on glow_grid at glow_scale, added
     bilinearly. (height, width, 4) float64."""
-    from .segments import glow_scale, image_records
+    from .segments import glow_grid, glow_scale, image_records
     cam = scene.camera
     rec = image_records(scene.volumes).astype(np.float64)
     glow = rec[:, 9] > 0
@@ -726,9 +726,12 @@ def segment_image_reference(scene) -> np.ndarray:
     raster = cam.raster().astype(np.float64)
 
     def draw(records, k):
-        w, h = -(-cam.width // k), -(-cam.height // k)
+        # k: the glows' image (glow_grid) at that scale, None: the camera's
+        w, h = (cam.width, cam.height) if k is None else glow_grid(cam, k)
         px = all_pixels(w, h).astype(np.float64)
-        d = raster[1, :3] + k * (px[:, :1] * raster[2, :3] + px[:, 1:] * raster[3, :3])
+        if k is not None:
+            px = k * (px - 1.0)   # the camera's pixel coordinates of its centres
+        d = raster[1, :3] + px[:, :1] * raster[2, :3] + px[:, 1:] * raster[3, :3]
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         out = np.zeros((len(px), 3))
         for r in records:
@@ -736,9 +739,9 @@ def segment_image_reference(scene) -> np.ndarray:
         return out.reshape(h, w, 3)
 
     out = np.zeros((cam.height, cam.width, 4))
-    out[..., :3] = draw(rec[~glow], 1) + scene.background
+    out[..., :3] = draw(rec[~glow], None) + scene.background
     if glow.any():
         coarse = draw(rec[glow], scale)
-        uv = all_pixels(cam.width, cam.height).astype(np.float64) / scale - 0.5
+        uv = all_pixels(cam.width, cam.height).astype(np.float64) / scale + 0.5
         out[..., :3] += bilinear(coarse, uv).reshape(cam.height, cam.width, 3)
     return out

@@ -45,6 +45,11 @@ scatters.
 
 ``raytrace`` samples the same j(x) at any point from the segments binned on the host
 (SegmentField), as it does metaball particles: the segments themselves, not the grid.
+
+A scene of bolts alone (draws_segments) needs no grid at all: ``zbuffer`` draws it straight
+into the image (SegmentImage, kernels/segments.cl segments_image), each pixel the integral
+of the same j(x) along its eye ray, so its cost follows the pixels near the channels and
+glows rather than a grid or the image.
 """
 from __future__ import annotations
 
@@ -386,7 +391,7 @@ IMAGE_TILE = (8, 8)  # pixels a side (x, y) of the tiles segments_image bins rec
 # of a glow's image: its 1 / sqrt(rho^2 + w^2) peak, seen at its farthest) and added
 # bilinearly: a glow reaches hundreds of times a core's pixels
 GLOW_SAMPLES_PER_WIDTH = 2.0
-MAX_GLOW_SCALE = 8   # output pixels a side of a glow pixel at most
+MAX_GLOW_SCALE = 4   # output pixels a side of a glow pixel at most
 
 
 def draws_segments(scene, settings) -> bool:
@@ -437,9 +442,16 @@ def glow_scale(records: np.ndarray, cam) -> int:
     return int(np.clip(np.floor(width / GLOW_SAMPLES_PER_WIDTH), 1, MAX_GLOW_SCALE))
 
 
-def image_bins(records: np.ndarray, cam, scale: int = 1) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """The records each IMAGE_TILE tile of the camera's image, at one pixel per `scale` a
-    side (its pixel (i, j) at the camera's ((i + 1/2) scale, (j + 1/2) scale)), needs: (tiles + 1,) int32
+def glow_grid(cam, scale: int) -> tuple[int, int]:
+    """(w, h) of the glows' image at one pixel per `scale` a side: its pixel (i, j) is centred
+    at the camera's continuous pixel coordinates ((i - 1/2) scale, (j - 1/2) scale), a pixel
+    beyond each edge, so the bilinear lookup at every output pixel lies between samples."""
+    return -(-cam.width // scale) + 2, -(-cam.height // scale) + 2
+
+
+def image_bins(records: np.ndarray, cam, scale: int | None = None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """The records each IMAGE_TILE tile of the camera's image (or with `scale`, of the glows'
+    image, glow_grid) needs: (tiles + 1,) int32
     starts and int32 items (tiles x fastest), and (tiles_x, tiles_y). A record is in a tile
     whose centre lies within the bound of its support's projection of the segment's
     projection plus the tile's half diagonal: every support point is within sqrt(2) rs
@@ -447,10 +459,11 @@ def image_bins(records: np.ndarray, cam, scale: int = 1) -> tuple[np.ndarray, np
     (focal / depth times sqrt(1 + tan^2), tan the image-plane tangent, largest at the
     projected segment's ends or the image's corners) of the projected segment. A record
     reaching behind the eye's plane is in every tile (the kernel's spans decide)."""
-    w, h = -(-cam.width // scale), -(-cam.height // scale)
+    w, h = (cam.width, cam.height) if scale is None else glow_grid(cam, scale)
+    k, shift = (1, 0.0) if scale is None else (scale, 1.0)   # the camera's pixel x is x / k + shift there
     nx, ny = -(-w // IMAGE_TILE[0]), -(-h // IMAGE_TILE[1])
     right, up, fwd = cam.basis()
-    focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / scale
+    focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / k
     rec = records.astype(np.float64)
     support = np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])
     reach = np.sqrt(2.0) * support
@@ -461,7 +474,7 @@ def image_bins(records: np.ndarray, cam, scale: int = 1) -> tuple[np.ndarray, np
     ahead = near > 1e-6 * (1.0 + depth.max(0))
     safe = np.where(ahead, depth, 1.0)
     tan = np.stack([ends @ right, -(ends @ up)], -1) / safe[..., None]   # (2, N, 2), image-plane tangents
-    p = np.array([0.5 * cam.width, 0.5 * cam.height]) / scale + focal * tan   # the ends in pixels
+    p = np.array([0.5 * cam.width, 0.5 * cam.height]) / k + shift + focal * tan   # the ends in pixels
     corner = np.hypot(w, h) / focal
     stretch = np.sqrt(1.0 + np.maximum(corner, np.linalg.norm(tan, axis=-1).max(0)) ** 2)
     radius = 1.01 * reach * focal / np.where(ahead, near, 1.0) * stretch + 1.0 + np.hypot(*IMAGE_TILE) / 2
@@ -510,7 +523,7 @@ class SegmentImage:
         records = image_records(scene.volumes)
         glow = records[:, 9] > 0
         scale = glow_scale(records, cam)
-        passes = [(records[glow], scale), (records[~glow], 1)] if glow.any() else [(records, 1)]
+        passes = [(records[glow], scale), (records[~glow], None)] if glow.any() else [(records, None)]
         binned = [(rec, *image_bins(rec, cam, k), k) for rec, k in passes]
         timings["upload"] = time.perf_counter() - t
         t = time.perf_counter()
@@ -519,8 +532,9 @@ class SegmentImage:
         raster = cam.raster()
         coarse, size, held = gpu.kept("segments.none", 16), (1, 1), []
         for i, (rec, start, items, (nx, ny), k) in enumerate(binned):
-            last = i == len(binned) - 1
-            w, h = -(-cam.width // k), -(-cam.height // k)
+            last = k is None
+            w, h = (cam.width, cam.height) if last else glow_grid(cam, k)
+            rows = raster[1:] if last else [raster[1] - k * (raster[2] + raster[3]), k * raster[2], k * raster[3]]
             if last:
                 rgba, d_out = gpu.output("segments.image", (cam.height, cam.width, 4))
             else:
@@ -528,9 +542,9 @@ class SegmentImage:
             background = np.array([*scene.background, 0.0] if last else [0.0] * 4, np.float32)
             held += [gpu.to_device(rec if len(rec) else np.zeros((1, RECORD), np.float32)), gpu.to_device(start),
                      gpu.to_device(items if len(items) else np.zeros(1, np.int32))]
-            k_image(gpu.queue, (nx, ny), gpu.rows((nx, 1)), *held[-3:], raster[0], raster[1], k * raster[2],
-                    k * raster[3], np.int32(w), np.int32(h), background, coarse, np.int32(size[0]),
-                    np.int32(size[1]), np.float32(scale if len(binned) > 1 and last else 0.0), d_out)
+            k_image(gpu.queue, (nx, ny), gpu.rows((nx, 1)), *held[-3:], raster[0], *rows, np.int32(w), np.int32(h),
+                    background, coarse, np.int32(size[0]), np.int32(size[1]),
+                    np.float32(scale if len(binned) > 1 and last else 0.0), d_out)
             coarse, size = d_out, (w, h)
         gpu.fetch(d_out, rgba)
         timings["composite"] = time.perf_counter() - t
