@@ -111,8 +111,8 @@ INLINE void segment_span8(float16 r, float8 px, float8 py, float8 pz, float8 dx,
 // Gauss-Legendre on 8 nodes: for a core in tau, for a glow in v, tau = tau* + b sinh(v)
 // about the point tau* nearest the axis, b the distance from the axis there (softened by
 // the core's width w) over sin of the ray's angle to the axis: that takes the glow's
-// 1 / sqrt(rho^2 + w^2) peak out of the integrand (within 1e-3 of a fine rule where the
-// plain rule in tau was 10 % off).
+// 1 / sqrt(rho^2 + w^2) peak out of the integrand (docs/lightning.md: 6e-4 of a fine rule,
+// where the plain rule in tau was 9.5 % off).
 INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz, float8 dx, float8 dy, float8 dz,
                                      float8 tau0, float8 tau1, float8 A, float8 B, float8 C) {
     int8 hit = tau0 < tau1;
