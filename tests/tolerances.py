@@ -255,11 +255,11 @@ GLOW_ENERGY_RTOL = 1.5e-2
 BOLT_FLUX_RTOL = 1.5e-2
 # A bolt drawn straight into the image (render/segments.py, SegmentImage) against a converged
 # raytrace of its segments: the same j(x) integrated along each pixel's ray by Gauss-Legendre
-# (exact for the core's polynomial profile, 1e-3 for a glow), the glows at fewer pixels
-# added bilinearly (their peak, as wide as the core, sampled twice across); measured 0.54 %
-# with the glows at every pixel, 1.96 % where they are drawn at 2 x 2 pixels on a close-up
-# (tests: NEAR), 0.12 % and 0.29 % for configs/lightning.toml at 500x424 and 1600x1200
-# (glows at 1 and 2 x 2 pixels); the grid composited by slices was 10.8 % off. Bound: 2.5 %.
+# (exact for the core's polynomial profile, 6e-4 for a glow), the glows at fewer pixels
+# added bilinearly (their peak, as wide as the core, sampled twice across). Measured with the
+# glows at every pixel 0.40 % (tests: CAM) and 0.54 % (NEAR, made to); at 2 x 2 pixels 1.96 %
+# (NEAR, a close-up mostly glow); configs/lightning.toml 0.12 % and 0.29 % at 500x424 and
+# 1600x1200 (glows at 1 and 2 x 2 pixels), where the grid by slices was 10.8 % off. Bound: 2.5 %.
 SEGMENT_IMAGE_VS_RAYTRACE_RRMS = 2.5e-2
 
 # A bolt behind a cloud against the cloud's own transmittance times the bolt behind the
