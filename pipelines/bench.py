@@ -672,6 +672,60 @@ def run_batch(args) -> dict:
     return report
 
 
+def run_export(args) -> dict:
+    """Frame export: the first frame of --config at SIZES[1] (default explosion_hd.toml),
+    its EXR written by pipelines/exr.py and by OpenImageIO for every codec, beauty alone and
+    with every AOV layer, half, its PNG preview, and the frame's files as the sequence writer
+    writes them (header, EXR, PNG); the ways take turns, --runs rounds (median)."""
+    from skyfire.pipelines import exr
+    from skyfire.pipelines.export import (AOV_CHANNELS, EXR_COMPRESSIONS, OutputSettings, _save_exr, aov_layers,
+                                          frame_metadata, write_exr, write_png)
+    from skyfire.render import Renderer
+    from skyfire.pipelines.config import load_config
+    renderer = Renderer(args.device)
+    scene, settings = load_config(args.config).scene(1)
+    w, h = SIZES[1]
+    scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width=w, height=h))
+    frame = renderer.render(scene, settings, aovs=True)
+    md = frame_metadata(frame=1, time=0.0, scene=scene, settings=settings, device=renderer.description,
+                        seconds=frame.timings["total"], timings=frame.timings, fps=24.0, config_hash="0" * 64,
+                        config=str(args.config))
+    layers = aov_layers(frame.aovs, list(AOV_CHANNELS), frame.rgba.shape[:2])
+    print(f"device: {renderer.description}; a {w}x{h} frame of {args.config}; {exr.WORKERS} threads")
+    ways = {}
+    for name, aovs in (("RGBA", {}), ("RGBA+AOVs", layers)):
+        for c in EXR_COMPRESSIONS:
+            if c in exr.COMPRESSIONS:
+                ways[f"{name} {c} ours"] = functools.partial(write_exr, rgba=frame.rgba, metadata=md, compression=c,
+                                                             aovs=aovs, overwrite=True)
+            ways[f"{name} {c} OpenImageIO"] = (lambda path, c=c, aovs=aovs: _save_exr(
+                path, (frame.rgba, aovs, "half"), md, c, True))
+    ways["PNG preview (OpenImageIO)"] = functools.partial(write_png, rgba=frame.rgba, overwrite=True)
+    seconds, sizes = {k: [] for k in ways}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for way in ways:  # once each first: tables made, pages touched
+            ways[way](Path(tmp) / "warm.exr" if "PNG" not in way else Path(tmp) / "warm.png")
+        for _ in range(args.runs):
+            for way, write in ways.items():
+                path = Path(tmp) / ("f.png" if "PNG" in way else "f.exr")
+                seconds[way].append(_time(lambda: write(path)))
+                sizes[way] = path.stat().st_size
+        out = OutputSettings(path=Path(tmp) / "s.####.exr", png=True, aovs=(), overwrite=True)
+        for c in ("zip", "zips", "none"):
+            o = dataclasses.replace(out, compression=c)
+            seconds[f"frame files, {c} + PNG"] = [_time(lambda: o.write(1, frame.rgba, md)) for _ in range(args.runs)]
+    rows = {k: {"s": float(np.median(v)), "bytes": sizes.get(k)} for k, v in seconds.items()}
+    for way, row in rows.items():
+        theirs = rows.get(way.replace(" ours", " OpenImageIO"))
+        ratio = f", {theirs['s'] / row['s']:.2f}x faster than OpenImageIO" if way.endswith(" ours") else ""
+        size = f", {row['bytes'] / 1e6:.2f} MB" if row["bytes"] else ""
+        print(f"{way}: {row['s'] * 1e3:.1f} ms{size}{ratio}")
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "export.json").write_text(json.dumps(rows, indent=2))
+    return rows
+
+
 def run_lod(args) -> dict:
     """Quality "auto" against the presets, or the error model's calibration (pipelines/lod_bench.py)."""
     from .lod_bench import run_lod as run_it  # it imports this module's helpers
@@ -691,10 +745,12 @@ def run_stability(args) -> dict:
 
 
 BENCHES = {"core": run_core, "cloud": run_cloud, "explosion": run_explosion, "batch": run_batch,
+           "export": run_export,
            "lightning": run_lightning, "storm": run_storm, "lod": run_lod, "multiscatter": run_multiscatter,
            "stability": run_stability}
 # the scene of each bench that reads a config (--config overrides)
-CONFIGS = {"cloud": CUMULUS, "explosion": EXPLOSION, "batch": CUMULUS_WIND, "lightning": CUMULUS.with_name("lightning.toml"),
+CONFIGS = {"cloud": CUMULUS, "explosion": EXPLOSION, "batch": CUMULUS_WIND,
+           "export": CUMULUS.with_name("explosion_hd.toml"), "lightning": CUMULUS.with_name("lightning.toml"),
            "storm": CUMULUS.with_name("storm.toml")}
 
 

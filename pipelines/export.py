@@ -1,7 +1,9 @@
 """Frame export: the ``[output]`` settings, OpenEXR frames, sRGB PNG previews and movies.
 
 EXR: the frame's premultiplied linear RGBA (channels R, G, B, A) as written by the renderer,
-half (default) or float, ZIP-compressed, through OpenImageIO, with the AOV layers asked for
+half (default) or float, ZIP-compressed (by pipelines/exr.py for "none", "zips" and "zip",
+by OpenImageIO for the other codecs; the header's attribute types the same either way),
+with the AOV layers asked for
 (``emission.R/G/B``, ``scatter.R/G/B``, ``transmittance.Y``, ``depth.Z``: the names
 compositors split layers by; depth always float) and header attributes: ``skyfire:*`` (see
 :func:`frame_metadata`) and OpenEXR's standard ``chromaticities`` (Rec. 709 primaries, D65
@@ -30,6 +32,7 @@ import functools
 import glob
 import os
 import re
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +42,8 @@ import numpy as np
 import OpenImageIO as oiio
 
 from skyfire import __version__
+
+from . import exr
 
 EXR_DTYPES = ("half", "float")
 # OpenEXR's lossless codecs; "zip" is what compositors default to, "none" the fastest to write
@@ -141,21 +146,22 @@ class OutputSettings:
         """Write ``frame``'s EXR (with ``metadata`` and the AOV layers of ``self.aovs``
         from ``aovs``, a Frame's) and PNG preview. overwrite : None, ``self.overwrite``."""
         layers = aov_layers(aovs or {}, self.aovs, rgba.shape[:2])
-        beauty, dtype, overflow = _check_rgba(rgba), self.dtype, None
-        if dtype == "half":
-            # the beauty is converted once, and looked at again only where the half is infinite
-            beauty = _to_half(beauty)
-            if (np.isinf(beauty).any() and exceeds_half(rgba)) or exceeds_half(
-                    *(v for k, v in layers.items() if k != "depth")):
-                overflow = self.half_overflow
-                beauty = rgba if overflow == "float" else np.clip(rgba, -HALF_MAX, HALF_MAX)
-                dtype = "float" if overflow == "float" else "half"
-                if overflow == "clamp":
-                    layers = {k: v if k == "depth" else np.clip(v, -HALF_MAX, HALF_MAX) for k, v in layers.items()}
+        rgba, dtype, overflow = _check_rgba(rgba), self.dtype, None
+        encoded = _encode(rgba, layers, dtype, self.compression)
+        # a half infinity is looked at again in the float values: only a finite value beyond
+        # half's range is an overflow (OpenImageIO's codecs are not encoded first: looked at always)
+        if dtype == "half" and (encoded is None or encoded.half_infinite) and exceeds_half(
+                rgba, *(v for k, v in layers.items() if k != "depth")):
+            overflow = self.half_overflow
+            if overflow == "float":
+                dtype = "float"
+            else:
+                rgba = np.clip(rgba, -HALF_MAX, HALF_MAX)
+                layers = {k: v if k == "depth" else np.clip(v, -HALF_MAX, HALF_MAX) for k, v in layers.items()}
+            encoded = _encode(rgba, layers, dtype, self.compression)
         overwrite = self.overwrite if overwrite is None else overwrite
-        exr, *png = self.paths(frame)
-        paths = [write_exr(exr, beauty, dtype=dtype, metadata=metadata, overwrite=overwrite,
-                           compression=self.compression, aovs=layers)]
+        exr_path, *png = self.paths(frame)
+        paths = [_save_exr(exr_path, encoded or (rgba, layers, dtype), metadata, self.compression, overwrite)]
         paths += [write_png(p, rgba, exposure=self.exposure, overwrite=overwrite) for p in png]
         return Written(paths, overflow)
 
@@ -291,7 +297,7 @@ def frame_metadata(*, frame: int, time: float, scene, settings, device: str, sec
     md.update({"skyfire:device": device, "skyfire:render_seconds": seconds})
     md.update({f"skyfire:timing:{k}": v for k, v in (timings or {}).items()})
     md.update({f"skyfire:used:{k}": v for k, v in (ways or {}).items()})
-    md.update({"chromaticities": REC709_CHROMATICITIES, "worldtocamera": world_to_camera(scene.camera),
+    md.update({"chromaticities": REC709_CHROMATICITIES, "worldToCamera": world_to_camera(scene.camera),
                "worldToNDC": world_to_ndc(scene.camera)})
     return md
 
@@ -348,41 +354,40 @@ def _oiio_write(filename: str, spec: "oiio.ImageSpec", pixels: np.ndarray) -> No
         raise OSError(f"OpenImageIO could not write {filename}: {error or out.geterror()}")
 
 
-_WORKERS = max(1, os.cpu_count() or 1)
-
-
-@functools.lru_cache(maxsize=1)
-def _pool():
-    from concurrent.futures import ThreadPoolExecutor
-    return ThreadPoolExecutor(_WORKERS)
-
-
 def _to_half(rgba: np.ndarray) -> np.ndarray:
     """(H, W, 4) float32 -> float16 (round to nearest even, as OpenEXR's half), in bands of
-    rows on every core: NumPy's cast releases the GIL, and in one thread it is a large part
-    of the EXR write (OpenImageIO's own cast is slower still; docs/pocl-notes.md,
-    section 4)."""
+    rows on every core (NumPy's cast releases the GIL): for OpenImageIO's codecs, whose own
+    cast is slower (docs/pocl-notes.md, section 4)."""
     out = np.empty(rgba.shape, np.float16)
 
     def cast(dst, src):
         with np.errstate(over="ignore"):  # a value beyond half becomes inf, found and handled by the caller
             np.copyto(dst, src)
-    list(_pool().map(cast, np.array_split(out, _WORKERS), np.array_split(rgba, _WORKERS)))
+    list(exr.pool().map(cast, np.array_split(out, exr.WORKERS), np.array_split(rgba, exr.WORKERS)))
     return out
 
 
-def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | None = None,
-              overwrite: bool = False, compression: str = "zip", aovs: dict | None = None) -> Path:
-    """Write premultiplied linear RGBA, (H, W, 4) float32 (or float16 for a half file), as an OpenEXR file of ``dtype``
-    ("half" or "float") pixels; ``metadata`` values (int, float, str, number arrays, 4x4
-    matrices) become header attributes; ``aovs`` ({name: (H, W, channels)}, names of
-    AOV_CHANNELS) become the layers ``name.channel`` (depth always float). Returns the path."""
-    if dtype not in EXR_DTYPES:
-        raise ValueError(f"'dtype' must be one of {list(EXR_DTYPES)}, got {dtype!r}")
-    rgba = _check_rgba(rgba)
-    if compression not in EXR_COMPRESSIONS:
-        raise ValueError(f"'compression' must be one of {list(EXR_COMPRESSIONS)}, got {compression!r}")
-    layers = aov_layers(aovs or {}, list(aovs or {}), rgba.shape[:2])
+def _encode(rgba: np.ndarray, layers: dict, dtype: str, compression: str) -> "exr.Encoded | None":
+    """The EXR chunks of ``rgba`` and its AOV ``layers`` (depth always float: distances in
+    half would be off by up to 1/2048 of themselves), or None for a codec left to
+    OpenImageIO."""
+    if compression not in exr.COMPRESSIONS:
+        return None
+    channels = [exr.Channel(c, rgba[..., i], dtype) for i, c in enumerate("RGBA")]
+    channels += [exr.Channel(f"{name}.{c}", a[..., i], "float" if name == "depth" else dtype)
+                 for name, a in layers.items() for i, c in enumerate(AOV_CHANNELS[name])]
+    return exr.encode(channels, compression)
+
+
+def _save_exr(path: Path, image, metadata: dict | None, compression: str, overwrite: bool) -> Path:
+    """Write ``image``, exr.Encoded or (rgba, layers, dtype) for OpenImageIO's codecs, with
+    ``metadata`` as header attributes, atomically."""
+    if isinstance(image, exr.Encoded):
+        # OpenImageIO writes the standard capDate (local time) into every file: kept
+        attributes = {"capDate": ("string", time.strftime("%Y:%m:%d %H:%M:%S"))}
+        attributes.update({k: t for k, t in ((k, exr.typed(k, v)) for k, v in (metadata or {}).items()) if t})
+        return _write_atomic(Path(path), lambda tmp: exr.write(tmp, image, attributes), overwrite)
+    rgba, layers, dtype = image
     names = ["R", "G", "B", "A"] + [f"{n}.{c}" for n in layers for c in AOV_CHANNELS[n]]
     spec = oiio.ImageSpec(rgba.shape[1], rgba.shape[0], len(names), dtype)
     spec.channelnames = tuple(names)
@@ -393,10 +398,27 @@ def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | N
     if not layers:
         pixels = rgba if rgba.dtype == np.float16 or dtype == "float" else _to_half(rgba)
     else:
-        # depth keeps float: distances in half would be off by up to 1/2048 of themselves
         spec.channelformats = tuple(oiio.TypeDesc("float" if n.startswith("depth.") else dtype) for n in names)
         pixels = np.concatenate([rgba, *layers.values()], axis=2)
     return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, pixels), overwrite)
+
+
+def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | None = None,
+              overwrite: bool = False, compression: str = "zip", aovs: dict | None = None) -> Path:
+    """Write premultiplied linear RGBA, (H, W, 4) float32 (or float16 for a half file), as
+    an OpenEXR file of ``dtype`` ("half" or "float") pixels; ``metadata`` values (int,
+    float, str, number arrays, 4x4 matrices) become header attributes; ``aovs`` ({name:
+    (H, W, channels)}, names of AOV_CHANNELS) become the layers ``name.channel`` (depth
+    always float). The codecs of exr.COMPRESSIONS are written by pipelines/exr.py, the
+    others by OpenImageIO. Returns the path."""
+    if dtype not in EXR_DTYPES:
+        raise ValueError(f"'dtype' must be one of {list(EXR_DTYPES)}, got {dtype!r}")
+    rgba = _check_rgba(rgba)
+    if compression not in EXR_COMPRESSIONS:
+        raise ValueError(f"'compression' must be one of {list(EXR_COMPRESSIONS)}, got {compression!r}")
+    layers = aov_layers(aovs or {}, list(aovs or {}), rgba.shape[:2])
+    image = _encode(rgba, layers, dtype, compression) or (rgba, layers, dtype)
+    return _save_exr(Path(path), image, metadata, compression, overwrite)
 
 
 _BINS = 65536  # table bins over [0, 1]; an 8-bit code changes at most once per bin
@@ -432,8 +454,8 @@ def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
         b = (rgb * (_BINS - 1)).astype(np.int64)
         out[rows] = code[b] + (rgb >= following[b])
 
-    bands = np.array_split(np.arange(rgba.shape[0]), _WORKERS)
-    list(_pool().map(encode, [slice(int(r[0]), int(r[-1]) + 1) for r in bands if len(r)]))
+    bands = np.array_split(np.arange(rgba.shape[0]), exr.WORKERS)
+    list(exr.pool().map(encode, [slice(int(r[0]), int(r[-1]) + 1) for r in bands if len(r)]))
     return out
 
 

@@ -7,7 +7,7 @@ import OpenImageIO as oiio
 import pytest
 
 import skyfire
-from skyfire.pipelines import export
+from skyfire.pipelines import export, exr
 from skyfire.pipelines.export import (OutputSettings, check_outputs, frame_metadata, srgb_preview,
                                       write_exr, write_png)
 from skyfire.render import Camera, RenderSettings, Scene
@@ -103,16 +103,18 @@ def test_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path, monkeypatch
     path = write_exr(tmp_path / "f.exr", premultiplied_rgba(seed=2))
     before = path.read_bytes()
 
-    def half_write(filename, spec, pixels):
+    def half_write(filename, *args):
         with open(filename, "wb") as f:
             f.write(b"partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr(export, "_oiio_write", half_write)
-    with pytest.raises(OSError, match="disk full"):
-        write_exr(path, premultiplied_rgba(seed=3), overwrite=True)
-    with pytest.raises(OSError, match="disk full"):
-        write_exr(tmp_path / "new.exr", premultiplied_rgba())
+    monkeypatch.setattr(export, "_oiio_write", half_write)  # OpenImageIO's codecs
+    monkeypatch.setattr(exr, "write", half_write)  # pipelines/exr.py's
+    for compression in ("zip", "none", "piz"):
+        with pytest.raises(OSError, match="disk full"):
+            write_exr(path, premultiplied_rgba(seed=3), overwrite=True, compression=compression)
+        with pytest.raises(OSError, match="disk full"):
+            write_exr(tmp_path / "new.exr", premultiplied_rgba(), compression=compression)
     assert [p.name for p in tmp_path.iterdir()] == ["f.exr"]
     assert path.read_bytes() == before
 
@@ -341,3 +343,113 @@ def test_movie(tmp_path):
     with pytest.raises(FileExistsError):
         export.write_movie(path, iter(frames), fps=12.0)
     assert [p.name for p in tmp_path.iterdir()] == ["m.mp4"]
+
+
+# -- pipelines/exr.py against OpenImageIO's writer and two independent readers -------------
+
+def awkward_frame(h: int, w: int, seed: int = 0):
+    """rgba and every AOV layer holding what a writer can get wrong: signed zeros, half
+    subnormals, values that round to half's infinity, infinities; a smooth part (zlib
+    compresses its chunks) and a noisy one (stored as they are)."""
+    rng = np.random.default_rng(seed)
+    rgba, aovs = frame_with_aovs(h, w, seed=seed)
+    rgba[: h // 2] = np.linspace(0, 1, w, dtype=np.float32)[:, None]  # smooth rows
+    special = np.array([0.0, -0.0, 3e-7, -6e-8, 7e4, -np.inf, np.inf, 65504, 1e-3], np.float32)
+    flat = rgba.reshape(-1)
+    flat[rng.choice(flat.size, min(flat.size, 2 * special.size), replace=False)] = np.resize(special, min(
+        flat.size, 2 * special.size))
+    aovs["depth"].reshape(-1)[0] = 1e30  # float: beyond half, kept
+    return rgba, aovs
+
+
+def header_metadata():
+    """frame_metadata of a scene with every kind of value, and values of each other kind
+    a header may carry (vectors of sizes OpenImageIO types apart, a long name, a bool)."""
+    camera = Camera(position=[1, 2, -4], look_at=[0.2, 0.1, 0.3], fov_y=35.0, width=9, height=5)
+    settings = RenderSettings(method="raytrace", step=0.5, multiple_scattering={"octaves": 3, "a": 0.5})
+    md = frame_metadata(frame=12, time=0.5, scene=Scene(camera), settings=settings, device="PoCL / cpu",
+                        seconds=1.25, timings={"sweep": 0.75}, ways={"composite": "slices"}, fps=24.0,
+                        config_hash="ab" * 32, config="/x/shot.toml")
+    md.update({"skyfire:test:pair": (1.5, -2.0), "skyfire:test:five": np.arange(5.0) / 3, "skyfire:test:flag": True,
+               "skyfire:test:nine": np.arange(9.0), "skyfire:test:a_name_longer_than_31_bytes": -7})
+    return md
+
+
+def oiio_attributes(spec) -> dict:
+    """{name: (type, value)} of a header as OpenImageIO reads it (DateTime aside: the
+    second it was written)."""
+    return {a.name: (str(a.type), a.value) for a in spec.extra_attribs if a.name != "DateTime"}
+
+
+@pytest.mark.parametrize("compression", list(exr.COMPRESSIONS))
+@pytest.mark.parametrize("dtype", export.EXR_DTYPES)
+@pytest.mark.parametrize("h, w", [(1, 1), (1001, 3), (5, 17)])
+def test_exr_writer_matches_openimageio(tmp_path, compression, dtype, h, w):
+    rgba, aovs = awkward_frame(h, w)
+    md = header_metadata()
+    path = write_exr(tmp_path / "ours.exr", rgba, dtype=dtype, metadata=md, compression=compression, aovs=aovs)
+    theirs = export._save_exr(tmp_path / "oiio.exr", (rgba, aovs, dtype), md, compression, False)
+    (ours_pixels, ours), (oiio_pixels, spec) = read(path), read(theirs)
+    assert list(ours.channelnames) == list(spec.channelnames)
+    assert [str(ours.channelformat(i)) for i in range(ours.nchannels)] == \
+        [str(spec.channelformat(i)) for i in range(spec.nchannels)]
+    # bit for bit: what was written (rounded to half by NumPy, to nearest even), and what
+    # OpenImageIO writes
+    want = {c: rgba[..., i] for i, c in enumerate("RGBA")}
+    want.update({f"{n}.{c}": aovs[n][..., i] for n in aovs for i, c in enumerate(export.AOV_CHANNELS[n])})
+    for i, name in enumerate(ours.channelnames):
+        with np.errstate(over="ignore"):  # 7e4 rounds to half's infinity, as the writer's
+            expected = want[name] if dtype == "float" or name == "depth.Z" else want[name].astype(np.float16)
+        np.testing.assert_array_equal(ours_pixels[..., i].view(np.uint32),
+                                      expected.astype(np.float32).view(np.uint32), err_msg=name)
+    np.testing.assert_array_equal(ours_pixels.view(np.uint32), oiio_pixels.view(np.uint32))
+    assert oiio_attributes(ours) == oiio_attributes(spec)
+    assert ours.getattribute("compression") == compression and "DateTime" in {a.name for a in ours.extra_attribs}
+
+
+@pytest.mark.parametrize("compression", list(exr.COMPRESSIONS))
+def test_exr_writer_read_by_openexr(tmp_path, compression):
+    """The OpenEXR library's own Python reader (PyPI's OpenEXR), a second reader."""
+    openexr = pytest.importorskip("OpenEXR")
+    rgba, aovs = awkward_frame(37, 19, seed=3)
+    md = header_metadata()
+    path = write_exr(tmp_path / "f.exr", rgba, metadata=md, compression=compression, aovs=aovs)
+    with openexr.File(str(path), separate_channels=True) as f:
+        # copies: the File's header and pixels go with it
+        header, channels = dict(f.header()), {k: np.array(v.pixels) for k, v in f.channels().items()}
+    assert header["compression"] == getattr(openexr, {"none": "NO", "zips": "ZIPS", "zip": "ZIP"}[compression]
+                                            + "_COMPRESSION")
+    want = {c: rgba[..., i] for i, c in enumerate("RGBA")}
+    want.update({f"{n}.{c}": aovs[n][..., i] for n in aovs for i, c in enumerate(export.AOV_CHANNELS[n])})
+    assert sorted(channels) == sorted(want)
+    for name, pixels in channels.items():
+        assert pixels.dtype == (np.float32 if name == "depth.Z" else np.float16), name
+        with np.errstate(over="ignore"):
+            np.testing.assert_array_equal(pixels.view(np.uint16), want[name].astype(pixels.dtype).view(np.uint16),
+                                          err_msg=name)
+    for name, value in md.items():
+        got = header[name]
+        if isinstance(value, str):
+            assert got == value, name
+        else:  # float32 attributes: the value rounded to float32
+            np.testing.assert_array_equal(np.ravel(got), np.ravel(np.asarray(value, np.float32)), err_msg=name)
+    assert np.asarray(header["worldToCamera"]).shape == (4, 4)
+
+
+def test_exr_chunks_are_compressed_and_stored(tmp_path):
+    """"zip" chunks that zlib shrinks are compressed, the others stored as they are; the
+    file is OpenEXR's layout (magic, version with the long-names flag, offsets)."""
+    bits = np.random.default_rng(0).integers(0, 0x7C00, (64, 40, 4), dtype=np.uint16)  # finite halves
+    rgba = bits.view(np.float16).astype(np.float32)
+    rgba[:32] = 0.5  # 2 chunks zlib shrinks, 2 of noise it cannot
+    rgba[0, 0, 0] = np.inf
+    encoded = exr.encode([exr.Channel(c, rgba[..., i], "half") for i, c in enumerate("RGBA")], "zip")
+    raw = 16 * 40 * 4 * 2
+    assert len(encoded.chunks) == 4 and encoded.half_infinite
+    assert not exr.encode([exr.Channel("Y", rgba[1:, :, 0], "half")], "zip").half_infinite
+    assert min(map(len, encoded.chunks)) < raw // 4 and max(map(len, encoded.chunks)) == raw
+    exr.write(tmp_path / "f.exr", encoded, {"a" * 40: ("int", 1)})
+    data = (tmp_path / "f.exr").read_bytes()
+    assert data[:8] == bytes([0x76, 0x2F, 0x31, 0x01, 2, 4, 0, 0])
+    assert data.endswith(encoded.chunks[-1])
+    assert read(tmp_path / "f.exr")[1].getattribute("a" * 40) == 1
