@@ -422,6 +422,7 @@ def write_exr(path, rgba: np.ndarray, *, dtype: str = "half", metadata: dict | N
 
 
 _BINS = 65536  # table bins over [0, 1]; an 8-bit code changes at most once per bin
+_PREVIEW_BLOCK = 32768  # pixels per block of srgb_preview (float64 temporaries under 1 MB)
 
 
 @functools.lru_cache(maxsize=1)
@@ -443,19 +444,24 @@ def _srgb_codes() -> tuple[np.ndarray, np.ndarray]:
 def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """The PNG preview of (H, W, 4) linear RGBA: (H, W, 3) uint8 sRGB (see the module
     docstring for the view transform). Computed through _srgb_codes: the same codes as
-    rounding colour-science's encoding (ties aside), and faster; in bands of rows on every
-    core (NumPy releases the GIL)."""
+    rounding colour-science's encoding (ties aside), and faster; in blocks of rows small
+    enough that their float64 temporaries stay in cache, on every core (NumPy releases the
+    GIL)."""
     code, following = _srgb_codes()
     rgba = _check_rgba(rgba)
     out = np.empty(rgba.shape[:2] + (3,), np.uint8)
 
-    def encode(rows: slice) -> None:
-        rgb = np.clip(rgba[rows, :, :3].astype(np.float64) * 2.0 ** exposure, 0.0, 1.0)
-        b = (rgb * (_BINS - 1)).astype(np.int64)
+    def encode(y0: int) -> None:
+        rows = slice(y0, y0 + block)
+        rgb = rgba[rows, :, :3].astype(np.float64)
+        if exposure:
+            rgb *= 2.0 ** exposure
+        np.clip(rgb, 0.0, 1.0, out=rgb)
+        b = (rgb * (_BINS - 1)).astype(np.intp)
         out[rows] = code[b] + (rgb >= following[b])
 
-    bands = np.array_split(np.arange(rgba.shape[0]), exr.WORKERS)
-    list(exr.pool().map(encode, [slice(int(r[0]), int(r[-1]) + 1) for r in bands if len(r)]))
+    block = max(1, _PREVIEW_BLOCK // rgba.shape[1])
+    list(exr.pool().map(encode, range(0, rgba.shape[0], block)))
     return out
 
 
