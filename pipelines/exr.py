@@ -11,7 +11,8 @@ OpenEXR's reorder (the even bytes, then the odd ones) and predictor (each byte m
 one before, plus 128, mod 256); a chunk that does not shrink is stored as it is (a reader
 knows it by its size).
 
-Chunks are encoded on a thread pool: NumPy's casts and zlib release the GIL.
+Chunks are encoded on a thread pool: NumPy's casts and zlib (or ISA-L's deflate, where
+the package isal is installed) release the GIL.
 """
 from __future__ import annotations
 
@@ -27,8 +28,16 @@ import numpy as np
 COMPRESSIONS = {"none": (0, 1), "zips": (2, 1), "zip": (3, 16)}
 # OpenEXR's pixel types: UINT 0, HALF 1, FLOAT 2
 PIXEL_TYPES = {"half": (1, np.dtype("<f2")), "float": (2, np.dtype("<f4"))}
-# zlib's level for "zip" and "zips": see docs/pipelines.md, "EXR export", for the measurements
-ZIP_LEVEL = 1
+try:  # ISA-L's deflate: several times zlib's speed, files about as small (docs/pipelines.md, "EXR export")
+    from isal.isal_zlib import compress as _isal_compress
+except ModuleNotFoundError:  # then zlib's
+    _isal_compress = None
+# what compresses "zip" and "zips" chunks into a zlib stream (any deflate reads back alike),
+# each at the level that measured fastest for its size (docs/pipelines.md, "EXR export")
+DEFLATERS = {"zlib": functools.partial(zlib.compress, level=1)}
+if _isal_compress is not None:
+    DEFLATERS["isal"] = functools.partial(_isal_compress, level=1)
+DEFLATE = "isal" if "isal" in DEFLATERS else "zlib"
 MAGIC = 20000630
 LONG_NAMES = 0x400  # version flag: names up to 255 bytes (otherwise 31)
 # attributes every scanline file has, written from the image itself
@@ -113,7 +122,7 @@ def _compress(rows: np.ndarray, lines: int, compression: str) -> list:
     blocks = [rows[:full * lines].reshape(full, -1)] if full else []
     if len(rows) > full * lines:
         blocks.append(rows[full * lines:].reshape(1, -1))
-    chunks = []
+    chunks, deflate = [], DEFLATERS[DEFLATE]
     for raw in blocks:  # (chunks, bytes per chunk): the reorder and predictor for all at once
         n = raw.shape[1]
         reordered = np.empty_like(raw)
@@ -124,7 +133,7 @@ def _compress(rows: np.ndarray, lines: int, compression: str) -> list:
         np.subtract(reordered[:, 1:], reordered[:, :-1], out=predicted[:, 1:])
         predicted[:, 1:] += 128
         for plain, ready in zip(raw, predicted):
-            packed = zlib.compress(ready, ZIP_LEVEL)
+            packed = deflate(ready)
             chunks.append(packed if len(packed) < n else plain.tobytes())
     return chunks
 

@@ -381,10 +381,15 @@ def oiio_attributes(spec) -> dict:
     return {a.name: (str(a.type), a.value) for a in spec.extra_attribs if a.name != "DateTime"}
 
 
-@pytest.mark.parametrize("compression", list(exr.COMPRESSIONS))
+# every codec of pipelines/exr.py, "zip" and "zips" with every deflate installed
+CODECS = [(c, d) for c in exr.COMPRESSIONS for d in (exr.DEFLATERS if c != "none" else [exr.DEFLATE])]
+
+
+@pytest.mark.parametrize("compression, deflate", CODECS)
 @pytest.mark.parametrize("dtype", export.EXR_DTYPES)
 @pytest.mark.parametrize("h, w", [(1, 1), (1001, 3), (5, 17)])
-def test_exr_writer_matches_openimageio(tmp_path, compression, dtype, h, w):
+def test_exr_writer_matches_openimageio(tmp_path, monkeypatch, compression, deflate, dtype, h, w):
+    monkeypatch.setattr(exr, "DEFLATE", deflate)
     rgba, aovs = awkward_frame(h, w)
     md = header_metadata()
     path = write_exr(tmp_path / "ours.exr", rgba, dtype=dtype, metadata=md, compression=compression, aovs=aovs)
@@ -407,10 +412,11 @@ def test_exr_writer_matches_openimageio(tmp_path, compression, dtype, h, w):
     assert ours.getattribute("compression") == compression and "DateTime" in {a.name for a in ours.extra_attribs}
 
 
-@pytest.mark.parametrize("compression", list(exr.COMPRESSIONS))
-def test_exr_writer_read_by_openexr(tmp_path, compression):
+@pytest.mark.parametrize("compression, deflate", CODECS)
+def test_exr_writer_read_by_openexr(tmp_path, monkeypatch, compression, deflate):
     """The OpenEXR library's own Python reader (PyPI's OpenEXR), a second reader."""
     openexr = pytest.importorskip("OpenEXR")
+    monkeypatch.setattr(exr, "DEFLATE", deflate)
     rgba, aovs = awkward_frame(37, 19, seed=3)
     md = header_metadata()
     path = write_exr(tmp_path / "f.exr", rgba, metadata=md, compression=compression, aovs=aovs)
