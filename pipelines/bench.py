@@ -34,6 +34,10 @@ sample's shadow ray sums the particles), so they are timed on every ``--raytrace
 th row (default 8) and scaled: the rows' 8-ray packets are a frame's, but neighbouring
 rows no longer share the caches, so the frame's time is overstated a little.
 
+``skyfire bench export`` times a frame's files: the EXR of one 1600x1200 frame written
+by pipelines/exr.py and by OpenImageIO for every codec (RGBA, and RGBA with every AOV
+layer), its PNG preview, and the files as the sequence writer writes them.
+
 ``skyfire bench stability`` runs the stability suite (skyfire.pipelines.stability: where
 methods fail) at full size: every case's error at three qualities and raytrace's, the
 checks of every frame, the flicker of a camera orbit and a moving sun over 48 frames with

@@ -32,8 +32,10 @@ import functools
 import glob
 import os
 import re
+import struct
 import time
 import uuid
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, NamedTuple
@@ -467,14 +469,27 @@ def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
 
 def write_png(path, rgba: np.ndarray, *, exposure: float = 0.0, overwrite: bool = False) -> Path:
     """Write the 8-bit sRGB preview of (H, W, 4) linear RGBA (alpha dropped) as a PNG."""
-    pixels = srgb_preview(rgba, exposure)
-    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, "uint8")
-    # a preview: zlib level 1 with every row filtered "up" (libpng's PNG_FILTER_UP) writes
-    # much faster than level 3 with libpng's per-row choice of filter, for slightly larger
-    # files (docs/pocl-notes.md, section 4)
-    spec.attribute("png:compressionLevel", 1)
-    spec.attribute("png:filter", 32)
-    return _write_atomic(Path(path), lambda tmp: _oiio_write(tmp, spec, pixels), overwrite)
+    data = png_bytes(srgb_preview(rgba, exposure))
+    return _write_atomic(Path(path), lambda tmp: Path(tmp).write_bytes(data), overwrite)
+
+
+def png_bytes(pixels: np.ndarray) -> bytes:
+    """(H, W, 3) uint8 RGB as a PNG file (the PNG specification's IHDR, one IDAT, IEND).
+    A preview: every row filtered "Up" and deflated by pipelines/exr.py's deflate (ISA-L's
+    where installed: several times faster than libpng through OpenImageIO at zlib level 1
+    with the same filter, files as small; docs/pipelines.md, "EXR export")."""
+    h, w, _ = pixels.shape
+    rows = pixels.reshape(h, w * 3)
+    filtered = np.empty((h, w * 3 + 1), np.uint8)
+    filtered[:, 0] = 2  # "Up": each byte minus the one above it (above the first row: zeros)
+    filtered[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=filtered[1:, 1:])
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit RGB, deflate, no interlace
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", exr.DEFLATERS[exr.DEFLATE](filtered))
+            + chunk(b"IEND", b""))
 
 
 def write_movie(path, images, fps: float, *, overwrite: bool = False) -> Path:

@@ -171,11 +171,19 @@ def test_srgb_preview_matches_colour_science():
         np.testing.assert_array_equal(srgb_preview(image, exposure=exposure), expected)
 
 
-def test_png_file(tmp_path):
-    rgba = premultiplied_rgba(seed=8)
-    pixels, spec = read(write_png(tmp_path / "f.png", rgba, exposure=0.5))
+@pytest.mark.parametrize("deflate", list(exr.DEFLATERS))
+@pytest.mark.parametrize("h, w", [(5, 7), (1, 1), (1001, 3)])
+def test_png_file(tmp_path, monkeypatch, deflate, h, w):
+    """The PNG read back by OpenImageIO (libpng) and by Pillow: the preview's codes."""
+    monkeypatch.setattr(exr, "DEFLATE", deflate)
+    rgba = np.random.default_rng(8).uniform(-0.1, 1.5, (h, w, 4)).astype(np.float32)
+    path = write_png(tmp_path / "f.png", rgba, exposure=0.5)
+    pixels, spec = read(path)
     assert spec.nchannels == 3 and spec.format == oiio.TypeDesc("uint8")
     np.testing.assert_array_equal(np.round(pixels * 255), srgb_preview(rgba, exposure=0.5))
+    image = pytest.importorskip("PIL.Image").open(path)
+    assert image.mode == "RGB"
+    np.testing.assert_array_equal(np.asarray(image), srgb_preview(rgba, exposure=0.5))
 
 
 def test_output_settings(tmp_path):
