@@ -704,7 +704,8 @@ def run_export(args) -> dict:
                                                              aovs=aovs, overwrite=True)
             ways[f"{name} {c} OpenImageIO"] = (lambda path, c=c, aovs=aovs: _save_exr(
                 path, (frame.rgba, aovs, "half"), md, c, True))
-    ways["PNG preview (OpenImageIO)"] = functools.partial(write_png, rgba=frame.rgba, overwrite=True)
+    ways["PNG preview ours"] = functools.partial(write_png, rgba=frame.rgba, overwrite=True)
+    ways["PNG preview OpenImageIO"] = functools.partial(_oiio_png, rgba=frame.rgba)
     seconds, sizes = {k: [] for k in ways}, {}
     with tempfile.TemporaryDirectory() as tmp:
         for way in ways:  # once each first: tables made, pages touched
@@ -721,13 +722,25 @@ def run_export(args) -> dict:
     rows = {k: {"s": float(np.median(v)), "bytes": sizes.get(k)} for k, v in seconds.items()}
     for way, row in rows.items():
         theirs = rows.get(way.replace(" ours", " OpenImageIO"))
-        ratio = f", {theirs['s'] / row['s']:.2f}x faster than OpenImageIO" if way.endswith(" ours") else ""
+        ratio = f", {theirs['s'] / row['s']:.2f}x as fast as OpenImageIO" if way.endswith(" ours") else ""
         size = f", {row['bytes'] / 1e6:.2f} MB" if row["bytes"] else ""
         print(f"{way}: {row['s'] * 1e3:.1f} ms{size}{ratio}")
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "export.json").write_text(json.dumps(rows, indent=2))
     return rows
+
+
+def _oiio_png(path, rgba) -> None:
+    """The preview as export wrote it before png_bytes: libpng through OpenImageIO, zlib
+    level 1, every row filtered Up (bench export's baseline)."""
+    import OpenImageIO as oiio
+    from skyfire.pipelines.export import _oiio_write, srgb_preview
+    pixels = srgb_preview(rgba)
+    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, "uint8")
+    spec.attribute("png:compressionLevel", 1)
+    spec.attribute("png:filter", 32)
+    _oiio_write(str(path), spec, pixels)
 
 
 def run_lod(args) -> dict:

@@ -1,4 +1,4 @@
-"""OpenEXR scanline files written with NumPy and zlib (the codecs "none", "zips", "zip").
+"""OpenEXR scanline files written with NumPy and a deflate (the codecs "none", "zips", "zip").
 
 The file layout of OpenEXR's "OpenEXR File Layout" document: the magic number and version
 field (2, with the long-names flag when a name is longer than 31 bytes), the header (each
@@ -11,8 +11,8 @@ OpenEXR's reorder (the even bytes, then the odd ones) and predictor (each byte m
 one before, plus 128, mod 256); a chunk that does not shrink is stored as it is (a reader
 knows it by its size).
 
-Chunks are encoded on a thread pool: NumPy's casts and zlib (or ISA-L's deflate, where
-the package isal is installed) release the GIL.
+Chunks are encoded on a thread pool: NumPy's casts and the deflate (ISA-L's where
+the package isal is installed, else zlib's) release the GIL.
 """
 from __future__ import annotations
 
