@@ -229,7 +229,8 @@ __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, _
     vec3 s = v3(0.0f, 0.0f, 0.0f);
 #pragma unroll
     for (int l = 0; l < POINT_LIGHTS; ++l)
-        s = vadd(s, shade_light_n(v, 1.0f, x, to_eye, lights[2 * l], lights[2 * l + 1], tgrids[tbase + l * tstride + i], grad,
+        s = vadd(s, shade_light_n(v, 1.0f, x, to_eye, lights[2 * l], lights[2 * l + 1],
+                                  eye_weighted_transmittance(v, tgrids + tbase + l * tstride, rho, i, p, to_eye), grad,
                                   LOBES, SURFACE, ms, OCTAVES, v->sigma_t * rho[v->offset + i]));
     if (g >= 0) add_record(shaded, g, s);
 }

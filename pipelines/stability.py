@@ -605,22 +605,23 @@ def picture(path, case: str, frames: dict, errors: dict) -> None:
 
 def sequence_flicker(renderer, kind: str, size: Size, px: np.ndarray) -> dict:
     """The temporal sequence `kind` at pixels px: converged raytrace's frames, and zbuffer's
-    with the slice compositor's two axes blended near its switch (the default) and without
-    (BLEND_BAND 0, before the blend); flicker() and popping() of each, and the principal
-    axis of each frame."""
+    with the slice compositor's and the light sweep's two axes blended near their switches
+    (the default) and without (BLEND_BAND and SWEEP_BLEND_BAND 0, before the blends);
+    flicker() and popping() of each, and the principal axis of each frame."""
     import skyfire.render.composite as composite
+    import skyfire.render.sweep as sweep
     from skyfire.render.gpu_scene import pack_scene
     values, scenes = sequence(kind, size)
     rt = [renderer.render(s, RenderSettings(**CONVERGED), pixels=px).rgba for s in scenes]
     out = {"values": values.tolist(), "raytrace_change": None, "ways": {}}
-    band = composite.BLEND_BAND
-    for way, width in (("axes switched (before)", 0.0), ("axes blended", band)):
-        composite.BLEND_BAND = width
+    bands = composite.BLEND_BAND, sweep.SWEEP_BLEND_BAND
+    for way, widths in (("axes switched (before)", (0.0, 0.0)), ("axes blended", bands)):
+        composite.BLEND_BAND, sweep.SWEEP_BLEND_BAND = widths
         try:
             zb = [at(renderer.render(s).rgba, px) for s in scenes]
             plans = [composite.composite_plan(pack_scene(s), RenderSettings()) for s in scenes]
         finally:
-            composite.BLEND_BAND = band
+            composite.BLEND_BAND, sweep.SWEEP_BLEND_BAND = bands
         change = flicker(zb, rt)
         out["raytrace_change"] = change["raytrace"].tolist()
         out["ways"][way] = {"method": change["method"].tolist(), "zbuffer": change["zbuffer"].tolist(),

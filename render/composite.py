@@ -165,10 +165,14 @@ def slice_plan(packed: PackedScene, settings: RenderSettings) -> SlicePlan | Non
     return plan
 
 
-def blend_weight(gap: float) -> float:
+def blend_weight(gap: float, band: float | None = None) -> float:
     """The second-best axis's weight in the frame (SlicePlan.blend) where its quality is
-    `gap` below the best's: 1/2 where they tie, falling smoothly (C1) to 0 at BLEND_BAND."""
-    x = min(max(gap / BLEND_BAND, 0.0), 1.0)
+    `gap` below the best's: 1/2 where they tie, falling smoothly (C1) to 0 at `band`
+    (BLEND_BAND; the light sweep's axes: render/sweep.py, sweep_blend)."""
+    band = BLEND_BAND if band is None else band
+    if band <= 0:
+        return 0.0
+    x = min(max(gap / band, 0.0), 1.0)
     return 0.5 * (1.0 - x * x * (3.0 - 2.0 * x))
 
 

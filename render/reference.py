@@ -15,7 +15,8 @@ from .medium import eye_extinction, shadow_extinction
 from .multiscatter import SINGLE
 from .raytrace import all_pixels, point_field
 from .settings import RenderSettings
-from .sweep import POINT_MARGIN, GlobalMap, column_steps, global_map, plane_texels, sweep_groups, swept_by_lights
+from .sweep import (POINT_MARGIN, GlobalMap, column_steps, directional_sweeps, global_map, plane_texels, sweep_groups,
+                    swept_by_lights)
 
 # ---------------------------------------------------------------- sampling and shading
 
@@ -164,6 +165,56 @@ def shade_light(vol, ext, x, to_eye, light_row, T, grad, multiple_scattering=SIN
         rv = np.maximum((r * to_eye).sum(-1), 0.0)
         w = w + T * np.where(ok, m.Kd * np.maximum(ndl, 0) + np.where(ndl > 0, m.Ks * rv ** m.Shi, 0), 0)
     return (ext * w)[..., None] * m.albedo * E
+
+
+THICK_MIN_T = 1e-37        # shade.h: transmittance below is taken as it (finite logs)
+THICK_KAPPA_PER_EXT = 4.0  # shade.h: |kappa| at most this times the eye's extinction
+THICK_MAX_B = 60.0         # and |kappa| L at most this
+THICK_CLOSED = 1e-6        # shade.h: the weight of the centre's chord where no face is open
+
+
+def _log_segment_weight(x: np.ndarray) -> np.ndarray:
+    """ln((1 - exp(-x)) / x) for any x (shade.h: log2_segment_weight, in natural units)."""
+    ax = np.abs(x)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(ax > 1e-3, -np.expm1(-ax) / ax, 1 - 0.5 * ax)
+    return np.log(w) + np.maximum(-x, 0.0)
+
+
+def _toward(a: np.ndarray, axis: int, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(a's neighbour along array axis `axis`, one up where `up` else one down, clamped;
+    whether it is inside the grid)."""
+    n = a.shape[axis]
+    idx = np.arange(n).reshape([-1 if k == axis else 1 for k in range(a.ndim)])
+    j = np.where(up, idx + 1, idx - 1)
+    inside = (j >= 0) & (j < n)
+    return np.take_along_axis(a, np.clip(j, 0, n - 1), axis), inside
+
+
+def eye_weighted_transmittance(vol, T: np.ndarray, rho: np.ndarray, to_eye: np.ndarray) -> np.ndarray:
+    """The light's transmittance T (nz, ny, nx) at the voxel centres integrated along each
+    voxel's chord from its open faces toward the eye against the eye's attenuation, the
+    light's optical depth taken linear along it (shade.h: eye_weighted_transmittance, which
+    derives it). to_eye (nz, ny, nx, 3) unit, world."""
+    lt = np.log(np.maximum(T, THICK_MIN_T))
+    grad = np.stack([np.gradient(lt, axis=a) if lt.shape[a] > 1 else np.zeros_like(lt) for a in (2, 1, 0)], -1)
+    te = to_eye @ vol.world_to_index()[:, :3].T  # index units per world unit toward the eye
+    at = np.abs(te)
+    m = np.maximum(at.max(-1), 1e-30)  # the centre's chord: 1 / m world units
+    ext = eye_extinction(vol, rho)
+    opened = []
+    for k, axis in enumerate((2, 1, 0)):  # x, y, z
+        nb, inside = _toward(ext, axis, te[..., k] > 0)
+        opened.append(np.where(inside, np.exp(-nb / m), 1.0))
+    opened = np.stack(opened, -1)
+    entry = 0.5 * (opened.sum(-1) + THICK_CLOSED) / ((at * opened).sum(-1) + THICK_CLOSED * m)
+    w = -np.expm1(-ext / m)  # the correction fades in with the centre chord's optical depth
+    de = (1 - w) * 0.5 / m + w * entry
+    length = de + 0.5 / m
+    kmax = np.minimum(THICK_KAPPA_PER_EXT * ext, THICK_MAX_B / length)
+    kappa = np.clip((grad * te).sum(-1), -kmax, kmax)
+    a, b = ext * length, kappa * length
+    return np.minimum(np.exp(lt + w * (kappa * de + _log_segment_weight(a + b) - _log_segment_weight(a))), 1.0)
 
 
 def segment_weight(tau: np.ndarray) -> np.ndarray:
@@ -342,7 +393,8 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
     """Shaded grids, one (nz, ny, nx, 4) float64 per volume: radiance scattered toward the
     eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl);
     shadow_spacing and multiple_scattering as RenderSettings'.
-    shade=False (one light): the grids of transmittance toward it and density instead,
+    shade=False (one light): the grids of transmittance toward it (eye-weighted:
+    eye_weighted_transmittance) and density instead,
     (nz, ny, nx, 2), what the compositor shades per ray (RenderSettings.shading "ray")."""
     scene = packed.scene
     vols = scene.volumes
@@ -368,11 +420,14 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
             v = vols[vi]
             T_all = np.zeros(rhos[vi].shape)
             lidx = light_in_index_space(lpos.astype(np.float32), v).astype(np.float64)
+            if lidx[3] == 0:  # near a switch of axes, two sweeps blended (sweep.py, directional_sweeps)
+                for (a, sgn), w in directional_sweeps(lpos.astype(np.float32), v):
+                    T = np.zeros(rhos[vi].shape)
+                    _columns_pass(v, rhos[vi], a, sgn, lidx, gmap, gm, lpos, T, shadow_spacing)
+                    T_all += w * T
+                return T_all
             for a, sgn in sweep_passes(lpos.astype(np.float32), v):
-                if lidx[3] == 0:
-                    _columns_pass(v, rhos[vi], a, sgn, lidx, gmap, gm, lpos, T_all, shadow_spacing)
-                else:
-                    _point_pass(v, rhos[vi], a, sgn, lidx, gmap, gm, lpos, T_all)
+                _point_pass(v, rhos[vi], a, sgn, lidx, gmap, gm, lpos, T_all)
             return T_all
 
         lit = []  # (volume, its transmittance toward the light)
@@ -398,17 +453,18 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
                     _writeback(vols[vi], own[vi], rhos[vi], gmap, gm, lpos, multiply=True)
         for vi, T_all in lit:
             v, rho = vols[vi], rhos[vi]
-            if not shade:
-                shaded[vi] = np.stack([T_all, rho], -1)
-                continue
-            # the shading pass over the grid (sweep.cl: shade_grid)
             p = _voxel_points(rho.shape)
             x = affine(v.index_to_world(), p)
             to_eye = eye - x
             to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
+            T = eye_weighted_transmittance(v, T_all, rho, to_eye)
+            if not shade:  # (sweep.cl: sweep_eye_weighted)
+                shaded[vi] = np.stack([T, rho], -1)
+                continue
+            # the shading pass over the grid (sweep.cl: shade_grid)
             grad = (density_gradient(v, lambda q: sample_grid(rho, q), p) if (v.material.Kd > 0 or v.material.Ks > 0)
                     else np.zeros_like(p))
-            shaded[vi][..., :3] += shade_light(v, np.ones_like(rho), x, to_eye, light_row, T_all, grad,
+            shaded[vi][..., :3] += shade_light(v, np.ones_like(rho), x, to_eye, light_row, T, grad,
                                                multiple_scattering, v.material.sigma_t * rho)
     return shaded
 

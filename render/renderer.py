@@ -239,7 +239,8 @@ class Renderer:
                                       multiple_scattering=settings.multiple_scattering)
         up.ready()
         t = time.perf_counter()
-        d_grid = self.sweep.transmittance(packed) if ray_shaded else d_shaded
+        d_grid = (self.sweep.eye_weighted(packed, d_records, d_rho, packed.scene.camera.position) if ray_shaded
+                  else d_shaded)
         # the compositor's host-side work while the device sweeps
         composite = self.compositor.prepare(packed, settings, slices, d_records, d_occ, up.occ(), d_grid, d_rho,
                                             ray_shaded, aovs)

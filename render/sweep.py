@@ -12,6 +12,7 @@ import numpy as np
 from .context import round_up
 from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, occupancy_dims,
                         plane_axes, slice_order, sweep_passes, volume_occupancy)
+from .composite import blend_weight
 from .multiscatter import SINGLE
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
@@ -25,6 +26,33 @@ RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slice
 POINT_SHADE_LIGHTS = 8  # point lights one shading pass adds (point_sweep.cl, sweep_shade_points)
 POINT_MARGIN = 2        # texels a point light's sweep computes around a pyramid's footprint (point_sweep.cl)
 POINT_DEFINES = {"POINT_MARGIN": POINT_MARGIN}  # kernels/point_sweep.cl's -D (its shading pass adds its own)
+# A directional light within this cosine of two index axes is swept along both and their
+# transmittance grids blended (sweep_blend): switching the sweep's axis outright made a
+# moving sun pop (the method's frame-to-frame change 3.9 times the steps around it at the
+# switch: docs/accuracy.md). 0.08: the slice compositor's band (composite.BLEND_BAND).
+SWEEP_BLEND_BAND = 0.08
+
+
+def sweep_blend(light_row: np.ndarray, vol) -> tuple[tuple[int, int], float] | None:
+    """The second sweep of a directional light within SWEEP_BLEND_BAND of a switch between
+    index axes: ((axis, sign), its weight, 1/2 at the switch falling smoothly to 0 at the
+    band's edge: composite.blend_weight); None elsewhere and for point lights."""
+    li = light_in_index_space(light_row, vol).astype(np.float64)
+    if li[3] != 0:
+        return None
+    c = np.abs(li[:3]) / np.linalg.norm(li[:3])
+    first, second = np.argsort(-c, kind="stable")[:2]
+    w = blend_weight(c[first] - c[second], SWEEP_BLEND_BAND)
+    return ((int(second), 1 if li[second] > 0 else -1), w) if w > 0 else None
+
+
+def directional_sweeps(light_row: np.ndarray, vol) -> list[tuple[tuple[int, int], float]]:
+    """A directional light's sweeps of a volume: ((axis, sign), weight) each, the first
+    along the axis most aligned with the light (sweep_passes), a second blended in near a
+    switch (sweep_blend)."""
+    (main,) = sweep_passes(light_row, vol)
+    other = sweep_blend(light_row, vol)
+    return [(main, 1.0)] if other is None else [(main, 1.0 - other[1]), other]
 
 
 def point_slices(occ: np.ndarray, dims: np.ndarray, lidx: np.ndarray, axis: int, ks: list[int]) -> tuple[int, int]:
@@ -285,6 +313,8 @@ class LightSweep:
         self.k_partner = kernel("sweep_partner")
         self.k_global_shadow = kernel("sweep_global_shadow")
         self.k_transpose = kernel("sweep_transpose")
+        self.k_eye_weighted = kernel("sweep_eye_weighted")
+        self.k_blend = kernel("sweep_blend")
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0):
@@ -384,7 +414,7 @@ class LightSweep:
                 continue
             for vi, v in enumerate(packed.scene.volumes):
                 lidx = light_in_index_space(lpos, v)
-                for axis, sign in sweep_passes(lpos, v):
+                for (axis, sign), _ in directional_sweeps(lpos, v):
                     self._prepared[li, vi, axis, sign] = self._column_tables(
                         v, lidx, axis, slice_order(lpos, v, axis, sign), self._layout(v, axis), shadow_spacing)
         self._prepared_for = made_of
@@ -440,12 +470,26 @@ class LightSweep:
     def _directional(self, packed, vi, li, lpos, d_records, d_rho, d_t, gargs, every_voxel, with_global, d_occ,
                      shadow_spacing, prepared):
         """Volume vi's sweep toward directional light li (lpos) into its transmittance
-        grid d_t: along the index axis most aligned with the light (rays_directional);
+        grid d_t: along the index axis most aligned with the light (rays_directional), and
+        near a switch of axes also along the next, the two grids blended (directional_sweeps);
         every_voxel, with_global as _columns'."""
+        sweeps = directional_sweeps(lpos, packed.scene.volumes[vi])
+        args = (packed, vi, li, lpos, d_records, d_rho)
+        rest = (gargs, every_voxel, with_global, d_occ, shadow_spacing, prepared)
+        self._directional_along(*args, *sweeps[0][0], d_t, *rest)
+        if len(sweeps) == 2:
+            (second, w), v = sweeps[1], packed.scene.volumes[vi]
+            d_second = self._buffer("blend_transmittance", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes))
+            self._directional_along(*args, *second, d_second, *rest)
+            n = int(np.prod(v.shape))
+            self.k_blend(self.gpu.queue, (n,), None, d_t, d_second, np.float32(w))
+
+    def _directional_along(self, packed, vi, li, lpos, d_records, d_rho, axis, sign, d_t, gargs, every_voxel,
+                           with_global, d_occ, shadow_spacing, prepared):
+        """_directional's sweep along one index axis (and direction `sign`) into d_t."""
         q, v = self.gpu.queue, packed.scene.volumes[vi]
         nx, ny, nz = (int(d) for d in v.dims)
         nbytes = 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes)  # a grid of the largest volume
-        (axis, sign), = sweep_passes(lpos, v)
         layout = self._layout(v, axis)
         if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
             d_r, r_off = self._buffer("rho_yx", nbytes), 0
@@ -553,6 +597,17 @@ class LightSweep:
         (with run(shade=False): of the one volume toward the one light). Right wherever a
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
+
+    def eye_weighted(self, packed: PackedScene, d_records, d_rho, eye: np.ndarray):
+        """The one volume's transmittance grid after run(shade=False) as the shading pass
+        takes it toward the eye at `eye` (shade.h, eye_weighted_transmittance: the light seen
+        through optically thick voxels), (nz, ny, nx) float32: what the slice compositor
+        shades per ray. Made every frame: it depends on the eye, which the sweep does not."""
+        v = packed.scene.volumes[0]
+        d_out = self._buffer("eye_weighted", 4 * int(np.prod(v.shape)))
+        self.k_eye_weighted(self.gpu.queue, *self._grid_launch(v), d_records, np.int32(0), d_rho,
+                            self.transmittance(packed), d_out, np.array([*eye, 1.0], np.float32))
+        return d_out
 
     def _clear_unswept(self, packed: PackedScene, d_shaded, records, swept: list[int]) -> None:
         """Zero the records of the volumes no light sweeps (swept_by_lights), once while

@@ -14,7 +14,8 @@ from skyfire.render.metrics import relative_rms as rrms
 
 from .conftest import smooth_density
 from .tolerances import (BLEND_SWITCH_RRMS, DEEP_INTERIOR_RRMS, KERNEL_VS_REFERENCE_ATOL, KERNEL_VS_REFERENCE_RTOL,
-                         POINT_LIGHT_INSIDE_RRMS, POPPING_RATIO, STABILITY_RRMS, ZBUFFER_VS_RAYTRACE_RRMS)
+                         POINT_LIGHT_INSIDE_RRMS, POPPING_RATIO, STABILITY_RRMS, SWEEP_SWITCH_RRMS, THICK_SKIN_RTOL,
+                         ZBUFFER_VS_RAYTRACE_RRMS)
 
 CAM = Camera([0.3, 0.4, -4], [0, 0, 0], fov_y=35, width=24, height=20)
 
@@ -88,6 +89,32 @@ def test_voxels_thick_along_the_light_converge_as_they_are_split(renderer):
         errors.append(rrms(zb[..., :3], rt[..., :3]))
     assert errors[0] > 0.25 and all(b < 0.6 * a for a, b in zip(errors, errors[1:])), errors
     assert errors[-1] < ZBUFFER_VS_RAYTRACE_RRMS, errors
+
+
+def slab_transmittance(ext: float, light_cos: float, n: int = 8):
+    """A homogeneous cube [-1, 1]^3 of extinction ext lit through its top face (y = 1) at
+    cosine light_cos: its volume and the light's exact transmittance at the voxel centres."""
+    vol = Volume(np.ones((n, n, n), np.float32), [-1, -1, -1], [1, 1, 1], Material(sigma_t=ext))
+    y = -1 + (np.arange(n) + 0.5) * 2 / n
+    T = np.broadcast_to(np.exp(-ext * (1 - y) / light_cos)[None, :, None], (n, n, n))
+    return vol, T
+
+
+@pytest.mark.parametrize("view_cos", [1.0, 0.6, 0.3])
+def test_thick_voxels_see_the_lit_skin_as_single_scattering_does(view_cos):
+    # the top face's voxels at optical depth 25 (the light at their centres 2e-8): their
+    # light is the skin's, mu_l / (mu_l + mu_v) off a semi-infinite medium (the closed form);
+    # at depth 1e-3 a voxel keeps its centre's
+    light_cos = 0.7
+    to_eye = np.array([np.sqrt(1 - view_cos ** 2), view_cos, 0.0])
+    for ext, want in ((100.0, light_cos / (light_cos + view_cos)), (4e-3, None)):
+        vol, T = slab_transmittance(ext, light_cos)
+        got = ref.eye_weighted_transmittance(vol, T, np.ones(T.shape), np.broadcast_to(to_eye, T.shape + (3,)))
+        top = got[4, -1, 4]
+        if want is None:
+            assert top == pytest.approx(T[4, -1, 4], rel=1e-5)
+        else:
+            assert top == pytest.approx(want, rel=THICK_SKIN_RTOL), (top, want)
 
 
 # --- the stability suite (skyfire.pipelines.stability; `skyfire bench stability` at full size)
@@ -166,6 +193,25 @@ def test_slice_axis_switch_has_no_jump(renderer):
     # either side, the blend of the beauty is the blend of its layers
     np.testing.assert_allclose(a.aovs["scatter"], a.rgba[..., :3], rtol=KERNEL_VS_REFERENCE_RTOL,
                                atol=KERNEL_VS_REFERENCE_ATOL * a.rgba.max())
+
+
+def test_sun_across_the_sweep_axis_switch_has_no_jump(renderer, monkeypatch):
+    # a sun 0.02 degrees of azimuth either side of where the light sweep's axis switches
+    # from z to x: each frame's transmittance is both axes' sweeps half and half, so the
+    # frame barely changes (measured 0.035 %; 0.54 % with the axes switched outright), and the
+    # blended frame is the twin's
+    from skyfire.render import sweep
+    scenes = [stability.sun_scene(SMALL, azimuth) for azimuth in (44.99, 45.01)]
+    for s, axis in zip(scenes, (2, 0)):
+        (main, _), (second, w) = sweep.directional_sweeps(pack_scene(s).lights[0, 0], s.volumes[0])
+        assert main[0] == axis and second[0] == 2 - axis and w == pytest.approx(0.5, abs=1e-3)
+    a, b = (renderer.render(s).rgba for s in scenes)
+    assert rrms(a, b) < SWEEP_SWITCH_RRMS
+    np.testing.assert_allclose(a, ref.zbuffer_reference(pack_scene(scenes[0]), RenderSettings()),
+                               rtol=KERNEL_VS_REFERENCE_RTOL, atol=KERNEL_VS_REFERENCE_ATOL * a.max())
+    monkeypatch.setattr(sweep, "SWEEP_BLEND_BAND", 0.0)  # the switch outright: the jump this removes
+    a, b = (renderer.render(s).rgba for s in scenes)
+    assert rrms(a, b) > 4 * SWEEP_SWITCH_RRMS
 
 
 def test_blend_weight_falls_smoothly_to_zero_across_the_band():

@@ -176,12 +176,16 @@ STABILITY_RRMS = {
     "sun-behind-camera": 0.12,    # 9.5 %
     # the rim lit by g = 0.9's forward peak is thinner than a voxel: 33 %, 8.2 % at 56 voxels
     "silver-lining": 0.40,
-    # optical depth 18 to 36 per voxel: the light reaches a layer far thinner than a voxel,
-    # which a transmittance at voxel centres cannot hold: black (100 %) at every level
-    "thick-1000": 1.0 + 1e-6,
+    # optical depth 18 to 36 per voxel: the light reaches a layer far thinner than a voxel;
+    # each voxel's light seen through its skin (shade.h, eye_weighted_transmittance): 72 %,
+    # 63 % at 56 voxels (black, 100 %, before); what is left is the sweep's depth where its
+    # rays enter the box's sides between slices, and the composite's samples between a face's
+    # voxels and the dark ones under them
+    "thick-1000": 0.90,
+    # at density 1e6 the light at every voxel centre is below a float's range: black
     "density-1e6": 1.0 + 1e-6,
-    # 1.8 to 3.6 per voxel: 91 %, 72 % at 56 voxels
-    "thick-100": 0.95,
+    # 1.8 to 3.6 per voxel: 55 %, 47 % at 56 voxels (91 %, 72 % before the skin)
+    "thick-100": 0.69,
     "thin-1e-4": 0.09,            # 6.8 %
     "subnormal-tails": 0.10,      # 8.0 %
     # flux of a line thinner than a voxel and a pixel: point samples of a box-filtered line
@@ -258,3 +262,14 @@ BOLT_FLUX_RTOL = 1.5e-2
 # same cloud made transparent: the same samples along every ray, so only float32 rounding
 # of the products along the rays (a few hundred): measured 2e-6. Bound: 2e-5.
 DIMMING_RTOL = 2e-5
+
+# The light a voxel of optical depth 25 on a thick medium's lit face sees through its skin
+# (shade.h, eye_weighted_transmittance) against single scattering's closed form mu_l / (mu_l
+# + mu_v): exact for a homogeneous medium (the light's log T linear) but for the entry mixed
+# with the centre chord's by exp(-25) (measured: within 1e-5 at view cosines 1, 0.6, 0.3)
+THICK_SKIN_RTOL = 1e-4
+
+# A sun 0.02 degrees either side of the light sweep's switch of axes, its two sweeps blended
+# half and half (render/sweep.py, sweep_blend): the frames barely differ (measured 0.035 %;
+# 0.54 % with the axes switched outright, at 40x32 with 28 voxels)
+SWEEP_SWITCH_RRMS = 0.001
