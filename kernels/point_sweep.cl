@@ -210,7 +210,8 @@ __kernel void sweep_point_merge(__global const Volume *restrict vols, int vi, __
 // brick_voxel's; a volume's occupied ones, its other records cleared by the sweep) added
 // to its record (section 2.2, eq. 8's third term), all in one pass: light l at lights[2 l]
 // (position, w = 1) with lights[2 l + 1] (intensity, w = radius squared), its
-// transmittance grid at float tbase + l * tstride of tgrids. LOBES, SURFACE, OCTAVES (-D,
+// transmittance grid at float tbase + l * tstride of tgrids (eye-weighted with THICK:
+// RenderSettings.thick_voxels, shade.h). LOBES, SURFACE, OCTAVES, THICK (-D,
 // render/sweep.py): the phase's lobes, whether the material has surface terms and the
 // multiple-scattering octaves of ms, constants as the sweep's shading kernels' (sweep.cl,
 // shade_grid).
@@ -230,7 +231,8 @@ __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, _
 #pragma unroll
     for (int l = 0; l < POINT_LIGHTS; ++l)
         s = vadd(s, shade_light_n(v, 1.0f, x, to_eye, lights[2 * l], lights[2 * l + 1],
-                                  eye_weighted_transmittance(v, tgrids + tbase + l * tstride, rho, i, p, to_eye), grad,
+                                  THICK ? eye_weighted_transmittance(v, tgrids + tbase + l * tstride, rho, i, p, to_eye)
+                                        : tgrids[tbase + l * tstride + i], grad,
                                   LOBES, SURFACE, ms, OCTAVES, v->sigma_t * rho[v->offset + i]));
     if (g >= 0) add_record(shaded, g, s);
 }

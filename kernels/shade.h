@@ -145,65 +145,58 @@ INLINE vec3 shade_light(__global const Volume *v, float ext, vec3 x, vec3 to_eye
 // (the open faces' planes, weighted by the flux through each) and leaving half a chord
 // after it; the light's T is integrated over that chord of length L against the eye's
 // attenuation exactly: T exp(kappa d_e) g(a + b) / g(a), g(x) = (1 - exp(-x)) / x, a = ext
-// L, b = kappa L. A thin voxel keeps T (to first order in a), a thick one gives its skin
-// T_face a / (a + b): single scattering off a thick medium, mu_l / (mu_l + mu_v) on a face.
-// The correction (and the entry at the open faces rather than the centre chord's) fades in
-// as w = 1 - exp(-ext / m), the centre chord's optical depth: the compositor's steps already
-// resolve what a thin voxel holds, and an entry off the centre would move a thin voxel's T
-// to first order in the light's gradient.
-// |kappa| is at most THICK_KAPPA_PER_EXT times ext: the correction is the eye's skin, which
-// a thin voxel does not have (the compositor's samples follow the light across it), and
-// the bound holds kappa to what the voxel's own density can make (a face lit at a cosine
-// down to 1 / THICK_KAPPA_PER_EXT; a voxel without density keeps T, whatever its
-// neighbours held from before). NumPy twin: render/reference.py, eye_weighted_transmittance.
+// L, b = kappa L: on a thick face the skin's T_face a / (a + b), single scattering off a
+// thick medium, mu_l / (mu_l + mu_v).
+// The correction (and the entry at the open faces rather than the centre chord's) is
+// weighted by w = 1 - exp(-(a0 - THICK_FROM)) for a centre chord of optical depth a0 above
+// THICK_FROM, 0 below (T as it is): the compositor's steps already resolve what a thin
+// voxel holds, and an entry off the centre would move a thin voxel's T to first order in
+// the light's gradient. |kappa| is at most THICK_KAPPA_PER_EXT ext: a face lit at a cosine
+// down to 1 / THICK_KAPPA_PER_EXT, and no more than the voxel's own density can make.
+// NumPy twin: render/reference.py, eye_weighted_transmittance.
+#define THICK_FROM 0.25f          // a0 below which a voxel keeps T
 #define THICK_MIN_T 1e-37f        // T below is taken as it: finite logs (render/reference.py)
 #define THICK_KAPPA_PER_EXT 4.0f  // |kappa| <= THICK_KAPPA_PER_EXT ext
 #define THICK_MAX_B 60.0f         // |kappa| L <= THICK_MAX_B: the exponentials stay floats
 #define THICK_CLOSED 1e-6f        // the weight of the centre's chord where no face is open
 
-// log2 of g(x) = (1 - exp(-x)) / x for any x: g(x) = exp(-x) g(-x) below 0
-INLINE float log2_segment_weight(float x) {
-    float ax = fabs(x);
-    float w = ax > 1e-3f ? (1.0f - exp_neg(ax)) / ax : 1.0f - 0.5f * ax;
-    return log2_pos(w) + LOG2E * fmax(-x, 0.0f);
-}
+// g(x) = (1 - exp(-x)) / x for x >= 0, stable near 0
+INLINE float segment_weight1(float x) { return x > 1e-3f ? (1.0f - exp_neg(x)) / x : 1.0f - 0.5f * x; }
 
 // The eye-weighted light transmittance of voxel i (centre p, whole numbers) of volume v
 // (density rho, from the channel buffer's start), unit direction toward the eye to_eye
-// (world). The neighbours' offsets are 0 past the grid's faces, so every load is
-// unconditional (PoCL vectorises the shading kernels).
+// (world). The neighbours' offsets are 0 past the grid's faces.
 INLINE float eye_weighted_transmittance(__global const Volume *v, __global const float *tgrid,
                                         __global const float *rho, int i, vec3 p, vec3 to_eye) {
-    int x = (int)p.x, y = (int)p.y, z = (int)p.z;
-    int nx = v->dims[0], ny = v->dims[1], sz = nx * ny;
-    int xp = x < nx - 1, xm = x > 0, yp = y < ny - 1, ym = y > 0, zp = z < v->dims[2] - 1, zm = z > 0;
     __global const float *t = tgrid + i, *r = rho + v->offset + i;
-#define LOG_T(o) log2_pos(fmax(t[o], THICK_MIN_T))
-    float c = LOG_T(0);
-    float gx = (LOG_T(xp) - LOG_T(-xm)) / (float)max(xp + xm, 1);
-    float gy = (LOG_T(yp * nx) - LOG_T(-ym * nx)) / (float)max(yp + ym, 1);
-    float gz = (LOG_T(zp * sz) - LOG_T(-zm * sz)) / (float)max(zp + zm, 1);
-#undef LOG_T
+    float T = t[0], ext = eye_extinction(v, r[0]);
     vec3 te = lin3(v->w2i, to_eye);  // index units per world unit toward the eye
     float ax = fabs(te.x), ay = fabs(te.y), az = fabs(te.z);
     float m = fmax(fmax(ax, ay), fmax(az, 1e-30f));  // the centre's chord is 1 / m world units
-    float ext = eye_extinction(v, r[0]);
+    if (ext <= THICK_FROM * m) return T;
+    int x = (int)p.x, y = (int)p.y, z = (int)p.z;
+    int nx = v->dims[0], ny = v->dims[1], sz = nx * ny;
+    int xp = x < nx - 1, xm = x > 0, yp = y < ny - 1, ym = y > 0, zp = z < v->dims[2] - 1, zm = z > 0;
+    // log2 T's differences as logs of ratios (no overflow: both in [THICK_MIN_T, 1])
+#define RATIO(a, b) log2_pos(fmax(t[a], THICK_MIN_T) / fmax(t[b], THICK_MIN_T))
+    float gx = RATIO(xp, -xm) / (float)max(xp + xm, 1), gy = RATIO(yp * nx, -ym * nx) / (float)max(yp + ym, 1),
+          gz = RATIO(zp * sz, -zm * sz) / (float)max(zp + zm, 1);
+#undef RATIO
     // the neighbour toward the eye along each axis: open by its own optical depth, or past the box
     int nbx = te.x > 0.0f ? xp : -xm, nby = te.y > 0.0f ? yp : -ym, nbz = te.z > 0.0f ? zp : -zm;
-    float ox = exp_neg(eye_extinction(v, r[nbx]) / m), oy = exp_neg(eye_extinction(v, r[nby * nx]) / m),
-          oz = exp_neg(eye_extinction(v, r[nbz * sz]) / m);
-    ox = nbx != 0 ? ox : 1.0f;
-    oy = nby != 0 ? oy : 1.0f;
-    oz = nbz != 0 ? oz : 1.0f;
+    float ox = nbx != 0 ? exp_neg(eye_extinction(v, r[nbx]) / m) : 1.0f;
+    float oy = nby != 0 ? exp_neg(eye_extinction(v, r[nby * nx]) / m) : 1.0f;
+    float oz = nbz != 0 ? exp_neg(eye_extinction(v, r[nbz * sz]) / m) : 1.0f;
     // entry before the centre: face k's plane is 0.5 / |te_k| away, its flux |te_k| open_k
     float open = 0.5f * (ox + oy + oz + THICK_CLOSED) / (ax * ox + ay * oy + az * oz + THICK_CLOSED * m);
-    float w = 1.0f - exp_neg(ext / m);  // fades the correction in with the centre chord's optical depth
+    float w = 1.0f - exp_neg(ext / m - THICK_FROM);
     float de = mix(0.5f / m, open, w), len = de + 0.5f / m;
     float kmax = fmin(THICK_KAPPA_PER_EXT * ext, THICK_MAX_B / len);
     float kappa = clamp((gx * te.x + gy * te.y + gz * te.z) / LOG2E, -kmax, kmax);
     float a = ext * len, b = kappa * len;
-    float l = c + w * (LOG2E * kappa * de + log2_segment_weight(a + b) - log2_segment_weight(a));
-    return fmin(exp2_fast(l), 1.0f);
+    // g(a + b) / g(a), with g(x) = exp(-x) g(-x) for a + b < 0
+    float l = LOG2E * (kappa * de + fmax(-(a + b), 0.0f)) + log2_pos(segment_weight1(fabs(a + b)) / segment_weight1(a));
+    return fmin(fmax(T, THICK_MIN_T) * exp2_fast(w * l), 1.0f);
 }
 
 // Unshadowed ambient light scattered per unit extinction.

@@ -354,10 +354,9 @@ INLINE void shade_grid(__global const Volume *v, __global const float *rho, __gl
     vec3 x = affine(v->i2w, p);
     vec3 grad = v3(0.0f, 0.0f, 0.0f);
     if (surface) grad = voxel_gradient(v, rho, i, p);
-    vec3 to_eye = vnorm(vsub(vxyz(eye), x));
-    float T = eye_weighted_transmittance(v, tgrid, rho, i, p, to_eye);
-    // per unit extinction: ext = 1
-    vec3 s = shade_light_n(v, 1.0f, x, to_eye, lpos, lpow, T, grad, lobes, surface, ms, OCTAVES, v->sigma_t * r);
+    // per unit extinction: ext = 1 (tgrid: eye-weighted, sweep_eye_weighted)
+    vec3 s = shade_light_n(v, 1.0f, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad, lobes, surface, ms,
+                           OCTAVES, v->sigma_t * r);
     if (g < 0) return;
     if (first) write_record(shaded, g, vadd(ambient_scatter(v, ambient), s), r);
     else add_record(shaded, g, s);
@@ -371,16 +370,19 @@ __kernel void sweep_blend(__global float *restrict dst, __global const float *re
     dst[i] = mix(dst[i], src[i], w);
 }
 
-// RenderSettings.shading "ray": the one volume's transmittance grid as the shading pass
-// takes it (eye_weighted_transmittance, shade.h), into dst (voxel (0, 0, 0) at 0), what
-// the slice compositor shades per ray.
+// The transmittance grid tgrid of volume vi as the shading takes it (eye_weighted_transmittance,
+// shade.h: the light seen through optically thick voxels) into dst (voxel (0, 0, 0) at 0),
+// over the listed bricks (brick_voxel: the occupied ones; no other voxel's light is read
+// with density). Before each shading pass of a light and, with RenderSettings.shading
+// "ray", before the slice compositor. Scalar: most voxels are thin and only copied.
 __kernel void sweep_eye_weighted(__global const Volume *restrict vols, int vi, __global const float *restrict rho,
-                                 __global const float *restrict tgrid, __global float *restrict dst, float4 eye) {
+                                 __global const float *restrict tgrid, __global float *restrict dst,
+                                 __global const int *restrict bricks, float4 eye) {
     __global const Volume *v = vols + vi;
     vec3 p;
-    int i = grid_voxel(v, &p);
-    vec3 x = affine(v->i2w, p);
-    dst[i] = eye_weighted_transmittance(v, tgrid, rho, i, p, vnorm(vsub(vxyz(eye), x)));
+    int g, i = brick_voxel(v, bricks, &p, &g);
+    if (g < 0) return;
+    dst[i] = eye_weighted_transmittance(v, tgrid, rho, i, p, vnorm(vsub(vxyz(eye), affine(v->i2w, p))));
 }
 
 #define SHADE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,    \

@@ -198,13 +198,15 @@ class Case:
     (scene, pixels (n, 2)) -> (n, 4) RGBA; metric : "rrms" (relative RMS over the image) or
     "flux" (relative error of the image's total radiance: features thinner than a pixel,
     which point-sampled pixels alias); whole_image : the bench measures every pixel, not a
-    lattice of them (a volume a few pixels across; "flux" cases always)."""
+    lattice of them (a volume a few pixels across; "flux" cases always); settings : the
+    RenderSettings every zbuffer level of the case adds (the thick cubes': thick_voxels)."""
     name: str
     what: str
     build: Callable
     reference: object = "raytrace"
     metric: str = "rrms"
     whole_image: bool = False
+    settings: dict = field(default_factory=dict)
 
 
 def closed_form_thick(scene: Scene, px: np.ndarray) -> np.ndarray:
@@ -237,6 +239,9 @@ def closed_form_thick(scene: Scene, px: np.ndarray) -> np.ndarray:
     return out
 
 
+THICK = {"thick_voxels": True}  # the thick cubes: each voxel's light as the eye sees it (RenderSettings)
+
+
 def _explosion_scene(size: Size, f: int) -> Scene:
     vol = explosion(size.voxels * f)
     lo, hi = vol.world_bounds()
@@ -260,13 +265,13 @@ CASES = {c.name: c for c in [
          _cloud_scene(DirectionalLight(-forward(), [3, 3, 3]), g=0.9, sigma_t=15.0)),
     Case("thick-1000", "homogeneous cube, sigma_t x size = 1000, against single scattering's closed form",
          lambda size, f: Scene(camera(size, THICK_EYE), [homogeneous_box(size.voxels * f, 500.0)], [THICK_SUN]),
-         closed_form_thick),
+         closed_form_thick, settings=THICK),
     Case("thick-100", "the same, sigma_t x size = 100",
          lambda size, f: Scene(camera(size, THICK_EYE), [homogeneous_box(size.voxels * f, 50.0)], [THICK_SUN]),
-         closed_form_thick),
+         closed_form_thick, settings=THICK),
     Case("density-1e6", "the same cube at density 1e6 (sigma_t 1: optical size 2e6)",
          lambda size, f: Scene(camera(size, THICK_EYE), [homogeneous_box(size.voxels * f, 1.0, 1e6)],
-                               [THICK_SUN]), closed_form_thick),
+                               [THICK_SUN]), closed_form_thick, settings=THICK),
     Case("thin-1e-4", "the cloud at sigma_t x size = 1e-4 (alpha ~ 1e-4)", _cloud_scene(sigma_t=5e-5)),
     Case("subnormal-tails", "a grid cloud whose tails are float32 subnormals (to 1e-44)",
          lambda size, f: Scene(camera(size, EYE), [subnormal_cloud(size.voxels * f)], [SUN])),
@@ -490,7 +495,7 @@ def measure(renderer, case: Case, size: Size, px: np.ndarray | None = None, fram
         row.reference_checks = check(ref_scene, ref, RenderSettings(**CONVERGED), px)
     for label, factor, knobs in QUALITY:
         scene = case.build(size, factor)
-        settings = RenderSettings(**knobs)
+        settings = RenderSettings(**case.settings, **knobs)
         f = renderer.render(scene, settings)
         row.levels.append({"label": label, "factor": factor, "settings": knobs,
                            "composite": f.metadata["composite"], "error": error(case.metric, at(f.rgba, px), ref),

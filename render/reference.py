@@ -167,6 +167,7 @@ def shade_light(vol, ext, x, to_eye, light_row, T, grad, multiple_scattering=SIN
     return (ext * w)[..., None] * m.albedo * E
 
 
+THICK_FROM = 0.25          # shade.h: the centre chord's optical depth below which a voxel keeps T
 THICK_MIN_T = 1e-37        # shade.h: transmittance below is taken as it (finite logs)
 THICK_KAPPA_PER_EXT = 4.0  # shade.h: |kappa| at most this times the eye's extinction
 THICK_MAX_B = 60.0         # and |kappa| L at most this
@@ -208,13 +209,14 @@ def eye_weighted_transmittance(vol, T: np.ndarray, rho: np.ndarray, to_eye: np.n
         opened.append(np.where(inside, np.exp(-nb / m), 1.0))
     opened = np.stack(opened, -1)
     entry = 0.5 * (opened.sum(-1) + THICK_CLOSED) / ((at * opened).sum(-1) + THICK_CLOSED * m)
-    w = -np.expm1(-ext / m)  # the correction fades in with the centre chord's optical depth
+    w = -np.expm1(-np.maximum(ext / m - THICK_FROM, 0.0))  # the correction fades in above THICK_FROM
     de = (1 - w) * 0.5 / m + w * entry
     length = de + 0.5 / m
     kmax = np.minimum(THICK_KAPPA_PER_EXT * ext, THICK_MAX_B / length)
     kappa = np.clip((grad * te).sum(-1), -kmax, kmax)
     a, b = ext * length, kappa * length
-    return np.minimum(np.exp(lt + w * (kappa * de + _log_segment_weight(a + b) - _log_segment_weight(a))), 1.0)
+    out = np.minimum(np.exp(lt + w * (kappa * de + _log_segment_weight(a + b) - _log_segment_weight(a))), 1.0)
+    return np.where(w > 0, out, T)
 
 
 def segment_weight(tau: np.ndarray) -> np.ndarray:
@@ -389,12 +391,12 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
 
 
 def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int = 1,
-                    multiple_scattering=SINGLE) -> list[np.ndarray]:
+                    multiple_scattering=SINGLE, thick_voxels: bool = False) -> list[np.ndarray]:
     """Shaded grids, one (nz, ny, nx, 4) float64 per volume: radiance scattered toward the
     eye per unit extinction (rgb) and density (LightSweep.run with kernels/sweep.cl);
-    shadow_spacing and multiple_scattering as RenderSettings'.
-    shade=False (one light): the grids of transmittance toward it (eye-weighted:
-    eye_weighted_transmittance) and density instead,
+    shadow_spacing, multiple_scattering and thick_voxels (each light's transmittance
+    eye_weighted_transmittance's) as RenderSettings'.
+    shade=False (one light): the grids of transmittance toward it and density instead,
     (nz, ny, nx, 2), what the compositor shades per ray (RenderSettings.shading "ray")."""
     scene = packed.scene
     vols = scene.volumes
@@ -457,7 +459,7 @@ def sweep_reference(packed: PackedScene, shade: bool = True, shadow_spacing: int
             x = affine(v.index_to_world(), p)
             to_eye = eye - x
             to_eye /= np.linalg.norm(to_eye, axis=-1, keepdims=True)
-            T = eye_weighted_transmittance(v, T_all, rho, to_eye)
+            T = eye_weighted_transmittance(v, T_all, rho, to_eye) if thick_voxels else T_all
             if not shade:  # (sweep.cl: sweep_eye_weighted)
                 shaded[vi] = np.stack([T, rho], -1)
                 continue
@@ -649,7 +651,8 @@ def zbuffer_reference(packed: PackedScene, settings: RenderSettings) -> np.ndarr
     ray_shaded = ray_shading(packed, settings, plan)
     return composite_reference(packed, settings, plan, sweep_reference(packed, shade=not ray_shaded,
                                                                        shadow_spacing=settings.shadow_spacing,
-                                                                       multiple_scattering=settings.multiple_scattering),
+                                                                       multiple_scattering=settings.multiple_scattering,
+                                                                       thick_voxels=settings.thick_voxels),
                                ray_shaded)
 
 

@@ -236,11 +236,13 @@ class Renderer:
         shadows_kept = self.sweep.run(packed, d_records, d_rho, d_shaded, packed.scene.camera.position, d_occ,
                                       up.occ, shade=not ray_shaded, shadow_spacing=settings.shadow_spacing,
                                       state=up.rho_state if self.keep_unchanged else None,
-                                      multiple_scattering=settings.multiple_scattering)
+                                      multiple_scattering=settings.multiple_scattering,
+                                      thick_voxels=settings.thick_voxels)
         up.ready()
         t = time.perf_counter()
-        d_grid = (self.sweep.eye_weighted(packed, d_records, d_rho, packed.scene.camera.position) if ray_shaded
-                  else d_shaded)
+        d_grid = d_shaded if not ray_shaded else self.sweep.transmittance(packed)
+        if ray_shaded and settings.thick_voxels:
+            d_grid = self.sweep.eye_weighted(packed, 0, d_records, d_rho, d_grid, packed.scene.camera.position, up.occ())
         # the compositor's host-side work while the device sweeps
         composite = self.compositor.prepare(packed, settings, slices, d_records, d_occ, up.occ(), d_grid, d_rho,
                                             ray_shaded, aovs)

@@ -50,6 +50,12 @@ class RenderSettings:
         ``tolerance`` of a converged raytrace; volumes out of sight are not rendered unless
         they shadow what is seen ("zbuffer" only; render/lod.py, docs/lod.md).
     tolerance : the relative RMS error "auto" aims under, in (0, 1).
+    thick_voxels : "zbuffer" shades each voxel's light as the eye sees it through the voxel
+        (kernels/shade.h, eye_weighted_transmittance): where a voxel's optical depth is well
+        above 1 the light reaches only a skin of it, which the light at its centre misses
+        (a thick medium renders black: docs/accuracy.md). A pass over the occupied bricks
+        per light and frame: off by default (on the cumulus at 500x424, 0.25-0.5 s against
+        a 0.05 s sweep, the shared machine).
     multiple_scattering : :class:`~skyfire.render.multiscatter.MultipleScattering` (or its
         config table ``{octaves = 3, a = ..., b = ..., c = ...}``): light scattered many times
         approximated by octaves of single scattering, in every method and way of shading;
@@ -67,6 +73,7 @@ class RenderSettings:
     raytrace_density: str = "exact"
     quality: str = "default"
     tolerance: float = 0.02
+    thick_voxels: bool = False
     multiple_scattering: MultipleScattering = field(default_factory=MultipleScattering)
 
     def __post_init__(self):
@@ -92,6 +99,8 @@ class RenderSettings:
             raise ValueError(f"'quality' must be one of {list(QUALITIES)}, got {self.quality!r}")
         if isinstance(self.tolerance, bool) or not (np.isfinite(self.tolerance) and 0 < self.tolerance < 1):
             raise ValueError(f"'tolerance' must be a relative RMS error in (0, 1), got {self.tolerance!r}")
+        if not isinstance(self.thick_voxels, (bool, np.bool_)):
+            raise ValueError(f"'thick_voxels' must be true or false, got {self.thick_voxels!r}")
         if not 0 <= self.min_transmittance < 1:
             raise ValueError(f"'min_transmittance' must be in [0, 1), got {self.min_transmittance}")
 

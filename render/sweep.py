@@ -564,11 +564,12 @@ class LightSweep:
         return out
 
     def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ,
-                      eye4, ms) -> None:
+                      eye4, ms, thick: bool) -> None:
         """The light of point lights `lights` (indices into packed.lights, swept side by side
         by _point_sweeps: point_t) added to volume vi's records over its occupied bricks,
         POINT_SHADE_LIGHTS lights a pass (point_sweep.cl, sweep_shade_points): the records
-        are read and written once for them all, and each light costs its phase alone."""
+        are read and written once for them all, and each light costs its phase alone; `thick`:
+        each light's transmittance eye-weighted (RenderSettings.thick_voxels)."""
         lights = [li for li in lights if (li, vi) in point_t]
         occ3 = volume_occupancy(packed, occ, vi) != 0
         if not lights or not occ3.any():
@@ -581,7 +582,7 @@ class LightSweep:
             group = lights[c:c + POINT_SHADE_LIGHTS]
             k = self.gpu.kernel("point_sweep.cl", "sweep_shade_points",
                                 {**POINT_DEFINES, "POINT_LIGHTS": len(group), "LOBES": len(m.phase.lobes),
-                                 "SURFACE": int(m.Kd > 0 or m.Ks > 0), "OCTAVES": ms.octaves})
+                                 "SURFACE": int(m.Kd > 0 or m.Ks > 0), "OCTAVES": ms.octaves, "THICK": int(thick)})
             rows = np.array([row for li in group for row in packed.lights[li]], np.float32)
             d_lights = self.gpu.to_device(rows)
             self._tables.append(d_lights)
@@ -598,15 +599,22 @@ class LightSweep:
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
-    def eye_weighted(self, packed: PackedScene, d_records, d_rho, eye: np.ndarray):
-        """The one volume's transmittance grid after run(shade=False) as the shading pass
-        takes it toward the eye at `eye` (shade.h, eye_weighted_transmittance: the light seen
-        through optically thick voxels), (nz, ny, nx) float32: what the slice compositor
-        shades per ray. Made every frame: it depends on the eye, which the sweep does not."""
-        v = packed.scene.volumes[0]
-        d_out = self._buffer("eye_weighted", 4 * int(np.prod(v.shape)))
-        self.k_eye_weighted(self.gpu.queue, *self._grid_launch(v), d_records, np.int32(0), d_rho,
-                            self.transmittance(packed), d_out, np.array([*eye, 1.0], np.float32))
+    def eye_weighted(self, packed: PackedScene, vi: int, d_records, d_rho, d_t, eye: np.ndarray,
+                     occ: np.ndarray):
+        """Volume vi's transmittance grid d_t as the shading takes it toward the eye at `eye`
+        (sweep.cl, sweep_eye_weighted: the light seen through optically thick voxels), on its
+        occupied bricks (occ: the volumes' occupancy, one byte per brick); elsewhere what
+        the buffer held (a value in [0, 1], read by no sample with density). (nz, ny, nx)
+        float32. Made for every frame and light: it depends on the eye, which the sweep does
+        not."""
+        v = packed.scene.volumes[vi]
+        d_out = self._buffer("eye_weighted", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes), fill=1.0)
+        bricks = np.flatnonzero(volume_occupancy(packed, occ, vi).ravel()).astype(np.int32)
+        if len(bricks):
+            d_bricks = self.gpu.to_device(bricks)
+            self._tables.append(d_bricks)  # alive until the queue has run the pass
+            self.k_eye_weighted(self.gpu.queue, *self._brick_launch(len(bricks)), d_records, np.int32(vi), d_rho,
+                                d_t, d_out, d_bricks, np.array([*eye, 1.0], np.float32))
         return d_out
 
     def _clear_unswept(self, packed: PackedScene, d_shaded, records, swept: list[int]) -> None:
@@ -622,7 +630,8 @@ class LightSweep:
         self._cleared = (records, unswept)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ,
-            shade: bool = True, shadow_spacing: int = 1, state=None, multiple_scattering=SINGLE) -> bool:
+            shade: bool = True, shadow_spacing: int = 1, state=None, multiple_scattering=SINGLE,
+            thick_voxels: bool = False) -> bool:
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox, 4)
         float32, written where bricks are occupied. eye : (3,)
         camera position (the view direction of each voxel). d_occ : (total bricks,) uint8 on
@@ -631,7 +640,8 @@ class LightSweep:
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
         compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
         directional light's rays (RenderSettings). multiple_scattering: the shading's octaves
-        (RenderSettings, render/multiscatter.py). state: None, or an object that is the
+        (RenderSettings, render/multiscatter.py). thick_voxels: each light's transmittance
+        eye-weighted before it shades (eye_weighted; RenderSettings). state: None, or an object that is the
         same exactly while d_rho's contents are (Renderer.upload): when it, the records,
         lights and settings (and with shade, eye) are those of the last run, and the output
         buffers the same, that run's result is still there and nothing is enqueued.
@@ -639,15 +649,16 @@ class LightSweep:
         inputs = None if state is None else (
             state, d_rho, packed.records.tobytes(), packed.lights.tobytes(), packed.ambient.tobytes(), shade,
             shadow_spacing, eye.tobytes() if shade else None, d_shaded if shade else self.transmittance(packed),
-            multiple_scattering if shade else None)
+            multiple_scattering if shade else None, thick_voxels and shade)
         if inputs is not None and inputs == self._result_of:
             return True
         self._result_of = None  # until this sweep is enqueued whole
-        self._sweep(packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, multiple_scattering)
+        self._sweep(packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, multiple_scattering,
+                    thick_voxels)
         self._result_of = inputs
         return False
 
-    def _sweep(self, packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, ms):
+    def _sweep(self, packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, ms, thick):
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         self._tables.clear()
@@ -724,6 +735,8 @@ class LightSweep:
                              d_own, d_rho, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res, np.int32(multiply))
 
         def shade_volume(li, vi, lpos, lpow, d_tl):
+            if thick:
+                d_tl = self.eye_weighted(packed, vi, d_records, d_rho, d_tl, eye, occ)
             m = vols[vi].material
             k_shade = self.k_shade(ms.octaves, li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)
             if vi not in sparse:
@@ -786,7 +799,7 @@ class LightSweep:
         if shade:
             for vi in swept:
                 self._shade_points(packed, vi, [li for li in points if li > 0], point_t, d_records, d_rho, d_shaded,
-                                   occ, eye4, ms)
+                                   occ, eye4, ms, thick)
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them
             self._zero_layout, self._zero_bricks = kept_state

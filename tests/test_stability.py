@@ -117,6 +117,23 @@ def test_thick_voxels_see_the_lit_skin_as_single_scattering_does(view_cos):
             assert top == pytest.approx(want, rel=THICK_SKIN_RTOL), (top, want)
 
 
+@pytest.mark.parametrize("shading", ["ray", "voxel"])
+def test_thick_voxels_kernels_match_their_twin(renderer, shading):
+    # RenderSettings.thick_voxels on the thick cube: the pass before the slice compositor
+    # (shading "ray"), before each light's shading pass and in the point lights' (two lamps
+    # beside the sun); the light through the skin lifts the frame far from the one without
+    scene = stability.CASES["thick-100"].build(SMALL, 1)
+    if shading == "voxel":
+        scene = Scene(scene.camera, scene.volumes,
+                      [*scene.lights, PointLight([2.5, 2.5, -1.5], [9, 9, 9]), PointLight([1.5, 3, 2], [6, 6, 6])])
+    on = RenderSettings(shading=shading, thick_voxels=True)
+    got = renderer.render(scene, on).rgba
+    want = ref.zbuffer_reference(pack_scene(scene), on)
+    np.testing.assert_allclose(got, want, rtol=KERNEL_VS_REFERENCE_RTOL, atol=KERNEL_VS_REFERENCE_ATOL * want.max())
+    off = renderer.render(scene, RenderSettings(shading=shading)).rgba
+    assert rrms(off[..., :3], got[..., :3]) > 0.2
+
+
 # --- the stability suite (skyfire.pipelines.stability; `skyfire bench stability` at full size)
 
 SMALL = stability.SIZES["small"]
