@@ -105,7 +105,7 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     data["render"] = {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                       "pixels_per_voxel": 0.0,
                       "min_transmittance": 0.01, "composite": "rays", "shading": "voxel",
-                      "raytrace_density": "grid", "quality": "high", "tolerance": 0.05,
+                      "raytrace_density": "grid", "quality": "high", "tolerance": 0.05, "thick_voxels": True,
                       "background": [0.1, 0.2, 0.3],
                       "multiple_scattering": {"octaves": 3, "a": 0.6, "b": 0.4, "c": 0.3, "d": 0.2}}
     data["output"] = {"path": "frames/x.##.exr", "png": True, "dtype": "float", "overwrite": True,
@@ -122,7 +122,7 @@ def test_every_key_reaches_its_dataclass(tmp_path):
     assert settings.as_dict() == {"method": "raytrace", "step": 0.5, "shadow_step": 2.0, "shadow_spacing": 2,
                                   "pixels_per_voxel": 0.0, "min_transmittance": 0.01, "composite": "rays",
                                   "shading": "voxel", "raytrace_density": "grid", "quality": "high",
-                                  "tolerance": 0.05,
+                                  "tolerance": 0.05, "thick_voxels": True,
                                   "multiple_scattering": {"octaves": 3, "a": 0.6, "b": 0.4, "c": 0.3, "d": 0.2}}
     np.testing.assert_array_equal(scene.background, [0.1, 0.2, 0.3])
     assert scene.camera.fov_y == 45.0 and (scene.camera.width, scene.camera.height) == (16, 12)

@@ -82,7 +82,7 @@ def test_exr_metadata(tmp_path):
         flat.update({f"{name}:{k}": v for k, v in value.items()} if isinstance(value, dict) else {name: value})
     assert flat["multiple_scattering:octaves"] == 3 and flat["multiple_scattering:a"] == 0.5
     for name, value in flat.items():
-        assert get(f"skyfire:{name}") == (value if isinstance(value, str) else pytest.approx(value))
+        assert get(f"skyfire:{name}") == (value if isinstance(value, (str, bool)) else pytest.approx(value))
     assert get("skyfire:camera:position") == pytest.approx((0, 1, -4))
     assert get("skyfire:camera:look_at") == pytest.approx((0, 0, 0))
     assert get("skyfire:camera:up") == pytest.approx((0, 1, 0))

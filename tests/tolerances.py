@@ -184,7 +184,7 @@ STABILITY_RRMS = {
     "thick-1000": 0.90,
     # at density 1e6 the light at every voxel centre is below a float's range: black
     "density-1e6": 1.0 + 1e-6,
-    # 1.8 to 3.6 per voxel: 55 %, 47 % at 56 voxels (91 %, 72 % before the skin)
+    # 1.8 to 3.6 per voxel: 55 %, 48 % at 56 voxels (91 %, 72 % before the skin)
     "thick-100": 0.69,
     "thin-1e-4": 0.09,            # 6.8 %
     "subnormal-tails": 0.10,      # 8.0 %
