@@ -216,6 +216,9 @@ __kernel void sweep_point_merge(__global const Volume *restrict vols, int vi, __
 // multiple-scattering octaves of ms, constants as the sweep's shading kernels' (sweep.cl,
 // shade_grid).
 #ifdef POINT_LIGHTS
+#ifndef THICK
+#error "THICK: -D from render/sweep.py (RenderSettings.thick_voxels)"
+#endif
 __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, __global const float *restrict rho,
                                  __global const float *restrict tgrids, int tbase, int tstride,
                                  __global float *restrict shaded,
