@@ -12,6 +12,7 @@ import numpy as np
 from .context import round_up
 from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, occupancy_dims,
                         plane_axes, slice_order, sweep_passes, volume_occupancy)
+from .composite import blend_weight
 from .multiscatter import SINGLE
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
@@ -25,6 +26,33 @@ RUN_BYTES = 8 << 20     # the depth planes of a directional sweep's run of slice
 POINT_SHADE_LIGHTS = 8  # point lights one shading pass adds (point_sweep.cl, sweep_shade_points)
 POINT_MARGIN = 2        # texels a point light's sweep computes around a pyramid's footprint (point_sweep.cl)
 POINT_DEFINES = {"POINT_MARGIN": POINT_MARGIN}  # kernels/point_sweep.cl's -D (its shading pass adds its own)
+# A directional light within this cosine of two index axes is swept along both and their
+# transmittance grids blended (sweep_blend): switching the sweep's axis outright made a
+# moving sun pop (the method's frame-to-frame change 3.9 times the steps around it at the
+# switch: docs/accuracy.md). 0.08: the slice compositor's band (composite.BLEND_BAND).
+SWEEP_BLEND_BAND = 0.08
+
+
+def sweep_blend(light_row: np.ndarray, vol) -> tuple[tuple[int, int], float] | None:
+    """The second sweep of a directional light within SWEEP_BLEND_BAND of a switch between
+    index axes: ((axis, sign), its weight, 1/2 at the switch falling smoothly to 0 at the
+    band's edge: composite.blend_weight); None elsewhere and for point lights."""
+    li = light_in_index_space(light_row, vol).astype(np.float64)
+    if li[3] != 0:
+        return None
+    c = np.abs(li[:3]) / np.linalg.norm(li[:3])
+    first, second = np.argsort(-c, kind="stable")[:2]
+    w = blend_weight(c[first] - c[second], SWEEP_BLEND_BAND)
+    return ((int(second), 1 if li[second] > 0 else -1), w) if w > 0 else None
+
+
+def directional_sweeps(light_row: np.ndarray, vol) -> list[tuple[tuple[int, int], float]]:
+    """A directional light's sweeps of a volume: ((axis, sign), weight) each, the first
+    along the axis most aligned with the light (sweep_passes), a second blended in near a
+    switch (sweep_blend)."""
+    (main,) = sweep_passes(light_row, vol)
+    other = sweep_blend(light_row, vol)
+    return [(main, 1.0)] if other is None else [(main, 1.0 - other[1]), other]
 
 
 def point_slices(occ: np.ndarray, dims: np.ndarray, lidx: np.ndarray, axis: int, ks: list[int]) -> tuple[int, int]:
@@ -285,6 +313,8 @@ class LightSweep:
         self.k_partner = kernel("sweep_partner")
         self.k_global_shadow = kernel("sweep_global_shadow")
         self.k_transpose = kernel("sweep_transpose")
+        self.k_eye_weighted = kernel("sweep_eye_weighted")
+        self.k_blend = kernel("sweep_blend")
         # Kernel variants, chosen per volume (code shaped by the material, see sweep.cl):
         # slices by light kind and curve (attenuation exponent != 1); shading passes by
         # first light, phase mix (more than one lobe) and surface terms (Kd or Ks > 0):
@@ -384,7 +414,7 @@ class LightSweep:
                 continue
             for vi, v in enumerate(packed.scene.volumes):
                 lidx = light_in_index_space(lpos, v)
-                for axis, sign in sweep_passes(lpos, v):
+                for (axis, sign), _ in directional_sweeps(lpos, v):
                     self._prepared[li, vi, axis, sign] = self._column_tables(
                         v, lidx, axis, slice_order(lpos, v, axis, sign), self._layout(v, axis), shadow_spacing)
         self._prepared_for = made_of
@@ -440,12 +470,26 @@ class LightSweep:
     def _directional(self, packed, vi, li, lpos, d_records, d_rho, d_t, gargs, every_voxel, with_global, d_occ,
                      shadow_spacing, prepared):
         """Volume vi's sweep toward directional light li (lpos) into its transmittance
-        grid d_t: along the index axis most aligned with the light (rays_directional);
+        grid d_t: along the index axis most aligned with the light (rays_directional), and
+        near a switch of axes also along the next, the two grids blended (directional_sweeps);
         every_voxel, with_global as _columns'."""
+        sweeps = directional_sweeps(lpos, packed.scene.volumes[vi])
+        args = (packed, vi, li, lpos, d_records, d_rho)
+        rest = (gargs, every_voxel, with_global, d_occ, shadow_spacing, prepared)
+        self._directional_along(*args, *sweeps[0][0], d_t, *rest)
+        if len(sweeps) == 2:
+            (second, w), v = sweeps[1], packed.scene.volumes[vi]
+            d_second = self._buffer("blend_transmittance", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes))
+            self._directional_along(*args, *second, d_second, *rest)
+            n = int(np.prod(v.shape))
+            self.k_blend(self.gpu.queue, (n,), None, d_t, d_second, np.float32(w))
+
+    def _directional_along(self, packed, vi, li, lpos, d_records, d_rho, axis, sign, d_t, gargs, every_voxel,
+                           with_global, d_occ, shadow_spacing, prepared):
+        """_directional's sweep along one index axis (and direction `sign`) into d_t."""
         q, v = self.gpu.queue, packed.scene.volumes[vi]
         nx, ny, nz = (int(d) for d in v.dims)
         nbytes = 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes)  # a grid of the largest volume
-        (axis, sign), = sweep_passes(lpos, v)
         layout = self._layout(v, axis)
         if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
             d_r, r_off = self._buffer("rho_yx", nbytes), 0
@@ -520,11 +564,12 @@ class LightSweep:
         return out
 
     def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ,
-                      eye4, ms) -> None:
+                      eye4, ms, thick: bool) -> None:
         """The light of point lights `lights` (indices into packed.lights, swept side by side
         by _point_sweeps: point_t) added to volume vi's records over its occupied bricks,
         POINT_SHADE_LIGHTS lights a pass (point_sweep.cl, sweep_shade_points): the records
-        are read and written once for them all, and each light costs its phase alone."""
+        are read and written once for them all, and each light costs its phase alone; `thick`:
+        each light's transmittance eye-weighted (RenderSettings.thick_voxels)."""
         lights = [li for li in lights if (li, vi) in point_t]
         occ3 = volume_occupancy(packed, occ, vi) != 0
         if not lights or not occ3.any():
@@ -537,7 +582,7 @@ class LightSweep:
             group = lights[c:c + POINT_SHADE_LIGHTS]
             k = self.gpu.kernel("point_sweep.cl", "sweep_shade_points",
                                 {**POINT_DEFINES, "POINT_LIGHTS": len(group), "LOBES": len(m.phase.lobes),
-                                 "SURFACE": int(m.Kd > 0 or m.Ks > 0), "OCTAVES": ms.octaves})
+                                 "SURFACE": int(m.Kd > 0 or m.Ks > 0), "OCTAVES": ms.octaves, "THICK": int(thick)})
             rows = np.array([row for li in group for row in packed.lights[li]], np.float32)
             d_lights = self.gpu.to_device(rows)
             self._tables.append(d_lights)
@@ -554,6 +599,24 @@ class LightSweep:
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
         return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
 
+    def eye_weighted(self, packed: PackedScene, vi: int, d_records, d_rho, d_t, eye: np.ndarray,
+                     occ: np.ndarray):
+        """Volume vi's transmittance grid d_t as the shading takes it toward the eye at `eye`
+        (sweep.cl, sweep_eye_weighted: the light seen through optically thick voxels), on its
+        occupied bricks (occ: the volumes' occupancy, one byte per brick); elsewhere what
+        the buffer held (a value in [0, 1], read by no sample with density). (nz, ny, nx)
+        float32. Made for every frame and light: it depends on the eye, which the sweep does
+        not."""
+        v = packed.scene.volumes[vi]
+        d_out = self._buffer("eye_weighted", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes), fill=1.0)
+        bricks = np.flatnonzero(volume_occupancy(packed, occ, vi).ravel()).astype(np.int32)
+        if len(bricks):
+            d_bricks = self.gpu.to_device(bricks)
+            self._tables.append(d_bricks)  # alive until the queue has run the pass
+            self.k_eye_weighted(self.gpu.queue, *self._brick_launch(len(bricks)), d_records, np.int32(vi), d_rho,
+                                d_t, d_out, d_bricks, np.array([*eye, 1.0], np.float32))
+        return d_out
+
     def _clear_unswept(self, packed: PackedScene, d_shaded, records, swept: list[int]) -> None:
         """Zero the records of the volumes no light sweeps (swept_by_lights), once while
         the buffer and the grids' layout (`records`) are the same: nothing else writes them."""
@@ -567,7 +630,8 @@ class LightSweep:
         self._cleared = (records, unswept)
 
     def run(self, packed: PackedScene, d_records, d_rho, d_shaded, eye: np.ndarray, d_occ, occ,
-            shade: bool = True, shadow_spacing: int = 1, state=None, multiple_scattering=SINGLE) -> bool:
+            shade: bool = True, shadow_spacing: int = 1, state=None, multiple_scattering=SINGLE,
+            thick_voxels: bool = False) -> bool:
         """d_records : VOLUME_DTYPE records; d_rho : (nvox,) float32; d_shaded : (nvox, 4)
         float32, written where bricks are occupied. eye : (3,)
         camera position (the view direction of each voxel). d_occ : (total bricks,) uint8 on
@@ -576,7 +640,8 @@ class LightSweep:
         shade=False: sweep only, no shading pass (RenderSettings.shading "ray": the
         compositor lights the samples), d_shaded untouched. shadow_spacing: voxels between a
         directional light's rays (RenderSettings). multiple_scattering: the shading's octaves
-        (RenderSettings, render/multiscatter.py). state: None, or an object that is the
+        (RenderSettings, render/multiscatter.py). thick_voxels: each light's transmittance
+        eye-weighted before it shades (eye_weighted; RenderSettings). state: None, or an object that is the
         same exactly while d_rho's contents are (Renderer.upload): when it, the records,
         lights and settings (and with shade, eye) are those of the last run, and the output
         buffers the same, that run's result is still there and nothing is enqueued.
@@ -584,15 +649,16 @@ class LightSweep:
         inputs = None if state is None else (
             state, d_rho, packed.records.tobytes(), packed.lights.tobytes(), packed.ambient.tobytes(), shade,
             shadow_spacing, eye.tobytes() if shade else None, d_shaded if shade else self.transmittance(packed),
-            multiple_scattering if shade else None)
+            multiple_scattering if shade else None, thick_voxels and shade)
         if inputs is not None and inputs == self._result_of:
             return True
         self._result_of = None  # until this sweep is enqueued whole
-        self._sweep(packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, multiple_scattering)
+        self._sweep(packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, multiple_scattering,
+                    thick_voxels)
         self._result_of = inputs
         return False
 
-    def _sweep(self, packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, ms):
+    def _sweep(self, packed, d_records, d_rho, d_shaded, eye, d_occ, occ, shade, shadow_spacing, ms, thick):
         import pyopencl as cl
         gpu, q = self.gpu, self.gpu.queue
         self._tables.clear()
@@ -669,6 +735,8 @@ class LightSweep:
                              d_own, d_rho, d_g, lpos, gm.origin, gm.eu, gm.ev, gm.res, np.int32(multiply))
 
         def shade_volume(li, vi, lpos, lpow, d_tl):
+            if thick:
+                d_tl = self.eye_weighted(packed, vi, d_records, d_rho, d_tl, eye, occ)
             m = vols[vi].material
             k_shade = self.k_shade(ms.octaves, li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)
             if vi not in sparse:
@@ -731,7 +799,7 @@ class LightSweep:
         if shade:
             for vi in swept:
                 self._shade_points(packed, vi, [li for li in points if li > 0], point_t, d_records, d_rho, d_shaded,
-                                   occ, eye4, ms)
+                                   occ, eye4, ms, thick)
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them
             self._zero_layout, self._zero_bricks = kept_state
