@@ -479,7 +479,9 @@ class LightSweep:
         self._directional_along(*args, *sweeps[0][0], d_t, *rest)
         if len(sweeps) == 2:
             (second, w), v = sweeps[1], packed.scene.volumes[vi]
-            d_second = self._buffer("blend_transmittance", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes))
+            # a value in [0, 1] where the sweep writes nothing (unoccupied bricks), as the grid it blends into
+            d_second = self._buffer("blend_transmittance", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes),
+                                    fill=1.0)
             self._directional_along(*args, *second, d_second, *rest)
             n = int(np.prod(v.shape))
             self.k_blend(self.gpu.queue, (n,), None, d_t, d_second, np.float32(w))
