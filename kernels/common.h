@@ -226,10 +226,14 @@ DEFINE_LERP(4)
 DEFINE_LERP(8)
 DEFINE_LERP(16)
 
-// tap for 8 lanes (kernels that vectorise by hand)
+// tap for 8 lanes (kernels that vectorise by hand), clamped by operators: PyPI's PoCL
+// calls vector clamp and min (the warp of 1600x1200 pixels took twice as long: docs/explosion.md)
 INLINE int8 tap8(float8 p, int n, float8 *f) {
-    p = clamp(p, 0.0f, (float)(n - 1));
-    int8 i = min(convert_int8(p), (int8)(max(n - 2, 0)));
+    float hi = (float)(n - 1);
+    p = p > 0.0f ? p : 0.0f;
+    p = p < hi ? p : hi;
+    int8 i = convert_int8(p), top = (int8)(max(n - 2, 0));
+    i = i < top ? i : top;
     *f = p - convert_float8(i);
     return i;
 }

@@ -63,7 +63,7 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
             }
             if (emits(v)) {
                 float8 er, eg, eb;
-                medium_emission8(v, tables, emission_channels8(v, grids, c, rho), &er, &eg, &eb);
+                grid_emission8(v, tables, grids, c, rho, 1, &er, &eg, &eb);
                 jr += select((float8)0.0f, er, in);
                 jg += select((float8)0.0f, eg, in);
                 jb += select((float8)0.0f, eb, in);
@@ -296,17 +296,22 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
 #define CHANNEL8(o) (tri ? lerp8(TAPS1(o), TAPS1((o) + tz1), (float8)(fz)) : TAPS1(o))
 #define TAPS1(o) lerp8(lerp8(GATHER8(rho_grid, t1, o), GATHER8(rho_grid, t1, (o) + tu1), fu), \
                        lerp8(GATHER8(rho_grid, t1, (o) + tv1), GATHER8(rho_grid, t1, (o) + tv1 + tu1), fu), (float8)(fv))
-        Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
-        int nvox = v->dims[0] * v->dims[1] * v->dims[2];
-        if (v->emit_source == EMIT_TABLE) ch.temperature = CHANNEL8(v->temperature - v->offset);
-        if (v->emit_source == EMIT_CHANNEL) {
-            ch.r = CHANNEL8(v->emission - v->offset);
-            ch.g = CHANNEL8(v->emission - v->offset + nvox);
-            ch.b = CHANNEL8(v->emission - v->offset + 2 * nvox);
+        if (v->emit_source == EMIT_TABLE) {
+            // the table at each tap's voxel, then interpolated (medium.h): the taps as corners
+            Corners8 c = {t1, tu1, tv1, tz1, fu, (float8)(fv), (float8)(fz)};
+            grid_emission8(v, tables, rho_grid, c, rho, tri, &jr, &jg, &jb);
+        } else {
+            Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
+            if (v->emit_source == EMIT_CHANNEL) {
+                int nvox = v->dims[0] * v->dims[1] * v->dims[2];
+                ch.r = CHANNEL8(v->emission - v->offset);
+                ch.g = CHANNEL8(v->emission - v->offset + nvox);
+                ch.b = CHANNEL8(v->emission - v->offset + 2 * nvox);
+            }
+            medium_emission8(v, tables, ch, &jr, &jg, &jb);
         }
 #undef TAPS1
 #undef CHANNEL8
-        medium_emission8(v, tables, ch, &jr, &jg, &jb);
     }
     float se = eye_extinction(v, 1.0f);  // linear in density
     float8 tau = in * se * rho * ds, tr = exp_neg8(tau);
@@ -455,30 +460,29 @@ __kernel void interleave_rgbt(__global const float *acc, int n, __global float4 
 // Rays that do not head for the base plane miss the box. 8 output pixels of a row per
 // work-item (as composite_plane, for the gathers); lanes past the row's end write nothing.
 #define PICK8(axis, x, y, z) ((axis) == 0 ? (x) : ((axis) == 1 ? (y) : (z)))
-#define WARP_LANE(l)                                                                                      \
-    mix(mix(rgbt[i.s##l], rgbt[i.s##l + sx], fu.s##l), mix(rgbt[i.s##l + sy], rgbt[i.s##l + sy + sx], fu.s##l), \
-        fv.s##l)
+// (lerp4: mix by operators, common.h; with mix, vstore4 and clamp the warp took twice as long)
+#define WARP_LANE(m, l)                                                                                   \
+    lerp4(lerp4(m[i.s##l], m[i.s##l + sx], (float4)(fu.s##l)),                                            \
+          lerp4(m[i.s##l + sy], m[i.s##l + sy + sx], (float4)(fu.s##l)), (float4)(fv.s##l))
 // With AOVS, rgbt's second half (interleave_rgbt) is warped too, its depth from the nearest
 // intermediate pixel (depth is not blended across a silhouette), into aov (render/settings.py,
 // aov_layers), and the beauty gets the emitted light.
 #define WARP_STORE(l)                                                                                     \
     if (x0 + l < out_w) {                                                                                 \
         int o = y * out_w + x0 + l;                                                                       \
-        float4 p = hit.s##l ? WARP_LANE(l) : (float4)(0.0f, 0.0f, 0.0f, 1.0f), e = 0.0f;                  \
+        float4 p = hit.s##l ? WARP_LANE(rgbt, l) : (float4)(0.0f, 0.0f, 0.0f, 1.0f), e = 0.0f;            \
         if (AOVS) {                                                                                       \
             __global const float4 *ed = rgbt + w * h;                                                    \
-            e = hit.s##l ? mix(mix(ed[i.s##l], ed[i.s##l + sx], fu.s##l),                                  \
-                                mix(ed[i.s##l + sy], ed[i.s##l + sy + sx], fu.s##l), fv.s##l)              \
-                         : (float4)(0.0f, 0.0f, 0.0f, INFINITY);                                          \
+            e = hit.s##l ? WARP_LANE(ed, l) : (float4)(0.0f, 0.0f, 0.0f, INFINITY);                       \
             if (hit.s##l) e.w = ed[i.s##l + (fu.s##l > 0.5f ? sx : 0) + (fv.s##l > 0.5f ? sy : 0)].w;    \
             aov[2 * o] = p;                                                                               \
             aov[2 * o + 1] = e;                                                                           \
         }                                                                                                 \
-        vstore4((float4)(p.xyz + e.xyz + p.w * background.xyz, 1.0f - p.w), o, dst);                      \
+        dst[o] = (float4)(p.xyz + e.xyz + p.w * background.xyz, 1.0f - p.w);                              \
     }
 __kernel void warp_slices(__global const Volume *vols, int vi, __global const float4 *rgbt, int w, int h,
                           float4 cam1, float4 cam2, float4 cam3, float4 eye, float4 texel, int4 axes,
-                          float base, float4 background, __global float *dst, int out_w, __global float4 *aov) {
+                          float base, float4 background, __global float4 *dst, int out_w, __global float4 *aov) {
     __global const Volume *v = vols + vi;
     int x0 = 8 * get_global_id(0), y = get_global_id(1);
     float8 px = (float8)(0.5f, 1.5f, 2.5f, 3.5f, 4.5f, 5.5f, 6.5f, 7.5f) + (float)x0;

@@ -61,10 +61,10 @@ INLINE float8 tri8_at(__global const float *g, Corners8 c, int off) {
 }
 
 // rho: the density at the lanes (already sampled by the caller); the others 0 where absent
+// (a colour table's temperature is not interpolated: grid_emission8)
 INLINE Channels8 emission_channels8(__global const Volume *v, __global const float *grids, Corners8 c, float8 rho) {
     Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
     int n = v->dims[0] * v->dims[1] * v->dims[2], at = -v->offset;
-    if (v->emit_source == EMIT_TABLE) ch.temperature = tri8_at(grids, c, at + v->temperature);
     if (v->emit_source == EMIT_CHANNEL) {
         ch.r = tri8_at(grids, c, at + v->emission);
         ch.g = tri8_at(grids, c, at + v->emission + n);
@@ -111,6 +111,45 @@ INLINE void medium_emission8(__global const Volume *v, __global const float4 *ta
     *jr = on * er * (v->emit_k0[0] + v->emit_k1[0] * ch.rho);
     *jg = on * eg * (v->emit_k0[1] + v->emit_k1[1] * ch.rho);
     *jb = on * eb * (v->emit_k0[2] + v->emit_k1[2] * ch.rho);
+}
+
+// Emitted radiance per world unit (r, g, b) at 8 lanes of a volume's grids, at corners c
+// of its density grid (rho: the lanes' density, sampled by the caller); `trilinear` 0: only
+// the 4 corners of c's lower slice (the slice compositor's bilinear planes; a constant,
+// so that code is not generated). A colour table's emission is the medium's at each
+// corner's voxel, then interpolated: the black body is steep (13 % of radiance per 1 % of
+// temperature at 1700 K), so the table at a temperature interpolated between voxels is
+// far from both voxels' (the bench's fireball at 96^3: 11 % from raytrace of its particles
+// against 3.9 %: docs/explosion.md). The other sources interpolate their channels (the
+// emission is linear in them).
+INLINE void grid_emission8(__global const Volume *v, __global const float4 *tables, __global const float *grids,
+                           Corners8 c, float8 rho, int trilinear, float8 *jr, float8 *jg, float8 *jb) {
+    if (v->emit_source != EMIT_TABLE) {
+        medium_emission8(v, tables, emission_channels8(v, grids, c, rho), jr, jg, jb);
+        return;
+    }
+    int at = v->temperature - v->offset;
+    float8 sr = 0.0f, sg = 0.0f, sb = 0.0f, gx = 1.0f - c.fx, gy = 1.0f - c.fy;
+    float8 gz = trilinear ? 1.0f - c.fz : 1.0f;
+#define CORNER_EMISSION(o, weight)                                                                  \
+    {                                                                                               \
+        Channels8 ch = {GATHER8(grids, c.b, o), GATHER8(grids, c.b, (o) + at), 0.0f, 0.0f, 0.0f};  \
+        float8 er, eg, eb, w = (weight);                                                            \
+        medium_emission8(v, tables, ch, &er, &eg, &eb);                                             \
+        sr += w * er;                                                                               \
+        sg += w * eg;                                                                               \
+        sb += w * eb;                                                                               \
+    }
+    CORNER_EMISSION(0, gx * gy * gz) CORNER_EMISSION(c.sx, c.fx * gy * gz)
+    CORNER_EMISSION(c.sy, gx * c.fy * gz) CORNER_EMISSION(c.sy + c.sx, c.fx * c.fy * gz)
+    if (trilinear) {
+        CORNER_EMISSION(c.sz, gx * gy * c.fz) CORNER_EMISSION(c.sz + c.sx, c.fx * gy * c.fz)
+        CORNER_EMISSION(c.sz + c.sy, gx * c.fy * c.fz) CORNER_EMISSION(c.sz + c.sy + c.sx, c.fx * c.fy * c.fz)
+    }
+#undef CORNER_EMISSION
+    *jr = sr;
+    *jg = sg;
+    *jb = sb;
 }
 
 // Whether a sample of the volume depends on its density (or the sweep's records of it):

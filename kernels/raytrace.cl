@@ -92,26 +92,28 @@ INLINE float8 density8(const Media *m, int i, float8 qx, float8 qy, float8 qz, i
     return sample_grid8(m->rho, qx, qy, qz, grid_of(m->vols + i));
 }
 
-// The channels emission reads (medium.h) of volume i at 8 lanes, rho its density there:
-// the segments' emission, the particles' temperature (their falloff-weighted mean, fading
-// where they cover less than once: render/metaballs.py) or the grids, trilinear.
-INLINE Channels8 channels8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in, float8 rho) {
+// Emitted radiance per world unit (r, g, b) of volume i at 8 lanes, rho its density there:
+// from the segments' emission, the particles' temperature (their falloff-weighted mean,
+// fading where they cover less than once: render/metaballs.py), or the grids as the
+// compositors take them (medium.h, grid_emission8: a colour table at the voxels, then
+// trilinear).
+INLINE void emission8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in, float8 rho, float8 *jr,
+                      float8 *jg, float8 *jb) {
     __global const Volume *v = m->vols + i;
+    Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
     if (PARTICLES && m->fields[i].particles == FIELD_SEGMENTS) {
-        Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
         segment_sum8(m, m->fields + i, qx, qy, qz, in, &ch.r, &ch.g, &ch.b);
-        return ch;
-    }
-    if (PARTICLES && m->fields[i].particles == FIELD_PARTICLES) {
-        Channels8 ch = {rho, 0.0f, 0.0f, 0.0f, 0.0f};
+    } else if (PARTICLES && m->fields[i].particles == FIELD_PARTICLES) {
         if (v->emit_source == EMIT_TABLE) {
             float8 cover;
             float8 heat = particle_sum8(m, m->fields + i, qx, qy, qz, in, 1, &cover);
             ch.temperature = heat / fmax(cover, 1.0f);
         }
-        return ch;
+    } else {
+        grid_emission8(v, m->tables, m->rho, corners8(qx, qy, qz, grid_of(v)), rho, 1, jr, jg, jb);
+        return;
     }
-    return emission_channels8(v, m->rho, corners8(qx, qy, qz, grid_of(v)), rho);
+    medium_emission8(v, m->tables, ch, jr, jg, jb);
 }
 
 // The world-space density gradient of volume i at continuous voxel index p by central
@@ -213,7 +215,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
             sb += r * (v->sigma_t * a.z);
             if (emits(v)) {
                 float8 jr, jg, jb;
-                medium_emission8(v, m.tables, channels8(&m, i, qx, qy, qz, in, r), &jr, &jg, &jb);
+                emission8(&m, i, qx, qy, qz, in, r, &jr, &jg, &jb);
                 er += select((float8)0.0f, jr, in);
                 eg += select((float8)0.0f, jg, in);
                 eb += select((float8)0.0f, jb, in);

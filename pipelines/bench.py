@@ -26,7 +26,8 @@ bolt of 283 segments alone), ``skyfire bench storm`` for a bolt lighting a cumul
 raytrace of the segments themselves beside raytrace of the grid they are drawn into.
 
 ``skyfire bench explosion`` does the same for the paper's explosion row
-(configs/explosion.toml: 13,896 particles carrying temperature and soot), and times an
+(configs/explosion.toml: 13,896 particles carrying temperature and soot; zbuffer with the
+config's [render] settings, the other benches with the defaults), and times an
 animated detonation as ``skyfire render`` makes it (configs/explosion_anim.toml at
 1600x1200: every frame's particles generated and splatted anew, each frame's EXR written
 in a second thread while the next renders). Its raytrace frames take minutes (every eye
@@ -173,14 +174,14 @@ def measure(renderer, scene, zbuffer, args) -> dict:
     from skyfire.render import RenderSettings
     from skyfire.render.raytrace import has_field
     w, h = scene.camera.width, scene.camera.height
-    default = RenderSettings()
+    default = args.settings or RenderSettings()
     t_zb, frame = zbuffer
     ref_px = lattice(w, h, args.reference_rays)
     densities = ["exact", "grid"] if any(has_field(v) for v in scene.volumes) else ["exact"]
     refs = [renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
                                                   shadow_step=args.converged_step, raytrace_density=d),
                             pixels=ref_px).rgba for d in densities]  # (also builds the raytrace kernel)
-    spaced = RenderSettings(shadow_spacing=2)
+    spaced = dataclasses.replace(default, shadow_spacing=2)
     t_rt, (t_around, t_spaced), ratios = paired_speedup(renderer, scene, [matched_raytrace(default, d) for d in densities],
                                                         [default, spaced], args.raytrace_runs,
                                                         stride=args.raytrace_stride)
@@ -286,7 +287,9 @@ def run_explosion(args) -> dict:
     from skyfire.pipelines.config import load_config
     t0 = time.perf_counter()
     config = load_config(args.config)
-    base, _ = config.scene(1)   # makes the Explosion (labels, noise tile) and the frame's particles
+    # makes the Explosion (labels, noise tile) and the frame's particles; the config's
+    # [render] settings are the bench's (explosion.toml's pixels_per_voxel: docs/explosion.md)
+    base, args.settings = config.scene(1)
     generation = time.perf_counter() - t0
     table = next(t for t in config.data["volumes"] if t.get("type") == "explosion")
     particles = len(base.volumes[0].provider.particles)
@@ -421,12 +424,12 @@ def resolution_sweep(renderer, args) -> dict:
 
     ref = renderer.render(scene_at(1.0), RenderSettings(method="raytrace", step=args.converged_step,
                                                          shadow_step=args.converged_step), pixels=ref_px).rgba
-    rows = []
+    rows, settings = [], args.settings or RenderSettings()
     for factor in RESOLUTION_FACTORS:
         scene = scene_at(factor)
-        (t, frame), = timed_frames(renderer, [scene], RenderSettings(), args.runs)
-        (t_rt,), (t_around,), ((speedup,),) = paired_speedup(renderer, scene, [matched_raytrace(RenderSettings())],
-                                                             [RenderSettings()], args.raytrace_runs,
+        (t, frame), = timed_frames(renderer, [scene], settings, args.runs)
+        (t_rt,), (t_around,), ((speedup,),) = paired_speedup(renderer, scene, [matched_raytrace(settings)],
+                                                             [settings], args.raytrace_runs,
                                                              stride=args.raytrace_stride)
         rows.append({"resolution": table["resolution"], "grid": list(scene.volumes[0].shape[::-1]),
                      "zbuffer": t, "zbuffer_around_raytrace_s": t_around, "raytrace_frame_s": t_rt,
@@ -446,7 +449,7 @@ def kept_frames(renderer, scenes, args, rows: dict, name: str) -> None:
     need no texture); into rows[size]["kept"] and printed."""
     from skyfire.render import RenderSettings
     renderer.keep_unchanged = True
-    settings = RenderSettings()
+    settings = args.settings or RenderSettings()
     for scene in scenes:
         w, h = scene.camera.width, scene.camera.height
         sun = [dataclasses.replace(l, direction=l.direction + [0.1, 0.0, 0.0]) if hasattr(l, "direction") else l
@@ -484,7 +487,7 @@ def run(args, name: str, make_scene, extra: dict, targets: dict, more=None) -> d
     from skyfire.render import RenderSettings
     scenes = [make_scene(w, h) for (w, h) in SIZES]
     with tempfile.TemporaryDirectory() as tmp:
-        zbuffer = timed_frames(renderer, scenes, RenderSettings(), args.runs, Path(tmp))
+        zbuffer = timed_frames(renderer, scenes, args.settings or RenderSettings(), args.runs, Path(tmp))
     for (w, h), scene, zb in zip(SIZES, scenes, zbuffer):
         report["sizes"][f"{w}x{h}"] = measure(renderer, scene, zb, args)
     if any(v.provider.key() is not None for v in scenes[0].volumes if v.provider):
@@ -727,6 +730,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="'bench stability': the scenes' size (small: the tests')")
     p.add_argument("--pictures", type=int, default=4, help="'bench stability': PNGs of the worst cases")
     args = p.parse_args(argv)
+    args.settings = None  # zbuffer's settings (None: the defaults); bench explosion takes its config's
     args.config = args.config or str(CONFIGS.get(args.name, CUMULUS))
     args.raytrace_stride = args.raytrace_stride or (EXPLOSION_STRIDE if args.name == "explosion" else 1)
     BENCHES[args.name](args)

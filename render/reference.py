@@ -130,12 +130,16 @@ def density_of(vol, raytrace_density: str):
 def channels_of(vol, raytrace_density: str):
     """channels(p) -> {name: values (...) or (..., 3)} at continuous voxel indices p (..., 3),
     as raytrace samples them for the medium's emission (render/medium.py): the point field
-    where density_of takes it, else the grids, trilinear; "density" always there."""
+    where density_of takes it, else the grids, trilinear; "density" always there. From
+    grids, a colour table's emission is the medium's at the voxels, then trilinear, under
+    "emitted" (kernels/medium.h, grid_emission8)."""
     field = point_field(vol, raytrace_density)
     if field is not None:
         return field.channels
     grids = {k: np.asarray(a, np.float64) for k, a in vol.arrays().items()}
     grids.setdefault("density", np.zeros(vol.shape))
+    if vol.material.emission.emits and "temperature" in vol.material.emission.channels:
+        grids = {"density": grids["density"], "emitted": medium.emission(vol, grids)}
     return lambda p: {k: sample_grid(g, p) for k, g in grids.items()}
 
 
@@ -144,7 +148,8 @@ def emitted(vol, channels, p: np.ndarray) -> np.ndarray:
     channels_of's (none sampled for a medium that does not emit)."""
     if not vol.material.emission.emits:
         return np.zeros(p.shape[:-1] + (3,))
-    return medium.emission(vol, channels(p))
+    ch = channels(p)
+    return ch["emitted"] if "emitted" in ch else medium.emission(vol, ch)
 
 
 def shade_light(vol, ext, x, to_eye, light_row, T, grad, multiple_scattering=SINGLE, extinction=None):

@@ -199,7 +199,8 @@ def test_zbuffer_matches_converged_raytrace_on_a_small_explosion(renderer, tmp_p
     exact = renderer.render(scene, RenderSettings(method="raytrace", step=0.25, shadow_step=0.25)).rgba
     assert rrms(zb, exact) < EXPLOSION_ZBUFFER_VS_RAYTRACE_RRMS
     # both parts matter: without its emission, or without the soot's shadows, the image is
-    # several times further off than the method (measured 18 % and 4.5 %, against 1.05 %)
+    # several times further off than the method (measured 18 % and 4.5 %, against 1.05 %, before
+    # the emission was taken at the voxels; the method 0.83 % since)
     cold, unshadowed = copy.deepcopy(scene), copy.deepcopy(scene)
     cold.volumes[0].material.emission = BlackbodyEmission(intensity=0.0)
     unshadowed.volumes[0].material.attenuation = Attenuation(scale=0.0)

@@ -155,6 +155,23 @@ def test_hot_soot_block_closed_form(renderer):
                                    rtol=2e-3)
 
 
+def test_a_grid_emits_its_voxels_emission_interpolated(renderer):
+    # halfway between a voxel at 1500 K and one at 2100 K the medium emits the mean of
+    # their black bodies, not the black body of their mean temperature (3x less here): the
+    # table is steep, and taken at temperatures interpolated between voxels it put the
+    # bench's fireball 11 % off raytrace of its particles, against 3.9 % (docs/explosion.md)
+    shape = (4, 3, 2)
+    temperature = np.empty(shape, np.float32)
+    temperature[..., 0], temperature[..., 1] = 1500.0, 2100.0
+    vol = Volume({"density": np.ones(shape, np.float32), "temperature": temperature}, [-1, -1, -1], [1, 1, 1],
+                 Material(sigma_t=1.3, albedo=0.4, emission=BlackbodyEmission(intensity=1e-3)))
+    mean = 0.5 * (colour_of(1500.0) + colour_of(2100.0))
+    expected = 0.6 * mean * 1e-3 * (1 - np.exp(-1.3 * 2.0))  # the centre pixel's ray: x = 0, halfway
+    for settings in WAYS.values():
+        np.testing.assert_allclose(renderer.render(Scene(CENTRE, [vol], []), settings).rgba[1, 1, :3], expected,
+                                   rtol=2e-3)
+
+
 def test_hot_block_behind_a_soot_slab_closed_form(renderer):
     # what emits behind soot is dimmed by the soot in front: exp(-sigma_t d) of the slab
     hot = hot_block(2000.0, at=1.0)

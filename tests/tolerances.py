@@ -219,12 +219,14 @@ BLEND_SWITCH_RRMS = 0.005
 # (tests/test_explosion_render.py: 400 particles at 0.7 s, fire and soot together, the
 # emission 45 % of the light): the sweep and compositing of the core bound, plus the black
 # body's steep table (at 1700 K a 1 % error in temperature is 13 % in radiance) sampled at
-# the compositor's planes and resampled by its warp; measured 1.05 % against the grid,
-# 1.77 % against the particles, over the image with its sky (the fireball's own light
-# alone, on black: 3.5 % and 6.5 %). Bound: 2 % (an emission 10 % too bright fails it,
-# 2.4 %; 5 % does not). The error grows with the emission's share of the light: at 0.6 s
-# (62 %) 2.2 % against the grid, at 0.5 s (77 %) 5.1 %; the paper's fireball at 0.3 s
-# and 96^3 is further off (docs/explosion.md).
+# the compositor's planes and resampled by its warp; measured 0.83 % against the grid,
+# 1.29 % against the particles, over the image with its sky (1.05 % and 1.77 % while the
+# table was taken at the temperature interpolated between voxels, not at the voxels;
+# the fireball's own light alone, on black, then: 3.5 % and 6.5 %). Bound: 2 % (an
+# emission 10 % too bright failed it, 2.4 %; 5 % did not). The error grows with the
+# emission's share of the light: at 0.5 s (77 %) 2.2 % against the grid, 3.6 % against
+# the particles (5.1 % and 4.8 % before); the paper's fireball at 96^3 is further off
+# (docs/explosion.md).
 EXPLOSION_ZBUFFER_VS_RAYTRACE_RRMS = 0.02
 
 # Quality "auto" (tests/test_lod.py): a box behind the camera between the sun and the cloud
