@@ -58,13 +58,6 @@ def poison_fresh_buffers():
     GPU.empty = poisoned
 
 
-def pytest_collection_modifyitems(config, items):
-    if config.getoption("--oclgrind"):
-        chosen = [item for item in items if item.get_closest_marker("oclgrind")]
-        config.hook.pytest_deselected(items=[item for item in items if not item.get_closest_marker("oclgrind")])
-        items[:] = chosen
-
-
 @pytest.fixture(autouse=True)
 def oclgrind_reports(request):
     """With --oclgrind: fail the test if Oclgrind reported anything while it ran."""
@@ -82,8 +75,13 @@ def oclgrind_reports(request):
 
 
 def pytest_collection_modifyitems(config, items):
-    """Tests marked mitsuba compare against Mitsuba 3, an optional extra: skipped, saying
-    why, where it is not installed."""
+    """With --oclgrind, only the tests marked oclgrind. Tests marked mitsuba compare against
+    Mitsuba 3, an optional extra: skipped, saying why, where it is not installed. (One hook:
+    a second definition of it in this module would replace the first.)"""
+    if config.getoption("--oclgrind"):
+        chosen = [item for item in items if item.get_closest_marker("oclgrind")]
+        config.hook.pytest_deselected(items=[item for item in items if not item.get_closest_marker("oclgrind")])
+        items[:] = chosen
     if importlib.util.find_spec("mitsuba") is not None:
         return
     skip = pytest.mark.skip(reason="needs Mitsuba 3 as reference: pip install -e '.[reference]' (mitsuba==3.9.1)")
