@@ -119,7 +119,11 @@ class RayTracer:
         # grids alone is faster without it); GPU.kernel builds each variant once
         k = gpu.kernel("raytrace.cl", "raytrace", {"PARTICLES": int(f.records["particles"].any()), "AOVS": int(aovs)})
         aov, d_aov = gpu.output("raytrace.aov", (n, 8)) if aovs else (None, gpu.kept("raytrace.no_aov", 4))
-        k(q, (-(-n // PACKET),), None, d_records, np.int32(len(packed.records)), d_occ, d_rho, *fields,
+        # work-groups of one work-item (a packet of rays, independent of the others): one
+        # compiled kernel for every image size (PoCL compiles a kernel anew, seconds for
+        # this one, for each local size, and picks one per global size), no slower
+        # (docs/pocl-notes.md, section 11)
+        k(q, (-(-n // PACKET),), (1,), d_records, np.int32(len(packed.records)), d_occ, d_rho, *fields,
           d_tables, d_lights, np.int32(len(packed.lights)), packed.ambient, c[0], c[1], c[2], c[3], d_px, np.int32(n),
           np.float32(settings.step), np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
           packed.background, settings.multiple_scattering.packed(), d_out, d_aov)
