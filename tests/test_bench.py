@@ -179,17 +179,17 @@ def test_stability_bench_writes_its_table_and_pictures(renderer, tmp_path, monke
     import skyfire.render
     from skyfire.pipelines import stability
     monkeypatch.setattr(skyfire.render, "Renderer", lambda device: renderer)  # programs built once
-    monkeypatch.setattr(stability, "CASES", {k: stability.CASES[k] for k in ("grazing-sun", "thick-1000")})
+    monkeypatch.setattr(stability, "CASES", {k: stability.CASES[k] for k in ("grazing-sun", "density-1e6")})
     monkeypatch.setitem(stability.SIZES, "small", stability.Size(24, 20, 12, 6))
     assert bench.main(["stability", "--stability-size", "small", "--out", str(tmp_path), "--pictures", "1",
                        "--reference-rays", "200"]) == 0
     table = (tmp_path / "stability.md").read_text().splitlines()
     rows = [line.split(" | ") for line in table[2:]]
-    assert [r[0] for r in rows] == ["| grazing-sun"] * 4 + ["| thick-1000"] * 4 + ["| orbit, 6 frames"] * 2 + \
+    assert [r[0] for r in rows] == ["| grazing-sun"] * 4 + ["| density-1e6"] * 4 + ["| orbit, 6 frames"] * 2 + \
         ["| sun, 6 frames"] * 2
-    assert rows[4][-1] == "FAIL |"  # black where single scattering is not, at every quality
+    assert rows[4][-1] == "FAIL |"  # black where single scattering is not, at every quality (docs/accuracy.md)
     report = json.loads((tmp_path / "stability.json").read_text())
     orbit = report["temporal"]["orbit"]
     assert set(orbit["ways"]) == {"axes switched (before)", "axes blended"} and len(orbit["raytrace_change"]) == 5
-    assert (tmp_path / "stability_thick-1000.png").stat().st_size > 1000
-    assert "pictures of thick-1000" in capsys.readouterr().out
+    assert (tmp_path / "stability_density-1e6.png").stat().st_size > 1000
+    assert "pictures of density-1e6" in capsys.readouterr().out
