@@ -7,6 +7,15 @@
 
 #define LOG2E 1.4426950408889634f
 
+// Square root as one instruction: PoCL 3.0's builtins (sqrt, fmax, select, clamp ...) are
+// calls, and a call keeps PoCL from vectorising a kernel and spills every live register
+// (docs/multiscatter.md); clang's builtin is the instruction, correctly rounded as sqrt.
+#ifdef __clang__
+#define sqrt_inline __builtin_sqrtf
+#else
+#define sqrt_inline sqrt
+#endif
+
 // 2^x for |x| <= 126: branch-free polynomial, ~2e-7 relative error; much cheaper than
 // exp() on PoCL. Flushes to 2^-126 below (no denormals deep in clouds). Defined for float
 // and, for kernels that vectorise by hand (8 pixels per work-item), float8.
@@ -14,9 +23,9 @@
 // transparent), relative error 2.0e-07.
 #define DEFINE_EXP2(name, N)                                                               \
     INLINE float##N name(float##N x) {                                                     \
-        x = clamp(x, -126.0f, 126.0f);                                                     \
+        x = x < -126.0f ? -126.0f : (x > 126.0f ? 126.0f : x); /* not clamp: a call */     \
         int##N i = convert_int##N(x);                                                      \
-        i = select(i, i - 1, x < convert_float##N(i)); /* floor, cheaper than the builtin */ \
+        i = x < convert_float##N(i) ? i - 1 : i; /* floor, cheaper than the builtin */       \
         float##N f = x - convert_float##N(i);                                              \
         float##N p = 1.87831768e-03f;                                                      \
         p = p * f + 8.99005681e-03f;                                                       \
@@ -119,7 +128,7 @@ typedef struct {
 // that runs LLVM's SLP vectoriser: adjacent channels it would fuse into a float4 access,
 // which stops the loop vectoriser; these stay scalar and become interleaved vector
 // accesses there.
-INLINE int channel_stride(void) { return min((int)get_local_size(0), 1); }
+INLINE int channel_stride(void) { return get_local_size(0) > 1 ? 1 : (int)get_local_size(0); }  // not min: a call
 
 // A grid's extent and place in a shared buffer.
 typedef struct { int nx, ny, nz, off; } Grid;
@@ -157,8 +166,8 @@ INLINE vec3 vsub(vec3 a, vec3 b) { return v3(a.x - b.x, a.y - b.y, a.z - b.z); }
 INLINE vec3 vmul(vec3 a, float s) { return v3(a.x * s, a.y * s, a.z * s); }
 INLINE vec3 vmad(vec3 a, vec3 d, float t) { return v3(a.x + d.x * t, a.y + d.y * t, a.z + d.z * t); }
 INLINE float vdot(vec3 a, vec3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
-INLINE float vlen(vec3 a) { return sqrt(vdot(a, a)); }
-INLINE vec3 vnorm(vec3 a) { return vmul(a, rsqrt(vdot(a, a))); }
+INLINE float vlen(vec3 a) { return sqrt_inline(vdot(a, a)); }
+INLINE vec3 vnorm(vec3 a) { return vmul(a, 1.0f / sqrt_inline(vdot(a, a))); }  // PoCL's rsqrt, inline
 INLINE vec3 vxyz(float4 a) { return v3(a.x, a.y, a.z); }
 // Per-component select: a vec3-valued ?: (or a vec3 assigned in a branch) leaves the
 // {<2 x float>, float} pieces of the x86-64 struct ABI in the kernel, which PoCL cannot

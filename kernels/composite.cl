@@ -416,10 +416,10 @@ PLANE_KERNEL(composite_plane_trilinear_shade_emit, 1, 1, 1)
 // the angle between the light (lpos: direction it travels, lpow: irradiance) and the
 // ray's way back to the eye. Written to planes 4, 5, 6 of acc (n pixels, row length w);
 // with multiple scattering (ms, shade.h) each octave n's a^n p(mu; g b^n) over that phase
-// to plane OCTAVE_PLANES + n - 1 (a phase is never 0).
+// (from every volume's octave table octs) to plane OCTAVE_PLANES + n - 1 (a phase is never 0).
 __kernel void composite_ray_light(__global const Volume *vols, int vi, __global float *acc, int n, int w,
                                   float4 eye, float4 texel, int4 axes, float base, float4 lpos, float4 lpow,
-                                  float8 ms) {
+                                  float8 ms, __global const float *octs) {
     __global const Volume *v = vols + vi;
     int i = get_global_id(0), k = get_global_id(1);
     float du = texel.x + i * texel.y - eye.x, dv = texel.z + k * texel.w - eye.y, da = base - eye.z;
@@ -429,11 +429,9 @@ __kernel void composite_ray_light(__global const Volume *vols, int vi, __global 
     acc[p + 4 * n] = c * v->albedo[0] * lpow.x;
     acc[p + 5 * n] = c * v->albedo[1] * lpow.y;
     acc[p + 6 * n] = c * v->albedo[2] * lpow.z;
-    float an = 1.0f, bn = 1.0f;
     for (int o = 1; o < (int)ms.s0; ++o) {
-        an *= ms.s1;
-        bn *= ms.s2;
-        acc[p + (OCTAVE_PLANES + o - 1) * n] = an * phase_eval_scaled(v, mu, MAX_LOBES, bn) / c;
+        __global const float *row = octs + vi * OCTAVE_TABLE + (o - 1) * OCTAVE_ROW;
+        acc[p + (OCTAVE_PLANES + o - 1) * n] = row[0] * octave_phase(row, mu, MAX_LOBES) / c;
     }
 }
 

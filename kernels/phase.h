@@ -16,7 +16,7 @@ INLINE float phase_lobe(float type, float g, float mu) {
               : INV_4PI;                                                       // isotropic
     float c = (type == 2.0f || type == 3.0f) ? 1.0f : 0.0f;
     float d = 1.0f + gg - 2.0f * g * mu;
-    return amp * (1.0f + c * mu * mu) / (d * sqrt(d));
+    return amp * (1.0f + c * mu * mu) / (d * sqrt_inline(d));
 }
 
 #define MAX_LOBES 4  // render/phase.py MAX_LOBES
@@ -25,15 +25,12 @@ INLINE float phase_lobe(float type, float g, float mu) {
 // keeps PoCL from vectorising a kernel; n is a constant in the light sweep's kernels, and
 // the lobes beyond the phase's own are not skipped by a test of their weight: that would
 // load them under a condition, which PoCL's vectoriser rejects.
-// Each lobe's g times gs: the phase of a multiple-scattering octave (shade.h, higher_octaves).
-INLINE float phase_eval_scaled(__global const Volume *v, float mu, int n, float gs) {
-    float p = v->lobe_w[0] * phase_lobe(v->lobe_type[0], v->lobe_g[0] * gs, mu);
-    if (n > 1) p += v->lobe_w[1] * phase_lobe(v->lobe_type[1], v->lobe_g[1] * gs, mu);
-    if (n > 2) p += v->lobe_w[2] * phase_lobe(v->lobe_type[2], v->lobe_g[2] * gs, mu);
-    if (n > 3) p += v->lobe_w[3] * phase_lobe(v->lobe_type[3], v->lobe_g[3] * gs, mu);
+INLINE float phase_eval_n(__global const Volume *v, float mu, int n) {
+    float p = v->lobe_w[0] * phase_lobe(v->lobe_type[0], v->lobe_g[0], mu);
+    if (n > 1) p += v->lobe_w[1] * phase_lobe(v->lobe_type[1], v->lobe_g[1], mu);
+    if (n > 2) p += v->lobe_w[2] * phase_lobe(v->lobe_type[2], v->lobe_g[2], mu);
+    if (n > 3) p += v->lobe_w[3] * phase_lobe(v->lobe_type[3], v->lobe_g[3], mu);
     return p;
 }
-
-INLINE float phase_eval_n(__global const Volume *v, float mu, int n) { return phase_eval_scaled(v, mu, n, 1.0f); }
 
 INLINE float phase_eval(__global const Volume *v, float mu) { return phase_eval_n(v, mu, MAX_LOBES); }

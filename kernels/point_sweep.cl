@@ -213,13 +213,13 @@ __kernel void sweep_point_merge(__global const Volume *restrict vols, int vi, __
 // transmittance grid at float tbase + l * tstride of tgrids. LOBES, SURFACE, OCTAVES (-D,
 // render/sweep.py): the phase's lobes, whether the material has surface terms and the
 // multiple-scattering octaves of ms, constants as the sweep's shading kernels' (sweep.cl,
-// shade_grid).
+// shade_grid), with every volume's octave table octs.
 #ifdef POINT_LIGHTS
 __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, __global const float *restrict rho,
                                  __global const float *restrict tgrids, int tbase, int tstride,
                                  __global float *restrict shaded,
                                  __global const int *restrict bricks, __global const float4 *restrict lights,
-                                 float4 eye, float8 ms) {
+                                 float4 eye, float8 ms, __global const float *restrict octs) {
     __global const Volume *v = vols + vi;
     vec3 p;
     int g, i = brick_voxel(v, bricks, &p, &g);
@@ -230,7 +230,7 @@ __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, _
 #pragma unroll
     for (int l = 0; l < POINT_LIGHTS; ++l)
         s = vadd(s, shade_light_n(v, 1.0f, x, to_eye, lights[2 * l], lights[2 * l + 1], tgrids[tbase + l * tstride + i], grad,
-                                  LOBES, SURFACE, ms, OCTAVES, v->sigma_t * rho[v->offset + i]));
+                                  LOBES, SURFACE, ms, octs + vi * OCTAVE_TABLE, OCTAVES, v->sigma_t * rho[v->offset + i]));
     if (g >= 0) add_record(shaded, g, s);
 }
 #endif

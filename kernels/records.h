@@ -35,9 +35,9 @@ INLINE int brick_voxel(__global const Volume *v, __global const int *bricks, vec
     int x = (b % nbx) * OCC_BRICK + get_global_id(0), y = ((b / nbx) % nby) * OCC_BRICK + get_global_id(1);
     int z = (b / (nbx * nby)) * OCC_BRICK + gz % OCC_BRICK;
     int inside = x < nx && y < ny && z < nz;
-    x = min(x, nx - 1);
-    y = min(y, ny - 1);
-    z = min(z, nz - 1);
+    x = x < nx ? x : nx - 1;  // not min: a call (common.h, sqrt_inline)
+    y = y < ny ? y : ny - 1;
+    z = z < nz ? z : nz - 1;
     *p = v3((float)x, (float)y, (float)z);
     int i = (z * ny + y) * nx + x;
     *store = inside ? 4 * (v->offset + i) : -1;

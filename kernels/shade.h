@@ -12,8 +12,9 @@
 // Returns the irradiance at x (unshadowed) and the direction light travels there.
 INLINE vec3 light_at(float4 pos, float4 power, vec3 x, vec3 *travel) {
     vec3 r = vsub(x, vxyz(pos));
-    float d2 = fmax(vdot(r, r), 1e-12f);
-    float inv = rsqrt(d2);
+    float d2 = vdot(r, r);
+    d2 = d2 > 1e-12f ? d2 : 1e-12f;  // not fmax, and rsqrt as PoCL's: calls (common.h, sqrt_inline)
+    float inv = 1.0f / sqrt_inline(d2);
     int point = pos.w != 0.0f;
     *travel = vsel(point, vmul(r, inv), vxyz(pos));
     float falloff = power.w > 0.0f ? 1.0f / (d2 + power.w) : inv * inv;
@@ -56,7 +57,7 @@ INLINE float surface_terms(__global const Volume *v, vec3 grad, vec3 travel, vec
     vec3 r = vmad(travel, n, -2.0f * vdot(travel, n));   // mirror of the incoming light
     float rv = vdot(r, to_eye);
     float spec = rv > 0.0f ? pow_pos(rv, shi) : (shi == 0.0f ? 1.0f : 0.0f);  // pow(0, Shi)
-    float w = kd * fmax(ndl, 0.0f) + (ndl > 0.0f ? ks * spec : 0.0f);
+    float w = ndl > 0.0f ? kd * ndl + ks * spec : 0.0f;
     return has_normal ? w : 0.0f;
 }
 
@@ -67,21 +68,38 @@ INLINE int has_surface_terms(__global const Volume *v) {
 // Multiple scattering by octaves (render/multiscatter.py; RenderSettings.multiple_scattering,
 // ms = (octaves, a, b, c, d, 0, 0, 0)): octave n scatters a^n as much as single scattering
 // (octave 0), sees T^(c^n) toward the light and its phase's lobes have g b^n; the octaves
-// beyond the first are weighted by octave_buildup. Their sum of a^n T^(c^n) p(mu; g b^n),
-// from one log and an exp per octave. `octaves`
-// is a constant in the light sweep's kernels: the loop, unrolled over MAX_OCTAVES, leaves
-// only its octaves there (a loop keeps PoCL from vectorising them). Transmittance below
-// MIN_OCTAVE_T is taken as it (a finite log).
+// beyond the first are weighted by octave_buildup. Their constants come from the host once
+// a frame (MultipleScattering.octave_table: per volume, OCTAVE_ROW floats per octave n from
+// 1: a^n, c^n, 0, 0, then each lobe's A, C, E, F), so a point pays one log, and per octave
+// one exp2 and a square root and a division per lobe, all without a call. `octaves` is a constant in the light
+// sweep's kernels: the loop, unrolled over MAX_OCTAVES, leaves only its octaves there (a
+// loop keeps PoCL from vectorising them). Transmittance below MIN_OCTAVE_T is taken as it
+// (a finite log).
 #define MAX_OCTAVES 8        // render/multiscatter.py
 #define MIN_OCTAVE_T 1e-37f  // render/multiscatter.py
-INLINE float higher_octaves(__global const Volume *v, float mu, float T, float8 ms, int octaves, int lobes) {
-    float lt = log2_pos(fmax(T, MIN_OCTAVE_T)), an = 1.0f, bn = 1.0f, cn = 1.0f, sum = 0.0f;
+#define OCTAVE_ROW (4 + 4 * MAX_LOBES)              // render/multiscatter.py
+#define OCTAVE_TABLE ((MAX_OCTAVES - 1) * OCTAVE_ROW)  // floats per volume
+
+// Octave row's phase at mu from its first `lobes` lobes: A (1 + C mu^2) / (E + F mu)^1.5 each
+// (render/phase.py, Phase.coefficients; an unused lobe is 0 / 1).
+INLINE float octave_phase(__global const float *row, float mu, int lobes) {
+    float p = 0.0f;
+#pragma unroll
+    for (int k = 0; k < MAX_LOBES; ++k) {
+        __global const float *l = row + 4 + 4 * k;
+        float d = l[2] + l[3] * mu;
+        if (k < lobes) p += l[0] * (1.0f + l[1] * mu * mu) / (d * sqrt_inline(d));
+    }
+    return p;
+}
+
+// The sum over octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu), from volume table `octs`.
+INLINE float higher_octaves(__global const float *octs, float mu, float T, int octaves, int lobes) {
+    float lt = log2_pos(T > MIN_OCTAVE_T ? T : MIN_OCTAVE_T), sum = 0.0f;  // not fmax: a call
 #pragma unroll
     for (int n = 1; n < MAX_OCTAVES; ++n) {
-        an *= ms.s1;
-        bn *= ms.s2;
-        cn *= ms.s3;
-        if (n < octaves) sum += an * exp2_fast(cn * lt) * phase_eval_scaled(v, mu, lobes, bn);
+        __global const float *row = octs + (n - 1) * OCTAVE_ROW;
+        if (n < octaves) sum += row[0] * exp2_fast(row[1] * lt) * octave_phase(row, mu, lobes);
     }
     return sum;
 }
@@ -113,26 +131,26 @@ INLINE float8 octave_buildup8(float8 extinction, float d) {
 // (the material's lobe count, has_surface_terms(v), the settings' octaves), because a
 // vectorised branch costs both of its paths.
 INLINE vec3 shade_light_n(__global const Volume *v, float ext, vec3 x, vec3 to_eye, float4 lpos,
-                          float4 lpow, float T, vec3 grad, int lobes, int surface, float8 ms, int octaves,
-                          float extinction) {
+                          float4 lpow, float T, vec3 grad, int lobes, int surface, float8 ms,
+                          __global const float *octs, int octaves, float extinction) {
     vec3 travel;
     vec3 E = light_at(lpos, lpow, x, &travel);
     float mu = vdot(travel, to_eye);
     float w = phase_eval_n(v, mu, lobes);
     if (surface) w += surface_terms(v, grad, travel, to_eye);
     float k = ext * T * w;
-    if (octaves > 1) k += ext * octave_buildup(extinction, ms.s4) * higher_octaves(v, mu, T, ms, octaves, lobes);
+    if (octaves > 1) k += ext * octave_buildup(extinction, ms.s4) * higher_octaves(octs, mu, T, octaves, lobes);
     return v3(k * v->albedo[0] * E.x, k * v->albedo[1] * E.y, k * v->albedo[2] * E.z);
 }
 
 // Radiance source per world unit scattered toward the eye from one light, for extinction
 // ext (= sigma_t * density) at world point x, transmittance T from the light, unit
 // direction toward the eye `to_eye`, the density gradient (used only with Kd, Ks) and
-// multiple scattering ms (its octaves at run time).
+// multiple scattering ms with the volume's octave table octs (its octaves at run time).
 INLINE vec3 shade_light(__global const Volume *v, float ext, vec3 x, vec3 to_eye,
-                        float4 lpos, float4 lpow, float T, vec3 grad, float8 ms) {
-    return shade_light_n(v, ext, x, to_eye, lpos, lpow, T, grad, MAX_LOBES, has_surface_terms(v), ms, (int)ms.s0,
-                         ext);
+                        float4 lpos, float4 lpow, float T, vec3 grad, float8 ms, __global const float *octs) {
+    return shade_light_n(v, ext, x, to_eye, lpos, lpow, T, grad, MAX_LOBES, has_surface_terms(v), ms, octs,
+                         (int)ms.s0, ext);
 }
 
 // Unshadowed ambient light scattered per unit extinction.

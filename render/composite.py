@@ -425,6 +425,7 @@ class Compositor:
         vol = packed.scene.volumes[0]
         kernel, w8 = k.plane[(plan.trilinear, ray_shaded, vol.material.emission.emits)], w // 8
         d_tables = gpu.to_device(packed.tables)
+        d_octs = gpu.to_device(ms.octave_table([vol.material.phase]))  # the octaves' constants (shade.h)
         kernel.set_args(d_records, np.int32(0), d_grid, d_rho, d_acc, np.int32(w * h), d_itab, d_ftab, plan.layout,
                         plan.q0, plan.q1, np.float32(settings.min_transmittance), packed.ambient, d_occ,
                         brick_strides(vol, plan.axis), d_tables, ms.packed())
@@ -444,7 +445,7 @@ class Compositor:
         gx = -(-W // 8)
         d_rgbt = gpu.kept("composite.rgbt", 16 * w * h * (2 if aovs else 1))
 
-        def enqueue(tables=(d_itab, d_ftab, d_tables)):  # the kernel's arguments: held until it has run
+        def enqueue(tables=(d_itab, d_ftab, d_tables, d_octs)):  # the kernel's arguments: held until it has run
             n = w * h
             cl.enqueue_fill_buffer(q, d_acc, np.float32(0.0), 0, 12 * n)   # radiance
             cl.enqueue_fill_buffer(q, d_acc, np.float32(1.0), 12 * n, 4 * n)  # transmittance
@@ -454,7 +455,7 @@ class Compositor:
             if ray_shaded:  # the light each ray scatters, planes 4-6
                 (lpos, lpow), = packed.lights
                 k.ray_light(q, (w, h), gpu.rows((w, 1)), d_records, np.int32(0), d_acc, np.int32(n),
-                            np.int32(w), eye, texel, axes, np.float32(plan.base), lpos, lpow, ms.packed())
+                            np.int32(w), eye, texel, axes, np.float32(plan.base), lpos, lpow, ms.packed(), d_octs)
             for gsize, offset in launches:
                 cl.enqueue_nd_range_kernel(q, kernel, gsize, local, global_work_offset=offset)
             k.interleave(q, (n,), None, d_acc, np.int32(n), d_rgbt)

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .phase import Lobe, Phase
+from .phase import MAX_LOBES, Lobe, Phase
 
 MAX_OCTAVES = 8
 # fitted defaults (docs/multiscatter.md): a, b, c where a config gives only `octaves`,
@@ -29,6 +29,9 @@ FITTED_A, FITTED_B, FITTED_C, FITTED_D = 0.817, 0.591, 0.489, 0.253
 # the transmittance below which the octaves take it as this (kernels/shade.h, MIN_OCTAVE_T):
 # its log must stay finite; T^(c^n) of it is invisible for any c^n >= 2^-7
 MIN_OCTAVE_T = 1e-37
+# floats per octave in octave_table (kernels/shade.h, OCTAVE_ROW): a^n, c^n, 2 unused, then
+# each lobe's (A, C, E, F) (Phase.coefficients)
+OCTAVE_ROW = 4 + 4 * MAX_LOBES
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,19 @@ class MultipleScattering:
     def packed(self) -> np.ndarray:
         """(8,) float32 (octaves, a, b, c, d, 0, 0, 0): the kernels' argument `ms` (kernels/shade.h)."""
         return np.array([self.octaves, self.a, self.b, self.c, self.d, 0, 0, 0], np.float32)
+
+    def octave_table(self, phases: list[Phase]) -> np.ndarray:
+        """(len(phases), MAX_OCTAVES - 1, OCTAVE_ROW) float32: per volume (its material's
+        phase), row n - 1 holds octave n's constants (a^n, c^n, 0, 0, then its phase's lobes'
+        coefficients, Phase.coefficients of octave_phase); rows from `octaves` on are zeros.
+        Made on the host once a frame, so the kernels evaluate an octave per point with one
+        exp2 and one reciprocal square root per lobe (kernels/shade.h, higher_octaves)."""
+        out = np.zeros((len(phases), MAX_OCTAVES - 1, OCTAVE_ROW), np.float32)
+        for n in range(1, self.octaves):
+            out[:, n - 1, :2] = self.a ** n, self.c ** n
+            for i, phase in enumerate(phases):
+                out[i, n - 1, 4:] = self.octave_phase(phase, n).coefficients().ravel()
+        return out
 
     def buildup(self, extinction: np.ndarray) -> np.ndarray:
         """The weight of the octaves beyond the first at extinction (sigma_t density) per world

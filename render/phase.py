@@ -46,6 +46,16 @@ LOBES = {
 }
 
 
+# name -> (amplitude, c) of g: every lobe is amplitude (1 + c mu^2) / (1 + g^2 - 2 g mu)^1.5
+# (g = 0 for the isotropic and Rayleigh lobes), the form kernels/phase.h evaluates
+FORMS = {
+    "isotropic": lambda g: (INV_4PI, 0.0),
+    "hg": lambda g: (INV_4PI * (1.0 - g * g), 0.0),
+    "rayleigh": lambda g: (3.0 / (16.0 * np.pi), 1.0),
+    "cornette_shanks": lambda g: (1.5 * INV_4PI * (1.0 - g * g) / (2.0 + g * g), 1.0),
+}
+
+
 @dataclass(frozen=True)
 class Lobe:
     type: str
@@ -88,6 +98,16 @@ class Phase:
         out = np.zeros((3, MAX_LOBES), np.float32)
         for i, (w, l) in enumerate(zip(self.weights, self.lobes)):
             out[:, i] = (LOBES[l.type][0], l.g, w)
+        return out
+
+    def coefficients(self) -> np.ndarray:
+        """(MAX_LOBES, 4) float64: lobe k as (A, C, E, F), its value A (1 + C mu^2) / (E + F
+        mu)^1.5 with its weight in A (unused lobes (0, 0, 1, 0): 0): the octaves' phases in the form the
+        kernels evaluate without a per-lobe branch (kernels/shade.h, octave_phase)."""
+        out = np.tile([0.0, 0.0, 1.0, 0.0], (MAX_LOBES, 1))
+        for i, (w, l) in enumerate(zip(self.weights, self.lobes)):
+            amplitude, c = FORMS[l.type](l.g)
+            out[i] = (w * amplitude, c, 1.0 + l.g * l.g, -2.0 * l.g)
         return out
 
     @classmethod

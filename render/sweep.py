@@ -308,11 +308,12 @@ class LightSweep:
         self._result_of = None  # see run: the inputs of what the buffers hold
         self._cleared = None  # see _clear_unswept: the layout and volumes whose records are zeros
 
-    def k_shade(self, octaves: int, first: bool, mix: bool, surface: bool, bricked: bool):
-        """The shading pass by first light, phase mix (more than one lobe), surface terms (Kd
+    def k_shade(self, octaves: int, first: bool, lobes: int, surface: bool, bricked: bool):
+        """The shading pass by first light, phase lobes (1, 2, or a mix of more), surface terms (Kd
         or Ks > 0), brick list and multiple-scattering octaves (a -D: the octaves' loop
         unrolled, so PoCL vectorises the pass; GPU.kernel builds each count once)."""
-        return self.gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}{'_mix' if mix else ''}"
+        mix = "" if lobes == 1 else "_mix2" if lobes == 2 else "_mix"
+        return self.gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}{mix}"
                                            f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}",
                                {**DEFINES, "OCTAVES": octaves})
 
@@ -520,11 +521,12 @@ class LightSweep:
         return out
 
     def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ,
-                      eye4, ms) -> None:
+                      eye4, ms, d_octs) -> None:
         """The light of point lights `lights` (indices into packed.lights, swept side by side
         by _point_sweeps: point_t) added to volume vi's records over its occupied bricks,
         POINT_SHADE_LIGHTS lights a pass (point_sweep.cl, sweep_shade_points): the records
-        are read and written once for them all, and each light costs its phase alone."""
+        are read and written once for them all, and each light costs its phase alone. ms, d_octs:
+        multiple scattering and its octave table on the device (run)."""
         lights = [li for li in lights if (li, vi) in point_t]
         occ3 = volume_occupancy(packed, occ, vi) != 0
         if not lights or not occ3.any():
@@ -546,7 +548,7 @@ class LightSweep:
             assert [point_t[li, vi].slot for li in group] == list(range(slot, slot + len(group)))
             k(self.gpu.queue, *self._brick_launch(int(occ3.sum())), d_records, np.int32(vi), d_rho, d_grids,
               np.int32(2 * slot * grid // 4), np.int32(2 * grid // 4), d_shaded, d_bricks, d_lights, eye4,
-              ms.packed())
+              ms.packed(), d_octs)
 
     def transmittance(self, packed: PackedScene):
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
@@ -627,6 +629,9 @@ class LightSweep:
         self._rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
         ms_row = ms.packed()
+        # the octaves' constants, once a frame (kernels/shade.h, higher_octaves)
+        d_octs = gpu.to_device(ms.octave_table([v.material.phase for v in vols]))
+        self._tables.append(d_octs)  # alive until the queue has run the sweep
         # A sparse volume is shaded on its occupied bricks only and its other records are
         # cleared (docs/pocl-notes.md). A brick-shaped launch costs more per voxel than rows,
         # so a dense volume is shaded whole.
@@ -670,13 +675,13 @@ class LightSweep:
 
         def shade_volume(li, vi, lpos, lpow, d_tl):
             m = vols[vi].material
-            k_shade = self.k_shade(ms.octaves, li == 0, len(m.phase.lobes) > 1, m.Kd > 0 or m.Ks > 0, vi in sparse)
+            k_shade = self.k_shade(ms.octaves, li == 0, len(m.phase.lobes), m.Kd > 0 or m.Ks > 0, vi in sparse)
             if vi not in sparse:
                 k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
-                        d_records, lpos, lpow, eye4, packed.ambient, ms_row)  # (no brick list: any buffer)
+                        d_records, lpos, lpow, eye4, packed.ambient, ms_row, d_octs)  # (no brick list: any buffer)
             elif sparse[vi][1]:
                 k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
-                        sparse[vi][0], lpos, lpow, eye4, packed.ambient, ms_row)
+                        sparse[vi][0], lpos, lpow, eye4, packed.ambient, ms_row, d_octs)
 
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
@@ -731,7 +736,7 @@ class LightSweep:
         if shade:
             for vi in swept:
                 self._shade_points(packed, vi, [li for li in points if li > 0], point_t, d_records, d_rho, d_shaded,
-                                   occ, eye4, ms)
+                                   occ, eye4, ms, d_octs)
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them
             self._zero_layout, self._zero_bricks = kept_state

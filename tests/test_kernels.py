@@ -62,6 +62,8 @@ SUN = DirectionalLight([0.3, -1, 0.5], [3, 3, 3])
 LAMP = PointLight([2.5, 2, -1], [20, 20, 20])
 MIX = {"type": "mix", "lobes": [{"type": "hg", "g": 0.8, "weight": 0.7},
                                 {"type": "cornette_shanks", "g": -0.2, "weight": 0.3}]}
+# more than two lobes: the shading passes' MAX_LOBES variant (MIX: the two-lobe one)
+MIX3 = {"type": "mix", "lobes": [*MIX["lobes"], {"type": "rayleigh", "weight": 0.2}]}
 # Between them the cases run every kernel variant of the sweep (kernels/sweep.cl): slices
 # per light kind with and without an attenuation curve, shading passes for the first and a
 # later light, one or several phase lobes, with and without surface terms.
@@ -92,7 +94,7 @@ CASES = {
     "attenuation-curve": ([cloud(attenuation=Attenuation(scale=0.5, exponent=0.7))], [SUN]),
     "mixed-phase": ([cloud(phase=MIX)], [SUN, LAMP]),
     "surface-curve-lobes": ([cloud(Kd=0.5, Ks=0.3, Shi=8.0, attenuation=Attenuation(scale=0.5, exponent=0.7)),
-                             tilted(Kd=0.4, Ks=0.2, Shi=4.0, phase=MIX)], [LAMP, SUN]),
+                             tilted(Kd=0.4, Ks=0.2, Shi=4.0, phase=MIX3)], [LAMP, SUN]),
     "particles-over-grid": ([particles(Kd=0.4, Ks=0.2, Shi=4.0), tilted()], [SUN, LAMP]),
 }
 

@@ -9,7 +9,8 @@ from skyfire.render import (Attenuation, Camera, DirectionalLight, Material, Mul
 from skyfire.render import reference as ref
 from skyfire.render.gpu_scene import pack_scene
 from skyfire.render.metrics import relative_rms as rrms
-from skyfire.render.multiscatter import FITTED_A, FITTED_B, FITTED_C, FITTED_D, FITTED_OCTAVES
+from skyfire.render.multiscatter import (FITTED_A, FITTED_B, FITTED_C, FITTED_D, FITTED_OCTAVES, MAX_OCTAVES,
+                                         OCTAVE_ROW)
 
 from .conftest import smooth_density
 from .test_analytic import SETTINGS, centre, slab_scene
@@ -216,6 +217,24 @@ def test_octave_phase_scales_every_lobe():
     q = ms.octave_phase(p, 2)
     assert [l.g for l in q.lobes] == [0.2, -0.1, 0.0]
     np.testing.assert_array_equal(q.weights, p.weights)
+
+
+def test_octave_table_holds_each_octaves_constants():
+    # what the kernels read per octave (kernels/shade.h, higher_octaves): a^n, c^n and the
+    # octave's phase as Phase.coefficients; the rows past the octaves are zeros
+    ms = MultipleScattering(3, a=0.6, b=0.5, c=0.4)
+    phases = [Phase.from_spec({"type": "hg", "g": 0.8}), Phase.from_spec(MIX)]
+    table = ms.octave_table(phases)
+    assert table.shape == (2, MAX_OCTAVES - 1, OCTAVE_ROW) and table.dtype == np.float32
+    mu = np.linspace(-1, 1, 21)
+    for v, phase in enumerate(phases):
+        for n in (1, 2):
+            row = table[v, n - 1].astype(np.float64)
+            np.testing.assert_allclose(row[:2], [0.6 ** n, 0.4 ** n], rtol=1e-7)
+            A, C, E, F = row[4:].reshape(-1, 4).T[:, :, None]
+            np.testing.assert_allclose((A * (1 + C * mu * mu) / (E + F * mu) ** 1.5).sum(0),
+                                       ms.octave_phase(phase, n)(mu), rtol=1e-6)
+    assert not table[:, 2:].any()
 
 
 def test_bench_without_mitsuba_says_how_to_get_it(monkeypatch, tmp_path, capsys):

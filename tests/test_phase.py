@@ -51,3 +51,12 @@ def test_bad_phase_specs_name_the_problem():
         Phase.from_spec({"type": "hg", "g": 1.5})
     with pytest.raises(ValueError, match="unknown phase key"):
         Phase.from_spec({"type": "hg", "gg": 0.3})
+
+
+@pytest.mark.parametrize("phase", PHASES, ids=lambda p: "+".join(f"{l.type}{l.g}" for l in p.lobes))
+def test_coefficients_are_the_phase(phase):
+    # the form the kernels evaluate the octaves' phases in (kernels/shade.h, octave_phase):
+    # every lobe A (1 + C mu^2) / (E + F mu)^1.5, the unused ones 0
+    mu = np.linspace(-1, 1, 41)
+    A, C, E, F = phase.coefficients().T[:, :, None]
+    np.testing.assert_allclose((A * (1 + C * mu * mu) / (E + F * mu) ** 1.5).sum(0), phase(mu), rtol=1e-12)
