@@ -114,7 +114,8 @@ class RayTracer:
         out, d_out = gpu.output("raytrace.out", (n, 4))
         lights = packed.lights if len(packed.lights) else np.zeros((1, 2, 4), np.float32)
         d_lights, d_tables = gpu.to_device(lights), gpu.to_device(packed.tables)
-        d_octs = gpu.to_device(settings.multiple_scattering.octave_table([v.material.phase for v in packed.scene.volumes]))
+        octs = settings.multiple_scattering.octave_table([v.material.phase for v in packed.scene.volumes])
+        d_octs = gpu.to_device(octs if len(octs) else np.zeros(1, np.float32))  # (no volume: any buffer)
         c = packed.camera
         # built with the particle code only where a volume has particles (the kernel for
         # grids alone is faster without it); GPU.kernel builds each variant once
