@@ -23,7 +23,8 @@
 // transparent), relative error 2.0e-07.
 #define DEFINE_EXP2(name, N)                                                               \
     INLINE float##N name(float##N x) {                                                     \
-        x = x < -126.0f ? -126.0f : (x > 126.0f ? 126.0f : x); /* not clamp: a call */     \
+        x = x > -126.0f ? x : -126.0f; /* clamp (a call), NaN to -126 as clamp */       \
+        x = x < 126.0f ? x : 126.0f;                                                       \
         int##N i = convert_int##N(x);                                                      \
         i = x < convert_float##N(i) ? i - 1 : i; /* floor, cheaper than the builtin */       \
         float##N f = x - convert_float##N(i);                                              \
