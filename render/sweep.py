@@ -777,7 +777,10 @@ class LightSweep:
                 # own extinction only, then each voxel takes the others' transmittance where
                 # its light ray leaves them (sweep.cl, sweep_partner) and the global buffer's;
                 # the buffer takes the group's after all of it is lit (optical depths add).
-                owns = [sweep_volume(li, vi, lpos, no_global, self._buffer(f"own{k}", 4 * int(np.prod(vols[vi].shape))),
+                # (each starts at 1 where its sweep writes nothing: copied into d_t, it must hold a
+                # transmittance there, as d_t does)
+                owns = [sweep_volume(li, vi, lpos, no_global, self._buffer(f"own{k}", 4 * int(np.prod(vols[vi].shape)),
+                                                                           fill=1.0),
                                      False, True, f"point_own{k}") for k, vi in enumerate(group)]
                 for vi, d_own in zip(group, owns):
                     v = vols[vi]
