@@ -9,6 +9,25 @@ import pytest
 
 from skyfire.pipelines import bench
 
+# a cloud small enough for a bench's every measurement in seconds
+SMALL_CLOUD = """
+[camera]
+position = [0.0, 0.5, -4.0]
+look_at = [0.0, 0.5, 0.0]
+[[lights]]
+type = "directional"
+direction = [0.3, -1.0, 0.4]
+irradiance = [3.0, 3.0, 3.0]
+[[volumes]]
+type = "cloud"
+count = 300
+seed = 2
+bbox_min = [-1.0, 0.0, -1.0]
+bbox_max = [1.0, 1.0, 1.0]
+resolution = 32
+sigma_t = 4.0
+"""
+
 
 def test_core_bench_reports_every_number(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(bench, "SIZES", ((50, 42), (160, 120)))
@@ -55,23 +74,7 @@ def test_chart_needs_the_real_matplotlib(monkeypatch, capsys):
 def test_cloud_bench_times_built_and_kept_textures(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(bench, "SIZES", ((50, 42), (160, 120)))
     config = tmp_path / "cloud.toml"
-    config.write_text("""
-[camera]
-position = [0.0, 0.5, -4.0]
-look_at = [0.0, 0.5, 0.0]
-[[lights]]
-type = "directional"
-direction = [0.3, -1.0, 0.4]
-irradiance = [3.0, 3.0, 3.0]
-[[volumes]]
-type = "cloud"
-count = 300
-seed = 2
-bbox_min = [-1.0, 0.0, -1.0]
-bbox_max = [1.0, 1.0, 1.0]
-resolution = 32
-sigma_t = 4.0
-""")
+    config.write_text(SMALL_CLOUD)
     out = tmp_path / "bench"
     assert bench.main(["cloud", "--config", str(config), "--runs", "1", "--raytrace-runs", "1",
                        "--reference-rays", "40", "--out", str(out)]) == 0

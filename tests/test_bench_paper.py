@@ -10,6 +10,8 @@ import pytest
 from skyfire.pipelines import bench, bench_paper
 from skyfire.pipelines.config import load_config
 
+from .test_bench import SMALL_CLOUD
+
 
 def test_each_scaling_axis_changes_only_itself():
     base = load_config(bench.CUMULUS)
@@ -68,25 +70,7 @@ def test_paper_table_from_the_benches_reports(tmp_path, capsys):
 
 def test_scaling_bench_times_both_methods_and_fits_their_growth(tmp_path, monkeypatch, capsys):
     config = tmp_path / "cloud.toml"
-    config.write_text("""
-[camera]
-position = [0.0, 0.5, -4.0]
-look_at = [0.0, 0.5, 0.0]
-width = 48
-height = 40
-[[lights]]
-type = "directional"
-direction = [0.3, -1.0, 0.4]
-irradiance = [3.0, 3.0, 3.0]
-[[volumes]]
-type = "cloud"
-count = 300
-seed = 2
-bbox_min = [-1.0, 0.0, -1.0]
-bbox_max = [1.0, 1.0, 1.0]
-resolution = 32
-sigma_t = 4.0
-""")
+    config.write_text(SMALL_CLOUD.replace("[[lights]]", "width = 48\nheight = 40\n[[lights]]", 1))
     monkeypatch.setattr(bench_paper, "CUMULUS", config)
     monkeypatch.setattr(bench_paper, "SCALING", {"suns": (1, 2, 4)})
     out = tmp_path / "bench"
