@@ -443,7 +443,9 @@ class LightSweep:
         ostr[2] = every_voxel  # the voxel pass then reads every texel (for the global buffer's write-back)
         d_is, d_fs, moved, a0, b0, width, height = tables
         run = max(1, min(len(ks), RUN_BYTES // (4 * pw * ph)))
-        d_depths = self._buffer("depths", 4 * (pw * ph * run + 8))  # + 8: a row's last voxel group reads past
+        # + 8: a row's last voxel group reads past. The voxels' bilinear taps also read texels
+        # no ray of the run wrote (weight 0): they must hold a finite depth, or 0 x inf is NaN
+        d_depths = self._buffer("depths", 4 * (pw * ph * run + 8), fill=0.0)
         groups = -(-height // RAY_ROWS)  # a work-item follows RAY_ROWS rows of the lattice
         d_state = self._buffer("ray_state", 8 * RAY_ROWS * width * groups)
         # each run launches only the rays on the plane during it (half the lattice over a
