@@ -33,6 +33,12 @@ POINT_DEFINES = {"POINT_MARGIN": POINT_MARGIN}  # kernels/point_sweep.cl's -D (i
 SWEEP_BLEND_BAND = 0.08
 
 
+def grid_bytes(packed: PackedScene) -> int:
+    """Bytes of a float32 grid of the scene's largest volume: the size of each buffer that
+    holds one volume's grid at a time (transmittance, its copies and blends)."""
+    return 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes)
+
+
 def sweep_blend(light_row: np.ndarray, vol) -> tuple[tuple[int, int], float] | None:
     """The second sweep of a directional light within SWEEP_BLEND_BAND of a switch between
     index axes: ((axis, sign), its weight, 1/2 at the switch falling smoothly to 0 at the
@@ -483,8 +489,7 @@ class LightSweep:
         if len(sweeps) == 2:
             (second, w), v = sweeps[1], packed.scene.volumes[vi]
             # a value in [0, 1] where the sweep writes nothing (unoccupied bricks), as the grid it blends into
-            d_second = self._buffer("blend_transmittance", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes),
-                                    fill=1.0)
+            d_second = self._buffer("blend_transmittance", grid_bytes(packed), fill=1.0)
             self._directional_along(*args, *second, d_second, *rest)
             n = int(np.prod(v.shape))
             self.k_blend(self.gpu.queue, (n,), None, d_t, d_second, np.float32(w))
@@ -494,7 +499,7 @@ class LightSweep:
         """_directional's sweep along one index axis (and direction `sign`) into d_t."""
         q, v = self.gpu.queue, packed.scene.volumes[vi]
         nx, ny, nz = (int(d) for d in v.dims)
-        nbytes = 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes)  # a grid of the largest volume
+        nbytes = grid_bytes(packed)
         layout = self._layout(v, axis)
         if axis == 0:  # rho and transmittance with y fastest: index (z * nx + x) * ny + y
             d_r, r_off = self._buffer("rho_yx", nbytes), 0
@@ -540,7 +545,7 @@ class LightSweep:
         along_x = any(row[0] == 0 for row in table)
         if along_x and self._rho_yx != vi:
             self.k_transpose(q, (ny, nx, nz), gpu.rows((ny, nx, nz)), d_rho, np.int32(packed.offsets[vi]),
-                             self._buffer("rho_yx", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes)))
+                             self._buffer("rho_yx", grid_bytes(packed)))
             self._rho_yx = vi
         if table:
             d_planes = self._buffer("point_planes", 16 * plane * len(table))
@@ -603,7 +608,7 @@ class LightSweep:
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
         (with run(shade=False): of the one volume toward the one light). Right wherever a
         sample can read density; elsewhere (unoccupied bricks) a value in [0, 1] from before."""
-        return self._buffer("transmittance", 4 * max(int(np.prod(v.shape)) for v in packed.scene.volumes), fill=1.0)
+        return self._buffer("transmittance", grid_bytes(packed), fill=1.0)
 
     def eye_weighted(self, packed: PackedScene, vi: int, d_records, d_rho, d_t, eye: np.ndarray,
                      occ: np.ndarray):
@@ -613,8 +618,7 @@ class LightSweep:
         the buffer held (a value in [0, 1], read by no sample with density). (nz, ny, nx)
         float32. Made for every frame and light: it depends on the eye, which the sweep does
         not."""
-        v = packed.scene.volumes[vi]
-        d_out = self._buffer("eye_weighted", 4 * max(int(np.prod(u.shape)) for u in packed.scene.volumes), fill=1.0)
+        d_out = self._buffer("eye_weighted", grid_bytes(packed), fill=1.0)
         bricks = np.flatnonzero(volume_occupancy(packed, occ, vi).ravel()).astype(np.int32)
         if len(bricks):
             d_bricks = self.gpu.to_device(bricks)

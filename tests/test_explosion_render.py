@@ -2,6 +2,7 @@
 material, fuels resolved by the config, simulation grids of temperature end to end, the
 paper's method against the reference."""
 import copy
+from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
@@ -26,7 +27,7 @@ SMALL = {"type": "explosion", "count": 400, "seed": 3, "noise_octaves": 2, "turb
 FLAME_CSV = "temperature, r, g, b, soot_yield\n800, 0, 0, 0, 1\n1500, 0.5, 0.7, 1.0, 0.5\n2500, 0.5, 0.7, 1.0, 0.1\n"
 
 
-def write(tmp_path, volume: dict, name="boom.toml", **tables) -> "Path":
+def write(tmp_path, volume: dict, name="boom.toml", **tables) -> Path:
     """A config of one volume under a sun and a sky, 48x40 pixels."""
     data = {"camera": {"position": [0.0, 0.3, -6.5], "look_at": [0.0, 0.15, 0.0], "fov_y": 35.0, "width": 48,
                        "height": 40},

@@ -15,7 +15,7 @@ from skyfire.render.multiscatter import (FITTED_A, FITTED_B, FITTED_C, FITTED_D,
 from .conftest import smooth_density
 from .test_analytic import SETTINGS, centre, slab_scene
 from .test_kernels import CAM, CASES, MIX, SUN, close, cloud
-from .tolerances import ALPHA_ROUNDING_ATOL, KERNEL_VS_REFERENCE_RTOL, MITSUBA_HALVING, SLAB_SINGLE_SCATTER_RTOL
+from .tolerances import ALPHA_ROUNDING_ATOL, KERNEL_VS_REFERENCE_RTOL, SLAB_SINGLE_SCATTER_RTOL
 
 # d: the buildup weighs the octaves beyond the first by 1 - exp(-sigma_t rho d), 0.63 in
 # test_analytic's slab (sigma_t 4)
@@ -76,7 +76,7 @@ def test_octaves_in_slab_lit_from_behind_camera(renderer, method, phase):
     mat = Material(sigma_t=sigma_t, albedo=albedo, phase=phase)
     scene = slab_scene(sigma_t, depth, mat, [DirectionalLight([0, 0, 1], [E] * 3)], n=(8, 8, 256))
     f = renderer.render(scene, RenderSettings(**SETTINGS[method], multiple_scattering=OCTAVES))
-    a, b, c = OCTAVES.a, OCTAVES.b, OCTAVES.c
+    a, c = OCTAVES.a, OCTAVES.c
     buildup = [1.0] + [1 - np.exp(-sigma_t * OCTAVES.d)] * (OCTAVES.octaves - 1)
     octaves = [buildup[n] * a ** n * OCTAVES.octave_phase(mat.phase, n)(-1.0)
                * (1 - np.exp(-(1 + c ** n) * sigma_t * depth)) / (1 + c ** n) for n in range(OCTAVES.octaves)]
