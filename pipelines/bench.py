@@ -30,7 +30,8 @@ raytrace of the segments themselves beside raytrace of the grid they are drawn i
 config's [render] settings, the other benches with the defaults), and times an
 animated detonation as ``skyfire render`` makes it (configs/explosion_anim.toml at
 1600x1200: every frame's particles generated and splatted anew, each frame's EXR written
-in a second thread while the next renders). Its raytrace frames take minutes (every eye
+in a second thread while the next renders), and that shot's error frame by frame at 500x424
+against a converged raytrace of its particles. Its raytrace frames take minutes (every eye
 sample's shadow ray sums the particles), so they are timed on every ``--raytrace-stride``
 th row (default 8) and scaled: the rows' 8-ray packets are a frame's, but neighbouring
 rows no longer share the caches, so the frame's time is overstated a little.
@@ -72,6 +73,7 @@ EXPLOSION = CUMULUS.with_name("explosion.toml")
 EXPLOSION_ANIM = CUMULUS.with_name("explosion_anim.toml")  # 60 frames, every one splatted anew
 TARGETS = {"large_frame_s": 0.5, "large_over_small": 1.5, "speedup": 100.0, "rrms": 0.02}  # SIZES[1], SIZES[1] / SIZES[0]
 EXPLOSION_STRIDE = 8  # raytrace rows timed by bench explosion (module doc)
+ANIMATION_ERROR_FRAMES = 9  # frames of the animated explosion whose error is measured (animation_errors)
 
 
 def lattice(width: int, height: int, count: int) -> np.ndarray:
@@ -355,7 +357,34 @@ def animation(renderer, args) -> dict:
           f"splatted, EXR written beside the next frame): {frame * 1e3:.1f} ms a frame (median of {args.runs} "
           f"runs; stages per frame: {split}); rendering alone {render_only * 1e3:.1f} ms a frame")
     return {"animation": {"frames": len(frames), "size": f"{w}x{h}", "frame_s": frame,
-                          "stages_per_frame_s": stages, "render_only_frame_s": float(render_only)}}
+                          "stages_per_frame_s": stages, "render_only_frame_s": float(render_only),
+                          **animation_errors(renderer, args, load_config(args.animation))}}
+
+
+def animation_errors(renderer, args, config) -> dict:
+    """The animated shot's error, frame by frame, at SIZES[0] with its own [render] settings:
+    zbuffer against a converged raytrace of the particles themselves (on the lattice of
+    pixels `measure` uses) at ANIMATION_ERROR_FRAMES frames spread geometrically over the
+    shot (the young, hot fireball changes fastest)."""
+    from skyfire.render import RenderSettings
+    w, h = SIZES[0]
+    config = dataclasses.replace(config, data={**config.data, "camera": {**config.data["camera"], "width": w,
+                                                                         "height": h}})
+    shot = config.frames
+    picks = np.unique(np.rint(np.geomspace(1, len(shot), min(ANIMATION_ERROR_FRAMES, len(shot)))).astype(int))
+    frames = [shot[i - 1] for i in picks]
+    px = lattice(w, h, args.reference_rays)
+    converged = RenderSettings(method="raytrace", step=args.converged_step, shadow_step=args.converged_step)
+    errors = []
+    for f in frames:
+        scene, settings = config.scene(f)
+        ref = renderer.render(scene, converged, pixels=px).rgba
+        errors.append(rrms(at_pixels(renderer.render(scene, settings).rgba, px), ref))
+    listed = ", ".join(f"{f}: {e * 100:.2f}" for f, e in zip(frames, errors))
+    print(f"animated explosion at {w}x{h}, zbuffer relative RMS error vs raytrace of the particles (step "
+          f"{args.converged_step}) by frame: {listed} %; worst {max(errors) * 100:.2f} %, mean "
+          f"{np.mean(errors) * 100:.2f} %")
+    return {"error_size": f"{w}x{h}", "error_frames": frames, "rrms_vs_converged": errors}
 def run_lightning(args) -> dict:
     """The paper's lightning row: a bolt of 283 segments alone (configs/lightning.toml, or
     --config); the issue's target: under 20 ms at SIZES[1], rendered."""
@@ -530,6 +559,10 @@ def run(args, name: str, make_scene, extra: dict, targets: dict, more=None) -> d
     if "rrms" in targets:
         checks[f"relative RMS error under {targets['rrms'] * 100:.0f} %"] = \
             max(sd["rrms_vs_converged"], hd["rrms_vs_converged"]) < targets["rrms"]
+    if "rrms" in targets and "animation" in report:
+        checks[f"the animated frames' relative RMS error under {targets['rrms'] * 100:.0f} % (the worst of "
+               f"{len(report['animation']['error_frames'])} at {report['animation']['error_size']})"] = \
+            max(report["animation"]["rrms_vs_converged"]) < targets["rrms"]
     print(f"{large} / {small} frame time: {hd['zbuffer']['total'] / sd['zbuffer']['total']:.2f} with export, "
           f"{render_only(hd) / render_only(sd):.2f} render only")
     if "grid_reference" in sd:

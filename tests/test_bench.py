@@ -137,9 +137,13 @@ resolution = 24
     assert animation["frames"] == 3 and animation["size"] == "96x80"
     assert animation["frame_s"] > 0 and animation["render_only_frame_s"] > 0
     assert {"scene", "upload", "sweep", "composite", "export"} <= set(animation["stages_per_frame_s"])
+    # the shot's error frame by frame (frames spread geometrically: all three of a 3-frame shot)
+    assert animation["error_frames"] == [1, 2, 3] and animation["error_size"] == "40x34"
+    assert len(animation["rrms_vs_converged"]) == 3 and all(0 < e < 1 for e in animation["rrms_vs_converged"])
     assert [r["resolution"] for r in report["resolution"]] == [round(24 * f) for f in bench.RESOLUTION_FACTORS]
-    assert len(report["targets"]) == 4
+    assert len(report["targets"]) == 5
     printed = capsys.readouterr().out
+    assert "target: the animated frames' relative RMS error under 2 % (the worst of 3 at 40x34): " in printed
     assert "target: an animated frame at 96x80 under 0.1 s with export: " in printed
     assert "explosion resolution 18 (grid 18x18x18)" in printed
 
