@@ -646,7 +646,8 @@ def run_batch(args) -> dict:
             rows["warm"].append(time.perf_counter() - t)
             t = time.perf_counter()
             for f, (scene, settings) in zip(frames, scenes):
-                config.output.write(f, renderer.render(scene, settings).rgba, overwrite=True)
+                rgba = renderer.render(scene, settings).rgba
+                config.output.write(f, rgba, overwrite=True, precomputed=config.output.precompute(rgba, renderer.encoder))
             rows["warm_export"].append(time.perf_counter() - t)
             t = time.perf_counter()
             summary = render_sequence(config, frames, Path(tmp) / f"serial{r}" / "f.####.exr", renderer=renderer,

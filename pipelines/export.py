@@ -144,12 +144,14 @@ class OutputSettings:
         return self.path.with_name(name + ".mp4")
 
     def write(self, frame: int, rgba: np.ndarray, metadata: dict | None = None, aovs: dict | None = None,
-              overwrite: bool | None = None) -> "Written":
+              overwrite: bool | None = None, precomputed: "Precomputed | None" = None) -> "Written":
         """Write ``frame``'s EXR (with ``metadata`` and the AOV layers of ``self.aovs``
-        from ``aovs``, a Frame's) and PNG preview. overwrite : None, ``self.overwrite``."""
+        from ``aovs``, a Frame's) and PNG preview. overwrite : None, ``self.overwrite``.
+        precomputed : rgba's encodings made beforehand (:meth:`precompute`), or None."""
         layers = aov_layers(aovs or {}, self.aovs, rgba.shape[:2])
         rgba, dtype, overflow = _check_rgba(rgba), self.dtype, None
-        encoded = _encode(rgba, layers, dtype, self.compression)
+        pre = precomputed or Precomputed()
+        encoded = _encode(rgba, layers, dtype, self.compression, pre.half)
         # a half infinity is looked at again in the float values: only a finite value beyond
         # half's range is an overflow (OpenImageIO's codecs are not encoded first: looked at always)
         if dtype == "half" and (encoded is None or encoded.half_infinite) and exceeds_half(
@@ -164,8 +166,26 @@ class OutputSettings:
         overwrite = self.overwrite if overwrite is None else overwrite
         exr_path, *png = self.paths(frame)
         paths = [_save_exr(exr_path, encoded or (rgba, layers, dtype), metadata, self.compression, overwrite)]
-        paths += [write_png(p, rgba, exposure=self.exposure, overwrite=overwrite) for p in png]
+        paths += [write_png(p, rgba, exposure=self.exposure, overwrite=overwrite, preview=pre.preview) for p in png]
         return Written(paths, overflow)
+
+    def precompute(self, rgba: np.ndarray, encoder) -> "Precomputed":
+        """What :meth:`write` computes of ``rgba`` ((H, W, 4) float32) before compressing:
+        its half values (a half EXR written here, pipelines/exr.py) and its PNG preview's
+        codes, made by ``encoder`` (render/encode.py's FrameEncoder, on the device, while
+        the CPU is not shared with the writer thread)."""
+        ours = self.dtype == "half" and self.compression in exr.COMPRESSIONS
+        return Precomputed(encoder.half(rgba) if ours else None,
+                           encoder.srgb(rgba, 2.0 ** self.exposure, *srgb_tables(self.exposure)) if self.png else None)
+
+
+class Precomputed(NamedTuple):
+    """A frame's encodings made beforehand, equal to what :meth:`OutputSettings.write`
+    computes where one is None: half, (H, W, 4) float16, the rgba rounded to nearest even;
+    preview, (H, W, 3) uint8, its :func:`srgb_preview` at the output's exposure."""
+
+    half: np.ndarray | None = None
+    preview: np.ndarray | None = None
 
 
 class Written(NamedTuple):
@@ -369,13 +389,15 @@ def _to_half(rgba: np.ndarray) -> np.ndarray:
     return out
 
 
-def _encode(rgba: np.ndarray, layers: dict, dtype: str, compression: str) -> "exr.Encoded | None":
+def _encode(rgba: np.ndarray, layers: dict, dtype: str, compression: str,
+            half: np.ndarray | None = None) -> "exr.Encoded | None":
     """The EXR chunks of ``rgba`` and its AOV ``layers`` (depth always float: distances in
     half would be off by up to 1/2048 of themselves), or None for a codec left to
-    OpenImageIO."""
+    OpenImageIO. half : rgba already rounded to float16 (used for a half file), or None."""
     if compression not in exr.COMPRESSIONS:
         return None
-    channels = [exr.Channel(c, rgba[..., i], dtype) for i, c in enumerate("RGBA")]
+    beauty = half if half is not None and dtype == "half" else rgba
+    channels = [exr.Channel(c, beauty[..., i], dtype) for i, c in enumerate("RGBA")]
     channels += [exr.Channel(f"{name}.{c}", a[..., i], "float" if name == "depth" else dtype)
                  for name, a in layers.items() for i, c in enumerate(AOV_CHANNELS[name])]
     return exr.encode(channels, compression)
@@ -443,6 +465,19 @@ def _srgb_codes() -> tuple[np.ndarray, np.ndarray]:
     return code.astype(np.uint8), following
 
 
+@functools.lru_cache(maxsize=4)
+def srgb_tables(exposure: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """_srgb_codes's tables for a value not yet scaled by 2^exposure, as a float32
+    comparison needs them (render/encode.py): the code at each bin's lower edge, (B,)
+    uint8; and the unscaled value where the next code begins, (B,) float32, rounded up,
+    so that x >= it in float32 exactly when x 2^exposure >= the float64 start."""
+    code, following = _srgb_codes()
+    start = following / 2.0 ** exposure
+    up = start.astype(np.float32)
+    up = np.where(up < start, np.nextafter(up, np.float32(np.inf)), up)
+    return code, up
+
+
 def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     """The PNG preview of (H, W, 4) linear RGBA: (H, W, 3) uint8 sRGB (see the module
     docstring for the view transform). Computed through _srgb_codes: the same codes as
@@ -467,9 +502,11 @@ def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     return out
 
 
-def write_png(path, rgba: np.ndarray, *, exposure: float = 0.0, overwrite: bool = False) -> Path:
-    """Write the 8-bit sRGB preview of (H, W, 4) linear RGBA (alpha dropped) as a PNG."""
-    data = png_bytes(srgb_preview(rgba, exposure))
+def write_png(path, rgba: np.ndarray, *, exposure: float = 0.0, overwrite: bool = False,
+              preview: np.ndarray | None = None) -> Path:
+    """Write the 8-bit sRGB preview of (H, W, 4) linear RGBA (alpha dropped) as a PNG.
+    preview : its codes, (H, W, 3) uint8, made beforehand (srgb_preview's), or None."""
+    data = png_bytes(srgb_preview(rgba, exposure) if preview is None else preview)
     return _write_atomic(Path(path), lambda tmp: Path(tmp).write_bytes(data), overwrite)
 
 

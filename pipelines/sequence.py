@@ -290,7 +290,10 @@ def render_frame_on_worker(*args) -> FrameResult:
 
 
 def _render(shot: Shot, frame: int, renderer, built=None) -> tuple:
-    """(scene, settings, Frame, seconds per stage) of ``frame``."""
+    """(scene, settings, Frame, seconds per stage, the Frame's Precomputed encodings) of
+    ``frame``: the encodings made on the device here, before the writer thread gets the
+    frame, so that the thread (which shares the CPU with the next frame's render) only
+    compresses and writes."""
     t = time.perf_counter()
     scene, settings = built or shot.scene(frame)
     t_scene = time.perf_counter() - t
@@ -298,11 +301,14 @@ def _render(shot: Shot, frame: int, renderer, built=None) -> tuple:
     rendered = renderer.render(scene, settings, aovs=bool(shot.output.aovs))
     stages = {"scene": t_scene, **{k: v for k, v in rendered.timings.items() if k != "total"},
               "render_seconds": time.perf_counter() - t}
-    return scene, settings, rendered, stages
+    t = time.perf_counter()
+    precomputed = shot.output.precompute(rendered.rgba, renderer.encoder)
+    stages["encode"] = time.perf_counter() - t
+    return scene, settings, rendered, stages, precomputed
 
 
 def write_frame(shot: Shot, frame: int, replace: bool, scene, settings, rendered, stages: dict,
-                device: str) -> FrameResult:
+                precomputed, device: str) -> FrameResult:
     """Write a rendered ``frame``'s files, header included; its FrameResult."""
     t = time.perf_counter()
     stages = dict(stages)
@@ -315,7 +321,7 @@ def write_frame(shot: Shot, frame: int, replace: bool, scene, settings, rendered
     for p in shot.output.paths(frame):
         remove_temporaries(p)
     paths, overflow = shot.output.write(frame, rendered.rgba, metadata, aovs=rendered.aovs,
-                                        overwrite=replace or shot.output.overwrite)
+                                        overwrite=replace or shot.output.overwrite, precomputed=precomputed)
     stages["export"] = time.perf_counter() - t
     grids = md.get("textures_kept", 0)
     kept = [f"{grids} grid{'s' * (grids > 1)} kept"] if grids else []

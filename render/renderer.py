@@ -1,6 +1,7 @@
 """The renderer: one OpenCL context and its kernel owners, reused for every frame."""
 from __future__ import annotations
 
+import functools
 import time
 from typing import Callable, NamedTuple
 
@@ -8,6 +9,7 @@ import numpy as np
 
 from .composite import Compositor, composite_plan, ray_shading
 from .context import GPU
+from .encode import FrameEncoder
 from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
 from .lod import choose as choose_lod
 from .raytrace import RayTracer, traces_field
@@ -96,6 +98,11 @@ class Renderer:
     @property
     def description(self) -> str:
         return self.gpu.description
+
+    @functools.cached_property
+    def encoder(self) -> FrameEncoder:
+        """A frame's file encodings on this renderer's device (built when first asked)."""
+        return FrameEncoder(self.gpu)
 
     def upload(self, packed: PackedScene, meanwhile=None, grids: list[bool] | None = None,
                timings: dict | None = None, start: float | None = None) -> "Uploaded":

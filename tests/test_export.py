@@ -467,3 +467,47 @@ def test_exr_chunks_are_compressed_and_stored(tmp_path):
     assert data[:8] == bytes([0x76, 0x2F, 0x31, 0x01, 2, 4, 0, 0])
     assert data.endswith(encoded.chunks[-1])
     assert read(tmp_path / "f.exr")[1].getattribute("a" * 40) == 1
+
+
+# ---------------------------------------------------------------- encodings on the device
+
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("shape", [(1, 1, 4), (3, 1001, 4), (17, 5, 4)])
+def test_device_half_values_are_numpys_cast(renderer, shape):
+    # render/encode.py's kernel against NumPy's cast, bit for bit: every rounding case of
+    # normals, subnormals, overflow, zeros, infinities and NaN, and random magnitudes
+    rng = np.random.default_rng(sum(shape))
+    values = (rng.standard_normal(shape) * 10.0 ** rng.integers(-9, 6, shape)).astype(np.float32)
+    special = np.array([0.0, -0.0, 6e-8, 2.98e-8, 2.99e-8, -6.1e-5, 6.1035e-5, 1.0 + 2 ** -11, 1.0 + 3 * 2 ** -11,
+                        65504, 65519.99, 65520, -7e4, np.inf, -np.inf, np.nan, 1e-40], np.float32)
+    values.reshape(-1)[:min(values.size, special.size)] = special[:values.size]
+    with np.errstate(over="ignore"):
+        expected = values.astype(np.float16)
+    got = renderer.encoder.half(values)
+    assert got.shape == values.shape and got.dtype == np.float16
+    np.testing.assert_array_equal(got.view(np.uint16), expected.view(np.uint16))
+
+
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("exposure", [0.0, -1.0, 0.3])
+def test_device_srgb_codes_are_srgb_previews(renderer, exposure):
+    # the same codes as srgb_preview (whose own test is against colour-science), on
+    # random values and a dense ramp over the dark end, where codes are closest
+    rgba = np.random.default_rng(3).uniform(-0.1, 2.2, (7, 1001, 4)).astype(np.float32)
+    rgba[:3, :, :3] = np.linspace(0, 0.05, 3 * 1001 * 3).reshape(3, 1001, 3)
+    rgba[3, :3, 0] = [np.nan, np.inf, -np.inf]
+    rgba[3, :3, 1:3] = 0.5
+    got = renderer.encoder.srgb(rgba, 2.0 ** exposure, *export.srgb_tables(exposure))
+    expected = srgb_preview(np.nan_to_num(rgba, nan=0.0), exposure)
+    np.testing.assert_array_equal(got, expected)
+
+
+def test_precomputed_encodings_write_the_same_files(tmp_path, renderer):
+    rgba, _ = frame_with_aovs(9, 13)
+    for dtype in export.EXR_DTYPES:
+        out = OutputSettings(path=tmp_path / dtype / "f.####.exr", png=True, dtype=dtype, exposure=0.5)
+        out.write(1, rgba)
+        out.write(2, rgba, precomputed=out.precompute(rgba, renderer.encoder))
+        for first, second in zip(out.paths(1), out.paths(2)):
+            a, b = read(first)[0], read(second)[0]
+            np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))
