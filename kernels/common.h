@@ -10,7 +10,8 @@
 // Square root as one instruction: PoCL 3.0's builtins (sqrt, fmax, select, clamp ...) are
 // calls, and a call keeps PoCL from vectorising a kernel and spills every live register
 // (docs/multiscatter.md); clang's builtin is the instruction, correctly rounded as sqrt.
-#ifdef __clang__
+// Oclgrind (21.10) cannot run the llvm.sqrt intrinsic the builtin becomes: there, sqrt.
+#if defined(__clang__) && !defined(OCLGRIND)
 #define sqrt_inline __builtin_sqrtf
 #else
 #define sqrt_inline sqrt

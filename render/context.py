@@ -161,8 +161,9 @@ class GPU:
             opts = list(BUILD_OPTIONS)
             if self.simulator:
                 # Oclgrind (21.10) cannot run the noalias scopes that inlining restrict
-                # pointers leaves in LLVM's code; it checks kernels, it need not be fast
-                opts.append("-Drestrict=")
+                # pointers leaves in LLVM's code, nor LLVM's sqrt intrinsic (common.h's
+                # sqrt_inline); it checks kernels, it need not be fast
+                opts += ["-Drestrict=", "-DOCLGRIND=1"]
             opts += [f"-D{k}={v}" for k, v in sorted((defines or {}).items())]
             with warnings.catch_warnings():
                 # a build log with notes only (clang's, some drivers') is not the user's
