@@ -53,13 +53,14 @@ INLINE float border_depth(__global const Volume *v, int a, float k, int u, int w
 // of its transmittance grid in `tgrids`, light l's, or along x its copy with y fastest):
 // slices k0, k0 + sign, ... of volume vi. rho_yx: volume vi's density with y fastest.
 // lights[l]: the light in the volume's index space (w = 1). curve: the attenuation's
-// exponent is not 1. gmap .. gres: the global buffer of lpos (a launch with one light), or
+// exponent is not 1. toward_eye: the light is the eye, whose rays see the eye extinction
+// (medium.h), not the shadow's curve (curve 0 then). gmap .. gres: the global buffer of lpos (a launch with one light), or
 // gres.w = 0.
 __kernel void sweep_point_pyramids(__global const Volume *restrict vols, int vi, __global const float *restrict rho,
                                    __global const float *restrict rho_yx, __global float *restrict tgrids,
                                    __global float *restrict planes,
                                    __global const int8 *restrict pyramids, __global const float4 *restrict lights,
-                                   int curve, float4 lpos, __global const float *gmap, float4 gorigin, float4 geu,
+                                   int curve, int toward_eye, float4 lpos, __global const float *gmap, float4 gorigin, float4 geu,
                                    float4 gev, int4 gres) {
     __global const Volume *v = vols + vi;
     int8 P = pyramids[get_global_id(0)];
@@ -77,7 +78,7 @@ __kernel void sweep_point_pyramids(__global const Volume *restrict vols, int vi,
     // ties to the lower axis: a voxel at equal distance along u (v) and a belongs to the
     // pyramid of the lower of the two axes
     int tie_u = ub < a, tie_v = vb < a;
-    float ks = shadow_scale(v), ke = v->atten_exponent;
+    float ks = toward_eye ? eye_extinction(v, 1.0f) : shadow_scale(v), ke = v->atten_exponent;
     __global float *prevT = planes + P.s6, *prevE = prevT + pw * ph, *curT = prevE + pw * ph, *curE = curT + pw * ph;
     __global float *tg = tgrids + P.s7;
     __global const float *r0 = yx ? rho_yx : rho + v->offset;

@@ -102,19 +102,54 @@ __kernel void segments_splat(__global float *grid, int offset, __global const fl
 // camera (Camera.raster). coarse: where `scale` > 0, an image of (coarse_h, coarse_w, 4)
 // whose pixel (i, j) is centred at this one's continuous pixel coordinates ((i - 1/2) scale,
 // (j - 1/2) scale) (the glows, drawn by this kernel at fewer pixels: segments.py,
-// glow_grid), read bilinearly and added. rgba: (height, width, 4)
-// premultiplied RGBA.
+// glow_grid), read bilinearly and added. rgba: (height, width, 4) premultiplied RGBA.
+// Over a cloud (under_w > 0): under, (under_h, under_w, 4), the cloud composited at the
+// camera's pixels, whose pixel (x, y) this image's continuous pixel coordinate (px, py)
+// reads at (map.x px + map.y, map.x py + map.y) (bilinearly): the bolt's emission is dimmed
+// by the transmittance from the eye (EyeView: vols, the count absorbers and their grids
+// t_grids; segments.h), and with `over` added to what rgba holds there (the cloud, in
+// place: under may be rgba itself) instead of to the background.
 #define IMAGE_ROWS 8
 __kernel void segments_image(__global const float16 *records, __global const int *tile_start,
                              __global const int *tile_items, float4 origin, float4 d00, float4 ddx, float4 ddy,
                              int width, int height, float4 background, __global const float4 *coarse,
-                             int coarse_w, int coarse_h, float scale, __global float *rgba) {
+                             int coarse_w, int coarse_h, float scale, __global const Volume *vols,
+                             __global const int2 *absorbers, int count, __global const float *t_grids,
+                             __global const float *under, int under_w, int under_h, float2 map, int over,
+                             __global float *rgba) {
     int tx = get_global_id(0), ty = get_global_id(1), t = ty * get_global_size(0) + tx;
     int x0 = 8 * tx, y0 = IMAGE_ROWS * ty;
     float8 acc[3][IMAGE_ROWS];
     for (int row = 0; row < IMAGE_ROWS; ++row)
         acc[0][row] = acc[1][row] = acc[2][row] = 0.0f;
     float8 px = LANES.lo + (x0 + 0.5f);
+    // per row: where each ray leaves the last absorbing box, and the cloud's 1 - alpha there
+    EyeView view = {vols, absorbers, t_grids, count, origin};
+    float8 far_t[IMAGE_ROWS], far_T[IMAGE_ROWS];
+    int seen = under_w > 0;
+    for (int row = 0; seen && row < IMAGE_ROWS; ++row) {
+        float py = y0 + row + 0.5f;
+        float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
+               dz = d00.z + px * ddx.z + py * ddy.z;
+        float8 n = rsqrt(dx * dx + dy * dy + dz * dz), far = -INFINITY;
+        dx *= n; dy *= n; dz *= n;
+        for (int k = 0; k < count; ++k) {
+            __global const Volume *v = vols + absorbers[k].x;
+            float8 ix, iy, iz, t0, t1;
+            lin8(v->w2i, dx, dy, dz, &ix, &iy, &iz);
+            segment_box_hit8(v, affine(v->w2i, vxyz(origin)), ix, iy, iz, &t0, &t1);
+            far = select(far, fmax(far, t1), t0 < t1);
+        }
+        far_t[row] = far;
+        float fv, alpha[8];
+        int j = tap(map.x * py + map.y, under_h, &fv), dv = under_h > 1 ? under_w : 0, du = under_w > 1 ? 1 : 0;
+        for (int i = 0; i < 8; ++i) {
+            float fu;
+            __global const float *a = under + 4 * (j * under_w + tap(map.x * (x0 + i + 0.5f) + map.y, under_w, &fu)) + 3;
+            alpha[i] = mix(mix(a[0], a[4 * du], fu), mix(a[4 * dv], a[4 * (dv + du)], fu), fv);
+        }
+        far_T[row] = 1.0f - vload8(0, alpha);
+    }
     for (int k = tile_start[t]; k < tile_start[t + 1]; ++k) {
         float16 r = records[tile_items[k]];
         float h = 0.5f * r.s3;
@@ -133,7 +168,12 @@ __kernel void segments_image(__global const float16 *records, __global const int
             int8 hit = tau0 < tau1;
             if (!any(hit))
                 continue;
-            float8 w = segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C);
+            if (seen) {
+                view.dx = dx; view.dy = dy; view.dz = dz;
+                view.far = far_t[row];
+                view.T_far = far_T[row];
+            }
+            float8 w = segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C, seen ? &view : 0, tm);
             acc[0][row] += w * r.sd;
             acc[1][row] += w * r.se;
             acc[2][row] += w * r.sf;
@@ -141,9 +181,10 @@ __kernel void segments_image(__global const float16 *records, __global const int
     }
     for (int row = 0; row < IMAGE_ROWS && y0 + row < height; ++row) {
         float o[3][8];
-        vstore8(acc[0][row] + background.x, 0, o[0]);
-        vstore8(acc[1][row] + background.y, 0, o[1]);
-        vstore8(acc[2][row] + background.z, 0, o[2]);
+        float4 base = over ? 0.0f : background;
+        vstore8(acc[0][row] + base.x, 0, o[0]);
+        vstore8(acc[1][row] + base.y, 0, o[1]);
+        vstore8(acc[2][row] + base.z, 0, o[2]);
         __global float *dst = rgba + ((size_t)(y0 + row) * width + x0) * 4;
         float fv = 0.0f, fu;
         int j = scale > 0.0f ? tap((y0 + row + 0.5f) / scale + 0.5f, coarse_h, &fv) : 0;
@@ -154,7 +195,7 @@ __kernel void segments_image(__global const float16 *records, __global const int
                 int du = coarse_w > 1 ? 1 : 0, dv = coarse_h > 1 ? coarse_w : 0;
                 c += mix(mix(coarse[at], coarse[at + du], fu), mix(coarse[at + dv], coarse[at + dv + du], fu), fv);
             }
-            vstore4(c, i, dst);
+            vstore4(over ? c + vload4(i, dst) : c, i, dst);
         }
     }
 }

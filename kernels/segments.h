@@ -107,14 +107,67 @@ INLINE void segment_span8(float16 r, float8 px, float8 py, float8 pz, float8 dx,
     *C = c;
 }
 
+// What dims a bolt drawn into the image over a composited cloud (segments.cl,
+// segments_image; render/segments.py, SegmentImage): the transmittance from the eye to a
+// point at distance t along each of 8 eye rays (origin eye, unit directions dx, dy, dz,
+// world). Each of `count` absorbing volumes (absorbers[k] = (volume, float index of its
+// grid in t_grids)) has a grid of its voxels' transmittance toward the eye through its own
+// density (the point sweep with the eye as its light: render/sweep.py, eye_transmittance),
+// read trilinearly where the ray is in its box, at the ray's exit beyond it, 1 before it;
+// optical depths add, so the product over the volumes. Beyond `far` (the last box's exit
+// along the ray) it is T_far, the composited cloud's 1 - alpha at the pixel: a bolt behind
+// the cloud is dimmed by exactly the transmittance the cloud was drawn with. count 0 and far
+// infinite: 1 (a bolt alone).
+typedef struct {
+    __global const Volume *vols;
+    __global const int2 *absorbers;
+    __global const float *t_grids;
+    int count;
+    float4 eye;
+    float8 dx, dy, dz, far, T_far;
+} EyeView;
+
+// The ray's entry and exit (world distance t) of volume v's box [-0.5, n - 0.5]^3, the ray
+// in its index space (o + t (ix, iy, iz)); entry >= exit where it misses.
+INLINE void segment_box_hit8(__global const Volume *v, vec3 o, float8 ix, float8 iy, float8 iz, float8 *t0,
+                             float8 *t1) {
+    float8 ax = (-0.5f - o.x) / ix, bx = (v->dims[0] - 0.5f - o.x) / ix;
+    float8 ay = (-0.5f - o.y) / iy, by = (v->dims[1] - 0.5f - o.y) / iy;
+    float8 az = (-0.5f - o.z) / iz, bz = (v->dims[2] - 0.5f - o.z) / iz;
+    *t0 = fmax(fmax(fmin(ax, bx), fmin(ay, by)), fmin(az, bz));
+    *t1 = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmax(az, bz));
+}
+
+INLINE float8 eye_seen8(const EyeView *e, float8 t) {
+    float8 T = 1.0f;
+    for (int k = 0; k < e->count; ++k) {
+        int2 a = e->absorbers[k];
+        __global const Volume *v = e->vols + a.x;
+        vec3 o = affine(v->w2i, vxyz(e->eye));
+        float8 ix, iy, iz, t0, t1;
+        lin8(v->w2i, e->dx, e->dy, e->dz, &ix, &iy, &iz);
+        segment_box_hit8(v, o, ix, iy, iz, &t0, &t1);
+        int8 in = t > t0 & t0 < t1;
+        if (!any(in))
+            continue;
+        float8 tt = fmin(t, t1);
+        Grid g = {v->dims[0], v->dims[1], v->dims[2], a.y};
+        T *= select((float8)1.0f, sample_grid8(e->t_grids, o.x + tt * ix, o.y + tt * iy, o.z + tt * iz, g), in);
+    }
+    return select(T, e->T_far, t >= e->far);
+}
+
 // The integral of record r's profile along that ray over its span (segment_span), by
 // Gauss-Legendre on 8 nodes: for a core in tau, for a glow in v, tau = tau* + b sinh(v)
 // about the point tau* nearest the axis, b the distance from the axis there (softened by
 // the core's width w) over sin of the ray's angle to the axis: that takes the glow's
 // 1 / sqrt(rho^2 + w^2) peak out of the integrand (docs/lightning.md: 6e-4 of a fine rule,
-// where the plain rule in tau was 9.5 % off).
+// where the plain rule in tau was 9.5 % off). Over a cloud (`view`, not NULL; tm: tau's
+// distance from the eye at 0), each node's emission times the eye's transmittance there
+// (eye_seen8).
 INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz, float8 dx, float8 dy, float8 dz,
-                                     float8 tau0, float8 tau1, float8 A, float8 B, float8 C) {
+                                     float8 tau0, float8 tau1, float8 A, float8 B, float8 C, const EyeView *view,
+                                     float8 tm) {
     int8 hit = tau0 < tau1;
     tau0 = select(0.0f, tau0, hit);
     tau1 = select(0.0f, tau1, hit);
@@ -144,7 +197,10 @@ INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz,
             tau = mid + 0.5f * b * (ev - iv);
             jac *= 0.5f * b * (ev + iv);
         }
-        sum += jac * segment_profile8(r, px + tau * dx, py + tau * dy, pz + tau * dz);
+        float8 f = segment_profile8(r, px + tau * dx, py + tau * dy, pz + tau * dz);
+        if (view)
+            f *= eye_seen8(view, tm + tau);
+        sum += jac * f;
     }
     return select(0.0f, scale * sum, hit);
 }

@@ -254,6 +254,17 @@ class GPU:
             return out, cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=out)
         return out, self.kept(name, out.nbytes)
 
+    def in_place(self, name: str, array: np.ndarray):
+        """A buffer through which kernels read and update a C-contiguous host array: on a
+        host_memory device the array's own memory, elsewhere a buffer kept under `name`
+        with the array copied in. Read the array after fetch(buffer, array)."""
+        cl = _cl()
+        if self.host_memory:
+            return cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.USE_HOST_PTR, hostbuf=array)
+        buf = self.kept(name, array.nbytes)
+        cl.enqueue_copy(self.queue, buf, array)
+        return buf
+
     def fetch(self, buf, out: np.ndarray) -> np.ndarray:
         """Wait for the kernels writing `out` through buf (from output()) and return it."""
         cl = _cl()

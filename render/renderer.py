@@ -1,6 +1,7 @@
 """The renderer: one OpenCL context and its kernel owners, reused for every frame."""
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Callable, NamedTuple
 
@@ -12,7 +13,7 @@ from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
 from .lod import choose as choose_lod
 from .raytrace import RayTracer, traces_field
 from .scene import Scene
-from .segments import SegmentImage, draws_segments
+from .segments import CloudView, SegmentImage, image_bolts
 from .settings import Frame, RenderSettings
 from .sky import SkyBackground
 from .sweep import LightSweep
@@ -202,9 +203,16 @@ class Renderer:
             scene, settings, lod = choose_lod(scene, settings)
             timings["lod"] = time.perf_counter() - t
             t = time.perf_counter()
-        if settings.method == "zbuffer" and not aovs and draws_segments(scene, settings):
-            rgba, info = self.segment_image.render(scene, timings)
-            return self._frame(scene, settings, rgba, timings, {"textures_kept": 0, **info}, lod, pixels)
+        asked, bolts = settings, image_bolts(scene, settings) if settings.method == "zbuffer" and not aovs else []
+        if bolts:
+            drawn = [scene.volumes[i] for i in bolts]
+            if len(bolts) == len(scene.volumes):
+                rgba, info = self.segment_image.render(drawn, scene.camera, scene.background, timings)
+                return self._frame(scene, settings, rgba, timings, {"textures_kept": 0, **info}, lod, pixels)
+            # the others composited without the bolts, which are drawn into the image over them
+            scene = dataclasses.replace(scene, volumes=[v for i, v in enumerate(scene.volumes) if i not in bolts])
+            if settings.composite == "segments":
+                settings = dataclasses.replace(settings, composite="auto")
         packed = pack_scene(scene)
         method = self.methods[settings.method]
         plan = {}  # the method's host-side planning, done while the device builds the textures
@@ -213,8 +221,25 @@ class Renderer:
         # the method calls up.ready() (the upload's time) once it has enqueued what it can
         rgba, info, layers = method.run(packed, settings, up, plan, pixels, timings, aovs)
         up.ready()
-        return self._frame(scene, settings, rgba, timings, {"textures_kept": up.kept, **info}, lod, pixels,
+        if bolts:
+            rgba, seen = self._bolts_over(packed, up, drawn, rgba, timings)
+            info = {**info, "bolts": "segments", "glow_scale": seen["glow_scale"]}
+        return self._frame(scene, asked, rgba, timings, {"textures_kept": up.kept, **info}, lod, pixels,
                            layers)
+
+    def _bolts_over(self, packed, up, bolts, rgba, timings):
+        """Bolt volumes drawn into the composited image rgba of the scene `packed` (without
+        them), each quadrature node's emission dimmed by the transmittance from the eye,
+        swept through that scene's absorbing volumes with the eye as a point light
+        (LightSweep.eye_transmittance). Returns the image and SegmentImage's metadata."""
+        t = time.perf_counter()
+        cam = packed.scene.camera
+        d_t, where = self.sweep.eye_transmittance(packed, up.d_records, up.d_rho, up.occ(), cam.position)
+        self.gpu.queue.finish()
+        timings["eye_sweep"] = time.perf_counter() - t
+        absorbers = np.array(sorted(where.items()), np.int32).reshape(-1, 2)
+        cloud = CloudView(np.ascontiguousarray(rgba, np.float32), up.d_records, d_t, absorbers)
+        return self.segment_image.render(bolts, cam, packed.scene.background, timings, cloud)
 
     def _frame(self, scene, settings, rgba, timings, info, lod, pixels, layers=None) -> Frame:
         """The Frame of a rendered rgba: the sky added, the metadata."""

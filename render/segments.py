@@ -46,7 +46,7 @@ scatters.
 ``raytrace`` samples the same j(x) at any point from the segments binned on the host
 (SegmentField), as it does metaball particles: the segments themselves, not the grid.
 
-A scene of bolts alone (draws_segments) needs no grid at all: ``zbuffer`` draws it straight
+A bolt (is_bolt) needs no grid at all: ``zbuffer`` draws it straight
 into the image (SegmentImage, kernels/segments.cl segments_image), each pixel the integral
 of the same j(x) along its eye ray, so its cost follows the pixels near the channels and
 glows rather than a grid or the image.
@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -394,19 +395,24 @@ GLOW_SAMPLES_PER_WIDTH = 2.0
 MAX_GLOW_SCALE = 4   # output pixels a side of a glow pixel at most
 
 
-def draws_segments(scene, settings) -> bool:
-    """Whether ``zbuffer`` draws the scene's bolts straight into the image (SegmentImage):
-    composite "segments", or "auto" where every volume is a bolt (a SegmentSplat's emission
-    channel that neither absorbs nor scatters, blend "add", ChannelEmission) and no AOVs are
-    asked for. "segments" where that does not hold is an error."""
+def is_bolt(vol) -> bool:
+    """Whether a volume is a bolt that can be drawn straight into the image: a SegmentSplat's
+    emission channel that neither absorbs nor scatters, blend "add", ChannelEmission."""
     from .emission import ChannelEmission
-    fits = bool(scene.volumes) and all(
-        isinstance(v.provider, SegmentSplat) and v.material.blend == "add" and v.material.sigma_t == 0
-        and isinstance(v.material.emission, ChannelEmission) for v in scene.volumes)
-    if settings.composite == "segments" and not fits:
-        raise ValueError("composite = 'segments' needs a scene of bolts alone (lightning volumes, blend 'add', "
-                         "sigma_t 0, emission 'channel'); use 'auto', 'slices' or 'rays'")
-    return fits and settings.composite in ("auto", "segments")
+    return (isinstance(vol.provider, SegmentSplat) and vol.material.blend == "add" and vol.material.sigma_t == 0
+            and isinstance(vol.material.emission, ChannelEmission))
+
+
+def image_bolts(scene, settings) -> list[int]:
+    """The volumes ``zbuffer`` draws straight into the image (SegmentImage), by index: under
+    composite "auto" or "segments" every bolt (is_bolt), over the other volumes composited
+    without them (by "auto") where there are others; none under "slices" or "rays" (the bolts
+    in the grid). "segments" without a bolt is an error."""
+    bolts = [i for i, v in enumerate(scene.volumes) if is_bolt(v)]
+    if settings.composite == "segments" and not bolts:
+        raise ValueError("composite = 'segments' needs a bolt (a lightning volume: blend 'add', sigma_t 0, "
+                         "emission 'channel'); use 'auto', 'slices' or 'rays'")
+    return bolts if settings.composite in ("auto", "segments") else []
 
 
 def image_records(volumes) -> np.ndarray:
@@ -503,50 +509,78 @@ def image_bins(records: np.ndarray, cam, scale: int | None = None) -> tuple[np.n
     return start, which[near_enough][order].astype(np.int32), (nx, ny)
 
 
+class CloudView(NamedTuple):
+    """A composited cloud that bolts are drawn over (SegmentImage.render): rgba, its (height,
+    width, 4) float32 premultiplied image (updated in place); d_records, its scene's volume
+    records on the device (VOLUME_DTYPE); d_t, grids of the transmittance from the eye
+    (render/sweep.py, eye_transmittance), and absorbers, (k, 2) int32: each absorbing
+    volume's index and the float index of its grid in d_t."""
+    rgba: np.ndarray
+    d_records: object
+    d_t: object
+    absorbers: np.ndarray
+
+
 class SegmentImage:
-    """Owner of kernels/segments.cl's segments_image: a scene of bolts alone (draws_segments)
-    drawn straight into the image, each pixel the background plus the integral along its
-    eye ray of j (the module doc), by Gauss-Legendre over the span of each record's support
-    it crosses (kernels/segments.h, segment_line_integral): no grid, no light sweep, no
-    compositing; its work follows the pixels near the bolt's channel and glow."""
+    """Owner of kernels/segments.cl's segments_image: bolts (image_bolts) drawn straight
+    into the image, each pixel the background (or a composited cloud) plus the integral
+    along its eye ray of j (the module doc), by Gauss-Legendre over the span of each
+    record's support it crosses (kernels/segments.h, segment_line_integral), each node's
+    emission times the transmittance from the eye there over a cloud: no grid, no light
+    sweep, no compositing of the bolt; its work follows the pixels near the bolt's channel
+    and glow."""
 
     def __init__(self, gpu):
         self.gpu = gpu
 
-    def render(self, scene, timings: dict) -> tuple[np.ndarray, dict]:
-        """(height, width, 4) float32 premultiplied RGBA (alpha 0: a bolt occludes nothing)
-        and the frame's metadata; timings["upload"]: the records and their bins (host),
-        timings["composite"]: the kernel and the image."""
+    def render(self, volumes, cam, background, timings: dict, cloud: CloudView | None = None) -> tuple[np.ndarray, dict]:
+        """The bolt volumes seen by camera `cam`: (height, width, 4) float32 premultiplied
+        RGBA, over `background` (alpha 0: a bolt occludes nothing) or, with `cloud`, added to
+        its image (that array, updated), and the frame's metadata; timings["upload"]: the
+        records and their bins (host), timings["composite"] (timings["bolts"] over a
+        cloud): the kernel and the image."""
         import time
-        gpu, cam = self.gpu, scene.camera
+        gpu = self.gpu
         t = time.perf_counter()
-        records = image_records(scene.volumes)
+        records = image_records(volumes)
         glow = records[:, 9] > 0
         scale = glow_scale(records, cam)
         passes = [(records[glow], scale), (records[~glow], None)] if glow.any() else [(records, None)]
         binned = [(rec, *image_bins(rec, cam, k), k) for rec, k in passes]
-        timings["upload"] = time.perf_counter() - t
+        timings["bins" if cloud else "upload"] = time.perf_counter() - t
         t = time.perf_counter()
         k_image = gpu.kernel(SEGMENTS_FILE, "segments_image", {"BRICK_Y": SEGMENT_BRICK[0],
                                                                "BRICK_Z": SEGMENT_BRICK[1]})
         raster = cam.raster()
         coarse, size, held = gpu.kept("segments.none", 16), (1, 1), []
-        for i, (rec, start, items, (nx, ny), k) in enumerate(binned):
+        if cloud is None:
+            view = (coarse, gpu.kept("segments.no_absorbers", 8), np.int32(0), coarse, coarse, np.int32(0),
+                    np.int32(0))
+        else:
+            rgba = cloud.rgba
+            d_under = gpu.in_place("segments.image", rgba)
+            held.append(gpu.to_device(cloud.absorbers if len(cloud.absorbers) else np.zeros((1, 2), np.int32)))
+            view = (cloud.d_records, held[-1], np.int32(len(cloud.absorbers)), cloud.d_t, d_under,
+                    np.int32(cam.width), np.int32(cam.height))
+        for rec, start, items, (nx, ny), k in binned:
             last = k is None
             w, h = (cam.width, cam.height) if last else glow_grid(cam, k)
             rows = raster[1:] if last else [raster[1] - k * (raster[2] + raster[3]), k * raster[2], k * raster[3]]
-            if last:
+            if last and cloud is None:
                 rgba, d_out = gpu.output("segments.image", (cam.height, cam.width, 4))
             else:
-                d_out = gpu.kept("segments.glow", 16 * w * h)
-            background = np.array([*scene.background, 0.0] if last else [0.0] * 4, np.float32)
+                d_out = d_under if last else gpu.kept("segments.glow", 16 * w * h)
+            bg = np.array([*background, 0.0] if last else [0.0] * 4, np.float32)
+            # the cloud's pixel this image's continuous coordinate p reads: k (p - 1) - 1/2 (glow_grid)
+            pixel = np.array([1.0, -0.5] if last else [k, -k - 0.5], np.float32)
             held += [gpu.to_device(rec if len(rec) else np.zeros((1, RECORD), np.float32)), gpu.to_device(start),
                      gpu.to_device(items if len(items) else np.zeros(1, np.int32))]
             k_image(gpu.queue, (nx, ny), gpu.rows((nx, 1)), *held[-3:], raster[0], *rows, np.int32(w), np.int32(h),
-                    background, coarse, np.int32(size[0]), np.int32(size[1]),
-                    np.float32(scale if len(binned) > 1 and last else 0.0), d_out)
+                    bg, coarse, np.int32(size[0]), np.int32(size[1]),
+                    np.float32(scale if len(binned) > 1 and last else 0.0), *view, pixel,
+                    np.int32(last and cloud is not None), d_out)
             coarse, size = d_out, (w, h)
         gpu.fetch(d_out, rgba)
-        timings["composite"] = time.perf_counter() - t
+        timings["bolts" if cloud else "composite"] = time.perf_counter() - t
         return rgba, {"composite": "segments", "composite_resolution": [cam.width, cam.height], "shading": "none",
                       "shadows_kept": False, "glow_scale": scale}

@@ -515,14 +515,18 @@ class LightSweep:
             self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
 
     def _point_sweeps(self, packed, vi, lights: list[int], d_records, d_rho, occ, gargs, every_voxel: bool = False,
-                      name: str = "point_transmittance") -> dict:
+                      name: str = "point_transmittance", positions: np.ndarray | None = None) -> dict:
         """Volume vi's sweeps toward the point lights `lights` (indices into packed.lights),
         every pyramid of every one in one launch (point_sweep.cl), each light into its own
         transmittance grid, in the buffer `name`: {light: PointGrid}. occ : the volumes'
         occupancy on the host (the slices each pyramid needs, point_slices); gargs : the
         global buffer's arguments (one light), or None for none; every_voxel: every voxel's
         transmittance written (the global buffer's write-back and a group's other members
-        read it anywhere), else only where a sample with density can read it."""
+        read it anywhere), else only where a sample with density can read it. positions:
+        (k, 4) float32 world points (w = 1) that `lights` index instead, each the eye: the
+        transmittance its rays see (eye extinction: eye_transmittance)."""
+        toward_eye = positions is not None
+        positions = packed.lights[:, 0] if positions is None else positions
         gpu, q, v = self.gpu, self.gpu.queue, packed.scene.volumes[vi]
         nx, ny, nz = (int(d) for d in v.dims)
         occ3 = volume_occupancy(packed, occ, vi) != 0
@@ -530,7 +534,7 @@ class LightSweep:
         grid = round_up(4 * nx * ny * nz, 4096)  # bytes of a grid, aligned for a sub-buffer
         table, lidxs = [], []
         for slot, li in enumerate(lights):
-            lpos = packed.lights[li, 0]
+            lpos = positions[li]
             lidx = light_in_index_space(lpos, v)
             lidxs.append(lidx)
             for axis, sign in sweep_passes(lpos, v):
@@ -553,11 +557,12 @@ class LightSweep:
             d_lights = gpu.to_device(np.array(lidxs, np.float32))
             self._tables.extend([d_table, d_lights])  # alive until the queue has run the sweep
             no_map = (np.zeros(4, np.float32),) * 4
-            lpos, gmap, origin, eu, ev, res = ((packed.lights[lights[0], 0], *gargs) if gargs is not None else
+            lpos, gmap, origin, eu, ev, res = ((positions[lights[0]], *gargs) if gargs is not None else
                                                (no_map[0], d_records, *no_map[1:], np.zeros(4, np.int32)))
             self.k_point(q, (len(table),), (1,), d_records, np.int32(vi), d_rho, self._buffer("rho_yx", 4), d_grids,
-                         d_planes, d_table, d_lights, np.int32(v.material.attenuation.exponent != 1.0), lpos, gmap,
-                         origin, eu, ev, res)
+                         d_planes, d_table, d_lights,
+                         np.int32(v.material.attenuation.exponent != 1.0 and not toward_eye), np.int32(toward_eye),
+                         lpos, gmap, origin, eu, ev, res)
         out = {li: PointGrid(d_grids.get_sub_region(2 * slot * grid, grid), d_grids, slot)
                for slot, li in enumerate(lights)}
         copies = [d_grids.get_sub_region((2 * slot + 1) * grid, grid) for slot in range(len(lights))]
@@ -572,6 +577,28 @@ class LightSweep:
                     self.k_point_merge(q, *self._brick_launch(int(merged.sum())), d_records, np.int32(vi),
                                        copies[slot], out[li].buffer, d_bricks, lidxs[slot])
         return out
+
+    def eye_transmittance(self, packed: PackedScene, d_records, d_rho, occ: np.ndarray, eye: np.ndarray):
+        """The transmittance from the eye at `eye` ((3,) world) to every voxel of every volume
+        that absorbs (eye extinction > 0), each through its own density only (optical
+        depths add: a ray's is the product over the volumes), by the point sweep with the
+        eye as its light (point_sweep.cl, toward_eye): (buffer of float32 grids, {volume:
+        float index of its (nz, ny, nx) grid in it}). occ: the volumes' occupancy on the host."""
+        import pyopencl as cl
+        vols = packed.scene.volumes
+        absorbing = [vi for vi, v in enumerate(vols) if v.material.blend != "add" and v.material.sigma_t > 0]
+        where = np.array([[*np.asarray(eye, np.float32), 1.0]], np.float32)
+        self._rho_yx = None  # the y-fastest copy may hold another frame's density
+        grids = {vi: self._point_sweeps(packed, vi, [0], d_records, d_rho, occ, None, True, f"eye{k}", where)[0]
+                 for k, vi in enumerate(absorbing)}
+        if len(grids) == 1:
+            (vi, grid), = grids.items()
+            return grid.buffer, {vi: 0}
+        d_all = self._buffer("eye_transmittance", 4 * max(packed.nvox, 1))
+        for vi, grid in grids.items():
+            cl.enqueue_copy(self.gpu.queue, d_all, grid.buffer, dst_offset=4 * int(packed.offsets[vi]),
+                            byte_count=4 * int(np.prod(vols[vi].shape)))
+        return d_all, {vi: int(packed.offsets[vi]) for vi in grids}
 
     def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ,
                       eye4, ms, d_octs, thick: bool) -> None:
