@@ -95,8 +95,8 @@ __kernel void segments_splat(__global float *grid, int offset, __global const fl
 // A bolt straight into the image (render/segments.py, SegmentImage): per pixel, the sum
 // over the records near it of their profile's integral along the pixel's eye ray, added to
 // the background (eq. 12; alpha 0). One work-item per tile of 8 x IMAGE_ROWS pixels,
-// looping over its list of records (binned on the host); 8 pixels of a row at a time find
-// their spans, then each pixel in one integrates along its ray.
+// row after row of 8 pixels, looping over its list of records (binned on the host): the 8
+// pixels find their spans, then each pixel in one integrates along its ray.
 // records: world coordinates (the start a, axis e: SegmentSplat.records). tile_start (tiles
 // + 1), tile_items: the records of each tile, tiles x fastest. origin, d00, ddx, ddy: the
 // camera (Camera.raster). coarse: where `scale` > 0, an image of (coarse_h, coarse_w, 4)
@@ -119,72 +119,52 @@ __kernel void segments_image(__global const float16 *records, __global const int
                              __global float *rgba) {
     int tx = get_global_id(0), ty = get_global_id(1), t = ty * get_global_size(0) + tx;
     int x0 = 8 * tx, y0 = IMAGE_ROWS * ty;
-    float8 acc[3][IMAGE_ROWS];
-    for (int row = 0; row < IMAGE_ROWS; ++row)
-        acc[0][row] = acc[1][row] = acc[2][row] = 0.0f;
     float8 px = LANES.lo + (x0 + 0.5f);
-    // per row: where each ray leaves the last absorbing box, and the cloud's 1 - alpha there
-    EyeView view = {vols, absorbers, t_grids, count, origin};
-    float8 far_t[IMAGE_ROWS], far_T[IMAGE_ROWS];
     int seen = under_w > 0;
-    for (int row = 0; seen && row < IMAGE_ROWS; ++row) {
+    for (int row = 0; row < IMAGE_ROWS && y0 + row < height; ++row) {
         float py = y0 + row + 0.5f;
         float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
                dz = d00.z + px * ddx.z + py * ddy.z;
-        float8 n = rsqrt(dx * dx + dy * dy + dz * dz), far = -INFINITY;
+        float8 n = rsqrt(dx * dx + dy * dy + dz * dz);
         dx *= n; dy *= n; dz *= n;
-        for (int k = 0; k < count; ++k) {
-            __global const Volume *v = vols + absorbers[k].x;
-            float8 ix, iy, iz, t0, t1;
-            lin8(v->w2i, dx, dy, dz, &ix, &iy, &iz);
-            segment_box_hit8(v, affine(v->w2i, vxyz(origin)), ix, iy, iz, &t0, &t1);
-            far = select(far, fmax(far, t1), t0 < t1);
+        // over a cloud: the rays through its boxes, and its 1 - alpha at the pixels
+        EyeView view;
+        if (seen) {
+            float fv, alpha[8];
+            int j = tap(map.x * py + map.y, under_h, &fv), dv = under_h > 1 ? under_w : 0, du = under_w > 1 ? 1 : 0;
+            for (int i = 0; i < 8; ++i) {
+                float fu;
+                __global const float *a = under + 4 * (j * under_w + tap(map.x * (x0 + i + 0.5f) + map.y, under_w, &fu)) + 3;
+                alpha[i] = mix(mix(a[0], a[4 * du], fu), mix(a[4 * dv], a[4 * (dv + du)], fu), fv);
+            }
+            eye_view8(&view, vols, absorbers, count, t_grids, origin, dx, dy, dz, 1.0f - vload8(0, alpha));
         }
-        far_t[row] = far;
-        float fv, alpha[8];
-        int j = tap(map.x * py + map.y, under_h, &fv), dv = under_h > 1 ? under_w : 0, du = under_w > 1 ? 1 : 0;
-        for (int i = 0; i < 8; ++i) {
-            float fu;
-            __global const float *a = under + 4 * (j * under_w + tap(map.x * (x0 + i + 0.5f) + map.y, under_w, &fu)) + 3;
-            alpha[i] = mix(mix(a[0], a[4 * du], fu), mix(a[4 * dv], a[4 * (dv + du)], fu), fv);
-        }
-        far_T[row] = 1.0f - vload8(0, alpha);
-    }
-    for (int k = tile_start[t]; k < tile_start[t + 1]; ++k) {
-        float16 r = records[tile_items[k]];
-        float h = 0.5f * r.s3;
-        float mx = r.s0 + h * r.s4 - origin.x, my = r.s1 + h * r.s5 - origin.y, mz = r.s2 + h * r.s6 - origin.z;
-        for (int row = 0; row < IMAGE_ROWS; ++row) {
-            float py = y0 + row + 0.5f;
-            float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
-                   dz = d00.z + px * ddx.z + py * ddy.z;
-            float8 n = rsqrt(dx * dx + dy * dy + dz * dz);
-            dx *= n; dy *= n; dz *= n;
+        float8 acc[3] = {0.0f, 0.0f, 0.0f};
+        for (int k = tile_start[t]; k < tile_start[t + 1]; ++k) {
+            float16 r = records[tile_items[k]];
+            float h = 0.5f * r.s3;
+            float mx = r.s0 + h * r.s4 - origin.x, my = r.s1 + h * r.s5 - origin.y, mz = r.s2 + h * r.s6 - origin.z;
             // the point of each ray nearest the midpoint, from the midpoint
             float8 tm = mx * dx + my * dy + mz * dz;
             float8 qx = tm * dx - mx, qy = tm * dy - my, qz = tm * dz - mz;
-            float8 tau0, tau1, A, B, C;
+            float8 tau0, tau1, A, B, C, T = 1.0f;
             segment_span8(r, qx, qy, qz, dx, dy, dz, -tm, &tau0, &tau1, &A, &B, &C);
             int8 hit = tau0 < tau1;
             if (!any(hit))
                 continue;
-            if (seen) {
-                view.dx = dx; view.dy = dy; view.dz = dz;
-                view.far = far_t[row];
-                view.T_far = far_T[row];
-            }
-            float8 w = segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C, seen ? &view : 0, tm);
-            acc[0][row] += w * r.sd;
-            acc[1][row] += w * r.se;
-            acc[2][row] += w * r.sf;
+            // node by node only where the span reaches into a box short of its far side
+            int varies = seen && eye_varies8(&view, tm + tau0, tm + tau1, &T);
+            float8 w = T * segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C,
+                                                  varies ? &view : 0, tm);
+            acc[0] += w * r.sd;
+            acc[1] += w * r.se;
+            acc[2] += w * r.sf;
         }
-    }
-    for (int row = 0; row < IMAGE_ROWS && y0 + row < height; ++row) {
         float o[3][8];
         float4 base = over ? 0.0f : background;
-        vstore8(acc[0][row] + base.x, 0, o[0]);
-        vstore8(acc[1][row] + base.y, 0, o[1]);
-        vstore8(acc[2][row] + base.z, 0, o[2]);
+        vstore8(acc[0] + base.x, 0, o[0]);
+        vstore8(acc[1] + base.y, 0, o[1]);
+        vstore8(acc[2] + base.z, 0, o[2]);
         __global float *dst = rgba + ((size_t)(y0 + row) * width + x0) * 4;
         float fv = 0.0f, fu;
         int j = scale > 0.0f ? tap((y0 + row + 0.5f) / scale + 0.5f, coarse_h, &fv) : 0;

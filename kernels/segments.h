@@ -109,50 +109,80 @@ INLINE void segment_span8(float16 r, float8 px, float8 py, float8 pz, float8 dx,
 
 // What dims a bolt drawn into the image over a composited cloud (segments.cl,
 // segments_image; render/segments.py, SegmentImage): the transmittance from the eye to a
-// point at distance t along each of 8 eye rays (origin eye, unit directions dx, dy, dz,
-// world). Each of `count` absorbing volumes (absorbers[k] = (volume, float index of its
-// grid in t_grids)) has a grid of its voxels' transmittance toward the eye through its own
-// density (the point sweep with the eye as its light: render/sweep.py, eye_transmittance),
-// read trilinearly where the ray is in its box, at the ray's exit beyond it, 1 before it;
-// optical depths add, so the product over the volumes. Beyond `far` (the last box's exit
-// along the ray) it is T_far, the composited cloud's 1 - alpha at the pixel: a bolt behind
-// the cloud is dimmed by exactly the transmittance the cloud was drawn with. count 0 and far
-// infinite: 1 (a bolt alone).
+// point at distance t along each of 8 eye rays. Each of `count` (<= EYE_ABSORBERS)
+// absorbing volumes (absorbers[k] = (volume, float index of its grid in t_grids)) has a
+// grid of its voxels' transmittance toward the eye through its own density (the point
+// sweep with the eye as its light: render/sweep.py, eye_transmittance), read trilinearly
+// where the ray is in its box, at the ray's exit beyond it, 1 before it; optical depths
+// add, so the product over the volumes. Beyond `far` (the last box's exit along the ray) it
+// is T_far, the composited cloud's 1 - alpha at the pixel: a bolt behind the cloud is
+// dimmed by exactly the transmittance the cloud was drawn with. Per ray (eye_view8): each
+// box's entry t0 and exit t1 (t0 >= t1: missed), the ray's direction in its index space
+// (ix, iy, iz) and the eye there (o); `first`, the first entry.
+#define EYE_ABSORBERS 4
 typedef struct {
     __global const Volume *vols;
     __global const int2 *absorbers;
     __global const float *t_grids;
     int count;
-    float4 eye;
-    float8 dx, dy, dz, far, T_far;
+    float8 far, first, T_far;
+    float8 t0[EYE_ABSORBERS], t1[EYE_ABSORBERS], ix[EYE_ABSORBERS], iy[EYE_ABSORBERS], iz[EYE_ABSORBERS];
+    vec3 o[EYE_ABSORBERS];
 } EyeView;
 
-// The ray's entry and exit (world distance t) of volume v's box [-0.5, n - 0.5]^3, the ray
-// in its index space (o + t (ix, iy, iz)); entry >= exit where it misses.
-INLINE void segment_box_hit8(__global const Volume *v, vec3 o, float8 ix, float8 iy, float8 iz, float8 *t0,
-                             float8 *t1) {
-    float8 ax = (-0.5f - o.x) / ix, bx = (v->dims[0] - 0.5f - o.x) / ix;
-    float8 ay = (-0.5f - o.y) / iy, by = (v->dims[1] - 0.5f - o.y) / iy;
-    float8 az = (-0.5f - o.z) / iz, bz = (v->dims[2] - 0.5f - o.z) / iz;
-    *t0 = fmax(fmax(fmin(ax, bx), fmin(ay, by)), fmin(az, bz));
-    *t1 = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmax(az, bz));
+// The view along 8 eye rays from `eye` (unit directions dx, dy, dz, world), T_far beyond the boxes.
+INLINE void eye_view8(EyeView *e, __global const Volume *vols, __global const int2 *absorbers, int count,
+                      __global const float *t_grids, float4 eye, float8 dx, float8 dy, float8 dz, float8 T_far) {
+    e->vols = vols;
+    e->absorbers = absorbers;
+    e->t_grids = t_grids;
+    e->count = min(count, EYE_ABSORBERS);
+    e->T_far = T_far;
+    e->far = -INFINITY;
+    e->first = INFINITY;
+    for (int k = 0; k < e->count; ++k) {
+        __global const Volume *v = vols + absorbers[k].x;
+        vec3 o = affine(v->w2i, vxyz(eye));
+        float8 ix, iy, iz;
+        lin8(v->w2i, dx, dy, dz, &ix, &iy, &iz);
+        float8 ax = (-0.5f - o.x) / ix, bx = (v->dims[0] - 0.5f - o.x) / ix;
+        float8 ay = (-0.5f - o.y) / iy, by = (v->dims[1] - 0.5f - o.y) / iy;
+        float8 az = (-0.5f - o.z) / iz, bz = (v->dims[2] - 0.5f - o.z) / iz;
+        float8 t0 = fmax(fmax(fmin(ax, bx), fmin(ay, by)), fmin(az, bz));
+        float8 t1 = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmax(az, bz));
+        int8 hit = t0 < t1;
+        e->far = select(e->far, fmax(e->far, t1), hit);
+        e->first = select(e->first, fmin(e->first, t0), hit);
+        e->t0[k] = t0;
+        e->t1[k] = t1;
+        e->ix[k] = ix;
+        e->iy[k] = iy;
+        e->iz[k] = iz;
+        e->o[k] = o;
+    }
+}
+
+// Whether the transmittance varies over the spans [lo, hi] (distances from the eye) of the
+// view's rays: else *uniform is its value there, 1 before every box, T_far beyond the last
+// (what eye_seen8 gives each node: node by node only where a span reaches into a box).
+INLINE int eye_varies8(const EyeView *e, float8 lo, float8 hi, float8 *uniform) {
+    int8 before = hi <= e->first, beyond = lo >= e->far;
+    *uniform = select((float8)1.0f, e->T_far, beyond);
+    return !all(before | beyond);
 }
 
 INLINE float8 eye_seen8(const EyeView *e, float8 t) {
     float8 T = 1.0f;
     for (int k = 0; k < e->count; ++k) {
-        int2 a = e->absorbers[k];
-        __global const Volume *v = e->vols + a.x;
-        vec3 o = affine(v->w2i, vxyz(e->eye));
-        float8 ix, iy, iz, t0, t1;
-        lin8(v->w2i, e->dx, e->dy, e->dz, &ix, &iy, &iz);
-        segment_box_hit8(v, o, ix, iy, iz, &t0, &t1);
-        int8 in = t > t0 & t0 < t1;
+        int8 in = t > e->t0[k] & e->t0[k] < e->t1[k];
         if (!any(in))
             continue;
-        float8 tt = fmin(t, t1);
-        Grid g = {v->dims[0], v->dims[1], v->dims[2], a.y};
-        T *= select((float8)1.0f, sample_grid8(e->t_grids, o.x + tt * ix, o.y + tt * iy, o.z + tt * iz, g), in);
+        __global const Volume *v = e->vols + e->absorbers[k].x;
+        float8 tt = fmin(t, e->t1[k]);
+        vec3 o = e->o[k];
+        Grid g = {v->dims[0], v->dims[1], v->dims[2], e->absorbers[k].y};
+        T *= select((float8)1.0f, sample_grid8(e->t_grids, o.x + tt * e->ix[k], o.y + tt * e->iy[k],
+                                               o.z + tt * e->iz[k], g), in);
     }
     return select(T, e->T_far, t >= e->far);
 }

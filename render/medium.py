@@ -16,6 +16,11 @@ def eye_extinction(vol, rho: np.ndarray) -> np.ndarray:
     return np.zeros_like(rho) if vol.material.blend == "add" else vol.material.sigma_t * rho
 
 
+def absorbs(vol) -> bool:
+    """Whether eye rays see extinction in the volume (eye_extinction not always 0)."""
+    return vol.material.blend != "add" and vol.material.sigma_t > 0
+
+
 def shadow_extinction(vol, rho: np.ndarray) -> np.ndarray:
     """sigma_t * the attenuation curve of density: what shadow rays see (0 for media that
     do not occlude)."""

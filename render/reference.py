@@ -338,11 +338,12 @@ def _columns_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, spacing):
         T_all[ip[..., 2], ip[..., 1], ip[..., 0]] = T
 
 
-def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
+def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all, toward_eye: bool = False):
     """One pyramid of a point light's sweep: each voxel reads the bordered plane of the
     previous slice where its ray toward the light crosses it, clamped to that slice's window
     (its footprint and POINT_MARGIN texels around it; the first slice reads all of the
-    plane before it) (point_sweep.cl: sweep_point_pyramids)."""
+    plane before it) (point_sweep.cl: sweep_point_pyramids). toward_eye: the light is the
+    eye, its rays seeing the eye extinction."""
     i2w = v.index_to_world()
     nu, nv = (int(v.dims[b]) for b in plane_axes(a))
     ks = slice_order(lpos.astype(np.float32), v, a, sgn)
@@ -366,7 +367,7 @@ def _point_pass(v, rho, a, sgn, lidx, gmap, gm, lpos, T_all):
         p = _compose(a, np.full(uu.shape, float(k)), uu, vv)
         ip = p.astype(np.int64)
         r = rho[ip[..., 2], ip[..., 1], ip[..., 0]]
-        ext = shadow_extinction(v, r)
+        ext = eye_extinction(v, r) if toward_eye else shadow_extinction(v, r)
         back = 0.5 if first else 1.0
         d = p - lidx[:3]
         da = np.abs(d[..., a])
@@ -732,11 +733,45 @@ def raytrace_reference(packed: PackedScene, settings: RenderSettings,
 
 
 
-def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+def eye_transmittance_reference(vol, eye: np.ndarray) -> np.ndarray:
+    """Twin of LightSweep.eye_transmittance for one absorbing volume: its voxels'
+    transmittance toward the eye at `eye` (3,) through its own density (eye extinction), by
+    the point sweep with the eye as its light. (nz, ny, nx) float64."""
+    rho = vol.density_array().astype(np.float64)
+    lpos = np.array([*eye, 1.0], np.float32)
+    lidx = light_in_index_space(lpos, vol).astype(np.float64)
+    z = np.zeros(4)
+    T = np.zeros(rho.shape)
+    for a, sgn in sweep_passes(lpos, vol):
+        _point_pass(vol, rho, a, sgn, lidx, np.ones(1), GlobalMap(z, z, z, np.array([1, 1, 1, 0])),
+                    lpos.astype(np.float64), T, toward_eye=True)
+    return T
+
+
+def eye_seen(vols, grids, o: np.ndarray, d: np.ndarray, t: np.ndarray, far_T: np.ndarray) -> np.ndarray:
+    """Twin of kernels/segments.h's eye_seen8: the transmittance from the eye o (3,) to the
+    points at distances t (n, k) along unit directions d (n, 3): the product over the
+    absorbing volumes `vols` of their grids (eye_transmittance_reference) read where the ray
+    is in the box, at its exit beyond, 1 before; far_T (n,) beyond the last box's exit."""
+    T, far = np.ones(t.shape), np.full(len(d), -np.inf)
+    for v, g in zip(vols, grids):
+        w2i = v.world_to_index()
+        oi, di = affine(w2i, o), d @ w2i[:, :3].T
+        t0, t1 = box_hit(oi[None], di, v.dims)
+        hit = t0 < t1
+        far = np.where(hit, np.maximum(far, t1), far)
+        inside = (t > t0[:, None]) & hit[:, None]
+        tt = np.minimum(t, t1[:, None])
+        T = T * np.where(inside, sample_grid(g, oi + tt[..., None] * di[:, None, :]), 1.0)
+    return np.where(t >= far[:, None], far_T[:, None], T)
+
+
+def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray, seen=None) -> np.ndarray:
     """Twin of kernels/segments.h's segment_span8 and segment_line_integral8: record rec's
     (RECORD,) profile integrated along rays from the eye o (3,) along unit directions d
     (n, 3), over the span of its support in front of the eye, by Gauss-Legendre on 8 nodes
-    (in tau for a core, in v of tau = tau* + b sinh(v) for a glow). (n,) float64."""
+    (in tau for a core, in v of tau = tau* + b sinh(v) for a glow), each node's value times
+    seen(distances from the eye (n, 8)) where given (eye_seen). (n,) float64."""
     from .segments import profile
     r = np.asarray(rec, np.float64)
     e, length = r[4:7], r[3]
@@ -775,19 +810,33 @@ def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.
         jac = 0.5 * (tau1 - tau0)[:, None] * w
     p = q[:, None, :] + 0.5 * length * e + tau[..., None] * d[:, None, :]   # (n, 8, 3) from the start
     f = profile(r[None], p[..., None, :])[..., 0]
+    if seen is not None:
+        f = f * seen(tm[:, None] + tau)
     return np.where(hit, (f * jac).sum(1), 0.0)
 
 
-def segment_image_reference(scene) -> np.ndarray:
-    """Twin of render/segments.py's SegmentImage (kernels/segments.cl, segments_image): every
-    record at every pixel (no tiles), the glows on glow_grid at glow_scale, added
-    bilinearly. (height, width, 4) float64."""
-    from .segments import glow_grid, glow_scale, image_records
+def segment_image_reference(scene, settings: RenderSettings | None = None) -> np.ndarray:
+    """Twin of Renderer.render's zbuffer with bolts drawn into the image (render/segments.py,
+    SegmentImage; kernels/segments.cl, segments_image): the other volumes composited without
+    them (zbuffer_reference, `settings`) where there are others; then every bolt's record at
+    every pixel (no tiles), the glows on glow_grid at glow_scale, added bilinearly, each
+    node dimmed by eye_seen with the absorbing volumes' eye_transmittance_reference and the
+    composited 1 - alpha beyond them. (height, width, 4) float64."""
+    import dataclasses
+    from .gpu_scene import pack_scene
+    from .segments import glow_grid, glow_scale, image_records, is_bolt
     cam = scene.camera
-    rec = image_records(scene.volumes).astype(np.float64)
+    bolts = [v for v in scene.volumes if is_bolt(v)]
+    rest = [v for v in scene.volumes if not is_bolt(v)]
+    rec = image_records(bolts).astype(np.float64)
     glow = rec[:, 9] > 0
     scale = glow_scale(rec, cam)
     raster = cam.raster().astype(np.float64)
+    o = raster[0, :3]
+    if rest:
+        under = zbuffer_reference(pack_scene(dataclasses.replace(scene, volumes=rest)), settings or RenderSettings())
+        absorbing = [v for v in rest if medium.absorbs(v)]
+        grids = [eye_transmittance_reference(v, cam.position) for v in absorbing]
 
     def draw(records, k):
         # k: the glows' image (glow_grid) at that scale, None: the camera's
@@ -797,13 +846,21 @@ def segment_image_reference(scene) -> np.ndarray:
             px = k * (px - 1.0)   # the camera's pixel coordinates of its centres
         d = raster[1, :3] + px[:, :1] * raster[2, :3] + px[:, 1:] * raster[3, :3]
         d /= np.linalg.norm(d, axis=1, keepdims=True)
+        seen = None
+        if rest:
+            far_T = 1.0 - bilinear(under[..., 3], px - 0.5)
+            seen = lambda t: eye_seen(absorbing, grids, o, d, t, far_T)
         out = np.zeros((len(px), 3))
         for r in records:
-            out += segment_line_integrals(r, raster[0, :3], d)[:, None] * r[13:16]
+            out += segment_line_integrals(r, o, d, seen)[:, None] * r[13:16]
         return out.reshape(h, w, 3)
 
     out = np.zeros((cam.height, cam.width, 4))
-    out[..., :3] = draw(rec[~glow], None) + scene.background
+    if rest:
+        out += under
+    else:
+        out[..., :3] = scene.background
+    out[..., :3] += draw(rec[~glow], None)
     if glow.any():
         coarse = draw(rec[glow], scale)
         uv = all_pixels(cam.width, cam.height).astype(np.float64) / scale + 0.5

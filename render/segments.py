@@ -393,6 +393,7 @@ IMAGE_TILE = (8, 8)  # pixels a side (x, y) of the tiles segments_image bins rec
 # bilinearly: a glow reaches hundreds of times a core's pixels
 GLOW_SAMPLES_PER_WIDTH = 2.0
 MAX_GLOW_SCALE = 4   # output pixels a side of a glow pixel at most
+EYE_ABSORBERS = 4    # absorbing volumes bolts are drawn over at most (kernels/segments.h, its EyeView)
 
 
 def is_bolt(vol) -> bool:
@@ -406,13 +407,17 @@ def is_bolt(vol) -> bool:
 def image_bolts(scene, settings) -> list[int]:
     """The volumes ``zbuffer`` draws straight into the image (SegmentImage), by index: under
     composite "auto" or "segments" every bolt (is_bolt), over the other volumes composited
-    without them (by "auto") where there are others; none under "slices" or "rays" (the bolts
-    in the grid). "segments" without a bolt is an error."""
+    without them (by "auto") where there are others, of which at most EYE_ABSORBERS absorb;
+    none under "slices" or "rays", or over more absorbing volumes (the bolts in the grid).
+    "segments" without a bolt, or over too many absorbing volumes, is an error."""
+    from .medium import absorbs
     bolts = [i for i, v in enumerate(scene.volumes) if is_bolt(v)]
-    if settings.composite == "segments" and not bolts:
-        raise ValueError("composite = 'segments' needs a bolt (a lightning volume: blend 'add', sigma_t 0, "
-                         "emission 'channel'); use 'auto', 'slices' or 'rays'")
-    return bolts if settings.composite in ("auto", "segments") else []
+    absorbing = sum(absorbs(v) for v in scene.volumes)
+    if settings.composite == "segments" and not (bolts and absorbing <= EYE_ABSORBERS):
+        raise ValueError(f"composite = 'segments' needs a bolt (a lightning volume: blend 'add', sigma_t 0, "
+                         f"emission 'channel') and at most {EYE_ABSORBERS} volumes that absorb (here "
+                         f"{len(bolts)} and {absorbing}); use 'auto', 'slices' or 'rays'")
+    return bolts if settings.composite in ("auto", "segments") and absorbing <= EYE_ABSORBERS else []
 
 
 def image_records(volumes) -> np.ndarray:

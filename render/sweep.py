@@ -13,6 +13,7 @@ from .context import round_up
 from .gpu_scene import (OCC_BRICK, OCC_SHIFT, PackedScene, brick_strides, light_in_index_space, occupancy_dims,
                         plane_axes, slice_order, sweep_passes, volume_occupancy)
 from .composite import blend_weight
+from .medium import absorbs
 from .multiscatter import SINGLE
 
 MAX_GLOBAL_RES = 2048   # texels per side of a directional global buffer
@@ -586,7 +587,7 @@ class LightSweep:
         float index of its (nz, ny, nx) grid in it}). occ: the volumes' occupancy on the host."""
         import pyopencl as cl
         vols = packed.scene.volumes
-        absorbing = [vi for vi, v in enumerate(vols) if v.material.blend != "add" and v.material.sigma_t > 0]
+        absorbing = [vi for vi, v in enumerate(vols) if absorbs(v)]
         where = np.array([[*np.asarray(eye, np.float32), 1.0]], np.float32)
         self._rho_yx = None  # the y-fastest copy may hold another frame's density
         grids = {vi: self._point_sweeps(packed, vi, [0], d_records, d_rho, occ, None, True, f"eye{k}", where)[0]

@@ -182,12 +182,40 @@ def test_a_bolt_drawn_into_the_image_matches_a_converged_raytrace(renderer, cam)
     assert rrms(zb.rgba, finer) < SEGMENT_IMAGE_VS_RAYTRACE_RRMS
 
 
-def test_composite_segments_is_for_bolts_alone(renderer):
-    scene = Scene(CAM, [bolt_volume(), Volume(smooth_density((9, 9, 9)), [-1, -1, -1], [1, 1, 1])],
-                  [DirectionalLight([0, -1, 0], 1)])
-    with pytest.raises(ValueError, match="bolts alone"):
-        renderer.render(scene, RenderSettings(composite="segments"))
-    assert renderer.render(scene).metadata["composite"] == "rays"  # "auto": the bolt in the grid
+def test_composite_segments_needs_a_bolt_and_draws_bolts_over_clouds(renderer):
+    cloud = Volume(smooth_density((9, 9, 9)), [-1, -1, -1], [1, 1, 1])
+    sun = [DirectionalLight([0, -1, 0], 1)]
+    with pytest.raises(ValueError, match="needs a bolt"):
+        renderer.render(Scene(CAM, [cloud], sun), RenderSettings(composite="segments"))
+    scene = Scene(CAM, [bolt_volume(), cloud], sun)
+    for composite in ("auto", "segments"):  # the cloud alone composited (by slices), the bolt over it
+        f = renderer.render(scene, RenderSettings(composite=composite))
+        assert f.metadata["bolts"] == "segments" and f.metadata["composite"] == "slices"
+    f = renderer.render(scene, RenderSettings(composite="rays"))  # the bolt in the grid
+    assert "bolts" not in f.metadata and f.metadata["composite"] == "rays"
+
+
+@pytest.mark.parametrize("cam, glow, rotation", [(CAM, 0.0, None), (NEAR, 0.8, (10, 25, -15))])
+def test_a_bolt_drawn_over_clouds_matches_its_twin(renderer, cam, glow, rotation):
+    # the cloud composited without the bolt, the bolt drawn into the image over it, each
+    # node dimmed by the eye's transmittance (the point sweep from the eye, read in the box,
+    # at its exit beyond, 1 - alpha beyond the last box); the bolt runs in front of, through
+    # and behind the clouds; two absorbing volumes (their transmittances multiply), odd sizes
+    clouds = [Volume(smooth_density((9, 11, 13), seed=1), [-0.25, 0.3, -0.3], [0.45, 0.75, 0.25],
+                     Material(sigma_t=5.0, albedo=0.9), rotation=rotation, name="cloud"),
+              Volume(smooth_density((7, 9, 5), seed=2), [0.0, 0.55, 0.1], [0.5, 0.9, 0.5],
+                     Material(sigma_t=3.0, albedo=0.8), name="puff")]
+    scene = Scene(cam, [clouds[0], bolt_volume(glow=glow), clouds[1]], [DirectionalLight([0.2, -1, 0.3], 1.5)],
+                  background=[0.02, 0.02, 0.04])
+    f = renderer.render(scene)
+    assert f.metadata["bolts"] == "segments" and f.metadata["glow_scale"] == (2 if cam is NEAR else 1)
+    expected = ref.segment_image_reference(scene)
+    bolt_alone = ref.segment_image_reference(dataclasses.replace(scene, volumes=[scene.volumes[1]]))
+    cloud_alone = ref.zbuffer_reference(pack_scene(dataclasses.replace(scene, volumes=clouds)), RenderSettings())
+    dimmed = expected[..., :3] - cloud_alone[..., :3]
+    assert bolt_alone[..., :3].max() > 5 and cloud_alone[..., 3].max() > 0.5  # both in view
+    assert (dimmed < 0.8 * (bolt_alone[..., :3] - scene.background)).any()  # the clouds dim the bolt
+    close(f.rgba, expected)
 
 
 # ---------------------------------------------------------------- energy, thin channels
@@ -287,7 +315,8 @@ def test_a_bolt_behind_a_dense_cloud_is_dimmed_by_exactly_its_transmittance(rend
     clear = dataclasses.replace(cloud, material=Material(sigma_t=0.0))
     cam = Camera([0.0, 0.0, -4.0], [0.0, 0.0, 0.0], fov_y=40, width=48, height=40)
     sun = [DirectionalLight([0.3, -1, 0.4], [2, 2, 2])]
-    for settings in (RenderSettings(composite="rays"), RenderSettings(method="raytrace")):
+    # the bolt in the grid (rays), drawn into the image over the cloud (auto), raytraced
+    for settings in (RenderSettings(composite="rays"), RenderSettings(), RenderSettings(method="raytrace")):
         both = renderer.render(Scene(cam, [cloud, vol], sun), settings).rgba
         cloud_alone = renderer.render(Scene(cam, [cloud, dark], sun), settings).rgba
         unhidden = renderer.render(Scene(cam, [clear, vol], sun), settings).rgba
@@ -342,13 +371,18 @@ lights_cloud = {lights}
 """
 
 
-def small_storm(tmp_path: Path, lights: bool = True) -> Scene:
+def small_storm(tmp_path: Path, lights: bool = True, thin: bool = False) -> Scene:
     """A cloud above a bolt that runs from inside its base to below it, at the return
-    stroke, the bolt's grid fine enough to resolve its channel (7 voxels across)."""
+    stroke, the bolt's grid fine enough to resolve its channel (7 voxels across); `thin`:
+    a channel of radius 0.01 on a grid of 48 (drawn 0.035 wide: its voxel), half a voxel of
+    the cloud's (0.07), as configs/storm.toml's is a third of its cloud's voxel."""
     from skyfire.pipelines.config import load_config
     np.save(tmp_path / "density.npy", smooth_density((19, 23, 29), seed=6))
     path = tmp_path / "storm.toml"
-    path.write_text(SMALL_STORM.format(lights=str(lights).lower()))
+    text = SMALL_STORM.format(lights=str(lights).lower())
+    if thin:
+        text = text.replace("radius = 0.06", "radius = 0.01").replace("resolution = 112", "resolution = 48")
+    path.write_text(text)
     return load_config(path).scene(1)[0]
 
 
@@ -370,14 +404,18 @@ def test_the_bolt_lights_its_cloud_as_raytrace_does_with_the_same_lights(rendere
     assert rrms(zb_unseen[cloud], fine[cloud]) < ZBUFFER_VS_RAYTRACE_RRMS
 
 
-def test_zbuffer_matches_a_converged_raytrace_of_a_small_storm(renderer, tmp_path):
-    scene = small_storm(tmp_path)
+@pytest.mark.parametrize("thin", [False, True])
+def test_zbuffer_matches_a_converged_raytrace_of_a_small_storm(renderer, tmp_path, thin):
+    # the bolt drawn into the image over the cloud (a thin channel in the cloud's grid, by
+    # rays, was 4.3 % off)
+    scene = small_storm(tmp_path, thin=thin)
     fine = renderer.render(scene, RenderSettings(method="raytrace", step=0.25, shadow_step=0.25)).rgba
     finer = renderer.render(scene, RenderSettings(method="raytrace", step=0.125, shadow_step=0.125)).rgba
     assert rrms(fine, finer) < RAYTRACE_CONVERGED_RRMS
     assert finer[..., :3].max() > 10 and finer[..., 3].max() > 0.5  # the bolt and the cloud in view
-    zb = renderer.render(scene, RenderSettings(pixels_per_voxel=0)).rgba
-    assert rrms(zb, finer) < ZBUFFER_VS_RAYTRACE_RRMS
+    zb = renderer.render(scene, RenderSettings(pixels_per_voxel=0))
+    assert rrms(zb.rgba, finer) < ZBUFFER_VS_RAYTRACE_RRMS
+    assert zb.metadata["bolts"] == "segments"
 
 
 # ---------------------------------------------------------------- point lights with a size
