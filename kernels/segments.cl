@@ -127,18 +127,8 @@ __kernel void segments_image(__global const float16 *records, __global const int
                dz = d00.z + px * ddx.z + py * ddy.z;
         float8 n = rsqrt(dx * dx + dy * dy + dz * dz);
         dx *= n; dy *= n; dz *= n;
-        // over a cloud: the rays through its boxes, and its 1 - alpha at the pixels
         EyeView view;
-        if (seen) {
-            float fv, alpha[8];
-            int j = tap(map.x * py + map.y, under_h, &fv), dv = under_h > 1 ? under_w : 0, du = under_w > 1 ? 1 : 0;
-            for (int i = 0; i < 8; ++i) {
-                float fu;
-                __global const float *a = under + 4 * (j * under_w + tap(map.x * (x0 + i + 0.5f) + map.y, under_w, &fu)) + 3;
-                alpha[i] = mix(mix(a[0], a[4 * du], fu), mix(a[4 * dv], a[4 * (dv + du)], fu), fv);
-            }
-            eye_view8(&view, vols, absorbers, count, t_grids, origin, dx, dy, dz, 1.0f - vload8(0, alpha));
-        }
+        int viewed = 0;
         float8 acc[3] = {0.0f, 0.0f, 0.0f};
         for (int k = tile_start[t]; k < tile_start[t + 1]; ++k) {
             float16 r = records[tile_items[k]];
@@ -152,6 +142,19 @@ __kernel void segments_image(__global const float16 *records, __global const int
             int8 hit = tau0 < tau1;
             if (!any(hit))
                 continue;
+            if (seen && !viewed) {
+                // over a cloud, once a row meets a record: the rays through its boxes, and its
+                // 1 - alpha at the pixels (operators, not builtins: PyPI's PoCL calls those)
+                float fv, alpha[8];
+                int j = tap(map.x * py + map.y, under_h, &fv), dv = under_h > 1 ? under_w : 0, du = under_w > 1 ? 1 : 0;
+                for (int i = 0; i < 8; ++i) {
+                    float fu;
+                    __global const float *a = under + 4 * (j * under_w + tap(map.x * (x0 + i + 0.5f) + map.y, under_w, &fu)) + 3;
+                    alpha[i] = lerp(lerp(a[0], a[4 * du], fu), lerp(a[4 * dv], a[4 * (dv + du)], fu), fv);
+                }
+                eye_view8(&view, vols, absorbers, count, t_grids, origin, dx, dy, dz, 1.0f - vload8(0, alpha));
+                viewed = 1;
+            }
             // node by node only where the span reaches into a box short of its far side
             int varies = seen && eye_varies8(&view, tm + tau0, tm + tau1, &T);
             float8 w = T * segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C,

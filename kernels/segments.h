@@ -148,11 +148,15 @@ INLINE void eye_view8(EyeView *e, __global const Volume *vols, __global const in
         float8 ax = (-0.5f - o.x) / ix, bx = (v->dims[0] - 0.5f - o.x) / ix;
         float8 ay = (-0.5f - o.y) / iy, by = (v->dims[1] - 0.5f - o.y) / iy;
         float8 az = (-0.5f - o.z) / iz, bz = (v->dims[2] - 0.5f - o.z) / iz;
-        float8 t0 = fmax(fmax(fmin(ax, bx), fmin(ay, by)), fmin(az, bz));
-        float8 t1 = fmin(fmin(fmax(ax, bx), fmax(ay, by)), fmax(az, bz));
+        // min and max by operators (PyPI's PoCL calls the builtins: common.h, tap8)
+        float8 lx = ax < bx ? ax : bx, hx = ax < bx ? bx : ax, ly = ay < by ? ay : by, hy = ay < by ? by : ay;
+        float8 lz = az < bz ? az : bz, hz = az < bz ? bz : az;
+        float8 t0 = lx > ly ? lx : ly, t1 = hx < hy ? hx : hy;
+        t0 = t0 > lz ? t0 : lz;
+        t1 = t1 < hz ? t1 : hz;
         int8 hit = t0 < t1;
-        e->far = select(e->far, fmax(e->far, t1), hit);
-        e->first = select(e->first, fmin(e->first, t0), hit);
+        e->far = hit && t1 > e->far ? t1 : e->far;
+        e->first = hit && t0 < e->first ? t0 : e->first;
         e->t0[k] = t0;
         e->t1[k] = t1;
         e->ix[k] = ix;
@@ -178,7 +182,7 @@ INLINE float8 eye_seen8(const EyeView *e, float8 t) {
         if (!any(in))
             continue;
         __global const Volume *v = e->vols + e->absorbers[k].x;
-        float8 tt = fmin(t, e->t1[k]);
+        float8 tt = t < e->t1[k] ? t : e->t1[k];
         vec3 o = e->o[k];
         Grid g = {v->dims[0], v->dims[1], v->dims[2], e->absorbers[k].y};
         T *= select((float8)1.0f, sample_grid8(e->t_grids, o.x + tt * e->ix[k], o.y + tt * e->iy[k],

@@ -49,7 +49,9 @@ scatters.
 A bolt (is_bolt) needs no grid at all: ``zbuffer`` draws it straight
 into the image (SegmentImage, kernels/segments.cl segments_image), each pixel the integral
 of the same j(x) along its eye ray, so its cost follows the pixels near the channels and
-glows rather than a grid or the image.
+glows rather than a grid or the image. With clouds, over their image composited without
+the bolt, each node of the integral times the transmittance from the eye to it
+(image_bolts; docs/lightning.md, "Bolts over clouds").
 """
 from __future__ import annotations
 

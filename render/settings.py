@@ -33,10 +33,12 @@ class RenderSettings:
     min_transmittance : eye rays stop once their transmittance falls below this.
     composite : how "zbuffer" composites toward the camera (render/composite.py): "slices"
         (shear-warp, plane by plane: one volume seen from outside), "rays" (an eye ray per
-        composite pixel: any scene), "segments" (a scene of bolts alone drawn straight
-        into the image, each pixel integrating their emission along its ray:
-        render/segments.py, SegmentImage), or "auto": "segments" where it applies, else
-        "slices" where it applies.
+        composite pixel: any scene), "segments" (bolts drawn straight into the image, each
+        pixel integrating their emission along its ray, over the other volumes composited
+        without them by "auto", dimmed by their transmittance from the eye:
+        render/segments.py, SegmentImage, image_bolts), or "auto": "segments" where it
+        applies (any bolt), the rest "slices" where that applies, else "rays". "slices" and
+        "rays" composite bolts from their grids with the rest.
     shading : where "zbuffer" turns the light sweep's transmittance into scattered light:
         "voxel" (a pass over the grid after each light's sweep: any lights and materials),
         "ray" (in the slice compositor, the phase function once per eye ray: one volume
