@@ -13,7 +13,7 @@ from .gpu_scene import PackedScene, VOLUME_DTYPE, pack_scene
 from .lod import choose as choose_lod
 from .raytrace import RayTracer, traces_field
 from .scene import Scene
-from .segments import CloudView, SegmentImage, image_bolts
+from .segments import CloudView, SegmentImage, image_bolts, image_records, record_corners
 from .settings import Frame, RenderSettings
 from .sky import SkyBackground
 from .sweep import LightSweep
@@ -234,7 +234,8 @@ class Renderer:
         (LightSweep.eye_transmittance). Returns the image and SegmentImage's metadata."""
         t = time.perf_counter()
         cam = packed.scene.camera
-        d_t, where = self.sweep.eye_transmittance(packed, up.d_records, up.d_rho, up.occ(), cam.position)
+        d_t, where = self.sweep.eye_transmittance(packed, up.d_records, up.d_rho, up.occ(), cam.position,
+                                                  record_corners(image_records(bolts)))
         self.gpu.queue.finish()
         timings["eye_sweep"] = time.perf_counter() - t
         absorbers = np.array(sorted(where.items()), np.int32).reshape(-1, 2)

@@ -441,6 +441,18 @@ def image_records(volumes) -> np.ndarray:
     return np.concatenate(out).astype(np.float32) if out else np.zeros((0, RECORD), np.float32)
 
 
+def record_corners(records: np.ndarray) -> np.ndarray:
+    """(8, 3) float64: the corners of the world box holding every record's support
+    (image_records: a segment's ends and its support's radius around them, times sqrt(2)
+    for the rims of its cylinder's caps)."""
+    rec = records.astype(np.float64)
+    support = np.sqrt(2.0) * np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])[:, None]
+    ends = np.concatenate([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]])
+    grown = np.concatenate([support, support])
+    lo, hi = (ends - grown).min(0), (ends + grown).max(0)
+    return np.array([[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)])
+
+
 def glow_scale(records: np.ndarray, cam) -> int:
     """Output pixels a side of the image the glow records are drawn at (GLOW_SAMPLES_PER_WIDTH):
     1 without glows."""

@@ -516,7 +516,8 @@ class LightSweep:
             self.k_transpose(q, (nx, ny, nz), self.gpu.rows((nx, ny, nz)), d_tg, np.int32(0), d_t)
 
     def _point_sweeps(self, packed, vi, lights: list[int], d_records, d_rho, occ, gargs, every_voxel: bool = False,
-                      name: str = "point_transmittance", positions: np.ndarray | None = None) -> dict:
+                      name: str = "point_transmittance", positions: np.ndarray | None = None,
+                      reach: np.ndarray | None = None) -> dict:
         """Volume vi's sweeps toward the point lights `lights` (indices into packed.lights),
         every pyramid of every one in one launch (point_sweep.cl), each light into its own
         transmittance grid, in the buffer `name`: {light: PointGrid}. occ : the volumes'
@@ -525,7 +526,9 @@ class LightSweep:
         transmittance written (the global buffer's write-back and a group's other members
         read it anywhere), else only where a sample with density can read it. positions:
         (k, 4) float32 world points (w = 1) that `lights` index instead, each the eye: the
-        transmittance its rays see (eye extinction: eye_transmittance)."""
+        transmittance its rays see (eye extinction: eye_transmittance). reach: (8, 3) world
+        points (a box's corners): with every_voxel, each pyramid sweeps only up to the
+        slice beyond the farthest of them (the voxels past it are not written)."""
         toward_eye = positions is not None
         positions = packed.lights[:, 0] if positions is None else positions
         gpu, q, v = self.gpu, self.gpu.queue, packed.scene.volumes[vi]
@@ -542,6 +545,10 @@ class LightSweep:
                 ks = slice_order(lpos, v, axis, sign)
                 whole = gargs is not None or every_voxel
                 j0, j1 = (0, len(ks)) if whole else point_slices(occ3, v.dims, lidx, axis, ks)
+                if reach is not None and ks:  # up to the slice past the farthest point (a trilinear read's)
+                    far = (reach @ v.world_to_index()[:, :3].T + v.world_to_index()[:, 3])[:, axis].astype(np.float64)
+                    last = np.floor(far.max()) + 1 if sign > 0 else np.ceil(far.min()) - 1
+                    j1 = min(j1, int(np.sum((np.array(ks) - last) * sign <= 0)))
                 if j1 > j0:  # a light's grid, then its copy with y fastest (the pyramids along x)
                     table.append([axis, sign, ks[j0], j1 - j0, int(j0 == 0), slot, 4 * plane * len(table),
                                   (2 * slot + (axis == 0)) * grid // 4])
@@ -579,19 +586,23 @@ class LightSweep:
                                        copies[slot], out[li].buffer, d_bricks, lidxs[slot])
         return out
 
-    def eye_transmittance(self, packed: PackedScene, d_records, d_rho, occ: np.ndarray, eye: np.ndarray):
+    def eye_transmittance(self, packed: PackedScene, d_records, d_rho, occ: np.ndarray, eye: np.ndarray,
+                          reach: np.ndarray | None = None):
         """The transmittance from the eye at `eye` ((3,) world) to every voxel of every volume
         that absorbs (eye extinction > 0), each through its own density only (optical
         depths add: a ray's is the product over the volumes), by the point sweep with the
         eye as its light (point_sweep.cl, toward_eye): (buffer of float32 grids, {volume:
-        float index of its (nz, ny, nx) grid in it}). occ: the volumes' occupancy on the host."""
+        float index of its (nz, ny, nx) grid in it}). occ: the volumes' occupancy on the host.
+        reach: (8, 3) world corners of a box: the voxels read are those no farther from the
+        eye than it (bolts' records, and their rays' box exits on the way to them); the
+        sweeps stop a slice past it (_point_sweeps)."""
         import pyopencl as cl
         vols = packed.scene.volumes
         absorbing = [vi for vi, v in enumerate(vols) if absorbs(v)]
         where = np.array([[*np.asarray(eye, np.float32), 1.0]], np.float32)
         self._rho_yx = None  # the y-fastest copy may hold another frame's density
-        grids = {vi: self._point_sweeps(packed, vi, [0], d_records, d_rho, occ, None, True, f"eye{k}", where)[0]
-                 for k, vi in enumerate(absorbing)}
+        grids = {vi: self._point_sweeps(packed, vi, [0], d_records, d_rho, occ, None, True, f"eye{k}", where,
+                                        reach)[0] for k, vi in enumerate(absorbing)}
         if len(grids) == 1:
             (vi, grid), = grids.items()
             return grid.buffer, {vi: 0}
