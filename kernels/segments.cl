@@ -95,55 +95,79 @@ __kernel void segments_splat(__global float *grid, int offset, __global const fl
 // A bolt straight into the image (render/segments.py, SegmentImage): per pixel, the sum
 // over the records near it of their profile's integral along the pixel's eye ray, added to
 // the background (eq. 12; alpha 0). One work-item per tile of 8 x IMAGE_ROWS pixels,
-// looping over its list of records (binned on the host); 8 pixels of a row at a time find
-// their spans, then each pixel in one integrates along its ray.
+// row after row of 8 pixels, looping over its list of records (binned on the host): the 8
+// pixels find their spans, then each pixel in one integrates along its ray.
 // records: world coordinates (the start a, axis e: SegmentSplat.records). tile_start (tiles
 // + 1), tile_items: the records of each tile, tiles x fastest. origin, d00, ddx, ddy: the
 // camera (Camera.raster). coarse: where `scale` > 0, an image of (coarse_h, coarse_w, 4)
 // whose pixel (i, j) is centred at this one's continuous pixel coordinates ((i - 1/2) scale,
 // (j - 1/2) scale) (the glows, drawn by this kernel at fewer pixels: segments.py,
-// glow_grid), read bilinearly and added. rgba: (height, width, 4)
-// premultiplied RGBA.
+// glow_grid), read bilinearly and added. rgba: (height, width, 4) premultiplied RGBA.
+// Over a cloud (under_w > 0): under, (under_h, under_w, 4), the cloud composited at the
+// camera's pixels, whose pixel (x, y) this image's continuous pixel coordinate (px, py)
+// reads at (map.x px + map.y, map.x py + map.y) (bilinearly): the bolt's emission is dimmed
+// by the transmittance from the eye (EyeView: vols, the count absorbers and their grids
+// t_grids; segments.h), and with `over` added to what rgba holds there (the cloud, in
+// place: under may be rgba itself) instead of to the background.
 #define IMAGE_ROWS 8
 __kernel void segments_image(__global const float16 *records, __global const int *tile_start,
                              __global const int *tile_items, float4 origin, float4 d00, float4 ddx, float4 ddy,
                              int width, int height, float4 background, __global const float4 *coarse,
-                             int coarse_w, int coarse_h, float scale, __global float *rgba) {
+                             int coarse_w, int coarse_h, float scale, __global const Volume *vols,
+                             __global const int2 *absorbers, int count, __global const float *t_grids,
+                             __global const float *under, int under_w, int under_h, float2 map, int over,
+                             __global float *rgba) {
     int tx = get_global_id(0), ty = get_global_id(1), t = ty * get_global_size(0) + tx;
     int x0 = 8 * tx, y0 = IMAGE_ROWS * ty;
-    float8 acc[3][IMAGE_ROWS];
-    for (int row = 0; row < IMAGE_ROWS; ++row)
-        acc[0][row] = acc[1][row] = acc[2][row] = 0.0f;
     float8 px = LANES.lo + (x0 + 0.5f);
-    for (int k = tile_start[t]; k < tile_start[t + 1]; ++k) {
-        float16 r = records[tile_items[k]];
-        float h = 0.5f * r.s3;
-        float mx = r.s0 + h * r.s4 - origin.x, my = r.s1 + h * r.s5 - origin.y, mz = r.s2 + h * r.s6 - origin.z;
-        for (int row = 0; row < IMAGE_ROWS; ++row) {
-            float py = y0 + row + 0.5f;
-            float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
-                   dz = d00.z + px * ddx.z + py * ddy.z;
-            float8 n = rsqrt(dx * dx + dy * dy + dz * dz);
-            dx *= n; dy *= n; dz *= n;
+    int seen = under_w > 0;
+    for (int row = 0; row < IMAGE_ROWS && y0 + row < height; ++row) {
+        float py = y0 + row + 0.5f;
+        float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
+               dz = d00.z + px * ddx.z + py * ddy.z;
+        float8 n = rsqrt(dx * dx + dy * dy + dz * dz);
+        dx *= n; dy *= n; dz *= n;
+        EyeView view;
+        int viewed = 0;
+        float8 acc[3] = {0.0f, 0.0f, 0.0f};
+        for (int k = tile_start[t]; k < tile_start[t + 1]; ++k) {
+            float16 r = records[tile_items[k]];
+            float h = 0.5f * r.s3;
+            float mx = r.s0 + h * r.s4 - origin.x, my = r.s1 + h * r.s5 - origin.y, mz = r.s2 + h * r.s6 - origin.z;
             // the point of each ray nearest the midpoint, from the midpoint
             float8 tm = mx * dx + my * dy + mz * dz;
             float8 qx = tm * dx - mx, qy = tm * dy - my, qz = tm * dz - mz;
-            float8 tau0, tau1, A, B, C;
+            float8 tau0, tau1, A, B, C, T = 1.0f;
             segment_span8(r, qx, qy, qz, dx, dy, dz, -tm, &tau0, &tau1, &A, &B, &C);
             int8 hit = tau0 < tau1;
             if (!any(hit))
                 continue;
-            float8 w = segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C);
-            acc[0][row] += w * r.sd;
-            acc[1][row] += w * r.se;
-            acc[2][row] += w * r.sf;
+            if (seen && !viewed) {
+                // over a cloud, once a row meets a record: the rays through its boxes, and its
+                // 1 - alpha at the pixels (operators, not builtins: PyPI's PoCL calls those)
+                float fv, alpha[8];
+                int j = tap(map.x * py + map.y, under_h, &fv), dv = under_h > 1 ? under_w : 0, du = under_w > 1 ? 1 : 0;
+                for (int i = 0; i < 8; ++i) {
+                    float fu;
+                    __global const float *a = under + 4 * (j * under_w + tap(map.x * (x0 + i + 0.5f) + map.y, under_w, &fu)) + 3;
+                    alpha[i] = lerp(lerp(a[0], a[4 * du], fu), lerp(a[4 * dv], a[4 * (dv + du)], fu), fv);
+                }
+                eye_view8(&view, vols, absorbers, count, t_grids, origin, dx, dy, dz, 1.0f - vload8(0, alpha));
+                viewed = 1;
+            }
+            // node by node only where the span reaches into a box short of its far side
+            int varies = seen && eye_varies8(&view, tm + tau0, tm + tau1, &T);
+            float8 w = T * segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C,
+                                                  varies ? &view : 0, tm);
+            acc[0] += w * r.sd;
+            acc[1] += w * r.se;
+            acc[2] += w * r.sf;
         }
-    }
-    for (int row = 0; row < IMAGE_ROWS && y0 + row < height; ++row) {
         float o[3][8];
-        vstore8(acc[0][row] + background.x, 0, o[0]);
-        vstore8(acc[1][row] + background.y, 0, o[1]);
-        vstore8(acc[2][row] + background.z, 0, o[2]);
+        float4 base = over ? 0.0f : background;
+        vstore8(acc[0] + base.x, 0, o[0]);
+        vstore8(acc[1] + base.y, 0, o[1]);
+        vstore8(acc[2] + base.z, 0, o[2]);
         __global float *dst = rgba + ((size_t)(y0 + row) * width + x0) * 4;
         float fv = 0.0f, fu;
         int j = scale > 0.0f ? tap((y0 + row + 0.5f) / scale + 0.5f, coarse_h, &fv) : 0;
@@ -154,7 +178,7 @@ __kernel void segments_image(__global const float16 *records, __global const int
                 int du = coarse_w > 1 ? 1 : 0, dv = coarse_h > 1 ? coarse_w : 0;
                 c += mix(mix(coarse[at], coarse[at + du], fu), mix(coarse[at + dv], coarse[at + dv + du], fu), fv);
             }
-            vstore4(c, i, dst);
+            vstore4(over ? c + vload4(i, dst) : c, i, dst);
         }
     }
 }

@@ -107,14 +107,101 @@ INLINE void segment_span8(float16 r, float8 px, float8 py, float8 pz, float8 dx,
     *C = c;
 }
 
+// What dims a bolt drawn into the image over a composited cloud (segments.cl,
+// segments_image; render/segments.py, SegmentImage): the transmittance from the eye to a
+// point at distance t along each of 8 eye rays. Each of `count` (<= EYE_ABSORBERS)
+// absorbing volumes (absorbers[k] = (volume, float index of its grid in t_grids)) has a
+// grid of its voxels' transmittance toward the eye through its own density (the point
+// sweep with the eye as its light: render/sweep.py, eye_transmittance), read trilinearly
+// where the ray is in its box, at the ray's exit beyond it, 1 before it; optical depths
+// add, so the product over the volumes. Beyond `far` (the last box's exit along the ray) it
+// is T_far, the composited cloud's 1 - alpha at the pixel: a bolt behind the cloud is
+// dimmed by exactly the transmittance the cloud was drawn with. Per ray (eye_view8): each
+// box's entry t0 and exit t1 (t0 >= t1: missed), the ray's direction in its index space
+// (ix, iy, iz) and the eye there (o); `first`, the first entry.
+#define EYE_ABSORBERS 4
+typedef struct {
+    __global const Volume *vols;
+    __global const int2 *absorbers;
+    __global const float *t_grids;
+    int count;
+    float8 far, first, T_far;
+    float8 t0[EYE_ABSORBERS], t1[EYE_ABSORBERS], ix[EYE_ABSORBERS], iy[EYE_ABSORBERS], iz[EYE_ABSORBERS];
+    vec3 o[EYE_ABSORBERS];
+} EyeView;
+
+// The view along 8 eye rays from `eye` (unit directions dx, dy, dz, world), T_far beyond the boxes.
+INLINE void eye_view8(EyeView *e, __global const Volume *vols, __global const int2 *absorbers, int count,
+                      __global const float *t_grids, float4 eye, float8 dx, float8 dy, float8 dz, float8 T_far) {
+    e->vols = vols;
+    e->absorbers = absorbers;
+    e->t_grids = t_grids;
+    e->count = min(count, EYE_ABSORBERS);
+    e->T_far = T_far;
+    e->far = -INFINITY;
+    e->first = INFINITY;
+    for (int k = 0; k < e->count; ++k) {
+        __global const Volume *v = vols + absorbers[k].x;
+        vec3 o = affine(v->w2i, vxyz(eye));
+        float8 ix, iy, iz;
+        lin8(v->w2i, dx, dy, dz, &ix, &iy, &iz);
+        float8 ax = (-0.5f - o.x) / ix, bx = (v->dims[0] - 0.5f - o.x) / ix;
+        float8 ay = (-0.5f - o.y) / iy, by = (v->dims[1] - 0.5f - o.y) / iy;
+        float8 az = (-0.5f - o.z) / iz, bz = (v->dims[2] - 0.5f - o.z) / iz;
+        // min and max by operators (PyPI's PoCL calls the builtins: common.h, tap8)
+        float8 lx = ax < bx ? ax : bx, hx = ax < bx ? bx : ax, ly = ay < by ? ay : by, hy = ay < by ? by : ay;
+        float8 lz = az < bz ? az : bz, hz = az < bz ? bz : az;
+        float8 t0 = lx > ly ? lx : ly, t1 = hx < hy ? hx : hy;
+        t0 = t0 > lz ? t0 : lz;
+        t1 = t1 < hz ? t1 : hz;
+        int8 hit = t0 < t1;
+        e->far = hit && t1 > e->far ? t1 : e->far;
+        e->first = hit && t0 < e->first ? t0 : e->first;
+        e->t0[k] = t0;
+        e->t1[k] = t1;
+        e->ix[k] = ix;
+        e->iy[k] = iy;
+        e->iz[k] = iz;
+        e->o[k] = o;
+    }
+}
+
+// Whether the transmittance varies over the spans [lo, hi] (distances from the eye) of the
+// view's rays: else *uniform is its value there, 1 before every box, T_far beyond the last
+// (what eye_seen8 gives each node: node by node only where a span reaches into a box).
+INLINE int eye_varies8(const EyeView *e, float8 lo, float8 hi, float8 *uniform) {
+    int8 before = hi <= e->first, beyond = lo >= e->far;
+    *uniform = select((float8)1.0f, e->T_far, beyond);
+    return !all(before | beyond);
+}
+
+INLINE float8 eye_seen8(const EyeView *e, float8 t) {
+    float8 T = 1.0f;
+    for (int k = 0; k < e->count; ++k) {
+        int8 in = t > e->t0[k] & e->t0[k] < e->t1[k];
+        if (!any(in))
+            continue;
+        __global const Volume *v = e->vols + e->absorbers[k].x;
+        float8 tt = t < e->t1[k] ? t : e->t1[k];
+        vec3 o = e->o[k];
+        Grid g = {v->dims[0], v->dims[1], v->dims[2], e->absorbers[k].y};
+        T *= select((float8)1.0f, sample_grid8(e->t_grids, o.x + tt * e->ix[k], o.y + tt * e->iy[k],
+                                               o.z + tt * e->iz[k], g), in);
+    }
+    return select(T, e->T_far, t >= e->far);
+}
+
 // The integral of record r's profile along that ray over its span (segment_span), by
 // Gauss-Legendre on 8 nodes: for a core in tau, for a glow in v, tau = tau* + b sinh(v)
 // about the point tau* nearest the axis, b the distance from the axis there (softened by
 // the core's width w) over sin of the ray's angle to the axis: that takes the glow's
 // 1 / sqrt(rho^2 + w^2) peak out of the integrand (docs/lightning.md: 6e-4 of a fine rule,
-// where the plain rule in tau was 9.5 % off).
+// where the plain rule in tau was 9.5 % off). Over a cloud (`view`, not NULL; tm: tau's
+// distance from the eye at 0), each node's emission times the eye's transmittance there
+// (eye_seen8).
 INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz, float8 dx, float8 dy, float8 dz,
-                                     float8 tau0, float8 tau1, float8 A, float8 B, float8 C) {
+                                     float8 tau0, float8 tau1, float8 A, float8 B, float8 C, const EyeView *view,
+                                     float8 tm) {
     int8 hit = tau0 < tau1;
     tau0 = select(0.0f, tau0, hit);
     tau1 = select(0.0f, tau1, hit);
@@ -144,7 +231,10 @@ INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz,
             tau = mid + 0.5f * b * (ev - iv);
             jac *= 0.5f * b * (ev + iv);
         }
-        sum += jac * segment_profile8(r, px + tau * dx, py + tau * dy, pz + tau * dz);
+        float8 f = segment_profile8(r, px + tau * dx, py + tau * dy, pz + tau * dz);
+        if (view)
+            f *= eye_seen8(view, tm + tau);
+        sum += jac * f;
     }
     return select(0.0f, scale * sum, hit);
 }
