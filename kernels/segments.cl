@@ -102,36 +102,41 @@ __kernel void segments_splat(__global float *grid, int offset, __global const fl
 // camera (Camera.raster). coarse: where `scale` > 0, an image of (coarse_h, coarse_w, 4)
 // whose pixel (i, j) is centred at this one's continuous pixel coordinates ((i - 1/2) scale,
 // (j - 1/2) scale) (the glows, drawn by this kernel at fewer pixels: segments.py,
-// glow_grid), read bilinearly and added. rgba: (height, width, 4)
-// premultiplied RGBA.
+// glow_grid), read bilinearly and added; coarse_start: its tiles' tile_start (a tile
+// without records is zeros, and is not read). rgba: (height, width, 4) premultiplied RGBA.
 #define IMAGE_ROWS 8
 __kernel void segments_image(__global const float16 *records, __global const int *tile_start,
                              __global const int *tile_items, float4 origin, float4 d00, float4 ddx, float4 ddy,
                              int width, int height, float4 background, __global const float4 *coarse,
-                             int coarse_w, int coarse_h, float scale, __global float *rgba) {
+                             __global const int *coarse_start, int coarse_w, int coarse_h, float scale,
+                             __global float *rgba) {
     int tx = get_global_id(0), ty = get_global_id(1), t = ty * get_global_size(0) + tx;
     int x0 = 8 * tx, y0 = IMAGE_ROWS * ty;
-    float8 acc[3][IMAGE_ROWS];
-    for (int row = 0; row < IMAGE_ROWS; ++row)
-        acc[0][row] = acc[1][row] = acc[2][row] = 0.0f;
+    float8 acc[3][IMAGE_ROWS], ray[3][IMAGE_ROWS];
     float8 px = LANES.lo + (x0 + 0.5f);
+    // the rows' unit eye rays, once for every record
+    for (int row = 0; row < IMAGE_ROWS; ++row) {
+        float py = y0 + row + 0.5f;
+        float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
+               dz = d00.z + px * ddx.z + py * ddy.z;
+        float8 n = 1.0f / sqrt8(dx * dx + dy * dy + dz * dz);
+        ray[0][row] = dx * n;
+        ray[1][row] = dy * n;
+        ray[2][row] = dz * n;
+        acc[0][row] = acc[1][row] = acc[2][row] = 0.0f;
+    }
     for (int k = tile_start[t]; k < tile_start[t + 1]; ++k) {
         float16 r = records[tile_items[k]];
         float h = 0.5f * r.s3;
         float mx = r.s0 + h * r.s4 - origin.x, my = r.s1 + h * r.s5 - origin.y, mz = r.s2 + h * r.s6 - origin.z;
         for (int row = 0; row < IMAGE_ROWS; ++row) {
-            float py = y0 + row + 0.5f;
-            float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
-                   dz = d00.z + px * ddx.z + py * ddy.z;
-            float8 n = rsqrt(dx * dx + dy * dy + dz * dz);
-            dx *= n; dy *= n; dz *= n;
+            float8 dx = ray[0][row], dy = ray[1][row], dz = ray[2][row];
             // the point of each ray nearest the midpoint, from the midpoint
             float8 tm = mx * dx + my * dy + mz * dz;
             float8 qx = tm * dx - mx, qy = tm * dy - my, qz = tm * dz - mz;
             float8 tau0, tau1, A, B, C;
             segment_span8(r, qx, qy, qz, dx, dy, dz, -tm, &tau0, &tau1, &A, &B, &C);
-            int8 hit = tau0 < tau1;
-            if (!any(hit))
+            if (!any8(tau0 < tau1))
                 continue;
             float8 w = segment_line_integral8(r, qx, qy, qz, dx, dy, dz, tau0, tau1, A, B, C);
             acc[0][row] += w * r.sd;
@@ -139,22 +144,38 @@ __kernel void segments_image(__global const float16 *records, __global const int
             acc[2][row] += w * r.sf;
         }
     }
+    // the glows' taps under this tile (tap8: clamped by operators), and whether a tile of
+    // the glows' image under them holds a record
+    union { int8 v; int s[8]; } iu, iv;
+    union { float8 v; float s[8]; } fu, fv;
+    int du = coarse_w > 1 ? 1 : 0, dv = coarse_h > 1 ? coarse_w : 0, glows = 0;
+    if (scale > 0.0f) {
+        iu.v = tap8(px / scale + 0.5f, coarse_w, &fu.v);
+        iv.v = tap8((LANES.lo + (y0 + 0.5f)) / scale + 0.5f, coarse_h, &fv.v);
+        int ctx = (coarse_w + 7) / 8, u1 = min(iu.s[7] + du, coarse_w - 1) / 8, v1 = min(iv.s[7] + 1, coarse_h - 1) / IMAGE_ROWS;
+        for (int cy = iv.s[0] / IMAGE_ROWS; cy <= v1; ++cy)
+            for (int cx = iu.s[0] / 8; cx <= u1; ++cx)
+                glows |= coarse_start[cy * ctx + cx + 1] > coarse_start[cy * ctx + cx];
+    }
     for (int row = 0; row < IMAGE_ROWS && y0 + row < height; ++row) {
-        float o[3][8];
-        vstore8(acc[0][row] + background.x, 0, o[0]);
-        vstore8(acc[1][row] + background.y, 0, o[1]);
-        vstore8(acc[2][row] + background.z, 0, o[2]);
-        __global float *dst = rgba + ((size_t)(y0 + row) * width + x0) * 4;
-        float fv = 0.0f, fu;
-        int j = scale > 0.0f ? tap((y0 + row + 0.5f) / scale + 0.5f, coarse_h, &fv) : 0;
-        for (int i = 0; i < min(8, width - x0); ++i) {
-            float4 c = (float4)(o[0][i], o[1][i], o[2][i], 0.0f);
-            if (scale > 0.0f) {
-                int at = j * coarse_w + tap((x0 + i + 0.5f) / scale + 0.5f, coarse_w, &fu);
-                int du = coarse_w > 1 ? 1 : 0, dv = coarse_h > 1 ? coarse_w : 0;
-                c += mix(mix(coarse[at], coarse[at + du], fu), mix(coarse[at + dv], coarse[at + dv + du], fu), fv);
+        union { float8 v; float s[8]; } o[3];
+        o[0].v = acc[0][row] + background.x;
+        o[1].v = acc[1][row] + background.y;
+        o[2].v = acc[2][row] + background.z;
+        __global float4 *dst = (__global float4 *)rgba + (size_t)(y0 + row) * width + x0;
+        int n = min(8, width - x0);
+        if (glows) {
+            __global const float4 *c0 = coarse + iv.s[row] * coarse_w, *c1 = c0 + dv;
+            float4 f = fv.s[row];
+            for (int i = 0; i < n; ++i) {
+                int u = iu.s[i];
+                float4 e = fu.s[i];
+                float4 g = lerp4(lerp4(c0[u], c0[u + du], e), lerp4(c1[u], c1[u + du], e), f);
+                dst[i] = (float4)(o[0].s[i], o[1].s[i], o[2].s[i], 0.0f) + g;
             }
-            vstore4(c, i, dst);
+        } else {
+            for (int i = 0; i < n; ++i)
+                dst[i] = (float4)(o[0].s[i], o[1].s[i], o[2].s[i], 0.0f);
         }
     }
 }

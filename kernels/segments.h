@@ -8,26 +8,57 @@
 // (continuous voxel index times the voxel's sides).
 #include "common.h"
 
+// max, min, sqrt and any for 8 lanes by operators and clang's scalar builtin: PyPI's PoCL
+// calls its vector builtins, spilling every live register at each call (docs/pocl-notes.md,
+// section 12). max8(x, c) and min8(x, c) are c where x is NaN, as fmax and fmin.
+INLINE float8 max8(float8 x, float8 c) { return x > c ? x : c; }
+INLINE float8 min8(float8 x, float8 c) { return x < c ? x : c; }
+INLINE float8 sqrt8(float8 x) {
+    return (float8)(sqrt_inline(x.s0), sqrt_inline(x.s1), sqrt_inline(x.s2), sqrt_inline(x.s3),
+                    sqrt_inline(x.s4), sqrt_inline(x.s5), sqrt_inline(x.s6), sqrt_inline(x.s7));
+}
+INLINE int any8(int8 m) {
+    int4 o = m.lo | m.hi;
+    return (o.x | o.y | o.z | o.w) < 0;
+}
+
 // G(u), the cumulative of the bump 35/32 (1 - u^2)^3 on [-1, 1], clamped: 0 below, 1 above
 INLINE float8 segment_ramp8(float8 u) {
-    u = clamp(u, -1.0f, 1.0f);
+    u = min8(max8(u, -1.0f), 1.0f);
     float8 u2 = u * u;
     return 0.5f + (35.0f / 32.0f) * u * (1.0f + u2 * (-1.0f + u2 * (0.6f - u2 * (1.0f / 7.0f))));
+}
+
+// H(s) = G(s / W) - G((s - L) / W): the segment of length L convolved with the bump of
+// half-width W (inv = 1 / W), at places s along the axis from the start
+INLINE float8 segment_along8(float8 s, float length, float inv) {
+    return segment_ramp8(s * inv) - segment_ramp8((s - length) * inv);
+}
+
+// A glow's profile over its norm at q^2 = rho^2 + w^2, within its reach (rho <= R_g):
+// exp(-q / R) / q (1 - rho^2 / R_g^2)^2 without its 1 / q (the caller's: the line integral
+// cancels it)
+INLINE float8 segment_glow8(float16 r, float8 q, float8 q2) {
+    float8 t = max8(1.0f - (q2 - r.sb) * (1.0f / (r.sc * r.sc)), 0.0f);
+    return exp_neg8(q * r.sa) * t * t;
 }
 
 // The profile (emission over the intensity per length) of record r, a core or (r.s9 > 0)
 // a glow, at 8 lanes' offsets (dx, dy, dz) from its start; exactly 0 outside its support.
 INLINE float8 segment_profile8(float16 r, float8 dx, float8 dy, float8 dz) {
     float8 s = dx * r.s4 + dy * r.s5 + dz * r.s6;
-    float8 rho2 = fmax(dx * dx + dy * dy + dz * dz - s * s, 0.0f);
+    float8 rho2 = max8(dx * dx + dy * dy + dz * dz - s * s, 0.0f);
     int glow = r.s9 > 0.0f;
     float inv = 1.0f / (glow ? r.sc : r.s7);
-    float8 t = fmax(1.0f - rho2 * (inv * inv), 0.0f), w;
-    if (glow)
-        w = r.s9 * exp_neg8(sqrt(rho2) * r.sa) * rsqrt(rho2 + r.sb) * t * t;
-    else
+    float8 w;
+    if (glow) {
+        float8 q2 = rho2 + r.sb, q = sqrt8(q2);
+        w = r.s9 * segment_glow8(r, q, q2) / q;
+    } else {
+        float8 t = max8(1.0f - rho2 * (inv * inv), 0.0f);
         w = r.s8 * t * t * t;
-    return w * (segment_ramp8(s * inv) - segment_ramp8((s - r.s3) * inv));
+    }
+    return w * segment_along8(s, r.s3, inv);
 }
 
 // How far from its line, and beyond its ends, segment r emits: its support's radius.
@@ -64,18 +95,30 @@ INLINE float2 segment_row(float16 r, float dy, float dz, float rs, float dx0, fl
     return (float2)(lo, hi);
 }
 
-// Gauss-Legendre's 8 nodes and weights on [-1, 1]: exact for polynomials of degree 15, so
-// for a core's line integral (its profile is of degree 6 along a ray, its ramp of degree
-// 7 between the points where it clamps, and C3 there)
-__constant float GL8_NODE[8] = {-0.96028986f, -0.79666648f, -0.52553241f, -0.18343464f,
-                                0.18343464f,  0.52553241f,  0.79666648f,  0.96028986f};
-__constant float GL8_WEIGHT[8] = {0.10122854f, 0.22238103f, 0.31370665f, 0.36268378f,
-                                  0.36268378f, 0.31370665f, 0.22238103f, 0.10122854f};
+// Gauss-Legendre's nodes and weights on [-1, 1], positive half (the rule is symmetric): on
+// 8 nodes exact for polynomials of degree 15, so for a core's line integral (its profile is
+// of degree 6 along a ray, its ramp of degree 7 between the points where it clamps, and C3
+// there); on GLOW_NODES for a glow's (render/reference.py, the twin's GLOW_NODES)
+__constant float GL8_NODE[4] = {0.18343464f, 0.52553241f, 0.79666648f, 0.96028986f};
+__constant float GL8_WEIGHT[4] = {0.36268378f, 0.31370665f, 0.22238103f, 0.10122854f};
+#ifndef GLOW_NODES
+#define GLOW_NODES 6
+#endif
+#if GLOW_NODES == 8
+#define GLOW_NODE GL8_NODE
+#define GLOW_WEIGHT GL8_WEIGHT
+#elif GLOW_NODES == 6
+__constant float GLOW_NODE[3] = {0.23861919f, 0.66120939f, 0.93246951f};
+__constant float GLOW_WEIGHT[3] = {0.46791393f, 0.36076157f, 0.17132449f};
+#elif GLOW_NODES == 4
+__constant float GLOW_NODE[2] = {0.33998104f, 0.86113631f};
+__constant float GLOW_WEIGHT[2] = {0.65214515f, 0.34785485f};
+#endif
 
-// asinh(x) = sign(x) log(|x| + sqrt(x^2 + 1)), by log2_pos (the builtin is a call)
-INLINE float8 segment_asinh8(float8 x) {
-    float8 ax = fabs(x);
-    return copysign(log2_pos8(ax + sqrt(ax * ax + 1.0f)) * (1.0f / LOG2E), x);
+// e^asinh(x) = x + sqrt(x^2 + 1), as 1 / (|x| + sqrt(x^2 + 1)) for x < 0 (no cancellation)
+INLINE float8 segment_exp_asinh8(float8 x) {
+    float8 ax = x < 0.0f ? -x : x, y = ax + sqrt8(ax * ax + 1.0f);
+    return x < 0.0f ? 1.0f / y : y;
 }
 
 // A ray against record r's support, the ray taken from its point p nearest to r's midpoint
@@ -89,62 +132,75 @@ INLINE void segment_span8(float16 r, float8 px, float8 py, float8 pz, float8 dx,
                           float8 tmin, float8 *tau0, float8 *tau1, float8 *A, float8 *B, float8 *C) {
     float rs = segment_support(r), ends = 0.5f * r.s3 + rs;
     float8 pe = px * r.s4 + py * r.s5 + pz * r.s6, de = dx * r.s4 + dy * r.s5 + dz * r.s6;
-    float8 a = fmax(1.0f - de * de, 0.0f);
+    float8 a = max8(1.0f - de * de, 0.0f);
     float8 b = px * dx + py * dy + pz * dz - pe * de;
     float8 c = px * px + py * py + pz * pz - pe * pe;
-    float8 disc = b * b - a * (c - rs * rs), q = sqrt(fmax(disc, 0.0f)), inv_a = 1.0f / fmax(a, 1e-12f);
+    float8 disc = b * b - a * (c - rs * rs), q = sqrt8(max8(disc, 0.0f)), inv_a = 1.0f / max8(a, 1e-12f);
     int8 oblique = a > 1e-9f;
     // along the axis (a ~ 0): inside the cylinder everywhere or nowhere
-    float8 lo = select((float8)(-INFINITY), (-b - q) * inv_a, oblique);
-    float8 hi = select(select((float8)(INFINITY), (float8)(-INFINITY), c > rs * rs), (-b + q) * inv_a, oblique);
-    hi = select(hi, (float8)(-INFINITY), oblique & (disc <= 0.0f));
-    float8 inv = 1.0f / select(de, (float8)(1e-30f), fabs(de) < 1e-30f);
+    float8 lo = oblique ? (-b - q) * inv_a : (float8)(-INFINITY);
+    float8 hi = oblique ? (disc <= 0.0f ? (float8)(-INFINITY) : (-b + q) * inv_a)
+                        : (c > rs * rs ? (float8)(-INFINITY) : (float8)(INFINITY));
+    float8 inv = 1.0f / (de < 1e-30f && de > -1e-30f ? (float8)(1e-30f) : de);
     float8 u0 = (-ends - pe) * inv, u1 = (ends - pe) * inv;
-    *tau0 = fmax(fmax(lo, fmin(u0, u1)), tmin);
-    *tau1 = fmin(hi, fmax(u0, u1));
+    *tau0 = max8(max8(lo, min8(u0, u1)), tmin);
+    *tau1 = min8(hi, max8(u0, u1));
     *A = a;
     *B = b;
     *C = c;
 }
 
 // The integral of record r's profile along that ray over its span (segment_span), by
-// Gauss-Legendre on 8 nodes: for a core in tau, for a glow in v, tau = tau* + b sinh(v)
-// about the point tau* nearest the axis, b the distance from the axis there (softened by
-// the core's width w) over sin of the ray's angle to the axis: that takes the glow's
-// 1 / sqrt(rho^2 + w^2) peak out of the integrand (docs/lightning.md: 6e-4 of a fine rule,
-// where the plain rule in tau was 9.5 % off).
+// Gauss-Legendre: for a core in tau on 8 nodes, for a glow on GLOW_NODES in v, tau = tau_c +
+// b sinh(v) about the point tau_c of the span nearest the axis, b = K / sqrt(A), K^2 the
+// squared distance from the axis there (rho*^2 at the line's nearest point) plus the core's
+// width w^2. Where the span holds the ray's nearest point, q^2 = rho^2 + w^2 = K^2 cosh^2(v)
+// along it, so the glow's exp(-q / R) / q times dtau / dv = b cosh(v) is exp(-K cosh(v) / R)
+// / sqrt(A): its 1 / q peak and square root leave the integrand (docs/lightning.md). Each
+// node's tau is the place along the ray it samples.
 INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz, float8 dx, float8 dy, float8 dz,
                                      float8 tau0, float8 tau1, float8 A, float8 B, float8 C) {
     int8 hit = tau0 < tau1;
-    tau0 = select(0.0f, tau0, hit);
-    tau1 = select(0.0f, tau1, hit);
-    float8 base, scale, mid = 0.0f, b = 0.0f;
-    int glow = r.s9 > 0.0f;
-    if (glow) {
-        float8 a = fmax(A, 1e-12f);
-        mid = clamp(-B / a, tau0, tau1);
-        b = sqrt((fmax(C - B * B / a, 0.0f) + r.sb) / a);
-        float8 v0 = segment_asinh8((tau0 - mid) / b), v1 = segment_asinh8((tau1 - mid) / b);
-        base = 0.5f * (v0 + v1);
-        scale = 0.5f * (v1 - v0);
-    } else {
-        base = 0.5f * (tau0 + tau1);
-        scale = 0.5f * (tau1 - tau0);
-    }
-    // offsets from the start, the profile's origin
-    float h = 0.5f * r.s3;
-    px += h * r.s4;
-    py += h * r.s5;
-    pz += h * r.s6;
+    tau0 = hit ? tau0 : 0.0f;
+    tau1 = hit ? tau1 : 0.0f;
+    // the place along the axis from the start, s(tau) = s0 + de tau
+    float8 de = dx * r.s4 + dy * r.s5 + dz * r.s6, s0 = px * r.s4 + py * r.s5 + pz * r.s6 + 0.5f * r.s3;
     float8 sum = 0.0f;
-    for (int k = 0; k < 8; ++k) {
-        float8 x = base + scale * GL8_NODE[k], tau = x, jac = GL8_WEIGHT[k];
-        if (glow) {
-            float8 ev = exp2_fast8(x * LOG2E), iv = 1.0f / ev;
-            tau = mid + 0.5f * b * (ev - iv);
-            jac *= 0.5f * b * (ev + iv);
+    if (r.s9 > 0.0f) {
+        float inv = 1.0f / r.sc;
+        float8 a = max8(A, 1e-12f), nearest = -B / a, k2 = max8(C + B * nearest, 0.0f) + r.sb;
+        float8 mid = min8(max8(nearest, tau0), tau1), off = mid - nearest, b = sqrt8(k2 / a), k = sqrt8(k2);
+        // v0, v1 = asinh((tau - mid) / b) at the span's ends, as e^v0, e^v1: the nodes' e^v
+        // are e^base e^(+-scale x_n), one exp and one division a pair of nodes
+        float8 e0 = segment_exp_asinh8((tau0 - mid) / b), e1 = segment_exp_asinh8((tau1 - mid) / b);
+        float8 scale = (0.5f / LOG2E) * log2_pos8(e1 / e0), e = 0.5f * sqrt8(e0 * e1), ei = 0.25f / e;
+        // clamped (the span ends before the nearest point): q from rho^2 itself
+        int exact = !any8((off != 0.0f) & hit);
+        float8 flat = r.s9 / sqrt8(a);
+        for (int n = 0; n < GLOW_NODES / 2; ++n) {
+            float8 up = exp2_fast8(scale * (GLOW_NODE[n] * LOG2E)), down = 1.0f / up;
+            for (int side = 0; side < 2; ++side) {
+                float8 ev = e * (side ? up : down), iv = ei * (side ? down : up);  // e^v / 2, e^-v / 2
+                float8 sh = ev - iv, ch = ev + iv, tau = mid + b * sh, g;
+                if (exact) {
+                    g = flat * segment_glow8(r, k * ch, k2 * ch * ch);
+                } else {
+                    float8 u = b * sh + off, q2 = a * u * u + k2, q = sqrt8(q2);
+                    g = r.s9 * b * ch / q * segment_glow8(r, q, q2);
+                }
+                sum += GLOW_WEIGHT[n] * g * segment_along8(s0 + de * tau, r.s3, inv);
+            }
         }
-        sum += jac * segment_profile8(r, px + tau * dx, py + tau * dy, pz + tau * dz);
+        sum *= scale;
+    } else {
+        float inv = 1.0f / r.s7;
+        float8 base = 0.5f * (tau0 + tau1), scale = 0.5f * (tau1 - tau0);
+        for (int n = 0; n < 8; ++n) {
+            float8 tau = base + scale * (n & 1 ? GL8_NODE[n >> 1] : -GL8_NODE[n >> 1]);
+            float8 t = max8(1.0f - ((A * tau + 2.0f * B) * tau + C) * (inv * inv), 0.0f);
+            sum += GL8_WEIGHT[n >> 1] * t * t * t * segment_along8(s0 + de * tau, r.s3, inv);
+        }
+        sum *= r.s8 * scale;
     }
-    return select(0.0f, scale * sum, hit);
+    return hit ? sum : 0.0f;
 }

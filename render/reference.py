@@ -732,6 +732,9 @@ def raytrace_reference(packed: PackedScene, settings: RenderSettings,
 
 
 
+GLOW_NODES = 6  # kernels/segments.h, GLOW_NODES: a glow's Gauss-Legendre nodes along a ray
+
+
 def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Twin of kernels/segments.h's segment_span8 and segment_line_integral8: record rec's
     (RECORD,) profile integrated along rays from the eye o (3,) along unit directions d
@@ -761,7 +764,7 @@ def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.
     tau1 = np.minimum(hi, np.maximum(u0, u1))
     hit = tau0 < tau1
     tau0, tau1 = np.where(hit, tau0, 0.0), np.where(hit, tau1, 0.0)
-    x, w = np.polynomial.legendre.leggauss(8)
+    x, w = np.polynomial.legendre.leggauss(GLOW_NODES if r[9] > 0 else 8)
     if r[9] > 0:
         aa = np.maximum(a, 1e-12)
         mid = np.clip(-b / aa, tau0, tau1)

@@ -90,8 +90,8 @@ def glow_norms(width: np.ndarray, radius: float) -> np.ndarray:
     x, wq = _legendre()
     reach = GLOW_REACH * radius
     rho = 0.5 * reach * (x + 1.0)
-    f = (2 * np.pi * rho * np.exp(-rho / radius) * (1.0 - (rho / reach) ** 2) ** 2)[None, :] \
-        / np.sqrt(rho[None, :] ** 2 + np.asarray(width, np.float64)[:, None] ** 2)
+    q = np.sqrt(rho[None, :] ** 2 + np.asarray(width, np.float64)[:, None] ** 2)
+    f = (2 * np.pi * rho * (1.0 - (rho / reach) ** 2) ** 2)[None, :] * np.exp(-q / radius) / q
     return 1.0 / (0.5 * reach * (f @ wq))
 
 
@@ -285,7 +285,8 @@ def profile(rec: np.ndarray, d: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.maximum(1.0 - rho2 / support ** 2, 0.0)
         core = rec[:, 8] * t ** 3
-        halo = rec[:, 9] * np.exp(-np.sqrt(rho2) * rec[:, 10]) / np.sqrt(rho2 + rec[:, 11]) * t ** 2
+        q = np.sqrt(rho2 + rec[:, 11])
+        halo = rec[:, 9] * np.exp(-q * rec[:, 10]) / q * t ** 2
     return np.where(glow, halo, core) * (ramp(s / support) - ramp((s - length) / support))
 
 
@@ -451,17 +452,19 @@ def glow_grid(cam, scale: int) -> tuple[int, int]:
 
 def image_bins(records: np.ndarray, cam, scale: int | None = None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """The records each IMAGE_TILE tile of the camera's image (or with `scale`, of the glows'
-    image, glow_grid) needs: (tiles + 1,) int32
-    starts and int32 items (tiles x fastest), and (tiles_x, tiles_y). A record is in a tile
-    whose centre lies within the bound of its support's projection of the segment's
-    projection plus the tile's half diagonal: every support point is within sqrt(2) rs
-    of the segment, and projects within that times the projection's largest stretch
-    (focal / depth times sqrt(1 + tan^2), tan the image-plane tangent, largest at the
-    projected segment's ends or the image's corners) of the projected segment. A record
-    reaching behind the eye's plane is in every tile (the kernel's spans decide)."""
+    image, glow_grid) needs: (tiles + 1,) int32 starts and int32 items (tiles x fastest, each
+    tile's records in their order), and (tiles_x, tiles_y). A record is in a tile whose
+    centre lies within the bound of its support's projection of the segment's projection
+    plus the tile's half diagonal: every support point is within sqrt(2) rs of the segment,
+    and projects within that times the projection's largest stretch (focal / depth times
+    sqrt(1 + tan^2), tan the image-plane tangent, largest at the projected segment's ends or
+    the image's corners) of the projected segment: a capsule, whose cut by each row of tile
+    centres is one run of tiles (the union of its rectangle's and its end discs' cuts). A
+    record reaching behind the eye's plane is in every tile (the kernel's spans decide)."""
     w, h = (cam.width, cam.height) if scale is None else glow_grid(cam, scale)
     k, shift = (1, 0.0) if scale is None else (scale, 1.0)   # the camera's pixel x is x / k + shift there
-    nx, ny = -(-w // IMAGE_TILE[0]), -(-h // IMAGE_TILE[1])
+    tw, th = IMAGE_TILE
+    nx, ny = -(-w // tw), -(-h // th)
     right, up, fwd = cam.basis()
     focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / k
     rec = records.astype(np.float64)
@@ -477,30 +480,45 @@ def image_bins(records: np.ndarray, cam, scale: int | None = None) -> tuple[np.n
     p = np.array([0.5 * cam.width, 0.5 * cam.height]) / k + shift + focal * tan   # the ends in pixels
     corner = np.hypot(w, h) / focal
     stretch = np.sqrt(1.0 + np.maximum(corner, np.linalg.norm(tan, axis=-1).max(0)) ** 2)
-    radius = 1.01 * reach * focal / np.where(ahead, near, 1.0) * stretch + 1.0 + np.hypot(*IMAGE_TILE) / 2
-    lo = np.floor((p.min(0) - radius[:, None]) / IMAGE_TILE).astype(np.int64)
-    hi = np.floor((p.max(0) + radius[:, None]) / IMAGE_TILE).astype(np.int64)
-    lo = np.where(ahead[:, None], np.maximum(lo, 0), 0)
-    hi = np.where(ahead[:, None], np.minimum(hi, [nx - 1, ny - 1]), [nx - 1, ny - 1])
-    live = seen & np.all(hi >= lo, axis=1)
-    idx = np.flatnonzero(live)
-    span = hi[idx] - lo[idx] + 1
-    counts = span[:, 0] * span[:, 1]
-    which = np.repeat(idx, counts)
-    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    sx = np.repeat(span[:, 0], counts)
-    tx, ty = lo[which, 0] + local % sx, lo[which, 1] + local // sx
-    # the tile centre's distance from the projected segment
-    c = (np.stack([tx, ty], -1) + 0.5) * IMAGE_TILE
-    a, b = p[0, which], p[1, which]
-    ab = b - a
-    s = np.clip(((c - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-30), 0.0, 1.0)
-    near_enough = ~ahead[which] | (np.linalg.norm(c - a - s[:, None] * ab, axis=1) <= radius[which])
-    tile = (ty * nx + tx)[near_enough]
+    radius = 1.01 * reach * focal / np.where(ahead, near, 1.0) * stretch + 1.0 + np.hypot(tw, th) / 2
+    radius = np.where(ahead, radius, np.inf)   # behind the eye's plane: every tile
+    # the rows of tiles whose centres lie in the box, then each row's run of them
+    box_lo, box_hi = p.min(0) - radius[:, None], p.max(0) + radius[:, None]
+    row_lo = np.clip(np.ceil(box_lo[:, 1] / th - 0.5), 0, ny).astype(np.int64)
+    row_hi = np.clip(np.floor(box_hi[:, 1] / th - 0.5), -1, ny - 1).astype(np.int64)
+    rows = np.where(seen, np.maximum(row_hi - row_lo + 1, 0), 0)
+    which = np.repeat(np.arange(len(rec)), rows)
+    ty = row_lo[which] + np.arange(rows.sum()) - np.repeat(np.cumsum(rows) - rows, rows)
+    a, b, r, cy = p[0, which], p[1, which], radius[which], (ty + 0.5) * th
+    u = b - a
+    norm, dy = np.hypot(u[:, 0], u[:, 1]), cy - a[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # the rectangle, x' = x - a_x along the row: within r of the line, |u_y x' - u_x dy| <=
+        # r |u|, and between the ends, 0 <= u_x x' + u_y dy <= |u|^2; each an interval of x',
+        # or all or nothing where its coefficient of x' is 0
+        lo, hi = np.full(len(a), -np.inf), np.full(len(a), np.inf)
+        for coef, c, low, high in ((u[:, 1], -u[:, 0] * dy, -r * norm, r * norm), (u[:, 0], u[:, 1] * dy, 0.0, norm * norm)):
+            flat = np.abs(coef) <= 1e-9 * norm
+            x0, x1 = (low - c) / coef, (high - c) / coef
+            inside = (c >= low) & (c <= high)
+            lo = np.maximum(lo, np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(x0, x1)))
+            hi = np.minimum(hi, np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(x0, x1)))
+        empty = (lo > hi) | (norm == 0)
+        lo, hi = np.where(empty, np.inf, lo + a[:, 0]), np.where(empty, -np.inf, hi + a[:, 0])
+        # and the discs about the ends
+        for e in (a, b):
+            half = np.sqrt(r * r - (cy - e[:, 1]) ** 2)   # NaN where the row misses the disc
+            lo = np.where(half >= 0, np.minimum(lo, e[:, 0] - half), lo)
+            hi = np.where(half >= 0, np.maximum(hi, e[:, 0] + half), hi)
+    col_lo = np.clip(np.ceil(np.nan_to_num(lo, nan=0.0, neginf=0.0) / tw - 0.5), 0, nx).astype(np.int64)
+    col_hi = np.clip(np.floor(np.nan_to_num(hi, nan=nx * tw, posinf=nx * tw) / tw - 0.5), -1, nx - 1).astype(np.int64)
+    cols = np.maximum(col_hi - col_lo + 1, 0)
+    run = np.repeat(np.arange(len(cols)), cols)
+    tile = ty[run] * nx + col_lo[run] + np.arange(cols.sum()) - np.repeat(np.cumsum(cols) - cols, cols)
     order = np.argsort(tile, kind="stable")
     start = np.zeros(nx * ny + 1, np.int32)
     start[1:] = np.cumsum(np.bincount(tile, minlength=nx * ny))
-    return start, which[near_enough][order].astype(np.int32), (nx, ny)
+    return start, which[run][order].astype(np.int32), (nx, ny)
 
 
 class SegmentImage:
@@ -531,6 +549,7 @@ class SegmentImage:
                                                                "BRICK_Z": SEGMENT_BRICK[1]})
         raster = cam.raster()
         coarse, size, held = gpu.kept("segments.none", 16), (1, 1), []
+        coarse_start = gpu.kept("segments.none", 16)
         for i, (rec, start, items, (nx, ny), k) in enumerate(binned):
             last = k is None
             w, h = (cam.width, cam.height) if last else glow_grid(cam, k)
@@ -543,9 +562,9 @@ class SegmentImage:
             held += [gpu.to_device(rec if len(rec) else np.zeros((1, RECORD), np.float32)), gpu.to_device(start),
                      gpu.to_device(items if len(items) else np.zeros(1, np.int32))]
             k_image(gpu.queue, (nx, ny), gpu.rows((nx, 1)), *held[-3:], raster[0], *rows, np.int32(w), np.int32(h),
-                    background, coarse, np.int32(size[0]), np.int32(size[1]),
+                    background, coarse, coarse_start, np.int32(size[0]), np.int32(size[1]),
                     np.float32(scale if len(binned) > 1 and last else 0.0), d_out)
-            coarse, size = d_out, (w, h)
+            coarse, coarse_start, size = d_out, held[-2], (w, h)
         gpu.fetch(d_out, rgba)
         timings["composite"] = time.perf_counter() - t
         return rgba, {"composite": "segments", "composite_resolution": [cam.width, cam.height], "shading": "none",
