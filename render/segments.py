@@ -27,9 +27,11 @@ per unit length (W/(sr m)).
   Yamamoto and Nishita 2001 rendered lightning's glow from atmospheric scattering):
   single scattering around a line source gives an emission falling as exp(-rho / R) / rho
   (R the glow's radius, the scattering air's mean free path), here softened over the
-  core's width w_i = W_i / 2 and tapered to 0 at R_g = GLOW_REACH R:
-  C_i(rho) = c_i exp(-rho / R) (rho^2 + w_i^2)^(-1/2) (1 - rho^2 / R_g^2)^2, c_i making its
-  integral over the cross-section 1 (quadrature); g = glow_strength, the glow's power
+  core's width w_i = W_i / 2 (rho replaced by q = sqrt(rho^2 + w_i^2), the distance from
+  the line to a point w_i off it, in the exponential as in the 1 / rho: along a ray the
+  glow's line integral then has no square root left, kernels/segments.h) and tapered to 0
+  at R_g = GLOW_REACH R: C_i(rho) = c_i exp(-q / R) / q (1 - rho^2 / R_g^2)^2, c_i making
+  its integral over the cross-section 1 (quadrature); g = glow_strength, the glow's power
   over the channel's. It lives in the same emission channel, so cloud in front of it
   dims it like the channel itself. Being smooth at the scale R, it is drawn around chords
   of consecutive segments of a channel (each about GLOW_CHORD R long, carrying their
@@ -84,15 +86,16 @@ def _legendre() -> tuple[np.ndarray, np.ndarray]:
 
 
 def glow_norms(width: np.ndarray, radius: float) -> np.ndarray:
-    """c per segment: 1 / the integral over the cross-section of exp(-rho / R) (rho^2 +
-    w^2)^(-1/2) (1 - rho^2 / R_g^2)^2, for core widths w (N,) and glow radius R: Gauss-
+    """c per segment: 1 / the integral over the cross-section of exp(-q / R) / q (1 - rho^2 /
+    R_g^2)^2, q = sqrt(rho^2 + w^2), for core widths w (N,) and glow radius R: Gauss-
     Legendre on [0, R_g] (the integrand is smooth there)."""
     x, wq = _legendre()
     reach = GLOW_REACH * radius
     rho = 0.5 * reach * (x + 1.0)
-    q = np.sqrt(rho[None, :] ** 2 + np.asarray(width, np.float64)[:, None] ** 2)
+    unique, back = np.unique(np.asarray(width, np.float64), return_inverse=True)  # chords share a few widths
+    q = np.sqrt(rho[None, :] ** 2 + unique[:, None] ** 2)
     f = (2 * np.pi * rho * (1.0 - (rho / reach) ** 2) ** 2)[None, :] * np.exp(-q / radius) / q
-    return 1.0 / (0.5 * reach * (f @ wq))
+    return (1.0 / (0.5 * reach * (f @ wq)))[back.reshape(-1)]
 
 
 def grid_shape(extent: np.ndarray, resolution) -> tuple[int, int, int]:

@@ -20,7 +20,7 @@ from .conftest import smooth_density
 from .test_kernels import close
 from .tolerances import (BOLT_FLUX_RTOL, DIMMING_RTOL, GLOW_ENERGY_RTOL, KERNEL_VS_REFERENCE_ATOL,
                          KERNEL_VS_REFERENCE_RTOL, RAYTRACE_CONVERGED_RRMS, SEGMENT_ENERGY_RTOL,
-                         SEGMENT_IMAGE_VS_RAYTRACE_RRMS,
+                         SEGMENT_CORE_QUADRATURE_RRMS, SEGMENT_GLOW_QUADRATURE_RRMS, SEGMENT_IMAGE_VS_RAYTRACE_RRMS,
                          ZBUFFER_VS_RAYTRACE_RRMS)
 
 BOLT = Lightning(seed=3, generations=2)
@@ -81,8 +81,51 @@ def test_glow_norm_makes_the_cross_section_integral_one():
     reach = GLOW_REACH * radius
     rho = (np.arange(200000) + 0.5) * reach / 200000
     for ci, w in zip(c, width):
-        f = ci * np.exp(-rho / radius) / np.sqrt(rho ** 2 + w ** 2) * (1 - (rho / reach) ** 2) ** 2
+        q = np.sqrt(rho ** 2 + w ** 2)
+        f = ci * np.exp(-q / radius) / q * (1 - (rho / reach) ** 2) ** 2
         assert abs((2 * np.pi * rho * f).sum() * reach / 200000 - 1) < 1e-6
+
+
+def record(glow: bool, width: float = 0.006, radius: float = 0.03, length: float = 0.09) -> np.ndarray:
+    """(RECORD,) float64: a core of core width `width`, or a chord's glow of radius
+    `radius` around it (SegmentSplat.records' layout), from the origin along y."""
+    from skyfire.render.segments import RECORD
+    r = np.zeros(RECORD)
+    r[3], r[4:7], r[13:16] = length, [0.0, 1.0, 0.0], 1.0
+    if glow:
+        r[9], r[10], r[11], r[12] = glow_norms(np.array([width]), radius)[0], 1 / radius, width ** 2, GLOW_REACH * radius
+    else:
+        r[7], r[8] = 2 * width, 1 / (np.pi * width ** 2)
+    return r
+
+
+@pytest.mark.parametrize("glow, ratio", [(False, 5.0), (True, 5.0), (True, 20.0)])
+def test_a_records_line_integral_matches_a_fine_rule_along_the_ray(glow, ratio):
+    # the quadrature segments_image integrates each record with (its twin, which the image
+    # tests hold the kernel to): 8 nodes in tau for a core, GLOW_NODES in v for a glow, on
+    # rays from an eye 2.4 away through random points of the support, against a fine
+    # midpoint rule of the profile itself along each ray; glow radius over core width 5 (the
+    # configs') and 20
+    from skyfire.render.segments import profile
+    rng = np.random.default_rng(7)
+    rec = record(glow, width=0.03 / ratio)
+    reach = rec[12] if glow else rec[7]
+    target = np.stack([rng.uniform(-reach, reach, 300), rng.uniform(-reach, rec[3] + reach, 300),
+                       rng.uniform(-reach, reach, 300)], 1)
+    eye = rng.normal(size=(300, 3)) * [1.0, 0.4, 1.0]   # mostly across the axis, as a camera sees a bolt
+    eye = target + 2.4 * eye / np.linalg.norm(eye, axis=1, keepdims=True)
+    d = (target - eye) / np.linalg.norm(target - eye, axis=1, keepdims=True)
+    got = np.array([ref.segment_line_integrals(rec, o, di[None])[0] for o, di in zip(eye, d)])
+    # the support lies within half the length and sqrt(2) reaches of the midpoint
+    mid = np.array([0.0, rec[3] / 2, 0.0])
+    half = rec[3] / 2 + np.sqrt(2) * reach
+    centre = ((mid - eye) * d).sum(1)
+    n = 4000
+    t = centre[:, None] + half * ((np.arange(n) + 0.5) / n * 2 - 1)
+    points = eye[:, None, :] + t[..., None] * d[:, None, :]
+    fine = profile(rec[None], points[..., None, :])[..., 0].sum(1) * 2 * half / n
+    assert fine.max() > 0 and np.count_nonzero(fine) > 250
+    assert rrms(got, fine) < (SEGMENT_GLOW_QUADRATURE_RRMS if glow else SEGMENT_CORE_QUADRATURE_RRMS)
 
 
 # ---------------------------------------------------------------- the splat against its twin

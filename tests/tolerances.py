@@ -267,6 +267,14 @@ BOLT_FLUX_RTOL = 1.5e-2
 # (NEAR, a close-up mostly glow); configs/lightning.toml 0.12 % and 0.29 % at 500x424 and
 # 1600x1200 (glows at 1 and 2 x 2 pixels), where the grid by slices was 10.8 % off. Bound: 2.5 %.
 SEGMENT_IMAGE_VS_RAYTRACE_RRMS = 2.5e-2
+# A record's line integral as segments_image takes it (render/reference.py,
+# segment_line_integrals) against a fine midpoint rule of its profile along the ray, over
+# rays from 2.4 away through its support, mostly across its axis: a core on 8 Gauss-Legendre
+# nodes is exact where its ramp does not clamp (degree 13 along a ray): measured 3.3e-7; a
+# glow on GLOW_NODES = 6 in v (smooth but for the ramp's C3 clamps) measured 1.7e-4 at glow
+# radius over core width 5 and 1.2e-3 at 20 (4 nodes: 1.5e-3 and 1.2e-2; 8: 1e-5 and 3e-5).
+SEGMENT_CORE_QUADRATURE_RRMS = 1e-5
+SEGMENT_GLOW_QUADRATURE_RRMS = 3e-3
 
 # A bolt behind a cloud against the cloud's own transmittance times the bolt behind the
 # same cloud made transparent: the same samples along every ray, so only float32 rounding
