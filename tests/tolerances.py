@@ -261,12 +261,13 @@ GLOW_ENERGY_RTOL = 1.5e-2
 BOLT_FLUX_RTOL = 1.5e-2
 # A bolt drawn straight into the image (render/segments.py, SegmentImage) against a converged
 # raytrace of its segments: the same j(x) integrated along each pixel's ray by Gauss-Legendre
-# (exact for the core's polynomial profile, 6e-4 for a glow), the glows at fewer pixels
-# added bilinearly (their peak, as wide as the core, sampled twice across). Measured with the
-# glows at every pixel 0.40 % (tests: CAM) and 0.54 % (NEAR, made to); at 2 x 2 pixels 1.96 %
-# (NEAR, a close-up mostly glow); configs/lightning.toml 0.12 % and 0.29 % at 500x424 and
-# 1600x1200 (glows at 1 and 2 x 2 pixels), where the grid by slices was 10.8 % off. Bound: 2.5 %.
-SEGMENT_IMAGE_VS_RAYTRACE_RRMS = 2.5e-2
+# (exact for the core's polynomial profile, about 2e-4 for a glow on 6 nodes), the glows at
+# fewer pixels added bilinearly (their peak, as wide as the core, sampled twice across).
+# Measured with the glows at every pixel 0.006 % (tests: CAM); at 2 x 2 pixels 1.01 % (NEAR,
+# a close-up mostly glow: the bilinear lookup); configs/lightning.toml 0.021 % and 0.155 % at
+# 500x424 and 1600x1200 (glows at 1 and 2 x 2 pixels), where the grid by slices was 10.8 %
+# off. Bound: 1.5 % (main before the glow was softened: 1.96 % at NEAR).
+SEGMENT_IMAGE_VS_RAYTRACE_RRMS = 1.5e-2
 # A record's line integral as segments_image takes it (render/reference.py,
 # segment_line_integrals) against a fine midpoint rule of its profile along the ray, over
 # rays from 2.4 away through its support, mostly across its axis: a core on 8 Gauss-Legendre
