@@ -169,13 +169,14 @@ INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz,
     if (r.s9 > 0.0f) {
         float inv = 1.0f / r.sc;
         float8 a = max8(A, 1e-12f), nearest = -B / a, k2 = max8(C + B * nearest, 0.0f) + r.sb;
-        float8 mid = min8(max8(nearest, tau0), tau1), off = mid - nearest, b = sqrt8(k2 / a), k = sqrt8(k2);
+        float8 mid = min8(max8(nearest, tau0), tau1), b = sqrt8(k2 / a), k = sqrt8(k2);
         // v0, v1 = asinh((tau - mid) / b) at the span's ends, as e^v0, e^v1: the nodes' e^v
         // are e^base e^(+-scale x_n), one exp and one division a pair of nodes
         float8 e0 = segment_exp_asinh8((tau0 - mid) / b), e1 = segment_exp_asinh8((tau1 - mid) / b);
         float8 scale = (0.5f / LOG2E) * log2_pos8(e1 / e0), e = 0.5f * sqrt8(e0 * e1), ei = 0.25f / e;
-        // clamped (the span ends before the nearest point): q from rho^2 itself
-        int exact = !any8((off != 0.0f) & hit);
+        // clamped (the span ends before the nearest point): q from rho^2 at tau itself (not
+        // from K and the offset to the nearest point: far off for a ray along the axis)
+        int exact = !any8((mid != nearest) & hit);
         float8 flat = r.s9 / sqrt8(a);
         for (int n = 0; n < GLOW_NODES / 2; ++n) {
             float8 up = exp2_fast8(scale * (GLOW_NODE[n] * LOG2E)), down = 1.0f / up;
@@ -185,7 +186,7 @@ INLINE float8 segment_line_integral8(float16 r, float8 px, float8 py, float8 pz,
                 if (exact) {
                     g = flat * segment_glow8(r, k * ch, k2 * ch * ch);
                 } else {
-                    float8 u = b * sh + off, q2 = a * u * u + k2, q = sqrt8(q2);
+                    float8 q2 = max8((A * tau + 2.0f * B) * tau + C, 0.0f) + r.sb, q = sqrt8(q2);
                     g = r.s9 * b * ch / q * segment_glow8(r, q, q2);
                 }
                 sum += GLOW_WEIGHT[n] * g * segment_along8(s0 + de * tau, r.s3, inv);
