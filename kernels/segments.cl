@@ -102,30 +102,45 @@ __kernel void segments_splat(__global float *grid, int offset, __global const fl
 // camera (Camera.raster). coarse: where `scale` > 0, an image of (coarse_h, coarse_w, 4)
 // whose pixel (i, j) is centred at this one's continuous pixel coordinates ((i - 1/2) scale,
 // (j - 1/2) scale) (the glows, drawn by this kernel at fewer pixels: segments.py,
-// glow_grid), read bilinearly and added. rgba: (height, width, 4) premultiplied RGBA.
+// glow_grid), read bilinearly and added; coarse_start: its tiles' tile_start (a tile
+// without records is zeros, and is not read). rgba: (height, width, 4) premultiplied RGBA.
 // Over a cloud (under_w > 0): under, (under_h, under_w, 4), the cloud composited at the
 // camera's pixels, whose pixel (x, y) this image's continuous pixel coordinate (px, py)
 // reads at (map.x px + map.y, map.x py + map.y) (bilinearly): the bolt's emission is dimmed
 // by the transmittance from the eye (EyeView: vols, the count absorbers and their grids
 // t_grids; segments.h), and with `over` added to what rgba holds there (the cloud, in
-// place: under may be rgba itself) instead of to the background.
+// place: under may be rgba itself) instead of to the background. Row after row (one
+// EyeView live at a time), each row's eye rays made once for all its records.
 #define IMAGE_ROWS 8
 __kernel void segments_image(__global const float16 *records, __global const int *tile_start,
                              __global const int *tile_items, float4 origin, float4 d00, float4 ddx, float4 ddy,
                              int width, int height, float4 background, __global const float4 *coarse,
-                             int coarse_w, int coarse_h, float scale, __global const Volume *vols,
-                             __global const int2 *absorbers, int count, __global const float *t_grids,
-                             __global const float *under, int under_w, int under_h, float2 map, int over,
-                             __global float *rgba) {
+                             __global const int *coarse_start, int coarse_w, int coarse_h, float scale,
+                             __global const Volume *vols, __global const int2 *absorbers, int count,
+                             __global const float *t_grids, __global const float *under, int under_w, int under_h,
+                             float2 map, int over, __global float *rgba) {
     int tx = get_global_id(0), ty = get_global_id(1), t = ty * get_global_size(0) + tx;
     int x0 = 8 * tx, y0 = IMAGE_ROWS * ty;
     float8 px = LANES.lo + (x0 + 0.5f);
     int seen = under_w > 0;
+    // the glows' taps under this tile (tap8: clamped by operators), and whether a tile of
+    // the glows' image under them holds a record
+    union { int8 v; int s[8]; } iu, iv;
+    union { float8 v; float s[8]; } fu, fv;
+    int du = coarse_w > 1 ? 1 : 0, dv = coarse_h > 1 ? coarse_w : 0, glows = 0;
+    if (scale > 0.0f) {
+        iu.v = tap8(px / scale + 0.5f, coarse_w, &fu.v);
+        iv.v = tap8((LANES.lo + (y0 + 0.5f)) / scale + 0.5f, coarse_h, &fv.v);
+        int ctx = (coarse_w + 7) / 8, u1 = min(iu.s[7] + du, coarse_w - 1) / 8, v1 = min(iv.s[7] + 1, coarse_h - 1) / IMAGE_ROWS;
+        for (int cy = iv.s[0] / IMAGE_ROWS; cy <= v1; ++cy)
+            for (int cx = iu.s[0] / 8; cx <= u1; ++cx)
+                glows |= coarse_start[cy * ctx + cx + 1] > coarse_start[cy * ctx + cx];
+    }
     for (int row = 0; row < IMAGE_ROWS && y0 + row < height; ++row) {
         float py = y0 + row + 0.5f;
         float8 dx = d00.x + px * ddx.x + py * ddy.x, dy = d00.y + px * ddx.y + py * ddy.y,
                dz = d00.z + px * ddx.z + py * ddy.z;
-        float8 n = rsqrt(dx * dx + dy * dy + dz * dz);
+        float8 n = 1.0f / sqrt8(dx * dx + dy * dy + dz * dz);
         dx *= n; dy *= n; dz *= n;
         EyeView view;
         int viewed = 0;
@@ -139,18 +154,17 @@ __kernel void segments_image(__global const float16 *records, __global const int
             float8 qx = tm * dx - mx, qy = tm * dy - my, qz = tm * dz - mz;
             float8 tau0, tau1, A, B, C, T = 1.0f;
             segment_span8(r, qx, qy, qz, dx, dy, dz, -tm, &tau0, &tau1, &A, &B, &C);
-            int8 hit = tau0 < tau1;
-            if (!any(hit))
+            if (!any8(tau0 < tau1))
                 continue;
             if (seen && !viewed) {
                 // over a cloud, once a row meets a record: the rays through its boxes, and its
                 // 1 - alpha at the pixels (operators, not builtins: PyPI's PoCL calls those)
-                float fv, alpha[8];
-                int j = tap(map.x * py + map.y, under_h, &fv), dv = under_h > 1 ? under_w : 0, du = under_w > 1 ? 1 : 0;
+                float wy, alpha[8];
+                int j = tap(map.x * py + map.y, under_h, &wy), sy = under_h > 1 ? under_w : 0, sx = under_w > 1 ? 1 : 0;
                 for (int i = 0; i < 8; ++i) {
-                    float fu;
-                    __global const float *a = under + 4 * (j * under_w + tap(map.x * (x0 + i + 0.5f) + map.y, under_w, &fu)) + 3;
-                    alpha[i] = lerp(lerp(a[0], a[4 * du], fu), lerp(a[4 * dv], a[4 * (dv + du)], fu), fv);
+                    float wx;
+                    __global const float *a = under + 4 * (j * under_w + tap(map.x * (x0 + i + 0.5f) + map.y, under_w, &wx)) + 3;
+                    alpha[i] = lerp(lerp(a[0], a[4 * sx], wx), lerp(a[4 * sy], a[4 * (sy + sx)], wx), wy);
                 }
                 eye_view8(&view, vols, absorbers, count, t_grids, origin, dx, dy, dz, 1.0f - vload8(0, alpha));
                 viewed = 1;
@@ -163,22 +177,28 @@ __kernel void segments_image(__global const float16 *records, __global const int
             acc[1] += w * r.se;
             acc[2] += w * r.sf;
         }
-        float o[3][8];
+        union { float8 v; float s[8]; } o[3];
         float4 base = over ? 0.0f : background;
-        vstore8(acc[0] + base.x, 0, o[0]);
-        vstore8(acc[1] + base.y, 0, o[1]);
-        vstore8(acc[2] + base.z, 0, o[2]);
-        __global float *dst = rgba + ((size_t)(y0 + row) * width + x0) * 4;
-        float fv = 0.0f, fu;
-        int j = scale > 0.0f ? tap((y0 + row + 0.5f) / scale + 0.5f, coarse_h, &fv) : 0;
-        for (int i = 0; i < min(8, width - x0); ++i) {
-            float4 c = (float4)(o[0][i], o[1][i], o[2][i], 0.0f);
-            if (scale > 0.0f) {
-                int at = j * coarse_w + tap((x0 + i + 0.5f) / scale + 0.5f, coarse_w, &fu);
-                int du = coarse_w > 1 ? 1 : 0, dv = coarse_h > 1 ? coarse_w : 0;
-                c += mix(mix(coarse[at], coarse[at + du], fu), mix(coarse[at + dv], coarse[at + dv + du], fu), fv);
+        o[0].v = acc[0] + base.x;
+        o[1].v = acc[1] + base.y;
+        o[2].v = acc[2] + base.z;
+        __global float4 *dst = (__global float4 *)rgba + (size_t)(y0 + row) * width + x0;
+        int m = min(8, width - x0);
+        if (glows) {
+            __global const float4 *c0 = coarse + iv.s[row] * coarse_w, *c1 = c0 + dv;
+            float4 f = fv.s[row];
+            for (int i = 0; i < m; ++i) {
+                int u = iu.s[i];
+                float4 e = fu.s[i];
+                float4 c = (float4)(o[0].s[i], o[1].s[i], o[2].s[i], 0.0f)
+                           + lerp4(lerp4(c0[u], c0[u + du], e), lerp4(c1[u], c1[u + du], e), f);
+                dst[i] = over ? c + dst[i] : c;
             }
-            vstore4(over ? c + vload4(i, dst) : c, i, dst);
+        } else {
+            for (int i = 0; i < m; ++i) {
+                float4 c = (float4)(o[0].s[i], o[1].s[i], o[2].s[i], 0.0f);
+                dst[i] = over ? c + dst[i] : c;
+            }
         }
     }
 }

@@ -766,11 +766,14 @@ def eye_seen(vols, grids, o: np.ndarray, d: np.ndarray, t: np.ndarray, far_T: np
     return np.where(t >= far[:, None], far_T[:, None], T)
 
 
+GLOW_NODES = 6  # kernels/segments.h, GLOW_NODES: a glow's Gauss-Legendre nodes along a ray
+
+
 def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray, seen=None) -> np.ndarray:
     """Twin of kernels/segments.h's segment_span8 and segment_line_integral8: record rec's
     (RECORD,) profile integrated along rays from the eye o (3,) along unit directions d
-    (n, 3), over the span of its support in front of the eye, by Gauss-Legendre on 8 nodes
-    (in tau for a core, in v of tau = tau* + b sinh(v) for a glow), each node's value times
+    (n, 3), over the span of its support in front of the eye, by Gauss-Legendre (on 8 nodes
+    in tau for a core, on GLOW_NODES in v of tau = tau* + b sinh(v) for a glow), each node's value times
     seen(distances from the eye (n, 8)) where given (eye_seen). (n,) float64."""
     from .segments import profile
     r = np.asarray(rec, np.float64)
@@ -796,7 +799,7 @@ def segment_line_integrals(rec: np.ndarray, o: np.ndarray, d: np.ndarray, seen=N
     tau1 = np.minimum(hi, np.maximum(u0, u1))
     hit = tau0 < tau1
     tau0, tau1 = np.where(hit, tau0, 0.0), np.where(hit, tau1, 0.0)
-    x, w = np.polynomial.legendre.leggauss(8)
+    x, w = np.polynomial.legendre.leggauss(GLOW_NODES if r[9] > 0 else 8)
     if r[9] > 0:
         aa = np.maximum(a, 1e-12)
         mid = np.clip(-b / aa, tau0, tau1)
