@@ -30,19 +30,30 @@ from skyfire.render.metrics import relative_rms as rrms
 
 from .bench import CUMULUS, EXPLOSION, at_pixels, lattice, pyplot, timed_frames
 
+GRID = CUMULUS.with_name("grid.toml")
+TWO_LIGHTS = CUMULUS.with_name("cloud_two_lights.toml")  # a sun and a point light
+
 LOD_TOLERANCES = (0.01, 0.02, 0.05)
 # x = h / detail of the calibration's grids: from a voxel 1.5 details wide to one a quarter
 DETAIL_RATIOS = (1.5, 1.0, 0.7, 0.5, 0.35, 0.25)
 CALIBRATION_PPV = (0.5, 1.0, 2.0)
 CALIBRATION_MAX_RESOLUTION = 320
-FITTED = ("cumulus", "explosion", "thin cloud", "thick cloud", "heap")  # the scenes the fit is made on (module doc)
+# the scenes the fit is made on (module doc); the sparse cumulus's errors are 10 to 30 times
+# under what the others' fit predicts for its packing (the heap's, on black, are not), and
+# fitted it pulls the model off the others by that much (docs/lod.md)
+FITTED = ("cumulus", "explosion", "thin cloud", "thick cloud", "heap", "small explosion", "grid", "core grid",
+          "core grid, coarse", "two lights")
+SMALL_COUNTS = {"sparse cumulus": 4000, "small explosion": 1000, "two lights": 15000}  # particles of the configs' small versions
 
 
 def calibration_scenes() -> dict:
     """name -> Scene: clouds of the kinds auto meets, at small images: a few particles
     apart, thin and thick, a heap of many sizes, one before a sky at two distances, and the
     cloud bench's cumulus (configs/cumulus.toml at half its size), and the explosion bench's
-    fireball (configs/explosion.toml at a quarter of its size)."""
+    fireball (configs/explosion.toml at a quarter of its size), each also with fewer
+    particles (SMALL_COUNTS: the tests' small versions of the configs), grids (the density
+    of configs/grid.toml and the core bench's at 96^3 and 48^3), and a cloud under a sun
+    and a point light (configs/cloud_two_lights.toml with fewer particles)."""
     from skyfire.phenomena import Cloud
     from skyfire.render import Camera, DirectionalLight, Material, Scene, Volume
     tiny = Cloud(count=400, seed=5, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), levels=3)
@@ -58,14 +69,14 @@ def calibration_scenes() -> dict:
     def cam(dist, w=64, h=48, at=look):
         return Camera(at + away * dist, at, fov_y=40, width=w, height=h)
 
-    from skyfire.pipelines.config import load_config
-    cumulus, _ = load_config(CUMULUS).scene(1)
-    c = cumulus.camera
-    small = dataclasses.replace(cumulus, camera=Camera(c.position, c.look_at, c.up, c.fov_y, 250, 212))
-    fire, _ = load_config(EXPLOSION).scene(1)
-    c = fire.camera
-    fire = dataclasses.replace(fire, camera=Camera(c.position, c.look_at, c.up, c.fov_y, 125, 106))
-    return {"cumulus": small, "explosion": fire, "thin cloud": Scene(cam(3.5), [cloud(tiny, 2.0)], sun),
+    from .bench import core_scene
+    return {"cumulus": config_scene(CUMULUS, 250, 212), "explosion": config_scene(EXPLOSION, 125, 106),
+            "sparse cumulus": config_scene(CUMULUS, 125, 106, SMALL_COUNTS["sparse cumulus"]),
+            "small explosion": config_scene(EXPLOSION, 125, 106, SMALL_COUNTS["small explosion"]),
+            "grid": config_scene(GRID, 125, 106), "core grid": core_scene(96, 125, 106),
+            "core grid, coarse": core_scene(48, 125, 106),
+            "two lights": config_scene(TWO_LIGHTS, 125, 106, SMALL_COUNTS["two lights"]),
+            "thin cloud": Scene(cam(3.5), [cloud(tiny, 2.0)], sun),
             "thick cloud": Scene(cam(3.5), [cloud(tiny, 8.0)], sun),
             "heap": Scene(cam(7.5, 80, 56, np.array([0, 0.7, 0])), [cloud(heap, 20.0, 0.6)], sun,
                           background=[0, 0, 0]),
@@ -73,41 +84,63 @@ def calibration_scenes() -> dict:
             "thin cloud before a sky, far": Scene(cam(10.0), [cloud(tiny, 2.0)], sun, background=[0.3, 0.4, 0.6])}
 
 
-def calibrate(renderer, args) -> dict:
+def config_scene(path, width: int, height: int, count: int | None = None):
+    """The first frame of the config at `path` at width x height pixels (the same view),
+    each volume's particles at most `count` where given."""
+    from skyfire.pipelines.config import load_config
+    cfg = load_config(path)
+    cam = cfg.data["camera"]
+    cam["width"], cam["height"] = width, height
+    for v in cfg.data["volumes"]:
+        if count is not None and "count" in v:
+            v["count"] = min(v["count"], count)
+    return cfg.scene(1)[0]
+
+
+def measure(renderer, name: str, scene, args) -> list[dict]:
+    """The calibration's frames of one scene (module doc): its error against its converged
+    raytrace at each resolution (a provider's; a grid's own only) and setting."""
     from skyfire.render import RenderSettings, lod
+    ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
+                                                shadow_step=args.converged_step)).rgba
+    vol = scene.volumes[0]
+    hd = lod.holds(vol, scene)
+    w = lod.weights(scene, [0])[0]
+    ext = float((vol.bbox_max - vol.bbox_min).max())
+    knobs = [(ppv, 1.0, 1) for ppv in CALIBRATION_PPV]
+    knobs += [(1.0, step, 1) for step in (0.5, 2.0)] + [(1.0, 1.0, 2)]
     points = []
-    for name, scene in calibration_scenes().items():
-        ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
-                                                    shadow_step=args.converged_step)).rgba
-        vol = scene.volumes[0]
-        hd = lod.holds(vol)
-        w = lod.weights(scene, [0])[0]
-        ext = float((vol.bbox_max - vol.bbox_min).max())
-        knobs = [(ppv, 1.0, 1) for ppv in CALIBRATION_PPV]
-        knobs += [(1.0, step, 1) for step in (0.5, 2.0)] + [(1.0, 1.0, 2)]
-        for x in DETAIL_RATIOS:
-            n = int(np.ceil(ext / (x * hd.detail)))
-            if n > CALIBRATION_MAX_RESOLUTION:
-                continue
-            v = lod.resized(vol, ext / n)
-            for ppv, step, spacing in knobs:
-                settings = RenderSettings(pixels_per_voxel=ppv, step=step, shadow_spacing=spacing)
-                err = rrms(renderer.render(dataclasses.replace(scene, volumes=[v]), settings).rgba, ref)
-                h = float(v.voxel_size.max())
-                points.append({"scene": name, "shape": [int(s) for s in v.dims], "h_over_detail": h / hd.detail,
-                               "tau": hd.tau, "packing": hd.packing, "fineness": hd.fineness,
-                               "emissive": hd.emissive,
-                               "weight": w, "fitted": name in FITTED, "pixels_per_voxel": ppv, "step": step,
-                               "shadow_spacing": spacing, "rrms": err,
-                               "x": lod.term_lengths(h, hd.detail, ppv, step, spacing)})
-        print(f"{name}: detail {hd.detail:.4f}, tau {hd.tau:.3f}, packing {hd.packing:.3f}, weight {w:.3f}, "
-              f"{sum(p['scene'] == name for p in points)} frames", flush=True)
+    # a grid's voxels are its file's: measured at them only
+    for x in DETAIL_RATIOS if lod.resolvable(vol) else (None,):
+        n = int(np.ceil(ext / (x * hd.detail))) if x else max(vol.shape)
+        if n > CALIBRATION_MAX_RESOLUTION:
+            continue
+        v = lod.resized(vol, ext / n) if x else vol
+        for ppv, step, spacing in knobs:
+            settings = RenderSettings(pixels_per_voxel=ppv, step=step, shadow_spacing=spacing)
+            err = rrms(renderer.render(dataclasses.replace(scene, volumes=[v]), settings).rgba, ref)
+            h = float(v.voxel_size.max())
+            points.append({"scene": name, "shape": [int(s) for s in v.dims], "h_over_detail": h / hd.detail,
+                           "tau": hd.tau, "packing": hd.packing, "fineness": hd.fineness,
+                           "emissive": hd.emissive, "given": hd.given, "point": hd.point,
+                           "weight": w, "fitted": name in FITTED, "pixels_per_voxel": ppv, "step": step,
+                           "shadow_spacing": spacing, "rrms": err,
+                           "x": lod.term_lengths(h, hd.detail, ppv, step, spacing)})
+    print(f"{name}: detail {hd.detail:.4f}, tau {hd.tau:.3f}, packing {hd.packing:.3f}, weight {w:.3f}, "
+          f"{len(points)} frames", flush=True)
+    return points
+
+
+def calibrate(renderer, args) -> dict:
+    from skyfire.render import lod
+    points = [p for name, scene in calibration_scenes().items() for p in measure(renderer, name, scene, args)]
     model = fit(points)
     for p in points:
         p["predicted"] = np.sqrt(p["weight"]) * float(model.volume_error(
-            p["x"], lod.Holds(1.0, p["tau"], p["packing"], p["fineness"], p["emissive"])))
+            p["x"], lod.Holds(1.0, p["tau"], p["packing"], p["fineness"], p["emissive"], p["given"], p["point"])))
     print("fitted: MODEL = ErrorModel(terms={" + ", ".join(f'"{k}": ({c:.4g}, {e:.3g})' for k, (c, e) in model.terms.items())
           + f"}}, beta={model.beta:.3g}, gamma={model.gamma:.3g}, delta={model.delta:.3g}, glow={model.glow:.3g}, "
+          f"grid={model.grid:.3g}, point={model.point:.3g}, "
           f"margin={model.margin:.3g})")
     for name in dict.fromkeys(p["scene"] for p in points):
         ratio = [p["rrms"] / p["predicted"] for p in points if p["scene"] == name]
@@ -184,26 +217,38 @@ def fit(points: list[dict]):
     def columns(pts):
         return (np.array([[p["x"][k] for k in names] for p in pts]),
                 *(np.array([p[k] for p in pts], np.float64)
-                  for k in ("tau", "packing", "fineness", "emissive", "weight", "rrms")))
+                  for k in ("tau", "packing", "fineness", "emissive", "given", "point", "weight", "rrms")))
 
     def predict(params, pts):
-        x, tau, packing, fineness, emissive, w, _ = columns(pts)
-        c, e, (beta, gamma, delta, log_glow) = np.exp(params[:n]), params[n:2 * n], params[2 * n:]
+        x, tau, packing, fineness, emissive, given, point, w, _ = columns(pts)
+        c, e, (beta, gamma, delta, log_glow, log_grid, log_point) = np.exp(params[:n]), params[n:2 * n], params[2 * n:]
         terms = (c * np.where(x > 0, x, 1.0) ** e) * (x > 0)
         return np.sqrt(w) * (1 + tau) ** beta * packing ** gamma * (fineness / 0.01) ** delta * \
-            np.exp(log_glow * emissive) * np.sqrt((terms ** 2).sum(1))
+            np.exp(log_glow * emissive + log_grid * given + log_point * point) * np.sqrt((terms ** 2).sum(1))
 
     fitted = [p for p in points if p["fitted"]]
     measured = columns(fitted)[-1]
-    start = np.concatenate([np.log(np.full(n, 0.05)), np.full(n, 1.5), [0.0, 0.0, 0.0, 0.0]])
-    lower = np.concatenate([np.full(n, -12.0), np.full(n, 0.5), [-1.0, -2.0, -2.0, -3.0]])
-    upper = np.concatenate([np.full(n, 2.0), np.full(n, 3.0), [2.0, 2.0, 2.0, 5.0]])
+    start = np.concatenate([np.log(np.full(n, 0.05)), np.full(n, 1.5), [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    lower = np.concatenate([np.full(n, -12.0), np.full(n, 0.5), [-1.0, -2.0, -2.0, -3.0, -5.0, -5.0]])
+    upper = np.concatenate([np.full(n, 2.0), np.full(n, 3.0), [2.0, 2.0, 2.0, 5.0, 5.0, 5.0]])
     res = least_squares(lambda q: np.log(predict(q, fitted)) - np.log(measured), start, bounds=(lower, upper))
-    margin = float(np.max(columns(points)[-1] / predict(res.x, points)))
-    c, e = np.exp(res.x[:n]), res.x[n:2 * n]
-    beta, gamma, delta, log_glow = map(float, res.x[2 * n:])
+    q = res.x.copy()
+
+    def worst(family):
+        """The largest measured / predicted of a family of points (1 where it has none)."""
+        pts = [p for p in points if family(p)]
+        return float(np.max(columns(pts)[-1] / predict(q, pts))) if pts else 1.0
+
+    # a margin per family: particles, self-luminous particles (glow), given voxels (grid),
+    # under a point light (point)
+    margin = worst(lambda p: not (p["emissive"] or p["given"] or p["point"]))
+    q[-3] += np.log(worst(lambda p: p["emissive"] and not (p["given"] or p["point"])) / margin)
+    q[-2] += np.log(worst(lambda p: p["given"] and not p["point"]) / margin)
+    q[-1] += np.log(worst(lambda p: p["point"]) / margin)
+    c, e = np.exp(q[:n]), q[n:2 * n]
+    beta, gamma, delta, log_glow, log_grid, log_point = map(float, q[2 * n:])
     return ErrorModel({k: (float(ci), float(ei)) for k, ci, ei in zip(names, c, e)}, beta, gamma, delta,
-                      float(np.exp(log_glow)), margin)
+                      float(np.exp(log_glow)), float(np.exp(log_grid)), float(np.exp(log_point)), margin)
 
 
 def run_lod(args) -> dict:
@@ -222,9 +267,9 @@ def run_lod(args) -> dict:
     ref_px = lattice(w, h, args.reference_rays)
     ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
                                                 shadow_step=args.converged_step), pixels=ref_px).rgba
-    ways = [("default", RenderSettings()), ("high", RenderSettings(quality="high")),
-            ("draft", RenderSettings(quality="draft"))]
-    ways += [(f"auto {tol:g}", RenderSettings(quality="auto", tolerance=tol)) for tol in LOD_TOLERANCES]
+    # the config's own settings (an explosion's pixels_per_voxel 2) at each quality
+    ways = [(q, dataclasses.replace(settings, quality=q)) for q in ("default", "high", "draft")]
+    ways += [(f"auto {tol:g}", dataclasses.replace(settings, quality="auto", tolerance=tol)) for tol in LOD_TOLERANCES]
     rows = []
     # the ways take turns, args.runs rounds (the machine's speed drifts)
     timed = {name: [] for name, _ in ways}

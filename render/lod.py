@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scene import Camera, DirectionalLight, PointLight, Scene, Volume
+from .segments import draws_segments
 from .settings import QUALITIES, RenderSettings  # noqa: F401  (QUALITIES: the names these make)
 
 
@@ -78,28 +79,33 @@ SPACED_SWEEP = 0.76
 class ErrorModel:
     """terms : name -> (c, p): the term c * x**p (module doc); beta, gamma, delta : the
     optical depth's, the packing's and the fineness's exponents; glow : the factor of a
-    self-luminous volume; margin : the factor the fit's predictions were raised by so that
-    no calibration measurement is above its prediction."""
+    self-luminous volume; grid : the factor of a volume whose voxels are given (a grid
+    file, a bolt's channel: no particles to reconstruct); point : the factor of a frame
+    with a point light (its sweep: render/sweep.py); margin : the factor the fit's
+    predictions were raised by so that no calibration measurement is above its prediction."""
 
     terms: dict
     beta: float
     gamma: float
     delta: float
     glow: float
+    grid: float
+    point: float
     margin: float
 
     def volume_error(self, x: dict, hd: "Holds"):
         """Predicted relative RMS of one volume; x : name -> that term's length ratio (numbers,
         or arrays of one shape: the errors at each)."""
         scale = (1.0 + hd.tau) ** self.beta * hd.packing ** self.gamma * (hd.fineness / 0.01) ** self.delta * \
-            (self.glow if hd.emissive else 1.0)
+            (self.glow if hd.emissive else 1.0) * (self.grid if hd.given else 1.0) * (self.point if hd.point else 1.0)
         return self.margin * scale * np.sqrt(sum((c * np.maximum(x[k], 0.0) ** p) ** 2
                                                  for k, (c, p) in self.terms.items()))
 
 
 # fitted by `skyfire bench lod --calibrate` (docs/lod.md: the scenes, the measurements, the fit)
-MODEL = ErrorModel(terms={"build": (0.01103, 1.34), "composite": (0.01118, 0.986), "step": (0.005642, 1.1),
-                          "spacing": (0.001367, 1.3)}, beta=1.66, gamma=-0.672, delta=0.84, glow=6.46, margin=1.41)
+MODEL = ErrorModel(terms={"build": (0.03511, 1.51), "composite": (0.04373, 0.987), "step": (0.01239, 1.15),
+                          "spacing": (0.006459, 1.22)}, beta=-0.0718, gamma=-0.398, delta=0.5, glow=1.89, grid=1.84,
+                   point=1.07, margin=1.69)
 
 
 def term_lengths(h: float, detail: float, pixels_per_voxel: float, step: float, shadow_spacing: int) -> dict:
@@ -125,21 +131,34 @@ def resolvable(v: Volume) -> bool:
     return p is not None and hasattr(p, "particles") and hasattr(p, "shape")
 
 
+def bolt(v: Volume) -> bool:
+    """Whether the volume is a channel of light alone (a bolt's: no density to build or see)."""
+    return not resolvable(v) and "density" not in v.channel_names
+
+
 @dataclass
 class Holds:
     """What a volume holds, for the model: detail (world units), tau (optical depth across
     it at the dense end), packing (particles' volume over the box's, at most 1), fineness
-    (detail over the box's longest side), emissive (self-luminous)."""
+    (detail over the box's longest side), emissive (self-luminous), given (its voxels are
+    given, not built from particles), point (lit by a point light)."""
 
     detail: float
     tau: float
     packing: float
     fineness: float
     emissive: bool = False
+    given: bool = False
+    point: bool = False
 
 
-def holds(v: Volume) -> Holds:
-    """Detail and optical depth of a volume (module doc): a provider's particles, or its grid."""
+def holds(v: Volume, scene: Scene) -> Holds:
+    """Detail and optical depth of a volume of `scene` (module doc): a provider's particles,
+    or its grid; and whether a point light lights it."""
+    return dataclasses.replace(_holds(v), point=any(isinstance(light, PointLight) for light in scene.direct_lights))
+
+
+def _holds(v: Volume) -> Holds:
     sigma = v.material.sigma_t if v.material.occludes else 0.0
     extent = float((v.bbox_max - v.bbox_min).max())
     glows = v.material.emission.type != "none"
@@ -148,17 +167,20 @@ def holds(v: Volume) -> Holds:
         r = float(np.percentile(p[:, 3], DETAIL_PERCENTILE))
         packing = 4 / 3 * np.pi * float((p[:, 3].astype(np.float64) ** 3).sum()) / float(np.prod(v.bbox_max - v.bbox_min))
         return Holds(r, sigma * float(np.median(p[:, 4])) * r, float(np.clip(packing, 1e-3, 1.0)), r / extent, glows)
+    if bolt(v):  # not modelled (_auto), and not built on the host for it: seconds for a 256 grid
+        h = float(v.voxel_size.min())
+        return Holds(h, 0.0, 1.0, h / extent, glows, True)
     every = max(1, max(v.shape) // GRID_SAMPLES)  # a subsampled grid is enough for a length scale
     rho = v.density_array()[::every, ::every, ::every].astype(np.float64)
     h = float(v.voxel_size.min()) * every
     grads = np.gradient(rho, h)
     inside = rho > 0.01 * max(rho.max(), 1e-30)
     if not inside.any():
-        return Holds(h, 0.0, 1.0, h / extent, glows)
+        return Holds(h, 0.0, 1.0, h / extent, glows, True)
     g = np.sqrt(sum(gi[inside] ** 2 for gi in grads).mean())
     scale = np.sqrt((rho[inside] ** 2).mean()) / max(g, 1e-30)
     detail = max(GRID_DETAIL_FACTOR * scale, h / 2)
-    return Holds(detail, sigma * float(np.percentile(rho[inside], 99)) * detail, 1.0, detail / extent, glows)
+    return Holds(detail, sigma * float(np.percentile(rho[inside], 99)) * detail, 1.0, detail / extent, glows, True)
 
 
 # ---- where it is on screen ---------------------------------------------------------
@@ -306,6 +328,55 @@ def resized(v: Volume, h: float) -> Volume:
     return dataclasses.replace(v, channels=p)
 
 
+# ---- particles far smaller than a pixel ----------------------------------------------
+
+# a particle merges where its support's diameter is under this fraction of the cell (the
+# pixel's footprint or the voxel, the smaller): the grid cannot resolve it, and the
+# merged particle is no larger than the cell
+MERGE_SIZE = 0.5
+# the metaball falloff's second moment over its mass, in units of r^2: the integrals of
+# (1 - s^2)^3 s^4 and s^2 over the unit ball, (16/1155) / (16/315)
+SECOND_MOMENT = 3.0 / 11.0
+
+
+def merged(v: Volume, cell: float) -> Volume:
+    """The volume with its particles far smaller than `cell` (world units; MERGE_SIZE)
+    merged, those in one cell of that size (cells of the box, in the grid's order, z
+    slowest) into one particle of their mass (w r^3), centre of mass and second moment
+    about it (so their spread), carrying their mass-weighted temperature; the others as
+    they were, first. The volume itself where fewer than two merge."""
+    p = v.provider
+    parts = p.particles.astype(np.float64)
+    small = 2.0 * p.support < MERGE_SIZE * cell
+    cells = np.floor((parts[:, :3] - v.bbox_min) / cell).astype(np.int64)
+    n = cells.max(axis=0, initial=0) + 1
+    key = (cells[:, 2] * n[1] + cells[:, 1]) * n[0] + cells[:, 0]
+    _, inverse, counts = np.unique(key[small], return_inverse=True, return_counts=True)
+    group = np.flatnonzero(small)[counts[inverse] > 1]  # cells of one small particle keep it
+    if len(group) < 2:
+        return v
+    _, which = np.unique(key[group], return_inverse=True)
+    c, r, w = parts[group, :3], parts[group, 3], parts[group, 4]
+    m = w * r ** 3
+
+    def total(x):
+        return np.bincount(which, x)
+
+    mass = total(m)
+    centre = np.stack([total(m * c[:, k]) for k in range(3)], -1) / mass[:, None]
+    spread = total(m * (SECOND_MOMENT * r ** 2 + (c ** 2).sum(1))) / mass - (centre ** 2).sum(1)
+    radius = np.sqrt(np.maximum(spread, SECOND_MOMENT * total(m * r ** 2) / mass) / SECOND_MOMENT)
+    keep = np.ones(len(parts), bool)
+    keep[group] = False
+    out = copy.copy(p)
+    out.particles = np.ascontiguousarray(np.vstack([p.particles[keep], np.column_stack(
+        [centre, radius, mass / radius ** 3]).astype(np.float32)]))
+    if p.temperature is not None:
+        hot = total(m * p.temperature[group].astype(np.float64)) / mass
+        out.temperature = np.ascontiguousarray(np.concatenate([p.temperature[keep], hot.astype(np.float32)]))
+    return dataclasses.replace(v, channels=out)
+
+
 RESOLUTION_LADDER = 128  # voxel sizes tried between the bounds, evenly in log h
 
 
@@ -352,6 +423,11 @@ def choose(scene: Scene, settings: RenderSettings, model: ErrorModel = MODEL) ->
             if resolvable(vols[i]):
                 vols[i] = resized(vols[i], float(vols[i].voxel_size.max()) / pr.resolution)
         knobs = (pr.pixels_per_voxel, pr.step, pr.shadow_spacing)
+    elif draws_segments(dataclasses.replace(scene, volumes=[vols[i] for i in keep]), settings):
+        # bolts alone are drawn straight into the image (render/segments.py, SegmentImage):
+        # no grid, sweep or composite to choose, and no model of the line integrals' error
+        knobs, errors = (settings.pixels_per_voxel, settings.step, settings.shadow_spacing), {}
+        info.update(tolerance=settings.tolerance)
     else:
         knobs, vols, predicted, errors = _auto(scene, settings.tolerance, keep, visible, model)
         info.update(tolerance=settings.tolerance, predicted_rrms=predicted)
@@ -360,6 +436,7 @@ def choose(scene: Scene, settings: RenderSettings, model: ErrorModel = MODEL) ->
     names = [v.name for v in scene.volumes]
     info["volumes"] = {(n if names.count(n) == 1 else f"{n}#{i + 1}"):
                        {"state": s, "shape": [int(k) for k in vols[i].dims],
+                        **({"particles": len(vols[i].provider.particles)} if resolvable(vols[i]) else {}),
                         **({"predicted_rrms": errors[i]} if quality == "auto" and i in errors else {})}
                        for i, (n, s) in enumerate(zip(names, states))}
     info["voxels"] = int(sum(np.prod(vols[i].shape) for i in keep))
@@ -372,13 +449,16 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
     where none is)."""
     cam, vols = scene.camera, scene.volumes
     w = weights(scene, visible)
-    hd = {i: holds(vols[i]) for i in keep}
+    hd = {i: holds(vols[i], scene) for i in keep}
     nlights = len(scene.direct_lights)
     screen = {i: (screen_area(vols[i], cam), pixel_footprint(vols[i], cam)) for i in keep}
     ladder = {i: np.geomspace(finest(vols[i]), float((vols[i].bbox_max - vols[i].bbox_min).max()) / MIN_RESOLUTION,
                               RESOLUTION_LADDER) for i in keep}
-    # an equal share of the squared budget per visible volume
-    target = {i: tolerance / np.sqrt(max(len(visible), 1) * max(w[i], 1e-12)) for i in visible}
+    # a bolt's channel is not modelled: its box is far more than its pixels, and its error
+    # in the storm is a small part of the frame's (docs/lod.md)
+    modelled = [i for i in visible if not bolt(vols[i])]
+    # an equal share of the squared budget per modelled visible volume
+    target = {i: tolerance / np.sqrt(max(len(modelled), 1) * max(w[i], 1e-12)) for i in modelled}
     best = None
     for knobs in [(p, s, sp) for p in PIXELS_PER_VOXEL for s in STEPS for sp in SHADOW_SPACINGS]:
         hs, errs, cost = {}, {}, 0.0
@@ -389,9 +469,10 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
                 hs[i], errs[i] = _coarsest(model, ladder[i], hd[i], target.get(i, tolerance), knobs)
             else:
                 hs[i] = float(v.voxel_size.min())
-                errs[i] = float(model.volume_error(term_lengths(hs[i], hd[i].detail, *knobs), hd[i]))
+                if not bolt(v):
+                    errs[i] = float(model.volume_error(term_lengths(hs[i], hd[i].detail, *knobs), hd[i]))
             cost += _cost(*work(v, hs[i], *screen[i], knobs), nlights, knobs, i in visible, resolvable(v))
-        frame = float(np.sqrt(sum(w[i] * errs[i] ** 2 for i in visible)))
+        frame = float(np.sqrt(sum(w[i] * errs[i] ** 2 for i in modelled)))
         key = (frame > tolerance * (1 + 1e-9), frame if frame > tolerance else cost)
         if best is None or key < best[0]:
             best = (key, knobs, hs, errs, frame)
@@ -399,7 +480,9 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
     out = list(vols)
     for i in keep:
         if resolvable(vols[i]):
-            out[i] = resized(vols[i], hs[i])
+            # particles far smaller than the voxel and (where seen) the pixel are merged
+            cell = min(hs[i], screen[i][1]) if i in visible else hs[i]
+            out[i] = merged(resized(vols[i], hs[i]), cell)
     return knobs, out, frame, errs
 
 
@@ -418,8 +501,10 @@ def header(info: dict) -> dict:
 def describe(info: dict) -> str:
     """One line of what was chosen (``skyfire render --verbose``)."""
     head = f"quality {info['quality']}"
-    if "tolerance" in info:
+    if "predicted_rrms" in info:
         head += f" (tolerance {info['tolerance'] * 100:g} %, predicted {info['predicted_rrms'] * 100:.2f} %)"
+    elif "tolerance" in info:
+        head += f" (tolerance {info['tolerance'] * 100:g} %, bolts drawn into the image: nothing to choose)"
     vols = ", ".join(f"{name} {'x'.join(map(str, v['shape']))}" + ("" if v["state"] == "visible" else f" ({v['state']})")
                      for name, v in info["volumes"].items())
     return (f"{head}: pixels_per_voxel {info['pixels_per_voxel']:g}, step {info['step']:g}, shadow_spacing "

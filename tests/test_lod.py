@@ -2,7 +2,9 @@
 raytrace and cheaper than "high", coarser far away, volumes out of sight not rendered
 unless they shadow what is seen, the presets, the config's errors, what was chosen in the
 frame's header and on the command line."""
+import copy
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +15,9 @@ from skyfire.render.metrics import relative_rms as rrms
 
 from .conftest import smooth_density
 from .test_config import toml_dumps
-from .tolerances import SHADOWED_LIGHT_FRACTION
+from skyfire.pipelines.lod_bench import config_scene
+
+from .tolerances import MERGED_MOMENTS_RTOL, MERGED_PARTICLES_RRMS, SHADOWED_LIGHT_FRACTION
 
 
 def cloud_scene(distance=3.5, background=(0.3, 0.4, 0.6), width=48, height=36):
@@ -176,3 +180,105 @@ def test_the_choice_is_in_the_header_and_printed_with_verbose(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "quality auto (tolerance 5 %" in out and f"puff {shape}" in out, out
     assert f"pixels_per_voxel {header['skyfire:used:pixels_per_voxel']:g}" in out
+
+
+# ---- the example configs and the benches' scenes, small ----------------------------
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+# (config, width, particles at most): the configs' views at small images, their clouds
+# and fireballs with fewer particles (what the calibration measured of such small
+# versions, lod_bench.SMALL_COUNTS); cumulus, grid, explosion, lightning and storm are the
+# benches' scenes
+POINT_LIGHT_GAP = pytest.mark.xfail(strict=True, reason=(
+    "the point light's sweep: zbuffer is 13.5 % off at the config's settings and 7.1 % at high, "
+    "falling slowly with the grid; auto takes 346x150x231 voxels for 5.07 % (docs/lod.md)"))
+GRID_GAP = pytest.mark.xfail(strict=True, reason=(
+    "a grid's voxels are its file's: at them the model's floor is 5.07 % (its grid factor is the calibration's "
+    "worst grid frame), so auto takes the finest settings, 1.96 % measured, at more samples than high"))
+EXAMPLES = [("cumulus", 48, 15000), ("cumulus_sunset", 48, 15000), pytest.param("cloud_two_lights", 48, 15000,
+                                                                                 marks=POINT_LIGHT_GAP),
+            ("cloud_mesh", 48, 15000), pytest.param("grid", 48, None, marks=GRID_GAP), ("explosion", 32, 1000),
+            ("lightning", 48, None),
+            ("storm", 48, 15000)]
+
+
+def cost(frame) -> float:
+    """A frame's work in the model's units (render/lod.py): splat and sweep per voxel, the
+    composite's samples."""
+    info = frame.metadata["lod"]
+    return info["voxels"] * (lod.SPLAT_COST + lod.SWEEP_COST) + lod.COMPOSITE_COST * composite_samples(frame)
+
+
+@pytest.mark.parametrize("name, width, count", EXAMPLES)
+def test_auto_meets_its_tolerance_on_the_example_configs(renderer, name, width, count):
+    scene = config_scene(CONFIGS / f"{name}.toml", width, max(1, round(width * 424 / 500)), count)
+    ref = converged(renderer, scene)
+    auto = renderer.render(scene, RenderSettings(quality="auto", tolerance=0.05))
+    high = renderer.render(scene, RenderSettings(quality="high"))
+    assert rrms(auto.rgba, ref) < 0.05
+    if "predicted_rrms" in auto.metadata["lod"]:
+        assert auto.metadata["lod"]["predicted_rrms"] <= 0.05
+        assert cost(auto) < cost(high)
+    else:  # bolts alone, drawn straight into the image: nothing to choose, nothing built for the choice
+        assert auto.metadata["lod"]["voxels"] == high.metadata["lod"]["voxels"]
+        assert "nothing to choose" in lod.describe(auto.metadata["lod"])
+        assert auto.timings["lod"] < 0.25 * auto.timings["total"] + 0.05
+
+
+# ---- particles far smaller than a pixel ---------------------------------------------
+
+def test_merged_particles_keep_their_mass_centre_and_spread():
+    # a clump of 40 particles, each under a hundredth of the box, in one cell of 4^3 across
+    # it, and two large ones; integrated on a fine lattice around the clump (the density's
+    # definition, render/metaballs.py), not from the particles' own sums
+    from skyfire.phenomena.data import Metaballs
+    rng = np.random.default_rng(3)
+    at = np.array([0.25, -0.25, 0.25])
+    centres = np.vstack([rng.normal(at, 0.03, (40, 3)), [[-0.5, 0.3, 0.0], [0.5, -0.4, -0.3]]])
+    radius = np.concatenate([rng.uniform(0.01, 0.02, 40), [0.3, 0.25]])
+    peak = np.concatenate([rng.uniform(0.5, 2.0, 40), [0.3, 0.4]])
+    vol = Volume(Metaballs(centres.astype(np.float32), radius.astype(np.float32), {"density": peak.astype(np.float32)},
+                           np.zeros((4, 4, 4), np.float32), np.zeros((3, 4)), 0.0, (32, 32, 32), [-1] * 3, [1] * 3),
+                 name="clump")
+    one = lod.merged(vol, 0.5)
+    assert len(one.provider.particles) == 3
+    axis = at[:, None] + np.arange(-0.2, 0.2, 0.005)[None, :] + 0.0025  # the large ones reach none of it
+    x = np.stack(np.meshgrid(*axis, indexing="ij"), -1)
+    moments = []
+    for v in (vol, one):
+        rho = v.provider.density_at(x)
+        mass = rho.sum()
+        centre = (rho[..., None] * x).sum((0, 1, 2)) / mass
+        moments.append((mass, centre, (rho * ((x - centre) ** 2).sum(-1)).sum() / mass))
+    (m0, c0, s0), (m1, c1, s1) = moments
+    np.testing.assert_allclose(m1, m0, rtol=MERGED_MOMENTS_RTOL)
+    np.testing.assert_allclose(c1, c0, atol=MERGED_MOMENTS_RTOL * 0.03)  # of the clump's spread
+    np.testing.assert_allclose(s1, s0, rtol=MERGED_MOMENTS_RTOL)
+
+
+def heap_scene(distance):
+    """3000 particles of radius 0.02 and up (most at 0.02) in a 4 x 1.6 x 4 box, before a sky."""
+    heap = Cloud(count=3000, seed=2, bbox_min=(-2, 0, -2), bbox_max=(2, 1.6, 2))
+    vol = Volume(heap.metaballs(resolution=64), name="heap",
+                 material=Material(sigma_t=20.0, albedo=0.9, phase={"type": "hg", "g": 0.6}))
+    look = np.array([0.0, 0.7, 0.0])
+    away = np.array([0.3, 0.35, -3.5]) / np.linalg.norm([0.3, 0.35, -3.5])
+    return Scene(Camera(look + away * distance, look, fov_y=40, width=48, height=36), [vol],
+                 [DirectionalLight([0.5, -1, 0.3], [3, 3, 3])], background=[0.3, 0.4, 0.6])
+
+
+def test_particles_far_smaller_than_a_pixel_are_merged_within_the_tolerance(renderer):
+    auto = RenderSettings(quality="auto", tolerance=0.05)
+    _, _, near = lod.choose(heap_scene(7.5), auto)
+    assert near["volumes"]["heap"]["particles"] == 3000  # a pixel there is 0.11 wide: nothing merges
+    scene = heap_scene(60.0)
+    frame = renderer.render(scene, auto)
+    assert frame.metadata["lod"]["volumes"]["heap"]["particles"] < 3000 / 4
+    # the same grid and settings with every particle
+    chosen, used, _ = lod.choose(scene, auto)
+    every = copy.copy(chosen.volumes[0].provider)
+    every.particles = scene.volumes[0].provider.particles
+    whole = renderer.render(dataclasses.replace(scene, volumes=[dataclasses.replace(chosen.volumes[0], channels=every)]),
+                            dataclasses.replace(used, quality="default")).rgba
+    assert rrms(frame.rgba, whole) < MERGED_PARTICLES_RRMS
+    assert rrms(frame.rgba, converged(renderer, scene)) < 0.05

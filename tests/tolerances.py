@@ -283,3 +283,15 @@ THICK_SKIN_RTOL = 1e-4
 # half and half (render/sweep.py, sweep_blend): the frames barely differ (measured 0.035 %;
 # 0.54 % with the axes switched outright, at 40x32 with 28 voxels)
 SWEEP_SWITCH_RRMS = 0.001
+
+# Merged particles (render/lod.py, merged) against the ones they replace, integrated on a
+# lattice of the definition 2-4 points across each small particle (a midpoint rule):
+# measured 1.4e-5 on the mass, 3.5e-5 on the spread
+MERGED_MOMENTS_RTOL = 1e-3
+
+# The heap seen from 60 units, its small particles merged (3000 -> about 480), against the
+# same grid and settings with all of them: measured 0.03 % (the issue asks for the frame's
+# tolerance, 5 % there). The merged particles barely show at that distance (without them
+# at all: 0.004 %), so this bounds the merge's effect on the frame; their mass and spread
+# are test_merged_particles_keep_their_mass_centre_and_spread's
+MERGED_PARTICLES_RRMS = 0.005
