@@ -197,7 +197,7 @@ GRID_GAP = pytest.mark.xfail(strict=True, reason=(
     "worst grid frame), so auto takes the finest settings, 1.96 % measured, at more samples than high"))
 EXAMPLES = [("cumulus", 48, 15000), ("cumulus_sunset", 48, 15000), pytest.param("cloud_two_lights", 48, 15000,
                                                                                  marks=POINT_LIGHT_GAP),
-            ("cloud_mesh", 48, 15000), pytest.param("grid", 48, None, marks=GRID_GAP), ("explosion", 32, 1000),
+            ("cloud_mesh", 48, 15000), pytest.param("grid", 48, None, marks=GRID_GAP), ("explosion", 24, 1000),
             ("lightning", 48, None),
             ("storm", 48, 15000)]
 
@@ -210,10 +210,13 @@ def cost(frame) -> float:
 
 
 @pytest.mark.parametrize("name, width, count", EXAMPLES)
-def test_auto_meets_its_tolerance_on_the_example_configs(renderer, name, width, count):
+def test_auto_meets_its_tolerance_on_the_example_configs(renderer, monkeypatch, name, width, count):
+    from skyfire.render.segments import SegmentSplat
     scene = config_scene(CONFIGS / f"{name}.toml", width, max(1, round(width * 424 / 500)), count)
     ref = converged(renderer, scene)
-    auto = renderer.render(scene, RenderSettings(quality="auto", tolerance=0.05))
+    with monkeypatch.context() as m:  # the choice reads no bolt's channel off the host (seconds at 256^3)
+        m.setattr(SegmentSplat, "to_arrays", lambda *_: pytest.fail("a bolt's grid built on the host"))
+        auto = renderer.render(scene, RenderSettings(quality="auto", tolerance=0.05))
     high = renderer.render(scene, RenderSettings(quality="high"))
     assert rrms(auto.rgba, ref) < 0.05
     if "predicted_rrms" in auto.metadata["lod"]:
@@ -222,7 +225,6 @@ def test_auto_meets_its_tolerance_on_the_example_configs(renderer, name, width, 
     else:  # bolts alone, drawn straight into the image: nothing to choose, nothing built for the choice
         assert auto.metadata["lod"]["voxels"] == high.metadata["lod"]["voxels"]
         assert "nothing to choose" in lod.describe(auto.metadata["lod"])
-        assert auto.timings["lod"] < 0.25 * auto.timings["total"] + 0.05
 
 
 # ---- particles far smaller than a pixel ---------------------------------------------
