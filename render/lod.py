@@ -347,8 +347,9 @@ def merged(v: Volume, cell: float) -> Volume:
     they were, first. The volume itself where fewer than two merge."""
     p = v.provider
     parts = p.particles.astype(np.float64)
-    small = 2.0 * p.support < MERGE_SIZE * cell
+    small = (2.0 * p.support < MERGE_SIZE * cell) & (parts[:, 4] > 0)  # massless ones merge into nothing
     cells = np.floor((parts[:, :3] - v.bbox_min) / cell).astype(np.int64)
+    cells -= cells.min(axis=0, initial=0)  # centres may lie outside the box
     n = cells.max(axis=0, initial=0) + 1
     key = (cells[:, 2] * n[1] + cells[:, 1]) * n[0] + cells[:, 0]
     _, inverse, counts = np.unique(key[small], return_inverse=True, return_counts=True)
