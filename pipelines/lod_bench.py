@@ -70,12 +70,12 @@ def calibration_scenes() -> dict:
         return Camera(at + away * dist, at, fov_y=40, width=w, height=h)
 
     from .bench import core_scene
-    return {"cumulus": config_scene(CUMULUS, 250, 212), "explosion": config_scene(EXPLOSION, 125, 106),
-            "sparse cumulus": config_scene(CUMULUS, 125, 106, SMALL_COUNTS["sparse cumulus"]),
-            "small explosion": config_scene(EXPLOSION, 125, 106, SMALL_COUNTS["small explosion"]),
-            "grid": config_scene(GRID, 125, 106), "core grid": core_scene(96, 125, 106),
+    return {"cumulus": config_scene(CUMULUS, 250, 212)[0], "explosion": config_scene(EXPLOSION, 125, 106)[0],
+            "sparse cumulus": config_scene(CUMULUS, 125, 106, SMALL_COUNTS["sparse cumulus"])[0],
+            "small explosion": config_scene(EXPLOSION, 125, 106, SMALL_COUNTS["small explosion"])[0],
+            "grid": config_scene(GRID, 125, 106)[0], "core grid": core_scene(96, 125, 106),
             "core grid, coarse": core_scene(48, 125, 106),
-            "two lights": config_scene(TWO_LIGHTS, 125, 106, SMALL_COUNTS["two lights"]),
+            "two lights": config_scene(TWO_LIGHTS, 125, 106, SMALL_COUNTS["two lights"])[0],
             "thin cloud": Scene(cam(3.5), [cloud(tiny, 2.0)], sun),
             "thick cloud": Scene(cam(3.5), [cloud(tiny, 8.0)], sun),
             "heap": Scene(cam(7.5, 80, 56, np.array([0, 0.7, 0])), [cloud(heap, 20.0, 0.6)], sun,
@@ -85,8 +85,9 @@ def calibration_scenes() -> dict:
 
 
 def config_scene(path, width: int, height: int, count: int | None = None):
-    """The first frame of the config at `path` at width x height pixels (the same view),
-    each volume's particles at most `count` where given."""
+    """The first frame's (Scene, RenderSettings) of the config at `path` at width x height
+    pixels (the same view; built at that size: a bolt's width floor is a pixel's), each
+    volume's particles at most `count` where given."""
     from skyfire.pipelines.config import load_config
     cfg = load_config(path)
     cam = cfg.data["camera"]
@@ -94,7 +95,7 @@ def config_scene(path, width: int, height: int, count: int | None = None):
     for v in cfg.data["volumes"]:
         if count is not None and "count" in v:
             v["count"] = min(v["count"], count)
-    return cfg.scene(1)[0]
+    return cfg.scene(1)
 
 
 def measure(renderer, name: str, scene, args) -> list[dict]:
@@ -253,17 +254,13 @@ def fit(points: list[dict]):
 
 def run_lod(args) -> dict:
     """The bench (module doc): --calibrate fits the model instead."""
-    from skyfire.pipelines.config import load_config
-    from skyfire.render import Camera, Renderer, RenderSettings, Scene
+    from skyfire.render import Renderer, RenderSettings
     renderer = Renderer(args.device, keep_unchanged=False)
     print(f"device: {renderer.description}")
     if args.calibrate:
         return calibrate(renderer, args)
-    base, settings = load_config(args.config or CUMULUS).scene(1)
     w, h = 500, 424
-    cam = base.camera
-    scene = Scene(Camera(cam.position, cam.look_at, cam.up, cam.fov_y, w, h), base.volumes, base.lights,
-                  base.background)
+    scene, settings = config_scene(args.config or CUMULUS, w, h)
     ref_px = lattice(w, h, args.reference_rays)
     ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
                                                 shadow_step=args.converged_step), pixels=ref_px).rgba

@@ -212,7 +212,7 @@ def cost(frame) -> float:
 @pytest.mark.parametrize("name, width, count", EXAMPLES)
 def test_auto_meets_its_tolerance_on_the_example_configs(renderer, monkeypatch, name, width, count):
     from skyfire.render.segments import SegmentSplat
-    scene = config_scene(CONFIGS / f"{name}.toml", width, max(1, round(width * 424 / 500)), count)
+    scene, _ = config_scene(CONFIGS / f"{name}.toml", width, max(1, round(width * 424 / 500)), count)
     ref = converged(renderer, scene)
     with monkeypatch.context() as m:  # the choice reads no bolt's channel off the host (seconds at 256^3)
         m.setattr(SegmentSplat, "to_arrays", lambda *_: pytest.fail("a bolt's grid built on the host"))
