@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scene import Camera, DirectionalLight, PointLight, Scene, Volume
-from .segments import draws_segments
+from .segments import image_bolts
 from .settings import QUALITIES, RenderSettings  # noqa: F401  (QUALITIES: the names these make)
 
 
@@ -424,7 +424,7 @@ def choose(scene: Scene, settings: RenderSettings, model: ErrorModel = MODEL) ->
             if resolvable(vols[i]):
                 vols[i] = resized(vols[i], float(vols[i].voxel_size.max()) / pr.resolution)
         knobs = (pr.pixels_per_voxel, pr.step, pr.shadow_spacing)
-    elif draws_segments(dataclasses.replace(scene, volumes=[vols[i] for i in keep]), settings):
+    elif keep and len(image_bolts(dataclasses.replace(scene, volumes=[vols[i] for i in keep]), settings)) == len(keep):
         # bolts alone are drawn straight into the image (render/segments.py, SegmentImage):
         # no grid, sweep or composite to choose, and no model of the line integrals' error
         knobs, errors = (settings.pixels_per_voxel, settings.step, settings.shadow_spacing), {}
