@@ -214,7 +214,7 @@ __kernel void sweep_point_merge(__global const Volume *restrict vols, int vi, __
 // RenderSettings.thick_voxels, shade.h). LOBES, SURFACE, OCTAVES, THICK (-D,
 // render/sweep.py): the phase's lobes, whether the material has surface terms and the
 // multiple-scattering octaves of ms, constants as the sweep's shading kernels' (sweep.cl,
-// shade_grid), with every volume's octave table octs.
+// shade_grid), with every volume's table of the octaves' sum (shade.h, SUM_TABLE floats each).
 #ifdef POINT_LIGHTS
 #ifndef THICK
 #error "THICK: -D from render/sweep.py (RenderSettings.thick_voxels)"
@@ -223,7 +223,7 @@ __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, _
                                  __global const float *restrict tgrids, int tbase, int tstride,
                                  __global float *restrict shaded,
                                  __global const int *restrict bricks, __global const float4 *restrict lights,
-                                 float4 eye, float8 ms, __global const float *restrict octs) {
+                                 float4 eye, float8 ms, __global const float *restrict sums) {
     __global const Volume *v = vols + vi;
     vec3 p;
     int g, i = brick_voxel(v, bricks, &p, &g);
@@ -236,7 +236,7 @@ __kernel void sweep_shade_points(__global const Volume *restrict vols, int vi, _
         s = vadd(s, shade_light_n(v, 1.0f, x, to_eye, lights[2 * l], lights[2 * l + 1],
                                   THICK ? eye_weighted_transmittance(v, tgrids + tbase + l * tstride, rho, i, p, to_eye)
                                         : tgrids[tbase + l * tstride + i], grad,
-                                  LOBES, SURFACE, ms, octs + vi * OCTAVE_TABLE, OCTAVES, v->sigma_t * rho[v->offset + i]));
+                                  LOBES, SURFACE, ms, sums + vi * SUM_TABLE, OCTAVES, v->sigma_t * rho[v->offset + i]));
     if (g >= 0) add_record(shaded, g, s);
 }
 #endif

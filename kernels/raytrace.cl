@@ -175,7 +175,7 @@ INLINE float8 shadow_rays(const Media *m, float8 x, float8 y, float8 z, int8 liv
 // per ray. The shading of a sample (shade.h) is scalar per lane: the shadow rays, one per
 // light per sample shared by the volumes that overlap there, are the cost. ms: multiple
 // scattering's octaves on the shadow rays' transmittance (shade.h, as the light sweep's),
-// with every volume's octave table octs.
+// with every volume's table of the octaves' sum (shade.h, SUM_TABLE floats each).
 __kernel void raytrace(__global const Volume *vols, int nvol, __global const uchar *occ,
                        __global const float *rho, __global const Field *fields,
                        __global const float8 *records, __global const int *start,
@@ -184,7 +184,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                        float4 cam0, float4 cam1, float4 cam2, float4 cam3,
                        __global const float2 *pixels, int npix,
                        float step, float shadow_step, float min_t, float4 background, float8 ms,
-                       __global const float *octs, __global float4 *out, __global float4 *aov) {
+                       __global const float *sums, __global float4 *out, __global float4 *aov) {
     Media m = {vols, nvol, rho, fields, records, start, items, tiles, tables};
     int g0 = 8 * get_global_id(0);
     vec3 o = vxyz(cam0);
@@ -239,7 +239,7 @@ __kernel void raytrace(__global const Volume *vols, int nvol, __global const uch
                     vec3 grad = v3(0.0f, 0.0f, 0.0f);
                     if (has_surface_terms(v)) grad = gradient_at(&m, i, v3(qx[l], qy[l], qz[l]));
                     vec3 src = shade_light(v, v->sigma_t * r[l], x, to_eye, lights[2 * li], lights[2 * li + 1], Tl[l],
-                                           grad, ms, octs + i * OCTAVE_TABLE);
+                                           grad, ms, sums + i * SUM_TABLE);
                     sr[l] += src.x;
                     sg[l] += src.y;
                     sb[l] += src.z;

@@ -68,17 +68,21 @@ INLINE int has_surface_terms(__global const Volume *v) {
 // Multiple scattering by octaves (render/multiscatter.py; RenderSettings.multiple_scattering,
 // ms = (octaves, a, b, c, d, 0, 0, 0)): octave n scatters a^n as much as single scattering
 // (octave 0), sees T^(c^n) toward the light and its phase's lobes have g b^n; the octaves
-// beyond the first are weighted by octave_buildup. Their constants come from the host once
-// a frame (MultipleScattering.octave_table: per volume, OCTAVE_ROW floats per octave n from
-// 1: a^n, c^n, 0, 0, then each lobe's A, C, E, F), so a point pays one log, and per octave
-// one exp2 and a square root and a division per lobe, all without a call. `octaves` is a constant in the light
-// sweep's kernels: the loop, unrolled over MAX_OCTAVES, leaves only its octaves there (a
-// loop keeps PoCL from vectorising them). Transmittance below MIN_OCTAVE_T is taken as it
-// (a finite log).
+// beyond the first are weighted by octave_buildup. Their sum comes from a table the host
+// makes once a frame (MultipleScattering.sum_table: per volume, SUM_TABLE floats), so a
+// point pays one log2, one square root, four loads and one exp2 for all octaves together.
+// The slice compositor's shading per ray sums them itself (higher_octaves8), from each
+// ray's ratios (MultipleScattering.octave_table: per volume, OCTAVE_ROW floats per octave
+// n from 1: a^n, c^n, 0, 0, then each lobe's A, C, E, F). Transmittance below MIN_OCTAVE_T
+// is taken as it (a finite log).
 #define MAX_OCTAVES 8        // render/multiscatter.py
 #define MIN_OCTAVE_T 1e-37f  // render/multiscatter.py
 #define OCTAVE_ROW (4 + 4 * MAX_LOBES)              // render/multiscatter.py
 #define OCTAVE_TABLE ((MAX_OCTAVES - 1) * OCTAVE_ROW)  // floats per volume
+#define SUM_MU_CELLS 64                                  // render/multiscatter.py
+#define SUM_X_CELLS 128
+#define SUM_HEADER 4
+#define SUM_TABLE (SUM_HEADER + (SUM_MU_CELLS + 1) * (SUM_X_CELLS + 1))  // floats per volume
 
 // Octave row's phase at mu from its first `lobes` lobes: A (1 + C mu^2) / (E + F mu)^1.5 each
 // (render/phase.py, Phase.coefficients; an unused lobe is 0 / 1).
@@ -93,15 +97,24 @@ INLINE float octave_phase(__global const float *row, float mu, int lobes) {
     return p;
 }
 
-// The sum over octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu), from volume table `octs`.
-INLINE float higher_octaves(__global const float *octs, float mu, float T, int octaves, int lobes) {
-    float lt = log2_pos(T > MIN_OCTAVE_T ? T : MIN_OCTAVE_T), sum = 0.0f;  // not fmax: a call
-#pragma unroll
-    for (int n = 1; n < MAX_OCTAVES; ++n) {
-        __global const float *row = octs + (n - 1) * OCTAVE_ROW;
-        if (n < octaves) sum += row[0] * exp2_fast(row[1] * lt) * octave_phase(row, mu, lobes);
-    }
-    return sum;
+// The sum over octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu) from volume table `sums`
+// (render/multiscatter.py, sum_table and its twin tabulated_sum): log2 of it bilinear in t =
+// sign(mu) (1 - sqrt(1 - |mu|)) and x = -log2 T (below SUM_X_CELLS - 1 for T >= MIN_OCTAVE_T);
+// the header's flag times it (0: exactly no light, whatever the samples). Ternaries, not
+// fabs, min or clamp: calls (common.h, sqrt_inline).
+INLINE float octave_sum(__global const float *sums, float mu, float T) {
+    float am = mu < 0.0f ? -mu : mu;
+    am = am < 1.0f ? am : 1.0f;
+    float h = 1.0f - sqrt_inline(1.0f - am);
+    float t = ((mu < 0.0f ? -h : h) + 1.0f) * (0.5f * SUM_MU_CELLS);
+    int i = (int)t;
+    i = i < SUM_MU_CELLS - 1 ? i : SUM_MU_CELLS - 1;
+    float x = -log2_pos(T > MIN_OCTAVE_T ? T : MIN_OCTAVE_T);  // not fmax: a call
+    int j = (int)x;
+    float ft = t - (float)i, fx = x - (float)j;
+    __global const float *g = sums + SUM_HEADER + i * (SUM_X_CELLS + 1) + j;
+    float l0 = g[0] + (g[1] - g[0]) * fx, l1 = g[SUM_X_CELLS + 1] + (g[SUM_X_CELLS + 2] - g[SUM_X_CELLS + 1]) * fx;
+    return sums[0] * exp2_fast(l0 + (l1 - l0) * ft);
 }
 
 // The same sum at 8 lanes of transmittance T for a fixed direction per lane: ratio[(n - 1)
@@ -126,30 +139,31 @@ INLINE float8 octave_buildup8(float8 extinction, float d) {
 }
 
 // shade_light with the phase's first `lobes` lobes, the surface terms when `surface` (on
-// octave 0 alone) and `octaves` of multiple scattering (`extinction`: the medium's at x,
-// sigma_t density, for octave_buildup; ext may be per unit of it): the light sweep passes constants
-// (the material's lobe count, has_surface_terms(v), the settings' octaves), because a
-// vectorised branch costs both of its paths.
+// octave 0 alone) and `octaves` of multiple scattering (their sum from the volume's table
+// `sums`; `extinction`: the medium's at x, sigma_t density, for octave_buildup; ext may be
+// per unit of it): the light sweep passes constants (the material's lobe count,
+// has_surface_terms(v), the settings' octaves), because a vectorised branch costs both of
+// its paths.
 INLINE vec3 shade_light_n(__global const Volume *v, float ext, vec3 x, vec3 to_eye, float4 lpos,
                           float4 lpow, float T, vec3 grad, int lobes, int surface, float8 ms,
-                          __global const float *octs, int octaves, float extinction) {
+                          __global const float *sums, int octaves, float extinction) {
     vec3 travel;
     vec3 E = light_at(lpos, lpow, x, &travel);
     float mu = vdot(travel, to_eye);
     float w = phase_eval_n(v, mu, lobes);
     if (surface) w += surface_terms(v, grad, travel, to_eye);
     float k = ext * T * w;
-    if (octaves > 1) k += ext * octave_buildup(extinction, ms.s4) * higher_octaves(octs, mu, T, octaves, lobes);
+    if (octaves > 1) k += ext * octave_buildup(extinction, ms.s4) * octave_sum(sums, mu, T);
     return v3(k * v->albedo[0] * E.x, k * v->albedo[1] * E.y, k * v->albedo[2] * E.z);
 }
 
 // Radiance source per world unit scattered toward the eye from one light, for extinction
 // ext (= sigma_t * density) at world point x, transmittance T from the light, unit
 // direction toward the eye `to_eye`, the density gradient (used only with Kd, Ks) and
-// multiple scattering ms with the volume's octave table octs (its octaves at run time).
+// multiple scattering ms with the volume's table of their sum `sums` (its octaves at run time).
 INLINE vec3 shade_light(__global const Volume *v, float ext, vec3 x, vec3 to_eye,
-                        float4 lpos, float4 lpow, float T, vec3 grad, float8 ms, __global const float *octs) {
-    return shade_light_n(v, ext, x, to_eye, lpos, lpow, T, grad, MAX_LOBES, has_surface_terms(v), ms, octs,
+                        float4 lpos, float4 lpow, float T, vec3 grad, float8 ms, __global const float *sums) {
+    return shade_light_n(v, ext, x, to_eye, lpos, lpow, T, grad, MAX_LOBES, has_surface_terms(v), ms, sums,
                          (int)ms.s0, ext);
 }
 

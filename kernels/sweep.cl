@@ -334,14 +334,14 @@ __kernel void sweep_init(__global const Volume *restrict vols, int vi, __global 
 // (sweep_clear_bricks). `first`, `lobes` (the phase's lobe count: 1, 2 (mix2: the
 // unused lobes' weight 0 adds nothing, so the same bits) or MAX_LOBES for a mix), `surface` (Kd or Ks > 0: normals from the density gradient) and `bricked` are
 // constants of each kernel below, OCTAVES (of multiple scattering, ms = (octaves, a, b, c, d, ...):
-// shade.h) of the program: a vectorised branch costs both of its paths. octs: every volume's
-// octave table (shade.h, OCTAVE_TABLE floats each).
+// shade.h) of the program: a vectorised branch costs both of its paths. sums: every volume's
+// table of the octaves' sum (shade.h, SUM_TABLE floats each).
 #ifndef OCTAVES
-#error "OCTAVES: -D from render/sweep.py (the settings' multiple-scattering octaves)"
+#error "OCTAVES: -D from render/sweep.py (1 or 2: whether the settings have octaves beyond the first)"
 #endif
 INLINE void shade_grid(__global const Volume *v, __global const float *rho, __global const float *tgrid,
                        __global float *shaded, __global const int *bricks, float4 lpos,
-                       float4 lpow, float4 eye, float4 ambient, float8 ms, __global const float *octs, int first,
+                       float4 lpow, float4 eye, float4 ambient, float8 ms, __global const float *sums, int first,
                        int lobes, int surface, int bricked) {
     vec3 p;
     int g, i;
@@ -357,7 +357,7 @@ INLINE void shade_grid(__global const Volume *v, __global const float *rho, __gl
     if (surface) grad = voxel_gradient(v, rho, i, p);
     // per unit extinction: ext = 1 (tgrid: eye-weighted, sweep_eye_weighted)
     vec3 s = shade_light_n(v, 1.0f, x, vnorm(vsub(vxyz(eye), x)), lpos, lpow, tgrid[i], grad, lobes, surface, ms,
-                           octs, OCTAVES, v->sigma_t * r);
+                           sums, OCTAVES, v->sigma_t * r);
     if (g < 0) return;
     if (first) write_record(shaded, g, vadd(ambient_scatter(v, ambient), s), r);
     else add_record(shaded, g, s);
@@ -389,15 +389,15 @@ __kernel void sweep_eye_weighted(__global const Volume *restrict vols, int vi, _
 #define SHADE_PARAMS __global const Volume *restrict vols, int vi, __global const float *restrict rho,    \
         __global const float *restrict tgrid, __global float *restrict shaded,                          \
         __global const int *restrict bricks, float4 lpos, float4 lpow, float4 eye, float4 ambient, \
-        float8 ms, __global const float *restrict octs
+        float8 ms, __global const float *restrict sums
 #define SHADE_KERNELS(name, first, lobes, surface)                                                        \
     __kernel void name(SHADE_PARAMS) {                                                                   \
         shade_grid(vols + vi, rho, tgrid, shaded, bricks, lpos, lpow, eye, ambient, ms,                  \
-                   octs + vi * OCTAVE_TABLE, first, lobes, surface, 0);                                  \
+                   sums + vi * SUM_TABLE, first, lobes, surface, 0);                                       \
     }                                                                                                    \
     __kernel void name##_bricks(SHADE_PARAMS) {                                                          \
         shade_grid(vols + vi, rho, tgrid, shaded, bricks, lpos, lpow, eye, ambient, ms,                  \
-                   octs + vi * OCTAVE_TABLE, first, lobes, surface, 1);                                  \
+                   sums + vi * SUM_TABLE, first, lobes, surface, 1);                                       \
     }
 SHADE_KERNELS(sweep_shade_first, 1, 1, 0)
 SHADE_KERNELS(sweep_shade_first_mix2, 1, 2, 0)

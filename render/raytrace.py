@@ -114,8 +114,8 @@ class RayTracer:
         out, d_out = gpu.output("raytrace.out", (n, 4))
         lights = packed.lights if len(packed.lights) else np.zeros((1, 2, 4), np.float32)
         d_lights, d_tables = gpu.to_device(lights), gpu.to_device(packed.tables)
-        octs = settings.multiple_scattering.octave_table([v.material.phase for v in packed.scene.volumes])
-        d_octs = gpu.to_device(octs if len(octs) else np.zeros(1, np.float32))  # (no volume: any buffer)
+        sums = settings.multiple_scattering.sum_table([v.material.phase for v in packed.scene.volumes])
+        d_sums = gpu.to_device(sums if len(sums) else np.zeros(1, np.float32))  # (no volume: any buffer)
         c = packed.camera
         # built with the particle code only where a volume has particles (the kernel for
         # grids alone is faster without it); GPU.kernel builds each variant once
@@ -128,7 +128,7 @@ class RayTracer:
         k(q, (-(-n // PACKET),), (1,), d_records, np.int32(len(packed.records)), d_occ, d_rho, *fields,
           d_tables, d_lights, np.int32(len(packed.lights)), packed.ambient, c[0], c[1], c[2], c[3], d_px, np.int32(n),
           np.float32(settings.step), np.float32(settings.shadow_step), np.float32(settings.min_transmittance),
-          packed.background, settings.multiple_scattering.packed(), d_octs, d_out, d_aov)
+          packed.background, settings.multiple_scattering.packed(), d_sums, d_out, d_aov)
         gpu.fetch(d_out, out)
         shape = (cam.height, cam.width) if whole else (n,)
         layers = aov_layers(gpu.fetch(d_aov, aov), shape) if aovs else None

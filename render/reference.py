@@ -160,7 +160,7 @@ def shade_light(vol, ext, x, to_eye, light_row, T, grad, multiple_scattering=SIN
     extinction = ext if extinction is None else extinction
     m = vol.material
     travel, E = light_at(light_row, x)
-    w = multiple_scattering.scattered(m.phase, (travel * to_eye).sum(-1), T, extinction)
+    w = multiple_scattering.scattered(m.phase, (travel * to_eye).sum(-1), T, extinction, tabulated=True)
     if m.Kd > 0 or m.Ks > 0:
         gl = np.linalg.norm(grad, axis=-1)
         ok = gl > 1e-20
@@ -590,7 +590,8 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
         g = sample_grid(grid, p)
         rho = np.where(ins, g[..., -1], 0.0)
         scattered = (ambient + light * settings.multiple_scattering.scattered(m.phase, mu, g[..., 0],
-                                                                              m.sigma_t * g[..., 1])[..., None]
+                                                                              m.sigma_t * g[..., 1],
+                                                                              tabulated=False)[..., None]
                      if ray_shaded else g[..., :3])
         src = rho[..., None] * m.sigma_t * scattered
         src[ins] += emitted(vol, channels, p[ins])

@@ -346,12 +346,13 @@ class LightSweep:
 
     def k_shade(self, octaves: int, first: bool, lobes: int, surface: bool, bricked: bool):
         """The shading pass by first light, phase lobes (1, 2, or a mix of more), surface terms (Kd
-        or Ks > 0), brick list and multiple-scattering octaves (a -D: the octaves' loop
-        unrolled, so PoCL vectorises the pass; GPU.kernel builds each count once)."""
+        or Ks > 0), brick list and multiple-scattering octaves (a -D: whether there are octaves
+        beyond the first, 1 or 2, as their sum is one table lookup whatever their count;
+        GPU.kernel builds each variant once)."""
         mix = "" if lobes == 1 else "_mix2" if lobes == 2 else "_mix"
         return self.gpu.kernel("sweep.cl", f"sweep_shade_{'first' if first else 'add'}{mix}"
                                            f"{'_surface' if surface else ''}{'_bricks' if bricked else ''}",
-                               {**DEFINES, "OCTAVES": octaves})
+                               {**DEFINES, "OCTAVES": min(octaves, 2)})
 
     def _buffer(self, name: str, nbytes: int, fill: float | None = None):
         return self.gpu.kept(f"sweep.{name}", nbytes, fill)
@@ -574,12 +575,12 @@ class LightSweep:
         return out
 
     def _shade_points(self, packed, vi, lights: list[int], point_t: dict, d_records, d_rho, d_shaded, occ,
-                      eye4, ms, d_octs, thick: bool) -> None:
+                      eye4, ms, d_sums, thick: bool) -> None:
         """The light of point lights `lights` (indices into packed.lights, swept side by side
         by _point_sweeps: point_t) added to volume vi's records over its occupied bricks,
         POINT_SHADE_LIGHTS lights a pass (point_sweep.cl, sweep_shade_points): the records
-        are read and written once for them all, and each light costs its phase alone. ms, d_octs:
-        multiple scattering and its octave table on the device (run); `thick`: each light's
+        are read and written once for them all, and each light costs its phase alone. ms, d_sums:
+        multiple scattering and its octaves' sum table on the device (run); `thick`: each light's
         transmittance eye-weighted (RenderSettings.thick_voxels)."""
         lights = [li for li in lights if (li, vi) in point_t]
         occ3 = volume_occupancy(packed, occ, vi) != 0
@@ -593,7 +594,8 @@ class LightSweep:
             group = lights[c:c + POINT_SHADE_LIGHTS]
             k = self.gpu.kernel("point_sweep.cl", "sweep_shade_points",
                                 {**POINT_DEFINES, "POINT_LIGHTS": len(group), "LOBES": len(m.phase.lobes),
-                                 "SURFACE": int(m.Kd > 0 or m.Ks > 0), "OCTAVES": ms.octaves, "THICK": int(thick)})
+                                 "SURFACE": int(m.Kd > 0 or m.Ks > 0), "OCTAVES": min(ms.octaves, 2),
+                                 "THICK": int(thick)})
             rows = np.array([row for li in group for row in packed.lights[li]], np.float32)
             d_lights = self.gpu.to_device(rows)
             self._tables.append(d_lights)
@@ -602,7 +604,7 @@ class LightSweep:
             assert [point_t[li, vi].slot for li in group] == list(range(slot, slot + len(group)))
             k(self.gpu.queue, *self._brick_launch(int(occ3.sum())), d_records, np.int32(vi), d_rho, d_grids,
               np.int32(2 * slot * grid // 4), np.int32(2 * grid // 4), d_shaded, d_bricks, d_lights, eye4,
-              ms.packed(), d_octs)
+              ms.packed(), d_sums)
 
     def transmittance(self, packed: PackedScene):
         """The transmittance grid of the last volume and light swept, (nz, ny, nx) float32
@@ -703,9 +705,9 @@ class LightSweep:
         self._rho_yx = None  # the volume whose rho the y-fastest copy holds
         eye4 = np.array([*eye, 1.0], np.float32)
         ms_row = ms.packed()
-        # the octaves' constants, once a frame (kernels/shade.h, higher_octaves)
-        d_octs = gpu.to_device(ms.octave_table([v.material.phase for v in vols]))
-        self._tables.append(d_octs)  # alive until the queue has run the sweep
+        # the octaves' sum, once a frame (kernels/shade.h, octave_sum)
+        d_sums = gpu.to_device(ms.sum_table([v.material.phase for v in vols]))
+        self._tables.append(d_sums)  # alive until the queue has run the sweep
         # A sparse volume is shaded on its occupied bricks only and its other records are
         # cleared (docs/pocl-notes.md). A brick-shaped launch costs more per voxel than rows,
         # so a dense volume is shaded whole.
@@ -754,10 +756,10 @@ class LightSweep:
             k_shade = self.k_shade(ms.octaves, li == 0, len(m.phase.lobes), m.Kd > 0 or m.Ks > 0, vi in sparse)
             if vi not in sparse:
                 k_shade(q, *self._grid_launch(vols[vi]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
-                        d_records, lpos, lpow, eye4, packed.ambient, ms_row, d_octs)  # (no brick list: any buffer)
+                        d_records, lpos, lpow, eye4, packed.ambient, ms_row, d_sums)  # (no brick list: any buffer)
             elif sparse[vi][1]:
                 k_shade(q, *self._brick_launch(sparse[vi][1]), d_records, np.int32(vi), d_rho, d_tl, d_shaded,
-                        sparse[vi][0], lpos, lpow, eye4, packed.ambient, ms_row, d_octs)
+                        sparse[vi][0], lpos, lpow, eye4, packed.ambient, ms_row, d_sums)
 
         for li, (lpos, lpow) in enumerate(packed.lights):
             gm = global_map(packed, lpos, occluders if use_global else [])
@@ -815,7 +817,7 @@ class LightSweep:
         if shade:
             for vi in swept:
                 self._shade_points(packed, vi, [li for li in points if li > 0], point_t, d_records, d_rho, d_shaded,
-                                   occ, eye4, ms, d_octs, thick)
+                                   occ, eye4, ms, d_sums, thick)
             self._zero_layout, self._zero_bricks = records, occ == 0
         else:  # the records are as the last shading pass left them
             self._zero_layout, self._zero_bricks = kept_state

@@ -10,12 +10,12 @@ from skyfire.render import reference as ref
 from skyfire.render.gpu_scene import pack_scene
 from skyfire.render.metrics import relative_rms as rrms
 from skyfire.render.multiscatter import (FITTED_A, FITTED_B, FITTED_C, FITTED_D, FITTED_OCTAVES, MAX_OCTAVES,
-                                         OCTAVE_ROW)
+                                         OCTAVE_ROW, SUM_TABLE, tabulated_sum)
 
 from .conftest import smooth_density
 from .test_analytic import SETTINGS, centre, slab_scene
 from .test_kernels import CAM, CASES, MIX, SUN, close, cloud
-from .tolerances import ALPHA_ROUNDING_ATOL, KERNEL_VS_REFERENCE_RTOL, SLAB_SINGLE_SCATTER_RTOL
+from .tolerances import ALPHA_ROUNDING_ATOL, KERNEL_VS_REFERENCE_RTOL, OCTAVE_SUM_TABLE_RTOL, SLAB_SINGLE_SCATTER_RTOL
 
 # d: the buildup weighs the octaves beyond the first by 1 - exp(-sigma_t rho d), 0.63 in
 # test_analytic's slab (sigma_t 4)
@@ -220,7 +220,8 @@ def test_octave_phase_scales_every_lobe():
 
 
 def test_octave_table_holds_each_octaves_constants():
-    # what the kernels read per octave (kernels/shade.h, higher_octaves): a^n, c^n and the
+    # what the slice compositor's shading per ray reads per octave (kernels/composite.cl,
+    # composite_ray_light, with shade.h's octave_phase): a^n, c^n and the
     # octave's phase as Phase.coefficients; the rows past the octaves are zeros
     ms = MultipleScattering(3, a=0.6, b=0.5, c=0.4)
     phases = [Phase.from_spec({"type": "hg", "g": 0.8}), Phase.from_spec(MIX)]
@@ -235,6 +236,25 @@ def test_octave_table_holds_each_octaves_constants():
             np.testing.assert_allclose((A * (1 + C * mu * mu) / (E + F * mu) ** 1.5).sum(0),
                                        ms.octave_phase(phase, n)(mu), rtol=1e-6)
     assert not table[:, 2:].any()
+
+
+@pytest.mark.parametrize("ms", [MultipleScattering(FITTED_OCTAVES), MultipleScattering(8, 0.9, 0.6, 0.9),
+                                MultipleScattering(2, 0.3, 0.5, 0.1)])
+@pytest.mark.parametrize("phase", [{"type": "hg", "g": 0.95}, {"type": "hg", "g": -0.6}, MIX])
+def test_octave_sum_table_against_the_sum(ms, phase):
+    # what the sweep's shading and raytrace look up (kernels/shade.h, octave_sum, and its twin)
+    # against the octaves' sum itself, from full sun to MIN_OCTAVE_T (past the table's last x,
+    # extrapolated) and at both ends of mu, where the octaves' lobes peak
+    phase = Phase.from_spec(phase)
+    rng = np.random.default_rng(5)
+    mu = np.concatenate([[-1.0, -0.999, 0.0, 0.999, 1.0], rng.uniform(-1, 1, 4000)])[:, None]
+    T = np.concatenate([[1.0, 0.5, 1e-20, 1e-37], 10.0 ** -rng.uniform(0, 37, 300)])[None, :]
+    table = ms.sum_table([phase])
+    assert table.shape == (1, SUM_TABLE) and table.dtype == np.float32
+    np.testing.assert_allclose(tabulated_sum(table[0], mu, T), ms.higher(phase, mu, T), rtol=OCTAVE_SUM_TABLE_RTOL)
+    # no octave beyond the first: the table's flag is 0, its sum exactly 0
+    for off in (MultipleScattering(1, 0.8), MultipleScattering(3, 0.0)):
+        assert not off.sum_table([phase]).any()
 
 
 def test_bench_without_mitsuba_says_how_to_get_it(monkeypatch, tmp_path, capsys):

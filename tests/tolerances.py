@@ -283,3 +283,11 @@ THICK_SKIN_RTOL = 1e-4
 # half and half (render/sweep.py, sweep_blend): the frames barely differ (measured 0.035 %;
 # 0.54 % with the axes switched outright, at 40x32 with 28 voxels)
 SWEEP_SWITCH_RRMS = 0.001
+
+# The octaves' sum tabulated (render/multiscatter.py, sum_table) against the sum itself:
+# log2 of the sum is interpolated bilinearly, in x = -log2 T steps of 1 (its curvature in x
+# is at most the variance of the octaves' slopes c^n ln 2, (ln 2 (c - c^N) / 2)^2, so about
+# 0.2 % between samples) and in 64 cells of t = sign(mu) (1 - sqrt(1 - |mu|)) (about 0.2 %
+# for lobes with g b^n up to 0.6, the fitted b's octaves of g 0.95); measured at most 0.2 %
+# for the phases and settings of the test (0.20 %, the fitted octaves on a two-lobe mix).
+OCTAVE_SUM_TABLE_RTOL = 3e-3
