@@ -70,7 +70,7 @@ INLINE int has_surface_terms(__global const Volume *v) {
 // (octave 0), sees T^(c^n) toward the light and its phase's lobes have g b^n; the octaves
 // beyond the first are weighted by octave_buildup. Their sum comes from a table the host
 // makes once a frame (MultipleScattering.sum_table: per volume, SUM_TABLE floats), so a
-// point pays one log2, one square root, four loads and one exp2 for all octaves together.
+// point pays one square root and four loads for all octaves together.
 // The slice compositor's shading per ray sums them itself (higher_octaves8), from each
 // ray's ratios (MultipleScattering.octave_table: per volume, OCTAVE_ROW floats per octave
 // n from 1: a^n, c^n, 0, 0, then each lobe's A, C, E, F). Transmittance below MIN_OCTAVE_T
@@ -79,10 +79,11 @@ INLINE int has_surface_terms(__global const Volume *v) {
 #define MIN_OCTAVE_T 1e-37f  // render/multiscatter.py
 #define OCTAVE_ROW (4 + 4 * MAX_LOBES)              // render/multiscatter.py
 #define OCTAVE_TABLE ((MAX_OCTAVES - 1) * OCTAVE_ROW)  // floats per volume
-#define SUM_MU_CELLS 64                                  // render/multiscatter.py
-#define SUM_X_CELLS 128
-#define SUM_HEADER 4
-#define SUM_TABLE (SUM_HEADER + (SUM_MU_CELLS + 1) * (SUM_X_CELLS + 1))  // floats per volume
+#define SUM_MU_CELLS 64  // render/multiscatter.py
+#define SUM_SHIFT 21
+#define SUM_KEY_MIN 16   // MIN_OCTAVE_T's bits >> SUM_SHIFT
+#define SUM_T_NODES 494
+#define SUM_TABLE ((SUM_MU_CELLS + 1) * SUM_T_NODES)  // floats per volume
 
 // Octave row's phase at mu from its first `lobes` lobes: A (1 + C mu^2) / (E + F mu)^1.5 each
 // (render/phase.py, Phase.coefficients; an unused lobe is 0 / 1).
@@ -98,10 +99,9 @@ INLINE float octave_phase(__global const float *row, float mu, int lobes) {
 }
 
 // The sum over octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu) from volume table `sums`
-// (render/multiscatter.py, sum_table and its twin tabulated_sum): log2 of it bilinear in t =
-// sign(mu) (1 - sqrt(1 - |mu|)) and x = -log2 T (below SUM_X_CELLS - 1 for T >= MIN_OCTAVE_T);
-// the header's flag times it (0: exactly no light, whatever the samples). Ternaries, not
-// fabs, min or clamp: calls (common.h, sqrt_inline).
+// (render/multiscatter.py, sum_table and its twin tabulated_sum): bilinear in t = sign(mu)
+// (1 - sqrt(1 - |mu|)) and in T within the cell its float bits >> SUM_SHIFT pick (T clamped
+// to [MIN_OCTAVE_T, 1]). Ternaries, not fabs, min or clamp: calls (common.h, sqrt_inline).
 INLINE float octave_sum(__global const float *sums, float mu, float T) {
     float am = mu < 0.0f ? -mu : mu;
     am = am < 1.0f ? am : 1.0f;
@@ -109,12 +109,13 @@ INLINE float octave_sum(__global const float *sums, float mu, float T) {
     float t = ((mu < 0.0f ? -h : h) + 1.0f) * (0.5f * SUM_MU_CELLS);
     int i = (int)t;
     i = i < SUM_MU_CELLS - 1 ? i : SUM_MU_CELLS - 1;
-    float x = -log2_pos(T > MIN_OCTAVE_T ? T : MIN_OCTAVE_T);  // not fmax: a call
-    int j = (int)x;
-    float ft = t - (float)i, fx = x - (float)j;
-    __global const float *g = sums + SUM_HEADER + i * (SUM_X_CELLS + 1) + j;
-    float l0 = g[0] + (g[1] - g[0]) * fx, l1 = g[SUM_X_CELLS + 1] + (g[SUM_X_CELLS + 2] - g[SUM_X_CELLS + 1]) * fx;
-    return sums[0] * exp2_fast(l0 + (l1 - l0) * ft);
+    T = T > MIN_OCTAVE_T ? T : MIN_OCTAVE_T;  // not fmax: a call
+    int bits = as_int(T < 1.0f ? T : 1.0f);
+    int j = (bits >> SUM_SHIFT) - SUM_KEY_MIN;
+    float ft = t - (float)i, fx = (float)(bits & ((1 << SUM_SHIFT) - 1)) * (1.0f / (1 << SUM_SHIFT));
+    __global const float *g = sums + i * SUM_T_NODES + j;
+    float l0 = g[0] + (g[1] - g[0]) * fx, l1 = g[SUM_T_NODES] + (g[SUM_T_NODES + 1] - g[SUM_T_NODES]) * fx;
+    return l0 + (l1 - l0) * ft;
 }
 
 // The same sum at 8 lanes of transmittance T for a fixed direction per lane: ratio[(n - 1)

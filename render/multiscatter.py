@@ -35,16 +35,18 @@ MIN_OCTAVE_T = 1e-37
 # each lobe's (A, C, E, F) (Phase.coefficients)
 OCTAVE_ROW = 4 + 4 * MAX_LOBES
 # The octaves beyond the first summed ahead of time, per volume (sum_table; kernels/shade.h,
-# octave_sum): log2 of the sum over (t, x), bilinear between samples. t = sign(mu) (1 - sqrt(1
-# - |mu|)) in [-1, 1] in SUM_MU_CELLS cells: the octaves' forward and backward peaks get fine
-# steps (a uniform mu needs 4x the samples there); x = -log2 T in steps of 1 over [0,
-# SUM_X_CELLS], past -log2 MIN_OCTAVE_T = 122.9 (T^(c^n) is 2^(-c^n x): log2 of the sum is
-# near linear in x, exactly so where one octave dominates). Measured against the sum itself
-# (docs/multiscatter.md): at most 0.2 % for lobes with g b^n <= 0.6.
-SUM_MU_CELLS, SUM_X_CELLS = 64, 128
-SUM_HEADER = 4  # floats before the samples: the on flag (0: no octave adds light), 3 unused
-SUM_TABLE = SUM_HEADER + (SUM_MU_CELLS + 1) * (SUM_X_CELLS + 1)  # floats per volume
-assert -np.log2(MIN_OCTAVE_T) < SUM_X_CELLS - 1
+# octave_sum), bilinear between samples, so that a point pays no log or exp for them. Along
+# t = sign(mu) (1 - sqrt(1 - |mu|)) in [-1, 1], SUM_MU_CELLS cells: the octaves' forward and
+# backward peaks get fine steps (a uniform mu needs 4x the samples there). Along T, the
+# float32 bits of T shifted right by SUM_SHIFT: the exponent and the mantissa's top 2 bits,
+# 4 cells an octave of T, each linear in T; cell k spans the floats whose bits >> SUM_SHIFT are
+# SUM_KEY_MIN + k, from MIN_OCTAVE_T's cell to 1's (and one node past it). Measured against
+# the sum itself (tests/tolerances.py, OCTAVE_SUM_TABLE_RTOL): 0.5 % at most for the fitted
+# octaves, 2 % for 8 octaves of c = 0.9.
+SUM_MU_CELLS, SUM_SHIFT = 64, 21
+SUM_KEY_MIN = int(np.float32(MIN_OCTAVE_T).view(np.int32)) >> SUM_SHIFT
+SUM_T_NODES = (int(np.float32(1.0).view(np.int32)) >> SUM_SHIFT) + 2 - SUM_KEY_MIN
+SUM_TABLE = (SUM_MU_CELLS + 1) * SUM_T_NODES  # floats per volume
 
 
 @dataclass(frozen=True)
@@ -118,19 +120,20 @@ class MultipleScattering:
 
     def sum_table(self, phases: list[Phase]) -> np.ndarray:
         """(len(phases), SUM_TABLE) float32: per volume (its material's phase), the sum over
-        octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu) tabulated (SUM_MU_CELLS): a header
-        (1, 0, 0, 0), or all 0 where no octave adds light (one octave, a = 0), then log2 of
-        the sum at (t_i, x_j), row i (SUM_X_CELLS + 1 floats) per t. Made on the host once a
-        frame (cached), so a point pays one lookup and one exp2 for every octave together
-        (kernels/shade.h, octave_sum)."""
+        octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu) tabulated (SUM_MU_CELLS): row i
+        (SUM_T_NODES floats) at t_i, node k at the T whose float32 bits are (SUM_KEY_MIN + k)
+        << SUM_SHIFT; zeros where no octave adds light (one octave, a = 0). Made on the host
+        (cached), so a point pays one lookup for every octave together (kernels/shade.h,
+        octave_sum)."""
         out = np.zeros((len(phases), SUM_TABLE), np.float32)
         for i, phase in enumerate(phases):
             out[i] = _sum_table(self, phase)
         return out
 
-    def higher(self, phase: Phase, mu: np.ndarray, T: np.ndarray) -> np.ndarray:
-        """The sum over octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu), exactly (float64)."""
-        log_t = np.log(np.maximum(T, MIN_OCTAVE_T))
+    def higher(self, phase: Phase, mu: np.ndarray, T: np.ndarray, floor: float = MIN_OCTAVE_T) -> np.ndarray:
+        """The sum over octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu), exactly (float64), T
+        below `floor` taken as it (the kernels' MIN_OCTAVE_T)."""
+        log_t = np.log(np.maximum(T, floor))
         return sum(self.a ** n * np.exp(self.c ** n * log_t) * self.octave_phase(phase, n)(mu)
                    for n in range(1, self.octaves))
 
@@ -166,15 +169,12 @@ class MultipleScattering:
 def _sum_table(ms: MultipleScattering, phase: Phase) -> np.ndarray:
     """One volume's row of MultipleScattering.sum_table (SUM_TABLE,) float32, read-only."""
     out = np.zeros(SUM_TABLE, np.float32)
-    if ms.octaves > 1 and ms.a > 0:
+    if ms.octaves > 1:
         t = np.linspace(-1.0, 1.0, SUM_MU_CELLS + 1)
         mu = np.sign(t) * (1.0 - (1.0 - np.abs(t)) ** 2)
-        x = np.arange(SUM_X_CELLS + 1, dtype=np.float64)
-        # log2 of each octave, summed as logs (a^n underflows no float64 here)
-        logs = [n * np.log2(ms.a) + np.log2(ms.octave_phase(phase, n)(mu))[:, None] - ms.c ** n * x
-                for n in range(1, ms.octaves)]
-        out[0] = 1.0
-        out[SUM_HEADER:] = np.logaddexp2.reduce(logs).ravel()
+        keys = np.arange(SUM_KEY_MIN, SUM_KEY_MIN + SUM_T_NODES, dtype=np.int32)
+        T = (keys << SUM_SHIFT).view(np.float32).astype(np.float64)
+        out[:] = ms.higher(phase, mu[:, None], T[None, :], floor=0.0).ravel()  # (the first node is below MIN_OCTAVE_T)
     out.flags.writeable = False
     return out
 
@@ -182,17 +182,17 @@ def _sum_table(ms: MultipleScattering, phase: Phase) -> np.ndarray:
 def tabulated_sum(table: np.ndarray, mu: np.ndarray, T: np.ndarray) -> np.ndarray:
     """The octaves' sum looked up in one volume's row of MultipleScattering.sum_table at mu
     and transmittance T (float64; the twin of kernels/shade.h, octave_sum)."""
-    mu, T = np.asarray(mu, np.float64), np.asarray(T, np.float64)
+    mu = np.asarray(mu, np.float64)
     am = np.minimum(np.abs(mu), 1.0)
     t = (np.sign(mu) * (1.0 - np.sqrt(1.0 - am)) + 1.0) * (SUM_MU_CELLS / 2)
     i = np.minimum(t.astype(np.int64), SUM_MU_CELLS - 1)
-    x = -np.log2(np.maximum(T, MIN_OCTAVE_T))
-    j = x.astype(np.int64)  # < SUM_X_CELLS - 1: T >= MIN_OCTAVE_T
-    ft, fx = t - i, x - j
-    g = table[SUM_HEADER:].astype(np.float64).reshape(SUM_MU_CELLS + 1, SUM_X_CELLS + 1)
+    bits = np.clip(np.asarray(T, np.float32), MIN_OCTAVE_T, 1.0).view(np.int32).astype(np.int64)
+    j = (bits >> SUM_SHIFT) - SUM_KEY_MIN
+    ft, fx = t - i, (bits & ((1 << SUM_SHIFT) - 1)) / float(1 << SUM_SHIFT)  # linear in T within a cell
+    g = table.astype(np.float64).reshape(SUM_MU_CELLS + 1, SUM_T_NODES)
     l0 = g[i, j] + (g[i, j + 1] - g[i, j]) * fx
     l1 = g[i + 1, j] + (g[i + 1, j + 1] - g[i + 1, j]) * fx
-    return float(table[0]) * np.exp2(l0 + (l1 - l0) * ft)
+    return l0 + (l1 - l0) * ft
 
 
 SINGLE = MultipleScattering()  # octaves = 1: the paper's single scattering

@@ -1,6 +1,8 @@
 """Multiple scattering by octaves (render/multiscatter.py, kernels/shade.h): single scattering
 bit for bit at one octave, closed forms, the energy bound, monotony in a, every kernel against
 its twin; and (marked, needs Mitsuba 3) the fitted octaves against full multiple scattering."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -243,8 +245,14 @@ def test_octave_table_holds_each_octaves_constants():
 @pytest.mark.parametrize("phase", [{"type": "hg", "g": 0.95}, {"type": "hg", "g": -0.6}, MIX])
 def test_octave_sum_table_against_the_sum(ms, phase):
     # what the sweep's shading and raytrace look up (kernels/shade.h, octave_sum, and its twin)
-    # against the octaves' sum itself, from full sun to MIN_OCTAVE_T (past the table's last x,
-    # extrapolated) and at both ends of mu, where the octaves' lobes peak
+    # against the octaves' sum itself, from full sun to MIN_OCTAVE_T and at both ends of mu,
+    # where the octaves' lobes peak; the kernels' copy of the table's shape is the module's
+    import re
+    from skyfire.kernels import __file__ as kernels
+    from skyfire.render import multiscatter
+    header = (Path(kernels).parent / "shade.h").read_text()
+    for name in ("SUM_MU_CELLS", "SUM_SHIFT", "SUM_KEY_MIN", "SUM_T_NODES"):
+        assert int(re.search(rf"#define {name} (\d+)", header).group(1)) == getattr(multiscatter, name), name
     phase = Phase.from_spec(phase)
     rng = np.random.default_rng(5)
     mu = np.concatenate([[-1.0, -0.999, 0.0, 0.999, 1.0], rng.uniform(-1, 1, 4000)])[:, None]
@@ -252,7 +260,7 @@ def test_octave_sum_table_against_the_sum(ms, phase):
     table = ms.sum_table([phase])
     assert table.shape == (1, SUM_TABLE) and table.dtype == np.float32
     np.testing.assert_allclose(tabulated_sum(table[0], mu, T), ms.higher(phase, mu, T), rtol=OCTAVE_SUM_TABLE_RTOL)
-    # no octave beyond the first: the table's flag is 0, its sum exactly 0
+    # no octave beyond the first: the sum is exactly 0
     for off in (MultipleScattering(1, 0.8), MultipleScattering(3, 0.0)):
         assert not off.sum_table([phase]).any()
 

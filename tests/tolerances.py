@@ -284,10 +284,11 @@ THICK_SKIN_RTOL = 1e-4
 # 0.54 % with the axes switched outright, at 40x32 with 28 voxels)
 SWEEP_SWITCH_RRMS = 0.001
 
-# The octaves' sum tabulated (render/multiscatter.py, sum_table) against the sum itself:
-# log2 of the sum is interpolated bilinearly, in x = -log2 T steps of 1 (its curvature in x
-# is at most the variance of the octaves' slopes c^n ln 2, (ln 2 (c - c^N) / 2)^2, so about
-# 0.2 % between samples) and in 64 cells of t = sign(mu) (1 - sqrt(1 - |mu|)) (about 0.2 %
-# for lobes with g b^n up to 0.6, the fitted b's octaves of g 0.95); measured at most 0.2 %
-# for the phases and settings of the test (0.20 %, the fitted octaves on a two-lobe mix).
+# The octaves' sum tabulated (render/multiscatter.py, sum_table) against the sum itself: it
+# is interpolated linearly in T over cells of a quarter of an octave of T (for T^c, at most
+# c (1 - c) / 8 (1/4)^2 = 0.2 % relative) and in 64 cells of t = sign(mu) (1 - sqrt(1 -
+# |mu|)) (about 0.2 % for lobes with g b^n up to 0.6: the fitted b's octaves of g 0.95).
+# Measured at most 0.21 % for the phases and settings of the test (the fitted octaves on HG
+# g = 0.95). Not for b near 1 with g > 0.8: the octaves' peaks stay too narrow for the
+# table (22 % at the forward peak for b = 1, g = 0.95; docs/multiscatter.md).
 OCTAVE_SUM_TABLE_RTOL = 3e-3
