@@ -41,8 +41,8 @@ OCTAVE_ROW = 4 + 4 * MAX_LOBES
 # float32 bits of T shifted right by SUM_SHIFT: the exponent and the mantissa's top 2 bits,
 # 4 cells an octave of T, each linear in T; cell k spans the floats whose bits >> SUM_SHIFT are
 # SUM_KEY_MIN + k, from MIN_OCTAVE_T's cell to 1's (and one node past it). Measured against
-# the sum itself (tests/tolerances.py, OCTAVE_SUM_TABLE_RTOL): 0.5 % at most for the fitted
-# octaves, 2 % for 8 octaves of c = 0.9.
+# the sum itself (tests/tolerances.py, OCTAVE_SUM_TABLE_RTOL): 0.21 % at most for lobes of g
+# b^n up to 0.6; not for b near 1 with g > 0.8 (docs/multiscatter.md).
 SUM_MU_CELLS, SUM_SHIFT = 64, 21
 SUM_KEY_MIN = int(np.float32(MIN_OCTAVE_T).view(np.int32)) >> SUM_SHIFT
 SUM_T_NODES = (int(np.float32(1.0).view(np.int32)) >> SUM_SHIFT) + 2 - SUM_KEY_MIN
