@@ -122,9 +122,12 @@ class MultipleScattering:
         """(len(phases), SUM_TABLE) float32: per volume (its material's phase), the sum over
         octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu) tabulated (SUM_MU_CELLS): row i
         (SUM_T_NODES floats) at t_i, node k at the T whose float32 bits are (SUM_KEY_MIN + k)
-        << SUM_SHIFT; zeros where no octave adds light (one octave, a = 0). Made on the host
-        (cached), so a point pays one lookup for every octave together (kernels/shade.h,
-        octave_sum)."""
+        << SUM_SHIFT; zeros where no octave adds light (a = 0). Made on the host (cached),
+        so a point pays one lookup for every octave together (kernels/shade.h, octave_sum).
+        With one octave no kernel reads it: (len(phases), 1) zeros, not 128 KB a volume to
+        upload each frame."""
+        if self.octaves == 1:
+            return np.zeros((len(phases), 1), np.float32)
         out = np.zeros((len(phases), SUM_TABLE), np.float32)
         for i, phase in enumerate(phases):
             out[i] = _sum_table(self, phase)

@@ -260,9 +260,9 @@ def test_octave_sum_table_against_the_sum(ms, phase):
     table = ms.sum_table([phase])
     assert table.shape == (1, SUM_TABLE) and table.dtype == np.float32
     np.testing.assert_allclose(tabulated_sum(table[0], mu, T), ms.higher(phase, mu, T), rtol=OCTAVE_SUM_TABLE_RTOL)
-    # no octave beyond the first: the sum is exactly 0
-    for off in (MultipleScattering(1, 0.8), MultipleScattering(3, 0.0)):
-        assert not off.sum_table([phase]).any()
+    # no octave beyond the first: the sum is exactly 0 (one octave: no table, nothing reads it)
+    assert not MultipleScattering(3, 0.0).sum_table([phase]).any()
+    assert MultipleScattering(1, 0.8).sum_table([phase]).shape == (1, 1)
 
 
 def test_bench_without_mitsuba_says_how_to_get_it(monkeypatch, tmp_path, capsys):
