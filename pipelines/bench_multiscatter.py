@@ -289,7 +289,8 @@ def run_multiscatter(args) -> dict:
         "under 10 % on every cloud": all(r["octaves"]["rrms"] < 0.1 for r in rows.values()),
         "under 10 % on every cloud less the reference's noise": all(r["rrms_less_noise"]["octaves"] < 0.1
                                                                     for r in rows.values()),
-        "under 20 % more frame time (the cumulus, shaded per ray)": t["ray, octaves"] <= 1.2 * t["ray, single"]}
+        "under 20 % more frame time (the cumulus, shaded per ray)": t["ray, octaves"] <= 1.2 * t["ray, single"],
+        "under 20 % more frame time (the cumulus, shaded per voxel)": t["voxel, octaves"] <= 1.2 * t["voxel, single"]}
     for k, ok in report["targets"].items():
         print(f"target: {k}: {'met' if ok else 'NOT met'}")
     plot(report, out / "multiscatter.png")
