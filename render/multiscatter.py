@@ -5,7 +5,8 @@ Octave n (0 .. octaves - 1) scatters with the albedo times a^n, sees the extinct
 way to the light times c^n (so its transmittance is T^(c^n), from the same light sweep: no
 new sweep) and uses a phase whose lobes' g are times b^n. Octave 0 is single scattering, so
 ``octaves = 1`` is exactly the paper's first-order scattering whatever a, b, c are. The
-kernels evaluate the octaves in kernels/shade.h (higher_octaves); this module is their
+kernels evaluate the octaves in kernels/shade.h (octave_sum, from a table of their sum,
+and higher_octaves8 in the slice compositor's shading per ray); this module is their
 NumPy twin and the settings' type (RenderSettings.multiple_scattering, the ``[render]
 multiple_scattering`` table). The surface terms (Kd, Ks) stay on octave 0 only.
 
@@ -16,6 +17,7 @@ errors before and after).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -32,6 +34,19 @@ MIN_OCTAVE_T = 1e-37
 # floats per octave in octave_table (kernels/shade.h, OCTAVE_ROW): a^n, c^n, 2 unused, then
 # each lobe's (A, C, E, F) (Phase.coefficients)
 OCTAVE_ROW = 4 + 4 * MAX_LOBES
+# The octaves beyond the first summed ahead of time, per volume (sum_table; kernels/shade.h,
+# octave_sum), bilinear between samples, so that a point pays no log or exp for them. Along
+# t = sign(mu) (1 - sqrt(1 - |mu|)) in [-1, 1], SUM_MU_CELLS cells: the octaves' forward and
+# backward peaks get fine steps (a uniform mu needs 4x the samples there). Along T, the
+# float32 bits of T shifted right by SUM_SHIFT: the exponent and the mantissa's top 2 bits,
+# 4 cells an octave of T, each linear in T; cell k spans the floats whose bits >> SUM_SHIFT are
+# SUM_KEY_MIN + k, from MIN_OCTAVE_T's cell to 1's (and one node past it). Measured against
+# the sum itself (tests/tolerances.py, OCTAVE_SUM_TABLE_RTOL): 0.21 % at most for lobes of g
+# b^n up to 0.6; not for b near 1 with g > 0.8 (docs/multiscatter.md).
+SUM_MU_CELLS, SUM_SHIFT = 64, 21
+SUM_KEY_MIN = int(np.float32(MIN_OCTAVE_T).view(np.int32)) >> SUM_SHIFT
+SUM_T_NODES = (int(np.float32(1.0).view(np.int32)) >> SUM_SHIFT) + 2 - SUM_KEY_MIN
+SUM_TABLE = (SUM_MU_CELLS + 1) * SUM_T_NODES  # floats per volume
 
 
 @dataclass(frozen=True)
@@ -94,14 +109,36 @@ class MultipleScattering:
         """(len(phases), MAX_OCTAVES - 1, OCTAVE_ROW) float32: per volume (its material's
         phase), row n - 1 holds octave n's constants (a^n, c^n, 0, 0, then its phase's lobes'
         coefficients, Phase.coefficients of octave_phase); rows from `octaves` on are zeros.
-        Made on the host once a frame, so the kernels evaluate an octave per point with one
-        exp2 and one reciprocal square root per lobe (kernels/shade.h, higher_octaves)."""
+        Made on the host once a frame: the slice compositor's shading per ray takes each
+        ray's phase ratios from it (kernels/composite.cl, composite_ray_light)."""
         out = np.zeros((len(phases), MAX_OCTAVES - 1, OCTAVE_ROW), np.float32)
         for n in range(1, self.octaves):
             out[:, n - 1, :2] = self.a ** n, self.c ** n
             for i, phase in enumerate(phases):
                 out[i, n - 1, 4:] = self.octave_phase(phase, n).coefficients().ravel()
         return out
+
+    def sum_table(self, phases: list[Phase]) -> np.ndarray:
+        """(len(phases), SUM_TABLE) float32: per volume (its material's phase), the sum over
+        octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu) tabulated (SUM_MU_CELLS): row i
+        (SUM_T_NODES floats) at t_i, node k at the T whose float32 bits are (SUM_KEY_MIN + k)
+        << SUM_SHIFT; zeros where no octave adds light (a = 0). Made on the host (cached),
+        so a point pays one lookup for every octave together (kernels/shade.h, octave_sum).
+        With one octave no kernel reads it: (len(phases), 1) zeros, not 128 KB a volume to
+        upload each frame."""
+        if self.octaves == 1:
+            return np.zeros((len(phases), 1), np.float32)
+        out = np.zeros((len(phases), SUM_TABLE), np.float32)
+        for i, phase in enumerate(phases):
+            out[i] = _sum_table(self, phase)
+        return out
+
+    def higher(self, phase: Phase, mu: np.ndarray, T: np.ndarray, floor: float = MIN_OCTAVE_T) -> np.ndarray:
+        """The sum over octaves 1 .. octaves - 1 of a^n T^(c^n) p_n(mu), exactly (float64), T
+        below `floor` taken as it (the kernels' MIN_OCTAVE_T)."""
+        log_t = np.log(np.maximum(T, floor))
+        return sum(self.a ** n * np.exp(self.c ** n * log_t) * self.octave_phase(phase, n)(mu)
+                   for n in range(1, self.octaves))
 
     def buildup(self, extinction: np.ndarray) -> np.ndarray:
         """The weight of the octaves beyond the first at extinction (sigma_t density) per world
@@ -114,20 +151,51 @@ class MultipleScattering:
         s = self.b ** n
         return Phase(tuple(Lobe(l.type, l.g * s, l.weight) for l in phase.lobes))
 
-    def scattered(self, phase: Phase, mu: np.ndarray, T: np.ndarray, extinction: np.ndarray) -> np.ndarray:
+    def scattered(self, phase: Phase, mu: np.ndarray, T: np.ndarray, extinction: np.ndarray,
+                  tabulated: bool) -> np.ndarray:
         """T p(mu) plus the buildup times the sum over the octaves beyond the first of a^n
-        T^(c^n) p_n(mu) (..., float64): what single scattering's T p(mu) becomes (shade.h:
-        shade_light_n). mu : cosine between the direction light travels and the direction
-        toward the eye; T : transmittance toward the light; extinction : the medium's per
-        world unit there; all broadcast together."""
+        T^(c^n) p_n(mu) (..., float64): what single scattering's T p(mu) becomes, the sum
+        from sum_table where `tabulated` (shade.h: shade_light_n, the shading per voxel and
+        raytrace's) or exact (the slice compositor's per ray). mu : cosine between the
+        direction light travels and the direction toward the eye; T : transmittance toward
+        the light; extinction : the medium's per world unit there; all broadcast together."""
         mu, T = np.asarray(mu, np.float64), np.asarray(T, np.float64)
         out = T * phase(mu)
         if self.octaves > 1:
-            log_t = np.log(np.maximum(T, MIN_OCTAVE_T))
-            higher = sum(self.a ** n * np.exp(self.c ** n * log_t) * self.octave_phase(phase, n)(mu)
-                         for n in range(1, self.octaves))
+            higher = (tabulated_sum(_sum_table(self, phase), mu, T) if tabulated
+                      else self.higher(phase, mu, T))
             out = out + self.buildup(extinction) * higher
         return out
+
+
+@lru_cache(maxsize=64)
+def _sum_table(ms: MultipleScattering, phase: Phase) -> np.ndarray:
+    """One volume's row of MultipleScattering.sum_table (SUM_TABLE,) float32, read-only."""
+    out = np.zeros(SUM_TABLE, np.float32)
+    if ms.octaves > 1:
+        t = np.linspace(-1.0, 1.0, SUM_MU_CELLS + 1)
+        mu = np.sign(t) * (1.0 - (1.0 - np.abs(t)) ** 2)
+        keys = np.arange(SUM_KEY_MIN, SUM_KEY_MIN + SUM_T_NODES, dtype=np.int32)
+        T = (keys << SUM_SHIFT).view(np.float32).astype(np.float64)
+        out[:] = ms.higher(phase, mu[:, None], T[None, :], floor=0.0).ravel()  # (the first node is below MIN_OCTAVE_T)
+    out.flags.writeable = False
+    return out
+
+
+def tabulated_sum(table: np.ndarray, mu: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """The octaves' sum looked up in one volume's row of MultipleScattering.sum_table at mu
+    and transmittance T (float64; the twin of kernels/shade.h, octave_sum)."""
+    mu = np.asarray(mu, np.float64)
+    am = np.minimum(np.abs(mu), 1.0)
+    t = (np.sign(mu) * (1.0 - np.sqrt(1.0 - am)) + 1.0) * (SUM_MU_CELLS / 2)
+    i = np.minimum(t.astype(np.int64), SUM_MU_CELLS - 1)
+    bits = np.clip(np.asarray(T, np.float32), MIN_OCTAVE_T, 1.0).view(np.int32).astype(np.int64)
+    j = (bits >> SUM_SHIFT) - SUM_KEY_MIN
+    ft, fx = t - i, (bits & ((1 << SUM_SHIFT) - 1)) / float(1 << SUM_SHIFT)  # linear in T within a cell
+    g = table.astype(np.float64).reshape(SUM_MU_CELLS + 1, SUM_T_NODES)
+    l0 = g[i, j] + (g[i, j + 1] - g[i, j]) * fx
+    l1 = g[i + 1, j] + (g[i + 1, j + 1] - g[i + 1, j]) * fx
+    return l0 + (l1 - l0) * ft
 
 
 SINGLE = MultipleScattering()  # octaves = 1: the paper's single scattering

@@ -304,3 +304,12 @@ MERGED_MOMENTS_RTOL = 1e-3
 # at all: 0.004 %), so this bounds the merge's effect on the frame; their mass and spread
 # are test_merged_particles_keep_their_mass_centre_and_spread's
 MERGED_PARTICLES_RRMS = 0.005
+
+# The octaves' sum tabulated (render/multiscatter.py, sum_table) against the sum itself: it
+# is interpolated linearly in T over cells of a quarter of an octave of T (for T^c, at most
+# c (1 - c) / 8 (1/4)^2 = 0.2 % relative) and in 64 cells of t = sign(mu) (1 - sqrt(1 -
+# |mu|)) (about 0.2 % for lobes with g b^n up to 0.6: the fitted b's octaves of g 0.95).
+# Measured at most 0.21 % for the phases and settings of the test (the fitted octaves on HG
+# g = 0.95). Not for b near 1 with g > 0.8: the octaves' peaks stay too narrow for the
+# table (22 % at the forward peak for b = 1, g = 0.95; docs/multiscatter.md).
+OCTAVE_SUM_TABLE_RTOL = 3e-3
