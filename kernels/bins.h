@@ -79,12 +79,17 @@ __kernel void splat_fill(__global const int *boxes, int n, int chunk, __global i
 INLINE void store_row(__global float *dst, float16 a, int left) {
     if (left >= ROW) {
         // the grid is larger than the caches and read only by later passes
-        if (!STREAM_STORE(float16, a, dst)) vstore16(a, 0, dst);
+        // in halves: a float16 handed to a builtin (vstore16, select) is passed in a way
+        // that clang warns changes the ABI on a CPU without AVX-512, on every build
+        if (!STREAM_STORE(float16, a, dst)) {
+            vstore8(a.lo, 0, dst);
+            vstore8(a.hi, 0, dst + 8);
+        }
     } else {
-        float s[ROW];
-        vstore16(a, 0, s);
+        union { float16 v; float s[ROW]; } u;
+        u.v = a;
         for (int i = 0; i < left; ++i)
-            dst[i] = s[i];
+            dst[i] = u.s[i];
     }
 }
 
@@ -100,7 +105,7 @@ INLINE void store_row(__global float *dst, float16 a, int left) {
 // voxels along x (lanes past them mark nothing).
 INLINE void reach_row(float4 *rows, float16 a, int x0, int nx, int v) {
     if (x0 + ROW > nx)
-        a = select(a, 0.0f, LANES >= (float)(nx - x0));  // lanes past the grid's end
+        a = LANES >= (float)(nx - x0) ? 0.0f : a;  // lanes past the grid's end
     float4 l = fmax(a.lo.lo, a.lo.hi), r = fmax(a.hi.lo, a.hi.hi);
     l.xy = fmax(l.xy, l.zw);
     r.xy = fmax(r.xy, r.zw);

@@ -5,6 +5,14 @@
 // Every helper is forced inline: PoCL vectorises a kernel only when no call is left in it.
 #define INLINE static inline __attribute__((always_inline))
 
+// A float16 handed to a function (a segment's record, a row of 16 voxels) makes clang warn
+// at every build, on a CPU without AVX-512, that its ABI changes: printed to the user's
+// terminal on a first run. The helpers are inlined and the builtins are built for the same
+// CPU, so no ABI is crossed.
+#ifdef __clang__
+#pragma clang diagnostic ignored "-Wpsabi"
+#endif
+
 #define LOG2E 1.4426950408889634f
 
 // Square root as one instruction: PoCL 3.0's builtins (sqrt, fmax, select, clamp ...) are
