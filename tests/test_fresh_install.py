@@ -82,18 +82,13 @@ bbox_max = [1.0, 0.9, 0.8]
 resolution = 20
 sigma_t = 8.0
 
+# at its return stroke, from the cloud's base down
 [[volumes]]
 type = "lightning"
+start_time = -0.32
 start = [0.0, 0.3, 0.0]
 target = [0.2, -1.3, -0.1]
-seed = 4
-generations = 1
-segment_length = 0.05
-radius = 0.05
-start_time = -0.32
 resolution = 24
-glow_radius = 0.1
-glow_strength = 0.3
 """
 
 
