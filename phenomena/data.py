@@ -49,12 +49,13 @@ def _box(bbox_min, bbox_max) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _per_item(name: str, values, n: int, width: int | None = None) -> np.ndarray:
-    a = np.ascontiguousarray(values, np.float32)
+    with np.errstate(over="ignore"):  # a magnitude beyond float32's becomes infinity: reported below
+        a = np.ascontiguousarray(values, np.float32)
     want = (n,) if width is None else (n, width)
     if a.shape != want:
         raise ValueError(f"'{name}' must have shape {want}, got {a.shape}")
     if not np.all(np.isfinite(a)):
-        raise ValueError(f"'{name}' holds NaN or infinity")
+        raise ValueError(f"'{name}' holds NaN, infinity or a magnitude beyond float32's (3.4e38)")
     return a
 
 
