@@ -538,6 +538,9 @@ class LightSweep:
         plane = max((int(v.dims[b]) + 2) * (int(v.dims[c]) + 2) for b, c in map(plane_axes, range(3)))
         grid = round_up(4 * nx * ny * nz, 4096)  # bytes of a grid, aligned for a sub-buffer
         table, lidxs = [], []
+        if reach is not None:  # the points in the volume's index space
+            w2i = v.world_to_index()
+            reach_idx = (reach @ w2i[:, :3].T + w2i[:, 3]).astype(np.float64)
         for slot, li in enumerate(lights):
             lpos = positions[li]
             lidx = light_in_index_space(lpos, v)
@@ -547,7 +550,7 @@ class LightSweep:
                 whole = gargs is not None or every_voxel
                 j0, j1 = (0, len(ks)) if whole else point_slices(occ3, v.dims, lidx, axis, ks)
                 if reach is not None and ks:  # up to the slice past the farthest point (a trilinear read's)
-                    far = (reach @ v.world_to_index()[:, :3].T + v.world_to_index()[:, 3])[:, axis].astype(np.float64)
+                    far = reach_idx[:, axis]
                     last = np.floor(far.max()) + 1 if sign > 0 else np.ceil(far.min()) - 1
                     j1 = min(j1, int(np.sum((np.array(ks) - last) * sign <= 0)))
                 if j1 > j0:  # a light's grid, then its copy with y fastest (the pyramids along x)
