@@ -846,6 +846,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=48, help="'bench batch': frames of the sequence")
     p.add_argument("--workers", type=int, default=2, help="'bench batch': Dask workers (0: none)")
     p.add_argument("--calibrate", action="store_true", help="'bench lod': fit the error model of quality auto")
+    p.add_argument("--grids-only", action="store_true",
+                   help="'bench lod --calibrate': the grid scenes only, their terms fitted (the particles' kept)")
     p.add_argument("--no-chart", action="store_true", help="'bench lod': the table only")
     p.add_argument("--octaves", type=int, default=None, help="'bench multiscatter': the octaves a, b, c are "
                                                              "fitted for (default: the defaults')")

@@ -37,11 +37,15 @@ LOD_TOLERANCES = (0.01, 0.02, 0.05)
 DETAIL_RATIOS = (1.5, 1.0, 0.7, 0.5, 0.35, 0.25)
 CALIBRATION_PPV = (0.5, 1.0, 2.0)
 CALIBRATION_MAX_RESOLUTION = 320
+# a grid's resolutions measured, over its own (down-sampled: render/resample.py; auto does
+# not up-sample, docs/lod.md), and the pixels_per_voxel beside CALIBRATION_PPV its cheap frames take
+GRID_RESOLUTIONS = (0.35, 0.5, 0.7, 1.0)
+GRID_PPV = (3.0,)
+GRIDS = ("grid", "core grid", "core grid, coarse", "smooth grid")  # the calibration's grid scenes (their own fit)
 # the scenes the fit is made on (module doc); the sparse cumulus's errors are 10 to 30 times
 # under what the others' fit predicts for its packing (the heap's, on black, are not), and
 # fitted it pulls the model off the others by that much (docs/lod.md)
-FITTED = ("cumulus", "explosion", "thin cloud", "thick cloud", "heap", "small explosion", "grid", "core grid",
-          "core grid, coarse", "two lights")
+FITTED = ("cumulus", "explosion", "thin cloud", "thick cloud", "heap", "small explosion", "two lights", *GRIDS)
 SMALL_COUNTS = {"sparse cumulus": 4000, "small explosion": 1000, "two lights": 15000}  # particles of the configs' small versions
 
 
@@ -51,8 +55,9 @@ def calibration_scenes() -> dict:
     cloud bench's cumulus (configs/cumulus.toml at half its size), and the explosion bench's
     fireball (configs/explosion.toml at a quarter of its size), each also with fewer
     particles (SMALL_COUNTS: the tests' small versions of the configs), grids (the density
-    of configs/grid.toml and the core bench's at 96^3 and 48^3), and a cloud under a sun
-    and a point light (configs/cloud_two_lights.toml with fewer particles)."""
+    of configs/grid.toml, the core bench's at 96^3 and 48^3, and a smooth blob at 64^3 on
+    black, its detail a tenth of its box), and a cloud under a sun and a point light
+    (configs/cloud_two_lights.toml with fewer particles)."""
     from skyfire.phenomena import Cloud
     from skyfire.render import Camera, DirectionalLight, Material, Scene, Volume
     tiny = Cloud(count=400, seed=5, bbox_min=(-1, 0, -1), bbox_max=(1, 1, 1), levels=3)
@@ -68,12 +73,18 @@ def calibration_scenes() -> dict:
     def cam(dist, w=64, h=48, at=look):
         return Camera(at + away * dist, at, fov_y=40, width=w, height=h)
 
+    from skyfire.phenomena.fields import fractal_blob
+
     from .bench import core_scene
+    smooth = Volume(fractal_blob((64,) * 3, seed=3, roughness=0.05), [-1] * 3, [1] * 3,
+                    Material(sigma_t=8.0, albedo=0.9, phase={"type": "hg", "g": 0.3}), name="smooth")
     return {"cumulus": config_scene(CUMULUS, 250, 212)[0], "explosion": config_scene(EXPLOSION, 125, 106)[0],
             "sparse cumulus": config_scene(CUMULUS, 125, 106, SMALL_COUNTS["sparse cumulus"])[0],
             "small explosion": config_scene(EXPLOSION, 125, 106, SMALL_COUNTS["small explosion"])[0],
             "grid": config_scene(GRID, 125, 106)[0], "core grid": core_scene(96, 125, 106),
             "core grid, coarse": core_scene(48, 125, 106),
+            "smooth grid": Scene(Camera([0, 0, -4], [0, 0, 0], fov_y=30, width=125, height=106), [smooth],
+                                 [DirectionalLight([0.3, -1, 0.2], [3, 3, 3])]),
             "two lights": config_scene(TWO_LIGHTS, 125, 106, SMALL_COUNTS["two lights"])[0],
             "thin cloud": Scene(cam(3.5), [cloud(tiny, 2.0)], sun),
             "thick cloud": Scene(cam(3.5), [cloud(tiny, 8.0)], sun),
@@ -107,15 +118,16 @@ def measure(renderer, name: str, scene, args) -> list[dict]:
     hd = lod.holds(vol, scene)
     w = lod.weights(scene, [0])[0]
     ext = float((vol.bbox_max - vol.bbox_min).max())
-    knobs = [(ppv, 1.0, 1) for ppv in CALIBRATION_PPV]
+    knobs = [(ppv, 1.0, 1) for ppv in CALIBRATION_PPV + (() if lod.resolvable(vol) else GRID_PPV)]
     knobs += [(1.0, step, 1) for step in (0.5, 2.0)] + [(1.0, 1.0, 2)]
     points = []
-    # a grid's voxels are its file's: measured at them only
-    for x in DETAIL_RATIOS if lod.resolvable(vol) else (None,):
-        n = int(np.ceil(ext / (x * hd.detail))) if x else max(vol.shape)
-        if n > CALIBRATION_MAX_RESOLUTION:
-            continue
-        v = lod.resized(vol, ext / n) if x else vol
+    if lod.resolvable(vol):
+        sizes = [ext / n for n in (int(np.ceil(ext / (x * hd.detail))) for x in DETAIL_RATIOS)
+                 if n <= CALIBRATION_MAX_RESOLUTION]
+    else:  # a grid down-sampled, and at its own voxels
+        sizes = [lod.own_step(vol) / f for f in GRID_RESOLUTIONS]
+    for size in sizes:
+        v = lod.resized(vol, size)
         for ppv, step, spacing in knobs:
             settings = RenderSettings(pixels_per_voxel=ppv, step=step, shadow_spacing=spacing)
             err = rrms(renderer.render(dataclasses.replace(scene, volumes=[v]), settings).rgba, ref)
@@ -125,23 +137,31 @@ def measure(renderer, name: str, scene, args) -> list[dict]:
                            "emissive": hd.emissive, "given": hd.given, "point": hd.point,
                            "weight": w, "fitted": name in FITTED, "pixels_per_voxel": ppv, "step": step,
                            "shadow_spacing": spacing, "rrms": err,
-                           "x": lod.term_lengths(h, hd.detail, ppv, step, spacing)})
+                           "x": {k: float(x) for k, x in lod.term_lengths(
+                               h, hd.detail, ppv, step, spacing, None if lod.resolvable(vol) else lod.own_step(vol)).items()}})
     print(f"{name}: detail {hd.detail:.4f}, tau {hd.tau:.3f}, packing {hd.packing:.3f}, weight {w:.3f}, "
           f"{len(points)} frames", flush=True)
     return points
 
 
 def calibrate(renderer, args) -> dict:
+    """The calibration (module doc); with args.grids_only the grid scenes alone, their
+    terms fitted and the particles' kept from render/lod.py's MODEL."""
     from skyfire.render import lod
-    points = [p for name, scene in calibration_scenes().items() for p in measure(renderer, name, scene, args)]
-    model = fit(points)
+    scenes = {k: v for k, v in calibration_scenes().items() if k in GRIDS or not args.grids_only}
+    points = [p for name, scene in scenes.items() for p in measure(renderer, name, scene, args)]
+    model = dataclasses.replace(lod.MODEL if args.grids_only else fit([p for p in points if not p["given"]]),
+                                **fit_grid([p for p in points if p["given"]]))
     for p in points:
         p["predicted"] = np.sqrt(p["weight"]) * float(model.volume_error(
             p["x"], lod.Holds(1.0, p["tau"], p["packing"], p["fineness"], p["emissive"], p["given"], p["point"])))
-    print("fitted: MODEL = ErrorModel(terms={" + ", ".join(f'"{k}": ({c:.4g}, {e:.3g})' for k, (c, e) in model.terms.items())
-          + f"}}, beta={model.beta:.3g}, gamma={model.gamma:.3g}, delta={model.delta:.3g}, glow={model.glow:.3g}, "
-          f"grid={model.grid:.3g}, point={model.point:.3g}, "
-          f"margin={model.margin:.3g})")
+    def terms(t):
+        return "{" + ", ".join(f'"{k}": ({c:.4g}, {e:.3g})' for k, (c, e) in t.items()) + "}"
+
+    print(f"fitted: MODEL = ErrorModel(terms={terms(model.terms)}, beta={model.beta:.3g}, gamma={model.gamma:.3g}, "
+          f"delta={model.delta:.3g}, glow={model.glow:.3g}, grid_terms={terms(model.grid_terms)}, "
+          f"grid_beta={model.grid_beta:.3g}, grid_delta={model.grid_delta:.3g}, grid={model.grid:.3g}, "
+          f"point={model.point:.3g}, margin={model.margin:.3g})")
     for name in dict.fromkeys(p["scene"] for p in points):
         ratio = [p["rrms"] / p["predicted"] for p in points if p["scene"] == name]
         print(f"{name}{'' if name in FITTED else ' (not fitted)'}: measured / predicted {min(ratio):.2f} to {max(ratio):.2f}")
@@ -150,10 +170,12 @@ def calibrate(renderer, args) -> dict:
         print(f"{p['scene']:<30} {'x'.join(map(str, p['shape'])):<14} {p['pixels_per_voxel']:<4} {p['step']:<4} "
               f"{p['shadow_spacing']:<7}  {p['rrms'] * 100:6.2f} %  {p['predicted'] * 100:6.2f} %")
     from skyfire.pipelines.config import load_config
-    cumulus, _ = load_config(CUMULUS).scene(1)
-    cost = costs(renderer, cumulus, args.runs)
-    print(f"costs on {CUMULUS.name} at its size ({args.runs} rounds in turns, medians): " + ", ".join(
-        f"{k} {v:.3g}" for k, v in cost.items() if k != "cases"))
+    cost = {}
+    if not args.grids_only:
+        cumulus, _ = load_config(CUMULUS).scene(1)
+        cost = costs(renderer, cumulus, args.runs)
+        print(f"costs on {CUMULUS.name} at its size ({args.runs} rounds in turns, medians): " + ", ".join(
+            f"{k} {v:.3g}" for k, v in cost.items() if k != "cases"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = {"model": dataclasses.asdict(model), "costs": cost, "points": points}
@@ -206,31 +228,49 @@ def costs(renderer, scene, rounds: int) -> dict:
                       for c in COST_CASES}}
 
 
+def _terms(pts: list[dict], names: list) -> np.ndarray:
+    """(points, terms) float64: each point's x of each term (render/lod.py, term_lengths)."""
+    x = np.array([[p["x"][k] for k in names] for p in pts])
+    return x
+
+
+def _rss(x: np.ndarray, params: np.ndarray, n: int) -> np.ndarray:
+    c, e = np.exp(params[:n]), params[n:2 * n]
+    terms = (c * np.where(x > 0, x, 1.0) ** e) * (x > 0)
+    return np.sqrt((terms ** 2).sum(1))
+
+
+TERM_START, TERM_LOWER, TERM_UPPER = (np.log(0.05), 1.5), (-12.0, 0.5), (2.0, 3.0)  # (log c, p) of each term's fit
+
+
+def _term_bounds(n: int, extra_start, extra_lower, extra_upper):
+    return tuple(np.concatenate([np.full(n, a[0]), np.full(n, a[1]), b])
+                 for a, b in ((TERM_START, extra_start), (TERM_LOWER, extra_lower), (TERM_UPPER, extra_upper)))
+
+
 def fit(points: list[dict]):
-    """The ErrorModel through the fitted points, its margin over all (module doc)."""
+    """The ErrorModel through the fitted points of volumes built from particles, its margin
+    over all of them (module doc); its grid fields are render/lod.py's MODEL's (fit_grid
+    fits them)."""
     from scipy.optimize import least_squares
 
-    from skyfire.render.lod import ErrorModel
+    from skyfire.render.lod import MODEL
     names = list(points[0]["x"])
     n = len(names)
 
     def columns(pts):
-        return (np.array([[p["x"][k] for k in names] for p in pts]),
-                *(np.array([p[k] for p in pts], np.float64)
-                  for k in ("tau", "packing", "fineness", "emissive", "given", "point", "weight", "rrms")))
+        return (_terms(pts, names), *(np.array([p[k] for p in pts], np.float64)
+                                      for k in ("tau", "packing", "fineness", "emissive", "point", "weight", "rrms")))
 
     def predict(params, pts):
-        x, tau, packing, fineness, emissive, given, point, w, _ = columns(pts)
-        c, e, (beta, gamma, delta, log_glow, log_grid, log_point) = np.exp(params[:n]), params[n:2 * n], params[2 * n:]
-        terms = (c * np.where(x > 0, x, 1.0) ** e) * (x > 0)
+        x, tau, packing, fineness, emissive, point, w, _ = columns(pts)
+        beta, gamma, delta, log_glow, log_point = params[2 * n:]
         return np.sqrt(w) * (1 + tau) ** beta * packing ** gamma * (fineness / 0.01) ** delta * \
-            np.exp(log_glow * emissive + log_grid * given + log_point * point) * np.sqrt((terms ** 2).sum(1))
+            np.exp(log_glow * emissive + log_point * point) * _rss(x, params, n)
 
     fitted = [p for p in points if p["fitted"]]
     measured = columns(fitted)[-1]
-    start = np.concatenate([np.log(np.full(n, 0.05)), np.full(n, 1.5), [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
-    lower = np.concatenate([np.full(n, -12.0), np.full(n, 0.5), [-1.0, -2.0, -2.0, -3.0, -5.0, -5.0]])
-    upper = np.concatenate([np.full(n, 2.0), np.full(n, 3.0), [2.0, 2.0, 2.0, 5.0, 5.0, 5.0]])
+    start, lower, upper = _term_bounds(n, [0.0] * 5, [-1.0, -2.0, -2.0, -3.0, -5.0], [2.0, 2.0, 2.0, 5.0, 5.0])
     res = least_squares(lambda q: np.log(predict(q, fitted)) - np.log(measured), start, bounds=(lower, upper))
     q = res.x.copy()
 
@@ -239,16 +279,35 @@ def fit(points: list[dict]):
         pts = [p for p in points if family(p)]
         return float(np.max(columns(pts)[-1] / predict(q, pts))) if pts else 1.0
 
-    # a margin per family: particles, self-luminous particles (glow), given voxels (grid),
-    # under a point light (point)
-    margin = worst(lambda p: not (p["emissive"] or p["given"] or p["point"]))
-    q[-3] += np.log(worst(lambda p: p["emissive"] and not (p["given"] or p["point"])) / margin)
-    q[-2] += np.log(worst(lambda p: p["given"] and not p["point"]) / margin)
+    # a margin per family: particles, self-luminous particles (glow), under a point light (point)
+    margin = worst(lambda p: not (p["emissive"] or p["point"]))
+    q[-2] += np.log(worst(lambda p: p["emissive"] and not p["point"]) / margin)
     q[-1] += np.log(worst(lambda p: p["point"]) / margin)
     c, e = np.exp(q[:n]), q[n:2 * n]
-    beta, gamma, delta, log_glow, log_grid, log_point = map(float, q[2 * n:])
-    return ErrorModel({k: (float(ci), float(ei)) for k, ci, ei in zip(names, c, e)}, beta, gamma, delta,
-                      float(np.exp(log_glow)), float(np.exp(log_grid)), float(np.exp(log_point)), margin)
+    beta, gamma, delta, log_glow, log_point = map(float, q[2 * n:])
+    return dataclasses.replace(MODEL, terms={k: (float(ci), float(ei)) for k, ci, ei in zip(names, c, e)}, beta=beta,
+                               gamma=gamma, delta=delta, glow=float(np.exp(log_glow)), point=float(np.exp(log_point)),
+                               margin=margin)
+
+
+def fit_grid(points: list[dict]) -> dict:
+    """render/lod.py's ErrorModel's grid fields through the grids' points: grid_terms (with
+    "resample"), grid_beta and grid_delta by least squares on the logarithm, and grid, the
+    margin that puts every point at or under its prediction."""
+    from scipy.optimize import least_squares
+    names = list(points[0]["x"])
+    n = len(names)
+    x = _terms(points, names)
+    tau, fineness, w, measured = (np.array([p[k] for p in points], np.float64)
+                                  for k in ("tau", "fineness", "weight", "rrms"))
+
+    def predict(q):
+        return np.sqrt(w) * (1 + tau) ** q[-2] * (fineness / 0.01) ** q[-1] * _rss(x, q, n)
+
+    start, lower, upper = _term_bounds(n, [0.0, 0.0], [-2.0, -2.0], [2.0, 2.0])
+    q = least_squares(lambda q: np.log(predict(q)) - np.log(measured), start, bounds=(lower, upper)).x
+    return {"grid_terms": {k: (float(np.exp(q[i])), float(q[n + i])) for i, k in enumerate(names)},
+            "grid_beta": float(q[-2]), "grid_delta": float(q[-1]), "grid": float(np.max(measured / predict(q)))}
 
 
 def run_lod(args) -> dict:

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scene import Camera, DirectionalLight, PointLight, Scene, Volume
+from .resample import resample
 from .segments import image_bolts
 from .settings import QUALITIES, RenderSettings  # noqa: F401  (QUALITIES: the names these make)
 
@@ -77,18 +78,24 @@ SPACED_SWEEP = 0.76
 
 @dataclass(frozen=True)
 class ErrorModel:
-    """terms : name -> (c, p): the term c * x**p (module doc); beta, gamma, delta : the
-    optical depth's, the packing's and the fineness's exponents; glow : the factor of a
-    self-luminous volume; grid : the factor of a volume whose voxels are given (a grid
-    file, a bolt's channel: no particles to reconstruct); point : the factor of a frame
-    with a point light (its sweep: render/sweep.py); margin : the factor the fit's
-    predictions were raised by so that no calibration measurement is above its prediction."""
+    """terms : name -> (c, p): the term c * x**p (module doc) of a volume built from
+    particles; beta, gamma, delta : the optical depth's, the packing's and the fineness's
+    exponents; glow : the factor of a self-luminous volume; grid_terms : the terms of a
+    volume whose voxels are given (a grid file, resampled or not: no particles to
+    reconstruct; its own fit, with a term "resample"), grid_beta, grid_delta : its optical
+    depth's and fineness's exponents (no packing); grid : its margin (the grids' worst
+    measurement over their fit); point : the factor of a frame with a point
+    light (its sweep: render/sweep.py); margin : the factor the particles' fit was raised
+    by so that no calibration measurement is above its prediction."""
 
     terms: dict
     beta: float
     gamma: float
     delta: float
     glow: float
+    grid_terms: dict
+    grid_beta: float
+    grid_delta: float
     grid: float
     point: float
     margin: float
@@ -96,23 +103,36 @@ class ErrorModel:
     def volume_error(self, x: dict, hd: "Holds"):
         """Predicted relative RMS of one volume; x : name -> that term's length ratio (numbers,
         or arrays of one shape: the errors at each)."""
-        scale = (1.0 + hd.tau) ** self.beta * hd.packing ** self.gamma * (hd.fineness / 0.01) ** self.delta * \
-            (self.glow if hd.emissive else 1.0) * (self.grid if hd.given else 1.0) * (self.point if hd.point else 1.0)
-        return self.margin * scale * np.sqrt(sum((c * np.maximum(x[k], 0.0) ** p) ** 2
-                                                 for k, (c, p) in self.terms.items()))
+        if hd.given:
+            scale = self.grid * (1.0 + hd.tau) ** self.grid_beta * (hd.fineness / 0.01) ** self.grid_delta
+            terms = self.grid_terms
+        else:
+            scale = self.margin * (1.0 + hd.tau) ** self.beta * hd.packing ** self.gamma * \
+                (hd.fineness / 0.01) ** self.delta * (self.glow if hd.emissive else 1.0)
+            terms = self.terms
+        scale *= self.point if hd.point else 1.0
+        return scale * np.sqrt(sum((c * np.maximum(x.get(k, 0.0), 0.0) ** p) ** 2 for k, (c, p) in terms.items()))
 
 
 # fitted by `skyfire bench lod --calibrate` (docs/lod.md: the scenes, the measurements, the fit)
 MODEL = ErrorModel(terms={"build": (0.03511, 1.51), "composite": (0.04373, 0.987), "step": (0.01239, 1.15),
-                          "spacing": (0.006459, 1.22)}, beta=-0.0718, gamma=-0.398, delta=0.5, glow=1.89, grid=1.84,
-                   point=1.07, margin=1.69)
+                          "spacing": (0.006459, 1.22)}, beta=-0.0718, gamma=-0.398, delta=0.5, glow=1.89,
+                   grid_terms={"build": (0.0003782, 1.89), "composite": (0.03718, 1.35), "step": (0.0203, 1.47),
+                               "spacing": (0.007012, 1.42), "resample": (0.04603, 1.42)}, grid_beta=-0.97,
+                   grid_delta=1.51, grid=1.5, point=1.07, margin=1.69)
 
 
-def term_lengths(h: float, detail: float, pixels_per_voxel: float, step: float, shadow_spacing: int) -> dict:
+def term_lengths(h, detail: float, pixels_per_voxel: float, step: float, shadow_spacing: int,
+                 own: float | None = None) -> dict:
     """The model's x per term (ErrorModel) for voxel size h (a number or an array) and a
-    detail of `detail` (world units)."""
-    return {"build": h / detail, "composite": h / (pixels_per_voxel * detail),
-            "step": max(step - 1.0, 0.0) * h / detail, "spacing": (shadow_spacing == 2) * 2.0 * h / detail}
+    detail of `detail` (world units); for a grid of voxel size `own` (own_step) also
+    "resample": 0 at its own voxels, else the larger of h and own over the detail (the
+    resampled grid differs from the file's field at the scale of the coarser of the two)."""
+    x = {"build": h / detail, "composite": h / (pixels_per_voxel * detail),
+         "step": max(step - 1.0, 0.0) * h / detail, "spacing": (shadow_spacing == 2) * 2.0 * h / detail}
+    if own is not None:
+        x["resample"] = np.where(np.isclose(h, own, rtol=1e-9), 0.0, np.maximum(h, own) / detail)
+    return x
 
 
 # ---- what a volume holds -------------------------------------------------------------
@@ -134,6 +154,17 @@ def resolvable(v: Volume) -> bool:
 def bolt(v: Volume) -> bool:
     """Whether the volume is a channel of light alone (a bolt's: no density to build or see)."""
     return not resolvable(v) and "density" not in v.channel_names
+
+
+def resamplable(v: Volume) -> bool:
+    """Whether the volume is a grid of arrays with a density (a grid file's), which "auto"
+    resamples to the resolution it chooses (render/resample.py)."""
+    return v.provider is None and "density" in v.channel_names
+
+
+def chosen_size(v: Volume) -> bool:
+    """Whether "auto" chooses the volume's resolution (a provider's build, a grid's resampling)."""
+    return resolvable(v) or resamplable(v)
 
 
 @dataclass
@@ -313,16 +344,31 @@ def classify(scene: Scene) -> list[str]:
 # ---- the choice --------------------------------------------------------------------
 
 def finest(v: Volume) -> float:
-    """The smallest voxel "auto" gives a provider volume: MAX_RESOLUTION along its longest
-    side, MAX_VOXELS in all."""
+    """The smallest voxel "auto" gives a volume: MAX_RESOLUTION along its longest side,
+    MAX_VOXELS in all; a grid's own (up-sampled, a grid erred more than at its own voxels
+    with as many composite samples, at several times the cost: docs/lod.md)."""
     ext = v.bbox_max - v.bbox_min
-    return max(float(ext.max()) / MAX_RESOLUTION, float(np.prod(ext) / MAX_VOXELS) ** (1 / 3))
+    h = max(float(ext.max()) / MAX_RESOLUTION, float(np.prod(ext) / MAX_VOXELS) ** (1 / 3))
+    return h if resolvable(v) else max(h, own_step(v))
+
+
+def own_step(v: Volume) -> float:
+    """A grid's own voxel size as "auto" counts it (its longest side's; resized keeps the
+    grid at it)."""
+    return float(v.voxel_size.max())
 
 
 def resized(v: Volume, h: float) -> Volume:
-    """The volume with its provider building a grid of voxels about h wide (world units)."""
-    ext = v.bbox_max - v.bbox_min
-    n = np.clip(np.ceil(ext / h), 1, MAX_RESOLUTION).astype(int)
+    """The volume with a grid of voxels about h wide (world units): its provider building it
+    so, or a grid's channels resampled (render/resample.py) by own_step(v) / h along each
+    axis (the volume itself at its own)."""
+    if not resolvable(v):
+        n = np.clip(np.round(v.dims * own_step(v) / h), 1, MAX_RESOLUTION).astype(int)
+        shape = (int(n[2]), int(n[1]), int(n[0]))
+        if shape == tuple(v.shape):
+            return v
+        return dataclasses.replace(v, channels={k: resample(g, shape) for k, g in v.channels.items()})
+    n = np.clip(np.ceil((v.bbox_max - v.bbox_min) / h), 1, MAX_RESOLUTION).astype(int)
     p = copy.copy(v.provider)
     p.shape = (int(n[2]), int(n[1]), int(n[0]))
     return dataclasses.replace(v, channels=p)
@@ -381,10 +427,12 @@ def merged(v: Volume, cell: float) -> Volume:
 RESOLUTION_LADDER = 128  # voxel sizes tried between the bounds, evenly in log h
 
 
-def _coarsest(model: ErrorModel, hs: np.ndarray, hd: Holds, target: float, knobs: tuple) -> tuple[float, float]:
+def _coarsest(model: ErrorModel, hs: np.ndarray, hd: Holds, target: float, knobs: tuple,
+              own: float | None) -> tuple[float, float]:
     """(h, predicted error): the largest voxel size of the ladder hs (ascending) whose
-    predicted error is at most target (the finest where none is)."""
-    errors = model.volume_error(term_lengths(hs, hd.detail, *knobs), hd)
+    predicted error is at most target (the finest where none is); own : a grid's own voxel
+    size (term_lengths), None for a provider's."""
+    errors = model.volume_error(term_lengths(hs, hd.detail, *knobs, own), hd)
     ok = np.flatnonzero(errors <= target)
     i = ok[-1] if len(ok) else 0
     return float(hs[i]), float(errors[i])
@@ -453,8 +501,9 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
     hd = {i: holds(vols[i], scene) for i in keep}
     nlights = len(scene.direct_lights)
     screen = {i: (screen_area(vols[i], cam), pixel_footprint(vols[i], cam)) for i in keep}
-    ladder = {i: np.geomspace(finest(vols[i]), float((vols[i].bbox_max - vols[i].bbox_min).max()) / MIN_RESOLUTION,
-                              RESOLUTION_LADDER) for i in keep}
+    # (a grid of fewer than MIN_RESOLUTION voxels a side: its own voxels only)
+    ladder = {i: np.geomspace(finest(vols[i]), max(finest(vols[i]), float((vols[i].bbox_max - vols[i].bbox_min).max())
+                                                   / MIN_RESOLUTION), RESOLUTION_LADDER) for i in keep}
     # a bolt's channel is not modelled: its box is far more than its pixels, and its error
     # in the storm is a small part of the frame's (docs/lod.md)
     modelled = [i for i in visible if not bolt(vols[i])]
@@ -465,9 +514,10 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
         hs, errs, cost = {}, {}, 0.0
         for i in keep:
             v = vols[i]
-            if resolvable(v):
+            if chosen_size(v):
                 # a volume only swept for its shadow: the grid its shadow needs, as if seen
-                hs[i], errs[i] = _coarsest(model, ladder[i], hd[i], target.get(i, tolerance), knobs)
+                hs[i], errs[i] = _coarsest(model, ladder[i], hd[i], target.get(i, tolerance), knobs,
+                                           own_step(v) if resamplable(v) else None)
             else:
                 hs[i] = float(v.voxel_size.min())
                 if not bolt(v):
@@ -484,6 +534,8 @@ def _auto(scene: Scene, tolerance: float, keep: list[int], visible: list[int], m
             # particles far smaller than the voxel and (where seen) the pixel are merged
             cell = min(hs[i], screen[i][1]) if i in visible else hs[i]
             out[i] = merged(resized(vols[i], hs[i]), cell)
+        elif resamplable(vols[i]):
+            out[i] = resized(vols[i], hs[i])
     return knobs, out, frame, errs
 
 

@@ -17,7 +17,8 @@ from .conftest import smooth_density
 from .test_config import toml_dumps
 from skyfire.pipelines.lod_bench import config_scene
 
-from .tolerances import MERGED_MOMENTS_RTOL, MERGED_PARTICLES_RRMS, SHADOWED_LIGHT_FRACTION
+from .tolerances import (MERGED_MOMENTS_RTOL, MERGED_PARTICLES_RRMS, RESAMPLE_ALIAS, RESAMPLE_ATOL,
+                         SHADOWED_LIGHT_FRACTION)
 
 
 def cloud_scene(distance=3.5, background=(0.3, 0.4, 0.6), width=48, height=36):
@@ -192,12 +193,9 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 POINT_LIGHT_GAP = pytest.mark.xfail(strict=True, reason=(
     "the point light's sweep: zbuffer is 13.5 % off at the config's settings and 7.1 % at high, "
     "falling slowly with the grid; auto takes 346x150x231 voxels for 5.07 % (docs/lod.md)"))
-GRID_GAP = pytest.mark.xfail(strict=True, reason=(
-    "a grid's voxels are its file's: at them the model's floor is 5.07 % (its grid factor is the calibration's "
-    "worst grid frame), so auto takes the finest settings, 1.96 % measured, at more samples than high"))
 EXAMPLES = [("cumulus", 48, 15000), ("cumulus_sunset", 48, 15000), pytest.param("cloud_two_lights", 48, 15000,
                                                                                  marks=POINT_LIGHT_GAP),
-            ("cloud_mesh", 48, 15000), pytest.param("grid", 48, None, marks=GRID_GAP), ("explosion", 24, 1000),
+            ("cloud_mesh", 48, 15000), ("grid", 48, None), ("explosion", 24, 1000),
             ("lightning", 48, None),
             ("storm", 48, 15000)]
 
@@ -284,3 +282,50 @@ def test_particles_far_smaller_than_a_pixel_are_merged_within_the_tolerance(rend
                             dataclasses.replace(used, quality="default")).rgba
     assert rrms(frame.rgba, whole) < MERGED_PARTICLES_RRMS
     assert rrms(frame.rgba, converged(renderer, scene)) < 0.05
+
+
+# ---- a grid's resolution (render/resample.py) -----------------------------------------
+
+@pytest.mark.parametrize("n_old, n_new", [(24, 11), (11, 24), (17, 17 * 3)])
+def test_resampled_grid_keeps_a_ramp_and_the_mean(n_old, n_new):
+    from skyfire.render.resample import resample
+    # a ramp along x: its cell means (down) and its values at the new centres (up) are the
+    # ramp at the new centres, away from the half voxel at each face where the field is clamped
+    x = (np.arange(n_old) + 0.5) / n_old
+    ramp = resample(np.broadcast_to(x, (3, 5, n_old)), (4, 2, n_new))
+    xs = (np.arange(n_new) + 0.5) / n_new
+    inside = (xs > 1.5 / n_old) & (xs < 1 - 1.5 / n_old)
+    np.testing.assert_allclose(ramp[..., inside], np.broadcast_to(xs[inside], (4, 2, inside.sum())), atol=RESAMPLE_ATOL)
+    if n_new < n_old:  # a box filter keeps a bump's mean
+        c = np.stack(np.meshgrid(x, x, x, indexing="ij"))
+        bump = np.clip(0.16 - ((c - 0.5) ** 2).sum(0), 0, None)
+        np.testing.assert_allclose(resample(bump, (n_new,) * 3).mean(), bump.mean(), rtol=RESAMPLE_ATOL / bump.mean())
+
+
+def test_down_sampled_grid_is_filtered():
+    from skyfire.render.resample import resample
+    # a wave along x at 0.4 cycles a voxel, finer than the new grid resolves (40 -> 16 voxels:
+    # 0.2 of the old voxel's frequency at most): a box filter 2.5 old voxels wide makes it its
+    # mean, 0 (its response there is sinc(1) = 0); point samples of the field at the new
+    # centres would alias it at 0.57 of its amplitude (inside: the faces' half voxels clamp)
+    wave = np.broadcast_to(np.sin(2 * np.pi * 0.4 * np.arange(40)), (2, 2, 40))
+    assert np.abs(resample(wave, (2, 2, 16))[..., 1:-1]).max() < RESAMPLE_ALIAS
+    checker = (np.indices((8, 8, 8)).sum(0) % 2).astype(np.float32)
+    grid = Volume(checker, [-1] * 3, [1] * 3, name="g")
+    assert lod.resized(grid, lod.own_step(grid)) is grid  # at its own voxels, untouched
+    assert lod.resized(grid, 2 * lod.own_step(grid)).shape == (4, 4, 4)
+
+
+def test_auto_down_samples_a_grid_far_away_within_the_tolerance(renderer):
+    # a smooth 64^3 grid before a sky: its share of the frame falls with its distance, and so
+    # does the resolution auto resamples it to (render/resample.py), each frame within 5 %
+    vol = Volume(smooth_density((64, 64, 64), seed=4), [-1, -1, -1], [1, 1, 1], Material(sigma_t=4.0, albedo=0.9),
+                 name="fine")
+    shapes = []
+    for distance in (4.0, 12.0):
+        scene = Scene(Camera([0, 0, -distance], [0, 0, 0], fov_y=40, width=32, height=24), [vol],
+                      [DirectionalLight([0.5, -1, 0.3], [3, 3, 3])], background=[0.3, 0.4, 0.6])
+        frame = renderer.render(scene, RenderSettings(quality="auto", tolerance=0.05))
+        assert rrms(frame.rgba, converged(renderer, scene)) < 0.05, distance
+        shapes.append(frame.metadata["lod"]["volumes"]["fine"]["shape"])
+    assert 64 > max(shapes[0]) > max(shapes[1]), shapes

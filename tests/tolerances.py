@@ -313,3 +313,13 @@ MERGED_PARTICLES_RRMS = 0.005
 # g = 0.95). Not for b near 1 with g > 0.8: the octaves' peaks stay too narrow for the
 # table (22 % at the forward peak for b = 1, g = 0.95; docs/multiscatter.md).
 OCTAVE_SUM_TABLE_RTOL = 3e-3
+
+# A grid resampled (render/resample.py, each new voxel the mean of the old trilinear field
+# over its cell) against closed forms: a linear ramp's cell means are its values at the new
+# centres, and a mean preserved, exactly but for float32 rounding (measured 6e-8 .. 2e-7)
+RESAMPLE_ATOL = 1e-5
+
+# What a box filter leaves of a wave beyond the resampled grid's resolution (render/resample.py;
+# test_down_sampled_grid_is_filtered): measured 0.016 of its amplitude (the old field's
+# trilinear hats between the samples), against 0.57 for point samples at the new centres
+RESAMPLE_ALIAS = 0.05
