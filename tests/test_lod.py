@@ -191,8 +191,9 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 # versions, lod_bench.SMALL_COUNTS); cumulus, grid, explosion, lightning and storm are the
 # benches' scenes
 POINT_LIGHT_GAP = pytest.mark.xfail(strict=True, reason=(
-    "the point light's sweep: zbuffer is 13.5 % off at the config's settings and 7.1 % at high, "
-    "falling slowly with the grid; auto takes 346x150x231 voxels for 5.07 % (docs/lod.md)"))
+    "the cloud's small particles (h / detail 1.16 at its resolution), not its point light (the sun alone errs as "
+    "much): zbuffer is 12.6 % off at the config's settings and 7.1 % at high, the grid's reconstruction most of it; "
+    "auto takes 346x150x231 voxels, 3 times high's, for 5.07 % (docs/lod.md, the point light's scene)"))
 EXAMPLES = [("cumulus", 48, 15000), ("cumulus_sunset", 48, 15000), pytest.param("cloud_two_lights", 48, 15000,
                                                                                  marks=POINT_LIGHT_GAP),
             ("cloud_mesh", 48, 15000), ("grid", 48, None), ("explosion", 24, 1000),
