@@ -13,7 +13,9 @@ spacings, fits render/lod.py's ErrorModel to them (least squares on the logarith
 error, then the margin that puts every measurement at or under its prediction) and prints
 the constants to paste into render/lod.py, then measures the cost constants on the
 cumulus at its own size (``costs``), writing the measurements to
-``lod_calibration.json`` (docs/lod.md). The scenes before a sky are left out of the fit:
+``lod_calibration.json`` (docs/lod.md). The grids (GRIDS: down-sampled and at their own
+voxels) have a fit of their own (``fit_grid``); ``--grids-only`` measures and fits them
+alone, keeping render/lod.py's other constants. The scenes before a sky are left out of the fit:
 they check the frame weights (render/lod.py, weights), which the others, on black or with
 one volume, do not exercise; the margin covers every scene.
 """
@@ -110,7 +112,8 @@ def config_scene(path, width: int, height: int, count: int | None = None):
 
 def measure(renderer, name: str, scene, args) -> list[dict]:
     """The calibration's frames of one scene (module doc): its error against its converged
-    raytrace at each resolution (a provider's; a grid's own only) and setting."""
+    raytrace at each resolution (a provider's built at DETAIL_RATIOS, a grid down-sampled to
+    GRID_RESOLUTIONS of its own) and setting."""
     from skyfire.render import RenderSettings, lod
     ref = renderer.render(scene, RenderSettings(method="raytrace", step=args.converged_step,
                                                 shadow_step=args.converged_step)).rgba
@@ -155,6 +158,7 @@ def calibrate(renderer, args) -> dict:
     for p in points:
         p["predicted"] = np.sqrt(p["weight"]) * float(model.volume_error(
             p["x"], lod.Holds(1.0, p["tau"], p["packing"], p["fineness"], p["emissive"], p["given"], p["point"])))
+
     def terms(t):
         return "{" + ", ".join(f'"{k}": ({c:.4g}, {e:.3g})' for k, (c, e) in t.items()) + "}"
 
@@ -228,13 +232,14 @@ def costs(renderer, scene, rounds: int) -> dict:
                       for c in COST_CASES}}
 
 
-def _terms(pts: list[dict], names: list) -> np.ndarray:
+def _lengths(pts: list[dict], names: list) -> np.ndarray:
     """(points, terms) float64: each point's x of each term (render/lod.py, term_lengths)."""
-    x = np.array([[p["x"][k] for k in names] for p in pts])
-    return x
+    return np.array([[p["x"][k] for k in names] for p in pts])
 
 
 def _rss(x: np.ndarray, params: np.ndarray, n: int) -> np.ndarray:
+    """(points,): the root sum of squares of the n terms c * x**p, params[:n] the log c and
+    params[n:2 n] the p (a term whose x is 0 adds nothing)."""
     c, e = np.exp(params[:n]), params[n:2 * n]
     terms = (c * np.where(x > 0, x, 1.0) ** e) * (x > 0)
     return np.sqrt((terms ** 2).sum(1))
@@ -259,7 +264,7 @@ def fit(points: list[dict]):
     n = len(names)
 
     def columns(pts):
-        return (_terms(pts, names), *(np.array([p[k] for p in pts], np.float64)
+        return (_lengths(pts, names), *(np.array([p[k] for p in pts], np.float64)
                                       for k in ("tau", "packing", "fineness", "emissive", "point", "weight", "rrms")))
 
     def predict(params, pts):
@@ -297,7 +302,7 @@ def fit_grid(points: list[dict]) -> dict:
     from scipy.optimize import least_squares
     names = list(points[0]["x"])
     n = len(names)
-    x = _terms(points, names)
+    x = _lengths(points, names)
     tau, fineness, w, measured = (np.array([p[k] for p in points], np.float64)
                                   for k in ("tau", "fineness", "weight", "rrms"))
 

@@ -1,8 +1,8 @@
 """Level of detail: model no more than a frame needs (``[render] quality``, docs/lod.md).
 
 ``quality = "auto"`` chooses, per frame, the grid resolution of every volume a provider
-builds (metaball clouds and explosions: the resolution is a build parameter) and the
-frame's ``pixels_per_voxel``, ``step`` and ``shadow_spacing``: the cheapest whose predicted
+builds (metaball clouds and explosions: the resolution is a build parameter) and of every
+grid volume (a grid file's, down-sampled: render/resample.py), and the frame's ``pixels_per_voxel``, ``step`` and ``shadow_spacing``: the cheapest whose predicted
 relative RMS error against a converged ``raytrace`` (point samples at the pixel centres,
 eye and shadow steps of half a voxel) is under ``tolerance``. ``"draft"`` and ``"high"``
 are fixed presets; ``"default"`` renders the settings and resolutions as given.
@@ -19,8 +19,11 @@ grid the density's own length scale):
 - ``composite``: the composite's sample spacing h / pixels_per_voxel;
 - ``step``: the eye step beyond one voxel, (step - 1) h;
 - ``spacing``: light rays 2 voxels apart, 2 h (0 with shadow_spacing 1);
+- ``resample`` (a grid volume's only): 0 at the file's voxels, else the larger of h and
+  the file's voxel (the detail a down-sampled grid averaged away);
 
-with tau the optical depth across that detail (thick detail shows its voxels) and packing
+a grid volume with terms of its own (``grid_terms``, fitted on grids alone) and no
+packing; with tau the optical depth across that detail (thick detail shows its voxels) and packing
 the particles' volume over the box's (many overlapping particles make a smoother field
 than a few apart, whose every edge is a small particle's; 1 for a grid) and fineness the
 detail over the box's longest side (small particles on a small cloud are more of its
