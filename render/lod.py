@@ -134,7 +134,7 @@ def term_lengths(h, detail: float, pixels_per_voxel: float, step: float, shadow_
     x = {"build": h / detail, "composite": h / (pixels_per_voxel * detail),
          "step": max(step - 1.0, 0.0) * h / detail, "spacing": (shadow_spacing == 2) * 2.0 * h / detail}
     if own is not None:
-        x["resample"] = np.where(np.isclose(h, own, rtol=1e-9), 0.0, np.maximum(h, own) / detail)
+        x["resample"] = np.where(np.abs(h - own) <= 1e-9 * own, 0.0, np.maximum(h, own) / detail)
     return x
 
 
