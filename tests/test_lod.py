@@ -17,7 +17,7 @@ from .conftest import smooth_density
 from .test_config import toml_dumps
 from skyfire.pipelines.lod_bench import config_scene
 
-from .tolerances import (MERGED_MOMENTS_RTOL, MERGED_PARTICLES_RRMS, RESAMPLE_ALIAS, RESAMPLE_ATOL,
+from .tolerances import (GRID_FIT_RTOL, MERGED_MOMENTS_RTOL, MERGED_PARTICLES_RRMS, RESAMPLE_ALIAS, RESAMPLE_ATOL,
                          SHADOWED_LIGHT_FRACTION)
 
 
@@ -330,3 +330,26 @@ def test_auto_down_samples_a_grid_far_away_within_the_tolerance(renderer):
         assert rrms(frame.rgba, converged(renderer, scene)) < 0.05, distance
         shapes.append(frame.metadata["lod"]["volumes"]["fine"]["shape"])
     assert 64 > max(shapes[0]) > max(shapes[1]), shapes
+
+
+def test_the_grids_fit_recovers_a_known_model():
+    # points made by a known grid model (pipelines/lod_bench.py, fit_grid): the fit predicts
+    # them back, and its margin is 1 (no point above its prediction)
+    from skyfire.pipelines.lod_bench import fit_grid
+    truth = dataclasses.replace(lod.MODEL, grid_terms={"build": (0.01, 2.0), "composite": (0.03, 1.3),
+                                                       "step": (0.02, 1.5), "spacing": (0.007, 1.4),
+                                                       "resample": (0.05, 1.4)}, grid_beta=-1.0, grid_delta=1.5, grid=1.0)
+    points = []
+    for tau, fineness in ((0.8, 0.05), (1.6, 0.024), (6.9, 0.063), (2.3, 0.09)):
+        for f in (1.0, 0.7, 0.5):
+            for ppv, step, spacing in ((0.5, 1.0, 1), (1.0, 1.0, 1), (2.0, 1.0, 1), (3.0, 1.0, 1), (1.0, 0.5, 1),
+                                       (1.0, 2.0, 1), (1.0, 1.0, 2)):
+                x = {k: float(v) for k, v in lod.term_lengths(0.3 / f, 1.0, ppv, step, spacing, 0.3).items()}
+                hd = lod.Holds(1.0, tau, 1.0, fineness, given=True)
+                points.append({"x": x, "tau": tau, "fineness": fineness, "weight": 0.8,
+                               "rrms": np.sqrt(0.8) * float(truth.volume_error(x, hd))})
+    model = dataclasses.replace(lod.MODEL, **fit_grid(points))
+    predicted = [np.sqrt(p["weight"]) * float(model.volume_error(p["x"], lod.Holds(1.0, p["tau"], 1.0, p["fineness"],
+                                                                                    given=True))) for p in points]
+    np.testing.assert_allclose(predicted, [p["rrms"] for p in points], rtol=GRID_FIT_RTOL)
+    assert model.grid == pytest.approx(1.0, rel=GRID_FIT_RTOL)

@@ -323,3 +323,8 @@ RESAMPLE_ATOL = 1e-5
 # test_down_sampled_grid_is_filtered): measured 0.016 of its amplitude (the old field's
 # trilinear hats between the samples), against 0.57 for point samples at the new centres
 RESAMPLE_ALIAS = 0.05
+
+# The grids' fit (pipelines/lod_bench.py, fit_grid) on points made by a known model: least
+# squares on exact data, stopped by scipy's default tolerances (measured 7e-11 of the
+# predictions, and of the margin 1)
+GRID_FIT_RTOL = 1e-6
