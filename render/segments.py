@@ -578,17 +578,16 @@ class SegmentImage:
         RGBA, over `background` (alpha 0: a bolt occludes nothing) or, with `cloud`, added to
         its image (that array, updated), and the frame's metadata; timings["upload"]: the
         records and their bins (host), timings["composite"] (timings["bolts"] over a
-        cloud): the kernel and the image."""
+        cloud): the kernel and the image, less the cores' bins, binned on the host while the
+        device draws the glows."""
         import time
         gpu = self.gpu
-        t = time.perf_counter()
+        t0 = time.perf_counter()
         records = image_records(volumes)
         glow = records[:, 9] > 0
         scale = glow_scale(records, cam)
         passes = [(records[glow], scale), (records[~glow], None)] if glow.any() else [(records, None)]
-        binned = [(rec, *image_bins(rec, cam, k), k) for rec, k in passes]
-        timings["bins" if cloud else "upload"] = time.perf_counter() - t
-        t = time.perf_counter()
+        host = time.perf_counter() - t0
         k_image = gpu.kernel(SEGMENTS_FILE, "segments_image", {"BRICK_Y": SEGMENT_BRICK[0],
                                                                "BRICK_Z": SEGMENT_BRICK[1]})
         raster = cam.raster()
@@ -603,7 +602,10 @@ class SegmentImage:
             held.append(gpu.to_device(cloud.absorbers if len(cloud.absorbers) else np.zeros((1, 2), np.int32)))
             view = (cloud.d_records, held[-1], np.int32(len(cloud.absorbers)), cloud.d_t, d_under,
                     np.int32(cam.width), np.int32(cam.height))
-        for rec, start, items, (nx, ny), k in binned:
+        for rec, k in passes:
+            t = time.perf_counter()
+            start, items, (nx, ny) = image_bins(rec, cam, k)
+            host += time.perf_counter() - t
             last = k is None
             w, h = (cam.width, cam.height) if last else glow_grid(cam, k)
             rows = raster[1:] if last else [raster[1] - k * (raster[2] + raster[3]), k * raster[2], k * raster[3]]
@@ -618,10 +620,12 @@ class SegmentImage:
                      gpu.to_device(items if len(items) else np.zeros(1, np.int32))]
             k_image(gpu.queue, (nx, ny), gpu.rows((nx, 1)), *held[-3:], raster[0], *rows, np.int32(w), np.int32(h),
                     bg, coarse, coarse_start, np.int32(size[0]), np.int32(size[1]),
-                    np.float32(scale if len(binned) > 1 and last else 0.0), *view, pixel,
+                    np.float32(scale if len(passes) > 1 and last else 0.0), *view, pixel,
                     np.int32(last and cloud is not None), d_out)
+            gpu.queue.flush()   # the device starts on this pass while the host bins the next
             coarse, coarse_start, size = d_out, held[-2], (w, h)
         gpu.fetch(d_out, rgba)
-        timings["bolts" if cloud else "composite"] = time.perf_counter() - t
+        timings["bins" if cloud else "upload"] = host
+        timings["bolts" if cloud else "composite"] = time.perf_counter() - t0 - host
         return rgba, {"composite": "segments", "composite_resolution": [cam.width, cam.height], "shading": "none",
                       "shadows_kept": False, "glow_scale": scale}
