@@ -478,38 +478,49 @@ def glow_grid(cam, scale: int) -> tuple[int, int]:
     return -(-cam.width // scale) + 2, -(-cam.height // scale) + 2
 
 
+def projected_capsule(records: np.ndarray, cam, k: int = 1, shift: float = 0.0):
+    """A bound of each record's support's projection into an image whose continuous pixel
+    coordinates are the camera's over k plus shift: its segment's ends in
+    pixels (2, N, 2) and a radius in pixels (N,), inf where the support reaches behind the
+    eye's plane (no bound). Every support point x (a cylinder of radius rs reaching rs beyond
+    both ends) is within rho = sqrt(2) rs of a point s of the segment, and projects within
+    rho times the projection's largest stretch between them of the projected segment: focal /
+    depth times sqrt(1 + tan^2), the depth at least near = the ends' nearest depth - rho, tan
+    (the distance from the view's axis over the depth) at most (the ends' largest distance
+    from the axis + rho) / near; plus a hundredth and a pixel."""
+    right, up, fwd = cam.basis()
+    focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / k
+    rec = records.astype(np.float64)
+    reach = np.sqrt(2.0) * np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])
+    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position  # (2, N, 3)
+    depth = ends @ fwd
+    near = depth.min(0) - reach
+    ahead = near > 1e-6 * (1.0 + depth.max(0))
+    near = np.where(ahead, near, 1.0)
+    tan = np.stack([ends @ right, -(ends @ up)], -1) / np.where(ahead, depth, 1.0)[..., None]   # (2, N, 2)
+    p = np.array([0.5 * cam.width, 0.5 * cam.height]) / k + shift + focal * tan   # the ends in pixels
+    axis = np.hypot(ends @ right, ends @ up).max(0)   # the ends' largest distance from the view's axis
+    stretch = np.sqrt(1.0 + ((axis + reach) / near) ** 2)
+    return p, np.where(ahead, 1.01 * reach * focal / near * stretch + 1.0, np.inf)
+
+
 def image_bins(records: np.ndarray, cam, scale: int | None = None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """The records each IMAGE_TILE tile of the camera's image (or with `scale`, of the glows'
     image, glow_grid) needs: (tiles + 1,) int32 starts and int32 items (tiles x fastest, each
     tile's records in their order), and (tiles_x, tiles_y). A record is in a tile whose
-    centre lies within the bound of its support's projection of the segment's projection
-    plus the tile's half diagonal: every support point is within sqrt(2) rs of the segment,
-    and projects within that times the projection's largest stretch (focal / depth times
-    sqrt(1 + tan^2), tan the image-plane tangent, largest at the projected segment's ends or
-    the image's corners) of the projected segment: a capsule, whose cut by each row of tile
-    centres is one run of tiles (the union of its rectangle's and its end discs' cuts). A
-    record reaching behind the eye's plane is in every tile (the kernel's spans decide)."""
+    centre lies within its projected_capsule grown by the tile's half diagonal: the
+    capsule's cut by each row of tile centres is one run of tiles (the union of its
+    rectangle's and its end discs' cuts). A record reaching behind the eye's plane is in
+    every tile (the kernel's spans decide)."""
     w, h = (cam.width, cam.height) if scale is None else glow_grid(cam, scale)
     k, shift = (1, 0.0) if scale is None else (scale, 1.0)   # the camera's pixel x is x / k + shift there
     tw, th = IMAGE_TILE
     nx, ny = -(-w // tw), -(-h // th)
-    right, up, fwd = cam.basis()
-    focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / k
     rec = records.astype(np.float64)
-    support = np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])
-    reach = np.sqrt(2.0) * support
-    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position  # (2, N, 3)
-    depth = ends @ fwd
-    near = depth.min(0) - reach
-    seen = depth.max(0) + reach > 0
-    ahead = near > 1e-6 * (1.0 + depth.max(0))
-    safe = np.where(ahead, depth, 1.0)
-    tan = np.stack([ends @ right, -(ends @ up)], -1) / safe[..., None]   # (2, N, 2), image-plane tangents
-    p = np.array([0.5 * cam.width, 0.5 * cam.height]) / k + shift + focal * tan   # the ends in pixels
-    corner = np.hypot(w, h) / focal
-    stretch = np.sqrt(1.0 + np.maximum(corner, np.linalg.norm(tan, axis=-1).max(0)) ** 2)
-    radius = 1.01 * reach * focal / np.where(ahead, near, 1.0) * stretch + 1.0 + np.hypot(tw, th) / 2
-    radius = np.where(ahead, radius, np.inf)   # behind the eye's plane: every tile
+    p, radius = projected_capsule(rec, cam, k, shift)
+    radius = radius + np.hypot(tw, th) / 2
+    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position
+    seen = (ends @ cam.basis()[2]).max(0) + np.sqrt(2.0) * np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7]) > 0
     # the rows of tiles whose centres lie in the box, then each row's run of them
     box_lo, box_hi = p.min(0) - radius[:, None], p.max(0) + radius[:, None]
     row_lo = np.clip(np.ceil(box_lo[:, 1] / th - 0.5), 0, ny).astype(np.int64)

@@ -14,7 +14,8 @@ from skyfire.render import (AmbientLight, Camera, ChannelEmission, DirectionalLi
 from skyfire.render import reference as ref
 from skyfire.render.gpu_scene import OCC_BRICK, pack_scene
 from skyfire.render.metrics import relative_rms as rrms
-from skyfire.render.segments import GLOW_REACH, SegmentSplat, glow_norms, ramp
+from skyfire.render.segments import (GLOW_REACH, IMAGE_TILE, RECORD, SegmentSplat, glow_grid, glow_norms,
+                                     image_bins, projected_capsule, ramp)
 
 from .conftest import smooth_density
 from .test_kernels import close
@@ -212,6 +213,52 @@ def test_a_bolt_drawn_into_the_image_matches_its_twin(renderer, cam, glow, rotat
     expected = ref.segment_image_reference(scene)
     assert expected[..., :3].max() > 5  # the bolt is in view
     close(f.rgba, expected)
+
+
+@pytest.mark.parametrize("scale", [None, 2])
+def test_image_bins_list_a_record_in_every_tile_its_support_reaches(scale):
+    # segments_image integrates a record only in the tiles image_bins lists it in: every pixel
+    # whose ray meets a record's support (the twin's line integral is not 0) lies in such a
+    # tile; cores and glows near the eye, off the view's axis, across the image's edges and
+    # reaching behind the eye, in the camera's image and in the glows' (pixel (i, j) at the
+    # camera's (scale (i - 1/2), scale (j - 1/2)): glow_grid)
+    rng = np.random.default_rng(11)
+    cam = Camera([0.0, 0.0, -1.0], [0.0, 0.0, 0.0], fov_y=100, width=97, height=73)
+    n = 48
+    rec = np.zeros((n, RECORD))
+    axis = rng.normal(size=(n, 3))
+    rec[:, 4:7] = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    rec[:, 3] = rng.uniform(0.01, 0.3, n)
+    rec[:, 0:3] = rng.uniform([-1.1, -0.8, -0.95], [1.1, 0.8, 1.5], (n, 3)) - 0.5 * rec[:, 3:4] * rec[:, 4:7]
+    rec[:6, 2] = rng.uniform(-1.1, -0.9, 6)   # about the eye's plane
+    depth = rng.uniform(0.1, 0.4, 16)   # near the eye, far off the view's axis: the projection stretched most
+    rec[6:22, 0:3] = np.stack([depth * rng.uniform(-1.6, 1.6, 16), depth * rng.uniform(-1.2, 1.2, 16), depth - 1.0], -1)
+    core, glow = np.arange(n) % 2 == 0, np.arange(n) % 2 == 1
+    rec[core, 7] = rng.uniform(0.01, 0.15, core.sum())
+    rec[core, 8] = 1.0
+    reach = rng.uniform(0.05, 0.4, glow.sum())
+    rec[glow, 9], rec[glow, 10], rec[glow, 11], rec[glow, 12] = 1.0, GLOW_REACH / reach, (0.1 * reach) ** 2, reach
+    rec[:, 13:16] = 1.0
+    w, h = (cam.width, cam.height) if scale is None else glow_grid(cam, scale)
+    k, shift = (1, 0.0) if scale is None else (scale, -0.5 * scale)
+    j, i = np.mgrid[0:h, 0:w]
+    o, d = cam.rays(k * (i.ravel() + 0.5) + shift, k * (j.ravel() + 0.5) + shift)
+    tiles = (j.ravel() // IMAGE_TILE[1]) * -(-w // IMAGE_TILE[0]) + i.ravel() // IMAGE_TILE[0]
+    start, items, (nx, ny) = image_bins(rec.astype(np.float32), cam, scale)
+    assert (nx, ny) == (-(-w // IMAGE_TILE[0]), -(-h // IMAGE_TILE[1]))
+    listed = {(t, int(r)) for t in range(nx * ny) for r in items[start[t]:start[t + 1]]}
+    ends, radius = projected_capsule(rec, cam, k, 0.0 if scale is None else 1.0)
+    seen = 0
+    for r in range(n):
+        hit = ref.segment_line_integrals(rec[r], o, d) > 0
+        seen += hit.any()
+        assert {(int(t), r) for t in tiles[hit]} <= listed, f"record {r}: a pixel its support reaches is not listed"
+        # the pixels it reaches lie in its capsule (the tiles' bound without their half diagonal)
+        a, u = ends[0, r], ends[1, r] - ends[0, r]
+        c = np.stack([i.ravel()[hit], j.ravel()[hit]], -1) + 0.5 - a
+        t = np.clip(c @ u / max(u @ u, 1e-30), 0.0, 1.0)
+        assert np.all(np.linalg.norm(c - t[:, None] * u, axis=1) <= radius[r]), f"record {r} reaches past its capsule"
+    assert seen > 0.6 * n and len(items) < 0.7 * n * nx * ny   # records in view, not every record in every tile
 
 
 @pytest.mark.parametrize("cam", [CAM, NEAR])
