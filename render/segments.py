@@ -83,9 +83,33 @@ def ramp(u):
     return 0.5 + 35.0 / 32.0 * u * (1.0 + u * u * (-1.0 + u * u * (0.6 - u * u / 7.0)))
 
 
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes (ascending) and weights on [-1, 1], (n,) float64 each: Newton's
+    method on P_n (its three-term recurrence) from Tricomi's guess. NumPy's leggauss solves an
+    n x n eigenproblem instead, by a threaded LAPACK whose threads, beside PoCL's on two busy
+    cores, took 5 s for n = 512 (the first frame with a glow; docs/pocl-notes.md, section 13)."""
+    k = np.arange(1, n + 1)
+    x = (1.0 - (n - 1) / (8.0 * n ** 3)) * np.cos(np.pi * (4 * k - 1) / (4 * n + 2))   # descending
+
+    def legendre(x):   # P_n(x) and P_n'(x)
+        p0, p1 = np.ones_like(x), x
+        for m in range(2, n + 1):
+            p0, p1 = p1, ((2 * m - 1) * x * p1 - (m - 1) * p0) / m
+        return p1, n * (x * p1 - p0) / (x * x - 1.0) if n > 1 else np.ones_like(x)
+
+    for _ in range(8):   # quadratic from the guess: 3 steps reach rounding at n = 512
+        p, dp = legendre(x)
+        step = p / dp
+        x = x - step
+        if np.abs(step).max() < 1e-15:
+            break
+    _, dp = legendre(x)
+    return x[::-1], (2.0 / ((1.0 - x * x) * dp * dp))[::-1]
+
+
 @functools.lru_cache(maxsize=1)
 def _legendre() -> tuple[np.ndarray, np.ndarray]:
-    return np.polynomial.legendre.leggauss(GLOW_QUADRATURE)  # its eigenvalues take 0.1 s: once
+    return gauss_legendre(GLOW_QUADRATURE)
 
 
 def glow_norms(width: np.ndarray, radius: float) -> np.ndarray:

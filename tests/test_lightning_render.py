@@ -15,7 +15,7 @@ from skyfire.render import reference as ref
 from skyfire.render.gpu_scene import OCC_BRICK, pack_scene
 from skyfire.render.metrics import relative_rms as rrms
 from skyfire.render.segments import (GLOW_REACH, IMAGE_TILE, RECORD, SegmentSplat, glow_grid, glow_norms,
-                                     image_bins, projected_capsule, ramp)
+                                     gauss_legendre, image_bins, projected_capsule, ramp)
 
 from .conftest import smooth_density
 from .test_kernels import close
@@ -85,6 +85,20 @@ def test_glow_norm_makes_the_cross_section_integral_one():
         q = np.sqrt(rho ** 2 + w ** 2)
         f = ci * np.exp(-q / radius) / q * (1 - (rho / reach) ** 2) ** 2
         assert abs((2 * np.pi * rho * f).sum() * reach / 200000 - 1) < 1e-6
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 64, 512])
+def test_gauss_legendre_integrates_polynomials_up_to_degree_2n_minus_1_exactly(n):
+    # the glow's norm's rule (GLOW_QUADRATURE = 512), found without an eigenproblem:
+    # integral over [-1, 1] of x^k is 2 / (k + 1) for even k, 0 for odd, for k < 2n
+    x, w = gauss_legendre(n)
+    assert np.all(np.diff(x) > 0) and np.all(w > 0)
+    for k in range(0, min(2 * n, 60)):
+        assert abs(w @ x ** k - (2.0 / (k + 1) if k % 2 == 0 else 0.0)) < 1e-13
+    if n <= 64:   # numpy's (an eigenproblem)
+        xr, wr = np.polynomial.legendre.leggauss(n)
+        np.testing.assert_allclose(x, xr, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(w, wr, rtol=1e-11)
 
 
 def record(glow: bool, width: float = 0.006, radius: float = 0.03, length: float = 0.09) -> np.ndarray:
