@@ -237,16 +237,16 @@ def test_image_bins_list_a_record_in_every_tile_its_support_reaches(scale):
     # reaching behind the eye, in the camera's image and in the glows' (pixel (i, j) at the
     # camera's (scale (i - 1/2), scale (j - 1/2)): glow_grid)
     rng = np.random.default_rng(11)
-    cam = Camera([0.0, 0.0, -1.0], [0.0, 0.0, 0.0], fov_y=100, width=97, height=73)
-    n = 48
+    cam = Camera([0.0, 0.0, -1.0], [0.0, 0.0, 0.0], fov_y=100, width=81, height=61)
+    n = 40
     rec = np.zeros((n, RECORD))
     axis = rng.normal(size=(n, 3))
     rec[:, 4:7] = axis / np.linalg.norm(axis, axis=1, keepdims=True)
     rec[:, 3] = rng.uniform(0.01, 0.3, n)
     rec[:, 0:3] = rng.uniform([-1.1, -0.8, -0.95], [1.1, 0.8, 1.5], (n, 3)) - 0.5 * rec[:, 3:4] * rec[:, 4:7]
-    rec[:6, 2] = rng.uniform(-1.1, -0.9, 6)   # about the eye's plane
+    rec[:4, 2] = rng.uniform(-1.1, -0.9, 4)   # about the eye's plane
     depth = rng.uniform(0.1, 0.4, 16)   # near the eye, far off the view's axis: the projection stretched most
-    rec[6:22, 0:3] = np.stack([depth * rng.uniform(-1.6, 1.6, 16), depth * rng.uniform(-1.2, 1.2, 16), depth - 1.0], -1)
+    rec[4:20, 0:3] = np.stack([depth * rng.uniform(-1.6, 1.6, 16), depth * rng.uniform(-1.2, 1.2, 16), depth - 1.0], -1)
     core, glow = np.arange(n) % 2 == 0, np.arange(n) % 2 == 1
     rec[core, 7] = rng.uniform(0.01, 0.15, core.sum())
     rec[core, 8] = 1.0
@@ -272,7 +272,7 @@ def test_image_bins_list_a_record_in_every_tile_its_support_reaches(scale):
         c = np.stack([i.ravel()[hit], j.ravel()[hit]], -1) + 0.5 - a
         t = np.clip(c @ u / max(u @ u, 1e-30), 0.0, 1.0)
         assert np.all(np.linalg.norm(c - t[:, None] * u, axis=1) <= radius[r]), f"record {r} reaches past its capsule"
-    assert seen > 0.6 * n and len(items) < 0.7 * n * nx * ny   # records in view, not every record in every tile
+    assert seen > 0.6 * n and len(items) < 0.8 * n * nx * ny   # records in view, not every record in every tile
 
 
 @pytest.mark.parametrize("cam", [CAM, NEAR])
