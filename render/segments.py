@@ -83,9 +83,33 @@ def ramp(u):
     return 0.5 + 35.0 / 32.0 * u * (1.0 + u * u * (-1.0 + u * u * (0.6 - u * u / 7.0)))
 
 
+def gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes (ascending) and weights on [-1, 1], (n,) float64 each: Newton's
+    method on P_n (its three-term recurrence) from Tricomi's guess. NumPy's leggauss solves an
+    n x n eigenproblem instead, by a threaded LAPACK whose threads, beside PoCL's on two busy
+    cores, took 5 s for n = 512 (the first frame with a glow; docs/pocl-notes.md, section 13)."""
+    k = np.arange(1, n + 1)
+    x = (1.0 - (n - 1) / (8.0 * n ** 3)) * np.cos(np.pi * (4 * k - 1) / (4 * n + 2))   # descending
+
+    def legendre(x):   # P_n(x) and P_n'(x)
+        p0, p1 = np.ones_like(x), x
+        for m in range(2, n + 1):
+            p0, p1 = p1, ((2 * m - 1) * x * p1 - (m - 1) * p0) / m
+        return p1, n * (x * p1 - p0) / (x * x - 1.0) if n > 1 else np.ones_like(x)
+
+    for _ in range(8):   # quadratic from the guess: 3 steps reach rounding at n = 512
+        p, dp = legendre(x)
+        step = p / dp
+        x = x - step
+        if np.abs(step).max() < 1e-15:
+            break
+    _, dp = legendre(x)
+    return x[::-1], (2.0 / ((1.0 - x * x) * dp * dp))[::-1]
+
+
 @functools.lru_cache(maxsize=1)
 def _legendre() -> tuple[np.ndarray, np.ndarray]:
-    return np.polynomial.legendre.leggauss(GLOW_QUADRATURE)  # its eigenvalues take 0.1 s: once
+    return gauss_legendre(GLOW_QUADRATURE)
 
 
 def glow_norms(width: np.ndarray, radius: float) -> np.ndarray:
@@ -478,38 +502,49 @@ def glow_grid(cam, scale: int) -> tuple[int, int]:
     return -(-cam.width // scale) + 2, -(-cam.height // scale) + 2
 
 
+def projected_capsule(records: np.ndarray, cam, k: int = 1, shift: float = 0.0):
+    """A bound of each record's support's projection into an image whose continuous pixel
+    coordinates are the camera's over k plus shift: its segment's ends in
+    pixels (2, N, 2) and a radius in pixels (N,), inf where the support reaches behind the
+    eye's plane (no bound). Every support point x (a cylinder of radius rs reaching rs beyond
+    both ends) is within rho = sqrt(2) rs of a point s of the segment, and projects within
+    rho times the projection's largest stretch between them of the projected segment: focal /
+    depth times sqrt(1 + tan^2), the depth at least near = the ends' nearest depth - rho, tan
+    (the distance from the view's axis over the depth) at most (the ends' largest distance
+    from the axis + rho) / near; plus a hundredth and a pixel."""
+    right, up, fwd = cam.basis()
+    focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / k
+    rec = records.astype(np.float64)
+    reach = np.sqrt(2.0) * np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])
+    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position  # (2, N, 3)
+    depth = ends @ fwd
+    near = depth.min(0) - reach
+    ahead = near > 1e-6 * (1.0 + depth.max(0))
+    near = np.where(ahead, near, 1.0)
+    tan = np.stack([ends @ right, -(ends @ up)], -1) / np.where(ahead, depth, 1.0)[..., None]   # (2, N, 2)
+    p = np.array([0.5 * cam.width, 0.5 * cam.height]) / k + shift + focal * tan   # the ends in pixels
+    axis = np.hypot(ends @ right, ends @ up).max(0)   # the ends' largest distance from the view's axis
+    stretch = np.sqrt(1.0 + ((axis + reach) / near) ** 2)
+    return p, np.where(ahead, 1.01 * reach * focal / near * stretch + 1.0, np.inf)
+
+
 def image_bins(records: np.ndarray, cam, scale: int | None = None) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
     """The records each IMAGE_TILE tile of the camera's image (or with `scale`, of the glows'
     image, glow_grid) needs: (tiles + 1,) int32 starts and int32 items (tiles x fastest, each
     tile's records in their order), and (tiles_x, tiles_y). A record is in a tile whose
-    centre lies within the bound of its support's projection of the segment's projection
-    plus the tile's half diagonal: every support point is within sqrt(2) rs of the segment,
-    and projects within that times the projection's largest stretch (focal / depth times
-    sqrt(1 + tan^2), tan the image-plane tangent, largest at the projected segment's ends or
-    the image's corners) of the projected segment: a capsule, whose cut by each row of tile
-    centres is one run of tiles (the union of its rectangle's and its end discs' cuts). A
-    record reaching behind the eye's plane is in every tile (the kernel's spans decide)."""
+    centre lies within its projected_capsule grown by the tile's half diagonal: the
+    capsule's cut by each row of tile centres is one run of tiles (the union of its
+    rectangle's and its end discs' cuts). A record reaching behind the eye's plane is in
+    every tile (the kernel's spans decide)."""
     w, h = (cam.width, cam.height) if scale is None else glow_grid(cam, scale)
     k, shift = (1, 0.0) if scale is None else (scale, 1.0)   # the camera's pixel x is x / k + shift there
     tw, th = IMAGE_TILE
     nx, ny = -(-w // tw), -(-h // th)
-    right, up, fwd = cam.basis()
-    focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / k
     rec = records.astype(np.float64)
-    support = np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])
-    reach = np.sqrt(2.0) * support
-    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position  # (2, N, 3)
-    depth = ends @ fwd
-    near = depth.min(0) - reach
-    seen = depth.max(0) + reach > 0
-    ahead = near > 1e-6 * (1.0 + depth.max(0))
-    safe = np.where(ahead, depth, 1.0)
-    tan = np.stack([ends @ right, -(ends @ up)], -1) / safe[..., None]   # (2, N, 2), image-plane tangents
-    p = np.array([0.5 * cam.width, 0.5 * cam.height]) / k + shift + focal * tan   # the ends in pixels
-    corner = np.hypot(w, h) / focal
-    stretch = np.sqrt(1.0 + np.maximum(corner, np.linalg.norm(tan, axis=-1).max(0)) ** 2)
-    radius = 1.01 * reach * focal / np.where(ahead, near, 1.0) * stretch + 1.0 + np.hypot(tw, th) / 2
-    radius = np.where(ahead, radius, np.inf)   # behind the eye's plane: every tile
+    p, radius = projected_capsule(rec, cam, k, shift)
+    radius = radius + np.hypot(tw, th) / 2
+    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position
+    seen = (ends @ cam.basis()[2]).max(0) + np.sqrt(2.0) * np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7]) > 0
     # the rows of tiles whose centres lie in the box, then each row's run of them
     box_lo, box_hi = p.min(0) - radius[:, None], p.max(0) + radius[:, None]
     row_lo = np.clip(np.ceil(box_lo[:, 1] / th - 0.5), 0, ny).astype(np.int64)
@@ -578,17 +613,16 @@ class SegmentImage:
         RGBA, over `background` (alpha 0: a bolt occludes nothing) or, with `cloud`, added to
         its image (that array, updated), and the frame's metadata; timings["upload"]: the
         records and their bins (host), timings["composite"] (timings["bolts"] over a
-        cloud): the kernel and the image."""
+        cloud): the kernel and the image, less the cores' bins, binned on the host while the
+        device draws the glows."""
         import time
         gpu = self.gpu
-        t = time.perf_counter()
+        t0 = time.perf_counter()
         records = image_records(volumes)
         glow = records[:, 9] > 0
         scale = glow_scale(records, cam)
         passes = [(records[glow], scale), (records[~glow], None)] if glow.any() else [(records, None)]
-        binned = [(rec, *image_bins(rec, cam, k), k) for rec, k in passes]
-        timings["bins" if cloud else "upload"] = time.perf_counter() - t
-        t = time.perf_counter()
+        host = time.perf_counter() - t0
         k_image = gpu.kernel(SEGMENTS_FILE, "segments_image", {"BRICK_Y": SEGMENT_BRICK[0],
                                                                "BRICK_Z": SEGMENT_BRICK[1]})
         raster = cam.raster()
@@ -603,7 +637,10 @@ class SegmentImage:
             held.append(gpu.to_device(cloud.absorbers if len(cloud.absorbers) else np.zeros((1, 2), np.int32)))
             view = (cloud.d_records, held[-1], np.int32(len(cloud.absorbers)), cloud.d_t, d_under,
                     np.int32(cam.width), np.int32(cam.height))
-        for rec, start, items, (nx, ny), k in binned:
+        for rec, k in passes:
+            t = time.perf_counter()
+            start, items, (nx, ny) = image_bins(rec, cam, k)
+            host += time.perf_counter() - t
             last = k is None
             w, h = (cam.width, cam.height) if last else glow_grid(cam, k)
             rows = raster[1:] if last else [raster[1] - k * (raster[2] + raster[3]), k * raster[2], k * raster[3]]
@@ -618,10 +655,12 @@ class SegmentImage:
                      gpu.to_device(items if len(items) else np.zeros(1, np.int32))]
             k_image(gpu.queue, (nx, ny), gpu.rows((nx, 1)), *held[-3:], raster[0], *rows, np.int32(w), np.int32(h),
                     bg, coarse, coarse_start, np.int32(size[0]), np.int32(size[1]),
-                    np.float32(scale if len(binned) > 1 and last else 0.0), *view, pixel,
+                    np.float32(scale if len(passes) > 1 and last else 0.0), *view, pixel,
                     np.int32(last and cloud is not None), d_out)
+            gpu.queue.flush()   # the device starts on this pass while the host bins the next
             coarse, coarse_start, size = d_out, held[-2], (w, h)
         gpu.fetch(d_out, rgba)
-        timings["bolts" if cloud else "composite"] = time.perf_counter() - t
+        timings["bins" if cloud else "upload"] = host
+        timings["bolts" if cloud else "composite"] = time.perf_counter() - t0 - host
         return rgba, {"composite": "segments", "composite_resolution": [cam.width, cam.height], "shading": "none",
                       "shadows_kept": False, "glow_scale": scale}

@@ -14,7 +14,8 @@ from skyfire.render import (AmbientLight, Camera, ChannelEmission, DirectionalLi
 from skyfire.render import reference as ref
 from skyfire.render.gpu_scene import OCC_BRICK, pack_scene
 from skyfire.render.metrics import relative_rms as rrms
-from skyfire.render.segments import GLOW_REACH, SegmentSplat, glow_norms, ramp
+from skyfire.render.segments import (GLOW_REACH, IMAGE_TILE, RECORD, SegmentSplat, glow_grid, glow_norms,
+                                     gauss_legendre, image_bins, projected_capsule, ramp)
 
 from .conftest import smooth_density
 from .test_kernels import close
@@ -84,6 +85,20 @@ def test_glow_norm_makes_the_cross_section_integral_one():
         q = np.sqrt(rho ** 2 + w ** 2)
         f = ci * np.exp(-q / radius) / q * (1 - (rho / reach) ** 2) ** 2
         assert abs((2 * np.pi * rho * f).sum() * reach / 200000 - 1) < 1e-6
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 64, 512])
+def test_gauss_legendre_integrates_polynomials_up_to_degree_2n_minus_1_exactly(n):
+    # the glow's norm's rule (GLOW_QUADRATURE = 512), found without an eigenproblem:
+    # integral over [-1, 1] of x^k is 2 / (k + 1) for even k, 0 for odd, for k < 2n
+    x, w = gauss_legendre(n)
+    assert np.all(np.diff(x) > 0) and np.all(w > 0)
+    for k in range(0, min(2 * n, 60)):
+        assert abs(w @ x ** k - (2.0 / (k + 1) if k % 2 == 0 else 0.0)) < 1e-13
+    if n <= 64:   # numpy's (an eigenproblem)
+        xr, wr = np.polynomial.legendre.leggauss(n)
+        np.testing.assert_allclose(x, xr, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(w, wr, rtol=1e-11)
 
 
 def record(glow: bool, width: float = 0.006, radius: float = 0.03, length: float = 0.09) -> np.ndarray:
@@ -212,6 +227,52 @@ def test_a_bolt_drawn_into_the_image_matches_its_twin(renderer, cam, glow, rotat
     expected = ref.segment_image_reference(scene)
     assert expected[..., :3].max() > 5  # the bolt is in view
     close(f.rgba, expected)
+
+
+@pytest.mark.parametrize("scale", [None, 2])
+def test_image_bins_list_a_record_in_every_tile_its_support_reaches(scale):
+    # segments_image integrates a record only in the tiles image_bins lists it in: every pixel
+    # whose ray meets a record's support (the twin's line integral is not 0) lies in such a
+    # tile; cores and glows near the eye, off the view's axis, across the image's edges and
+    # reaching behind the eye, in the camera's image and in the glows' (pixel (i, j) at the
+    # camera's (scale (i - 1/2), scale (j - 1/2)): glow_grid)
+    rng = np.random.default_rng(11)
+    cam = Camera([0.0, 0.0, -1.0], [0.0, 0.0, 0.0], fov_y=100, width=81, height=61)
+    n = 40
+    rec = np.zeros((n, RECORD))
+    axis = rng.normal(size=(n, 3))
+    rec[:, 4:7] = axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    rec[:, 3] = rng.uniform(0.01, 0.3, n)
+    rec[:, 0:3] = rng.uniform([-1.1, -0.8, -0.95], [1.1, 0.8, 1.5], (n, 3)) - 0.5 * rec[:, 3:4] * rec[:, 4:7]
+    rec[:4, 2] = rng.uniform(-1.1, -0.9, 4)   # about the eye's plane
+    depth = rng.uniform(0.1, 0.4, 16)   # near the eye, far off the view's axis: the projection stretched most
+    rec[4:20, 0:3] = np.stack([depth * rng.uniform(-1.6, 1.6, 16), depth * rng.uniform(-1.2, 1.2, 16), depth - 1.0], -1)
+    core, glow = np.arange(n) % 2 == 0, np.arange(n) % 2 == 1
+    rec[core, 7] = rng.uniform(0.01, 0.15, core.sum())
+    rec[core, 8] = 1.0
+    reach = rng.uniform(0.05, 0.4, glow.sum())
+    rec[glow, 9], rec[glow, 10], rec[glow, 11], rec[glow, 12] = 1.0, GLOW_REACH / reach, (0.1 * reach) ** 2, reach
+    rec[:, 13:16] = 1.0
+    w, h = (cam.width, cam.height) if scale is None else glow_grid(cam, scale)
+    k, shift = (1, 0.0) if scale is None else (scale, -0.5 * scale)
+    j, i = np.mgrid[0:h, 0:w]
+    o, d = cam.rays(k * (i.ravel() + 0.5) + shift, k * (j.ravel() + 0.5) + shift)
+    tiles = (j.ravel() // IMAGE_TILE[1]) * -(-w // IMAGE_TILE[0]) + i.ravel() // IMAGE_TILE[0]
+    start, items, (nx, ny) = image_bins(rec.astype(np.float32), cam, scale)
+    assert (nx, ny) == (-(-w // IMAGE_TILE[0]), -(-h // IMAGE_TILE[1]))
+    listed = {(t, int(r)) for t in range(nx * ny) for r in items[start[t]:start[t + 1]]}
+    ends, radius = projected_capsule(rec, cam, k, 0.0 if scale is None else 1.0)
+    seen = 0
+    for r in range(n):
+        hit = ref.segment_line_integrals(rec[r], o, d) > 0
+        seen += hit.any()
+        assert {(int(t), r) for t in tiles[hit]} <= listed, f"record {r}: a pixel its support reaches is not listed"
+        # the pixels it reaches lie in its capsule (the tiles' bound without their half diagonal)
+        a, u = ends[0, r], ends[1, r] - ends[0, r]
+        c = np.stack([i.ravel()[hit], j.ravel()[hit]], -1) + 0.5 - a
+        t = np.clip(c @ u / max(u @ u, 1e-30), 0.0, 1.0)
+        assert np.all(np.linalg.norm(c - t[:, None] * u, axis=1) <= radius[r]), f"record {r} reaches past its capsule"
+    assert seen > 0.6 * n and len(items) < 0.8 * n * nx * ny   # records in view, not every record in every tile
 
 
 @pytest.mark.parametrize("cam", [CAM, NEAR])
