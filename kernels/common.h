@@ -130,7 +130,8 @@ typedef struct {
     int emission;       // the same for the emission channel (3 grids, r, g, b), -1: none
     int table, table_count;  // the colour table: float4 samples table .. table + count - 1
     float table_t0, table_inv_dt;  // sample i at table_t0 + i / table_inv_dt kelvin
-    int pad[6];
+    int filter;         // how the grids are reconstructed between voxels: FILTER_* (medium.h)
+    int pad[5];
 } Volume;
 
 // The distance between adjacent channels of a record (1), as a value that is not a
@@ -323,6 +324,57 @@ INLINE float8 sample_grid8(__global const float *g, float8 px, float8 py, float8
 #define ROW8(o) mix(GATHER8(g, c.b, o), GATHER8(g, c.b, (o) + c.sx), c.fx)
     return mix(mix(ROW8(0), ROW8(c.sy), c.fy), mix(ROW8(c.sz), ROW8(c.sz + c.sy), c.fy), c.fz);
 #undef ROW8
+}
+
+// Catmull-Rom weights of the taps at -1, 0, 1, 2 for the fractions f between taps 0 and 1.
+INLINE void cubic_weights8(float8 f, float8 *w0, float8 *w1, float8 *w2, float8 *w3) {
+    *w0 = ((-0.5f * f + 1.0f) * f - 0.5f) * f;
+    *w1 = (1.5f * f - 2.5f) * f * f + 1.0f;
+    *w2 = ((-1.5f * f + 2.0f) * f + 0.5f) * f;
+    *w3 = (0.5f * f - 0.5f) * f * f;
+}
+
+// The 4 taps along one axis of a tricubic lookup (8 lanes): voxel indices clamped to the
+// grid (the edge voxel repeated, as tap8 clamps the point) and their Catmull-Rom weights.
+INLINE void cubic_axis8(float8 p, int n, int8 *i, float8 *w) {
+    float8 f;
+    int8 i0 = tap8(p, n, &f), top = (int8)(n - 1);
+    cubic_weights8(f, w, w + 1, w + 2, w + 3);
+    for (int k = 0; k < 4; ++k) {
+        int8 j = i0 + (k - 1);
+        j = j > 0 ? j : 0;
+        i[k] = j < top ? j : top;
+    }
+}
+
+// The 64 taps of a tricubic (Catmull-Rom) lookup in grid d at 8 continuous index points:
+// the statement (...) once per tap, with `index` (int8) of its voxel in the concatenated
+// grids and its `weight`.
+#define CUBIC_TAPS8(d, px, py, pz, ...)                                                        \
+    {                                                                                          \
+        int8 ix_[4], iy_[4], iz_[4];                                                           \
+        float8 wx_[4], wy_[4], wz_[4];                                                         \
+        cubic_axis8(px, (d).nx, ix_, wx_);                                                     \
+        cubic_axis8(py, (d).ny, iy_, wy_);                                                     \
+        cubic_axis8(pz, (d).nz, iz_, wz_);                                                     \
+        for (int kz_ = 0; kz_ < 4; ++kz_)                                                      \
+            for (int ky_ = 0; ky_ < 4; ++ky_) {                                                \
+                int8 row_ = (d).off + (iz_[kz_] * (d).ny + iy_[ky_]) * (d).nx;                 \
+                float8 wzy_ = wz_[kz_] * wy_[ky_];                                             \
+                for (int kx_ = 0; kx_ < 4; ++kx_) {                                            \
+                    int8 index = row_ + ix_[kx_];                                              \
+                    float8 weight = wzy_ * wx_[kx_];                                           \
+                    __VA_ARGS__;                                                               \
+                }                                                                              \
+            }                                                                                  \
+    }
+
+// Tricubic (Catmull-Rom) lookup at 8 continuous index points, clamped at 0 (the cubic's
+// lobes overshoot below a steep edge; a density or radiance is not negative).
+INLINE float8 sample_grid8_cubic(__global const float *g, float8 px, float8 py, float8 pz, Grid d) {
+    float8 s = 0.0f;
+    CUBIC_TAPS8(d, px, py, pz, s += weight * GATHER8(g, index, 0))
+    return s > 0.0f ? s : 0.0f;
 }
 
 // A store nothing reads soon (a grid larger than the caches, read by a later pass): where

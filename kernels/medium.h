@@ -11,6 +11,12 @@
 #define EMIT_TABLE 2
 #define EMIT_CHANNEL 3
 
+// How a volume's grids are reconstructed between voxel centres, by its filter_type
+// (render/scene.py FILTERS): trilinear (8 voxels), or tricubic Catmull-Rom (64 voxels,
+// clamped at 0; exact for fields up to quadratic, where trilinear is exact for linear ones)
+#define FILTER_TRILINEAR 0
+#define FILTER_CATMULL_ROM 1
+
 // shadow_extinction with the curve's power applied only when `curve` (atten_exponent != 1),
 // a constant in the light sweep's kernels: a vectorised branch costs both of its paths.
 // Fields are read before the selects: a load under a condition keeps PoCL from vectorising.
@@ -150,6 +156,48 @@ INLINE void grid_emission8(__global const Volume *v, __global const float4 *tabl
     *jr = sr;
     *jg = sg;
     *jb = sb;
+}
+
+// A volume's density at 8 continuous index points of its grid (the channel buffer `grids`),
+// reconstructed by its filter.
+INLINE float8 grid_density8(__global const Volume *v, __global const float *grids, float8 px, float8 py, float8 pz) {
+    if (v->filter == FILTER_CATMULL_ROM)
+        return sample_grid8_cubic(grids, px, py, pz, grid_of(v));
+    return sample_grid8(grids, px, py, pz, grid_of(v));
+}
+
+// Emitted radiance per world unit (r, g, b) at 8 continuous index points of a volume's
+// grids, rho the density there (grid_density8), reconstructed by its filter: trilinear as
+// grid_emission8 takes it; tricubic from the medium's emission at each of the 64 voxels
+// (what the colour table's steepness needs, as grid_emission8's corners), clamped at 0.
+INLINE void volume_emission8(__global const Volume *v, __global const float4 *tables, __global const float *grids,
+                             float8 px, float8 py, float8 pz, float8 rho, float8 *jr, float8 *jg, float8 *jb) {
+    Grid d = grid_of(v);
+    if (v->filter != FILTER_CATMULL_ROM) {
+        grid_emission8(v, tables, grids, corners8(px, py, pz, d), rho, 1, jr, jg, jb);
+        return;
+    }
+    int n = v->dims[0] * v->dims[1] * v->dims[2], t = v->temperature - v->offset, e = v->emission - v->offset;
+    int hot = v->emit_source == EMIT_TABLE, coloured = v->emit_source == EMIT_CHANNEL;
+    float8 sr = 0.0f, sg = 0.0f, sb = 0.0f;
+    CUBIC_TAPS8(d, px, py, pz, {
+        Channels8 ch = {GATHER8(grids, index, 0), 0.0f, 0.0f, 0.0f, 0.0f};
+        if (hot)
+            ch.temperature = GATHER8(grids, index, t);
+        if (coloured) {
+            ch.r = GATHER8(grids, index, e);
+            ch.g = GATHER8(grids, index, e + n);
+            ch.b = GATHER8(grids, index, e + 2 * n);
+        }
+        float8 er, eg, eb;
+        medium_emission8(v, tables, ch, &er, &eg, &eb);
+        sr += weight * er;
+        sg += weight * eg;
+        sb += weight * eb;
+    })
+    *jr = sr > 0.0f ? sr : 0.0f;
+    *jg = sg > 0.0f ? sg : 0.0f;
+    *jb = sb > 0.0f ? sb : 0.0f;
 }
 
 // Whether a sample of the volume depends on its density (or the sweep's records of it):

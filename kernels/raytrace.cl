@@ -89,14 +89,14 @@ INLINE void segment_sum8(const Media *m, __global const Field *f, float8 qx, flo
 INLINE float8 density8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in) {
     if (PARTICLES && m->fields[i].particles == FIELD_PARTICLES)
         return particle_sum8(m, m->fields + i, qx, qy, qz, in, 0, 0);
-    return sample_grid8(m->rho, qx, qy, qz, grid_of(m->vols + i));
+    return grid_density8(m->vols + i, m->rho, qx, qy, qz);
 }
 
 // Emitted radiance per world unit (r, g, b) of volume i at 8 lanes, rho its density there:
 // from the segments' emission, the particles' temperature (their falloff-weighted mean,
 // fading where they cover less than once: render/metaballs.py), or the grids as the
-// compositors take them (medium.h, grid_emission8: a colour table at the voxels, then
-// trilinear).
+// compositors take them (medium.h, volume_emission8: a colour table at the voxels, then
+// reconstructed by the volume's filter).
 INLINE void emission8(const Media *m, int i, float8 qx, float8 qy, float8 qz, int8 in, float8 rho, float8 *jr,
                       float8 *jg, float8 *jb) {
     __global const Volume *v = m->vols + i;
@@ -110,7 +110,7 @@ INLINE void emission8(const Media *m, int i, float8 qx, float8 qy, float8 qz, in
             ch.temperature = heat / fmax(cover, 1.0f);
         }
     } else {
-        grid_emission8(v, m->tables, m->rho, corners8(qx, qy, qz, grid_of(v)), rho, 1, jr, jg, jb);
+        volume_emission8(v, m->tables, m->rho, qx, qy, qz, rho, jr, jg, jb);
         return;
     }
     medium_emission8(v, m->tables, ch, jr, jg, jb);

@@ -49,14 +49,6 @@ INLINE float gmap_read(__global const float *gmap, float4 lpos, float4 gorigin, 
 INLINE float depth_of(float T) { return fmin(-log2_pos(fmax(T, 1e-37f)) / LOG2E, 88.0f); }
 
 
-// Catmull-Rom weights of the taps at -1, 0, 1, 2 for the fractions f between taps 0 and 1.
-INLINE void cubic_weights8(float8 f, float8 *w0, float8 *w1, float8 *w2, float8 *w3) {
-    *w0 = ((-0.5f * f + 1.0f) * f - 0.5f) * f;
-    *w1 = (1.5f * f - 2.5f) * f * f + 1.0f;
-    *w2 = ((-1.5f * f + 2.0f) * f + 0.5f) * f;
-    *w3 = (0.5f * f - 0.5f) * f * f;
-}
-
 // Bicubic (Catmull-Rom) lookups in an (h, w) map (rows `stride` floats apart) at 8 points
 // of one row of texels: between texels (iu, iv) and (iu + 1, iv + 1) at fractions (fu, fv)
 // (as tap8 and tap give them), taps past the edges clamped to it, each result clamped to

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene import BLENDS, CHANNELS, DirectionalLight, PointLight, Scene, Volume
+from .scene import BLENDS, CHANNELS, FILTERS, DirectionalLight, PointLight, Scene, Volume
 
 f3 = (np.float32, (3,))
 VOLUME_DTYPE = np.dtype([
@@ -20,7 +20,7 @@ VOLUME_DTYPE = np.dtype([
     ("occ", np.int32, (3,)), ("occ_offset", np.int32),
     ("emit_k1", f3), ("emit_source", np.int32),
     ("temperature", np.int32), ("emission", np.int32), ("table", np.int32), ("table_count", np.int32),
-    ("table_t0", np.float32), ("table_inv_dt", np.float32), ("pad", np.int32, (6,)),
+    ("table_t0", np.float32), ("table_inv_dt", np.float32), ("filter", np.int32), ("pad", np.int32, (5,)),
 ])
 assert VOLUME_DTYPE.itemsize == 320  # sizeof(Volume) in kernels/common.h
 OCC_BRICK = 8  # kernels/common.h
@@ -72,6 +72,7 @@ def pack_volume(vol: Volume, offset: int, occ_offset: int, places: dict, emissio
     rec["temperature"], rec["emission"] = places.get("temperature", -1), places.get("emission", -1)
     rec["table"], rec["table_count"] = (table, len(e.table)) if e.table is not None else (0, 0)
     rec["table_t0"], rec["table_inv_dt"] = e.t0, 1.0 / e.dt
+    rec["filter"] = FILTERS[vol.filter_type]
     return rec
 
 

@@ -21,9 +21,20 @@ from .sweep import (POINT_MARGIN, GlobalMap, column_steps, directional_sweeps, g
 # ---------------------------------------------------------------- sampling and shading
 
 
-def sample_grid(grid: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """Trilinear lookup. grid : (nz, ny, nx[, c]); p : (..., 3) continuous index (x, y, z),
-    clamped to the outermost centres. Returns (...) or (..., c)."""
+def cubic_weights(t: np.ndarray) -> list[np.ndarray]:
+    """Catmull-Rom weights of the taps at -1, 0, 1, 2 for fractions t between taps 0 and 1
+    (common.h, cubic_weights8)."""
+    return [((-0.5 * t + 1) * t - 0.5) * t, (1.5 * t - 2.5) * t * t + 1, ((-1.5 * t + 2) * t + 0.5) * t,
+            (0.5 * t - 0.5) * t * t]
+
+
+def sample_grid(grid: np.ndarray, p: np.ndarray, filter_type: str = "trilinear") -> np.ndarray:
+    """Lookup by a volume's filter_type (render/scene.py FILTERS): trilinear, or tricubic
+    Catmull-Rom with taps past the edges clamped to it and the result clamped at 0
+    (common.h, sample_grid8_cubic). grid : (nz, ny, nx[, c]); p : (..., 3) continuous index
+    (x, y, z), clamped to the outermost centres. Returns (...) or (..., c)."""
+    if filter_type == "catmull_rom":
+        return _sample_cubic(grid, p)
     dims = np.array(grid.shape[:3][::-1])
     hi = dims - 1.0
     p = np.clip(p, 0.0, hi)
@@ -42,6 +53,22 @@ def sample_grid(grid: np.ndarray, p: np.ndarray) -> np.ndarray:
     return out
 
 
+def _sample_cubic(grid: np.ndarray, p: np.ndarray) -> np.ndarray:
+    dims = np.array(grid.shape[:3][::-1])
+    p = np.clip(p, 0.0, dims - 1.0)
+    i = np.minimum(np.floor(p), np.maximum(dims - 2.0, 0.0)).astype(np.int64)
+    w = [cubic_weights(p[..., a] - i[..., a]) for a in range(3)]
+    at = [[np.clip(i[..., a] + k, 0, dims[a] - 1) for k in (-1, 0, 1, 2)] for a in range(3)]
+    out = 0.0
+    for kz in range(4):
+        for ky in range(4):
+            for kx in range(4):
+                wt = w[2][kz] * w[1][ky] * w[0][kx]
+                val = grid[at[2][kz], at[1][ky], at[0][kx]]
+                out = out + (wt[..., None] * val if grid.ndim == 4 else wt * val)
+    return np.maximum(out, 0.0)
+
+
 def bilinear(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """m : (h, w[, c]); uv : (..., 2) continuous texel coordinates clamped to centres."""
     return sample_grid(m[None], np.concatenate([uv, np.zeros(uv.shape[:-1] + (1,))], -1))
@@ -55,11 +82,7 @@ def bicubic(m: np.ndarray, uv: np.ndarray) -> np.ndarray:
     p = np.clip(uv, 0.0, [w - 1.0, h - 1.0])
     i = np.minimum(np.floor(p), np.maximum([w - 2.0, h - 2.0], 0.0)).astype(np.int64)
     f = p - i
-
-    def weights(t):
-        return [((-0.5 * t + 1) * t - 0.5) * t, (1.5 * t - 2.5) * t * t + 1, ((-1.5 * t + 2) * t + 0.5) * t,
-                (0.5 * t - 0.5) * t * t]
-    wu, wv = weights(f[..., 0]), weights(f[..., 1])
+    wu, wv = cubic_weights(f[..., 0]), cubic_weights(f[..., 1])
     cols = [np.clip(i[..., 0] + k, 0, w - 1) for k in (-1, 0, 1, 2)]
     rows = [np.clip(i[..., 1] + k, 0, h - 1) for k in (-1, 0, 1, 2)]
     value = sum(wv[a] * sum(wu[b] * m[rows[a], cols[b]] for b in range(4)) for a in range(4))
@@ -120,28 +143,29 @@ def density_gradient(vol, density, p: np.ndarray) -> np.ndarray:
 def density_of(vol, raytrace_density: str):
     """density(p) at continuous voxel indices p (..., 3) as raytrace samples it: for
     raytrace_density "exact" a channel provider's point field where it has one (metaball
-    particles), else the grid, trilinear."""
+    particles), else the grid, by the volume's filter_type."""
     field = point_field(vol, raytrace_density)
     if field is not None:
         return field.density
     rho = vol.density_array().astype(np.float64)
-    return lambda p: sample_grid(rho, p)
+    return lambda p: sample_grid(rho, p, vol.filter_type)
 
 
 def channels_of(vol, raytrace_density: str):
     """channels(p) -> {name: values (...) or (..., 3)} at continuous voxel indices p (..., 3),
     as raytrace samples them for the medium's emission (render/medium.py): the point field
-    where density_of takes it, else the grids, trilinear; "density" always there. From
-    grids, a colour table's emission is the medium's at the voxels, then trilinear, under
-    "emitted" (kernels/medium.h, grid_emission8)."""
+    where density_of takes it, else the grids by the volume's filter_type; "density"
+    always there. From grids, a colour table's emission is the medium's at the voxels, then
+    reconstructed, under "emitted" (kernels/medium.h, grid_emission8, volume_emission8)."""
     field = point_field(vol, raytrace_density)
     if field is not None:
         return field.channels
     grids = {k: np.asarray(a, np.float64) for k, a in vol.arrays().items()}
     grids.setdefault("density", np.zeros(vol.shape))
-    if vol.material.emission.emits and "temperature" in vol.material.emission.channels:
+    if vol.material.emission.emits and ("temperature" in vol.material.emission.channels
+                                        or vol.filter_type == "catmull_rom"):
         grids = {"density": grids["density"], "emitted": medium.emission(vol, grids)}
-    return lambda p: {k: sample_grid(g, p) for k, g in grids.items()}
+    return lambda p: {k: sample_grid(g, p, vol.filter_type) for k, g in grids.items()}
 
 
 def emitted(vol, channels, p: np.ndarray) -> np.ndarray:

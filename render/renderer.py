@@ -203,6 +203,10 @@ class Renderer:
         settings = settings or RenderSettings()
         if pixels is not None and settings.method != "raytrace":
             raise ValueError("a pixel subset is only for method 'raytrace'")
+        cubic = [v for v in scene.volumes if v.filter_type != "trilinear"]
+        if cubic and settings.method != "raytrace":
+            raise ValueError(f"volume {cubic[0].name!r}: filter_type {cubic[0].filter_type!r} is rendered by "
+                             f"method 'raytrace' only so far; '{settings.method}' reconstructs trilinearly")
         timings = {}
         t = time.perf_counter()
         lod = None

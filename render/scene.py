@@ -128,6 +128,9 @@ def rotation_matrix(rotation) -> np.ndarray:
 
 # channel name -> components per voxel: what a volume may hold (phenomena/data.py names)
 CHANNELS = {"density": 1, "temperature": 1, "emission": 3}
+# A volume's reconstruction between voxel centres (Mitsuba's gridvolume `filter_type`):
+# kernel codes (kernels/medium.h FILTER_*)
+FILTERS = {"trilinear": 0, "catmull_rom": 1}
 
 
 class ChannelProvider:
@@ -227,6 +230,11 @@ class Volume:
         brings its own box.
     bbox_min, bbox_max : world corners of the box before rotation (None: the provider's).
     rotation : optional rotation of the box about its centre (see :func:`rotation_matrix`).
+    filter_type : how the channels are reconstructed between voxel centres (FILTERS):
+        "trilinear" (8 voxels; exact for linear fields) or "catmull_rom" (tricubic, 64 voxels,
+        clamped at 0; exact for quadratic fields: steep fields such as a black body's
+        emission need fewer voxels). Rendered by "raytrace" (raytrace_density "grid", or a
+        grid volume); "zbuffer" takes "trilinear" only so far (docs/explosion.md).
     """
 
     channels: object
@@ -235,8 +243,11 @@ class Volume:
     material: Material = field(default_factory=Material)
     rotation: np.ndarray | None = None
     name: str = "volume"
+    filter_type: str = "trilinear"
 
     def __post_init__(self):
+        if self.filter_type not in FILTERS:
+            raise ValueError(f"{self.name}: 'filter_type' must be one of {list(FILTERS)}, got {self.filter_type!r}")
         kind = getattr(self.channels, "kind", None)
         if kind is not None and not isinstance(self.channels, ChannelProvider):
             if kind not in PROVIDERS:

@@ -233,6 +233,22 @@ BLEND_SWITCH_RRMS = 0.005
 # (docs/explosion.md).
 EXPLOSION_ZBUFFER_VS_RAYTRACE_RRMS = 0.02
 
+# The Catmull-Rom filter's twin (float64) on a quadratic field where every tap lies inside
+# the grid: the filter reproduces quadratics exactly, so only float64 rounding of 64 taps
+# remains (about 1e-15).
+CUBIC_TWIN_EXACT_RTOL = 1e-12
+
+# The same filter in the raytrace kernel (float32): an emission-only medium whose density
+# is quadratic across the ray and constant along it, so the march's steps add one value
+# and only float32 weights and sums remain (64 taps, a few hundred steps: about 1e-6).
+CUBIC_FILTER_EXACT_RTOL = 2e-5
+
+# Raytrace of a small explosion's splatted grid (400 particles, 0.4 s, 48^3) against
+# raytrace of its particles, with the Catmull-Rom filter: measured 2.67 % (trilinear
+# 3.86 %, on the same frame); the bound between them, so that the filter is what passes
+# (its weights made trilinear, the test fails).
+CUBIC_FILTER_EXPLOSION_RRMS = 0.03
+
 # Quality "auto" (tests/test_lod.py): a box behind the camera between the sun and the cloud
 # in view, swept for its shadow, leaves the cloud 0.21 of its light (measured); with the
 # box not swept it would keep all of it. Bound: below 0.9 of the unshadowed frame's light.
