@@ -99,8 +99,8 @@ def test_filter_type_errors_name_it(renderer):
 
 def test_a_small_explosion_nearer_its_particles_with_the_cubic_filter(renderer, tmp_path):
     # raytrace of the splatted grid against raytrace of the particles themselves (the
-    # texture's error alone): 400 particles at 0.4 s on 48^3, trilinear 3.9 %, Catmull-Rom
-    # 2.7 % (docs/explosion.md)
+    # texture's error alone): 400 particles at 0.4 s on 48^3, trilinear 3.8 %, Catmull-Rom
+    # 2.6 % (tolerances.py)
     from skyfire.pipelines.config import load_config
 
     from .test_explosion_render import SMALL, write

@@ -244,9 +244,10 @@ CUBIC_TWIN_EXACT_RTOL = 1e-12
 CUBIC_FILTER_EXACT_RTOL = 2e-5
 
 # Raytrace of a small explosion's splatted grid (400 particles, 0.4 s, 48^3) against
-# raytrace of its particles, with the Catmull-Rom filter: measured 2.67 % (trilinear
-# 3.86 %, on the same frame); the bound between them, so that the filter is what passes
-# (its weights made trilinear, the test fails).
+# raytrace of its particles (steps of half a voxel), with the Catmull-Rom filter: measured
+# 2.61 % (trilinear 3.78 %, on the same frame; at quarter-voxel steps 2.67 / 3.86 %); the
+# bound between them, so that the filter is what passes (with the kernel's cubic made
+# trilinear, the test fails).
 CUBIC_FILTER_EXPLOSION_RRMS = 0.03
 
 # Quality "auto" (tests/test_lod.py): a box behind the camera between the sun and the cloud
