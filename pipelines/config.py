@@ -430,6 +430,12 @@ class Config:
         built = [(i, table, self._volume(problems, i, table, frame, camera))
                  for i, table in enumerate(data.get("volumes", []), 1) if ("volumes", i) not in skip]
         volumes = [v for _, _, v in built]
+        for i, _, vol in built:
+            if vol is not None and settings is not None and vol.filter_type != "trilinear" \
+                    and settings.method != "raytrace":
+                self._where(problems, "volumes", f"[[volumes]] #{i}", frame).report(
+                    "filter_type", f"{vol.filter_type!r} is rendered by [render] method 'raytrace' only so far, "
+                    f"not {settings.method!r}")
         lights += self._volume_lights(problems, built, volumes, frame)
         if not (skip or problems.found or camera is None):
             background = {k: v for k, v in data.get("render", {}).items() if k == "background"}

@@ -89,12 +89,19 @@ def test_cubic_kernels_match_twins(renderer, case):
     close(renderer.render(scene, RAYTRACE).rgba, expected)
 
 
-def test_filter_type_errors_name_it(renderer):
+def test_filter_type_errors_name_it(renderer, tmp_path):
     with pytest.raises(ValueError, match="'filter_type' must be one of"):
         dataclasses.replace(smoky_glow(), filter_type="bicubic")
     scene = Scene(CAM, [cubic(smoky_glow())], [SUN])
     with pytest.raises(ValueError, match="filter_type 'catmull_rom' is rendered by method 'raytrace' only"):
         renderer.render(scene, RenderSettings())
+    from .test_config import config_error
+    from .test_explosion_render import SMALL, write
+    path = write(tmp_path, {**SMALL, "filter_type": "catmull_rom"})
+    assert "boom.toml: [[volumes]] #1 'filter_type': 'catmull_rom' is rendered by [render] method 'raytrace' only so far, " \
+           "not 'zbuffer'" in config_error(path)
+    path = write(tmp_path, {**SMALL, "filter_type": "cubic"})
+    assert "'filter_type' must be one of ['trilinear', 'catmull_rom'], got 'cubic'" in config_error(path)
 
 
 def test_a_small_explosion_nearer_its_particles_with_the_cubic_filter(renderer, tmp_path):
