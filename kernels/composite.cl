@@ -14,6 +14,28 @@
             mix(vload4(c.b.s##l + c.sz + c.sy, shaded), vload4(c.b.s##l + c.sz + c.sy + c.sx, shaded),   \
                 c.fx.s##l), c.fy.s##l), c.fz.s##l)
 
+// The records (radiance r, g, b per unit extinction, density; float4 per voxel) of grid d
+// at 8 continuous index points, tricubic (Catmull-Rom), each clamped at 0 (sample_grid8_cubic).
+INLINE void records_cubic8(__global const float *shaded, float8 px, float8 py, float8 pz, Grid d, float8 *r,
+                           float8 *g, float8 *b, float8 *rho) {
+    float8 sr = 0.0f, sg = 0.0f, sb = 0.0f, sw = 0.0f;
+#define RECORD_LANE(l)                                                                                    \
+    {                                                                                                     \
+        float4 x = vload4(index.s##l, shaded);                                                            \
+        sr.s##l += weight.s##l * x.x;                                                                     \
+        sg.s##l += weight.s##l * x.y;                                                                     \
+        sb.s##l += weight.s##l * x.z;                                                                     \
+        sw.s##l += weight.s##l * x.w;                                                                     \
+    }
+    CUBIC_TAPS8(d, px, py, pz, RECORD_LANE(0) RECORD_LANE(1) RECORD_LANE(2) RECORD_LANE(3)
+                RECORD_LANE(4) RECORD_LANE(5) RECORD_LANE(6) RECORD_LANE(7))
+#undef RECORD_LANE
+    *r = sr > 0.0f ? sr : 0.0f;
+    *g = sg > 0.0f ? sg : 0.0f;
+    *b = sb > 0.0f ? sb : 0.0f;
+    *rho = sw > 0.0f ? sw : 0.0f;
+}
+
 // Composite at (w, h) samples spread over the output's (out_w, out_h) pixels: 8 samples
 // of a row per work-item, their eye rays marched in step (explicit float8: a ray march
 // per work-item runs scalar on PoCL). Each ray integrates L = sum T * source * w(segment)
@@ -48,22 +70,31 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
             Grid g = grid_of(v);
             int8 in = q.live && inside_box8(qx, qy, qz, g);
             if (!any(in)) continue;
-            Corners8 c = corners8(qx, qy, qz, g);
             float8 rho = 0.0f;
             if (reads_records(v)) {  // else emission alone (a bolt's): nothing the records hold counts
                 // scattered radiance per extinction and density, each interpolated: their
                 // product stays right where a voxel is optically thick
-                float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
-                float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
-                rho = select((float8)0.0f, (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w), in);
+                float8 sr, sg, sb;
+                if (v->filter == FILTER_CATMULL_ROM) {
+                    records_cubic8(shaded, qx, qy, qz, g, &sr, &sg, &sb, &rho);
+                } else {
+                    Corners8 c = corners8(qx, qy, qz, g);
+                    float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
+                    float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
+                    rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
+                    sr = (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
+                    sg = (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
+                    sb = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+                }
+                rho = select((float8)0.0f, rho, in);
                 float8 kx = v->sigma_t * rho;
-                ar += kx * (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
-                ag += kx * (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
-                ab += kx * (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+                ar += kx * sr;
+                ag += kx * sg;
+                ab += kx * sb;
             }
             if (emits(v)) {
                 float8 er, eg, eb;
-                grid_emission8(v, tables, grids, c, rho, 1, &er, &eg, &eb);
+                volume_emission8(v, tables, grids, qx, qy, qz, rho, &er, &eg, &eb);
                 jr += select((float8)0.0f, er, in);
                 jg += select((float8)0.0f, eg, in);
                 jb += select((float8)0.0f, eb, in);

@@ -663,7 +663,7 @@ def composite_reference(packed: PackedScene, settings: RenderSettings, plan: Sli
         for v, s, ch in zip(scene.volumes, shaded, channels):
             p = affine(v.world_to_index(), x)
             ins = inside_box(p, v.dims)
-            g = sample_grid(s, p[ins])
+            g = sample_grid(s, p[ins], v.filter_type)
             rho = g[:, 3:]
             acc[ins, :3] += rho * v.material.sigma_t * g[:, :3] + emitted(v, ch, p[ins])
             acc[ins, 3] += eye_extinction(v, rho[:, 0])

@@ -78,28 +78,35 @@ def test_the_kernel_reconstructs_a_quadratic_field_exactly(renderer):
     np.testing.assert_allclose(got["trilinear"], 2 * (a + b * (h / 2) ** 2), rtol=HOMOGENEOUS_EXACT_RTOL)
 
 
+RAYS = RenderSettings(composite="rays", pixels_per_voxel=0)
+
+
 @pytest.mark.parametrize("case", ["physical", "smoke and emission channel"])
-def test_cubic_kernels_match_twins(renderer, case):
+@pytest.mark.parametrize("way", ["raytrace", "rays"])
+def test_cubic_kernels_match_twins(renderer, case, way):
     vols = [cubic(v) for v in (FIRES["physical"]() if case == "physical" else [smoky_glow()])]
     scene = Scene(CAM, vols, [SUN], background=[0.05, 0.1, 0.2])
-    expected = ref.raytrace_reference(pack_scene(scene), RAYTRACE)
-    trilinear = ref.raytrace_reference(pack_scene(dataclasses.replace(
-        scene, volumes=[dataclasses.replace(v, filter_type="trilinear") for v in vols])), RAYTRACE)
+    settings = RAYTRACE if way == "raytrace" else RAYS
+    twin = ref.raytrace_reference if way == "raytrace" else ref.zbuffer_reference
+    expected = twin(pack_scene(scene), settings)
+    trilinear = twin(pack_scene(dataclasses.replace(
+        scene, volumes=[dataclasses.replace(v, filter_type="trilinear") for v in vols])), settings)
     assert np.abs(expected - trilinear).max() > 0.02  # the filter shows
-    close(renderer.render(scene, RAYTRACE).rgba, expected)
+    close(renderer.render(scene, settings).rgba, expected)
 
 
 def test_filter_type_errors_name_it(renderer, tmp_path):
     with pytest.raises(ValueError, match="'filter_type' must be one of"):
         dataclasses.replace(smoky_glow(), filter_type="bicubic")
     scene = Scene(CAM, [cubic(smoky_glow())], [SUN])
-    with pytest.raises(ValueError, match="filter_type 'catmull_rom' is rendered by method 'raytrace' only"):
-        renderer.render(scene, RenderSettings())
+    with pytest.raises(ValueError, match="filter_type 'catmull_rom' is rendered by method 'raytrace' and "
+                                         "zbuffer's composite 'rays' only so far; composite 'slices'"):
+        renderer.render(scene, RenderSettings(composite="slices"))
     from .test_config import config_error
     from .test_explosion_render import SMALL, write
     path = write(tmp_path, {**SMALL, "filter_type": "catmull_rom"})
-    assert "boom.toml: [[volumes]] #1 'filter_type': 'catmull_rom' is rendered by [render] method 'raytrace' only so far, " \
-           "not 'zbuffer'" in config_error(path)
+    assert ("boom.toml: [[volumes]] #1 'filter_type': 'catmull_rom' is rendered by [render] method 'raytrace' and "
+            "composite 'rays' only so far, not method 'zbuffer' with composite 'auto'") in config_error(path)
     path = write(tmp_path, {**SMALL, "filter_type": "cubic"})
     assert "'filter_type' must be one of ['trilinear', 'catmull_rom'], got 'cubic'" in config_error(path)
 
