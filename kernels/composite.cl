@@ -14,6 +14,18 @@
             mix(vload4(c.b.s##l + c.sz + c.sy, shaded), vload4(c.b.s##l + c.sz + c.sy + c.sx, shaded),   \
                 c.fx.s##l), c.fy.s##l), c.fz.s##l)
 
+// The 8 lanes' records lane(0) .. lane(7) (float4: radiance r, g, b per unit extinction,
+// density) as a float8 per channel
+#define SPLIT_RECORDS(lane, r, g, b, rho)                                                                  \
+    {                                                                                                     \
+        float4 r0 = lane(0), r1 = lane(1), r2 = lane(2), r3 = lane(3);                                    \
+        float4 r4 = lane(4), r5 = lane(5), r6 = lane(6), r7 = lane(7);                                    \
+        r = (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);                                     \
+        g = (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);                                     \
+        b = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);                                     \
+        rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);                                   \
+    }
+
 // The records (radiance r, g, b per unit extinction, density; float4 per voxel) of grid d
 // at 8 continuous index points, tricubic (Catmull-Rom), each clamped at 0 (sample_grid8_cubic).
 INLINE void records_cubic8(__global const float *shaded, float8 px, float8 py, float8 pz, Grid d, float8 *r,
@@ -79,12 +91,7 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
                     records_cubic8(shaded, qx, qy, qz, g, &sr, &sg, &sb, &rho);
                 } else {
                     Corners8 c = corners8(qx, qy, qz, g);
-                    float4 r0 = LANE_TRI(0), r1 = LANE_TRI(1), r2 = LANE_TRI(2), r3 = LANE_TRI(3);
-                    float4 r4 = LANE_TRI(4), r5 = LANE_TRI(5), r6 = LANE_TRI(6), r7 = LANE_TRI(7);
-                    rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
-                    sr = (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
-                    sg = (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
-                    sb = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
+                    SPLIT_RECORDS(LANE_TRI, sr, sg, sb, rho)
                 }
                 rho = select((float8)0.0f, rho, in);
                 float8 kx = v->sigma_t * rho;
@@ -310,12 +317,7 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     } else if (!reads_records(v)) {  // emission alone (a bolt's): nothing the records hold counts
         sr = sg = sb = rho = 0.0f;
     } else {
-        float4 r0 = LANE_PLANE(0), r1 = LANE_PLANE(1), r2 = LANE_PLANE(2), r3 = LANE_PLANE(3);
-        float4 r4 = LANE_PLANE(4), r5 = LANE_PLANE(5), r6 = LANE_PLANE(6), r7 = LANE_PLANE(7);
-        sr = (float8)(r0.x, r1.x, r2.x, r3.x, r4.x, r5.x, r6.x, r7.x);
-        sg = (float8)(r0.y, r1.y, r2.y, r3.y, r4.y, r5.y, r6.y, r7.y);
-        sb = (float8)(r0.z, r1.z, r2.z, r3.z, r4.z, r5.z, r6.z, r7.z);
-        rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);
+        SPLIT_RECORDS(LANE_PLANE, sr, sg, sb, rho)
     }
     float8 jr = 0.0f, jg = 0.0f, jb = 0.0f;  // emitted radiance per world unit
     if (emit) {
