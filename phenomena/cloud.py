@@ -151,6 +151,7 @@ class Cloud:
         self._tile = fbm_tile([self.seed, 1], self.noise_size, self.noise_octaves)
         self._tile.flags.writeable = False  # one tile for every frame: renderers may keep what they made of it
         self._base = None
+        self._still = None  # base_particles' centres (float64), radius and weight (float32): _columns
 
     @classmethod
     def keys(cls) -> tuple[str, ...]:
@@ -201,10 +202,23 @@ class Cloud:
 
     def particles(self, time: float = 0.0) -> np.ndarray:
         """(N, 5) float32 x, y, z, radius, weight at ``time`` seconds."""
-        p = self.base_particles().copy()
-        p[:, :3] += self.wind * time
-        p[:, 3] *= np.exp(self.growth * time)
-        return p.astype(np.float32)
+        return np.column_stack(self._columns(time))
+
+    def _columns(self, time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, 3) centres, (N,) radius, (N,) weight, float32 (each rounded from float64) at
+        ``time``: only what moves is computed per frame; a radius that does not grow and the
+        weights are rounded once and shared, read-only, by every frame."""
+        base = self.base_particles()
+        if self._still is None:
+            still = [np.ascontiguousarray(base[:, :3])] + [np.ascontiguousarray(base[:, k], np.float32) for k in (3, 4)]
+            for a in still:
+                a.flags.writeable = False
+            self._still = tuple(still)
+        centres64, radius, weight = self._still
+        centres = np.empty(centres64.shape, np.float32)
+        np.add(centres64, self.wind * time, out=centres, casting="same_kind")  # added in float64, then rounded
+        factor = np.exp(self.growth * time)
+        return centres, radius if factor == 1.0 else (base[:, 3] * factor).astype(np.float32), weight
 
     def noise_tile(self) -> np.ndarray:
         """(n, n, n) float32 periodic fBm tile in [-1, 1], n = noise_size."""
@@ -241,9 +255,9 @@ class Cloud:
         voxels over the cloud's box, which drifts with the wind (bbox + wind * time) so the
         cloud stays in its grid. ``skyfire.render.Volume(cloud.metaballs(t), material=...)``
         renders it."""
-        p = self.particles(time)
+        centres, radius, weight = self._columns(time)
         shift = self.wind * time
-        return Metaballs(p[:, :3], p[:, 3], {"density": p[:, 4]}, self._tile, self.noise_to_tile(time),
+        return Metaballs(centres, radius, {"density": weight}, self._tile, self.noise_to_tile(time),
                          self.noise_amplitude, self.grid_shape(resolution), self.bbox_min + shift,
                          self.bbox_max + shift)
 

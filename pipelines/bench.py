@@ -56,6 +56,7 @@ import argparse
 import dataclasses
 import functools
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -693,7 +694,9 @@ def run_batch(args) -> dict:
                 rows[f"workers_{args.workers}"].append(time.perf_counter() - t)
             print(f"round {r + 1}: warm frames {rows['warm'][-1]:.2f} s, with their export (one after the other) "
                   f"{rows['warm_export'][-1]:.2f} s, batch {rows['batch'][-1]:.2f} s"
-                  + (f", --workers {args.workers} {rows[f'workers_{args.workers}'][-1]:.2f} s" if args.workers else ""))
+                  + (f", --workers {args.workers} {rows[f'workers_{args.workers}'][-1]:.2f} s" if args.workers else "")
+                  + f"; batch / warm frames {rows['batch'][-1] / rows['warm'][-1]:.3f}; load average "
+                  f"{os.getloadavg()[0]:.1f} (other processes' share of the cores)")
     n = len(frames)
     warm, warm_export, batch = (np.median(rows[k]) for k in ("warm", "warm_export", "batch"))
     per = ", ".join(f"{k} {v / n * 1e3:.1f} ms" for k, v in summary.stages.items())

@@ -385,7 +385,7 @@ def _to_half(rgba: np.ndarray) -> np.ndarray:
     def cast(dst, src):
         with np.errstate(over="ignore"):  # a value beyond half becomes inf, found and handled by the caller
             np.copyto(dst, src)
-    list(exr.pool().map(cast, np.array_split(out, exr.WORKERS), np.array_split(rgba, exr.WORKERS)))
+    exr.each(cast, np.array_split(out, exr.WORKERS), np.array_split(rgba, exr.WORKERS))
     return out
 
 
@@ -498,7 +498,7 @@ def srgb_preview(rgba: np.ndarray, exposure: float = 0.0) -> np.ndarray:
         out[rows] = code[b] + (rgb >= following[b])
 
     block = max(1, _PREVIEW_BLOCK // rgba.shape[1])
-    list(exr.pool().map(encode, range(0, rgba.shape[0], block)))
+    exr.each(encode, range(0, rgba.shape[0], block))
     return out
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 import os
 import struct
+import threading
 import zlib
 from typing import NamedTuple
 
@@ -51,6 +52,21 @@ def pool():
     """The thread pool that encodes chunks (and export's other per-band work)."""
     from concurrent.futures import ThreadPoolExecutor
     return ThreadPoolExecutor(WORKERS)
+
+
+_alone = threading.local()
+
+
+def run_alone() -> None:
+    """Make the calling thread do its bands itself, in turn, not on the pool: for a thread
+    that runs beside other work (the sequence writer, beside the next frame's render),
+    where the pool's threads would only compete for the same cores."""
+    _alone.on = True
+
+
+def each(fn, *bands) -> list:
+    """[fn(*args) for args of zip(*bands)]: on the pool, or in this thread after run_alone()."""
+    return list(map(fn, *bands) if getattr(_alone, "on", False) else pool().map(fn, *bands))
 
 
 class Channel(NamedTuple):
@@ -108,7 +124,7 @@ def encode(channels, compression: str = "zip") -> Encoded:
                 infinite = infinite or bool(np.any((dst.view(np.uint16) & 0x7FFF) == 0x7C00))
         return _compress(rows, lines, compression), infinite
 
-    done = list(pool().map(band, bounds[:-1], bounds[1:]))
+    done = each(band, bounds[:-1], bounds[1:])
     return Encoded([(c.name, c.type) for c in channels], (height, width), compression,
                    [chunk for chunks, _ in done for chunk in chunks], any(i for _, i in done))
 

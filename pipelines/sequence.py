@@ -22,6 +22,7 @@ import dataclasses
 import hashlib
 import os
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -32,12 +33,16 @@ import numpy as np
 
 from skyfire.render import lod
 
+from . import exr
 from .config import UNHASHED_OUTPUT, Config, ConfigError, frame_ranges, load_config, parse_frames
 from .export import (MissingAOVError, OutputSettings, check_writable, frame_metadata, read_header, remove_temporaries,
                      srgb_preview, write_movie)
 
 PROGRESS = ("auto", "bar", "lines", "quiet")
 DEFAULT_RETRIES = 2
+# how much nicer than the render the threads beside it are (the writer, the scene builder):
+# the kernels' threads get the cores first, the background work their idle time
+BACKGROUND_NICE = 10
 
 
 @dataclass(frozen=True)
@@ -289,14 +294,22 @@ def render_frame_on_worker(*args) -> FrameResult:
         raise RuntimeError(f"{type(e).__name__}: {e}") from None
 
 
-def _render(shot: Shot, frame: int, renderer, built=None) -> tuple:
+def _scene(shot: Shot, frame: int, built=None) -> tuple:
+    """((scene, settings) of ``frame``, the seconds it took): ``built`` if made already."""
+    t = time.perf_counter()
+    made = built or shot.scene(frame)
+    return made, time.perf_counter() - t
+
+
+def _render(shot: Shot, frame: int, renderer, built=None, t_scene: float | None = None) -> tuple:
     """(scene, settings, Frame, seconds per stage, the Frame's Precomputed encodings) of
     ``frame``: the encodings made on the device here, before the writer thread gets the
     frame, so that the thread (which shares the CPU with the next frame's render) only
-    compresses and writes."""
-    t = time.perf_counter()
-    scene, settings = built or shot.scene(frame)
-    t_scene = time.perf_counter() - t
+    compresses and writes. built, t_scene : the frame's (scene, settings) and the seconds
+    they took, when built already (else built here)."""
+    if t_scene is None:
+        built, t_scene = _scene(shot, frame, built)
+    scene, settings = built
     t = time.perf_counter()
     rendered = renderer.render(scene, settings, aovs=bool(shot.output.aovs))
     stages = {"scene": t_scene, **{k: v for k, v in rendered.timings.items() if k != "total"},
@@ -442,10 +455,15 @@ def _previews(shot: Shot):
 
 
 def _here(shot: Shot, todo: Plan, device, renderer, show: Progress) -> dict:
-    """Render the frames in this process; each frame's files are written by a second
-    thread while the next frame renders (the renderer hands out a new image each frame)."""
+    """Render the frames in this process, three at a time: while a frame renders, a
+    thread writes the files of the frame before (the renderer hands out a new image each
+    frame) and, for a config, another builds the scene of the frame after (the device
+    computes on threads of its own, and NumPy releases the GIL). A function's scenes are
+    built in turn: it may change arrays in place that the frame before still renders from.
+    A scene that fails to build fails its own frame, when its turn comes."""
     renderer = renderer or _renderer(device)
     results = {}
+    order = list(todo.todo.items())
 
     def failed(frame: int, e: Exception) -> None:
         if isinstance(e, (ConfigError, FileExistsError, MissingAOVError)):
@@ -460,11 +478,21 @@ def _here(shot: Shot, todo: Plan, device, renderer, show: Progress) -> dict:
         except Exception as e:
             failed(frame, e)
 
-    with ThreadPoolExecutor(1) as writer:
-        pending = None
-        for frame, replace in todo.todo.items():
+    with ThreadPoolExecutor(1, initializer=_background) as writer, \
+            ThreadPoolExecutor(1, initializer=_background) as builder:
+        pending, ahead = None, None  # ahead: a config's next scene, built while this frame renders
+        for i, (frame, replace) in enumerate(order):
             try:
-                made = _render(shot, frame, renderer, todo.built.get(frame))
+                built = ahead.result() if ahead else _scene(shot, frame, todo.built.get(frame))
+            except Exception as e:
+                built = e
+            # one scene built at a time (builders keep caches), the next once this one is made
+            after = order[i + 1][0] if i + 1 < len(order) else None
+            ahead = builder.submit(_scene, shot, after) if shot.config is not None and after is not None else None
+            try:
+                if isinstance(built, Exception):
+                    raise built
+                made = _render(shot, frame, renderer, *built)
             except Exception as e:
                 made = None
                 failed(frame, e)
@@ -475,6 +503,19 @@ def _here(shot: Shot, todo: Plan, device, renderer, show: Progress) -> dict:
         if pending is not None:
             finish(*pending)
     return results
+
+
+def _background() -> None:
+    """Start of a thread beside the render (the writer, the scene builder): it encodes
+    alone (exr.run_alone) and, on Linux (where a thread has its own nice value), at a lower
+    priority, so that it takes the cores the device's threads leave idle."""
+    exr.run_alone()
+    if sys.platform.startswith("linux") and BACKGROUND_NICE:
+        tid = threading.get_native_id()
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + BACKGROUND_NICE))
+        except OSError:  # not allowed here: it runs at the render's priority
+            pass
 
 
 def dask_client(workers: int | None, scheduler: str | None):

@@ -83,8 +83,9 @@ class MetaballSplat(ChannelProvider):
         unknown = sorted(set(data.channels) - {"density", "temperature"})
         if unknown or "density" not in data.channels:
             raise ValueError(f"metaballs carry 'density' and optionally 'temperature', got {sorted(data.channels)}")
-        self.particles = np.ascontiguousarray(np.column_stack(
-            [data.centres, data.radius, data.channels["density"]]).astype(np.float32))
+        # column_stack's result is a new C-ordered array: cast only if it is not float32 already
+        self.particles = np.column_stack([data.centres, data.radius, data.channels["density"]]).astype(
+            np.float32, copy=False)
         t = data.channels.get("temperature")
         self.temperature = None if t is None else np.ascontiguousarray(t, np.float32)
         self.channels = ("density",) if t is None else ("density", "temperature")

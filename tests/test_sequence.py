@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -308,3 +309,52 @@ def test_optional_packages_missing_are_named(tmp_path, capsys, monkeypatch):
     assert main(["render", str(shot(tmp_path)), "--workers", "2"]) == 2
     assert "--workers and --scheduler need the package dask[distributed]: pip install 'skyfire[dask]'" in \
         capsys.readouterr().err
+
+
+def test_next_scene_is_built_while_a_frame_renders_and_a_failed_build_fails_its_frame(tmp_path, renderer,
+                                                                                      monkeypatch):
+    """skyfire render's pipeline: a config's next scene is built in another thread while a
+    frame renders; a scene that fails to build there fails its own frame (reported, no file
+    of it, not even a temporary one), and the frames around it are rendered."""
+    from skyfire.pipelines.config import Config
+    path = shot(tmp_path)
+    building, build, render = threading.Event(), Config.scene, renderer.render
+    built_in, overlapped = {}, []
+
+    def scene(self, frame):
+        built_in[frame] = threading.get_ident()
+        if frame == 2:
+            building.set()
+            raise RuntimeError("no scene for frame 2")
+        return build(self, frame)
+
+    def rendering(scene, settings, **kwargs):
+        if not overlapped:  # the first frame waits (a while) for the second frame's build
+            overlapped.append(building.wait(10))
+        return render(scene, settings, **kwargs)
+
+    monkeypatch.setattr(Config, "scene", scene)
+    monkeypatch.setattr(renderer, "render", rendering)
+    summary = render_sequence(path, renderer=renderer, progress="quiet")
+    assert overlapped == [True] and built_in[1] == threading.get_ident() != built_in[2] == built_in[3]
+    assert summary.rendered == [1, 3] and summary.failed == {2: "RuntimeError: no scene for frame 2"}
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["shot.0001.exr", "shot.0003.exr"]
+
+
+def test_threads_beside_the_render_encode_alone_at_a_lower_priority():
+    from skyfire.pipelines import exr, sequence
+    seen = {}
+
+    def beside():
+        sequence._background()
+        seen["thread"], seen["bands"] = threading.get_ident(), exr.each(lambda _: threading.get_ident(), range(4))
+        seen["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    thread = threading.Thread(target=beside)
+    thread.start()
+    thread.join()
+    assert seen["bands"] == [seen["thread"]] * 4  # in that thread, not on the pool
+    assert threading.get_ident() not in exr.each(lambda _: threading.get_ident(), range(4))  # here: the pool
+    if sys.platform.startswith("linux"):
+        assert seen["nice"] == min(19, os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+                                   + sequence.BACKGROUND_NICE)
