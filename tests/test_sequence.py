@@ -17,7 +17,7 @@ import pytest
 from skyfire.pipelines import render_sequence
 from skyfire.pipelines.cli import main
 from skyfire.pipelines.config import load_config
-from skyfire.pipelines.export import MissingAOVError, read_header
+from skyfire.pipelines.export import read_header
 from skyfire.pipelines.sequence import Progress, FrameResult
 from skyfire.render import Camera, DirectionalLight, Frame, Material, Scene, Volume
 
