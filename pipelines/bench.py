@@ -703,7 +703,8 @@ def run_batch(args) -> dict:
     stages = ", ".join(f"{k} {np.median([t[k] for t in timings]) * 1e3:.1f} ms" for k in timings[0] if k != "total")
     print(f"warm frame {warm / n * 1e3:.1f} ms (stages, median of the last round: {stages}; "
           f"{warm_export / n * 1e3:.1f} ms with its export after it); batch "
-          f"frame {batch / n * 1e3:.1f} ms (stages, export overlapping the next frame: {per})")
+          f"frame {batch / n * 1e3:.1f} ms (stages; the scene built beside the frame before, the export beside "
+          f"the frame after: {per})")
     print(f"batch / warm frames: {batch / warm:.3f} (target <= 1.1: {'met' if batch <= 1.1 * warm else 'NOT met'}); "
           f"batch / warm frames with export: {batch / warm_export:.3f}")
     report = {"frames": n, "runs": {k: v for k, v in rows.items() if v}, "batch_over_warm": batch / warm,

@@ -22,7 +22,6 @@ import dataclasses
 import hashlib
 import os
 import sys
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -40,9 +39,6 @@ from .export import (MissingAOVError, OutputSettings, check_writable, frame_meta
 
 PROGRESS = ("auto", "bar", "lines", "quiet")
 DEFAULT_RETRIES = 2
-# how much nicer than the render the threads beside it are (the writer, the scene builder):
-# the kernels' threads get the cores first, the background work their idle time
-BACKGROUND_NICE = 10
 
 
 @dataclass(frozen=True)
@@ -478,8 +474,8 @@ def _here(shot: Shot, todo: Plan, device, renderer, show: Progress) -> dict:
         except Exception as e:
             failed(frame, e)
 
-    with ThreadPoolExecutor(1, initializer=_background) as writer, \
-            ThreadPoolExecutor(1, initializer=_background) as builder:
+    # the writer encodes in its own thread: beside a render, the pool's would only compete for the cores
+    with ThreadPoolExecutor(1, initializer=exr.run_alone) as writer, ThreadPoolExecutor(1) as builder:
         pending, ahead = None, None  # ahead: a config's next scene, built while this frame renders
         for i, (frame, replace) in enumerate(order):
             try:
@@ -503,19 +499,6 @@ def _here(shot: Shot, todo: Plan, device, renderer, show: Progress) -> dict:
         if pending is not None:
             finish(*pending)
     return results
-
-
-def _background() -> None:
-    """Start of a thread beside the render (the writer, the scene builder): it encodes
-    alone (exr.run_alone) and, on Linux (where a thread has its own nice value), at a lower
-    priority, so that it takes the cores the device's threads leave idle."""
-    exr.run_alone()
-    if sys.platform.startswith("linux") and BACKGROUND_NICE:
-        tid = threading.get_native_id()
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + BACKGROUND_NICE))
-        except OSError:  # not allowed here: it runs at the render's priority
-            pass
 
 
 def dask_client(workers: int | None, scheduler: str | None):

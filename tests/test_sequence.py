@@ -341,20 +341,17 @@ def test_next_scene_is_built_while_a_frame_renders_and_a_failed_build_fails_its_
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["shot.0001.exr", "shot.0003.exr"]
 
 
-def test_threads_beside_the_render_encode_alone_at_a_lower_priority():
-    from skyfire.pipelines import exr, sequence
+def test_a_thread_beside_the_render_encodes_alone():
+    """The sequence's writer and scene threads (exr.run_alone) do their bands themselves."""
+    from skyfire.pipelines import exr
     seen = {}
 
     def beside():
-        sequence._background()
+        exr.run_alone()
         seen["thread"], seen["bands"] = threading.get_ident(), exr.each(lambda _: threading.get_ident(), range(4))
-        seen["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
 
     thread = threading.Thread(target=beside)
     thread.start()
     thread.join()
     assert seen["bands"] == [seen["thread"]] * 4  # in that thread, not on the pool
     assert threading.get_ident() not in exr.each(lambda _: threading.get_ident(), range(4))  # here: the pool
-    if sys.platform.startswith("linux"):
-        assert seen["nice"] == min(19, os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-                                   + sequence.BACKGROUND_NICE)
