@@ -56,6 +56,7 @@ import argparse
 import dataclasses
 import functools
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -693,14 +694,17 @@ def run_batch(args) -> dict:
                 rows[f"workers_{args.workers}"].append(time.perf_counter() - t)
             print(f"round {r + 1}: warm frames {rows['warm'][-1]:.2f} s, with their export (one after the other) "
                   f"{rows['warm_export'][-1]:.2f} s, batch {rows['batch'][-1]:.2f} s"
-                  + (f", --workers {args.workers} {rows[f'workers_{args.workers}'][-1]:.2f} s" if args.workers else ""))
+                  + (f", --workers {args.workers} {rows[f'workers_{args.workers}'][-1]:.2f} s" if args.workers else "")
+                  + f"; batch / warm frames {rows['batch'][-1] / rows['warm'][-1]:.3f}; load average "
+                  f"{os.getloadavg()[0]:.1f} (other processes' share of the cores)")
     n = len(frames)
     warm, warm_export, batch = (np.median(rows[k]) for k in ("warm", "warm_export", "batch"))
     per = ", ".join(f"{k} {v / n * 1e3:.1f} ms" for k, v in summary.stages.items())
     stages = ", ".join(f"{k} {np.median([t[k] for t in timings]) * 1e3:.1f} ms" for k in timings[0] if k != "total")
     print(f"warm frame {warm / n * 1e3:.1f} ms (stages, median of the last round: {stages}; "
           f"{warm_export / n * 1e3:.1f} ms with its export after it); batch "
-          f"frame {batch / n * 1e3:.1f} ms (stages, export overlapping the next frame: {per})")
+          f"frame {batch / n * 1e3:.1f} ms (stages; the scene built beside the frame before, the export beside "
+          f"the frame after: {per})")
     print(f"batch / warm frames: {batch / warm:.3f} (target <= 1.1: {'met' if batch <= 1.1 * warm else 'NOT met'}); "
           f"batch / warm frames with export: {batch / warm_export:.3f}")
     report = {"frames": n, "runs": {k: v for k, v in rows.items() if v}, "batch_over_warm": batch / warm,
