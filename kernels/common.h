@@ -347,34 +347,51 @@ INLINE void cubic_axis8(float8 p, int n, int8 *i, float8 *w) {
     }
 }
 
-// The 64 taps of a tricubic (Catmull-Rom) lookup in grid d at 8 continuous index points:
-// the statement (...) once per tap, with `index` (int8) of its voxel in the concatenated
-// grids and its `weight`.
-#define CUBIC_TAPS8(d, px, py, pz, ...)                                                        \
-    {                                                                                          \
-        int8 ix_[4], iy_[4], iz_[4];                                                           \
-        float8 wx_[4], wy_[4], wz_[4];                                                         \
-        cubic_axis8(px, (d).nx, ix_, wx_);                                                     \
-        cubic_axis8(py, (d).ny, iy_, wy_);                                                     \
-        cubic_axis8(pz, (d).nz, iz_, wz_);                                                     \
-        for (int kz_ = 0; kz_ < 4; ++kz_)                                                      \
-            for (int ky_ = 0; ky_ < 4; ++ky_) {                                                \
-                int8 row_ = (d).off + (iz_[kz_] * (d).ny + iy_[ky_]) * (d).nx;                 \
-                float8 wzy_ = wz_[kz_] * wy_[ky_];                                             \
-                for (int kx_ = 0; kx_ < 4; ++kx_) {                                            \
-                    int8 index = row_ + ix_[kx_];                                              \
-                    float8 weight = wzy_ * wx_[kx_];                                           \
-                    __VA_ARGS__;                                                               \
-                }                                                                              \
-            }                                                                                  \
-    }
+// The taps of a separable cubic lookup at 8 lanes: along each of three axes a, b, c (a the
+// slowest) 4 voxels' offsets in the concatenated grids (index times the axis's stride, a's
+// with the grid's own offset) and their weights; FOR_TAPS8 reads `outer` of a's taps (4, or
+// 1 where the samples lie on a's voxel planes: the slice compositor's, weight 1).
+typedef struct { int8 oa[4], ob[4], oc[4]; float8 wa[4], wb[4], wc[4]; } Taps8;
 
-// Tricubic (Catmull-Rom) lookup at 8 continuous index points, clamped at 0 (the cubic's
-// lobes overshoot below a steep edge; a density or radiance is not negative).
-INLINE float8 sample_grid8_cubic(__global const float *g, float8 px, float8 py, float8 pz, Grid d) {
+// The statement (...) once per tap of t, with `index` (int8) of its voxel and its `weight`.
+#define FOR_TAPS8(t, outer, ...)                                                               \
+    for (int ka_ = 0; ka_ < (outer); ++ka_)                                                    \
+        for (int kb_ = 0; kb_ < 4; ++kb_) {                                                    \
+            int8 row_ = (t)->oa[ka_] + (t)->ob[kb_];                                           \
+            float8 wab_ = (t)->wa[ka_] * (t)->wb[kb_];                                         \
+            for (int kc_ = 0; kc_ < 4; ++kc_) {                                                \
+                int8 index = row_ + (t)->oc[kc_];                                              \
+                float8 weight = wab_ * (t)->wc[kc_];                                           \
+                __VA_ARGS__;                                                                   \
+            }                                                                                  \
+        }
+
+// The 64 taps of a tricubic (Catmull-Rom) lookup in grid d at 8 continuous index points
+// (a = z, b = y, c = x), into t. Taps go by pointer: PoCL keeps each copy for every
+// work-item of a work-group, and copies by value overflowed a thread's stack (docs/pocl-notes.md, 16).
+INLINE void cubic_taps8(float8 px, float8 py, float8 pz, Grid d, Taps8 *t) {
+    cubic_axis8(px, d.nx, t->oc, t->wc);
+    cubic_axis8(py, d.ny, t->ob, t->wb);
+    cubic_axis8(pz, d.nz, t->oa, t->wa);
+    for (int k = 0; k < 4; ++k) {
+        t->oa[k] = d.off + t->oa[k] * (d.ny * d.nx);
+        t->ob[k] = t->ob[k] * d.nx;
+    }
+}
+
+// The sum of grid g's taps t (FOR_TAPS8), clamped at 0 (the cubic's lobes overshoot below
+// a steep edge; a density or radiance is not negative).
+INLINE float8 sample_taps8(__global const float *g, const Taps8 *t, int outer) {
     float8 s = 0.0f;
-    CUBIC_TAPS8(d, px, py, pz, s += weight * GATHER8(g, index, 0))
+    FOR_TAPS8(t, outer, s += weight * GATHER8(g, index, 0))
     return s > 0.0f ? s : 0.0f;
+}
+
+// Tricubic (Catmull-Rom) lookup at 8 continuous index points, clamped at 0.
+INLINE float8 sample_grid8_cubic(__global const float *g, float8 px, float8 py, float8 pz, Grid d) {
+    Taps8 t;
+    cubic_taps8(px, py, pz, d, &t);
+    return sample_taps8(g, &t, 4);
 }
 
 // A store nothing reads soon (a grid larger than the caches, read by a later pass): where

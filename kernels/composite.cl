@@ -26,10 +26,10 @@
         rho = (float8)(r0.w, r1.w, r2.w, r3.w, r4.w, r5.w, r6.w, r7.w);                                   \
     }
 
-// The records (radiance r, g, b per unit extinction, density; float4 per voxel) of grid d
-// at 8 continuous index points, tricubic (Catmull-Rom), each clamped at 0 (sample_grid8_cubic).
-INLINE void records_cubic8(__global const float *shaded, float8 px, float8 py, float8 pz, Grid d, float8 *r,
-                           float8 *g, float8 *b, float8 *rho) {
+// The records (radiance r, g, b per unit extinction, density; float4 per voxel) summed
+// over cubic taps t (common.h, FOR_TAPS8), each clamped at 0 (as sample_taps8).
+INLINE void records_taps8(__global const float *shaded, const Taps8 *t, int outer, float8 *r, float8 *g, float8 *b,
+                          float8 *rho) {
     float8 sr = 0.0f, sg = 0.0f, sb = 0.0f, sw = 0.0f;
 #define RECORD_LANE(l)                                                                                    \
     {                                                                                                     \
@@ -39,8 +39,8 @@ INLINE void records_cubic8(__global const float *shaded, float8 px, float8 py, f
         sb.s##l += weight.s##l * x.z;                                                                     \
         sw.s##l += weight.s##l * x.w;                                                                     \
     }
-    CUBIC_TAPS8(d, px, py, pz, RECORD_LANE(0) RECORD_LANE(1) RECORD_LANE(2) RECORD_LANE(3)
-                RECORD_LANE(4) RECORD_LANE(5) RECORD_LANE(6) RECORD_LANE(7))
+    FOR_TAPS8(t, outer, RECORD_LANE(0) RECORD_LANE(1) RECORD_LANE(2) RECORD_LANE(3)
+              RECORD_LANE(4) RECORD_LANE(5) RECORD_LANE(6) RECORD_LANE(7))
 #undef RECORD_LANE
     *r = sr > 0.0f ? sr : 0.0f;
     *g = sg > 0.0f ? sg : 0.0f;
@@ -88,7 +88,9 @@ __kernel void composite(__global const Volume *vols, int nvol, __global const uc
                 // product stays right where a voxel is optically thick
                 float8 sr, sg, sb;
                 if (v->filter == FILTER_CATMULL_ROM) {
-                    records_cubic8(shaded, qx, qy, qz, g, &sr, &sg, &sb, &rho);
+                    Taps8 t;
+                    cubic_taps8(qx, qy, qz, g, &t);
+                    records_taps8(shaded, &t, 4, &sr, &sg, &sb, &rho);
                 } else {
                     Corners8 c = corners8(qx, qy, qz, g);
                     SPLIT_RECORDS(LANE_TRI, sr, sg, sb, rho)
@@ -234,10 +236,12 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
 // principal axis, front to back, PLANES_PER_LAUNCH planes a launch; on plane j that ray is
 // at in-plane point (Au + Bu i, Av + Bv k) (the perspective scales each plane about the eye), where it
 // takes the grid (bilinear in the slice; `tri`: also between two slices, for planes that
-// are not at voxel centres) and composites under what is in front, as the ray compositor (composite) does.
+// are not at voxel centres; the cubic filter: bicubic, `tri` 4 slices: plane_taps8) and
+// composites under what is in front, as the ray compositor (composite) does.
 // Per plane, from tables the host fills once per frame (render/composite.py,
-// slice_plan): itab[4j..] = (voxel index of slice k_lo's (0, 0), step to slice k_lo + 1,
-// k_lo, 0); ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, distance from the eye per unit of the
+// slice_plan): itab[8j..] = (voxel index of slice k_lo's (0, 0), step to slice k_lo + 1,
+// k_lo, 0, the steps to slices k_lo - 1, k_lo, k_lo + 1, k_lo + 2 clamped to the grid);
+// ftab[8j..] = (Au, Bu, Av, Bv, weight of slice k_lo + 1, distance from the eye per unit of the
 // segment ds, 0, 0). layout = (in-plane
 // voxel strides su, sv, sizes nu, nv). The ray's segment between planes has squared length
 // (world units, the same on every plane) q0.x + q0.y i + q0.z k + q1.x i^2 + q1.y i k +
@@ -277,6 +281,22 @@ __kernel void warp(__global const float4 *src, int w, int h, __global float4 *ds
                         mix(GATHER8(m, t, (o) + tv), GATHER8(m, t, (o) + tv + tu), fu), fv)
 #define PLANE8(m) (tri ? mix(TAPS8(m, 0), TAPS8(m, tz), fz) : TAPS8(m, 0))
 
+// The cubic taps (common.h, Taps8) of a plane's samples at in-slice points (pu, pv), its
+// tables' row it = itab + 8 j: 4 x 4 in the slice (layout as composite_plane's); along the
+// principal axis slice k_lo alone (weight 1) or, with `tri`, slices k_lo - 1 .. k_lo + 2 with
+// the Catmull-Rom weights of fz, the plane's place between k_lo and k_lo + 1.
+INLINE void plane_taps8(__global const int *it, int4 layout, float8 pu, float pv, float fz, int tri, Taps8 *t) {
+    cubic_axis8(pu, layout.z, t->oc, t->wc);
+    cubic_axis8((float8)(pv), layout.w, t->ob, t->wb);
+    cubic_weights8((float8)(fz), t->wa, t->wa + 1, t->wa + 2, t->wa + 3);
+    if (!tri) t->wa[0] = 1.0f;
+    for (int k = 0; k < 4; ++k) {
+        t->oa[k] = it[0] + (tri ? it[4 + k] : 0);
+        t->ob[k] *= layout.y;
+        t->oc[k] *= layout.x;
+    }
+}
+
 // Plane j's samples of the 8 rays of row k, columns fi, composited under (L, T); with
 // `shade`, C = the light per ray (irradiance times albedo times phase, r, g, b) and the
 // octaves' ratios to it at `ratio`, planes `stride` floats apart; with `emit`, the medium's
@@ -301,30 +321,39 @@ INLINE void plane_sample(__global const Volume *v, __global const float *restric
     int8 iu = tap8(pu, nu, &fu);
     int iv = tap(pv, nv, &fv);
     // all 8 stopped, or their taps only read density 0
-    if (!any(*T > min_t) || !occupied_row(v, occ, bstr, itab[4 * j + 2], iu.s0, iu.s7, iv)) return;
+    if (!any(*T > min_t) || !occupied_row(v, occ, bstr, itab[8 * j + 2], iu.s0, iu.s7, iv)) return;
     int c = shade ? 1 : 4;  // floats per voxel
-    int8 t = c * (itab[4 * j] + iu * layout.x + iv * layout.y);
-    int tu = nu > 1 ? c * layout.x : 0, tv = nv > 1 ? c * layout.y : 0, tz = c * itab[4 * j + 1];
+    int8 t = c * (itab[8 * j] + iu * layout.x + iv * layout.y);
+    int tu = nu > 1 ? c * layout.x : 0, tv = nv > 1 ? c * layout.y : 0, tz = c * itab[8 * j + 1];
+    // the cubic filter: 4 x 4 taps in the slice; along the axis the slice itself where the
+    // planes are at voxel centres, else the 4 slices around the plane (raytrace's tricubic)
+    int cubic = v->filter == FILTER_CATMULL_ROM, outer = tri ? 4 : 1;
+    Taps8 taps;
+    if (cubic) plane_taps8(itab + 8 * j, layout, pu, pv, fz, tri, &taps);
     float8 sr, sg, sb, rho;
     if (shade) {
         vec3 a = ambient_scatter(v, ambient);
-        float8 Tl = PLANE8(grid), lit = Tl;
-        rho = PLANE8(rho_grid);
+        float8 Tl = cubic ? sample_taps8(grid, &taps, outer) : PLANE8(grid), lit = Tl;
+        rho = cubic ? sample_taps8(rho_grid, &taps, outer) : PLANE8(rho_grid);
         if (ms.s0 > 1.0f) lit += octave_buildup8(v->sigma_t * rho, ms.s4) * higher_octaves8(Tl, ratio, stride, ms);
         sr = a.x + Cr * lit;
         sg = a.y + Cg * lit;
         sb = a.z + Cb * lit;
     } else if (!reads_records(v)) {  // emission alone (a bolt's): nothing the records hold counts
         sr = sg = sb = rho = 0.0f;
+    } else if (cubic) {
+        records_taps8(grid, &taps, outer, &sr, &sg, &sb, &rho);
     } else {
         SPLIT_RECORDS(LANE_PLANE, sr, sg, sb, rho)
     }
     float8 jr = 0.0f, jg = 0.0f, jb = 0.0f;  // emitted radiance per world unit
-    if (emit) {
+    if (emit && cubic) {
+        emission_taps8(v, tables, rho_grid, &taps, outer, &jr, &jg, &jb);
+    } else if (emit) {
         // the channels at the density's taps (one float per voxel, from float index 0: the
         // slice compositor's one volume)
-        int8 t1 = itab[4 * j] + iu * layout.x + iv * layout.y;
-        int tu1 = nu > 1 ? layout.x : 0, tv1 = nv > 1 ? layout.y : 0, tz1 = itab[4 * j + 1];
+        int8 t1 = itab[8 * j] + iu * layout.x + iv * layout.y;
+        int tu1 = nu > 1 ? layout.x : 0, tv1 = nv > 1 ? layout.y : 0, tz1 = itab[8 * j + 1];
         // (lerp8 is mix by operators: common.h)
 #define CHANNEL8(o) (tri ? lerp8(TAPS1(o), TAPS1((o) + tz1), (float8)(fz)) : TAPS1(o))
 #define TAPS1(o) lerp8(lerp8(GATHER8(rho_grid, t1, o), GATHER8(rho_grid, t1, (o) + tu1), fu), \

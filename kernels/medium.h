@@ -166,21 +166,15 @@ INLINE float8 grid_density8(__global const Volume *v, __global const float *grid
     return sample_grid8(grids, px, py, pz, grid_of(v));
 }
 
-// Emitted radiance per world unit (r, g, b) at 8 continuous index points of a volume's
-// grids, rho the density there (grid_density8), reconstructed by its filter: trilinear as
-// grid_emission8 takes it; tricubic from the medium's emission at each of the 64 voxels
-// (what the colour table's steepness needs, as grid_emission8's corners), clamped at 0.
-INLINE void volume_emission8(__global const Volume *v, __global const float4 *tables, __global const float *grids,
-                             float8 px, float8 py, float8 pz, float8 rho, float8 *jr, float8 *jg, float8 *jb) {
-    Grid d = grid_of(v);
-    if (v->filter != FILTER_CATMULL_ROM) {
-        grid_emission8(v, tables, grids, corners8(px, py, pz, d), rho, 1, jr, jg, jb);
-        return;
-    }
+// Emitted radiance per world unit (r, g, b) at 8 lanes from a volume's cubic taps t
+// (common.h, FOR_TAPS8): the medium's emission at each tap's voxel (what the colour
+// table's steepness needs, as grid_emission8's corners), then their sum, clamped at 0.
+INLINE void emission_taps8(__global const Volume *v, __global const float4 *tables, __global const float *grids,
+                           const Taps8 *taps, int outer, float8 *jr, float8 *jg, float8 *jb) {
     int n = v->dims[0] * v->dims[1] * v->dims[2], t = v->temperature - v->offset, e = v->emission - v->offset;
     int hot = v->emit_source == EMIT_TABLE, coloured = v->emit_source == EMIT_CHANNEL;
     float8 sr = 0.0f, sg = 0.0f, sb = 0.0f;
-    CUBIC_TAPS8(d, px, py, pz, {
+    FOR_TAPS8(taps, outer, {
         Channels8 ch = {GATHER8(grids, index, 0), 0.0f, 0.0f, 0.0f, 0.0f};
         if (hot)
             ch.temperature = GATHER8(grids, index, t);
@@ -198,6 +192,21 @@ INLINE void volume_emission8(__global const Volume *v, __global const float4 *ta
     *jr = sr > 0.0f ? sr : 0.0f;
     *jg = sg > 0.0f ? sg : 0.0f;
     *jb = sb > 0.0f ? sb : 0.0f;
+}
+
+// Emitted radiance per world unit (r, g, b) at 8 continuous index points of a volume's
+// grids, rho the density there (grid_density8), reconstructed by its filter: trilinear as
+// grid_emission8 takes it, or tricubic (emission_taps8).
+INLINE void volume_emission8(__global const Volume *v, __global const float4 *tables, __global const float *grids,
+                             float8 px, float8 py, float8 pz, float8 rho, float8 *jr, float8 *jg, float8 *jb) {
+    Grid d = grid_of(v);
+    if (v->filter != FILTER_CATMULL_ROM) {
+        grid_emission8(v, tables, grids, corners8(px, py, pz, d), rho, 1, jr, jg, jb);
+        return;
+    }
+    Taps8 t;
+    cubic_taps8(px, py, pz, d, &t);
+    emission_taps8(v, tables, grids, &t, 4, jr, jg, jb);
 }
 
 // Whether a sample of the volume depends on its density (or the sweep's records of it):

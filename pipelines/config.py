@@ -51,7 +51,6 @@ import numpy as np
 from skyfire.phenomena.fuels import FUELS, fuel
 from skyfire.render import (LIGHTS, Attenuation, Camera, Material, MultipleScattering, Phase, RenderSettings, Scene,
                             Volume)
-from skyfire.render.settings import takes_filters
 
 from . import keyframes
 from .export import DEFAULT_PATTERN, OutputSettings
@@ -431,12 +430,6 @@ class Config:
         built = [(i, table, self._volume(problems, i, table, frame, camera))
                  for i, table in enumerate(data.get("volumes", []), 1) if ("volumes", i) not in skip]
         volumes = [v for _, _, v in built]
-        for i, _, vol in built:
-            if vol is not None and settings is not None and vol.filter_type != "trilinear" \
-                    and not takes_filters(settings):
-                self._where(problems, "volumes", f"[[volumes]] #{i}", frame).report(
-                    "filter_type", f"{vol.filter_type!r} is rendered by [render] method 'raytrace' and composite "
-                    f"'rays' only so far, not method {settings.method!r} with composite {settings.composite!r}")
         lights += self._volume_lights(problems, built, volumes, frame)
         if not (skip or problems.found or camera is None):
             background = {k: v for k, v in data.get("render", {}).items() if k == "background"}

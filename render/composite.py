@@ -80,7 +80,7 @@ class SlicePlan:
     texel : (4,) = (u0, du, v0, dv): intermediate pixel (i, k) is the ray through base point
     (u0 + i du, v0 + k dv). size : (w, h) of the intermediate image, w a multiple of 8.
     positions : (m,) plane coordinates along axis, front to back.
-    ftab : (m, 8) float32 and itab : (m, 4) int32, the kernel's per-plane tables.
+    ftab : (m, 8) float32 and itab : (m, 8) int32, the kernel's per-plane tables.
     layout : (4,) int32 = (su, sv, nu, nv), in-plane voxel strides and sizes.
     q0, q1 : (4,) float32, the squared world length of pixel (i, k)'s segment between
     planes is q0.x + q0.y i + q0.z k + q1.x i^2 + q1.y i k + q1.z k^2.
@@ -214,10 +214,12 @@ def _plan_along(packed: PackedScene, settings: RenderSettings, axis: int, e: np.
     k_lo = np.floor(at).astype(np.int64)
     ftab[:, 4] = at - k_lo     # 0 on the last slice, whose step to the next is 0
     strides = np.array([1, vol.dims[0], vol.dims[0] * vol.dims[1]], np.int64)
-    itab = np.zeros((m, 4), np.int32)
+    itab = np.zeros((m, 8), np.int32)
     itab[:, 0] = int(packed.offsets[0]) + k_lo * strides[axis]
     itab[:, 1] = np.where(k_lo < na - 1, strides[axis], 0)
     itab[:, 2] = k_lo
+    # the cubic filter's slices k_lo - 1 .. k_lo + 2, clamped to the grid, as steps from k_lo
+    itab[:, 4:] = (np.clip(k_lo[:, None] + np.arange(-1, 3), 0, na - 1) - k_lo[:, None]) * strides[axis]
     i2w = vol.index_to_world()[:, :3].astype(np.float64)
     per = hstep / abs(base - e[axis])        # ray length per unit of (b - e), plane to plane
     ftab[:, 5] = scale / per                 # a plane's distance from the eye along a ray per unit of ds
@@ -424,7 +426,7 @@ class Compositor:
         # tables padded with planes whose samples all lie outside the box
         pad = PLANES_PER_LAUNCH - 1
         outside = np.tile(np.array([-1e9, 0, -1e9, 0, 0, 0, 0, 0], np.float32), (pad, 1))
-        d_itab = gpu.to_device(np.concatenate([plan.itab, np.zeros((pad, 4), np.int32)]))
+        d_itab = gpu.to_device(np.concatenate([plan.itab, np.zeros((pad, 8), np.int32)]))
         d_ftab = gpu.to_device(np.concatenate([plan.ftab, outside]))
         vol = packed.scene.volumes[0]
         kernel, w8 = k.plane[(plan.trilinear, ray_shaded, vol.material.emission.emits)], w // 8

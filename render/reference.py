@@ -582,9 +582,9 @@ def occupancy_reference(vol) -> np.ndarray:
 def composite_slices_reference(packed: PackedScene, settings: RenderSettings, plan: SlicePlan,
                                grids: list[np.ndarray], ray_shaded: bool = False) -> np.ndarray:
     """(height, width, 4) premultiplied RGBA by shear-warp (composite_plane, warp_slices):
-    every intermediate pixel's ray sampled (trilinear) where it crosses each plane. grids:
-    sweep_reference's, shaded, or with ray_shaded transmittance and density (the
-    light scattered once per ray, composite_ray_light)."""
+    every intermediate pixel's ray sampled (by the volume's filter_type) where it crosses each
+    plane. grids: sweep_reference's, shaded, or with ray_shaded transmittance and density
+    (the light scattered once per ray, composite_ray_light)."""
     vol, grid = packed.scene.volumes[0], grids[0]
     w, h = plan.size
     k, i = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -612,7 +612,7 @@ def composite_slices_reference(packed: PackedScene, settings: RenderSettings, pl
         p[..., vb] += ev
         p[..., a] = pos
         ins = inside_box(p, vol.dims) & (T > settings.min_transmittance)  # as the ray march stops
-        g = sample_grid(grid, p)
+        g = sample_grid(grid, p, vol.filter_type)
         rho = np.where(ins, g[..., -1], 0.0)
         scattered = (ambient + light * settings.multiple_scattering.scattered(m.phase, mu, g[..., 0],
                                                                               m.sigma_t * g[..., 1],

@@ -16,7 +16,7 @@ from .lod import choose as choose_lod
 from .raytrace import RayTracer, traces_field
 from .scene import Scene
 from .segments import CloudView, SegmentImage, image_bolts, image_records, record_corners
-from .settings import Frame, RenderSettings, takes_filters
+from .settings import Frame, RenderSettings
 from .sky import SkyBackground
 from .sweep import LightSweep
 
@@ -203,11 +203,6 @@ class Renderer:
         settings = settings or RenderSettings()
         if pixels is not None and settings.method != "raytrace":
             raise ValueError("a pixel subset is only for method 'raytrace'")
-        cubic = [v for v in scene.volumes if v.filter_type != "trilinear"]
-        if cubic and not takes_filters(settings):
-            raise ValueError(f"volume {cubic[0].name!r}: filter_type {cubic[0].filter_type!r} is rendered by "
-                             f"method 'raytrace' and zbuffer's composite 'rays' only so far; composite "
-                             f"{settings.composite!r} reconstructs trilinearly")
         timings = {}
         t = time.perf_counter()
         lod = None

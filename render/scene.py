@@ -234,8 +234,7 @@ class Volume:
         "trilinear" (8 voxels; exact for linear fields) or "catmull_rom" (tricubic, 64 voxels,
         clamped at 0; exact for quadratic fields: steep fields such as a black body's
         emission need fewer voxels). Rendered by "raytrace" (raytrace_density "grid", or a
-        grid volume) and by "zbuffer" with composite "rays"; the slice compositor takes
-        "trilinear" only so far (render/settings.py, takes_filters; docs/explosion.md).
+        grid volume) and by "zbuffer" with either compositor (docs/explosion.md).
     """
 
     channels: object

@@ -141,10 +141,3 @@ def aov_layers(aov: np.ndarray, shape: tuple) -> dict:
     arrays of `shape` (height, width) plus their channels."""
     a = aov.reshape(*shape, 8)
     return {"scatter": a[..., 0:3], "transmittance": a[..., 3:4], "emission": a[..., 4:7], "depth": a[..., 7:8]}
-
-
-def takes_filters(settings: RenderSettings) -> bool:
-    """Whether a volume's filter_type other than "trilinear" is rendered with these
-    settings: by "raytrace", and by "zbuffer"'s composite "rays" (its records and emission
-    read through kernels/medium.h); the slice compositor reads its planes bilinearly."""
-    return settings.method == "raytrace" or settings.composite == "rays"

@@ -14,8 +14,8 @@ from skyfire.render.metrics import relative_rms as rrms
 
 from .test_kernels import close
 from .test_medium import CAM, FIRES, SUN, smoky_glow
-from .tolerances import (CUBIC_FILTER_EXACT_RTOL, CUBIC_FILTER_EXPLOSION_RRMS, CUBIC_TWIN_EXACT_RTOL,
-                         HOMOGENEOUS_EXACT_RTOL)
+from .tolerances import (CUBIC_FILTER_EXACT_RTOL, CUBIC_FILTER_EXPLOSION_RRMS, CUBIC_SLICES_VS_RAYTRACE_RRMS,
+                         CUBIC_TWIN_EXACT_RTOL, HOMOGENEOUS_EXACT_RTOL, RAYTRACE_CONVERGED_RRMS)
 
 RAYTRACE = RenderSettings(method="raytrace")
 
@@ -78,15 +78,19 @@ def test_the_kernel_reconstructs_a_quadratic_field_exactly(renderer):
     np.testing.assert_allclose(got["trilinear"], 2 * (a + b * (h / 2) ** 2), rtol=HOMOGENEOUS_EXACT_RTOL)
 
 
-RAYS = RenderSettings(composite="rays", pixels_per_voxel=0)
+# zbuffer's compositors: by rays; by slices on the voxel planes (bicubic in the slice,
+# lit per ray: one sun), and between them (step 0.7: 4 slices each, lit per voxel)
+WAYS = {"raytrace": RAYTRACE, "rays": RenderSettings(composite="rays", pixels_per_voxel=0),
+        "slices": RenderSettings(composite="slices", pixels_per_voxel=2),
+        "slices between planes": RenderSettings(composite="slices", pixels_per_voxel=2, step=0.7, shading="voxel")}
 
 
 @pytest.mark.parametrize("case", ["physical", "smoke and emission channel"])
-@pytest.mark.parametrize("way", ["raytrace", "rays"])
+@pytest.mark.parametrize("way", list(WAYS))
 def test_cubic_kernels_match_twins(renderer, case, way):
     vols = [cubic(v) for v in (FIRES["physical"]() if case == "physical" else [smoky_glow()])]
     scene = Scene(CAM, vols, [SUN], background=[0.05, 0.1, 0.2])
-    settings = RAYTRACE if way == "raytrace" else RAYS
+    settings = WAYS[way]
     twin = ref.raytrace_reference if way == "raytrace" else ref.zbuffer_reference
     expected = twin(pack_scene(scene), settings)
     trilinear = twin(pack_scene(dataclasses.replace(
@@ -95,20 +99,32 @@ def test_cubic_kernels_match_twins(renderer, case, way):
     close(renderer.render(scene, settings).rgba, expected)
 
 
-def test_filter_type_errors_name_it(renderer, tmp_path):
+def test_filter_type_errors_name_it(tmp_path):
     with pytest.raises(ValueError, match="'filter_type' must be one of"):
         dataclasses.replace(smoky_glow(), filter_type="bicubic")
-    scene = Scene(CAM, [cubic(smoky_glow())], [SUN])
-    with pytest.raises(ValueError, match="filter_type 'catmull_rom' is rendered by method 'raytrace' and "
-                                         "zbuffer's composite 'rays' only so far; composite 'slices'"):
-        renderer.render(scene, RenderSettings(composite="slices"))
     from .test_config import config_error
     from .test_explosion_render import SMALL, write
-    path = write(tmp_path, {**SMALL, "filter_type": "catmull_rom"})
-    assert ("boom.toml: [[volumes]] #1 'filter_type': 'catmull_rom' is rendered by [render] method 'raytrace' and "
-            "composite 'rays' only so far, not method 'zbuffer' with composite 'auto'") in config_error(path)
     path = write(tmp_path, {**SMALL, "filter_type": "cubic"})
     assert "'filter_type' must be one of ['trilinear', 'catmull_rom'], got 'cubic'" in config_error(path)
+
+
+def test_zbuffer_slices_match_converged_raytrace_with_the_cubic_filter(renderer, tmp_path):
+    # the config's default compositor ("auto": slices), its planes between the voxel planes
+    # (step 0.5), against raytrace of the same grid, both with the cubic filter
+    from skyfire.pipelines.config import load_config
+
+    from .test_explosion_render import SMALL, write
+    scene, settings = load_config(write(tmp_path, {**SMALL, "time_offset": 0.5, "filter_type": "catmull_rom"})).scene(1)
+    fine, finer = (renderer.render(scene, RenderSettings(method="raytrace", raytrace_density="grid", step=s,
+                                                         shadow_step=s)).rgba for s in (0.25, 0.125))
+    assert rrms(fine, finer) < RAYTRACE_CONVERGED_RRMS
+    slices = dataclasses.replace(settings, pixels_per_voxel=4.0, step=0.5)
+    frame = renderer.render(scene, slices)
+    assert frame.metadata["composite"] == "slices"
+    assert rrms(frame.rgba, finer) < CUBIC_SLICES_VS_RAYTRACE_RRMS
+    # the filter is what passes: the same compositor trilinear is several times further off
+    trilinear = dataclasses.replace(scene, volumes=[dataclasses.replace(scene.volumes[0], filter_type="trilinear")])
+    assert rrms(renderer.render(trilinear, slices).rgba, finer) > 2 * CUBIC_SLICES_VS_RAYTRACE_RRMS
 
 
 def test_a_small_explosion_nearer_its_particles_with_the_cubic_filter(renderer, tmp_path):

@@ -345,3 +345,12 @@ RESAMPLE_ALIAS = 0.05
 # squares on exact data, stopped by scipy's default tolerances (measured 7e-11 of the
 # predictions, and of the margin 1)
 GRID_FIT_RTOL = 1e-6
+
+# zbuffer's slice compositor with the Catmull-Rom filter (bicubic in the slices, 4 slices
+# along the axis between them) against a converged raytrace of the same grid with the same
+# filter: a small explosion (400 particles, 0.5 s, 48^3, 48x40) at pixels_per_voxel 4 and
+# step 0.5 (planes between the voxel planes), measured 0.37 % (trilinear slices against
+# trilinear raytrace 0.38 %: the compositor's own sampling); the two filters' raytraces
+# differ by 2.0 %, and trilinear slices are 2.2 % from the cubic raytrace, so a compositor
+# that reads the slices trilinearly fails by a factor 3.
+CUBIC_SLICES_VS_RAYTRACE_RRMS = 0.0075
