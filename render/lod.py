@@ -205,8 +205,7 @@ def _holds(v: Volume) -> Holds:
         h = float(v.voxel_size.min())
         return Holds(h, 0.0, 1.0, h / extent, glows, True)
     every = max(1, max(v.shape) // GRID_SAMPLES)  # a subsampled grid is enough for a length scale
-    # float32 gradients, float64 sums: half the time of float64 throughout (0.07 s against
-    # 0.14 on configs/grid.toml's 64^3, busy), the same length scale to 1e-11
+    # float32 gradients, float64 sums: half float64's time, the same length scale (docs/lod.md)
     rho = np.ascontiguousarray(v.density_array()[::every, ::every, ::every], np.float32)
     h = float(v.voxel_size.min()) * every
     grads = np.gradient(rho, h)
