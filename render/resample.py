@@ -12,14 +12,15 @@ voxels). The operator is separable: one sparse (n_new, n_old) matrix per axis.
 from __future__ import annotations
 
 import numpy as np
-from scipy import sparse
 
 SAMPLES_PER_OLD_VOXEL = 4  # down-sampling: midpoint-rule samples of the field per old voxel a new cell spans
 
 
-def axis_matrix(n_old: int, n_new: int) -> sparse.csr_matrix:
-    """(n_new, n_old) float32: new cell i's value from the 1D field of the old centres: its
-    mean over the cell down-sampling, its value at the centre up-sampling (module doc)."""
+def axis_matrix(n_old: int, n_new: int):
+    """(n_new, n_old) float32 sparse (CSR) matrix: new cell i's value from the 1D field of
+    the old centres: its mean over the cell down-sampling, its value at the centre
+    up-sampling (module doc)."""
+    from scipy import sparse  # scipy imports slowly (0.2 s): only when a grid is resampled
     s = n_old / n_new  # new cell width in old voxels
     k = int(np.ceil(SAMPLES_PER_OLD_VOXEL * s)) if s > 1 else 1
     # sample points (old index space, centre of old voxel j at j) across each new cell

@@ -502,6 +502,15 @@ def glow_grid(cam, scale: int) -> tuple[int, int]:
     return -(-cam.width // scale) + 2, -(-cam.height // scale) + 2
 
 
+def support_reach(records: np.ndarray, cam) -> tuple[np.ndarray, np.ndarray]:
+    """Each record's segment's ends relative to the eye, (2, N, 3) float64, and the reach
+    sqrt(2) rs of its support (a cylinder of radius rs reaching rs beyond both ends) from
+    the segment, (N,) float64."""
+    rec = records.astype(np.float64)
+    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position
+    return ends, np.sqrt(2.0) * np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])
+
+
 def projected_capsule(records: np.ndarray, cam, k: int = 1, shift: float = 0.0):
     """A bound of each record's support's projection into an image whose continuous pixel
     coordinates are the camera's over k plus shift: its segment's ends in
@@ -514,9 +523,7 @@ def projected_capsule(records: np.ndarray, cam, k: int = 1, shift: float = 0.0):
     from the axis + rho) / near; plus a hundredth and a pixel."""
     right, up, fwd = cam.basis()
     focal = 0.5 * cam.height / np.tan(np.radians(cam.fov_y) / 2) / k
-    rec = records.astype(np.float64)
-    reach = np.sqrt(2.0) * np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7])
-    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position  # (2, N, 3)
+    ends, reach = support_reach(records, cam)
     depth = ends @ fwd
     near = depth.min(0) - reach
     ahead = near > 1e-6 * (1.0 + depth.max(0))
@@ -540,17 +547,16 @@ def image_bins(records: np.ndarray, cam, scale: int | None = None) -> tuple[np.n
     k, shift = (1, 0.0) if scale is None else (scale, 1.0)   # the camera's pixel x is x / k + shift there
     tw, th = IMAGE_TILE
     nx, ny = -(-w // tw), -(-h // th)
-    rec = records.astype(np.float64)
-    p, radius = projected_capsule(rec, cam, k, shift)
+    p, radius = projected_capsule(records, cam, k, shift)
     radius = radius + np.hypot(tw, th) / 2
-    ends = np.stack([rec[:, 0:3], rec[:, 0:3] + rec[:, 4:7] * rec[:, 3:4]]) - cam.position
-    seen = (ends @ cam.basis()[2]).max(0) + np.sqrt(2.0) * np.where(rec[:, 9] > 0, rec[:, 12], rec[:, 7]) > 0
+    ends, reach = support_reach(records, cam)
+    seen = (ends @ cam.basis()[2]).max(0) + reach > 0
     # the rows of tiles whose centres lie in the box, then each row's run of them
     box_lo, box_hi = p.min(0) - radius[:, None], p.max(0) + radius[:, None]
     row_lo = np.clip(np.ceil(box_lo[:, 1] / th - 0.5), 0, ny).astype(np.int64)
     row_hi = np.clip(np.floor(box_hi[:, 1] / th - 0.5), -1, ny - 1).astype(np.int64)
     rows = np.where(seen, np.maximum(row_hi - row_lo + 1, 0), 0)
-    which = np.repeat(np.arange(len(rec)), rows)
+    which = np.repeat(np.arange(len(records)), rows)
     ty = row_lo[which] + np.arange(rows.sum()) - np.repeat(np.cumsum(rows) - rows, rows)
     a, b, r, cy = p[0, which], p[1, which], radius[which], (ty + 0.5) * th
     u = b - a
